@@ -38,6 +38,8 @@ def triangulate(
     fps: Annotated[float, typer.Option("--fps", help="JSON folders only: frame rate of the recording.")] = 30.0,
     smooth: Annotated[float, typer.Option("--smooth", help="Temporal smoothing: zero-phase Butterworth low-pass of the 3D trajectories with this cut-off in Hz, per trial (after an isolated-outlier step); 0 = off.")] = 0.0,
     smooth_order: Annotated[int, typer.Option("--smooth-order", help="Order of the --smooth Butterworth filter.")] = 4,
+    threads: Annotated[int, typer.Option("--threads", help="CPU threads of the compiled kernels (0 = every core); the result does not depend on it.")] = 0,
+    backend: Annotated[str, typer.Option("--backend", help="numba (compiled kernels, default) or numpy (the vectorised reference; same results to 1e-6 mm, several times slower).")] = "numba",
 ):
     """Triangulate multi-view 2D keypoints into 3D poses."""
     with guard():
@@ -73,7 +75,8 @@ def triangulate(
             bundle = load_prior(prior)
         F = p.keypoints2d.shape[0]
         kw = dict(method=method, prior=bundle, lambdas=lam, hops=hp, dims=dm, min_views=min_views, robust=robust,
-                  rooting=rooting, robust_scale=robust_scale, normalization=normalization, up=up_v)
+                  rooting=rooting, robust_scale=robust_scale, normalization=normalization, up=up_v, threads=threads,
+                  backend=backend)
         if F >= PROGRESS_MIN_FRAMES:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -146,5 +149,5 @@ def _summary(res, p, out):
         d = np.linalg.norm(res.poses - p.joints3d_gt, axis=-1)
         if np.isfinite(d).any():
             t.add_row("MPJPE vs joints3d_gt (info)", f"{np.nanmean(d):.1f} mm")
-    t.add_row("speed", f"{s['fps']:,.0f} frames/s ({s['seconds']:.2f} s)")
+    t.add_row("speed", f"{s['fps']:,.0f} frames/s ({s['seconds']:.2f} s, {s['backend']}, {s['threads']} thread(s))")
     console.print(t)

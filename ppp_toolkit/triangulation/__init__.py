@@ -36,12 +36,13 @@ depth step.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import DataError, InputError
+from ..errors import DataError, InputError, MissingDependencyError
 from ..io.formats import Predictions
 from . import dlt as _dlt
 from . import holistic as _ht
@@ -68,7 +69,12 @@ DEFAULTS = {
     "cg_tol": 1e-7,      # mm (see holistic.solve_system); 1e-8 costs 2 more CG steps
     "block_frames": 1024,
     "chunk_frames": 20000,
+    # "numba": the compiled per-frame kernels of .kernels (all cores); "numpy": the
+    # vectorised reference implementation (same algorithm, agrees to 1e-6 mm)
+    "backend": "numba",
+    "threads": 0,        # numba threads; 0 = every core numba sees (NUMBA_NUM_THREADS)
 }
+BACKENDS = ("numba", "numpy")
 
 
 @dataclass
@@ -279,7 +285,8 @@ def triangulate(preds: Predictions, method: str = "ht", prior=None, lambdas=None
                 min_views: int = 2, robust: bool | None = None, rooting: str | None = None, progress=None,
                 *, up=None, normalization: str | None = None, robust_scale: float | None = None,
                 robust_kernel: str | None = None, robust_iters: tuple[int, int] | None = None,
-                block_frames: int | None = None, chunk_frames: int | None = None, tol: float | None = None) -> TriangulationResult:
+                block_frames: int | None = None, chunk_frames: int | None = None, tol: float | None = None,
+                backend: str | None = None, threads: int | None = None) -> TriangulationResult:
     """Triangulate 2D predictions into 3D poses (BLAS limited to one thread during the call).
 
     Args:
@@ -302,6 +309,11 @@ def triangulate(preds: Predictions, method: str = "ht", prior=None, lambdas=None
             ``summary["up_source"]`` say which: ``"given"``, ``"rig"`` or ``"poses"``.
         normalization, robust_scale, robust_kernel, robust_iters (AT, HT), block_frames,
         chunk_frames, tol: advanced knobs, defaults in :data:`DEFAULTS`.
+        backend: ``"numba"`` (default: the compiled per-frame kernels of :mod:`.kernels`,
+            on ``threads`` cores) or ``"numpy"`` (the vectorised reference); the same
+            algorithm, results equal to 1e-6 mm.
+        threads: numba threads (None/0 = all cores numba sees); the result does not
+            depend on it.
 
     Returns:
         :class:`TriangulationResult`; ``summary`` has ``frames``, ``nan_frames`` (no
@@ -313,13 +325,41 @@ def triangulate(preds: Predictions, method: str = "ht", prior=None, lambdas=None
             mismatch, NaN or singular cameras.
         DataError: no finite 2D point at all.
     """
-    with _one_blas_thread():
+    backend = backend or DEFAULTS["backend"]
+    if backend not in BACKENDS:
+        raise InputError(f"backend: expected one of {', '.join(BACKENDS)}, got '{backend}'")
+    threads = int(threads if threads is not None else DEFAULTS["threads"])
+    if threads < 0:
+        raise InputError(f"threads: expected >= 0 (0 = all cores), got {threads}")
+    with _one_blas_thread(), _numba_threads(backend, threads) as n_threads:
         return _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, rooting, progress, up,
-                            normalization, robust_scale, robust_kernel, robust_iters, block_frames, chunk_frames, tol)
+                            normalization, robust_scale, robust_kernel, robust_iters, block_frames, chunk_frames, tol,
+                            backend, n_threads)
+
+
+@contextlib.contextmanager
+def _numba_threads(backend, threads):
+    """Set numba's thread count for the call (restored after); yields the count used."""
+    if backend != "numba":
+        yield 1
+        return
+    try:
+        import numba
+    except ImportError as e:  # a declared dependency; only a broken install lands here
+        raise MissingDependencyError(f"backend numba: cannot import numba ({e}); reinstall ppp_toolkit or use --backend numpy") from None
+
+    old = numba.get_num_threads()
+    n = numba.config.NUMBA_NUM_THREADS if threads == 0 else min(threads, numba.config.NUMBA_NUM_THREADS)
+    numba.set_num_threads(n)
+    try:
+        yield n
+    finally:
+        numba.set_num_threads(old)
 
 
 def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, rooting, progress, up,
-                 normalization, robust_scale, robust_kernel, robust_iters, block_frames, chunk_frames, tol):
+                 normalization, robust_scale, robust_kernel, robust_iters, block_frames, chunk_frames, tol,
+                 backend="numpy", n_threads=1):
     t_start = time.perf_counter()
     if method not in METHODS:
         raise InputError(f"method: expected one of {', '.join(METHODS)}, got '{method}'")
@@ -411,7 +451,11 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
     last_yaw = None
     t_at = t_ht = 0.0
 
-    for c0 in range(0, F, cf):
+    fast = None
+    if backend == "numba":
+        fast = _Compiled(cams, method, normalization if method != "lt" else "metric", min_views, robust, scale, kernel,
+                         it_at, it_ht, tol, model, mu0 if model is not None else None, R_up)
+    for c0 in range(0 if fast is None else F, F, cf):
         c1 = min(F, c0 + cf)
         blocks = []
         for b0 in range(c0, c1, bf):
@@ -449,6 +493,13 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
             t_ht += time.perf_counter() - th
         if progress is not None:
             progress(c1, F)
+    if fast is not None:
+        for c0 in range(0, F, cf):
+            c1 = min(F, c0 + cf)
+            fast.chunk(kp[c0:c1], conf[c0:c1], poses[c0:c1], reproj[c0:c1], filled[c0:c1], esum, stats)
+            if progress is not None:
+                progress(c1, F)
+        nfail_total, borrowed, t_at, t_ht = fast.nfail, fast.borrowed, fast.t_at, fast.t_ht
 
     seconds = time.perf_counter() - t_start
     nan_joint = np.isnan(poses[..., 0])  # a joint's coordinates are NaN together
@@ -470,6 +521,8 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
         "seconds_at": t_at,
         "seconds_ht": t_ht,
         "undistort_fallbacks": nfail_total,
+        "backend": backend,
+        "threads": n_threads,
     }
     if model is not None:
         summary.update({"up": params["up"], "up_source": params["up_source"], "borrowed_yaw_frames": borrowed, "cg_max_iterations": stats.iterations,
@@ -545,3 +598,113 @@ def _finish_block(poses, reproj, b0, b1, X, x, y, valid, cams, R_up, J, esum):
         poses[b0:b1] = X.reshape(3, J, fb).transpose(2, 1, 0)
     else:
         poses[b0:b1] = _dlt.planes_to_joints(X, fb) @ R_up
+
+
+# ---------------------------------------------------------------------- compiled backend
+class _Compiled:
+    """The numba backend of :func:`triangulate`: the kernels of :mod:`.kernels` on chunks of frames.
+
+    Same steps as the numpy path above (undistortion with the camera's own method for the
+    points that do not converge, AT, the chunk's yaw with borrowing across chunks, HT,
+    reprojection errors), on the natural ``(F, V, J)`` layout."""
+
+    def __init__(self, cams, method, normalization, min_views, robust, scale, kernel, it_at, it_ht, tol, model, mu0, R_up):
+        from . import kernels as _k
+
+        self.k = _k
+        self.cams = cams
+        self.method = method
+        self.angle = normalization == "angle"
+        self.min_views = int(min_views)
+        self.n_irls = int(it_at) if robust else 0
+        self.n_solves = 1 + (int(it_ht) if robust else 0)
+        self.scale = float(scale)
+        if robust:  # the numpy path's checks and messages for the scale and the kernel
+            irls_weights(np.zeros(1), np.zeros(1), scale, kernel)
+        self.kernel = {"cauchy": 0, "huber": 1}.get(kernel, 0)
+        self.tol = float(tol)
+        self.model = model
+        self.R = np.ascontiguousarray(cams.R, dtype=float)
+        self.t = np.ascontiguousarray(cams.t, dtype=float)
+        self.basis = np.ascontiguousarray(cams.basis, dtype=float)
+        self.K = np.ascontiguousarray(cams.K, dtype=float)
+        V = cams.V
+        self.dist = np.zeros((V, 5)) if cams.dist is None else np.ascontiguousarray(cams.dist, dtype=float)
+        self.has_dist = np.any(self.dist != 0, axis=1)
+        self.R_up = np.ascontiguousarray(R_up, dtype=float)
+        self.rotate = not np.array_equal(R_up, np.eye(3))
+        if model is not None:
+            cm = model._cm()
+            J = model.skeleton.n_joints
+            self.P = np.ascontiguousarray(cm["P"])
+            self.Pblk = np.ascontiguousarray(_ht._pblocks(cm["P"], J))
+            self.q = np.ascontiguousarray(cm["q"].reshape(-1))
+            self.Proot = np.ascontiguousarray(cm["Proot"].reshape(3 * J, 3))
+            self.mu0 = np.ascontiguousarray(mu0, dtype=float)
+        self.nfail = 0
+        self.borrowed = 0
+        self.last_yaw = None
+        self.t_at = 0.0
+        self.t_ht = 0.0
+
+    def chunk(self, kp, conf, poses, reproj, filled, esum, stats):
+        """Triangulate frames ``kp (Fc, V, J, 2)``, ``conf (Fc, V, J)`` into the output slices."""
+        k = self.k
+        ta = time.perf_counter()
+        kp = np.ascontiguousarray(kp, dtype=float)
+        conf = np.ascontiguousarray(conf, dtype=float)
+        Fc, V, J, _ = kp.shape
+        x = np.empty((Fc, V, J))
+        y = np.empty((Fc, V, J))
+        failed = np.empty((Fc, V, J), bool)
+        k.undistort(kp, self.K, self.dist, self.has_dist, k.UNDISTORT_RESIDUAL, x, y, failed)
+        if failed.any():
+            self.nfail += _fix_failed_fvj(x, y, failed, kp, self.cams.cameras)
+        X = np.empty((Fc, J, 3))
+        w2 = np.empty((Fc, V, J))
+        base = np.empty((Fc, V, J))
+        valid = np.empty((Fc, V, J), bool)
+        usable = np.empty((Fc, J), bool)
+        k.algebraic(x, y, conf, self.method != "lt", self.min_views, self.R, self.t, self.basis, self.angle,
+                    self.n_irls, self.scale, self.kernel, _dlt.SINGULAR_RTOL, X, w2, base, valid, usable)
+        self.t_at += time.perf_counter() - ta
+        if self.model is not None:
+            th = time.perf_counter()
+            cs, sn, own = _ht.yaw_rotations(X, self.model.skeleton)
+            if not own.all():
+                self.borrowed += int((~own).sum())
+                if not own.any() and self.last_yaw is not None:
+                    cs[:], sn[:] = self.last_yaw
+            if own.any():
+                i = np.nonzero(own)[0][-1]
+                self.last_yaw = (cs[i], sn[i])
+            Y = np.empty((Fc, J, 3))
+            used = np.empty(Fc, bool)
+            iters = np.empty(Fc, np.int64)
+            dense = np.empty(Fc, bool)
+            k.holistic(x, y, w2, base, X, np.ascontiguousarray(cs, dtype=float), np.ascontiguousarray(sn, dtype=float),
+                       self.P, self.Pblk, self.q, self.Proot, self.model.rooting == "at", self.model.skeleton.root, self.mu0,
+                       self.R, self.t, self.basis, self.n_solves, int(IRLS_CG_STEPS or 0), self.tol, 40, self.scale, self.kernel,
+                       Y, used, iters, dense)
+            stats.iterations = max(stats.iterations, int(iters.max(initial=0)))
+            stats.dense_frames += int(dense.sum())
+            filled[:] = ~usable & used[:, None]
+            X = Y
+            self.t_ht += time.perf_counter() - th
+        es = np.empty((Fc, 2, V))
+        k.finish(X, x, y, valid, self.R, self.t, self.K, self.R_up, self.rotate, poses, reproj, es)
+        esum += es.sum(0)
+
+
+def _fix_failed_fvj(x, y, failed, kp, cameras) -> int:
+    """Redo the points flagged by :func:`.kernels.undistort` (``(F, V, J)`` layout) with the camera's own method."""
+    n = int(failed.sum())
+    for c in np.nonzero(failed.any(axis=(0, 2)))[0]:
+        sel = failed[:, c, :]
+        cam = cameras[c]
+        ideal = cam.undistort_points(kp[:, c, :, :][sel])
+        yy = (ideal[:, 1] - cam.K[1, 2]) / cam.K[1, 1]
+        xx = (ideal[:, 0] - cam.K[0, 2] - cam.K[0, 1] * yy) / cam.K[0, 0]
+        x[:, c, :][sel] = xx
+        y[:, c, :][sel] = yy
+    return n

@@ -21,3 +21,13 @@ def scene(skel):
     gt_c, _ = subspace_poses(skel, 60, rank=6, seed=1, coef_seed=7)  # same subspace, new poses
     X = place(gt_c, seed=2)
     return predictions(X, distorted_ring(), skel, seed=3), prior, X
+
+
+@pytest.fixture(params=["numba", "numpy"])
+def backend(request, monkeypatch):
+    """Run a test with each backend of ``triangulate`` as the default (the test modules
+    that use it say ``pytestmark = pytest.mark.usefixtures("backend")``)."""
+    from ppp_toolkit import triangulation
+
+    monkeypatch.setitem(triangulation.DEFAULTS, "backend", request.param)
+    return request.param

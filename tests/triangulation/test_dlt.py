@@ -9,6 +9,9 @@ from ppp_toolkit.triangulation import dlt, triangulate
 
 from .tri_synth import distorted_ring, place, predictions, subspace_poses
 
+# every test here runs with each backend of triangulate() (see conftest.backend)
+pytestmark = pytest.mark.usefixtures("backend")
+
 
 def test_normalize_points_matches_rig_undistort(skel):
     rig = distorted_ring()

@@ -18,6 +18,9 @@ from ppp_toolkit.triangulation import triangulate
 
 from .tri_synth import distorted_ring, make_prior, place, predictions, subspace_poses
 
+# every test here runs with each backend of triangulate() (see conftest.backend)
+pytestmark = pytest.mark.usefixtures("backend")
+
 
 def _noisy(scene, sigma=2.0, seed=11):
     p, prior, X = scene

@@ -11,6 +11,9 @@ from scipy.spatial.transform import Rotation
 from ppp_toolkit.errors import InputError
 from ppp_toolkit.triangulation.temporal import butterworth_gain, smooth_poses, split_sequences
 
+# every test here runs with each backend of triangulate() (see conftest.backend)
+pytestmark = pytest.mark.usefixtures("backend")
+
 FPS = 30.0
 
 

@@ -1,0 +1,680 @@
+"""Compiled kernels of :func:`ppp_toolkit.triangulation.triangulate` (numba; default backend).
+
+The same algorithm as the numpy backend (:mod:`.dlt`, :mod:`.holistic`, :mod:`.robust`
+driven by ``triangulation._triangulate``), reorganised so that one frame is one unit of
+work: every kernel loops over frames with ``numba.prange`` (all CPU cores, no GIL) and
+keeps a frame's views, joints and its 51×51 holistic system in registers and the L1
+cache.  Each frame is computed independently of the others, so the result does not depend
+on the number of threads (bit for bit).  The numpy backend stays the reference: the two
+agree to 1e-6 mm on real data (tested), the differences being float rounding and where
+each stops its conjugate-gradient iteration (below ``tol``).
+
+Kernels (all arrays C-contiguous float64 unless said; ``F`` frames, ``V`` views, ``J`` joints):
+
+- :func:`undistort` ``kp (F, V, J, 2)`` px -> normalised undistorted points ``x, y
+  (F, V, J)`` (fixed-point start, then :data:`NEWTON_STEPS` float64 Newton steps with the
+  analytic Jacobian of the OpenCV model ``[k1, k2, p1, p2, k3]``) and ``failed (F, V, J)``
+  where the last step exceeds ``tol`` (the caller hands those to the camera's own method).
+- :func:`algebraic` per (frame, joint): validity, the confidence-weighted DLT on the
+  basis of :func:`.dlt.camera_basis`, the depth ("angle") normalisation and the IRLS
+  steps -> ``X (F, J, 3)``, final squared row weights ``w2`` and IRLS base weights
+  ``base = c² · usable · depth factor`` ``(F, V, J)``, ``valid (F, V, J)``.
+- :func:`holistic` per frame: the HT solves of the robust schedule (the first with AT's
+  weights, then IRLS re-weighting from the HT pose), each a block-Jacobi preconditioned
+  CG on ``(D_f + P) Z = b_f`` in the canonical frame (see :mod:`.holistic`), intermediate
+  solves with a fixed number of steps, the last to ``tol`` (a dense solve if it has not
+  converged after ``max_iter`` steps).
+- :func:`finish` per frame: reprojection errors in ideal pixels, per-camera sums, the
+  poses rotated back into the world of the rig.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+#: float64 Newton steps of the undistortion after the fixed-point start, for every point
+#: (quadratic convergence: after two, < 5e-15 normalised (6e-12 px) over the whole image of
+#: the Human3.6M cameras; points with a larger residual get more steps)
+NEWTON_STEPS = 2
+#: residual ``|distort(x) - x_d|`` (normalised units) an undistorted point must reach
+#: (1e-12 ~ 1e-9 px)
+UNDISTORT_RESIDUAL = 1e-12
+
+_OPTS = dict(cache=True, nogil=True, error_model="numpy")
+
+
+# ---------------------------------------------------------------------- undistortion
+#: frames per work item of :func:`undistort`: their points of one camera are gathered into
+#: a contiguous buffer so that the Newton loop runs in SIMD lanes
+UNDISTORT_GROUP = 64
+#: extra (scalar) Newton steps for a point whose residual is still above the tolerance
+EXTRA_STEPS = 20
+
+
+@njit(inline="always", **_OPTS)
+def _newton(x, y, xd, yd, k1, k2, p1, p2, k3):
+    """One Newton step of ``distort(x, y) = (xd, yd)`` (analytic Jacobian)."""
+    xx = x * x
+    yy = y * y
+    xy = x * y
+    r2 = xx + yy
+    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    ex = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx) - xd
+    ey = y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy - yd
+    dr = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2))
+    a = rad + xx * dr + 2.0 * p1 * y + 6.0 * p2 * x
+    b = xy * dr + 2.0 * p1 * x + 2.0 * p2 * y
+    d = rad + yy * dr + 6.0 * p1 * y + 2.0 * p2 * x
+    idet = 1.0 / (a * d - b * b)
+    return x - (d * ex - b * ey) * idet, y - (a * ey - b * ex) * idet
+
+
+@njit(inline="always", **_OPTS)
+def _distortion_residual(x, y, xd, yd, k1, k2, p1, p2, k3):
+    """``max |distort(x, y) - (xd, yd)|`` (normalised units)."""
+    xx = x * x
+    yy = y * y
+    xy = x * y
+    r2 = xx + yy
+    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    ex = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx) - xd
+    ey = y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy - yd
+    return max(abs(ex), abs(ey))
+
+
+@njit(parallel=True, **_OPTS)
+def undistort(kp, K, dist, has_dist, tol, x_out, y_out, failed):
+    """Pixels ``kp (F, V, J, 2)`` -> normalised points ``x_out, y_out (F, V, J)`` (NaN stays NaN).
+
+    ``K (V, 3, 3)``, ``dist (V, 5)`` OpenCV ``[k1, k2, p1, p2, k3]``, ``has_dist (V,)``
+    bool.  Fixed-point start and :data:`NEWTON_STEPS` Newton steps for every point (a
+    branch-free loop over a contiguous buffer: SIMD), then up to :data:`EXTRA_STEPS` more
+    for the points whose residual ``|distort(x) - x_d|`` is still above ``tol``;
+    ``failed (F, V, J)`` marks the finite points that still miss it (the caller redoes them
+    with the camera's own method)."""
+    F, V, J = kp.shape[0], kp.shape[1], kp.shape[2]
+    G = UNDISTORT_GROUP
+    n_groups = (F + G - 1) // G
+    for g in prange(n_groups):
+        f0 = g * G
+        f1 = min(F, f0 + G)
+        L = (f1 - f0) * J
+        xd = np.empty(L)
+        yd = np.empty(L)
+        xs = np.empty(L)
+        ys = np.empty(L)
+        es = np.empty(L)
+        k1 = k2 = p1 = p2 = k3 = 0.0
+        for c in range(V):
+            ifx = 1.0 / K[c, 0, 0]
+            sk = K[c, 0, 1]
+            cx = K[c, 0, 2]
+            ify = 1.0 / K[c, 1, 1]
+            cy = K[c, 1, 2]
+            i = 0
+            for f in range(f0, f1):
+                for j in range(J):
+                    yv = (kp[f, c, j, 1] - cy) * ify
+                    yd[i] = yv
+                    xd[i] = (kp[f, c, j, 0] - cx - sk * yv) * ifx
+                    i += 1
+            if has_dist[c]:
+                k1 = dist[c, 0]
+                k2 = dist[c, 1]
+                p1 = dist[c, 2]
+                p2 = dist[c, 3]
+                k3 = dist[c, 4]
+                for i in range(L):  # SIMD
+                    xv = xd[i]
+                    yv = yd[i]
+                    r2 = xv * xv + yv * yv
+                    irad = 1.0 / (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)))
+                    x = (xv - 2.0 * p1 * xv * yv - p2 * (r2 + 2.0 * xv * xv)) * irad
+                    y = (yv - p1 * (r2 + 2.0 * yv * yv) - 2.0 * p2 * xv * yv) * irad
+                    for _ in range(NEWTON_STEPS):
+                        x, y = _newton(x, y, xv, yv, k1, k2, p1, p2, k3)
+                    xs[i] = x
+                    ys[i] = y
+                    es[i] = _distortion_residual(x, y, xv, yv, k1, k2, p1, p2, k3)
+            else:
+                for i in range(L):
+                    xs[i] = xd[i]
+                    ys[i] = yd[i]
+                    es[i] = 0.0
+            i = 0
+            for f in range(f0, f1):
+                for j in range(J):
+                    x = xs[i]
+                    y = ys[i]
+                    bad = False
+                    e = es[i]
+                    if not (e <= tol) and math.isfinite(xd[i]) and math.isfinite(yd[i]):
+                        it = 0
+                        while not (e <= tol) and it < EXTRA_STEPS:
+                            x, y = _newton(x, y, xd[i], yd[i], k1, k2, p1, p2, k3)
+                            e = _distortion_residual(x, y, xd[i], yd[i], k1, k2, p1, p2, k3)
+                            it += 1
+                        bad = not (e <= tol)
+                    x_out[f, c, j] = x
+                    y_out[f, c, j] = y
+                    failed[f, c, j] = bad
+                    i += 1
+
+
+# ---------------------------------------------------------------------- 3×3 helpers
+@njit(inline="always", **_OPTS)
+def _residual(X0, X1, X2, R, t, v, xv, yv):
+    """Normalised residual ``(x̃ - x_c/z_c, ỹ - y_c/z_c)`` of a point in view ``v`` (NaN behind the camera)."""
+    xc = R[v, 0, 0] * X0 + R[v, 0, 1] * X1 + R[v, 0, 2] * X2 + t[v, 0]
+    yc = R[v, 1, 0] * X0 + R[v, 1, 1] * X1 + R[v, 1, 2] * X2 + t[v, 1]
+    zc = R[v, 2, 0] * X0 + R[v, 2, 1] * X1 + R[v, 2, 2] * X2 + t[v, 2]
+    if zc > 0:
+        iz = 1.0 / zc
+        return xv - xc * iz, yv - yc * iz
+    return np.nan, np.nan
+
+
+# ---------------------------------------------------------------------- AT
+@njit(inline="always", **_OPTS)
+def _normals_j(xc, yc, w2, basis, V, J, M9):
+    """Normal equations of every joint of a frame: ``M9 (9, J)`` = Σ_v w2[v, j] (coef · basis_v).
+
+    ``xc, yc, w2 (V, J)`` with finite points (0 where missing; their weight is 0)."""
+    for i in range(9):
+        for j in range(J):
+            M9[i, j] = 0.0
+    for v in range(V):
+        b00, b01, b02, b03, b04, b05, b06, b07, b08 = (basis[v, 0, 0], basis[v, 0, 1], basis[v, 0, 2], basis[v, 0, 3],
+                                                       basis[v, 0, 4], basis[v, 0, 5], basis[v, 0, 6], basis[v, 0, 7],
+                                                       basis[v, 0, 8])
+        b10, b11, b12, b13, b14, b15, b16, b17, b18 = (basis[v, 1, 0], basis[v, 1, 1], basis[v, 1, 2], basis[v, 1, 3],
+                                                       basis[v, 1, 4], basis[v, 1, 5], basis[v, 1, 6], basis[v, 1, 7],
+                                                       basis[v, 1, 8])
+        b20, b21, b22, b23, b24, b25, b26, b27, b28 = (basis[v, 2, 0], basis[v, 2, 1], basis[v, 2, 2], basis[v, 2, 3],
+                                                       basis[v, 2, 4], basis[v, 2, 5], basis[v, 2, 6], basis[v, 2, 7],
+                                                       basis[v, 2, 8])
+        b30, b31, b32, b33, b34, b35, b36, b37, b38 = (basis[v, 3, 0], basis[v, 3, 1], basis[v, 3, 2], basis[v, 3, 3],
+                                                       basis[v, 3, 4], basis[v, 3, 5], basis[v, 3, 6], basis[v, 3, 7],
+                                                       basis[v, 3, 8])
+        for j in range(J):  # SIMD over joints
+            w = w2[v, j]
+            xv = xc[v, j]
+            yv = yc[v, j]
+            c0 = w * (xv * xv + yv * yv)
+            c1 = -w * xv
+            c2 = -w * yv
+            M9[0, j] += c0 * b00 + c1 * b10 + c2 * b20 + w * b30
+            M9[1, j] += c0 * b01 + c1 * b11 + c2 * b21 + w * b31
+            M9[2, j] += c0 * b02 + c1 * b12 + c2 * b22 + w * b32
+            M9[3, j] += c0 * b03 + c1 * b13 + c2 * b23 + w * b33
+            M9[4, j] += c0 * b04 + c1 * b14 + c2 * b24 + w * b34
+            M9[5, j] += c0 * b05 + c1 * b15 + c2 * b25 + w * b35
+            M9[6, j] += c0 * b06 + c1 * b16 + c2 * b26 + w * b36
+            M9[7, j] += c0 * b07 + c1 * b17 + c2 * b27 + w * b37
+            M9[8, j] += c0 * b08 + c1 * b18 + c2 * b28 + w * b38
+
+
+@njit(inline="always", **_OPTS)
+def _solve_j(M9, rtol, J, Xs, keep):
+    """Solve every joint's ``A X = -g`` (adjugate) into ``Xs (3, J)``; singular systems
+    (``det A <= rtol (tr A / 3)³``) give NaN, or keep the old value where ``keep``."""
+    nan = np.nan
+    inf = np.inf
+    for j in range(J):  # SIMD over joints
+        a = M9[0, j]
+        b = M9[1, j]
+        c = M9[2, j]
+        d = M9[3, j]
+        e = M9[4, j]
+        f = M9[5, j]
+        A00 = d * f - e * e
+        A01 = c * e - b * f
+        A02 = b * e - c * d
+        A11 = a * f - c * c
+        A12 = b * c - a * e
+        A22 = a * d - b * b
+        det = a * A00 + b * A01 + c * A02
+        tr = (a + d + f) * (1.0 / 3.0)
+        inv = -1.0 / det
+        g0 = M9[6, j]
+        g1 = M9[7, j]
+        g2 = M9[8, j]
+        x0 = (A00 * g0 + A01 * g1 + A02 * g2) * inv
+        x1 = (A01 * g0 + A11 * g1 + A12 * g2) * inv
+        x2 = (A02 * g0 + A12 * g1 + A22 * g2) * inv
+        ok = (det > rtol * tr * tr * tr) & (abs(x0) < inf) & (abs(x1) < inf) & (abs(x2) < inf)
+        if keep:
+            Xs[0, j] = x0 if ok else Xs[0, j]
+            Xs[1, j] = x1 if ok else Xs[1, j]
+            Xs[2, j] = x2 if ok else Xs[2, j]
+        else:
+            Xs[0, j] = x0 if ok else nan
+            Xs[1, j] = x1 if ok else nan
+            Xs[2, j] = x2 if ok else nan
+
+
+@njit(inline="always", **_OPTS)
+def _irls_j(Xs, xc, yc, base, R, t, scale, kernel, V, J, w2):
+    """IRLS weights of every (view, joint) of a frame from the poses ``Xs (3, J)`` (NaN
+    joints: weight 1): ``w2 = ω · base``."""
+    inv_s2 = 1.0 / (scale * scale)
+    inf = np.inf
+    for v in range(V):
+        r00, r01, r02, t0 = R[v, 0, 0], R[v, 0, 1], R[v, 0, 2], t[v, 0]
+        r10, r11, r12, t1 = R[v, 1, 0], R[v, 1, 1], R[v, 1, 2], t[v, 1]
+        r20, r21, r22, t2 = R[v, 2, 0], R[v, 2, 1], R[v, 2, 2], t[v, 2]
+        for j in range(J):  # SIMD over joints
+            X0 = Xs[0, j]
+            X1 = Xs[1, j]
+            X2 = Xs[2, j]
+            zc = r20 * X0 + r21 * X1 + r22 * X2 + t2
+            iz = 1.0 / zc
+            rx = xc[v, j] - (r00 * X0 + r01 * X1 + r02 * X2 + t0) * iz
+            ry = yc[v, j] - (r10 * X0 + r11 * X1 + r12 * X2 + t1) * iz
+            e2 = rx * rx + ry * ry
+            if kernel == 0:
+                om = 1.0 / (1.0 + e2 * inv_s2)
+            else:
+                om = min(1.0, scale / math.sqrt(e2))
+            om = om if (zc > 0) & (abs(om) < inf) else 1.0
+            w2[v, j] = om * base[v, j]
+
+
+@njit(parallel=True, **_OPTS)
+def algebraic(x, y, conf, use_conf, min_views, R, t, basis, angle, n_irls, scale, kernel, rtol,
+              X, w2_out, base_out, valid_out, usable_out):
+    """LT / AT of every (frame, joint); see the module docstring.
+
+    ``x, y (F, V, J)`` normalised points (NaN = missing), ``conf (F, V, J)`` (ignored when
+    ``use_conf`` is False: LT), ``R (V, 3, 3)``, ``t (V, 3)``, ``basis (V, 4, 9)`` of the
+    cameras; ``angle``: depth normalisation; ``n_irls`` IRLS steps (0 = plain).  Writes
+    ``X (F, J, 3)`` (NaN below ``min_views`` or singular), ``w2_out``, ``base_out``,
+    ``valid_out (F, V, J)`` and ``usable_out (F, J)``.  Loops over joints are innermost
+    and branch-free (SIMD)."""
+    F, V, J = x.shape
+    inf = np.inf
+    for f in prange(F):
+        xc = np.empty((V, J))
+        yc = np.empty((V, J))
+        w2 = np.empty((V, J))
+        base = np.empty((V, J))
+        zz = np.empty((V, J))
+        M9 = np.empty((9, J))
+        Xs = np.empty((3, J))
+        cnt = np.zeros(J, np.int64)
+        zsum = np.empty(J)
+        nz = np.empty(J)
+        for v in range(V):
+            for j in range(J):
+                xv = x[f, v, j]
+                yv = y[f, v, j]
+                cf = conf[f, v, j] if use_conf else 1.0
+                ok = (abs(xv) < inf) & (abs(yv) < inf) & (cf > 0)
+                xc[v, j] = xv if ok else 0.0
+                yc[v, j] = yv if ok else 0.0
+                c2 = cf * cf
+                w2[v, j] = c2 if ok else 0.0
+                valid_out[f, v, j] = ok
+                cnt[j] += ok
+        for j in range(J):
+            usable_out[f, j] = cnt[j] >= min_views
+        for v in range(V):
+            for j in range(J):
+                w2[v, j] = w2[v, j] if cnt[j] >= min_views else 0.0
+                base[v, j] = w2[v, j]
+        _normals_j(xc, yc, w2, basis, V, J, M9)
+        _solve_j(M9, rtol, J, Xs, False)
+        if angle:
+            for j in range(J):
+                zsum[j] = 0.0
+                nz[j] = 0.0
+            for v in range(V):
+                r20, r21, r22, t2 = R[v, 2, 0], R[v, 2, 1], R[v, 2, 2], t[v, 2]
+                for j in range(J):
+                    z = r20 * Xs[0, j] + r21 * Xs[1, j] + r22 * Xs[2, j] + t2  # NaN for NaN joints
+                    ok = (w2[v, j] > 0) & (z > 0)
+                    zz[v, j] = z if ok else np.nan
+                    zsum[j] += z if ok else 0.0
+                    nz[j] += 1.0 if ok else 0.0
+            for v in range(V):
+                for j in range(J):
+                    q = zsum[j] / nz[j] / zz[v, j]
+                    q = q * q
+                    fw = q if abs(q) < inf else 1.0  # NaN where undefined -> 1
+                    w2[v, j] *= fw
+                    base[v, j] *= fw
+            _normals_j(xc, yc, w2, basis, V, J, M9)
+            _solve_j(M9, rtol, J, Xs, True)
+        for _ in range(n_irls):
+            _irls_j(Xs, xc, yc, base, R, t, scale, kernel, V, J, w2)
+            _normals_j(xc, yc, w2, basis, V, J, M9)
+            _solve_j(M9, rtol, J, Xs, True)
+        for j in range(J):
+            ok = cnt[j] >= min_views
+            X[f, j, 0] = Xs[0, j] if ok else np.nan
+            X[f, j, 1] = Xs[1, j] if ok else np.nan
+            X[f, j, 2] = Xs[2, j] if ok else np.nan
+        for v in range(V):
+            for j in range(J):
+                w2_out[f, v, j] = w2[v, j]
+                base_out[f, v, j] = base[v, j]
+
+
+# ---------------------------------------------------------------------- HT
+@njit(inline="always", **_OPTS)
+def _matvec(A6, P, p, out, n, J):
+    """``out = (blockdiag(A6) + P) p``; vectors coordinate-major ``(3J,)``, ``A6 (6, J)``."""
+    for i in range(n):
+        out[i] = 0.0
+    for k in range(n):  # P symmetric: column k = row k (contiguous, vectorisable)
+        pk = p[k]
+        for i in range(n):
+            out[i] += P[k, i] * pk
+    for j in range(J):
+        p0 = p[j]
+        p1 = p[J + j]
+        p2 = p[2 * J + j]
+        out[j] += A6[0, j] * p0 + A6[1, j] * p1 + A6[2, j] * p2
+        out[J + j] += A6[1, j] * p0 + A6[3, j] * p1 + A6[4, j] * p2
+        out[2 * J + j] += A6[2, j] * p0 + A6[4, j] * p1 + A6[5, j] * p2
+
+
+@njit(inline="always", **_OPTS)
+def _precond(B6, r, out, J):
+    """``out = blockdiag(B6) r`` (the inverse 3×3 diagonal blocks)."""
+    for j in range(J):
+        r0 = r[j]
+        r1 = r[J + j]
+        r2 = r[2 * J + j]
+        out[j] = B6[0, j] * r0 + B6[1, j] * r1 + B6[2, j] * r2
+        out[J + j] = B6[1, j] * r0 + B6[3, j] * r1 + B6[4, j] * r2
+        out[2 * J + j] = B6[2, j] * r0 + B6[4, j] * r1 + B6[5, j] * r2
+
+
+@njit(fastmath={"reassoc", "contract"}, **_OPTS)
+def _dot(a, b, n):
+    """``a · b`` over the first ``n`` entries (reassociated: a SIMD reduction)."""
+    s = 0.0
+    for i in range(n):
+        s += a[i] * b[i]
+    return s
+
+
+@njit(**_OPTS)
+def _cg(A6, B6, P, rhs, xs, n, J, fixed, tol, max_iter, r, z, p, q, M):
+    """PCG on ``(blockdiag(A6) + P) xs = rhs`` from ``xs``; ``fixed > 0``: exactly that many
+    steps (no test); else until ``|r| <= tol · tr(D+P)/n`` or ``max_iter`` steps, then a
+    dense solve.  Returns ``(steps, dense)``."""
+    _matvec(A6, P, xs, q, n, J)
+    for i in range(n):
+        r[i] = rhs[i] - q[i]
+    _precond(B6, r, z, J)
+    for i in range(n):
+        p[i] = z[i]
+    rz = _dot(r, z, n)
+    if fixed > 0:
+        for it in range(1, fixed + 1):
+            _matvec(A6, P, p, q, n, J)
+            pq = _dot(p, q, n)
+            alpha = rz / pq if pq > 0 else 0.0
+            for i in range(n):
+                xs[i] += alpha * p[i]
+            if it == fixed:
+                break
+            for i in range(n):
+                r[i] -= alpha * q[i]
+            _precond(B6, r, z, J)
+            rz_new = _dot(r, z, n)
+            beta = rz_new / rz if rz > 0 else 0.0
+            rz = rz_new
+            for i in range(n):
+                p[i] = z[i] + beta * p[i]
+        return fixed, False
+    tr = 0.0
+    for i in range(n):
+        tr += P[i, i]
+    for j in range(J):
+        tr += A6[0, j] + A6[3, j] + A6[5, j]
+    dbar = tr / n
+    bn = dbar * dbar if dbar > 0 else 1.0
+    thr = tol * tol * bn
+    rr = _dot(r, r, n)
+    it = 0
+    while rr > thr and it < max_iter:
+        it += 1
+        _matvec(A6, P, p, q, n, J)
+        pq = _dot(p, q, n)
+        alpha = rz / pq if pq > 0 else 0.0
+        for i in range(n):
+            xs[i] += alpha * p[i]
+            r[i] -= alpha * q[i]
+        rr = _dot(r, r, n)
+        if rr <= thr:
+            break
+        _precond(B6, r, z, J)
+        rz_new = _dot(r, z, n)
+        beta = rz_new / rz if rz > 0 else 0.0
+        rz = rz_new
+        for i in range(n):
+            p[i] = z[i] + beta * p[i]
+    if rr <= thr:
+        return it, False
+    # not converged: dense solve of the same system
+    for a in range(n):
+        for b in range(n):
+            M[a, b] = P[a, b]
+    for j in range(J):
+        M[j, j] += A6[0, j]
+        M[j, J + j] += A6[1, j]
+        M[J + j, j] += A6[1, j]
+        M[j, 2 * J + j] += A6[2, j]
+        M[2 * J + j, j] += A6[2, j]
+        M[J + j, J + j] += A6[3, j]
+        M[J + j, 2 * J + j] += A6[4, j]
+        M[2 * J + j, J + j] += A6[4, j]
+        M[2 * J + j, 2 * J + j] += A6[5, j]
+    ok = True
+    for a in range(n):
+        for b in range(n):
+            if not math.isfinite(M[a, b]):
+                ok = False
+    if ok:
+        sol = np.linalg.solve(M, rhs)
+        for i in range(n):
+            xs[i] = sol[i]
+    else:
+        for i in range(n):
+            xs[i] = np.nan
+    return it, True
+
+
+@njit(parallel=True, **_OPTS)
+def holistic(x, y, w2_at, base, X_at, cs, sn, P, Pblk, qcm, Proot, rooting_at, root, mu0,
+             R, t, basis, n_solves, cg_steps, tol, max_iter, scale, kernel, Y, used_out, iters, dense):
+    """HT of every frame (see the module docstring).
+
+    ``x, y (F, V, J)`` normalised points, ``w2_at, base (F, V, J)`` from :func:`algebraic`,
+    ``X_at (F, J, 3)`` AT poses (up-aligned world), ``cs, sn (F,)`` yaw, ``P (3J, 3J)``,
+    ``Pblk (6, J)``, ``qcm (3J,)``, ``Proot (3J, 3)`` the model in coordinate-major order,
+    ``mu0 (J, 3)`` mean pose (AT-rooting fallback), ``R, t, basis`` of the up-aligned
+    cameras; ``n_solves`` = 1 + IRLS steps; intermediate solves run ``cg_steps`` steps (0: to ``tol``).
+    Writes ``Y (F, J, 3)`` (NaN for unused frames), ``used_out (F,)``, ``iters (F,)`` CG
+    steps of the last solve and ``dense (F,)``."""
+    F, V, J = x.shape
+    n = 3 * J
+    for f in prange(F):
+        A6 = np.empty((6, J))
+        B6 = np.empty((6, J))
+        rhs = np.empty(n)
+        xs = np.empty(n)
+        x0 = np.empty((3, J))  # current pose (world, up-aligned)
+        xc = np.empty((V, J))
+        yc = np.empty((V, J))
+        bl = np.empty((V, J))
+        w2 = np.empty((V, J))
+        M9 = np.empty((9, J))
+        r = np.empty(n)
+        z = np.empty(n)
+        p = np.empty(n)
+        q = np.empty(n)
+        M = np.empty((n, n))
+        c = cs[f]
+        s = sn[f]
+        cnt = 0
+        mean0 = 0.0
+        mean1 = 0.0
+        mean2 = 0.0
+        for j in range(J):
+            if math.isfinite(X_at[f, j, 0]) and math.isfinite(X_at[f, j, 1]) and math.isfinite(X_at[f, j, 2]):
+                cnt += 1
+                mean0 += X_at[f, j, 0]
+                mean1 += X_at[f, j, 1]
+                mean2 += X_at[f, j, 2]
+        used_out[f] = cnt > 0
+        iters[f] = 0
+        dense[f] = False
+        if cnt == 0:
+            for j in range(J):
+                Y[f, j, 0] = Y[f, j, 1] = Y[f, j, 2] = np.nan
+            continue
+        mean0 /= cnt
+        mean1 /= cnt
+        mean2 /= cnt
+        for j in range(J):
+            if math.isfinite(X_at[f, j, 0]) and math.isfinite(X_at[f, j, 1]) and math.isfinite(X_at[f, j, 2]):
+                x0[0, j], x0[1, j], x0[2, j] = X_at[f, j, 0], X_at[f, j, 1], X_at[f, j, 2]
+            else:
+                x0[0, j], x0[1, j], x0[2, j] = mean0, mean1, mean2
+        zr0 = 0.0
+        zr1 = 0.0
+        zr2 = 0.0
+        if rooting_at:
+            X0, X1, X2 = X_at[f, root, 0], X_at[f, root, 1], X_at[f, root, 2]
+            if math.isfinite(X0) and math.isfinite(X1) and math.isfinite(X2):
+                zr0, zr1, zr2 = c * X0 + s * X1, c * X1 - s * X0, X2
+            else:  # align the mean pose to the triangulated joints
+                for j in range(J):
+                    X0, X1, X2 = X_at[f, j, 0], X_at[f, j, 1], X_at[f, j, 2]
+                    if math.isfinite(X0) and math.isfinite(X1) and math.isfinite(X2):
+                        zr0 += c * X0 + s * X1 - mu0[j, 0]
+                        zr1 += c * X1 - s * X0 - mu0[j, 1]
+                        zr2 += X2 - mu0[j, 2]
+                zr0 /= cnt
+                zr1 /= cnt
+                zr2 /= cnt
+            if not (math.isfinite(zr0) and math.isfinite(zr1) and math.isfinite(zr2)):
+                zr0 = zr1 = zr2 = 0.0
+        for v in range(V):  # the frame's points (0 where missing: their weight is 0)
+            for j in range(J):
+                ok = base[f, v, j] > 0
+                xc[v, j] = x[f, v, j] if ok else 0.0
+                yc[v, j] = y[f, v, j] if ok else 0.0
+                bl[v, j] = base[f, v, j]
+        C2 = c * c
+        S2 = s * s
+        CS = c * s
+        for k in range(n_solves):
+            if k == 0:  # AT's final weights
+                for v in range(V):
+                    for j in range(J):
+                        w2[v, j] = w2_at[f, v, j] if bl[v, j] > 0 else 0.0
+            else:  # IRLS weights from the current HT pose
+                _irls_j(x0, xc, yc, bl, R, t, scale, kernel, V, J, w2)
+            _normals_j(xc, yc, w2, basis, V, J, M9)
+            for j in range(J):  # SIMD over joints
+                a_ = M9[0, j]
+                b_ = M9[1, j]
+                c_ = M9[2, j]
+                d_ = M9[3, j]
+                e_ = M9[4, j]
+                f_ = M9[5, j]
+                # A' = R A Rᵀ, g' = R g with R = [[c, s, 0], [-s, c, 0], [0, 0, 1]]
+                a2 = C2 * a_ + 2 * CS * b_ + S2 * d_
+                b2 = CS * (d_ - a_) + (C2 - S2) * b_
+                c2 = c * c_ + s * e_
+                d2 = S2 * a_ - 2 * CS * b_ + C2 * d_
+                e2 = c * e_ - s * c_
+                A6[0, j] = a2
+                A6[1, j] = b2
+                A6[2, j] = c2
+                A6[3, j] = d2
+                A6[4, j] = e2
+                A6[5, j] = f_
+                g0 = c * M9[6, j] + s * M9[7, j]
+                g1 = c * M9[7, j] - s * M9[6, j]
+                g2 = M9[8, j]
+                rhs[j] = qcm[j] - g0 + Proot[j, 0] * zr0 + Proot[j, 1] * zr1 + Proot[j, 2] * zr2
+                rhs[J + j] = qcm[J + j] - g1 + Proot[J + j, 0] * zr0 + Proot[J + j, 1] * zr1 + Proot[J + j, 2] * zr2
+                rhs[2 * J + j] = (qcm[2 * J + j] - g2 + Proot[2 * J + j, 0] * zr0 + Proot[2 * J + j, 1] * zr1
+                                  + Proot[2 * J + j, 2] * zr2)
+                # inverse of the diagonal block A' + P_jj (adjugate)
+                a_ = a2 + Pblk[0, j]
+                b_ = b2 + Pblk[1, j]
+                c_ = c2 + Pblk[2, j]
+                d_ = d2 + Pblk[3, j]
+                e_ = e2 + Pblk[4, j]
+                f_ = f_ + Pblk[5, j]
+                A00 = d_ * f_ - e_ * e_
+                A01 = c_ * e_ - b_ * f_
+                A02 = b_ * e_ - c_ * d_
+                inv = 1.0 / (a_ * A00 + b_ * A01 + c_ * A02)
+                B6[0, j] = A00 * inv
+                B6[1, j] = A01 * inv
+                B6[2, j] = A02 * inv
+                B6[3, j] = (a_ * f_ - c_ * c_) * inv
+                B6[4, j] = (b_ * c_ - a_ * e_) * inv
+                B6[5, j] = (a_ * d_ - b_ * b_) * inv
+                # start: the current pose in the canonical frame
+                xs[j] = c * x0[0, j] + s * x0[1, j]
+                xs[J + j] = c * x0[1, j] - s * x0[0, j]
+                xs[2 * J + j] = x0[2, j]
+            last = k == n_solves - 1
+            it, dn = _cg(A6, B6, P, rhs, xs, n, J, 0 if last else cg_steps, tol, max_iter, r, z, p, q, M)
+            if last:
+                iters[f] = it
+                dense[f] = dn
+            for j in range(J):  # back to the world: Y = Rᵀ Z
+                z0 = xs[j]
+                z1 = xs[J + j]
+                x0[0, j] = c * z0 - s * z1
+                x0[1, j] = s * z0 + c * z1
+                x0[2, j] = xs[2 * J + j]
+        for j in range(J):
+            Y[f, j, 0], Y[f, j, 1], Y[f, j, 2] = x0[0, j], x0[1, j], x0[2, j]
+
+
+# ---------------------------------------------------------------------- output
+@njit(parallel=True, **_OPTS)
+def finish(X, x, y, valid, R, t, K, R_up, rotate, poses, reproj, esum):
+    """Reprojection errors and world poses of every frame.
+
+    ``X (F, J, 3)`` poses in the up-aligned world, ``x, y, valid (F, V, J)``, ``R, t`` the
+    up-aligned cameras, ``K (V, 3, 3)``; writes ``poses (F, J, 3)`` (``X R_up`` when
+    ``rotate``), ``reproj (F, V, J)`` ideal pixels (NaN where the point or the pose is
+    missing) and ``esum (F, 2, V)`` per-frame sums and counts of the finite errors."""
+    F, V, J = x.shape
+    for f in prange(F):
+        for v in range(V):
+            esum[f, 0, v] = 0.0
+            esum[f, 1, v] = 0.0
+        for j in range(J):
+            X0, X1, X2 = X[f, j, 0], X[f, j, 1], X[f, j, 2]
+            for v in range(V):
+                e = np.nan
+                if valid[f, v, j]:
+                    rx, ry = _residual(X0, X1, X2, R, t, v, x[f, v, j], y[f, v, j])
+                    du = K[v, 0, 0] * rx + K[v, 0, 1] * ry
+                    dv = K[v, 1, 1] * ry
+                    e = math.sqrt(du * du + dv * dv)
+                    if math.isfinite(e):
+                        esum[f, 0, v] += e
+                        esum[f, 1, v] += 1.0
+                reproj[f, v, j] = e
+            if rotate:
+                for a in range(3):
+                    poses[f, j, a] = X0 * R_up[0, a] + X1 * R_up[1, a] + X2 * R_up[2, a]
+            else:
+                poses[f, j, 0], poses[f, j, 1], poses[f, j, 2] = X0, X1, X2

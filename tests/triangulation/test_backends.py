@@ -1,0 +1,149 @@
+"""The compiled (numba) backend of ``triangulate`` against the numpy reference.
+
+The two implement the same algorithm; they differ by float rounding and by where each
+stops its conjugate-gradient iteration (both below ``tol`` = 1e-7 mm).  The other tests of
+this folder run with each backend as the default (``conftest.backend``); these compare them
+directly, on real motion through the real Human3.6M S9 rig.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ppp_toolkit.cameras import read_rig
+from ppp_toolkit.errors import InputError
+from ppp_toolkit.triangulation import kernels, triangulate
+
+from .tri_synth import distorted_ring
+
+CONFIGS = [
+    dict(method="lt"),
+    dict(method="at", robust=False),
+    dict(method="at", robust=True),
+    dict(method="ht", robust=False),
+    dict(method="ht"),
+    dict(method="ht", rooting="at"),
+    dict(method="ht", normalization="metric", robust_kernel="huber"),
+    dict(method="ht", min_views=3),
+]
+
+
+@pytest.fixture(scope="module")
+def real_preds(data):
+    """Subject 03 trial 1 at 30 fps (~ 400 frames) through the S9 rig, typical noise."""
+    from ppp_toolkit.io.mocap import import_mocap
+    from ppp_toolkit.simulate import simulate_predictions
+
+    d = data / "cmu-asfamc" / "03"
+    poses = import_mocap([d / "03.asf", d / "03_01.amc"], fps=30.0)
+    rig = read_rig(data / "cameras" / "h36m-camera-parameters.json", "S9")
+    return simulate_predictions(poses, rig, "typical", seed=4)
+
+
+def _compare(a, b, atol_mm):
+    assert np.array_equal(np.isnan(a.poses), np.isnan(b.poses))
+    assert np.array_equal(a.filled, b.filled)
+    assert np.array_equal(a.n_views, b.n_views)
+    assert np.array_equal(np.isnan(a.reproj_error), np.isnan(b.reproj_error))
+    assert np.nanmax(np.abs(a.poses - b.poses)) < atol_mm
+    assert np.nanmax(np.abs(a.reproj_error - b.reproj_error)) < 1e-4  # px
+    for k in ("frames", "nan_frames", "nan_joints", "filled_joints", "undistort_fallbacks"):
+        assert a.summary[k] == b.summary[k], k
+    assert a.params == b.params
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=lambda c: "-".join(f"{k}={v}" for k, v in c.items()))
+@pytest.mark.parametrize("views", [None, [0, 1]], ids=["4 views", "2 views"])
+def test_backends_agree_on_real_data(real_preds, cfg, views):
+    p = real_preds
+    if views is not None and cfg.get("min_views", 2) > len(views):
+        pytest.skip("min_views above the number of views is an input error (tested elsewhere)")
+    if views is not None:
+        p = replace(p, keypoints2d=p.keypoints2d[:, views], confidence=p.confidence[:, views], rig=p.rig.select(views),
+                    keypoints2d_gt=None)
+    a = triangulate(p, backend="numpy", **cfg)
+    b = triangulate(p, backend="numba", **cfg)
+    assert b.summary["backend"] == "numba" and a.summary["backend"] == "numpy"
+    # robust AT re-weights six times: rounding is amplified on the few ill-conditioned
+    # two-ray joints, still far below a micrometre
+    _compare(a, b, 1e-4)
+    gt = p.joints3d_gt
+    ea = np.nanmean(np.linalg.norm(a.poses - gt, axis=-1))
+    eb = np.nanmean(np.linalg.norm(b.poses - gt, axis=-1))
+    assert abs(ea - eb) < 1e-5
+
+
+def test_result_does_not_depend_on_threads(real_preds):
+    one = triangulate(real_preds, backend="numba", threads=1)
+    two = triangulate(real_preds, backend="numba", threads=2)
+    assert one.summary["threads"] == 1
+    assert np.array_equal(one.poses, two.poses, equal_nan=True)
+    assert np.array_equal(one.reproj_error, two.reproj_error, equal_nan=True)
+
+
+def test_chunks_do_not_change_the_result(real_preds):
+    a = triangulate(real_preds, backend="numba", chunk_frames=97, block_frames=13)
+    b = triangulate(real_preds, backend="numba")
+    assert np.array_equal(a.poses, b.poses, equal_nan=True)
+
+
+def test_undistort_kernel_matches_camera_over_the_whole_image(data):
+    """Every pixel of every S9 camera and of a strongly distorted synthetic rig: the kernel
+    equals ``Camera.undistort_points`` (50 Newton steps to 1e-12) to 1e-9 px."""
+    for rig in (read_rig(data / "cameras" / "h36m-camera-parameters.json", "S9"), distorted_ring()):
+        V = len(rig)
+        w, h = rig.cameras[0].image_size
+        g = np.stack(np.meshgrid(np.linspace(0, w, 120), np.linspace(0, h, 90)), -1).reshape(-1, 1, 2)
+        kp = np.ascontiguousarray(np.broadcast_to(g[:, None], (g.shape[0], V, 1, 2)))
+        kp[5, 1, 0] = np.nan
+        K = np.stack([c.K for c in rig.cameras])
+        dist = np.stack([c.dist for c in rig.cameras])
+        x = np.empty(kp.shape[:3])
+        y = np.empty(kp.shape[:3])
+        failed = np.empty(kp.shape[:3], bool)
+        kernels.undistort(kp, K, dist, np.any(dist != 0, axis=1), kernels.UNDISTORT_RESIDUAL, x, y, failed)
+        assert not failed.any()
+        assert np.isnan(x[5, 1, 0]) and np.isnan(y[5, 1, 0])
+        ideal = rig.undistort(kp)
+        back_u = K[None, :, None, 0, 0] * x + K[None, :, None, 0, 1] * y + K[None, :, None, 0, 2]
+        back_v = K[None, :, None, 1, 1] * y + K[None, :, None, 1, 2]
+        ok = np.isfinite(ideal).all(-1)
+        assert np.abs(back_u[ok] - ideal[ok][:, 0]).max() < 1e-9
+        assert np.abs(back_v[ok] - ideal[ok][:, 1]).max() < 1e-9
+
+
+def test_points_the_kernel_cannot_undistort_go_to_the_camera(skel):
+    """A lens whose model folds over (``k1 = -0.6``: the distorted radius peaks at 0.497):
+    the kernel's Newton iteration does not converge for a point at radius 0.7, it flags it,
+    ``triangulate`` hands it to the camera's own method, and both backends give the same
+    poses."""
+    from ppp_toolkit.io.formats import Predictions
+
+    from .tri_synth import place, subspace_poses
+
+    rig = distorted_ring()
+    rig = replace(rig, cameras=tuple(replace(c, dist=np.array([-0.6, 0.0, 0.0, 0.0, 0.0])) for c in rig.cameras))
+    canon, _ = subspace_poses(skel, 20, 6, seed=5)
+    X = place(canon, seed=6)
+    kp = rig.project(X)
+    K = rig.cameras[1].K
+    kp[7, 1, 9] = K[:2, :2] @ [0.0, -0.7] + K[:2, 2]  # beyond the fold
+    p = Predictions(kp, np.ones(kp.shape[:3]), rig, skel)
+    a = triangulate(p, method="at", backend="numpy")
+    b = triangulate(p, method="at", backend="numba")
+    assert b.summary["undistort_fallbacks"] == 1
+    assert np.array_equal(np.isnan(a.poses), np.isnan(b.poses))
+    np.testing.assert_allclose(a.poses, b.poses, atol=1e-6)
+    others = np.ones(X.shape[:2], bool)
+    others[7, 9] = False
+    np.testing.assert_allclose(b.poses[others], X[others], atol=1e-6)
+
+
+@pytest.mark.parametrize("kw, match", [(dict(backend="cuda"), "backend: expected one of numba, numpy"),
+                                       (dict(threads=-1), "threads: expected >= 0")])
+def test_bad_backend_options(real_preds, kw, match):
+    with pytest.raises(InputError, match=match):
+        triangulate(real_preds, method="at", **kw)
