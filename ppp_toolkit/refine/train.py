@@ -284,7 +284,7 @@ def train(data: HeatmapData, config: RefineConfig | None = None, prior=None, pro
             for a, b in terms.items():
                 agg[a] = agg.get(a, 0.0) + b * len(idx)
             if progress is not None:
-                progress(epoch, k + 1, steps, float(loss), terms)
+                progress(epoch, k + 1, steps, float(loss.detach()), terms)
         rec = {"epoch": epoch + 1, "loss": tot / cnt, **{a: b / cnt for a, b in agg.items()},
                "seconds": time.time() - t0}
         if ht is not None:
