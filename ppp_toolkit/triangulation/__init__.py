@@ -37,6 +37,7 @@ depth step.
 from __future__ import annotations
 
 import contextlib
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -72,7 +73,7 @@ DEFAULTS = {
     # "numba": the compiled per-frame kernels of .kernels (all cores); "numpy": the
     # vectorised reference implementation (same algorithm, agrees to 1e-6 mm)
     "backend": "numba",
-    "threads": 0,        # numba threads; 0 = every core numba sees (NUMBA_NUM_THREADS)
+    "threads": 0,        # threads of the compiled kernels; 0 = every core (available_cores())
 }
 BACKENDS = ("numba", "numpy")
 
@@ -312,8 +313,8 @@ def triangulate(preds: Predictions, method: str = "ht", prior=None, lambdas=None
         backend: ``"numba"`` (default: the compiled per-frame kernels of :mod:`.kernels`,
             on ``threads`` cores) or ``"numpy"`` (the vectorised reference); the same
             algorithm, results equal to 1e-6 mm.
-        threads: numba threads (None/0 = all cores numba sees); the result does not
-            depend on it.
+        threads: threads running the compiled kernels (None/0 = every core this process
+            may use); the result does not depend on it.
 
     Returns:
         :class:`TriangulationResult`; ``summary`` has ``frames``, ``nan_frames`` (no
@@ -331,35 +332,44 @@ def triangulate(preds: Predictions, method: str = "ht", prior=None, lambdas=None
     threads = int(threads if threads is not None else DEFAULTS["threads"])
     if threads < 0:
         raise InputError(f"threads: expected >= 0 (0 = all cores), got {threads}")
-    with _one_blas_thread(), _numba_threads(backend, threads) as n_threads:
+    with _one_blas_thread(), _numba_threads(backend, threads) as (pool, n_threads):
         return _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, rooting, progress, up,
                             normalization, robust_scale, robust_kernel, robust_iters, block_frames, chunk_frames, tol,
-                            backend, n_threads)
+                            backend, n_threads, pool)
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - macOS / Windows
+        return max(1, os.cpu_count() or 1)
 
 
 @contextlib.contextmanager
 def _numba_threads(backend, threads):
-    """Set numba's thread count for the call (restored after); yields the count used."""
+    """A thread pool for the compiled kernels (None for one thread or the numpy backend);
+    yields ``(pool, n_threads)``."""
     if backend != "numba":
-        yield 1
+        yield None, 1
         return
-    try:
-        import numba
-    except ImportError as e:  # a declared dependency; only a broken install lands here
-        raise MissingDependencyError(f"backend numba: cannot import numba ({e}); reinstall ppp_toolkit or use --backend numpy") from None
+    import importlib.util
 
-    old = numba.get_num_threads()
-    n = numba.config.NUMBA_NUM_THREADS if threads == 0 else min(threads, numba.config.NUMBA_NUM_THREADS)
-    numba.set_num_threads(n)
-    try:
-        yield n
-    finally:
-        numba.set_num_threads(old)
+    if importlib.util.find_spec("numba") is None:  # a declared dependency; only a broken install lands here
+        raise MissingDependencyError("backend numba: numba is not installed; reinstall ppp_toolkit or use --backend numpy")
+    n = available_cores() if threads == 0 else threads
+    if n == 1:
+        yield None, 1
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=n, thread_name_prefix="ppp-triangulate") as pool:
+        yield pool, n
 
 
 def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, rooting, progress, up,
                  normalization, robust_scale, robust_kernel, robust_iters, block_frames, chunk_frames, tol,
-                 backend="numpy", n_threads=1):
+                 backend="numpy", n_threads=1, pool=None):
     t_start = time.perf_counter()
     if method not in METHODS:
         raise InputError(f"method: expected one of {', '.join(METHODS)}, got '{method}'")
@@ -454,7 +464,7 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
     fast = None
     if backend == "numba":
         fast = _Compiled(cams, method, normalization if method != "lt" else "metric", min_views, robust, scale, kernel,
-                         it_at, it_ht, tol, model, mu0 if model is not None else None, R_up)
+                         it_at, it_ht, tol, model, mu0 if model is not None else None, R_up, pool, n_threads)
     for c0 in range(0 if fast is None else F, F, cf):
         c1 = min(F, c0 + cf)
         blocks = []
@@ -608,10 +618,13 @@ class _Compiled:
     points that do not converge, AT, the chunk's yaw with borrowing across chunks, HT,
     reprojection errors), on the natural ``(F, V, J)`` layout."""
 
-    def __init__(self, cams, method, normalization, min_views, robust, scale, kernel, it_at, it_ht, tol, model, mu0, R_up):
+    def __init__(self, cams, method, normalization, min_views, robust, scale, kernel, it_at, it_ht, tol, model, mu0, R_up,
+                 pool=None, n_threads=1):
         from . import kernels as _k
 
         self.k = _k
+        self.pool = pool
+        self.n_threads = int(n_threads)
         self.cams = cams
         self.method = method
         self.angle = normalization == "angle"
@@ -647,6 +660,16 @@ class _Compiled:
         self.t_at = 0.0
         self.t_ht = 0.0
 
+    def _par(self, F, fn):
+        """Run ``fn(f0, f1)`` on contiguous slices of ``F`` frames (2 per thread, for balance)."""
+        n = 1 if self.pool is None else min(2 * self.n_threads, max(1, F // MIN_FRAMES_PER_SLICE))
+        if n <= 1:
+            fn(0, F)
+            return
+        b = np.linspace(0, F, n + 1).astype(int)
+        for fut in [self.pool.submit(fn, int(b0), int(b1)) for b0, b1 in zip(b[:-1], b[1:])]:
+            fut.result()
+
     def chunk(self, kp, conf, poses, reproj, filled, esum, stats):
         """Triangulate frames ``kp (Fc, V, J, 2)``, ``conf (Fc, V, J)`` into the output slices."""
         k = self.k
@@ -657,7 +680,8 @@ class _Compiled:
         x = np.empty((Fc, V, J))
         y = np.empty((Fc, V, J))
         failed = np.empty((Fc, V, J), bool)
-        k.undistort(kp, self.K, self.dist, self.has_dist, k.UNDISTORT_RESIDUAL, x, y, failed)
+        tol_u = k.UNDISTORT_RESIDUAL
+        self._par(Fc, lambda a, b: k.undistort(kp[a:b], self.K, self.dist, self.has_dist, tol_u, x[a:b], y[a:b], failed[a:b]))
         if failed.any():
             self.nfail += _fix_failed_fvj(x, y, failed, kp, self.cams.cameras)
         X = np.empty((Fc, J, 3))
@@ -665,8 +689,10 @@ class _Compiled:
         base = np.empty((Fc, V, J))
         valid = np.empty((Fc, V, J), bool)
         usable = np.empty((Fc, J), bool)
-        k.algebraic(x, y, conf, self.method != "lt", self.min_views, self.R, self.t, self.basis, self.angle,
-                    self.n_irls, self.scale, self.kernel, _dlt.SINGULAR_RTOL, X, w2, base, valid, usable)
+        use_conf = self.method != "lt"
+        self._par(Fc, lambda a, b: k.algebraic(
+            x[a:b], y[a:b], conf[a:b], use_conf, self.min_views, self.R, self.t, self.basis, self.angle, self.n_irls,
+            self.scale, self.kernel, _dlt.SINGULAR_RTOL, X[a:b], w2[a:b], base[a:b], valid[a:b], usable[a:b]))
         self.t_at += time.perf_counter() - ta
         if self.model is not None:
             th = time.perf_counter()
@@ -678,22 +704,32 @@ class _Compiled:
             if own.any():
                 i = np.nonzero(own)[0][-1]
                 self.last_yaw = (cs[i], sn[i])
+            cs = np.ascontiguousarray(cs, dtype=float)
+            sn = np.ascontiguousarray(sn, dtype=float)
             Y = np.empty((Fc, J, 3))
             used = np.empty(Fc, bool)
             iters = np.empty(Fc, np.int64)
             dense = np.empty(Fc, bool)
-            k.holistic(x, y, w2, base, X, np.ascontiguousarray(cs, dtype=float), np.ascontiguousarray(sn, dtype=float),
-                       self.P, self.Pblk, self.q, self.Proot, self.model.rooting == "at", self.model.skeleton.root, self.mu0,
-                       self.R, self.t, self.basis, self.n_solves, int(IRLS_CG_STEPS or 0), self.tol, 40, self.scale, self.kernel,
-                       Y, used, iters, dense)
+            steps = int(IRLS_CG_STEPS or 0)
+            at_root = self.model.rooting == "at"
+            root = self.model.skeleton.root
+            self._par(Fc, lambda a, b: k.holistic(
+                x[a:b], y[a:b], w2[a:b], base[a:b], X[a:b], cs[a:b], sn[a:b], self.P, self.Pblk, self.q, self.Proot,
+                at_root, root, self.mu0, self.R, self.t, self.basis, self.n_solves, steps, self.tol, 40, self.scale,
+                self.kernel, Y[a:b], used[a:b], iters[a:b], dense[a:b]))
             stats.iterations = max(stats.iterations, int(iters.max(initial=0)))
             stats.dense_frames += int(dense.sum())
             filled[:] = ~usable & used[:, None]
             X = Y
             self.t_ht += time.perf_counter() - th
         es = np.empty((Fc, 2, V))
-        k.finish(X, x, y, valid, self.R, self.t, self.K, self.R_up, self.rotate, poses, reproj, es)
+        self._par(Fc, lambda a, b: k.finish(X[a:b], x[a:b], y[a:b], valid[a:b], self.R, self.t, self.K, self.R_up, self.rotate,
+                                            poses[a:b], reproj[a:b], es[a:b]))
         esum += es.sum(0)
+
+
+#: the compiled backend gives each thread slices of at least this many frames
+MIN_FRAMES_PER_SLICE = 256
 
 
 def _fix_failed_fvj(x, y, failed, kp, cameras) -> int:

@@ -2,10 +2,14 @@
 
 The same algorithm as the numpy backend (:mod:`.dlt`, :mod:`.holistic`, :mod:`.robust`
 driven by ``triangulation._triangulate``), reorganised so that one frame is one unit of
-work: every kernel loops over frames with ``numba.prange`` (all CPU cores, no GIL) and
-keeps a frame's views, joints and its 51×51 holistic system in registers and the L1
-cache.  Each frame is computed independently of the others, so the result does not depend
-on the number of threads (bit for bit).  The numpy backend stays the reference: the two
+work: every kernel loops over the frames of its arguments and keeps a frame's views,
+joints and its 51×51 holistic system in registers and the L1 cache, with the loops over
+joints (or over a buffer of points) innermost and branch-free so that they run in SIMD
+lanes.  The kernels release the GIL (``nogil``); the caller runs them on contiguous
+slices of frames in a thread pool, one thread per core.  Each frame is computed
+independently of the others, so the result does not depend on the number of threads or
+on the slicing (bit for bit).  Compiled on first use and cached on disk (numba
+``cache=True``; ~10 s once per installation).  The numpy backend stays the reference: the two
 agree to 1e-6 mm on real data (tested), the differences being float rounding and where
 each stops its conjugate-gradient iteration (below ``tol``).
 
@@ -14,7 +18,8 @@ Kernels (all arrays C-contiguous float64 unless said; ``F`` frames, ``V`` views,
 - :func:`undistort` ``kp (F, V, J, 2)`` px -> normalised undistorted points ``x, y
   (F, V, J)`` (fixed-point start, then :data:`NEWTON_STEPS` float64 Newton steps with the
   analytic Jacobian of the OpenCV model ``[k1, k2, p1, p2, k3]``) and ``failed (F, V, J)``
-  where the last step exceeds ``tol`` (the caller hands those to the camera's own method).
+  where the residual is still above ``tol`` after more steps (the caller hands those to
+  the camera's own method).
 - :func:`algebraic` per (frame, joint): validity, the confidence-weighted DLT on the
   basis of :func:`.dlt.camera_basis`, the depth ("angle") normalisation and the IRLS
   steps -> ``X (F, J, 3)``, final squared row weights ``w2`` and IRLS base weights
@@ -22,8 +27,8 @@ Kernels (all arrays C-contiguous float64 unless said; ``F`` frames, ``V`` views,
 - :func:`holistic` per frame: the HT solves of the robust schedule (the first with AT's
   weights, then IRLS re-weighting from the HT pose), each a block-Jacobi preconditioned
   CG on ``(D_f + P) Z = b_f`` in the canonical frame (see :mod:`.holistic`), intermediate
-  solves with a fixed number of steps, the last to ``tol`` (a dense solve if it has not
-  converged after ``max_iter`` steps).
+  solves with a fixed number of steps, the last to ``tol`` (a dense Cholesky solve if it
+  has not converged after ``max_iter`` steps).
 - :func:`finish` per frame: reprojection errors in ideal pixels, per-camera sums, the
   poses rotated back into the world of the rig.
 """
@@ -33,7 +38,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 #: float64 Newton steps of the undistortion after the fixed-point start, for every point
 #: (quadratic convergence: after two, < 5e-15 normalised (6e-12 px) over the whole image of
@@ -54,7 +59,7 @@ UNDISTORT_GROUP = 64
 EXTRA_STEPS = 20
 
 
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _newton(x, y, xd, yd, k1, k2, p1, p2, k3):
     """One Newton step of ``distort(x, y) = (xd, yd)`` (analytic Jacobian)."""
     xx = x * x
@@ -72,7 +77,7 @@ def _newton(x, y, xd, yd, k1, k2, p1, p2, k3):
     return x - (d * ex - b * ey) * idet, y - (a * ey - b * ex) * idet
 
 
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _distortion_residual(x, y, xd, yd, k1, k2, p1, p2, k3):
     """``max |distort(x, y) - (xd, yd)|`` (normalised units)."""
     xx = x * x
@@ -85,7 +90,7 @@ def _distortion_residual(x, y, xd, yd, k1, k2, p1, p2, k3):
     return max(abs(ex), abs(ey))
 
 
-@njit(parallel=True, **_OPTS)
+@njit(**_OPTS)
 def undistort(kp, K, dist, has_dist, tol, x_out, y_out, failed):
     """Pixels ``kp (F, V, J, 2)`` -> normalised points ``x_out, y_out (F, V, J)`` (NaN stays NaN).
 
@@ -98,7 +103,7 @@ def undistort(kp, K, dist, has_dist, tol, x_out, y_out, failed):
     F, V, J = kp.shape[0], kp.shape[1], kp.shape[2]
     G = UNDISTORT_GROUP
     n_groups = (F + G - 1) // G
-    for g in prange(n_groups):
+    for g in range(n_groups):
         f0 = g * G
         f1 = min(F, f0 + G)
         L = (f1 - f0) * J
@@ -165,7 +170,7 @@ def undistort(kp, K, dist, has_dist, tol, x_out, y_out, failed):
 
 
 # ---------------------------------------------------------------------- 3×3 helpers
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _residual(X0, X1, X2, R, t, v, xv, yv):
     """Normalised residual ``(x̃ - x_c/z_c, ỹ - y_c/z_c)`` of a point in view ``v`` (NaN behind the camera)."""
     xc = R[v, 0, 0] * X0 + R[v, 0, 1] * X1 + R[v, 0, 2] * X2 + t[v, 0]
@@ -178,7 +183,7 @@ def _residual(X0, X1, X2, R, t, v, xv, yv):
 
 
 # ---------------------------------------------------------------------- AT
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _normals_j(xc, yc, w2, basis, V, J, M9):
     """Normal equations of every joint of a frame: ``M9 (9, J)`` = Σ_v w2[v, j] (coef · basis_v).
 
@@ -217,7 +222,7 @@ def _normals_j(xc, yc, w2, basis, V, J, M9):
             M9[8, j] += c0 * b08 + c1 * b18 + c2 * b28 + w * b38
 
 
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _solve_j(M9, rtol, J, Xs, keep):
     """Solve every joint's ``A X = -g`` (adjugate) into ``Xs (3, J)``; singular systems
     (``det A <= rtol (tr A / 3)³``) give NaN, or keep the old value where ``keep``."""
@@ -256,7 +261,7 @@ def _solve_j(M9, rtol, J, Xs, keep):
             Xs[2, j] = x2 if ok else nan
 
 
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _irls_j(Xs, xc, yc, base, R, t, scale, kernel, V, J, w2):
     """IRLS weights of every (view, joint) of a frame from the poses ``Xs (3, J)`` (NaN
     joints: weight 1): ``w2 = ω · base``."""
@@ -283,7 +288,7 @@ def _irls_j(Xs, xc, yc, base, R, t, scale, kernel, V, J, w2):
             w2[v, j] = om * base[v, j]
 
 
-@njit(parallel=True, **_OPTS)
+@njit(**_OPTS)
 def algebraic(x, y, conf, use_conf, min_views, R, t, basis, angle, n_irls, scale, kernel, rtol,
               X, w2_out, base_out, valid_out, usable_out):
     """LT / AT of every (frame, joint); see the module docstring.
@@ -296,7 +301,7 @@ def algebraic(x, y, conf, use_conf, min_views, R, t, basis, angle, n_irls, scale
     and branch-free (SIMD)."""
     F, V, J = x.shape
     inf = np.inf
-    for f in prange(F):
+    for f in range(F):
         xc = np.empty((V, J))
         yc = np.empty((V, J))
         w2 = np.empty((V, J))
@@ -364,7 +369,7 @@ def algebraic(x, y, conf, use_conf, min_views, R, t, basis, angle, n_irls, scale
 
 
 # ---------------------------------------------------------------------- HT
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _matvec(A6, P, p, out, n, J):
     """``out = (blockdiag(A6) + P) p``; vectors coordinate-major ``(3J,)``, ``A6 (6, J)``."""
     for i in range(n):
@@ -382,7 +387,7 @@ def _matvec(A6, P, p, out, n, J):
         out[2 * J + j] += A6[2, j] * p0 + A6[4, j] * p1 + A6[5, j] * p2
 
 
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _precond(B6, r, out, J):
     """``out = blockdiag(B6) r`` (the inverse 3×3 diagonal blocks)."""
     for j in range(J):
@@ -476,22 +481,43 @@ def _cg(A6, B6, P, rhs, xs, n, J, fixed, tol, max_iter, r, z, p, q, M):
         M[J + j, 2 * J + j] += A6[4, j]
         M[2 * J + j, J + j] += A6[4, j]
         M[2 * J + j, 2 * J + j] += A6[5, j]
-    ok = True
-    for a in range(n):
-        for b in range(n):
-            if not math.isfinite(M[a, b]):
-                ok = False
-    if ok:
-        sol = np.linalg.solve(M, rhs)
-        for i in range(n):
-            xs[i] = sol[i]
-    else:
+    if not _cholesky_solve(M, rhs, xs, n):
         for i in range(n):
             xs[i] = np.nan
     return it, True
 
 
-@njit(parallel=True, **_OPTS)
+@njit(**_OPTS)
+def _cholesky_solve(M, b, out, n):
+    """Solve ``M out = b`` for a symmetric positive definite ``M (n, n)`` (overwritten by its
+    Cholesky factor); False when ``M`` is not positive definite (or not finite)."""
+    for j in range(n):
+        s = M[j, j]
+        for k in range(j):
+            s -= M[j, k] * M[j, k]
+        if not (s > 0):
+            return False
+        d = math.sqrt(s)
+        M[j, j] = d
+        for i in range(j + 1, n):
+            s = M[i, j]
+            for k in range(j):
+                s -= M[i, k] * M[j, k]
+            M[i, j] = s / d
+    for i in range(n):  # L z = b
+        s = b[i]
+        for k in range(i):
+            s -= M[i, k] * out[k]
+        out[i] = s / M[i, i]
+    for i in range(n - 1, -1, -1):  # Lᵀ x = z
+        s = out[i]
+        for k in range(i + 1, n):
+            s -= M[k, i] * out[k]
+        out[i] = s / M[i, i]
+    return True
+
+
+@njit(**_OPTS)
 def holistic(x, y, w2_at, base, X_at, cs, sn, P, Pblk, qcm, Proot, rooting_at, root, mu0,
              R, t, basis, n_solves, cg_steps, tol, max_iter, scale, kernel, Y, used_out, iters, dense):
     """HT of every frame (see the module docstring).
@@ -505,7 +531,7 @@ def holistic(x, y, w2_at, base, X_at, cs, sn, P, Pblk, qcm, Proot, rooting_at, r
     steps of the last solve and ``dense (F,)``."""
     F, V, J = x.shape
     n = 3 * J
-    for f in prange(F):
+    for f in range(F):
         A6 = np.empty((6, J))
         B6 = np.empty((6, J))
         rhs = np.empty(n)
@@ -647,7 +673,7 @@ def holistic(x, y, w2_at, base, X_at, cs, sn, P, Pblk, qcm, Proot, rooting_at, r
 
 
 # ---------------------------------------------------------------------- output
-@njit(parallel=True, **_OPTS)
+@njit(**_OPTS)
 def finish(X, x, y, valid, R, t, K, R_up, rotate, poses, reproj, esum):
     """Reprojection errors and world poses of every frame.
 
@@ -656,7 +682,7 @@ def finish(X, x, y, valid, R, t, K, R_up, rotate, poses, reproj, esum):
     ``rotate``), ``reproj (F, V, J)`` ideal pixels (NaN where the point or the pose is
     missing) and ``esum (F, 2, V)`` per-frame sums and counts of the finite errors."""
     F, V, J = x.shape
-    for f in prange(F):
+    for f in range(F):
         for v in range(V):
             esum[f, 0, v] = 0.0
             esum[f, 1, v] = 0.0

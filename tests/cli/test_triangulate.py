@@ -88,6 +88,22 @@ def test_options_and_plain_ht(setup, tmp_path):
     assert m["robust"] is False and m["rooting"] == "at" and m["hops"] == [0, 2] and m["dims"] == [20, 10] and m["min_views"] == 3
 
 
+def test_threads_and_numpy_backend(setup, tmp_path):
+    """--threads 1 gives the same file content as all cores; --backend numpy agrees to 1e-6 mm."""
+    outs = {}
+    for name, extra in (("all", []), ("one", ["--threads", "1"]), ("numpy", ["--backend", "numpy"])):
+        outs[name] = tmp_path / f"{name}.npz"
+        r = runner.invoke(app, ["triangulate", str(setup["preds"]["typical"]), "--out", str(outs[name]),
+                                "--prior", str(setup["prior"])] + extra)
+        assert r.exit_code == 0, r.output
+        assert "thread(s)" in r.output
+    a, b, c = (read_poses(outs[k]) for k in ("all", "one", "numpy"))
+    assert a.meta["summary"]["backend"] == "numba" and c.meta["summary"]["backend"] == "numpy"
+    assert b.meta["summary"]["threads"] == 1
+    np.testing.assert_array_equal(a.joints3d, b.joints3d)
+    np.testing.assert_allclose(a.joints3d, c.joints3d, atol=1e-6)
+
+
 def _fails(args, match):
     r = runner.invoke(app, args)
     assert r.exit_code == 1, r.output
@@ -103,6 +119,8 @@ def test_bad_inputs(setup, tmp_path, data):
     _fails(base + ["--method", "xyz"], "--method")
     _fails(base + ["--min-views", "9"], "min_views")
     _fails(base + ["--up", "sideways"], "--up")
+    _fails(base + ["--backend", "gpu"], "backend: expected one of numba, numpy")
+    _fails(base + ["--threads", "-2"], "threads: expected >= 0")
     pr = read_predictions(pred)
     # fewer than 2 cameras
     one = tmp_path / "one.npz"

@@ -55,12 +55,13 @@ def _compare(a, b, atol_mm):
     assert a.params == b.params
 
 
-@pytest.mark.parametrize("cfg", CONFIGS, ids=lambda c: "-".join(f"{k}={v}" for k, v in c.items()))
-@pytest.mark.parametrize("views", [None, [0, 1]], ids=["4 views", "2 views"])
+CASES = [pytest.param(cfg, views, id=f"{'4' if views is None else '2'} views " + " ".join(f"{k}={v}" for k, v in cfg.items()))
+         for views in (None, [0, 1]) for cfg in CONFIGS if views is None or cfg.get("min_views", 2) <= len(views)]
+
+
+@pytest.mark.parametrize("cfg, views", CASES)
 def test_backends_agree_on_real_data(real_preds, cfg, views):
     p = real_preds
-    if views is not None and cfg.get("min_views", 2) > len(views):
-        pytest.skip("min_views above the number of views is an input error (tested elsewhere)")
     if views is not None:
         p = replace(p, keypoints2d=p.keypoints2d[:, views], confidence=p.confidence[:, views], rig=p.rig.select(views),
                     keypoints2d_gt=None)
@@ -76,12 +77,18 @@ def test_backends_agree_on_real_data(real_preds, cfg, views):
     assert abs(ea - eb) < 1e-5
 
 
-def test_result_does_not_depend_on_threads(real_preds):
-    one = triangulate(real_preds, backend="numba", threads=1)
-    two = triangulate(real_preds, backend="numba", threads=2)
-    assert one.summary["threads"] == 1
-    assert np.array_equal(one.poses, two.poses, equal_nan=True)
-    assert np.array_equal(one.reproj_error, two.reproj_error, equal_nan=True)
+@pytest.mark.parametrize("method", ["at", "ht"])
+def test_result_does_not_depend_on_threads(real_preds, method, monkeypatch):
+    import ppp_toolkit.triangulation as T
+
+    monkeypatch.setattr(T, "MIN_FRAMES_PER_SLICE", 7)  # 3 threads -> 6 slices of ~70 frames
+    one = triangulate(real_preds, method=method, backend="numba", threads=1)
+    three = triangulate(real_preds, method=method, backend="numba", threads=3)
+    assert (one.summary["threads"], three.summary["threads"]) == (1, 3)
+    assert np.array_equal(one.poses, three.poses, equal_nan=True)
+    assert np.array_equal(one.reproj_error, three.reproj_error, equal_nan=True)
+    assert np.array_equal(one.filled, three.filled)
+    assert one.summary["mean_reproj_px"] == pytest.approx(three.summary["mean_reproj_px"], rel=1e-12)
 
 
 def test_chunks_do_not_change_the_result(real_preds):
