@@ -64,12 +64,13 @@ DEFAULTS = {
     "robust_kernel": "cauchy",
     "robust_scale": 0.0087,      # normalised units (rad); 10 px at f = 1150 px
     # IRLS steps (on AT, on HT) per method: AT alone converges in ~6 steps; for HT one AT
-    # step then 3 HT steps (the prior makes HT's residuals the better outlier test; a 4th
-    # HT step gains 0.06 mm on subject 03, 4 or 2 views, and costs ~20% of robust HT's time)
-    "robust_iters": {"at": (6, 0), "ht": (1, 3)},
+    # step then 4 HT steps (the prior makes HT's residuals the better outlier test).  Subject
+    # 03 typical, 4 / 2 views, mm: (1, 3) 19.78 / 40.02, (1, 4) 19.72 / 39.98, (1, 6) 19.68 /
+    # 39.94, (2, 3) 19.85 / 40.32; each HT step costs ~10% of robust HT's time
+    "robust_iters": {"at": (6, 0), "ht": (1, 4)},
     "cg_tol": 1e-7,      # mm (see holistic.solve_system); 1e-8 costs 2 more CG steps
     "block_frames": 1024,
-    "chunk_frames": 20000,
+    "chunk_frames": 20480,  # a multiple of kernels.HT_GROUP
     # "numba": the compiled per-frame kernels of .kernels (all cores); "numpy": the
     # vectorised reference implementation (same algorithm, agrees to 1e-6 mm)
     "backend": "numba",
@@ -661,13 +662,17 @@ class _Compiled:
         self.t_ht = 0.0
 
     def _par(self, F, fn):
-        """Run ``fn(f0, f1)`` on contiguous slices of ``F`` frames (2 per thread, for balance)."""
+        """Run ``fn(f0, f1)`` on contiguous slices of ``F`` frames (2 per thread, for balance),
+        cut at multiples of :data:`.kernels.HT_GROUP` so that HT groups the same frames
+        together whatever the number of threads."""
         n = 1 if self.pool is None else min(2 * self.n_threads, max(1, F // MIN_FRAMES_PER_SLICE))
         if n <= 1:
             fn(0, F)
             return
-        b = np.linspace(0, F, n + 1).astype(int)
-        for fut in [self.pool.submit(fn, int(b0), int(b1)) for b0, b1 in zip(b[:-1], b[1:])]:
+        G = self.k.HT_GROUP
+        b = np.unique(np.minimum(F, np.round(np.linspace(0, F, n + 1) / G).astype(int) * G))
+        b[-1] = F
+        for fut in [self.pool.submit(fn, int(b0), int(b1)) for b0, b1 in zip(b[:-1], b[1:]) if b1 > b0]:
             fut.result()
 
     def chunk(self, kp, conf, poses, reproj, filled, esum, stats):

@@ -369,122 +369,169 @@ def algebraic(x, y, conf, use_conf, min_views, R, t, basis, angle, n_irls, scale
 
 
 # ---------------------------------------------------------------------- HT
+#: frames solved together by :func:`holistic`: the prior product of a CG step is one
+#: ``(3J × 3J) @ (3J × HT_GROUP)`` BLAS GEMM (4-5× faster per frame than a matrix-vector
+#: product); every other step is per frame (vectorised over the group), so a frame's result
+#: does not depend on the other frames of its group
+HT_GROUP = 64
+
+
 @njit(**_OPTS)
-def _matvec(A6, P, p, out, n, J):
-    """``out = (blockdiag(A6) + P) p``; vectors coordinate-major ``(3J,)``, ``A6 (6, J)``."""
-    for i in range(n):
-        out[i] = 0.0
-    for k in range(n):  # P symmetric: column k = row k (contiguous, vectorisable)
-        pk = p[k]
-        for i in range(n):
-            out[i] += P[k, i] * pk
+def _gmatvec(A6, P, p, out, J, G):
+    """``out[:, g] = (blockdiag(A6[..., g]) + P) p[:, g]``; ``p, out (3J, G)``, ``A6 (6, J, G)``."""
+    np.dot(P, p, out)
     for j in range(J):
-        p0 = p[j]
-        p1 = p[J + j]
-        p2 = p[2 * J + j]
-        out[j] += A6[0, j] * p0 + A6[1, j] * p1 + A6[2, j] * p2
-        out[J + j] += A6[1, j] * p0 + A6[3, j] * p1 + A6[4, j] * p2
-        out[2 * J + j] += A6[2, j] * p0 + A6[4, j] * p1 + A6[5, j] * p2
+        for g in range(G):  # SIMD over frames
+            p0 = p[j, g]
+            p1 = p[J + j, g]
+            p2 = p[2 * J + j, g]
+            out[j, g] += A6[0, j, g] * p0 + A6[1, j, g] * p1 + A6[2, j, g] * p2
+            out[J + j, g] += A6[1, j, g] * p0 + A6[3, j, g] * p1 + A6[4, j, g] * p2
+            out[2 * J + j, g] += A6[2, j, g] * p0 + A6[4, j, g] * p1 + A6[5, j, g] * p2
 
 
 @njit(**_OPTS)
-def _precond(B6, r, out, J):
-    """``out = blockdiag(B6) r`` (the inverse 3×3 diagonal blocks)."""
+def _gprecond(B6, r, out, J, G):
+    """``out[:, g] = blockdiag(B6[..., g]) r[:, g]`` (the inverse 3×3 diagonal blocks)."""
     for j in range(J):
-        r0 = r[j]
-        r1 = r[J + j]
-        r2 = r[2 * J + j]
-        out[j] = B6[0, j] * r0 + B6[1, j] * r1 + B6[2, j] * r2
-        out[J + j] = B6[1, j] * r0 + B6[3, j] * r1 + B6[4, j] * r2
-        out[2 * J + j] = B6[2, j] * r0 + B6[4, j] * r1 + B6[5, j] * r2
-
-
-@njit(fastmath={"reassoc", "contract"}, **_OPTS)
-def _dot(a, b, n):
-    """``a · b`` over the first ``n`` entries (reassociated: a SIMD reduction)."""
-    s = 0.0
-    for i in range(n):
-        s += a[i] * b[i]
-    return s
+        for g in range(G):
+            r0 = r[j, g]
+            r1 = r[J + j, g]
+            r2 = r[2 * J + j, g]
+            out[j, g] = B6[0, j, g] * r0 + B6[1, j, g] * r1 + B6[2, j, g] * r2
+            out[J + j, g] = B6[1, j, g] * r0 + B6[3, j, g] * r1 + B6[4, j, g] * r2
+            out[2 * J + j, g] = B6[2, j, g] * r0 + B6[4, j, g] * r1 + B6[5, j, g] * r2
 
 
 @njit(**_OPTS)
-def _cg(A6, B6, P, rhs, xs, n, J, fixed, tol, max_iter, r, z, p, q, M):
-    """PCG on ``(blockdiag(A6) + P) xs = rhs`` from ``xs``; ``fixed > 0``: exactly that many
-    steps (no test); else until ``|r| <= tol · tr(D+P)/n`` or ``max_iter`` steps, then a
-    dense solve.  Returns ``(steps, dense)``."""
-    _matvec(A6, P, xs, q, n, J)
+def _gdot(a, b, out, n, G):
+    """``out[g] = Σ_i a[i, g] b[i, g]`` (summed in the order of ``i`` for every frame)."""
+    for g in range(G):
+        out[g] = 0.0
     for i in range(n):
-        r[i] = rhs[i] - q[i]
-    _precond(B6, r, z, J)
+        for g in range(G):
+            out[g] += a[i, g] * b[i, g]
+
+
+@njit(**_OPTS)
+def _gcg(A6, B6, P, rhs, xs, n, J, G, fixed, tol, max_iter, ws, vs, active, its, dense, M, b1, o1):
+    """PCG on ``(blockdiag(A6) + P) xs[:, g] = rhs[:, g]`` for the ``G`` frames of a group,
+    from ``xs``.  ``fixed > 0``: exactly that many steps (no test); else each frame until
+    ``|r| <= tol · tr(D+P)/n`` (it then stops changing) or ``max_iter`` steps, and a dense
+    Cholesky solve for the frames not converged by then.  Scratch ``ws (4, n, G)`` (r, z,
+    p, q), ``vs (6, G)``; writes ``its (G,)`` steps and ``dense (G,)``."""
+    r = ws[0]
+    z = ws[1]
+    p = ws[2]
+    q = ws[3]
+    rz = vs[0]
+    pq = vs[1]
+    rr = vs[2]
+    thr = vs[3]
+    alpha = vs[4]
+    beta = vs[5]
+    _gmatvec(A6, P, xs, q, J, G)
     for i in range(n):
-        p[i] = z[i]
-    rz = _dot(r, z, n)
+        for g in range(G):
+            r[i, g] = rhs[i, g] - q[i, g]
+    _gprecond(B6, r, z, J, G)
+    for i in range(n):
+        for g in range(G):
+            p[i, g] = z[i, g]
+    _gdot(r, z, rz, n, G)
+    for g in range(G):
+        dense[g] = False
     if fixed > 0:
         for it in range(1, fixed + 1):
-            _matvec(A6, P, p, q, n, J)
-            pq = _dot(p, q, n)
-            alpha = rz / pq if pq > 0 else 0.0
+            _gmatvec(A6, P, p, q, J, G)
+            _gdot(p, q, pq, n, G)
+            for g in range(G):
+                alpha[g] = rz[g] / pq[g] if pq[g] > 0 else 0.0
             for i in range(n):
-                xs[i] += alpha * p[i]
+                for g in range(G):
+                    xs[i, g] += alpha[g] * p[i, g]
             if it == fixed:
                 break
             for i in range(n):
-                r[i] -= alpha * q[i]
-            _precond(B6, r, z, J)
-            rz_new = _dot(r, z, n)
-            beta = rz_new / rz if rz > 0 else 0.0
-            rz = rz_new
+                for g in range(G):
+                    r[i, g] -= alpha[g] * q[i, g]
+            _gprecond(B6, r, z, J, G)
+            _gdot(r, z, pq, n, G)  # rz_new
+            for g in range(G):
+                beta[g] = pq[g] / rz[g] if rz[g] > 0 else 0.0
+                rz[g] = pq[g]
             for i in range(n):
-                p[i] = z[i] + beta * p[i]
-        return fixed, False
-    tr = 0.0
-    for i in range(n):
-        tr += P[i, i]
-    for j in range(J):
-        tr += A6[0, j] + A6[3, j] + A6[5, j]
-    dbar = tr / n
-    bn = dbar * dbar if dbar > 0 else 1.0
-    thr = tol * tol * bn
-    rr = _dot(r, r, n)
+                for g in range(G):
+                    p[i, g] = z[i, g] + beta[g] * p[i, g]
+        for g in range(G):
+            its[g] = fixed
+        return
+    for g in range(G):
+        tr = 0.0
+        for i in range(n):
+            tr += P[i, i]
+        for j in range(J):
+            tr += A6[0, j, g] + A6[3, j, g] + A6[5, j, g]
+        dbar = tr / n
+        thr[g] = tol * tol * (dbar * dbar if dbar > 0 else 1.0)
+        its[g] = 0
+    _gdot(r, r, rr, n, G)
+    n_active = 0
+    for g in range(G):
+        active[g] = rr[g] > thr[g]
+        n_active += active[g]
     it = 0
-    while rr > thr and it < max_iter:
+    while n_active > 0 and it < max_iter:
         it += 1
-        _matvec(A6, P, p, q, n, J)
-        pq = _dot(p, q, n)
-        alpha = rz / pq if pq > 0 else 0.0
+        _gmatvec(A6, P, p, q, J, G)
+        _gdot(p, q, pq, n, G)
+        for g in range(G):  # a converged frame stops changing (alpha = 0)
+            alpha[g] = rz[g] / pq[g] if (pq[g] > 0) & active[g] else 0.0
         for i in range(n):
-            xs[i] += alpha * p[i]
-            r[i] -= alpha * q[i]
-        rr = _dot(r, r, n)
-        if rr <= thr:
+            for g in range(G):
+                xs[i, g] += alpha[g] * p[i, g]
+                r[i, g] -= alpha[g] * q[i, g]
+        _gdot(r, r, rr, n, G)
+        n_active = 0
+        for g in range(G):
+            its[g] += active[g]
+            active[g] = active[g] & (rr[g] > thr[g])
+            n_active += active[g]
+        if n_active == 0:
             break
-        _precond(B6, r, z, J)
-        rz_new = _dot(r, z, n)
-        beta = rz_new / rz if rz > 0 else 0.0
-        rz = rz_new
+        _gprecond(B6, r, z, J, G)
+        _gdot(r, z, pq, n, G)  # rz_new
+        for g in range(G):
+            beta[g] = pq[g] / rz[g] if rz[g] > 0 else 0.0
+            rz[g] = pq[g]
         for i in range(n):
-            p[i] = z[i] + beta * p[i]
-    if rr <= thr:
-        return it, False
-    # not converged: dense solve of the same system
-    for a in range(n):
-        for b in range(n):
-            M[a, b] = P[a, b]
-    for j in range(J):
-        M[j, j] += A6[0, j]
-        M[j, J + j] += A6[1, j]
-        M[J + j, j] += A6[1, j]
-        M[j, 2 * J + j] += A6[2, j]
-        M[2 * J + j, j] += A6[2, j]
-        M[J + j, J + j] += A6[3, j]
-        M[J + j, 2 * J + j] += A6[4, j]
-        M[2 * J + j, J + j] += A6[4, j]
-        M[2 * J + j, 2 * J + j] += A6[5, j]
-    if not _cholesky_solve(M, rhs, xs, n):
+            for g in range(G):
+                p[i, g] = z[i, g] + beta[g] * p[i, g]
+    for g in range(G):  # not converged: a dense solve of the same system
+        if not active[g]:
+            continue
+        dense[g] = True
+        for a in range(n):
+            for b in range(n):
+                M[a, b] = P[a, b]
+        for j in range(J):
+            M[j, j] += A6[0, j, g]
+            M[j, J + j] += A6[1, j, g]
+            M[J + j, j] += A6[1, j, g]
+            M[j, 2 * J + j] += A6[2, j, g]
+            M[2 * J + j, j] += A6[2, j, g]
+            M[J + j, J + j] += A6[3, j, g]
+            M[J + j, 2 * J + j] += A6[4, j, g]
+            M[2 * J + j, J + j] += A6[4, j, g]
+            M[2 * J + j, 2 * J + j] += A6[5, j, g]
         for i in range(n):
-            xs[i] = np.nan
-    return it, True
+            b1[i] = rhs[i, g]
+        if _cholesky_solve(M, b1, o1, n):
+            for i in range(n):
+                xs[i, g] = o1[i]
+        else:
+            for i in range(n):
+                xs[i, g] = np.nan
 
 
 @njit(**_OPTS)
@@ -518,158 +565,220 @@ def _cholesky_solve(M, b, out, n):
 
 
 @njit(**_OPTS)
+def _frame_start(X_at, f, J, root, mu0, c, s, rooting_at, x0, zr):
+    """A frame's start pose ``x0 (3, J)`` (AT joints; missing ones at the mean of the
+    others) and canonical root ``zr (3,)`` for the AT rooting; returns the number of
+    triangulated joints (0: the frame is not solved)."""
+    cnt = 0
+    m0 = 0.0
+    m1 = 0.0
+    m2 = 0.0
+    for j in range(J):
+        if math.isfinite(X_at[f, j, 0]) and math.isfinite(X_at[f, j, 1]) and math.isfinite(X_at[f, j, 2]):
+            cnt += 1
+            m0 += X_at[f, j, 0]
+            m1 += X_at[f, j, 1]
+            m2 += X_at[f, j, 2]
+    zr[0] = zr[1] = zr[2] = 0.0
+    if cnt == 0:
+        return 0
+    m0 /= cnt
+    m1 /= cnt
+    m2 /= cnt
+    for j in range(J):
+        if math.isfinite(X_at[f, j, 0]) and math.isfinite(X_at[f, j, 1]) and math.isfinite(X_at[f, j, 2]):
+            x0[0, j], x0[1, j], x0[2, j] = X_at[f, j, 0], X_at[f, j, 1], X_at[f, j, 2]
+        else:
+            x0[0, j], x0[1, j], x0[2, j] = m0, m1, m2
+    if rooting_at:
+        X0, X1, X2 = X_at[f, root, 0], X_at[f, root, 1], X_at[f, root, 2]
+        if math.isfinite(X0) and math.isfinite(X1) and math.isfinite(X2):
+            zr[0], zr[1], zr[2] = c * X0 + s * X1, c * X1 - s * X0, X2
+        else:  # align the mean pose to the triangulated joints
+            for j in range(J):
+                X0, X1, X2 = X_at[f, j, 0], X_at[f, j, 1], X_at[f, j, 2]
+                if math.isfinite(X0) and math.isfinite(X1) and math.isfinite(X2):
+                    zr[0] += c * X0 + s * X1 - mu0[j, 0]
+                    zr[1] += c * X1 - s * X0 - mu0[j, 1]
+                    zr[2] += X2 - mu0[j, 2]
+            zr[0] /= cnt
+            zr[1] /= cnt
+            zr[2] /= cnt
+        if not (math.isfinite(zr[0]) and math.isfinite(zr[1]) and math.isfinite(zr[2])):
+            zr[0] = zr[1] = zr[2] = 0.0
+    return cnt
+
+
+@njit(**_OPTS)
+def _frame_system(xc, yc, w2, x0, zr, c, s, basis, Pblk, qcm, Proot, J, V, M9, A6, B6, rhs, xs, g):
+    """Write frame ``g``'s rotated data term ``A6[..., g]``, preconditioner ``B6[..., g]``,
+    right-hand side ``rhs[:, g]`` and canonical start ``xs[:, g]`` from its points
+    ``xc, yc (V, J)``, squared row weights ``w2 (V, J)``, pose ``x0 (3, J)`` and root ``zr``."""
+    _normals_j(xc, yc, w2, basis, V, J, M9)
+    C2 = c * c
+    S2 = s * s
+    CS = c * s
+    for j in range(J):  # SIMD over joints
+        a_ = M9[0, j]
+        b_ = M9[1, j]
+        c_ = M9[2, j]
+        d_ = M9[3, j]
+        e_ = M9[4, j]
+        f_ = M9[5, j]
+        # A' = R A Rᵀ, g' = R g with R = [[c, s, 0], [-s, c, 0], [0, 0, 1]]
+        a2 = C2 * a_ + 2 * CS * b_ + S2 * d_
+        b2 = CS * (d_ - a_) + (C2 - S2) * b_
+        c2 = c * c_ + s * e_
+        d2 = S2 * a_ - 2 * CS * b_ + C2 * d_
+        e2 = c * e_ - s * c_
+        A6[0, j, g] = a2
+        A6[1, j, g] = b2
+        A6[2, j, g] = c2
+        A6[3, j, g] = d2
+        A6[4, j, g] = e2
+        A6[5, j, g] = f_
+        g0 = c * M9[6, j] + s * M9[7, j]
+        g1 = c * M9[7, j] - s * M9[6, j]
+        g2 = M9[8, j]
+        rhs[j, g] = qcm[j] - g0 + Proot[j, 0] * zr[0] + Proot[j, 1] * zr[1] + Proot[j, 2] * zr[2]
+        rhs[J + j, g] = qcm[J + j] - g1 + Proot[J + j, 0] * zr[0] + Proot[J + j, 1] * zr[1] + Proot[J + j, 2] * zr[2]
+        rhs[2 * J + j, g] = (qcm[2 * J + j] - g2 + Proot[2 * J + j, 0] * zr[0] + Proot[2 * J + j, 1] * zr[1]
+                             + Proot[2 * J + j, 2] * zr[2])
+        # inverse of the diagonal block A' + P_jj (adjugate)
+        a_ = a2 + Pblk[0, j]
+        b_ = b2 + Pblk[1, j]
+        c_ = c2 + Pblk[2, j]
+        d_ = d2 + Pblk[3, j]
+        e_ = e2 + Pblk[4, j]
+        f_ = f_ + Pblk[5, j]
+        A00 = d_ * f_ - e_ * e_
+        A01 = c_ * e_ - b_ * f_
+        A02 = b_ * e_ - c_ * d_
+        inv = 1.0 / (a_ * A00 + b_ * A01 + c_ * A02)
+        B6[0, j, g] = A00 * inv
+        B6[1, j, g] = A01 * inv
+        B6[2, j, g] = A02 * inv
+        B6[3, j, g] = (a_ * f_ - c_ * c_) * inv
+        B6[4, j, g] = (b_ * c_ - a_ * e_) * inv
+        B6[5, j, g] = (a_ * d_ - b_ * b_) * inv
+        # start: the current pose in the canonical frame
+        xs[j, g] = c * x0[0, j] + s * x0[1, j]
+        xs[J + j, g] = c * x0[1, j] - s * x0[0, j]
+        xs[2 * J + j, g] = x0[2, j]
+
+
+@njit(**_OPTS)
 def holistic(x, y, w2_at, base, X_at, cs, sn, P, Pblk, qcm, Proot, rooting_at, root, mu0,
              R, t, basis, n_solves, cg_steps, tol, max_iter, scale, kernel, Y, used_out, iters, dense):
-    """HT of every frame (see the module docstring).
+    """HT of every frame (see the module docstring), :data:`HT_GROUP` frames at a time.
 
     ``x, y (F, V, J)`` normalised points, ``w2_at, base (F, V, J)`` from :func:`algebraic`,
     ``X_at (F, J, 3)`` AT poses (up-aligned world), ``cs, sn (F,)`` yaw, ``P (3J, 3J)``,
     ``Pblk (6, J)``, ``qcm (3J,)``, ``Proot (3J, 3)`` the model in coordinate-major order,
     ``mu0 (J, 3)`` mean pose (AT-rooting fallback), ``R, t, basis`` of the up-aligned
-    cameras; ``n_solves`` = 1 + IRLS steps; intermediate solves run ``cg_steps`` steps (0: to ``tol``).
-    Writes ``Y (F, J, 3)`` (NaN for unused frames), ``used_out (F,)``, ``iters (F,)`` CG
-    steps of the last solve and ``dense (F,)``."""
+    cameras; ``n_solves`` = 1 + IRLS steps; intermediate solves run ``cg_steps`` steps (0: to
+    ``tol``).  Writes ``Y (F, J, 3)`` (NaN for unused frames), ``used_out (F,)``, ``iters
+    (F,)`` CG steps of the last solve and ``dense (F,)``.  The groups start at frame 0 of
+    the arguments: a caller that slices the frames at multiples of :data:`HT_GROUP` gets
+    the same result for any slicing."""
     F, V, J = x.shape
     n = 3 * J
-    for f in range(F):
-        A6 = np.empty((6, J))
-        B6 = np.empty((6, J))
-        rhs = np.empty(n)
-        xs = np.empty(n)
-        x0 = np.empty((3, J))  # current pose (world, up-aligned)
-        xc = np.empty((V, J))
-        yc = np.empty((V, J))
-        bl = np.empty((V, J))
-        w2 = np.empty((V, J))
-        M9 = np.empty((9, J))
-        r = np.empty(n)
-        z = np.empty(n)
-        p = np.empty(n)
-        q = np.empty(n)
-        M = np.empty((n, n))
-        c = cs[f]
-        s = sn[f]
-        cnt = 0
-        mean0 = 0.0
-        mean1 = 0.0
-        mean2 = 0.0
-        for j in range(J):
-            if math.isfinite(X_at[f, j, 0]) and math.isfinite(X_at[f, j, 1]) and math.isfinite(X_at[f, j, 2]):
-                cnt += 1
-                mean0 += X_at[f, j, 0]
-                mean1 += X_at[f, j, 1]
-                mean2 += X_at[f, j, 2]
-        used_out[f] = cnt > 0
-        iters[f] = 0
-        dense[f] = False
-        if cnt == 0:
-            for j in range(J):
-                Y[f, j, 0] = Y[f, j, 1] = Y[f, j, 2] = np.nan
-            continue
-        mean0 /= cnt
-        mean1 /= cnt
-        mean2 /= cnt
-        for j in range(J):
-            if math.isfinite(X_at[f, j, 0]) and math.isfinite(X_at[f, j, 1]) and math.isfinite(X_at[f, j, 2]):
-                x0[0, j], x0[1, j], x0[2, j] = X_at[f, j, 0], X_at[f, j, 1], X_at[f, j, 2]
-            else:
-                x0[0, j], x0[1, j], x0[2, j] = mean0, mean1, mean2
-        zr0 = 0.0
-        zr1 = 0.0
-        zr2 = 0.0
-        if rooting_at:
-            X0, X1, X2 = X_at[f, root, 0], X_at[f, root, 1], X_at[f, root, 2]
-            if math.isfinite(X0) and math.isfinite(X1) and math.isfinite(X2):
-                zr0, zr1, zr2 = c * X0 + s * X1, c * X1 - s * X0, X2
-            else:  # align the mean pose to the triangulated joints
-                for j in range(J):
-                    X0, X1, X2 = X_at[f, j, 0], X_at[f, j, 1], X_at[f, j, 2]
-                    if math.isfinite(X0) and math.isfinite(X1) and math.isfinite(X2):
-                        zr0 += c * X0 + s * X1 - mu0[j, 0]
-                        zr1 += c * X1 - s * X0 - mu0[j, 1]
-                        zr2 += X2 - mu0[j, 2]
-                zr0 /= cnt
-                zr1 /= cnt
-                zr2 /= cnt
-            if not (math.isfinite(zr0) and math.isfinite(zr1) and math.isfinite(zr2)):
-                zr0 = zr1 = zr2 = 0.0
-        for v in range(V):  # the frame's points (0 where missing: their weight is 0)
-            for j in range(J):
-                ok = base[f, v, j] > 0
-                xc[v, j] = x[f, v, j] if ok else 0.0
-                yc[v, j] = y[f, v, j] if ok else 0.0
-                bl[v, j] = base[f, v, j]
-        C2 = c * c
-        S2 = s * s
-        CS = c * s
-        for k in range(n_solves):
-            if k == 0:  # AT's final weights
-                for v in range(V):
+    G = HT_GROUP
+    A6 = np.empty((6, J, G))
+    B6 = np.empty((6, J, G))
+    rhs = np.empty((n, G))
+    xs = np.empty((n, G))
+    ws = np.empty((4, n, G))
+    vs = np.empty((6, G))
+    active = np.empty(G, np.bool_)
+    its = np.empty(G, np.int64)
+    dn = np.empty(G, np.bool_)
+    M = np.empty((n, n))
+    b1 = np.empty(n)
+    o1 = np.empty(n)
+    x0 = np.empty((G, 3, J))  # current poses (world, up-aligned)
+    zr = np.empty((G, 3))
+    xc = np.empty((G, V, J))
+    yc = np.empty((G, V, J))
+    bl = np.empty((G, V, J))
+    w2 = np.empty((V, J))
+    M9 = np.empty((9, J))
+    ok = np.empty(G, np.bool_)
+    dB6 = np.empty((6, J))  # padding / unused frames: identity data term, a trivially solved system
+    for j in range(J):
+        a_ = 1.0 + Pblk[0, j]
+        b_ = Pblk[1, j]
+        c_ = Pblk[2, j]
+        d_ = 1.0 + Pblk[3, j]
+        e_ = Pblk[4, j]
+        f_ = 1.0 + Pblk[5, j]
+        A00 = d_ * f_ - e_ * e_
+        A01 = c_ * e_ - b_ * f_
+        A02 = b_ * e_ - c_ * d_
+        inv = 1.0 / (a_ * A00 + b_ * A01 + c_ * A02)
+        dB6[0, j] = A00 * inv
+        dB6[1, j] = A01 * inv
+        dB6[2, j] = A02 * inv
+        dB6[3, j] = (a_ * f_ - c_ * c_) * inv
+        dB6[4, j] = (b_ * c_ - a_ * e_) * inv
+        dB6[5, j] = (a_ * d_ - b_ * b_) * inv
+    for f0 in range(0, F, G):
+        m = min(G, F - f0)
+        for g in range(G):
+            ok[g] = False
+            if g < m:
+                f = f0 + g
+                ok[g] = _frame_start(X_at, f, J, root, mu0, cs[f], sn[f], rooting_at, x0[g], zr[g]) > 0
+                for v in range(V):  # the frame's points (0 where missing: their weight is 0)
                     for j in range(J):
-                        w2[v, j] = w2_at[f, v, j] if bl[v, j] > 0 else 0.0
-            else:  # IRLS weights from the current HT pose
-                _irls_j(x0, xc, yc, bl, R, t, scale, kernel, V, J, w2)
-            _normals_j(xc, yc, w2, basis, V, J, M9)
-            for j in range(J):  # SIMD over joints
-                a_ = M9[0, j]
-                b_ = M9[1, j]
-                c_ = M9[2, j]
-                d_ = M9[3, j]
-                e_ = M9[4, j]
-                f_ = M9[5, j]
-                # A' = R A Rᵀ, g' = R g with R = [[c, s, 0], [-s, c, 0], [0, 0, 1]]
-                a2 = C2 * a_ + 2 * CS * b_ + S2 * d_
-                b2 = CS * (d_ - a_) + (C2 - S2) * b_
-                c2 = c * c_ + s * e_
-                d2 = S2 * a_ - 2 * CS * b_ + C2 * d_
-                e2 = c * e_ - s * c_
-                A6[0, j] = a2
-                A6[1, j] = b2
-                A6[2, j] = c2
-                A6[3, j] = d2
-                A6[4, j] = e2
-                A6[5, j] = f_
-                g0 = c * M9[6, j] + s * M9[7, j]
-                g1 = c * M9[7, j] - s * M9[6, j]
-                g2 = M9[8, j]
-                rhs[j] = qcm[j] - g0 + Proot[j, 0] * zr0 + Proot[j, 1] * zr1 + Proot[j, 2] * zr2
-                rhs[J + j] = qcm[J + j] - g1 + Proot[J + j, 0] * zr0 + Proot[J + j, 1] * zr1 + Proot[J + j, 2] * zr2
-                rhs[2 * J + j] = (qcm[2 * J + j] - g2 + Proot[2 * J + j, 0] * zr0 + Proot[2 * J + j, 1] * zr1
-                                  + Proot[2 * J + j, 2] * zr2)
-                # inverse of the diagonal block A' + P_jj (adjugate)
-                a_ = a2 + Pblk[0, j]
-                b_ = b2 + Pblk[1, j]
-                c_ = c2 + Pblk[2, j]
-                d_ = d2 + Pblk[3, j]
-                e_ = e2 + Pblk[4, j]
-                f_ = f_ + Pblk[5, j]
-                A00 = d_ * f_ - e_ * e_
-                A01 = c_ * e_ - b_ * f_
-                A02 = b_ * e_ - c_ * d_
-                inv = 1.0 / (a_ * A00 + b_ * A01 + c_ * A02)
-                B6[0, j] = A00 * inv
-                B6[1, j] = A01 * inv
-                B6[2, j] = A02 * inv
-                B6[3, j] = (a_ * f_ - c_ * c_) * inv
-                B6[4, j] = (b_ * c_ - a_ * e_) * inv
-                B6[5, j] = (a_ * d_ - b_ * b_) * inv
-                # start: the current pose in the canonical frame
-                xs[j] = c * x0[0, j] + s * x0[1, j]
-                xs[J + j] = c * x0[1, j] - s * x0[0, j]
-                xs[2 * J + j] = x0[2, j]
+                        b = base[f, v, j]
+                        xc[g, v, j] = x[f, v, j] if b > 0 else 0.0
+                        yc[g, v, j] = y[f, v, j] if b > 0 else 0.0
+                        bl[g, v, j] = b
+        for k in range(n_solves):
+            for g in range(G):
+                if not ok[g]:
+                    for j in range(J):
+                        A6[0, j, g] = A6[3, j, g] = A6[5, j, g] = 1.0
+                        A6[1, j, g] = A6[2, j, g] = A6[4, j, g] = 0.0
+                        for i in range(6):
+                            B6[i, j, g] = dB6[i, j]
+                    for i in range(n):
+                        rhs[i, g] = 0.0
+                        xs[i, g] = 0.0
+                    continue
+                f = f0 + g
+                if k == 0:  # AT's final weights
+                    for v in range(V):
+                        for j in range(J):
+                            w2[v, j] = w2_at[f, v, j] if bl[g, v, j] > 0 else 0.0
+                else:  # IRLS weights from the current HT pose
+                    _irls_j(x0[g], xc[g], yc[g], bl[g], R, t, scale, kernel, V, J, w2)
+                _frame_system(xc[g], yc[g], w2, x0[g], zr[g], cs[f], sn[f], basis, Pblk, qcm, Proot, J, V, M9,
+                              A6, B6, rhs, xs, g)
             last = k == n_solves - 1
-            it, dn = _cg(A6, B6, P, rhs, xs, n, J, 0 if last else cg_steps, tol, max_iter, r, z, p, q, M)
-            if last:
-                iters[f] = it
-                dense[f] = dn
-            for j in range(J):  # back to the world: Y = Rᵀ Z
-                z0 = xs[j]
-                z1 = xs[J + j]
-                x0[0, j] = c * z0 - s * z1
-                x0[1, j] = s * z0 + c * z1
-                x0[2, j] = xs[2 * J + j]
-        for j in range(J):
-            Y[f, j, 0], Y[f, j, 1], Y[f, j, 2] = x0[0, j], x0[1, j], x0[2, j]
+            _gcg(A6, B6, P, rhs, xs, n, J, G, 0 if last else cg_steps, tol, max_iter, ws, vs, active, its, dn, M, b1, o1)
+            for g in range(G):  # back to the world: Y = Rᵀ Z
+                if not ok[g]:
+                    continue
+                c = cs[f0 + g]
+                s = sn[f0 + g]
+                for j in range(J):
+                    z0 = xs[j, g]
+                    z1 = xs[J + j, g]
+                    x0[g, 0, j] = c * z0 - s * z1
+                    x0[g, 1, j] = s * z0 + c * z1
+                    x0[g, 2, j] = xs[2 * J + j, g]
+        for g in range(m):
+            f = f0 + g
+            used_out[f] = ok[g]
+            iters[f] = its[g] if ok[g] else 0
+            dense[f] = dn[g] and ok[g]
+            for j in range(J):
+                if ok[g]:
+                    Y[f, j, 0], Y[f, j, 1], Y[f, j, 2] = x0[g, 0, j], x0[g, 1, j], x0[g, 2, j]
+                else:
+                    Y[f, j, 0] = Y[f, j, 1] = Y[f, j, 2] = np.nan
 
 
 # ---------------------------------------------------------------------- output

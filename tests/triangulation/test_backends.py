@@ -92,9 +92,15 @@ def test_result_does_not_depend_on_threads(real_preds, method, monkeypatch):
 
 
 def test_chunks_do_not_change_the_result(real_preds):
-    a = triangulate(real_preds, backend="numba", chunk_frames=97, block_frames=13)
+    """Chunks cut at multiples of the HT group: identical; elsewhere other frames share a
+    group's BLAS product, which may only change the rounding."""
+    from ppp_toolkit.triangulation.kernels import HT_GROUP
+
     b = triangulate(real_preds, backend="numba")
+    a = triangulate(real_preds, backend="numba", chunk_frames=2 * HT_GROUP)
     assert np.array_equal(a.poses, b.poses, equal_nan=True)
+    a = triangulate(real_preds, backend="numba", chunk_frames=97, block_frames=13)
+    np.testing.assert_allclose(a.poses, b.poses, atol=1e-9)
 
 
 def test_undistort_kernel_matches_camera_over_the_whole_image(data):
