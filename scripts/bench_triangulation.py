@@ -45,6 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from ppp_toolkit import __version__  # noqa: E402
+from ppp_toolkit.bench.common import cpu_model  # noqa: E402
 from ppp_toolkit.io.formats import read_predictions  # noqa: E402
 from ppp_toolkit.priors.bundle import load_prior  # noqa: E402
 from ppp_toolkit.triangulation import DEFAULTS, triangulate  # noqa: E402
@@ -157,6 +158,12 @@ def load():
     return os.getloadavg()
 
 
+def numba_version():
+    import numba
+
+    return numba.__version__
+
+
 def speed(inputs, prior, n_frames, repeats):
     p = read_predictions(inputs["s03 typical seed0 4v"])
     rep = n_frames // p.keypoints2d.shape[0] + 1
@@ -170,11 +177,18 @@ def speed(inputs, prior, n_frames, repeats):
             ("AT plain, metric rows (one pass)", dict(method="at", robust=False, normalization="metric")),
             ("AT plain, rig without lens distortion", dict(method="at", robust=False, _input=nodist)),
             ("HT plain (self-rooted)", dict(method="ht", robust=False)), ("HT robust (default)", dict(method="ht")),
-            ("HT plain, rig without lens distortion", dict(method="ht", robust=False, _input=nodist))]
+            ("HT plain, rig without lens distortion", dict(method="ht", robust=False, _input=nodist)),
+            ("AT plain, 1 thread", dict(method="at", robust=False, threads=1)),
+            ("HT plain (self-rooted), 1 thread", dict(method="ht", robust=False, threads=1)),
+            ("HT robust (default), 1 thread", dict(method="ht", threads=1)),
+            ("AT plain, numpy backend", dict(method="at", robust=False, backend="numpy")),
+            ("HT plain (self-rooted), numpy backend", dict(method="ht", robust=False, backend="numpy")),
+            ("HT robust (default), numpy backend", dict(method="ht", backend="numpy"))]
     for name, kw in cfgs:
         ts, summ = [], None
         kw = dict(kw)
         data = kw.pop("_input", big)
+        triangulate(replace(data, keypoints2d=data.keypoints2d[:500], confidence=data.confidence[:500]), prior=prior, **kw)  # warm-up
         for _ in range(repeats):
             t = time.perf_counter()
             r = triangulate(data, prior=prior, **kw)
@@ -182,6 +196,7 @@ def speed(inputs, prior, n_frames, repeats):
             summ = r.summary
         med = float(np.median(ts))
         out["methods"][name] = {"seconds": ts, "median_s": med, "fps": n_frames / med, "fps_best": n_frames / min(ts),
+                                "backend": summ["backend"], "threads": summ["threads"],
                                 "at_part_s": summ["seconds_at"], "ht_part_s": summ["seconds_ht"],
                                 "cg_max_iterations": summ.get("cg_max_iterations"), "dense_fallback_frames": summ.get("dense_fallback_frames")}
         print(name, f"{n_frames / med:,.0f} f/s", flush=True)
@@ -248,14 +263,24 @@ def solver_micro(big, prior, repeats):
 
 NOTES = """## How it works and what was decided
 
-- **Rows.** Every method undistorts the 2D points (fixed-point start and one Newton step
-  with the analytic Jacobian in float32, then one float64 chord step: the exact float64
-  residual times the float32 inverse Jacobian; < 1e-11 normalised, ~1e-8 px, from
-  `Rig.undistort` in the H36M images; points whose last step exceeds 1e-7 go to `Rig.undistort`)
+- **Two backends, one algorithm.** `backend="numba"` (default) runs compiled per-frame
+  kernels (`ppp_toolkit/triangulation/kernels.py`) on slices of frames in a thread pool, one
+  thread per core (the kernels release the GIL); `backend="numpy"` is the vectorised
+  reference implementation described in `dlt.py` / `holistic.py`.  They agree to 1e-6 mm on
+  real data (tests run every triangulation test with both and compare them on subject 03
+  through S9, 4 and 2 views, every method); the result does not depend on the number of
+  threads (bit for bit, tested).  numba compiles the kernels once per installation (~10 s,
+  cached on disk).
+- **Rows.** Every method undistorts the 2D points (kernel: fixed-point start and two
+  float64 Newton steps with the analytic Jacobian of the OpenCV model for every point, in
+  SIMD lanes, then up to 20 more for points whose residual `|distort(x) - x_d|` is above
+  1e-12 (~1e-9 px); points still above go to `Camera.undistort_points`.  Over every pixel of
+  the S9 cameras it equals `Camera.undistort_points` to 1e-9 px (test).  numpy reference:
+  float32 start and Newton step, one float64 chord step)
   and writes the DLT rows on normalised image points, `x̃ r3 - r1`, `ỹ r3 - r2` (`r_i` rows
   of `[R | t]`): the algebraic rows `u P3 - P1` divided by the focal length, i.e. the ray
-  offset in mm at the point's depth.  The 3×3 normal system of every (frame, joint) is one
-  small matrix product of the per-view coefficients `w²[x̃²+ỹ², -x̃, -ỹ, 1]` with four fixed
+  offset in mm at the point's depth.  The 3×3 normal system of every (frame, joint) is a few
+  multiply-adds of the per-view coefficients `w²[x̃²+ỹ², -x̃, -ỹ, 1]` with four fixed
   per-camera basis matrices, solved in closed form (adjugate).
 - **Normalisation (what λ means).** Default `angle`: a first AT solve gives every joint's
   depth `z_vj` in every camera; each view's two rows are multiplied by `z̄_j / z_vj`
@@ -268,12 +293,15 @@ NOTES = """## How it works and what was decided
 - **HT solve.** The prior is fixed in the canonical body frame; with `Z_j = R_f Y_j` the
   prior Hessian `P = Σ λ_s H_sᵀH_s` is one fixed 51×51 matrix for every frame and the data
   term stays block-diagonal (per-joint 3×3 rotated by the frame's yaw, a few multiply-adds).
-  Each block of ~1000 frames is solved by conjugate gradients on all frames at once (frames
-  on the last axis, one 51×51 GEMM per step), preconditioned by the exact per-frame inverse
-  of the 3×3 diagonal blocks of `D + P` (condition number 2.4–3.6 on subject 03, so ~12
-  steps to the default tolerance 1e-7 mm; 1e-8 costs 2 more); the ≤1% of frames not
-  converged by then are solved densely.  Max error
-  vs `numpy.linalg.solve` on the same systems: see the solver table.  A fixed
+  The systems are solved by conjugate gradients preconditioned by the exact per-frame
+  inverse of the 3×3 diagonal blocks of `D + P` (condition number 2.4–3.6 on subject 03, so
+  ~10 steps to the default tolerance 1e-7 mm), started from the AT pose.  Kernel: 64 frames
+  at a time, the prior product of a step one `(51×51) @ (51×64)` BLAS GEMM (4-5× faster per
+  frame than a matrix-vector product), every other operation per frame; a frame that has
+  converged stops changing, one that has not after 40 steps is solved by a dense Cholesky
+  factorisation.  numpy reference: ~1000 frames at a time with one GEMM per step, the ≤1%
+  of frames not converged when the rest are solved densely.  Max error vs
+  `numpy.linalg.solve` on the same systems: see the solver table.  A fixed
   `(mean D + P)⁻¹` preconditioner needs ~3× more steps (table).
 - **Orientation.** `R_f` = the canonical frame of the AT pose (yaw from hips *and*
   shoulders about the world up).  The up is given (`--up`), else the rig's: the mean of the
@@ -289,31 +317,35 @@ NOTES = """## How it works and what was decided
   paper's.
 - **Robust.** Cauchy IRLS on the angular residual, scale 0.0087 (10 px at f = 1150 px),
   chosen on subject 03 (0.006 / 0.012 / 0.015 and Huber were worse).  AT alone: 6 steps.
-  HT: 1 AT step, then 3 HT steps (the prior makes HT's residuals the better outlier test; a
-  4th HT step, the previous default, gains 0.06 mm on subject 03 (4 and 2 views) and costs ~20% of robust HT's time;
-  intermediate solves use 3 CG steps, same accuracy as exact ones), the last solve exact.
+  HT: 1 AT step, then 4 HT steps (the prior makes HT's residuals the better outlier test;
+  subject 03 typical, 4 / 2 views: 3 HT steps 19.78 / 40.02 mm, 4 steps 19.72 / 39.98, 6
+  steps 19.68 / 39.94, 2 AT steps + 3 HT steps 19.85 / 40.32; the numpy backend ran 3 for
+  speed, the compiled one affords the 4th); intermediate solves use 3 CG steps (same
+  accuracy as exact ones), the last solve runs to the tolerance.
   Robust is on by default for HT: -28% (typical) and -51% (hard) with 4 views, -14% with 2
-  views; on noise-free input it is neutral (3.31 vs 3.29 mm) and on Gaussian-only noise it
-  costs 0.3 mm (17.35 vs 17.08 mm).
+  views; on noise-free input it is neutral and on Gaussian-only noise it costs 0.3 mm (see
+  the tables above).
 - **Tuned values** (subject 03, seed 0; stored in the default prior by
   `scripts/build_default_prior.sh`): λ = (0.3, 0, 0.03) for hops (0, 1, 2) -- a coordinate
   descent on a log grid zeroed the bone (hop-1) term --, D = (25, 20, 8).
 - **Missing joints.** LT/AT give NaN below `min_views`; HT drops their data term and fills
   them from the prior (`filled`).  MPJPE (all) includes those.
-- **Speed.** The machine is shared by several helpers: the load average is printed with each
-  timing and differs between runs by up to 2×; BLAS is limited to one thread inside
-  `triangulate` (OpenBLAS threads made the small GEMMs 4× slower on the busy machine).
-  Kept (step table above): the float32/chord undistortion (~35% less time in undistortion,
-  < 1e-11 normalised error), HT's up from the rig (no pose-based AT pass), 3 instead of 4
-  IRLS HT steps (+0.06 mm), CG to 1e-7 mm (2 fewer steps), one-pass finiteness tests
-  (`isfinite(kp).all(-1)` alone took 56 ms of a 50k-frame call), outputs written in place,
-  a CG loop without temporaries.  Tried and not kept: blocks of 256/512/2048 frames (1024 is
-  fastest: 86k/86k/96k/86k f/s for AT), building the normal planes in column chunks
-  (no gain), float32 GEMMs for the normal planes (slower, and float32 rows would cost
-  ~1e-3 mm), 2 CG steps in the intermediate IRLS solves (+0.07/+0.11 mm typical, +0.67 mm
-  hard), 2 IRLS HT steps (+0.19/+0.20 mm).  Not done: a compiled kernel (numba is not a
-  dependency); the targets 150k (AT) and 50k (robust HT) f/s need one -- the numpy passes
-  over memory (~100 per point for undistortion alone) bound AT at ~110k f/s here.
+- **Speed.** The machine is a 2-vCPU VM shared with other work: the load average is printed
+  with each timing and the same code varies by up to 2× between runs, so the table gives the
+  median and the best of the runs; BLAS is limited to one thread inside `triangulate`
+  (OpenBLAS threads made the small GEMMs 4× slower on the busy machine; the compiled backend
+  parallelises over frames instead).  What made the compiled backend fast (measured while
+  building it, 50k frames): the undistortion loop over a contiguous per-camera buffer of
+  64 frames (SIMD; 138 -> 35 ms), the AT loops over joints innermost and branch-free
+  (62 -> 41 ms), HT's prior product as one GEMM per 64 frames (HT part 0.59 -> 0.31 s),
+  threads over frame slices instead of numba's parallel loops (compile time ~40 s -> ~11 s,
+  no OpenMP runtime next to torch's), with the small per-joint helpers inlined at numba
+  level again (+4 s compile, AT ~340k -> ~420k and robust HT ~90k -> ~110k f/s).  numpy backend, kept (step table
+  above): the float32/chord undistortion, HT's up from the rig, CG to 1e-7 mm, one-pass
+  finiteness tests, outputs written in place, a CG loop without temporaries.  Tried and not
+  kept: blocks of 256/512/2048 frames for numpy, float32 GEMMs (slower, and float32 rows
+  would cost ~1e-3 mm), 2 CG steps in the intermediate IRLS solves (+0.07/+0.11 mm typical,
+  +0.67 mm hard), 2 IRLS HT steps (+0.19/+0.20 mm).
 """.splitlines() + [""]
 
 
@@ -364,7 +396,7 @@ def targets_table(res: dict) -> list[str]:
 def write_report(out: Path, res: dict):
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(res, indent=1))
-    L = [f"# Triangulation benchmark (`ppp triangulate`)", "",
+    L = ["# Triangulation benchmark (`ppp triangulate`)", "",
          f"Generated by `{res['command']}` on {res['date']} (ppp_toolkit {res['version']}, {res['machine']}).", "",
          "Validation data: CMU subject 03 (4 trials, 2,522 frames at 30 fps) and `131_01.bvh` (never used for tuning), "
          "projected through the Human3.6M S9 rig by `ppp simulate` (real distortion). "
@@ -395,12 +427,12 @@ def write_report(out: Path, res: dict):
               f"load average before {', '.join(f'{x:.2f}' for x in sp['load_before'])}, after {', '.join(f'{x:.2f}' for x in sp['load_after'])})", "",
               "Whole `triangulate()` calls (undistortion of the H36M lens model, AT, robust steps, HT, reprojection errors); "
               "the rows 'without lens distortion' run the same input through the rig with its distortion set to zero (speed only).", "",
-              "| method | frames/s (median) | frames/s (best run) | median s | AT part s | HT part s | CG iterations (max) | dense fallback frames |",
-              "|---|---|---|---|---|---|---|---|"]
+              "| method | backend, threads | frames/s (median) | frames/s (best run) | median s | AT part s | HT part s | CG iterations (max) | dense fallback frames |",
+              "|---|---|---|---|---|---|---|---|---|"]
         for name, s in sp["methods"].items():
-            L.append(f"| {name} | {s['fps']:,.0f} | {s.get('fps_best', s['fps']):,.0f} | {s['median_s']:.3f} | {s['at_part_s']:.3f} | {s['ht_part_s']:.3f} | "
+            L.append(f"| {name} | {s.get('backend', 'numpy')}, {s.get('threads', 1)} | {s['fps']:,.0f} | {s.get('fps_best', s['fps']):,.0f} | {s['median_s']:.3f} | {s['at_part_s']:.3f} | {s['ht_part_s']:.3f} | "
                      f"{s['cg_max_iterations'] if s['cg_max_iterations'] is not None else '–'} | {s['dense_fallback_frames'] if s['dense_fallback_frames'] is not None else '–'} |")
-        L += ["", "Solver alone on the HT systems of real frames (51×51 per frame), frames/s:", "", "| solver | frames/s | max error vs dense (mm) | iterations |", "|---|---|---|---|"]
+        L += ["", "Solver alone (numpy backend's building blocks) on the HT systems of real frames (51×51 per frame), one thread, frames/s:", "", "| solver | frames/s | max error vs dense (mm) | iterations |", "|---|---|---|---|"]
         for name, s in sp["solver"].items():
             L.append(f"| {name} | {s['fps']:,.0f} | {fmt(s.get('max_abs_err_mm'), 9) if s.get('max_abs_err_mm') is not None else '–'} | {s.get('iterations', '–')} |")
         L.append("")
@@ -443,7 +475,7 @@ def main():
     inputs = prepare(Path(a.data), Path(a.work))
     res = {"command": "python scripts/bench_triangulation.py " + " ".join(sys.argv[1:]), "version": __version__,
            "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-           "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, numpy {np.__version__}",
+           "machine": f"{platform.machine()}, {os.cpu_count()} CPUs ({cpu_model()}), numpy {np.__version__}, numba {numba_version()}",
            "prior": prior.identity(), "prior_lambdas": {str(k): v for k, v in prior.lambdas.items()},
            "defaults": DEFAULTS, "repeats": a.repeats,
            "commands": [

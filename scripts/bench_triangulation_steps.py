@@ -35,6 +35,11 @@ STEPS = [  # (commit, what changed)
     ("2efb886", "one-pass finiteness / NaN counts, reprojection errors in place, CG tol 1e-7 mm (was 1e-8)"),
     ("57012b0", "CG loop without temporaries (preallocated products, out=)"),
     ("049410e", "IRLS weights in place, weight products once per block"),
+    ("b5f0c34", "numpy backend at the end of the founding session (049410e's solver; I/O changes since)"),
+    ("f889e32", "compiled numba backend: per-frame kernels (SIMD undistortion buffer, joints-innermost AT), numba parallel loops"),
+    ("80f96f9", "kernels serial + nogil on frame slices in a thread pool (same speed, compile ~40 s -> ~10 s)"),
+    ("1c6651b", "HT 64 frames at a time (prior product one BLAS GEMM per CG step); robust HT 4 IRLS HT steps (was 3: +1 solve, -0.06 mm)"),
+    ("HEAD", "small per-joint helpers inlined at numba level (compile ~11 s -> ~15 s)"),
 ]
 METHODS = {"LT": dict(method="lt"), "AT plain": dict(method="at", robust=False), "AT robust": dict(method="at", robust=True),
            "HT plain": dict(method="ht", robust=False), "HT robust (default)": dict(method="ht")}

@@ -9,7 +9,7 @@ lanes.  The kernels release the GIL (``nogil``); the caller runs them on contigu
 slices of frames in a thread pool, one thread per core.  Each frame is computed
 independently of the others, so the result does not depend on the number of threads or
 on the slicing (bit for bit).  Compiled on first use and cached on disk (numba
-``cache=True``; ~10 s once per installation).  The numpy backend stays the reference: the two
+``cache=True``; ~15 s once per installation).  The numpy backend stays the reference: the two
 agree to 1e-6 mm on real data (tested), the differences being float rounding and where
 each stops its conjugate-gradient iteration (below ``tol``).
 
@@ -59,7 +59,7 @@ UNDISTORT_GROUP = 64
 EXTRA_STEPS = 20
 
 
-@njit(**_OPTS)
+@njit(inline="always", **_OPTS)
 def _newton(x, y, xd, yd, k1, k2, p1, p2, k3):
     """One Newton step of ``distort(x, y) = (xd, yd)`` (analytic Jacobian)."""
     xx = x * x
@@ -77,7 +77,7 @@ def _newton(x, y, xd, yd, k1, k2, p1, p2, k3):
     return x - (d * ex - b * ey) * idet, y - (a * ey - b * ex) * idet
 
 
-@njit(**_OPTS)
+@njit(inline="always", **_OPTS)
 def _distortion_residual(x, y, xd, yd, k1, k2, p1, p2, k3):
     """``max |distort(x, y) - (xd, yd)|`` (normalised units)."""
     xx = x * x
@@ -170,7 +170,7 @@ def undistort(kp, K, dist, has_dist, tol, x_out, y_out, failed):
 
 
 # ---------------------------------------------------------------------- 3×3 helpers
-@njit(**_OPTS)
+@njit(inline="always", **_OPTS)
 def _residual(X0, X1, X2, R, t, v, xv, yv):
     """Normalised residual ``(x̃ - x_c/z_c, ỹ - y_c/z_c)`` of a point in view ``v`` (NaN behind the camera)."""
     xc = R[v, 0, 0] * X0 + R[v, 0, 1] * X1 + R[v, 0, 2] * X2 + t[v, 0]
@@ -183,7 +183,7 @@ def _residual(X0, X1, X2, R, t, v, xv, yv):
 
 
 # ---------------------------------------------------------------------- AT
-@njit(**_OPTS)
+@njit(inline="always", **_OPTS)
 def _normals_j(xc, yc, w2, basis, V, J, M9):
     """Normal equations of every joint of a frame: ``M9 (9, J)`` = Σ_v w2[v, j] (coef · basis_v).
 
@@ -222,7 +222,7 @@ def _normals_j(xc, yc, w2, basis, V, J, M9):
             M9[8, j] += c0 * b08 + c1 * b18 + c2 * b28 + w * b38
 
 
-@njit(**_OPTS)
+@njit(inline="always", **_OPTS)
 def _solve_j(M9, rtol, J, Xs, keep):
     """Solve every joint's ``A X = -g`` (adjugate) into ``Xs (3, J)``; singular systems
     (``det A <= rtol (tr A / 3)³``) give NaN, or keep the old value where ``keep``."""
@@ -261,7 +261,7 @@ def _solve_j(M9, rtol, J, Xs, keep):
             Xs[2, j] = x2 if ok else nan
 
 
-@njit(**_OPTS)
+@njit(inline="always", **_OPTS)
 def _irls_j(Xs, xc, yc, base, R, t, scale, kernel, V, J, w2):
     """IRLS weights of every (view, joint) of a frame from the poses ``Xs (3, J)`` (NaN
     joints: weight 1): ``w2 = ω · base``."""
