@@ -269,7 +269,7 @@ NOTES = """## How it works and what was decided
   reference implementation described in `dlt.py` / `holistic.py`.  They agree to 1e-6 mm on
   real data (tests run every triangulation test with both and compare them on subject 03
   through S9, 4 and 2 views, every method); the result does not depend on the number of
-  threads (bit for bit, tested).  numba compiles the kernels once per installation (~10 s,
+  threads (bit for bit, tested).  numba compiles the kernels once per installation (~15 s,
   cached on disk).
 - **Rows.** Every method undistorts the 2D points (kernel: fixed-point start and two
   float64 Newton steps with the analytic Jacobian of the OpenCV model for every point, in

@@ -39,7 +39,7 @@ STEPS = [  # (commit, what changed)
     ("f889e32", "compiled numba backend: per-frame kernels (SIMD undistortion buffer, joints-innermost AT), numba parallel loops"),
     ("80f96f9", "kernels serial + nogil on frame slices in a thread pool (same speed, compile ~40 s -> ~10 s)"),
     ("1c6651b", "HT 64 frames at a time (prior product one BLAS GEMM per CG step); robust HT 4 IRLS HT steps (was 3: +1 solve, -0.06 mm)"),
-    ("HEAD", "small per-joint helpers inlined at numba level (compile ~11 s -> ~15 s)"),
+    ("8f5f200", "small per-joint helpers inlined at numba level (compile ~11 s -> ~15 s)"),
 ]
 METHODS = {"LT": dict(method="lt"), "AT plain": dict(method="at", robust=False), "AT robust": dict(method="at", robust=True),
            "HT plain": dict(method="ht", robust=False), "HT robust (default)": dict(method="ht")}
