@@ -60,8 +60,9 @@ EXTRA_STEPS = 20
 
 
 @njit(inline="always", **_OPTS)
-def _newton(x, y, xd, yd, k1, k2, p1, p2, k3):
-    """One Newton step of ``distort(x, y) = (xd, yd)`` (analytic Jacobian)."""
+def _distortion_error(x, y, xd, yd, k1, k2, p1, p2, k3):
+    """``distort(x, y) - (xd, yd)`` and the terms the Jacobian shares with it
+    (``xx, yy, xy, r2`` and the radial factor)."""
     xx = x * x
     yy = y * y
     xy = x * y
@@ -69,6 +70,13 @@ def _newton(x, y, xd, yd, k1, k2, p1, p2, k3):
     rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
     ex = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx) - xd
     ey = y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy - yd
+    return ex, ey, xx, yy, xy, r2, rad
+
+
+@njit(inline="always", **_OPTS)
+def _newton(x, y, xd, yd, k1, k2, p1, p2, k3):
+    """One Newton step of ``distort(x, y) = (xd, yd)`` (analytic Jacobian)."""
+    ex, ey, xx, yy, xy, r2, rad = _distortion_error(x, y, xd, yd, k1, k2, p1, p2, k3)
     dr = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2))
     a = rad + xx * dr + 2.0 * p1 * y + 6.0 * p2 * x
     b = xy * dr + 2.0 * p1 * x + 2.0 * p2 * y
@@ -80,13 +88,7 @@ def _newton(x, y, xd, yd, k1, k2, p1, p2, k3):
 @njit(inline="always", **_OPTS)
 def _distortion_residual(x, y, xd, yd, k1, k2, p1, p2, k3):
     """``max |distort(x, y) - (xd, yd)|`` (normalised units)."""
-    xx = x * x
-    yy = y * y
-    xy = x * y
-    r2 = xx + yy
-    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    ex = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx) - xd
-    ey = y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy - yd
+    ex, ey, _, _, _, _, _ = _distortion_error(x, y, xd, yd, k1, k2, p1, p2, k3)
     return max(abs(ex), abs(ey))
 
 
@@ -609,6 +611,17 @@ def _frame_start(X_at, f, J, root, mu0, c, s, rooting_at, x0, zr):
     return cnt
 
 
+@njit(inline="always", **_OPTS)
+def _inv_sym3(a, b, c, d, e, f):
+    """Inverse of the symmetric 3×3 ``[[a, b, c], [b, d, e], [c, e, f]]`` (adjugate): its
+    six unique entries (00, 01, 02, 11, 12, 22)."""
+    A00 = d * f - e * e
+    A01 = c * e - b * f
+    A02 = b * e - c * d
+    inv = 1.0 / (a * A00 + b * A01 + c * A02)
+    return A00 * inv, A01 * inv, A02 * inv, (a * f - c * c) * inv, (b * c - a * e) * inv, (a * d - b * b) * inv
+
+
 @njit(**_OPTS)
 def _frame_system(xc, yc, w2, x0, zr, c, s, basis, Pblk, qcm, Proot, J, V, M9, A6, B6, rhs, xs, g):
     """Write frame ``g``'s rotated data term ``A6[..., g]``, preconditioner ``B6[..., g]``,
@@ -644,23 +657,9 @@ def _frame_system(xc, yc, w2, x0, zr, c, s, basis, Pblk, qcm, Proot, J, V, M9, A
         rhs[J + j, g] = qcm[J + j] - g1 + Proot[J + j, 0] * zr[0] + Proot[J + j, 1] * zr[1] + Proot[J + j, 2] * zr[2]
         rhs[2 * J + j, g] = (qcm[2 * J + j] - g2 + Proot[2 * J + j, 0] * zr[0] + Proot[2 * J + j, 1] * zr[1]
                              + Proot[2 * J + j, 2] * zr[2])
-        # inverse of the diagonal block A' + P_jj (adjugate)
-        a_ = a2 + Pblk[0, j]
-        b_ = b2 + Pblk[1, j]
-        c_ = c2 + Pblk[2, j]
-        d_ = d2 + Pblk[3, j]
-        e_ = e2 + Pblk[4, j]
-        f_ = f_ + Pblk[5, j]
-        A00 = d_ * f_ - e_ * e_
-        A01 = c_ * e_ - b_ * f_
-        A02 = b_ * e_ - c_ * d_
-        inv = 1.0 / (a_ * A00 + b_ * A01 + c_ * A02)
-        B6[0, j, g] = A00 * inv
-        B6[1, j, g] = A01 * inv
-        B6[2, j, g] = A02 * inv
-        B6[3, j, g] = (a_ * f_ - c_ * c_) * inv
-        B6[4, j, g] = (b_ * c_ - a_ * e_) * inv
-        B6[5, j, g] = (a_ * d_ - b_ * b_) * inv
+        # inverse of the diagonal block A' + P_jj
+        B6[0, j, g], B6[1, j, g], B6[2, j, g], B6[3, j, g], B6[4, j, g], B6[5, j, g] = _inv_sym3(
+            a2 + Pblk[0, j], b2 + Pblk[1, j], c2 + Pblk[2, j], d2 + Pblk[3, j], e2 + Pblk[4, j], f_ + Pblk[5, j])
         # start: the current pose in the canonical frame
         xs[j, g] = c * x0[0, j] + s * x0[1, j]
         xs[J + j, g] = c * x0[1, j] - s * x0[0, j]
@@ -706,22 +705,8 @@ def holistic(x, y, w2_at, base, X_at, cs, sn, P, Pblk, qcm, Proot, rooting_at, r
     ok = np.empty(G, np.bool_)
     dB6 = np.empty((6, J))  # padding / unused frames: identity data term, a trivially solved system
     for j in range(J):
-        a_ = 1.0 + Pblk[0, j]
-        b_ = Pblk[1, j]
-        c_ = Pblk[2, j]
-        d_ = 1.0 + Pblk[3, j]
-        e_ = Pblk[4, j]
-        f_ = 1.0 + Pblk[5, j]
-        A00 = d_ * f_ - e_ * e_
-        A01 = c_ * e_ - b_ * f_
-        A02 = b_ * e_ - c_ * d_
-        inv = 1.0 / (a_ * A00 + b_ * A01 + c_ * A02)
-        dB6[0, j] = A00 * inv
-        dB6[1, j] = A01 * inv
-        dB6[2, j] = A02 * inv
-        dB6[3, j] = (a_ * f_ - c_ * c_) * inv
-        dB6[4, j] = (b_ * c_ - a_ * e_) * inv
-        dB6[5, j] = (a_ * d_ - b_ * b_) * inv
+        dB6[0, j], dB6[1, j], dB6[2, j], dB6[3, j], dB6[4, j], dB6[5, j] = _inv_sym3(
+            1.0 + Pblk[0, j], Pblk[1, j], Pblk[2, j], 1.0 + Pblk[3, j], Pblk[4, j], 1.0 + Pblk[5, j])
     for f0 in range(0, F, G):
         m = min(G, F - f0)
         for g in range(G):
