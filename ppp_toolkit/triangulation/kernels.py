@@ -415,6 +415,20 @@ def _gdot(a, b, out, n, G):
             out[g] += a[i, g] * b[i, g]
 
 
+@njit(inline="always", **_OPTS)
+def _gdirection(B6, r, z, p, rz, tmp, beta, n, J, G):
+    """The next search directions: ``z = M⁻¹ r``, ``β = (r·z) / rz``, ``p = z + β p``;
+    ``rz`` becomes ``r·z``."""
+    _gprecond(B6, r, z, J, G)
+    _gdot(r, z, tmp, n, G)
+    for g in range(G):
+        beta[g] = tmp[g] / rz[g] if rz[g] > 0 else 0.0
+        rz[g] = tmp[g]
+    for i in range(n):
+        for g in range(G):
+            p[i, g] = z[i, g] + beta[g] * p[i, g]
+
+
 @njit(**_OPTS)
 def _gcg(A6, B6, P, rhs, xs, n, J, G, fixed, tol, max_iter, ws, vs, active, its, dense, M, b1, o1):
     """PCG on ``(blockdiag(A6) + P) xs[:, g] = rhs[:, g]`` for the ``G`` frames of a group,
@@ -457,14 +471,7 @@ def _gcg(A6, B6, P, rhs, xs, n, J, G, fixed, tol, max_iter, ws, vs, active, its,
             for i in range(n):
                 for g in range(G):
                     r[i, g] -= alpha[g] * q[i, g]
-            _gprecond(B6, r, z, J, G)
-            _gdot(r, z, pq, n, G)  # rz_new
-            for g in range(G):
-                beta[g] = pq[g] / rz[g] if rz[g] > 0 else 0.0
-                rz[g] = pq[g]
-            for i in range(n):
-                for g in range(G):
-                    p[i, g] = z[i, g] + beta[g] * p[i, g]
+            _gdirection(B6, r, z, p, rz, pq, beta, n, J, G)
         for g in range(G):
             its[g] = fixed
         return
@@ -501,14 +508,7 @@ def _gcg(A6, B6, P, rhs, xs, n, J, G, fixed, tol, max_iter, ws, vs, active, its,
             n_active += active[g]
         if n_active == 0:
             break
-        _gprecond(B6, r, z, J, G)
-        _gdot(r, z, pq, n, G)  # rz_new
-        for g in range(G):
-            beta[g] = pq[g] / rz[g] if rz[g] > 0 else 0.0
-            rz[g] = pq[g]
-        for i in range(n):
-            for g in range(G):
-                p[i, g] = z[i, g] + beta[g] * p[i, g]
+        _gdirection(B6, r, z, p, rz, pq, beta, n, J, G)
     for g in range(G):  # not converged: a dense solve of the same system
         if not active[g]:
             continue
