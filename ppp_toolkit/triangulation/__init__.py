@@ -466,7 +466,8 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
     if backend == "numba":
         fast = _Compiled(cams, method, normalization if method != "lt" else "metric", min_views, robust, scale, kernel,
                          it_at, it_ht, tol, model, mu0 if model is not None else None, R_up, pool, n_threads)
-    for c0 in range(0 if fast is None else F, F, cf):
+    numpy_chunks = range(0, F, cf) if fast is None else range(0)  # the numpy backend's loop
+    for c0 in numpy_chunks:
         c1 = min(F, c0 + cf)
         blocks = []
         for b0 in range(c0, c1, bf):
