@@ -40,7 +40,7 @@ def test_dot_and_fcl_formulas():
     with torch.no_grad():
         M2 = fcl(F, f, ref, src)
     x = torch.cat([F[b, 1, :, i, k], f[b, 0, j]])
-    assert float(M2[b, p, j, i, k]) == pytest.approx(float(fcl.fc.weight[0] @ x + 0.3))
+    assert float(M2[b, p, j, i, k]) == pytest.approx(float((fcl.fc.weight[0] @ x).detach() + 0.3))
 
 
 def _toy(rig, V=4, J=3, H=24, W=24, C=8, seed=0):
