@@ -85,4 +85,4 @@ def test_calibrate_sets_median_pseudo_peak_to_one(rig_s9):
     m = MVF(3, 8, "dot", "all")
     m.calibrate(hm, feats, crop, tr)
     out = m(hm, feats, crop, tr)
-    assert float(out["pseudo"].flatten(-2).amax(-1).median()) == pytest.approx(1.0, rel=1e-4)
+    assert float(out["pseudo"].detach().flatten(-2).amax(-1).median()) == pytest.approx(1.0, rel=1e-4)
