@@ -339,7 +339,8 @@ NOTES = """## How it works and what was decided
   64 frames (SIMD; 138 -> 35 ms), the AT loops over joints innermost and branch-free
   (62 -> 41 ms), HT's prior product as one GEMM per 64 frames (HT part 0.59 -> 0.31 s),
   threads over frame slices instead of numba's parallel loops (compile time ~40 s -> ~11 s,
-  no OpenMP runtime next to torch's), with the small per-joint helpers inlined at numba
+  no OpenMP runtime next to torch's; AT ~25% slower than with numba's parallel loops in the
+  step table, still 2.5× the target), with the small per-joint helpers inlined at numba
   level again (+4 s compile, AT ~340k -> ~420k and robust HT ~90k -> ~110k f/s).  numpy backend, kept (step table
   above): the float32/chord undistortion, HT's up from the rig, CG to 1e-7 mm, one-pass
   finiteness tests, outputs written in place, a CG loop without temporaries.  Tried and not

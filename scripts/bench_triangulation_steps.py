@@ -37,7 +37,7 @@ STEPS = [  # (commit, what changed)
     ("049410e", "IRLS weights in place, weight products once per block"),
     ("b5f0c34", "numpy backend at the end of the founding session (049410e's solver; I/O changes since)"),
     ("f889e32", "compiled numba backend: per-frame kernels (SIMD undistortion buffer, joints-innermost AT), numba parallel loops"),
-    ("80f96f9", "kernels serial + nogil on frame slices in a thread pool (same speed, compile ~40 s -> ~10 s)"),
+    ("80f96f9", "kernels serial + nogil on frame slices in a thread pool (compile ~40 s -> ~10 s; AT ~25% slower than numba's parallel loops here, HT ~15%)"),
     ("1c6651b", "HT 64 frames at a time (prior product one BLAS GEMM per CG step); robust HT 4 IRLS HT steps (was 3: +1 solve, -0.06 mm)"),
     ("8f5f200", "small per-joint helpers inlined at numba level (compile ~11 s -> ~15 s)"),
 ]
