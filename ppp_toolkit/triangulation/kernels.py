@@ -48,7 +48,26 @@ NEWTON_STEPS = 2
 #: (1e-12 ~ 1e-9 px)
 UNDISTORT_RESIDUAL = 1e-12
 
-_OPTS = dict(cache=True, nogil=True, error_model="numpy")
+
+
+def _probe():  # pragma: no cover - never called; only its source file is looked at
+    pass
+
+
+def _cache_available() -> bool:
+    """True when numba can keep compiled kernels on disk for this file (next to it, or in
+    the user-wide cache directory); a read-only install with no writable cache directory
+    compiles once per process instead of failing at import."""
+    try:
+        from numba.core.caching import FunctionCache
+
+        FunctionCache(_probe)
+        return True
+    except Exception:  # numba: RuntimeError("cannot cache function ...: no locator available")
+        return False
+
+
+_OPTS = dict(cache=_cache_available(), nogil=True, error_model="numpy")
 
 
 # ---------------------------------------------------------------------- undistortion

@@ -160,3 +160,31 @@ def test_points_the_kernel_cannot_undistort_go_to_the_camera(skel):
 def test_bad_backend_options(real_preds, kw, match):
     with pytest.raises(InputError, match=match):
         triangulate(real_preds, method="at", **kw)
+
+
+def test_kernels_work_without_a_writable_cache(tmp_path):
+    """A read-only install with no writable numba cache directory: the kernels compile in
+    the process (no disk cache) instead of failing at import."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent("""
+        import numba.core.caching as caching
+        class NoLocator(caching.FunctionCache):
+            def __init__(self, py_func):
+                raise RuntimeError("cannot cache function: no locator available")
+        caching.FunctionCache = NoLocator
+        import numpy as np
+        from ppp_toolkit.triangulation import kernels
+        assert kernels._OPTS["cache"] is False
+        kp = np.full((3, 2, 1, 2), 500.0)
+        K = np.tile(np.array([[1000.0, 0, 500], [0, 1000, 500], [0, 0, 1]]), (2, 1, 1))
+        x = np.empty((3, 2, 1)); y = np.empty((3, 2, 1)); failed = np.empty((3, 2, 1), bool)
+        kernels.undistort(kp, K, np.zeros((2, 5)), np.zeros(2, bool), 1e-12, x, y, failed)
+        assert np.all(x == 0) and np.all(y == 0) and not failed.any()
+        print("ok")
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "ok"
