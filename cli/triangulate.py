@@ -74,6 +74,11 @@ def triangulate(
 
             bundle = load_prior(prior)
         F = p.keypoints2d.shape[0]
+        if backend == "numba":
+            from ppp_toolkit.triangulation.kernels import cache_ready
+
+            if cache_ready() is False:
+                console.print("first run: compiling the triangulation kernels (once per installation, ~15 s) ...")
         kw = dict(method=method, prior=bundle, lambdas=lam, hops=hp, dims=dm, min_views=min_views, robust=robust,
                   rooting=rooting, robust_scale=robust_scale, normalization=normalization, up=up_v, threads=threads,
                   backend=backend)

@@ -817,3 +817,13 @@ def finish(X, x, y, valid, R, t, K, R_up, rotate, poses, reproj, esum):
                     poses[f, j, a] = X0 * R_up[0, a] + X1 * R_up[1, a] + X2 * R_up[2, a]
             else:
                 poses[f, j, 0], poses[f, j, 1], poses[f, j, 2] = X0, X1, X2
+
+
+def cache_ready() -> bool | None:
+    """True when numba's disk cache holds every kernel compiled from the current source (the
+    next call loads them in ~0.5 s), False when the first call will compile them (~15 s),
+    None when this cannot be told (no disk cache, or another numba version's internals)."""
+    try:
+        return all(bool(fn._cache._cache_file._load_index()) for fn in (undistort, algebraic, holistic, finish))
+    except Exception:
+        return None

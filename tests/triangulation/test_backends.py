@@ -188,3 +188,10 @@ def test_kernels_work_without_a_writable_cache(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip() == "ok"
+
+
+def test_cache_ready_after_a_call(real_preds):
+    from ppp_toolkit.triangulation.kernels import _OPTS, cache_ready
+
+    triangulate(real_preds, backend="numba")
+    assert cache_ready() is (True if _OPTS["cache"] else None)
