@@ -78,7 +78,7 @@ def triangulate(
             from ppp_toolkit.triangulation.kernels import cache_ready
 
             if cache_ready() is False:
-                console.print("first run: compiling the triangulation kernels (once per installation, ~15 s) ...")
+                console.print("compiling the triangulation kernels (first run only, ~15 s) ...")
         kw = dict(method=method, prior=bundle, lambdas=lam, hops=hp, dims=dm, min_views=min_views, robust=robust,
                   rooting=rooting, robust_scale=robust_scale, normalization=normalization, up=up_v, threads=threads,
                   backend=backend)
