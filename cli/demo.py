@@ -24,7 +24,12 @@ def demo(
     with guard():
         from ppp_toolkit.demo import run_demo
 
-        with console.status("simulating, triangulating and scoring ..."):
+        from ppp_toolkit.triangulation.kernels import cache_ready
+
+        msg = "simulating, triangulating and scoring ..."
+        if cache_ready() is False:
+            msg = "compiling the triangulation kernels (first run only, ~15 s), then " + msg
+        with console.status(msg):
             out = run_demo(frames, seed, noise, views)
     t = Table(title=f"ppp demo: {out['frames']} synthetic frames (random walk in the default prior's PCA space), "
                     f"{out['views']}-camera ring rig, '{out['noise']}' detector errors, seed {out['seed']}")
