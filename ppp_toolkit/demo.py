@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cameras import Camera, Rig
-from .io.formats import Poses, Predictions
+from .io.formats import Poses
 from .priors.bundle import PriorBundle
 
 
@@ -105,10 +105,9 @@ def run_demo(n_frames: int = 2000, seed: int = 0, noise: str = "typical", n_view
     params = Params(R=(R,)).validate()
     key = f"ppp@{R:g}"
     rows = []
-    # load (on a fresh install: compile) the triangulation kernels outside the timed calls
-    warm = Predictions(preds.keypoints2d[:8], preds.confidence[:8], preds.rig, preds.skeleton)
-    for _, method, robust in DEMO_METHODS:
-        triangulate(warm, method=method, prior=bundle, robust=robust)
+    from .triangulation.kernels import warm_up
+
+    warm_up()  # load (on a fresh install: compile) the kernels outside the timed calls
     for label, method, robust in DEMO_METHODS:
         res = triangulate(preds, method=method, prior=bundle, robust=robust)
         fm = evaluate(res.poses, bundle.skeleton, gt=preds.joints3d_gt, prior=plaus, params=params,

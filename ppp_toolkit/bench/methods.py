@@ -62,10 +62,13 @@ def run_method(m: Method, pred, prior=None, ctx_cache: dict | None = None) -> tu
     if m.peer is not None:
         raise ValueError(f"run_method: peer method '{m.peer}' runs through bench.peers")
     from ..triangulation import triangulate
+    from ..triangulation.kernels import warm_up
 
     kw = dict(m.kwargs)
     if kw.get("method") == "ht":
         kw["prior"] = prior
+    if kw.get("backend", "numba") == "numba":
+        warm_up()  # the first call of a process would otherwise time the kernels' loading (~0.5 s)
     t = time.perf_counter()
     r = triangulate(pred, **kw)
     return r.poses, time.perf_counter() - t

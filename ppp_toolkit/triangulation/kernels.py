@@ -827,3 +827,26 @@ def cache_ready() -> bool | None:
         return all(bool(fn._cache._cache_file._load_index()) for fn in (undistort, algebraic, holistic, finish))
     except Exception:
         return None
+
+
+def warm_up() -> None:
+    """Load (or, on a first run, compile) every kernel with the argument types
+    :func:`ppp_toolkit.triangulation.triangulate` uses, on a one-frame problem, so that a
+    timed call afterwards measures triangulation only."""
+    F, V, J = 1, 2, 1
+    n = 3 * J
+    K = np.tile(np.array([[1000.0, 0.0, 500.0], [0.0, 1000.0, 500.0], [0.0, 0.0, 1.0]]), (V, 1, 1))
+    R = np.tile(np.eye(3), (V, 1, 1))
+    t = np.array([[0.0, 0.0, 3000.0], [-500.0, 0.0, 3000.0]])
+    basis = np.zeros((V, 4, 9))
+    kp = np.full((F, V, J, 2), 500.0)
+    x, y, conf, w2, base = (np.zeros((F, V, J)) for _ in range(5))
+    failed, valid = np.zeros((F, V, J), np.bool_), np.zeros((F, V, J), np.bool_)
+    undistort(kp, K, np.zeros((V, 5)), np.ones(V, np.bool_), UNDISTORT_RESIDUAL, x, y, failed)
+    X = np.empty((F, J, 3))
+    algebraic(x, y, conf, True, 2, R, t, basis, True, 1, 0.01, 0, 1e-12, X, w2, base, valid, np.empty((F, J), np.bool_))
+    Y = np.empty((F, J, 3))
+    holistic(x, y, w2, base, X, np.ones(F), np.zeros(F), np.eye(n), np.zeros((6, J)), np.zeros(n), np.zeros((n, 3)), False, 0,
+             np.zeros((J, 3)), R, t, basis, 2, 3, 1e-7, 40, 0.01, 0, Y, np.empty(F, np.bool_), np.empty(F, np.int64),
+             np.empty(F, np.bool_))
+    finish(X, x, y, valid, R, t, K, np.eye(3), False, np.empty((F, J, 3)), np.empty((F, V, J)), np.empty((F, 2, V)))

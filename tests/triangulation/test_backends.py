@@ -195,3 +195,12 @@ def test_cache_ready_after_a_call(real_preds):
 
     triangulate(real_preds, backend="numba")
     assert cache_ready() is (True if _OPTS["cache"] else None)
+
+
+def test_warm_up_uses_the_signatures_of_triangulate(real_preds):
+    """warm_up() compiles exactly what triangulate() calls: no second specialisation."""
+    kernels.warm_up()
+    triangulate(real_preds, backend="numba")
+    triangulate(real_preds, method="lt", backend="numba", threads=1)
+    for fn in (kernels.undistort, kernels.algebraic, kernels.holistic, kernels.finish):
+        assert len(fn.signatures) == 1, fn.__name__
