@@ -244,6 +244,16 @@ def _normals_j(xc, yc, w2, basis, V, J, M9):
 
 
 @njit(inline="always", **_OPTS)
+def _adj_sym3(a, b, c, d, e, f):
+    """Adjugate (unique entries 00, 01, 02, 11, 12, 22) and determinant of the symmetric
+    3×3 ``[[a, b, c], [b, d, e], [c, e, f]]``."""
+    A00 = d * f - e * e
+    A01 = c * e - b * f
+    A02 = b * e - c * d
+    return A00, A01, A02, a * f - c * c, b * c - a * e, a * d - b * b, a * A00 + b * A01 + c * A02
+
+
+@njit(inline="always", **_OPTS)
 def _solve_j(M9, rtol, J, Xs, keep):
     """Solve every joint's ``A X = -g`` (adjugate) into ``Xs (3, J)``; singular systems
     (``det A <= rtol (tr A / 3)³``) give NaN, or keep the old value where ``keep``."""
@@ -256,13 +266,7 @@ def _solve_j(M9, rtol, J, Xs, keep):
         d = M9[3, j]
         e = M9[4, j]
         f = M9[5, j]
-        A00 = d * f - e * e
-        A01 = c * e - b * f
-        A02 = b * e - c * d
-        A11 = a * f - c * c
-        A12 = b * c - a * e
-        A22 = a * d - b * b
-        det = a * A00 + b * A01 + c * A02
+        A00, A01, A02, A11, A12, A22, det = _adj_sym3(a, b, c, d, e, f)
         tr = (a + d + f) * (1.0 / 3.0)
         inv = -1.0 / det
         g0 = M9[6, j]
@@ -632,13 +636,11 @@ def _frame_start(X_at, f, J, root, mu0, c, s, rooting_at, x0, zr):
 
 @njit(inline="always", **_OPTS)
 def _inv_sym3(a, b, c, d, e, f):
-    """Inverse of the symmetric 3×3 ``[[a, b, c], [b, d, e], [c, e, f]]`` (adjugate): its
-    six unique entries (00, 01, 02, 11, 12, 22)."""
-    A00 = d * f - e * e
-    A01 = c * e - b * f
-    A02 = b * e - c * d
-    inv = 1.0 / (a * A00 + b * A01 + c * A02)
-    return A00 * inv, A01 * inv, A02 * inv, (a * f - c * c) * inv, (b * c - a * e) * inv, (a * d - b * b) * inv
+    """Inverse of the symmetric 3×3 ``[[a, b, c], [b, d, e], [c, e, f]]``: its six unique
+    entries (00, 01, 02, 11, 12, 22)."""
+    A00, A01, A02, A11, A12, A22, det = _adj_sym3(a, b, c, d, e, f)
+    inv = 1.0 / det
+    return A00 * inv, A01 * inv, A02 * inv, A11 * inv, A12 * inv, A22 * inv
 
 
 @njit(**_OPTS)
