@@ -397,11 +397,18 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
     cf = max(bf, int(chunk_frames or DEFAULTS["chunk_frames"]))
     tol = float(tol if tol is not None else DEFAULTS["cg_tol"])
 
-    with np.errstate(all="ignore"):  # isfinite(u + v): one pass (.all(-1) over a length-2 axis is slow)
-        finite = np.isfinite(kp[..., 0] + kp[..., 1])
-    if method != "lt":  # LT ignores the confidences; AT/HT drop points of confidence 0
-        finite &= conf > 0
-    if not finite.any():
+    # views with a point per (frame, joint), a chunk at a time (no input-sized temporaries)
+    n_views = np.empty((F, J), np.int64)
+    any_point = False
+    for c0 in range(0, F, cf):
+        c1 = min(F, c0 + cf)
+        with np.errstate(all="ignore"):  # isfinite(u + v): one pass (.all(-1) over a length-2 axis is slow)
+            finite = np.isfinite(kp[c0:c1, ..., 0] + kp[c0:c1, ..., 1])
+        if method != "lt":  # LT ignores the confidences; AT/HT drop points of confidence 0
+            finite &= conf[c0:c1] > 0
+        np.sum(finite, axis=1, out=n_views[c0:c1])
+        any_point = any_point or bool(finite.any())
+    if not any_point:
         raise DataError("keypoints2d: no finite 2D point with positive confidence in any frame or view; nothing to triangulate")
 
     params = {"method": method, "min_views": min_views, "robust": robust,
@@ -453,7 +460,6 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
 
     poses = np.empty((F, J, 3))       # every block writes all its entries
     filled = np.zeros((F, J), bool)
-    n_views = finite.sum(axis=1).astype(np.int64)
     reproj = np.empty((F, V, J))
     stats = _ht.SolveStats()
     esum = np.zeros((2, V))  # per camera: sum and count of finite reprojection errors
@@ -662,6 +668,17 @@ class _Compiled:
         self.t_at = 0.0
         self.t_ht = 0.0
 
+    def _scratch(self, Fc, V, J):
+        """The per-chunk work arrays, allocated once for the largest chunk and reused (a fresh
+        allocation of this size is fresh memory every chunk: ~60 MB of page faults per 20k
+        frames); views of the first ``Fc`` frames (contiguous)."""
+        if getattr(self, "_buf", None) is None or self._buf[0].shape[0] < Fc:
+            f = lambda *shape: np.empty(shape)  # noqa: E731
+            b = lambda *shape: np.empty(shape, np.bool_)  # noqa: E731
+            self._buf = (f(Fc, V, J), f(Fc, V, J), b(Fc, V, J), f(Fc, J, 3), f(Fc, V, J), f(Fc, V, J), b(Fc, V, J),
+                         b(Fc, J), f(Fc, J, 3), b(Fc), np.empty(Fc, np.int64), b(Fc), f(Fc, 2, V))
+        return tuple(a[:Fc] for a in self._buf)
+
     def _par(self, F, fn):
         """Run ``fn(f0, f1)`` on contiguous slices of ``F`` frames (2 per thread, for balance),
         cut at multiples of :data:`.kernels.HT_GROUP` so that HT groups the same frames
@@ -683,18 +700,11 @@ class _Compiled:
         kp = np.ascontiguousarray(kp, dtype=float)
         conf = np.ascontiguousarray(conf, dtype=float)
         Fc, V, J, _ = kp.shape
-        x = np.empty((Fc, V, J))
-        y = np.empty((Fc, V, J))
-        failed = np.empty((Fc, V, J), bool)
+        x, y, failed, X, w2, base, valid, usable, Y, used, iters, dense, es = self._scratch(Fc, V, J)
         tol_u = k.UNDISTORT_RESIDUAL
         self._par(Fc, lambda a, b: k.undistort(kp[a:b], self.K, self.dist, self.has_dist, tol_u, x[a:b], y[a:b], failed[a:b]))
         if failed.any():
             self.nfail += _fix_failed_fvj(x, y, failed, kp, self.cams.cameras)
-        X = np.empty((Fc, J, 3))
-        w2 = np.empty((Fc, V, J))
-        base = np.empty((Fc, V, J))
-        valid = np.empty((Fc, V, J), bool)
-        usable = np.empty((Fc, J), bool)
         use_conf = self.method != "lt"
         self._par(Fc, lambda a, b: k.algebraic(
             x[a:b], y[a:b], conf[a:b], use_conf, self.min_views, self.R, self.t, self.basis, self.angle, self.n_irls,
@@ -712,10 +722,6 @@ class _Compiled:
                 self.last_yaw = (cs[i], sn[i])
             cs = np.ascontiguousarray(cs, dtype=float)
             sn = np.ascontiguousarray(sn, dtype=float)
-            Y = np.empty((Fc, J, 3))
-            used = np.empty(Fc, bool)
-            iters = np.empty(Fc, np.int64)
-            dense = np.empty(Fc, bool)
             steps = int(IRLS_CG_STEPS or 0)
             at_root = self.model.rooting == "at"
             root = self.model.skeleton.root
@@ -728,7 +734,6 @@ class _Compiled:
             filled[:] = ~usable & used[:, None]
             X = Y
             self.t_ht += time.perf_counter() - th
-        es = np.empty((Fc, 2, V))
         self._par(Fc, lambda a, b: k.finish(X[a:b], x[a:b], y[a:b], valid[a:b], self.R, self.t, self.K, self.R_up, self.rotate,
                                             poses[a:b], reproj[a:b], es[a:b]))
         esum += es.sum(0)
