@@ -144,7 +144,9 @@ def build(step: str, frames: int, data: Path, prior_path: str | None):
         cache: dict = {}
         return (lambda: anipose_triangulate(big, cache=cache, warm=True)), nb, "frames (JAX compilation excluded)", cleanup
     from ..triangulation import triangulate
+    from ..triangulation.kernels import warm_up
 
+    warm_up()  # load the compiled kernels before the timed runs (a fresh process would time it in run 1)
     kw = {"triangulate-lt": dict(method="lt"), "triangulate-at": dict(method="at"),
           "triangulate-ht-plain": dict(method="ht", robust=False), "triangulate-ht": dict(method="ht")}[step]
     return (lambda: triangulate(big, prior=prior, **kw)), nb, "frames", cleanup
