@@ -688,8 +688,10 @@ class _Compiled:
             fn(0, F)
             return
         G = self.k.HT_GROUP
-        b = np.unique(np.minimum(F, np.round(np.linspace(0, F, n + 1) / G).astype(int) * G))
-        b[-1] = F
+        b = np.unique(np.concatenate([[0], np.minimum(F, np.round(np.linspace(0, F, n + 1) / G).astype(int) * G), [F]]))
+        if len(b) <= 2:
+            fn(0, F)
+            return
         for fut in [self.pool.submit(fn, int(b0), int(b1)) for b0, b1 in zip(b[:-1], b[1:]) if b1 > b0]:
             fut.result()
 
