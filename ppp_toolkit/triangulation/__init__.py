@@ -333,7 +333,7 @@ def triangulate(preds: Predictions, method: str = "ht", prior=None, lambdas=None
     threads = int(threads if threads is not None else DEFAULTS["threads"])
     if threads < 0:
         raise InputError(f"threads: expected >= 0 (0 = all cores), got {threads}")
-    with _one_blas_thread(), _numba_threads(backend, threads) as (pool, n_threads):
+    with _one_blas_thread(), _kernel_pool(backend, threads) as (pool, n_threads):
         return _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, rooting, progress, up,
                             normalization, robust_scale, robust_kernel, robust_iters, block_frames, chunk_frames, tol,
                             backend, n_threads, pool)
@@ -348,7 +348,7 @@ def available_cores() -> int:
 
 
 @contextlib.contextmanager
-def _numba_threads(backend, threads):
+def _kernel_pool(backend, threads):
     """A thread pool for the compiled kernels (None for one thread or the numpy backend);
     yields ``(pool, n_threads)``."""
     if backend != "numba":
@@ -464,14 +464,13 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
     stats = _ht.SolveStats()
     esum = np.zeros((2, V))  # per camera: sum and count of finite reprojection errors
     nfail_total = 0
-    borrowed = 0
-    last_yaw = None
+    yaw = _YawCarry(sk)
     t_at = t_ht = 0.0
 
     fast = None
     if backend == "numba":
         fast = _Compiled(cams, method, normalization if method != "lt" else "metric", min_views, robust, scale, kernel,
-                         it_at, it_ht, tol, model, mu0 if model is not None else None, R_up, pool, n_threads)
+                         it_at, it_ht, tol, model, mu0 if model is not None else None, R_up, yaw, pool, n_threads)
     numpy_chunks = range(0, F, cf) if fast is None else range(0)  # the numpy backend's loop
     for c0 in numpy_chunks:
         c1 = min(F, c0 + cf)
@@ -492,15 +491,7 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
                 _finish_block(poses, reproj, b0, b1, X, x, y, valid, cams, R_up, J, esum)
         else:
             th = time.perf_counter()
-            Xat = np.concatenate([_dlt.planes_to_joints(blk[8], blk[1] - blk[0]) for blk in blocks])
-            cs, sn, own = _ht.yaw_rotations(Xat, sk)
-            if not own.all():
-                borrowed += int((~own).sum())
-                if not own.any() and last_yaw is not None:
-                    cs[:], sn[:] = last_yaw
-            if own.any():
-                k = np.nonzero(own)[0][-1]
-                last_yaw = (cs[k], sn[k])
+            cs, sn = yaw(np.concatenate([_dlt.planes_to_joints(blk[8], blk[1] - blk[0]) for blk in blocks]))
             for b0, b1, x, y, valid, c2, uw, usable, X, w2, fw, coef, m_at in blocks:
                 sl = slice(b0 - c0, b1 - c0)
                 Y, used = _ht_block(X, x, y, coef, m_at, c2, uw, w2, fw, cams, model, cs[sl], sn[sl], mu0,
@@ -517,7 +508,7 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
             fast.chunk(kp[c0:c1], conf[c0:c1], poses[c0:c1], reproj[c0:c1], filled[c0:c1], esum, stats)
             if progress is not None:
                 progress(c1, F)
-        nfail_total, borrowed, t_at, t_ht = fast.nfail, fast.borrowed, fast.t_at, fast.t_ht
+        nfail_total, t_at, t_ht = fast.nfail, fast.t_at, fast.t_ht
 
     seconds = time.perf_counter() - t_start
     nan_joint = np.isnan(poses[..., 0])  # a joint's coordinates are NaN together
@@ -543,9 +534,32 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
         "threads": n_threads,
     }
     if model is not None:
-        summary.update({"up": params["up"], "up_source": params["up_source"], "borrowed_yaw_frames": borrowed, "cg_max_iterations": stats.iterations,
+        summary.update({"up": params["up"], "up_source": params["up_source"], "borrowed_yaw_frames": yaw.borrowed, "cg_max_iterations": stats.iterations,
                         "dense_fallback_frames": stats.dense_frames, "max_rel_residual": stats.max_rel_residual})
     return TriangulationResult(poses, filled, n_views, reproj, summary, params)
+
+
+class _YawCarry:
+    """Each chunk's yaw (:func:`.holistic.yaw_rotations`), carried across chunks: a chunk
+    with no frame that has hips or shoulders takes the last yaw of the chunk before it.
+    ``borrowed`` counts the frames that took another frame's yaw."""
+
+    def __init__(self, skeleton):
+        self.skeleton = skeleton
+        self.borrowed = 0
+        self.last = None
+
+    def __call__(self, X):
+        """``cos, sin (F,)`` of the chunk's poses ``X (F, J, 3)`` (up-aligned world)."""
+        cs, sn, own = _ht.yaw_rotations(X, self.skeleton)
+        if not own.all():
+            self.borrowed += int((~own).sum())
+            if not own.any() and self.last is not None:
+                cs[:], sn[:] = self.last
+        if own.any():
+            i = np.nonzero(own)[0][-1]
+            self.last = (cs[i], sn[i])
+        return cs, sn
 
 
 def _ht_block(X, x, y, coef, m_at, c2, uw, w2, fw, cams, model, cs, sn, mu0, robust, scale, kernel, it_ht, tol, stats, J):
@@ -627,7 +641,7 @@ class _Compiled:
     reprojection errors), on the natural ``(F, V, J)`` layout."""
 
     def __init__(self, cams, method, normalization, min_views, robust, scale, kernel, it_at, it_ht, tol, model, mu0, R_up,
-                 pool=None, n_threads=1):
+                 yaw, pool=None, n_threads=1):
         from . import kernels as _k
 
         self.k = _k
@@ -662,9 +676,8 @@ class _Compiled:
             self.q = np.ascontiguousarray(cm["q"].reshape(-1))
             self.Proot = np.ascontiguousarray(cm["Proot"].reshape(3 * J, 3))
             self.mu0 = np.ascontiguousarray(mu0, dtype=float)
+        self.yaw = yaw
         self.nfail = 0
-        self.borrowed = 0
-        self.last_yaw = None
         self.t_at = 0.0
         self.t_ht = 0.0
 
@@ -714,14 +727,7 @@ class _Compiled:
         self.t_at += time.perf_counter() - ta
         if self.model is not None:
             th = time.perf_counter()
-            cs, sn, own = _ht.yaw_rotations(X, self.model.skeleton)
-            if not own.all():
-                self.borrowed += int((~own).sum())
-                if not own.any() and self.last_yaw is not None:
-                    cs[:], sn[:] = self.last_yaw
-            if own.any():
-                i = np.nonzero(own)[0][-1]
-                self.last_yaw = (cs[i], sn[i])
+            cs, sn = self.yaw(X)
             cs = np.ascontiguousarray(cs, dtype=float)
             sn = np.ascontiguousarray(sn, dtype=float)
             steps = int(IRLS_CG_STEPS or 0)
@@ -750,10 +756,5 @@ def _fix_failed_fvj(x, y, failed, kp, cameras) -> int:
     n = int(failed.sum())
     for c in np.nonzero(failed.any(axis=(0, 2)))[0]:
         sel = failed[:, c, :]
-        cam = cameras[c]
-        ideal = cam.undistort_points(kp[:, c, :, :][sel])
-        yy = (ideal[:, 1] - cam.K[1, 2]) / cam.K[1, 1]
-        xx = (ideal[:, 0] - cam.K[0, 2] - cam.K[0, 1] * yy) / cam.K[0, 0]
-        x[:, c, :][sel] = xx
-        y[:, c, :][sel] = yy
+        x[:, c, :][sel], y[:, c, :][sel] = _dlt.camera_normalized(cameras[c], kp[:, c, :, :][sel])
     return n

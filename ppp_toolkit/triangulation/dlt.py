@@ -156,7 +156,7 @@ def normalize_planes(u: np.ndarray, v: np.ndarray, K: np.ndarray, dist: np.ndarr
     float64 chord step (see :func:`_undistort_segment`; inside the image of the Human3.6M
     cameras the error is < 1e-11, ~1e-8 px).  A point
     whose last Newton step exceeds :data:`UNDISTORT_TOL` is flagged in ``failed`` (the
-    caller hands it to :meth:`Camera.undistort_points`).  NaN stays NaN.
+    caller hands it to the camera's own method, :func:`camera_normalized`).  NaN stays NaN.
     """
     V = u.shape[0]
     x = np.empty_like(u)
@@ -180,6 +180,18 @@ def normalize_planes(u: np.ndarray, v: np.ndarray, K: np.ndarray, dist: np.ndarr
 _SEG = 32768
 
 
+def _radial(r2, k1, k2, k3):
+    """The radial factor ``1 + k1 r² + k2 r⁴ + k3 r⁶`` (Horner, in place on a new array, in
+    the dtype of ``r2``)."""
+    rad = r2 * k3
+    rad += k2
+    rad *= r2
+    rad += k1
+    rad *= r2
+    rad += 1
+    return rad
+
+
 def _residual_terms(xd, yd, x, y, k):
     """``distort(x, y) - (xd, yd)`` and the terms it shares with the Jacobian
     (``xx, yy, xy, r2`` and the radial factor ``rad``), in the dtype of the inputs."""
@@ -188,12 +200,7 @@ def _residual_terms(xd, yd, x, y, k):
     yy = y * y
     xy = x * y
     r2 = xx + yy
-    rad = r2 * k3
-    rad += k2
-    rad *= r2
-    rad += k1
-    rad *= r2
-    rad += 1
+    rad = _radial(r2, k1, k2, k3)
     ex = x * rad
     ex += xy * (2 * p1)
     ex += p2 * (r2 + 2 * xx)
@@ -259,12 +266,7 @@ def _undistort_segment(xd, yd, k):
         ys = yd.astype(f32)
         r2 = xs * xs
         r2 += ys * ys
-        rad = r2 * k3
-        rad += k2
-        rad *= r2
-        rad += k1
-        rad *= r2
-        rad += 1
+        rad = _radial(r2, k1, k2, k3)
         xy2 = xs * ys
         xy2 += xy2
         x0 = xs - p1 * xy2 - p2 * (r2 + 2 * xs * xs)
@@ -296,7 +298,8 @@ def normalize_points(uv: np.ndarray, K: np.ndarray, dist: np.ndarray | None = No
     ``K (V, 3, 3)``, ``dist (V, 5)`` OpenCV ``[k1, k2, p1, p2, k3]`` (None = none).  Same
     result as ``rig.undistort`` followed by ``K⁻¹`` (tested to 1e-9 px), an order of
     magnitude faster (see :func:`normalize_planes`).  Points that do not converge are
-    handed to ``cameras[v].undistort_points`` when ``cameras`` is given, else become NaN.
+    handed to the camera's own method (:func:`camera_normalized`) when ``cameras`` is given,
+    else become NaN.
     """
     uv = np.asarray(uv, float)
     F, V, J, _ = uv.shape
@@ -318,12 +321,15 @@ def _fix_failed(x, y, failed, u, v, cameras) -> int:
             x[c, sel] = np.nan
             y[c, sel] = np.nan
             continue
-        cam = cameras[c]
-        ideal = cam.undistort_points(np.stack([u[c, sel], v[c, sel]], -1))
-        yy = (ideal[:, 1] - cam.K[1, 2]) / cam.K[1, 1]
-        xx = (ideal[:, 0] - cam.K[0, 2] - cam.K[0, 1] * yy) / cam.K[0, 0]
-        x[c, sel], y[c, sel] = xx, yy
+        x[c, sel], y[c, sel] = camera_normalized(cameras[c], np.stack([u[c, sel], v[c, sel]], -1))
     return n
+
+
+def camera_normalized(cam, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels ``uv (N, 2)`` -> undistorted normalised ``x, y (N,)`` by the camera's own
+    :meth:`~ppp_toolkit.cameras.Camera.undistort_normalized` (the fallback of the fast paths)."""
+    xy = cam.undistort_normalized(cam.pixel_to_normalized(uv))
+    return xy[:, 0], xy[:, 1]
 
 
 # ---------------------------------------------------------------------- normal equations
@@ -354,6 +360,15 @@ def normal_planes(x: np.ndarray, y: np.ndarray, w2: np.ndarray, basis: np.ndarra
     return normal_planes_from_coef(coef_planes(x, y), w2, basis)
 
 
+def adjugate_sym3(a, b, c, d, e, f):
+    """Adjugate (unique entries 00, 01, 02, 11, 12, 22) and determinant of the symmetric
+    3×3 matrices ``[[a, b, c], [b, d, e], [c, e, f]]`` (arrays of any shape, elementwise)."""
+    A00 = d * f - e * e
+    A01 = c * e - b * f
+    A02 = b * e - c * d
+    return A00, A01, A02, a * f - c * c, b * c - a * e, a * d - b * b, a * A00 + b * A01 + c * A02
+
+
 def solve_sym3_planes(m: np.ndarray, rtol: float = SINGULAR_RTOL) -> np.ndarray:
     """Solve ``A X = -g`` from normal planes ``m (9, N)`` in closed form -> ``X (3, N)``.
 
@@ -361,13 +376,7 @@ def solve_sym3_planes(m: np.ndarray, rtol: float = SINGULAR_RTOL) -> np.ndarray:
     ``det A <= rtol (tr A / 3)³`` (fewer than 2 independent rays, or no view).
     """
     a, b, c, d, e, f, g0, g1, g2 = m
-    A00 = d * f - e * e
-    A01 = c * e - b * f
-    A02 = b * e - c * d
-    A11 = a * f - c * c
-    A12 = b * c - a * e
-    A22 = a * d - b * b
-    det = a * A00 + b * A01 + c * A02
+    A00, A01, A02, A11, A12, A22, det = adjugate_sym3(a, b, c, d, e, f)
     tr = (a + d + f) * (1.0 / 3.0)
     with np.errstate(all="ignore"):
         inv = np.where(det > rtol * tr * tr * tr, -1.0 / det, np.nan)

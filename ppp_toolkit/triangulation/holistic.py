@@ -54,6 +54,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..skeleton import Skeleton
+from .dlt import adjugate_sym3
 
 ROOTINGS = ("self", "at")
 
@@ -251,14 +252,7 @@ def dense_matrix(A6: np.ndarray, Pcm: np.ndarray) -> np.ndarray:
 
 def _inv_sym3(A6):
     """Inverse of symmetric 3×3 blocks ``A6 (6, ...)`` -> ``(6, ...)`` (adjugate; inf/NaN if singular)."""
-    a, b, c, d, e, f = A6
-    A00 = d * f - e * e
-    A01 = c * e - b * f
-    A02 = b * e - c * d
-    A11 = a * f - c * c
-    A12 = b * c - a * e
-    A22 = a * d - b * b
-    det = a * A00 + b * A01 + c * A02
+    A00, A01, A02, A11, A12, A22, det = adjugate_sym3(*A6)
     with np.errstate(all="ignore"):
         inv = 1.0 / det
     return np.stack([A00 * inv, A01 * inv, A02 * inv, A11 * inv, A12 * inv, A22 * inv])
