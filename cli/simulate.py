@@ -25,10 +25,12 @@ def simulate(
     center: Annotated[bool, typer.Option("--center/--no-center", help="Place each sequence under the rig's look-at point (default) or use the poses' coordinates as they are.")] = True,
     up: Annotated[str, typer.Option("--up", help="The rig world's up axis: auto (from the cameras), x, y, z, -x, -y, -z.")] = "auto",
     stride: Annotated[int, typer.Option("--stride", min=1, help="Use every N-th frame (e.g. 4 turns 120 fps mocap into 30 fps).")] = 1,
+    convention: Annotated[str, typer.Option("--convention", help="Joint convention applied to the ground truth before projection: mocap (identity), openpose or a JSON file (data_specs/conventions.md).")] = "mocap",
 ):
     """Project ground-truth poses through a real rig and add realistic detector errors."""
     with guard():
         from ppp_toolkit.cameras import read_rig
+        from ppp_toolkit.conventions import builtin_conventions, check_skeleton, load_convention
         from ppp_toolkit.errors import InputError
         from ppp_toolkit.io.formats import read_poses, write_predictions
         from ppp_toolkit.io.store import check_format, provenance
@@ -38,17 +40,20 @@ def simulate(
         v = parse_int_list(views, "--views")
         parse_up(up, "--up")
         model = load_noise_model(noise)
+        conv = load_convention(convention)
         cams = read_rig(rig, subject)
         p = read_poses(poses)
+        check_skeleton(conv, p.skeleton, what=f"poses in {poses}")
         if stride > 1:
             p = p.select(slice(None, None, stride))
             p.fps = p.fps / stride
         if p.n_frames == 0:
             raise InputError(f"{poses}: no frames")
-        pred = simulate_predictions(p, cams, model, seed=seed, views=v, center=center, up=up)
-        inputs = [poses, rig] + ([Path(noise)] if noise not in PRESETS else [])
+        pred = simulate_predictions(p, cams, model, seed=seed, views=v, center=center, up=up, convention=conv)
+        inputs = ([poses, rig] + ([Path(noise)] if noise not in PRESETS else [])
+                  + ([Path(convention)] if convention not in builtin_conventions() else []))
         params = {"noise": model.to_dict(), "views": pred.meta["views"], "subject": subject if rig.suffix.lower() == ".json" else None,
-                  "center": center, "up": up, "stride": stride}
+                  "center": center, "up": up, "stride": stride, "convention": conv.name}
         write_predictions(out, pred, prov=provenance(inputs=inputs, params=params, seed=seed))
 
         _summary(pred, out, model.name)
@@ -70,6 +75,9 @@ def _summary(pred, out, noise_name):
     t.add_row("frames x views x joints", f"{F} x {V} x {J}")
     t.add_row("cameras", ", ".join(pred.rig.names))
     t.add_row("noise model / seed", f"{noise_name} / {pred.meta['seed']}")
+    conv = pred.meta.get("convention", {})
+    n_conv = len(conv.get("definition", {}).get("joints", {}))
+    t.add_row("joint convention", f"{conv.get('name', 'mocap')}" + (f" ({n_conv} joints moved)" if n_conv else " (identity)"))
     pl = pred.meta["placement"]
     if pl.get("center"):
         t.add_row("placement", f"{len(pl['sequences'])} sequence(s) under look-at "

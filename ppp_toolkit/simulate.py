@@ -36,6 +36,11 @@ each distinct (subject, action) -- is translated along the ground so that its me
 lies over the look-at point.  Height is kept (the poses' floor is the rig's ground plane),
 and the motion within a sequence is kept (no per-frame re-centring).
 
+**Joint convention** (``convention``, default ``mocap`` = identity).  After placement, in
+the rig's world, the ground-truth joints are turned into the joints a detector would
+report (:mod:`ppp_toolkit.conventions`, ``data_specs/conventions.md``; body-frame up =
+the placement's up); those are projected *and* written as ``joints3d_gt``.
+
 Randomness: one ``numpy.random.default_rng(seed)``; frames are processed in fixed chunks of
 ``SIM_CHUNK`` (4096) frames (bounded memory) and in each chunk every random array is drawn
 with the full ``(F_chunk, V, J)`` shape in a fixed order, whatever the rates, so the same
@@ -51,6 +56,7 @@ from pathlib import Path
 import numpy as np
 
 from .cameras import Rig
+from .conventions import DEFAULT_CONVENTION, Convention, check_skeleton, load_convention
 from .datafiles import builtin_json, read_user_json
 from .errors import InputError
 from .io.formats import Poses, Predictions
@@ -401,7 +407,8 @@ def _corrupt(uv_gt, rig_mm: Rig, noise: NoiseModel, sigmas, scale, limbs, rng):
 
 
 def simulate_predictions(poses: Poses, rig: Rig, noise: NoiseModel | str = "typical", seed: int = 0,
-                         views: list[int] | None = None, center: bool = True, up=None) -> Predictions:
+                         views: list[int] | None = None, center: bool = True, up=None,
+                         convention: Convention | str = DEFAULT_CONVENTION) -> Predictions:
     """Project ``poses`` through ``rig`` and apply the detector-error model ``noise``.
 
     Args:
@@ -414,16 +421,23 @@ def simulate_predictions(poses: Poses, rig: Rig, noise: NoiseModel | str = "typi
             whatever ``views``; module doc); False
             uses the poses' coordinates as given (they must be in the rig's world, mm).
         up: the rig's up (``'z'``, ``'-y'``, a vector) or None to estimate from cameras.
+        convention: a :class:`~ppp_toolkit.conventions.Convention`, a built-in name
+            (``mocap`` = identity, ``openpose``) or a JSON path; applied to the placed
+            ground truth (body-frame up = the rig's up) before projection.  It must be
+            for the poses' skeleton.
 
     Returns:
         :class:`Predictions` with ``keypoints2d (F, V, J, 2)`` px (NaN missing),
         ``confidence (F, V, J)``, ``rig`` (selected views, original units),
-        ``joints3d_gt (F, J, 3)`` mm after placement, ``keypoints2d_gt (F, V, J, 2)``
-        clean distorted projections, labels copied, ``extra['sim_errors'] (F, V, J)``
-        uint8 bit flags (``ERR_*``) and ``meta`` = noise params, seed, views, placement.
+        ``joints3d_gt (F, J, 3)`` mm after placement and the convention,
+        ``keypoints2d_gt (F, V, J, 2)`` clean distorted projections of it, labels copied,
+        ``extra['sim_errors'] (F, V, J)`` uint8 bit flags (``ERR_*``) and ``meta`` =
+        noise params, seed, views, placement, convention (its resolved definition).
     """
     noise = load_noise_model(noise)
+    conv = load_convention(convention)
     sk = poses.skeleton
+    check_skeleton(conv, sk)
     if views is None:
         views = list(range(len(rig)))
     views = [int(v) for v in views]
@@ -445,6 +459,13 @@ def simulate_predictions(poses: Poses, rig: Rig, noise: NoiseModel | str = "typi
         X, placement = place_poses(poses, rig.in_units("mm"), up)  # all cameras: --views does not move the person
     else:
         placement = {"center": False}
+    conv_meta = {"name": conv.name, "up": None, "definition": conv.to_dict()}
+    if not conv.is_identity:  # identity: X untouched, bit-identical to a run without conventions
+        world_up = np.asarray(placement["up"]) if center else parse_up(up)
+        if world_up is None:
+            world_up = estimate_rig_up(rig.in_units("mm"))  # all cameras, as the placement
+        X = conv.apply(X, up=world_up)
+        conv_meta["up"] = [float(x) for x in world_up]
     sigmas = noise.sigmas(sk)  # (J,)
     F, J = X.shape[:2]
     V = len(sel)
@@ -469,6 +490,7 @@ def simulate_predictions(poses: Poses, rig: Rig, noise: NoiseModel | str = "typi
         "camera_names": sel.names,
         "pixel_scale": scale.tolist(),
         "placement": placement,
+        "convention": conv_meta,
     }
     return Predictions(
         keypoints2d=uv, confidence=conf, rig=sel, skeleton=sk, joints3d_gt=X, keypoints2d_gt=uv_gt,
