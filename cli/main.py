@@ -30,6 +30,7 @@ COMMAND_MODULES = [
     "cli.export",
     "cli.plot",
     "cli.score",
+    "cli.validate",
     "cli.check",
     "cli.leaderboard",
     "cli.refine",
