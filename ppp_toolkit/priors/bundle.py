@@ -47,16 +47,31 @@ class HopPCA:
     explained_variance_ratio: np.ndarray
     total_variance: float
     n_samples: int
+    #: mean variance (mm²) of the discarded directions with non-zero variance (the
+    #: probabilistic-PCA noise variance σ² of Tipping & Bishop 1999); set by :meth:`truncated`
+    noise_variance: float | None = None
 
     @property
     def dim(self) -> int:
         return self.components.shape[0]
 
     def truncated(self, D: int) -> "HopPCA":
+        """The leading ``D`` components; ``noise_variance`` = mean of the stored variances
+        beyond ``D`` that are above ``1e-9`` of the largest (structural zeros such as the
+        root's coordinates in hop 0 or hop 2's parity null space do not count)."""
         if D > self.components.shape[0]:
             raise InputError(f"hop {self.hop}: prior stores {self.components.shape[0]} components, asked for D = {D}")
+        ev = np.asarray(self.explained_variance, float)
+        rest = ev[D:]
+        rest = rest[rest > 1e-9 * (ev.max() if ev.size else 0.0)]
+        if rest.size:
+            sigma2 = float(rest.mean())
+        elif self.noise_variance is not None:
+            sigma2 = self.noise_variance
+        else:  # every stored direction kept: what the stored total leaves over
+            sigma2 = max(0.0, float(self.total_variance - ev.sum())) / max(1, self.mean.shape[0] - ev.size)
         return HopPCA(self.hop, self.mean, self.components[:D], self.explained_variance[:D],
-                      self.explained_variance_ratio[:D], self.total_variance, self.n_samples)
+                      self.explained_variance_ratio[:D], self.total_variance, self.n_samples, sigma2)
 
     def to_arrays(self) -> dict:
         return {"mean": self.mean, "components": self.components, "explained_variance": self.explained_variance,

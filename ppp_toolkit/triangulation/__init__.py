@@ -62,7 +62,22 @@ DEFAULTS = {
     "rooting": "self",
     "normalization": "angle",
     "robust_kernel": "cauchy",
-    "robust_scale": 0.0087,      # normalised units (rad); 10 px at f = 1150 px
+    # "auto": calibrate.SCALE_FACTOR × the median first-pass residual, within
+    # calibrate.SCALE_BOUNDS (8.7 mrad = 10 px at f = 1150 on the simulated `typical` preset);
+    # a number: that fixed scale in normalised units (rad)
+    "robust_scale": "auto",
+    # HT: replace the prior's mean by each sequence's own mean shape from a first-pass robust
+    # AT (calibrate.person_means) when the sequence has at least adapt_min_frames frames
+    "adapt": True,
+    "adapt_min_frames": 30,
+    # HT: probabilistic-PCA penalty inside each hop's subspace, β σ²/e_k per component
+    # (holistic.build_model); keeps joints that no view sees near the (adapted) mean
+    "ppca_beta": 1.0,
+    # HT: scale the data term's squared confidences so that their median over the call is
+    # this value (calibrate.confidence_gain): λ then means the same for a detector whose
+    # scores run lower (OpenPose: median c² 0.41 on the Pose2Sim demo) as for the simulator's
+    # `typical` preset the λ were tuned on (median c² 0.81); 0 = off (raw confidences)
+    "confidence_reference": 0.81,
     # IRLS steps (on AT, on HT) per method: AT alone converges in ~6 steps; for HT one AT
     # step then 4 HT steps (the prior makes HT's residuals the better outlier test).  Subject
     # 03 typical, 4 / 2 views, mm: (1, 3) 19.78 / 40.02, (1, 4) 19.72 / 39.98, (1, 6) 19.68 /
@@ -288,7 +303,8 @@ def triangulate(preds: Predictions, method: str = "ht", prior=None, lambdas=None
                 *, up=None, normalization: str | None = None, robust_scale: float | None = None,
                 robust_kernel: str | None = None, robust_iters: tuple[int, int] | None = None,
                 block_frames: int | None = None, chunk_frames: int | None = None, tol: float | None = None,
-                backend: str | None = None, threads: int | None = None) -> TriangulationResult:
+                backend: str | None = None, threads: int | None = None, adapt: bool | None = None,
+                adapt_min_frames: int | None = None, ppca_beta: float | None = None) -> TriangulationResult:
     """Triangulate 2D predictions into 3D poses (BLAS limited to one thread during the call).
 
     Args:
@@ -309,7 +325,15 @@ def triangulate(preds: Predictions, method: str = "ht", prior=None, lambdas=None
             cameras agree on an axis; else estimated once per call from the AT poses with
             :func:`~ppp_toolkit.priors.canonical.estimate_up`).  ``params["up_source"]`` /
             ``summary["up_source"]`` say which: ``"given"``, ``"rig"`` or ``"poses"``.
-        normalization, robust_scale, robust_kernel, robust_iters (AT, HT), block_frames,
+        robust_scale: the Cauchy scale in normalised image units (rad), or ``"auto"`` /
+            None (default): measured from the data (:func:`.calibrate.residual_scale`);
+            ``params["robust_scale_source"]`` says which (``"data"`` or ``"given"``).
+        adapt: HT only: self-calibrate the prior's mean per sequence (a sequence = one
+            (subject, action); :mod:`.calibrate`) when it has at least ``adapt_min_frames``
+            frames (default on, 30); ``summary["self_calibration"]`` records what was adapted.
+        ppca_beta: HT only: weight of the probabilistic-PCA penalty inside the prior's
+            subspaces (:func:`.holistic.build_model`; 0 = the paper's subspace-only prior).
+        normalization, robust_kernel, robust_iters (AT, HT), block_frames,
         chunk_frames, tol: advanced knobs, defaults in :data:`DEFAULTS`.
         backend: ``"numba"`` (default: the compiled per-frame kernels of :mod:`.kernels`,
             on ``threads`` cores) or ``"numpy"`` (the vectorised reference); the same
@@ -336,7 +360,7 @@ def triangulate(preds: Predictions, method: str = "ht", prior=None, lambdas=None
     with _one_blas_thread(), _kernel_pool(backend, threads) as (pool, n_threads):
         return _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, rooting, progress, up,
                             normalization, robust_scale, robust_kernel, robust_iters, block_frames, chunk_frames, tol,
-                            backend, n_threads, pool)
+                            backend, n_threads, pool, adapt, adapt_min_frames, ppca_beta)
 
 
 def available_cores() -> int:
@@ -370,7 +394,7 @@ def _kernel_pool(backend, threads):
 
 def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, rooting, progress, up,
                  normalization, robust_scale, robust_kernel, robust_iters, block_frames, chunk_frames, tol,
-                 backend="numpy", n_threads=1, pool=None):
+                 backend="numpy", n_threads=1, pool=None, adapt=None, adapt_min_frames=None, ppca_beta=None):
     t_start = time.perf_counter()
     if method not in METHODS:
         raise InputError(f"method: expected one of {', '.join(METHODS)}, got '{method}'")
@@ -388,7 +412,18 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
     normalization = normalization or DEFAULTS["normalization"]
     if normalization not in NORMALIZATIONS:
         raise InputError(f"normalization: expected one of {', '.join(NORMALIZATIONS)}, got '{normalization}'")
-    scale = float(robust_scale if robust_scale is not None else DEFAULTS["robust_scale"])
+    scale_req = robust_scale if robust_scale is not None else DEFAULTS["robust_scale"]
+    scale_auto = isinstance(scale_req, str)
+    if scale_auto and scale_req != "auto":
+        raise InputError(f"robust_scale: expected a number > 0 or 'auto', got '{scale_req}'")
+    scale = float("nan") if scale_auto else float(scale_req)
+    if not scale_auto and not (np.isfinite(scale) and scale > 0):
+        raise InputError(f"robust_scale: expected a finite number > 0 (normalised image units) or 'auto', got {scale}")
+    adapt = DEFAULTS["adapt"] if adapt is None else bool(adapt)
+    adapt_min_frames = int(DEFAULTS["adapt_min_frames"] if adapt_min_frames is None else adapt_min_frames)
+    if adapt_min_frames < 1:
+        raise InputError(f"adapt_min_frames: expected >= 1, got {adapt_min_frames}")
+    ppca_beta = float(DEFAULTS["ppca_beta"] if ppca_beta is None else ppca_beta)
     kernel = robust_kernel or DEFAULTS["robust_kernel"]
     it_at, it_ht = robust_iters if robust_iters is not None else DEFAULTS["robust_iters"].get(method, (0, 0))
     if not robust:
@@ -411,9 +446,10 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
     if not any_point:
         raise DataError("keypoints2d: no finite 2D point with positive confidence in any frame or view; nothing to triangulate")
 
+    norm_eff = normalization if method != "lt" else "metric"
     params = {"method": method, "min_views": min_views, "robust": robust,
-              "robust_kernel": kernel if robust else None, "robust_scale": scale if robust else None,
-              "robust_iters": [it_at, it_ht] if robust else None, "normalization": normalization if method != "lt" else "metric"}
+              "robust_kernel": kernel if robust else None, "robust_scale": None,
+              "robust_iters": [it_at, it_ht] if robust else None, "normalization": norm_eff}
 
     # ---- prior / model
     model = None
@@ -427,9 +463,24 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
         if rooting not in _ht.ROOTINGS:
             raise InputError(f"rooting: expected one of {', '.join(_ht.ROOTINGS)}, got '{rooting}'")
         pcas = {h: prior.hop(h, D) for h, D in zip(hops_, dims_)}
-        model = _ht.build_model(sk, pcas, dict(zip(hops_, lams_)), rooting)
-        mu0 = prior.hop(0, 0).mean.reshape(J, 3) if 0 in prior.pca else np.zeros((J, 3))
-        params.update({"hops": hops_, "lambdas": lams_, "dims": dims_, "rooting": rooting, "prior": prior.identity()})
+        model = _ht.build_model(sk, pcas, dict(zip(hops_, lams_)), rooting, beta=ppca_beta)
+        mu0 = _base_mean_pose(prior, sk)
+        params.update({"hops": hops_, "lambdas": lams_, "dims": dims_, "rooting": rooting, "ppca_beta": ppca_beta,
+                       "prior": prior.identity()})
+
+    # ---- first pass (robust AT on a sample of every sequence's frames): the robust scale
+    # from the data, the world up when the cameras do not give it, the person's shape
+    seq_id, seq_labels = _sequence_ids(preds, F)
+    first = None
+    scale_info = None
+    if (robust and scale_auto) or model is not None:
+        first = _first_pass(kp, conf, preds.rig, seq_id, min_views, norm_eff, robust, scale_auto, scale, kernel,
+                            DEFAULTS["robust_iters"]["at"][0], method == "lt")
+        if robust and scale_auto:
+            scale, scale_info = first["scale"], first["scale_info"]
+    if robust:
+        params["robust_scale"] = scale
+        params["robust_scale_source"] = "data" if scale_auto else "given"
     # ---- up (HT only): given, else the rig's (cameras agree on an axis), else from AT poses
     R_up = np.eye(3)
     up_source = None
@@ -440,12 +491,7 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
             if up_v is None:
                 from ..priors.canonical import estimate_up
 
-                sub = np.unique(np.linspace(0, F - 1, min(F, 2048)).astype(int))
-                cams0 = _Cams(preds.rig, np.eye(3))
-                x, y, valid, c2, _, coef = _block_points(kp[sub], conf[sub], cams0, False)
-                usable = (valid.sum(0) >= min_views)[None].astype(float)
-                Xs, _, _, _ = _at(x, y, c2, usable, cams0, normalization, robust, scale, kernel, it_at, coef)
-                up_v = estimate_up(_dlt.planes_to_joints(Xs, len(sub)), sk)
+                up_v = estimate_up(first["X"], sk)
                 up_source = "poses"
         else:
             up_v = np.asarray(up, float).reshape(3)
@@ -456,6 +502,19 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
         R_up = _ht.up_alignment(up_v)
         params["up"] = [float(a) for a in up_v]
         params["up_source"] = up_source
+    # ---- the prior's right-hand side per sequence (self-calibrated means)
+    calib = None
+    if model is not None:
+        calib = _adapted_prior(model, mu0, first, R_up, seq_id, seq_labels, min_views, adapt, adapt_min_frames)
+        params["adapt"] = {"enabled": adapt, "min_frames": adapt_min_frames, "sequences_adapted": int(calib["adapted"].sum())}
+    # ---- HT: the data term's confidence scale (λ independent of the detector's score scale)
+    conf_gain2 = 1.0
+    if model is not None:
+        ref = float(DEFAULTS["confidence_reference"])
+        med = first["c2_median"]
+        if ref > 0 and method != "lt" and np.isfinite(med) and med > 0:
+            conf_gain2 = ref / med
+        params["confidence_gain"] = conf_gain2
     cams = _Cams(preds.rig, R_up)
 
     poses = np.empty((F, J, 3))       # every block writes all its entries
@@ -469,8 +528,8 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
 
     fast = None
     if backend == "numba":
-        fast = _Compiled(cams, method, normalization if method != "lt" else "metric", min_views, robust, scale, kernel,
-                         it_at, it_ht, tol, model, mu0 if model is not None else None, R_up, yaw, pool, n_threads)
+        fast = _Compiled(cams, method, norm_eff, min_views, robust, scale, kernel,
+                         it_at, it_ht, tol, model, calib, R_up, yaw, pool, n_threads, np.sqrt(conf_gain2))
     numpy_chunks = range(0, F, cf) if fast is None else range(0)  # the numpy backend's loop
     for c0 in numpy_chunks:
         c1 = min(F, c0 + cf)
@@ -482,7 +541,9 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
             nfail_total += nf
             usable = valid.sum(0) >= min_views
             uw = usable[None].astype(float)
-            X, w2, fw, m_at = _at(x, y, c2, uw, cams, normalization if method != "lt" else "metric", robust, scale, kernel, it_at, coef)
+            if conf_gain2 != 1.0:
+                c2 *= conf_gain2
+            X, w2, fw, m_at = _at(x, y, c2, uw, cams, norm_eff, robust, scale, kernel, it_at, coef)
             X[:, ~usable] = np.nan
             t_at += time.perf_counter() - ta
             blocks.append((b0, b1, x, y, valid, c2, uw, usable, X, w2, fw, coef, m_at))
@@ -494,8 +555,9 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
             cs, sn = yaw(np.concatenate([_dlt.planes_to_joints(blk[8], blk[1] - blk[0]) for blk in blocks]))
             for b0, b1, x, y, valid, c2, uw, usable, X, w2, fw, coef, m_at in blocks:
                 sl = slice(b0 - c0, b1 - c0)
-                Y, used = _ht_block(X, x, y, coef, m_at, c2, uw, w2, fw, cams, model, cs[sl], sn[sl], mu0,
-                                    robust, scale, kernel, it_ht, tol, stats, J)
+                rows = calib["row"][b0:b1]
+                Y, used = _ht_block(X, x, y, coef, m_at, c2, uw, w2, fw, cams, model, cs[sl], sn[sl],
+                                    calib["mu0"][rows], calib["qcm"][rows], robust, scale, kernel, it_ht, tol, stats, J)
                 _finish_block(poses, reproj, b0, b1, Y, x, y, valid, cams, R_up, J, esum)
                 fb = b1 - b0
                 filled[b0:b1] = (~usable.reshape(J, fb).T) & used[:, None]
@@ -505,7 +567,7 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
     if fast is not None:
         for c0 in range(0, F, cf):
             c1 = min(F, c0 + cf)
-            fast.chunk(kp[c0:c1], conf[c0:c1], poses[c0:c1], reproj[c0:c1], filled[c0:c1], esum, stats)
+            fast.chunk(kp[c0:c1], conf[c0:c1], poses[c0:c1], reproj[c0:c1], filled[c0:c1], esum, stats, c0)
             if progress is not None:
                 progress(c1, F)
         nfail_total, t_at, t_ht = fast.nfail, fast.t_at, fast.t_ht
@@ -533,10 +595,115 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
         "backend": backend,
         "threads": n_threads,
     }
+    if robust:
+        summary["robust_scale"] = {"value": scale, "source": params["robust_scale_source"],
+                                   "px_at_f1150": scale * 1150.0, **(scale_info or {})}
     if model is not None:
         summary.update({"up": params["up"], "up_source": params["up_source"], "borrowed_yaw_frames": yaw.borrowed, "cg_max_iterations": stats.iterations,
-                        "dense_fallback_frames": stats.dense_frames, "max_rel_residual": stats.max_rel_residual})
+                        "dense_fallback_frames": stats.dense_frames, "max_rel_residual": stats.max_rel_residual,
+                        "self_calibration": calib["summary"]})
     return TriangulationResult(poses, filled, n_views, reproj, summary, params)
+
+
+def _base_mean_pose(prior, skeleton) -> np.ndarray:
+    """The base prior's mean pose ``(J, 3)`` (canonical, root-relative, mm): hop 0's mean,
+    else the joints rebuilt from hop 1's mean bones (``G_1`` sums them along the tree)."""
+    J = skeleton.n_joints
+    if 0 in prior.pca:
+        return prior.hop(0, 0).mean.reshape(J, 3).copy()
+    if 1 in prior.pca:
+        return skeleton.G(1) @ prior.hop(1, 0).mean.reshape(-1, 3)
+    return np.zeros((J, 3))
+
+
+def _sequence_ids(preds, F):
+    """``(F,)`` int sequence of every frame and the labels: one sequence = one (subject,
+    action) of the predictions (:func:`.temporal.sequence_labels`), in any frame order."""
+    from .temporal import sequence_labels
+
+    lab = sequence_labels(preds.subject, preds.action, F)
+    if lab is None:
+        return np.zeros(F, np.int64), ["all"]
+    names, ids = np.unique(lab, return_inverse=True)
+    return ids.astype(np.int64).reshape(F), [str(n) for n in names]
+
+
+def _first_pass(kp, conf, rig, seq_id, min_views, normalization, robust, scale_auto, scale, kernel, iters, lt):
+    """Robust AT on a sample of every sequence's frames (:func:`.calibrate.sample_frames`),
+    world of the rig (mm).  Returns ``{"sub": (N,) frames, "X": (N, J, 3), "usable": (N, J),
+    "scale", "scale_info"}``; with ``scale_auto`` the scale is measured on a plain AT fit
+    of the same frames first (:func:`.calibrate.residual_scale`)."""
+    from . import calibrate as _cal
+
+    sub = _cal.sample_frames(seq_id)
+    N = len(sub)
+    cams0 = _Cams(rig, np.eye(3))
+    x, y, valid, c2, _, coef = _block_points(kp[sub], conf[sub], cams0, lt)
+    nv = valid.sum(0)
+    usable = nv >= min_views
+    uw = usable[None].astype(float)
+    info = None
+    if robust and scale_auto:
+        X0, w2, _, _ = _at(x, y, c2, uw, cams0, normalization, False, 1.0, kernel, 0, coef)
+        X0[:, ~usable] = np.nan
+        rx, ry, _ = _dlt.residual_planes(X0, x, y, cams0.R, cams0.t)
+        scale, info = _cal.residual_scale(rx, ry, nv, valid & usable[None])
+    X, _, _, _ = _at(x, y, c2, uw, cams0, normalization, robust, scale, kernel, iters if robust else 0, coef)
+    X[:, ~usable] = np.nan
+    J = kp.shape[2]
+    c2_median = float(np.median(c2[valid])) if valid.any() else float("nan")
+    return {"sub": sub, "X": _dlt.planes_to_joints(X, N), "usable": usable.reshape(J, N).T, "scale": scale,
+            "scale_info": info, "c2_median": c2_median}
+
+
+def _adapted_prior(model, mu0, first, R_up, seq_id, seq_labels, min_views, adapt, min_frames):
+    """The prior's right-hand side per sequence: ``{"qcm": (S, 3J) coordinate-major, "mu0":
+    (S, J, 3), "row": (F,) each frame's sequence, "adapted": (S,), "summary"}`` (also under the
+    names the compiled backend uses, ``qcm_table`` / ``mu0_table``)."""
+    from . import calibrate as _cal
+
+    sk = model.skeleton
+    J = sk.n_joints
+    S = len(seq_labels)
+    perm = model._cm()["perm"]
+    counts = np.bincount(seq_id, minlength=S)
+    if adapt:
+        X = first["X"] @ R_up.T  # up-aligned world, as HT sees it
+        Z, own = _cal.canonical_poses(X, sk, _ht.yaw_rotations)
+        ok = first["usable"] & np.isfinite(Z).all(-1) & own[:, None] & first["usable"][:, [sk.root]]
+        means, adapted, from_data = _cal.person_means(Z, ok, seq_id[first["sub"]], S, counts, mu0, min_frames)
+    else:
+        means, adapted, from_data = np.broadcast_to(mu0, (S, J, 3)).copy(), np.zeros(S, bool), np.zeros((S, J), bool)
+    q = np.where(adapted[:, None], means.reshape(S, -1) @ model.P.T, model.q[None, :])  # q_for(Z̄) = P vec(Z̄)
+    qcm = np.ascontiguousarray(q[:, perm])
+    summary = {"enabled": bool(adapt), "min_frames": int(min_frames), "sequences": S,
+               "sequences_adapted": int(adapted.sum()), "frames_sampled": int(len(first["sub"])) if adapt else 0}
+    if adapt:
+        summary["per_sequence"] = [_shape_summary(lbl, int(counts[i]), bool(adapted[i]), means[i], mu0, from_data[i], sk)
+                                   for i, lbl in enumerate(seq_labels[:SELF_CALIBRATION_LISTED])]
+        summary["prior_mean"] = _shape_summary("prior", 0, False, mu0, mu0, np.zeros(J, bool), sk)
+    return {"qcm": qcm, "mu0": means, "qcm_table": qcm, "mu0_table": means, "row": seq_id, "adapted": adapted,
+            "summary": summary}
+
+
+#: sequences listed one by one in ``summary["self_calibration"]["per_sequence"]``
+SELF_CALIBRATION_LISTED = 200
+
+
+def _shape_summary(label, frames, adapted, mean, base, from_data, sk) -> dict:
+    """A few proportions of a mean pose ``(J, 3)`` mm for the summary (and the joints kept
+    from the base prior)."""
+    lh, rh = mean[sk.fid("left_hip")], mean[sk.fid("right_hip")]
+    ls, rs = mean[sk.fid("left_shoulder")], mean[sk.fid("right_shoulder")]
+    out = {"sequence": label, "frames": frames, "adapted": adapted,
+           "hip_width_mm": round(float(np.linalg.norm(rh - lh)), 1),
+           "shoulder_width_mm": round(float(np.linalg.norm(rs - ls)), 1),
+           "pelvis_to_shoulders_mm": round(float(np.linalg.norm(0.5 * (ls + rs) - mean[sk.root])), 1)}
+    if adapted:
+        out["shift_from_prior_mm"] = round(float(np.linalg.norm(mean - base, axis=-1).mean()), 1)
+        out["joints_from_prior"] = [sk.joint_names[j] for j in np.nonzero(~from_data)[0]]
+        out["mean_pose_mm"] = np.round(mean, 1).tolist()
+    return out
 
 
 class _YawCarry:
@@ -562,8 +729,11 @@ class _YawCarry:
         return cs, sn
 
 
-def _ht_block(X, x, y, coef, m_at, c2, uw, w2, fw, cams, model, cs, sn, mu0, robust, scale, kernel, it_ht, tol, stats, J):
-    """HT for one block; returns ``Y (3, N)`` (up-aligned world) and ``used (Fb,)`` frames solved."""
+def _ht_block(X, x, y, coef, m_at, c2, uw, w2, fw, cams, model, cs, sn, mu0, qcm, robust, scale, kernel, it_ht, tol, stats, J):
+    """HT for one block; returns ``Y (3, N)`` (up-aligned world) and ``used (Fb,)`` frames solved.
+
+    ``mu0 (Fb, J, 3)`` each frame's mean pose and ``qcm (Fb, 3J)`` its prior right-hand side
+    (coordinate-major): the sequence's self-calibrated prior (:func:`_adapted_prior`)."""
     N = X.shape[1]
     Fb = N // J
     X3 = X.reshape(3, J, Fb)
@@ -578,12 +748,13 @@ def _ht_block(X, x, y, coef, m_at, c2, uw, w2, fw, cams, model, cs, sn, mu0, rob
         Zat = np.stack([cs * X3[0] + sn * X3[1], cs * X3[1] - sn * X3[0], X3[2]])  # (3, J, Fb)
         with np.errstate(all="ignore"):
             # fallback root: align the mean pose to the triangulated joints
-            fb_root = np.where(okj, Zat - mu0.T[:, :, None], 0.0).sum(1) / cnt
+            fb_root = np.where(okj, Zat - mu0.transpose(2, 1, 0), 0.0).sum(1) / cnt
         Zr = Zat[:, model.skeleton.root]
         Zroot = np.where(np.isfinite(Zr).all(0), Zr, fb_root)
         Zroot = np.where(np.isfinite(Zroot), Zroot, 0.0)
     w2h = w2
     Y = None
+    q3 = qcm.reshape(Fb, 3, J).transpose(1, 2, 0)
     base = c2 * uw * fw if it_ht > 0 else None  # the IRLS weights multiply this
     for k in range(1 + it_ht):
         if k > 0:
@@ -597,7 +768,7 @@ def _ht_block(X, x, y, coef, m_at, c2, uw, w2, fw, cams, model, cs, sn, mu0, rob
             m[0][:, ~used] = m[3][:, ~used] = m[5][:, ~used] = 1.0
         # the IRLS steps before the last only set weights: a few CG steps are enough there
         fixed = None if k == it_ht else IRLS_CG_STEPS
-        Y3 = _ht.ht_block(m, cs, sn, model, Zroot, x0, tol=tol, stats=stats, fixed_iterations=fixed)
+        Y3 = _ht.ht_block(m, cs, sn, model, Zroot, x0, tol=tol, stats=stats, fixed_iterations=fixed, q=q3)
         x0 = Y3
         Y = Y3.reshape(3, N)
     Y = Y.copy()
@@ -640,8 +811,8 @@ class _Compiled:
     points that do not converge, AT, the chunk's yaw with borrowing across chunks, HT,
     reprojection errors), on the natural ``(F, V, J)`` layout."""
 
-    def __init__(self, cams, method, normalization, min_views, robust, scale, kernel, it_at, it_ht, tol, model, mu0, R_up,
-                 yaw, pool=None, n_threads=1):
+    def __init__(self, cams, method, normalization, min_views, robust, scale, kernel, it_at, it_ht, tol, model, calib, R_up,
+                 yaw, pool=None, n_threads=1, conf_gain=1.0):
         from . import kernels as _k
 
         self.k = _k
@@ -673,10 +844,12 @@ class _Compiled:
             J = model.skeleton.n_joints
             self.P = np.ascontiguousarray(cm["P"])
             self.Pblk = np.ascontiguousarray(_ht._pblocks(cm["P"], J))
-            self.q = np.ascontiguousarray(cm["q"].reshape(-1))
+            self.qtab = np.ascontiguousarray(calib["qcm_table"], dtype=float)  # (S, 3J)
             self.Proot = np.ascontiguousarray(cm["Proot"].reshape(3 * J, 3))
-            self.mu0 = np.ascontiguousarray(mu0, dtype=float)
+            self.mu0tab = np.ascontiguousarray(calib["mu0_table"], dtype=float)  # (S, J, 3)
+            self.row = np.ascontiguousarray(calib["row"], dtype=np.int64)  # (F,)
         self.yaw = yaw
+        self.conf_gain = float(conf_gain)  # confidences are multiplied by this (HT's data-term scale)
         self.nfail = 0
         self.t_at = 0.0
         self.t_ht = 0.0
@@ -708,12 +881,15 @@ class _Compiled:
         for fut in [self.pool.submit(fn, int(b0), int(b1)) for b0, b1 in zip(b[:-1], b[1:]) if b1 > b0]:
             fut.result()
 
-    def chunk(self, kp, conf, poses, reproj, filled, esum, stats):
-        """Triangulate frames ``kp (Fc, V, J, 2)``, ``conf (Fc, V, J)`` into the output slices."""
+    def chunk(self, kp, conf, poses, reproj, filled, esum, stats, c0=0):
+        """Triangulate frames ``kp (Fc, V, J, 2)``, ``conf (Fc, V, J)`` (frames ``c0:c0+Fc``
+        of the call) into the output slices."""
         k = self.k
         ta = time.perf_counter()
         kp = np.ascontiguousarray(kp, dtype=float)
         conf = np.ascontiguousarray(conf, dtype=float)
+        if self.conf_gain != 1.0:
+            conf = conf * self.conf_gain
         Fc, V, J, _ = kp.shape
         x, y, failed, X, w2, base, valid, usable, Y, used, iters, dense, es = self._scratch(Fc, V, J)
         tol_u = k.UNDISTORT_RESIDUAL
@@ -733,9 +909,10 @@ class _Compiled:
             steps = int(IRLS_CG_STEPS or 0)
             at_root = self.model.rooting == "at"
             root = self.model.skeleton.root
+            row = self.row[c0:c0 + Fc]
             self._par(Fc, lambda a, b: k.holistic(
-                x[a:b], y[a:b], w2[a:b], base[a:b], X[a:b], cs[a:b], sn[a:b], self.P, self.Pblk, self.q, self.Proot,
-                at_root, root, self.mu0, self.R, self.t, self.basis, self.n_solves, steps, self.tol, 40, self.scale,
+                x[a:b], y[a:b], w2[a:b], base[a:b], X[a:b], cs[a:b], sn[a:b], self.P, self.Pblk, self.qtab, self.Proot,
+                at_root, root, self.mu0tab, row[a:b], self.R, self.t, self.basis, self.n_solves, steps, self.tol, 40, self.scale,
                 self.kernel, Y[a:b], used[a:b], iters[a:b], dense[a:b]))
             stats.iterations = max(stats.iterations, int(iters.max(initial=0)))
             stats.dense_frames += int(dense.sum())

@@ -83,6 +83,15 @@ class HolisticModel:
     P: np.ndarray | None = None
     q: np.ndarray | None = None
     Proot: np.ndarray | None = None
+    beta: float = 0.0
+
+    def q_for(self, mean_pose: np.ndarray) -> np.ndarray:
+        """``q (n,)`` (joint-major) of the same model with every hop's mean replaced by the
+        features of ``mean_pose (J, 3)`` (canonical frame, root-relative, mm): ``P vec(Z̄)``
+        (each hop's target ``c_s = H_s vec(Z̄)``, and ``H_s`` is translation-free for
+        ``rooting="self"``; for ``"at"`` ``Z̄`` must have its root at 0)."""
+        Z = np.asarray(mean_pose, float).reshape(-1)
+        return self.P @ Z
 
     @property
     def n(self) -> int:
@@ -106,11 +115,22 @@ class HolisticModel:
         return self._cm_cache
 
 
-def build_model(skeleton: Skeleton, pcas: dict, lambdas: dict, rooting: str = "self") -> HolisticModel:
+def build_model(skeleton: Skeleton, pcas: dict, lambdas: dict, rooting: str = "self", beta: float = 0.0) -> HolisticModel:
     """Build :class:`HolisticModel` from ``pcas {hop: HopPCA}`` (already truncated to ``D_s``)
-    and ``lambdas {hop: λ_s}`` (``λ_s >= 0``)."""
+    and ``lambdas {hop: λ_s}`` (``λ_s >= 0``).
+
+    ``beta > 0`` adds the probabilistic-PCA penalty *inside* each hop's subspace (Tipping &
+    Bishop 1999: a Gaussian with the component variances ``e_k``, noise variance ``σ²`` =
+    the hop's ``noise_variance``): ``N_s`` becomes ``N_s + M_sᵀ diag(√(β σ²/e_k)) M_s``, so a
+    move along component ``k`` costs ``β σ²/e_k`` of what the same move out of the subspace
+    costs.  The subspace is then no longer free: a joint no view sees is held near the mean
+    instead of being undetermined.  Still one fixed matrix: the solver is unchanged.
+    """
     if rooting not in ROOTINGS:
         raise InputError(f"rooting: expected one of {', '.join(ROOTINGS)}, got '{rooting}'")
+    beta = float(beta)
+    if not np.isfinite(beta) or beta < 0:
+        raise InputError(f"ppca_beta: expected a finite value >= 0, got {beta}")
     J = skeleton.n_joints
     n = 3 * J
     T = np.eye(n) - np.kron(np.ones((J, 1)) @ np.eye(J)[[skeleton.root]], np.eye(3))
@@ -127,6 +147,12 @@ def build_model(skeleton: Skeleton, pcas: dict, lambdas: dict, rooting: str = "s
             raise InputError(f"prior hop {s}: components have {M.shape[1]} features, skeleton '{skeleton.name}' "
                              f"has {C3.shape[0]} (3K) -- the prior was fitted for another skeleton")
         N = np.eye(M.shape[1]) - M.T @ M
+        if beta > 0 and M.shape[0] > 0:
+            ev = np.asarray(h.explained_variance, float)[: M.shape[0]]
+            sigma2 = float(h.noise_variance or 0.0)
+            with np.errstate(all="ignore"):
+                w = np.where(ev > 0, np.sqrt(beta * sigma2 / ev), 0.0)
+            N = N + (M.T * w) @ M
         Hs = G3 @ N @ C3
         if rooting == "self":
             Hs = Hs @ T
@@ -138,7 +164,7 @@ def build_model(skeleton: Skeleton, pcas: dict, lambdas: dict, rooting: str = "s
     P = 0.5 * (P + P.T)
     Proot = P @ np.kron(np.ones((J, 1)), np.eye(3)) if rooting == "at" else np.zeros((n, 3))
     return HolisticModel(skeleton, hops, tuple(pcas[s].dim for s in hops), tuple(float(lambdas.get(s, 0.0)) for s in hops),
-                         rooting, H, c, P, q, Proot)
+                         rooting, H, c, P, q, Proot, beta)
 
 
 # ---------------------------------------------------------------------- rotations
@@ -377,7 +403,7 @@ def solve_system(A6: np.ndarray, rhs: np.ndarray, Pcm: np.ndarray, x0: np.ndarra
 
 def ht_block(m: np.ndarray, c: np.ndarray, s: np.ndarray, model: HolisticModel, Zroot: np.ndarray | None,
              x0: np.ndarray | None, tol: float = 1e-8, stats: SolveStats | None = None,
-             fixed_iterations: int | None = None) -> np.ndarray:
+             fixed_iterations: int | None = None, q: np.ndarray | None = None) -> np.ndarray:
     """HT of a block of frames in an up-aligned world (up = +z), frames on the last axis.
 
     ``m (9, J, Fb)`` normal planes of the data term in that world (6 entries of ``A_j``
@@ -385,11 +411,14 @@ def ht_block(m: np.ndarray, c: np.ndarray, s: np.ndarray, model: HolisticModel, 
     yaw of each frame (``R_f = [[c, s, 0], [-s, c, 0], [0, 0, 1]]``), ``Zroot (3, Fb)``
     the canonical-frame root ``R_f Y_root`` for ``rooting="at"``, ``x0 (3, J, Fb)``
     starting poses (world, finite) or None; ``tol``, ``fixed_iterations``: see
-    :func:`solve_system`.  Returns ``Y (3, J, Fb)`` (world, up-aligned).
+    :func:`solve_system`; ``q (3, J, Fb)``: each frame's prior right-hand side
+    (coordinate-major; default the model's ``q`` for every frame, e.g.
+    :meth:`HolisticModel.q_for` of a self-calibrated mean).  Returns ``Y (3, J, Fb)``
+    (world, up-aligned).
     """
     cm = model._cm()
     mz = rotate_sym_planes(m, c, s)
-    rhs = cm["q"][:, :, None] - mz[6:9]
+    rhs = (cm["q"][:, :, None] if q is None else q) - mz[6:9]
     if model.rooting == "at" and Zroot is not None:
         rhs = rhs + np.einsum("kja,af->kjf", cm["Proot"], Zroot)
     z0 = None

@@ -688,14 +688,16 @@ def _frame_system(xc, yc, w2, x0, zr, c, s, basis, Pblk, qcm, Proot, J, V, M9, A
 
 
 @njit(**_OPTS)
-def holistic(x, y, w2_at, base, X_at, cs, sn, P, Pblk, qcm, Proot, rooting_at, root, mu0,
+def holistic(x, y, w2_at, base, X_at, cs, sn, P, Pblk, qcm, Proot, rooting_at, root, mu0, seq,
              R, t, basis, n_solves, cg_steps, tol, max_iter, scale, kernel, Y, used_out, iters, dense):
     """HT of every frame (see the module docstring), :data:`HT_GROUP` frames at a time.
 
     ``x, y (F, V, J)`` normalised points, ``w2_at, base (F, V, J)`` from :func:`algebraic`,
     ``X_at (F, J, 3)`` AT poses (up-aligned world), ``cs, sn (F,)`` yaw, ``P (3J, 3J)``,
-    ``Pblk (6, J)``, ``qcm (3J,)``, ``Proot (3J, 3)`` the model in coordinate-major order,
-    ``mu0 (J, 3)`` mean pose (AT-rooting fallback), ``R, t, basis`` of the up-aligned
+    ``Pblk (6, J)``, ``qcm (S, 3J)``, ``Proot (3J, 3)`` the model in coordinate-major order
+    (one prior right-hand side per sequence: the self-calibrated means), ``mu0 (S, J, 3)``
+    mean pose per sequence (AT-rooting fallback), ``seq (F,)`` each frame's row of ``qcm``
+    and ``mu0``, ``R, t, basis`` of the up-aligned
     cameras; ``n_solves`` = 1 + IRLS steps; intermediate solves run ``cg_steps`` steps (0: to
     ``tol``).  Writes ``Y (F, J, 3)`` (NaN for unused frames), ``used_out (F,)``, ``iters
     (F,)`` CG steps of the last solve and ``dense (F,)``.  The groups start at frame 0 of
@@ -734,7 +736,7 @@ def holistic(x, y, w2_at, base, X_at, cs, sn, P, Pblk, qcm, Proot, rooting_at, r
             ok[g] = False
             if g < m:
                 f = f0 + g
-                ok[g] = _frame_start(X_at, f, J, root, mu0, cs[f], sn[f], rooting_at, x0[g], zr[g]) > 0
+                ok[g] = _frame_start(X_at, f, J, root, mu0[seq[f]], cs[f], sn[f], rooting_at, x0[g], zr[g]) > 0
                 for v in range(V):  # the frame's points (0 where missing: their weight is 0)
                     for j in range(J):
                         b = base[f, v, j]
@@ -760,7 +762,7 @@ def holistic(x, y, w2_at, base, X_at, cs, sn, P, Pblk, qcm, Proot, rooting_at, r
                             w2[v, j] = w2_at[f, v, j] if bl[g, v, j] > 0 else 0.0
                 else:  # IRLS weights from the current HT pose
                     _irls_j(x0[g], xc[g], yc[g], bl[g], R, t, scale, kernel, V, J, w2)
-                _frame_system(xc[g], yc[g], w2, x0[g], zr[g], cs[f], sn[f], basis, Pblk, qcm, Proot, J, V, M9,
+                _frame_system(xc[g], yc[g], w2, x0[g], zr[g], cs[f], sn[f], basis, Pblk, qcm[seq[f]], Proot, J, V, M9,
                               A6, B6, rhs, xs, g)
             last = k == n_solves - 1
             _gcg(A6, B6, P, rhs, xs, n, J, G, 0 if last else cg_steps, tol, max_iter, ws, vs, active, its, dn, M, b1, o1)
@@ -848,7 +850,7 @@ def warm_up() -> None:
     X = np.empty((F, J, 3))
     algebraic(x, y, conf, True, 2, R, t, basis, True, 1, 0.01, 0, 1e-12, X, w2, base, valid, np.empty((F, J), np.bool_))
     Y = np.empty((F, J, 3))
-    holistic(x, y, w2, base, X, np.ones(F), np.zeros(F), np.eye(n), np.zeros((6, J)), np.zeros(n), np.zeros((n, 3)), False, 0,
-             np.zeros((J, 3)), R, t, basis, 2, 3, 1e-7, 40, 0.01, 0, Y, np.empty(F, np.bool_), np.empty(F, np.int64),
+    holistic(x, y, w2, base, X, np.ones(F), np.zeros(F), np.eye(n), np.zeros((6, J)), np.zeros((1, n)), np.zeros((n, 3)), False, 0,
+             np.zeros((1, J, 3)), np.zeros(F, np.int64), R, t, basis, 2, 3, 1e-7, 40, 0.01, 0, Y, np.empty(F, np.bool_), np.empty(F, np.int64),
              np.empty(F, np.bool_))
     finish(X, x, y, valid, R, t, K, np.eye(3), False, np.empty((F, J, 3)), np.empty((F, V, J)), np.empty((F, 2, V)))

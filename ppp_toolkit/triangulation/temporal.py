@@ -52,6 +52,16 @@ METHODS = ("butterworth",)
 DEFAULTS = {"order": 4, "robust": True, "hampel_window": 7, "hampel_k": 3.0, "max_gap": 0}
 
 
+def sequence_labels(subject, action, n_frames: int):
+    """``(F,)`` str labels ``"subject/action"`` (the one rule for what is one sequence: a
+    (subject, action) pair; a missing axis counts as one value), or None when neither is given."""
+    if subject is None and action is None:
+        return None
+    F = int(n_frames)
+    lab = [np.full(F, "all") if x is None else np.asarray(x).astype(str).reshape(F) for x in (subject, action)]
+    return np.char.add(np.char.add(lab[0], "/"), lab[1])
+
+
 def split_sequences(n_frames: int, sequences=None, frame_index=None) -> list[tuple[int, int]]:
     """Contiguous sequences as ``[(start, stop), ...]`` (``stop`` exclusive), in frame order.
 

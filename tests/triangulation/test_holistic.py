@@ -71,13 +71,38 @@ def test_ht_block_equals_direct_lstsq(skel, rooting):
         np.testing.assert_allclose(Y[f], ref, atol=1e-6, rtol=0)
 
 
+#: the paper's prior: no penalty inside the subspace, the training mean (no self-calibration)
+PAPER = dict(ppca_beta=0.0, adapt=False)
+
+
 def test_ht_exact_in_prior_subspace(scene):
     p, prior, X = scene
     for rooting in ("self", "at"):
-        r = triangulate(p, prior=prior, robust=False, rooting=rooting)
+        r = triangulate(p, prior=prior, robust=False, rooting=rooting, **PAPER)
         assert np.abs(r.poses - X).max() < 1e-6, rooting
-        r = triangulate(p, prior=prior, robust=True, rooting=rooting)
+        r = triangulate(p, prior=prior, robust=True, rooting=rooting, **PAPER)
         assert np.abs(r.poses - X).max() < 1e-6, rooting
+
+
+def test_ht_exact_for_a_constant_shape_with_self_calibration(skel, scene):
+    """A person whose canonical shape never changes (far from the prior's mean and outside its
+    subspace), moving rigidly: the self-calibrated mean is that shape, so every prior term is
+    0 at the truth and HT returns it exactly -- with the PPCA penalty too (any β)."""
+    _, prior, _ = scene
+    canon, _ = subspace_poses(skel, 1, 6, seed=5)
+    shape = canon[0] + np.random.default_rng(3).normal(0, 40, canon[0].shape)
+    shape -= shape[skel.root]
+    X = place(np.repeat(shape[None], 40, axis=0), seed=8)  # 40 frames, each its own yaw and place
+    p = predictions(X, distorted_ring(), skel)
+    for beta in (0.0, 1.0, 100.0):
+        r = triangulate(p, prior=prior, robust=False, ppca_beta=beta)
+        assert r.summary["self_calibration"]["sequences_adapted"] == 1
+        assert np.abs(r.poses - X).max() < 1e-5, beta
+        assert np.abs(triangulate(p, prior=prior, robust=False, ppca_beta=beta, adapt=False).poses - X).max() > 1.0
+    # below the frame threshold the sequence keeps the base prior
+    r = triangulate(p, prior=prior, robust=False, adapt_min_frames=41)
+    assert r.summary["self_calibration"]["sequences_adapted"] == 0
+    assert np.abs(r.poses - X).max() > 1.0
 
 
 def test_ht_small_lambda_converges_to_truth_outside_subspace(skel, scene):
@@ -162,7 +187,7 @@ def test_min_views_and_filled(scene):
         r = triangulate(q, method=m)
         assert np.isnan(r.poses[:5, 3]).all() and np.isnan(r.poses[7, 13]).all()
         assert np.isfinite(r.poses[5:7]).all() and not r.filled.any()
-    r = triangulate(q, prior=prior, robust=False)
+    r = triangulate(q, prior=prior, robust=False, **PAPER)
     assert r.filled[:5, 3].all() and r.filled[7, 13] and r.filled.sum() == 6
     assert r.n_views[0, 3] == 1 and r.n_views[7, 13] == 0 and r.n_views[6, 3] == 4
     assert np.isfinite(r.poses).all()
@@ -250,7 +275,8 @@ def test_triangulate_ht_equals_stacked_lstsq_end_to_end(scene, rooting):
     p, prior, _ = _noisy(scene, sigma=4.0)
     p = replace(p, keypoints2d=p.keypoints2d[:6], confidence=p.confidence[:6], joints3d_gt=None)
     lam = [0.5, 0.2, 0.1]
-    res = triangulate(p, prior=prior, lambdas=lam, robust=False, rooting=rooting, up=[0, 0, 1])
+    beta = 2.0
+    res = triangulate(p, prior=prior, lambdas=lam, robust=False, rooting=rooting, up=[0, 0, 1], ppca_beta=beta, adapt=False)
     ca = dlt.camera_arrays(p.rig)
     xn = dlt.normalize_points(p.keypoints2d, ca["K"], ca["dist"], p.rig.cameras)
     basis = dlt.camera_basis(ca["R"], ca["t"])
@@ -258,9 +284,14 @@ def test_triangulate_ht_equals_stacked_lstsq_end_to_end(scene, rooting):
     _, z = dlt.residuals(X1, xn, ca["R"], ca["t"])             # (F, V, J)
     w = p.confidence * (z.mean(axis=1, keepdims=True) / z)     # angle rows: conf * z̄_j / z_vj
     Xat, _ = dlt.dlt(xn, w, basis)
+    # HT's data term: confidences scaled so that the median c² is the reference (0.81)
+    c = p.confidence[p.confidence > 0]
+    gain = np.sqrt(0.81 / np.median(c * c))
+    assert res.params["confidence_gain"] == pytest.approx(gain ** 2, rel=1e-12)
+    w = w * gain
     np.testing.assert_allclose(Xat, triangulate(p, method="at", robust=False).poses, atol=1e-6)
     Rf = canonical_rotations(Xat, p.skeleton, (0, 0, 1))
-    model = H.build_model(p.skeleton, {h: prior.hop(h) for h in (0, 1, 2)}, dict(zip((0, 1, 2), lam)), rooting)
+    model = H.build_model(p.skeleton, {h: prior.hop(h) for h in (0, 1, 2)}, dict(zip((0, 1, 2), lam)), rooting, beta=beta)
     Rt = np.concatenate([ca["R"], ca["t"][:, :, None]], 2)
     J, V = 17, 4
     for f in range(6):
@@ -283,7 +314,7 @@ def test_frame_without_hips_and_shoulders_borrows_yaw(scene, skel):
     drop = [skel.fid(r) for r in ("left_hip", "right_hip", "left_shoulder", "right_shoulder")]
     kp[3][:, drop] = np.nan
     conf[3][:, drop] = 0
-    r = triangulate(replace(p, keypoints2d=kp, confidence=conf), prior=prior, robust=False)
+    r = triangulate(replace(p, keypoints2d=kp, confidence=conf), prior=prior, robust=False, **PAPER)
     assert r.summary["borrowed_yaw_frames"] == 1
     assert r.filled[3, drop].all() and r.filled.sum() == 4
     assert np.isfinite(r.poses[3]).all()
