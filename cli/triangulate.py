@@ -27,7 +27,10 @@ def triangulate(
     min_views: Annotated[int, typer.Option("--min-views", help="Views a joint needs; below it LT/AT give NaN and HT fills it from the prior.")] = 2,
     robust: Annotated[Optional[bool], typer.Option("--robust/--no-robust", help="Down-weight outlier views (Cauchy IRLS) for AT and HT (default: on for HT, off for AT).")] = None,
     rooting: Annotated[Optional[str], typer.Option("--rooting", help="HT prior rooting: self (prior on Y minus its own pelvis, default) or at (the paper's: AT pelvis).")] = None,
-    robust_scale: Annotated[Optional[float], typer.Option("--robust-scale", help="Cauchy scale in normalised image units (pixels / focal length); default 0.0087 (10 px at f = 1150).")] = None,
+    robust_scale: Annotated[str, typer.Option("--robust-scale", help="Cauchy scale: auto (default: 2.43 × the median first-pass residual, bounded; 10 px at f = 1150 on the simulated typical preset) or a number in normalised image units (pixels / focal length, e.g. 0.0087).")] = "auto",
+    adapt: Annotated[bool, typer.Option("--adapt/--no-adapt", help="HT: self-calibrate the prior's mean to each sequence's own shape (first-pass robust AT) when it has at least --adapt-min-frames frames.")] = True,
+    adapt_min_frames: Annotated[int, typer.Option("--adapt-min-frames", help="HT: frames a sequence needs for --adapt.")] = 30,
+    ppca_beta: Annotated[Optional[float], typer.Option("--ppca-beta", help="HT: weight of the probabilistic-PCA penalty inside the prior's subspaces (0 = the paper's prior; default 1).")] = None,
     normalization: Annotated[Optional[str], typer.Option("--normalization", help="DLT row normalisation: angle (default) or metric.")] = None,
     up: Annotated[str, typer.Option("--up", help="World up for HT's body frame: auto (the cameras' mean image-up when they agree on an axis, else estimated from the AT poses), x, y, z, -x, -y, -z or a,b,c.")] = "auto",
     units: Annotated[Optional[str], typer.Option("--units", help="Units of the written joints3d: mm or m (default: m for .trc, mm otherwise).")] = None,
@@ -80,8 +83,8 @@ def triangulate(
             if cache_ready() is False:
                 console.print("compiling the triangulation kernels (first run only, ~15 s) ...")
         kw = dict(method=method, prior=bundle, lambdas=lam, hops=hp, dims=dm, min_views=min_views, robust=robust,
-                  rooting=rooting, robust_scale=robust_scale, normalization=normalization, up=up_v, threads=threads,
-                  backend=backend)
+                  rooting=rooting, robust_scale=_scale(robust_scale), normalization=normalization, up=up_v, threads=threads,
+                  backend=backend, adapt=adapt, adapt_min_frames=adapt_min_frames, ppca_beta=ppca_beta)
         if F >= PROGRESS_MIN_FRAMES:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -97,11 +100,10 @@ def triangulate(
 
             from ppp_toolkit.triangulation.temporal import smooth_poses
 
+            from ppp_toolkit.triangulation.temporal import sequence_labels
+
             # a sequence = one (subject, action): never filter across either boundary
-            seq = None
-            if p.subject is not None or p.action is not None:
-                lab = [np.full(F, "all") if x is None else x.astype(str) for x in (p.subject, p.action)]
-                seq = np.char.add(np.char.add(lab[0], "/"), lab[1])
+            seq = sequence_labels(p.subject, p.action, F)
             sm, info = smooth_poses(res.poses, p.fps, smooth, sequences=seq, frame_index=p.frame_index,
                                     order=smooth_order, return_info=True)
             res.poses = sm
@@ -125,6 +127,18 @@ def triangulate(
                           f"{sm_meta['sequences']} sequence(s), {sm_meta['outliers']} isolated outlier joint(s) replaced")
 
 
+def _scale(text: str):
+    """``--robust-scale``: ``auto`` or a number (checked by the library)."""
+    from ppp_toolkit.errors import InputError
+
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"--robust-scale: expected 'auto' or a number > 0 (normalised image units), got '{text}'") from None
+
+
 def _summary(res, p, out):
     import numpy as np
     from rich.table import Table
@@ -142,6 +156,24 @@ def _summary(res, p, out):
     if par["method"] == "ht":
         t.add_row("world up (source)", f"[{', '.join(f'{a:+.3g}' for a in par['up'])}] ({par['up_source']})")
     t.add_row("frames x views x joints", f"{F} x {V} x {J}")
+    rs = s.get("robust_scale")
+    if rs:
+        src = rs["source"] + (f", median residual {rs['median_residual'] * 1150:.1f} px" if rs.get("median_residual") else "")
+        t.add_row("robust scale (at f = 1150 px)", f"{rs['px_at_f1150']:.1f} px ({src})")
+    sc = s.get("self_calibration")
+    if sc:
+        if not sc["enabled"]:
+            t.add_row("self-calibrated prior", "off (--no-adapt)")
+        else:
+            t.add_row("self-calibrated prior", f"{sc['sequences_adapted']} of {sc['sequences']} sequence(s) "
+                      f"(>= {sc['min_frames']} frames; {sc['frames_sampled']} frames sampled)")
+            ad = [q for q in sc.get("per_sequence", []) if q["adapted"]]
+            if ad:
+                hw = np.median([q["hip_width_mm"] for q in ad])
+                ps = np.median([q["pelvis_to_shoulders_mm"] for q in ad])
+                pm = sc["prior_mean"]
+                t.add_row("  hip width / pelvis-shoulders", f"{hw:.0f} / {ps:.0f} mm (prior {pm['hip_width_mm']:.0f} / "
+                          f"{pm['pelvis_to_shoulders_mm']:.0f})")
     sel = (p.meta or {}).get("openpose", {}).get("person_selection")
     if sel:  # read from JSON folders
         t.add_row("frames needing a person choice", f"{sel['frames_needing_choice']} (not the first listed: {sel['frames_choice_not_first']})")
