@@ -8,8 +8,9 @@
 #   scripts/build_default_prior.sh            # data from $PPP_DATA or ../shared/data
 #   PPP=/path/to/ppp scripts/build_default_prior.sh
 #
-# DIMS / LAMBDAS are the defaults written into the bundle (one value per hop 0,1,2);
-# LAMBDAS are tuned for the normalised-DLT holistic triangulation on subject 03 only.
+# The bundle's default D and λ are fit-prior's own defaults (ppp_toolkit/priors/fit.py:
+# DEFAULT_EXPLAINED gives D = 25 / 20 / 8 on this data, DEFAULT_LAMBDAS = 0.3 / 0 / 0.03),
+# tuned for the normalised-DLT holistic triangulation on subject 03 only.
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
@@ -18,8 +19,6 @@ PPP="${PPP:-ppp}"
 OUT="${OUT:-$ROOT/ppp_toolkit/data/default_prior.h5}"
 
 HOPS=0,1,2
-DIMS=25,20,8
-LAMBDAS=0.3,0,0.03
 SUBJECTS="01 35 49"
 
 if [ ! -d "$DATA/cmu-asfamc" ]; then
@@ -34,5 +33,5 @@ for s in $SUBJECTS; do
   "$PPP" import-mocap "$DATA/cmu-asfamc/$s" --out "$TMP/s$s.h5"
   files+=("$TMP/s$s.h5")
 done
-"$PPP" fit-prior "${files[@]}" --hops "$HOPS" --dims "$DIMS" --lambdas "$LAMBDAS" --mirror --up z --out "$OUT"
+"$PPP" fit-prior "${files[@]}" --hops "$HOPS" --mirror --up z --out "$OUT"
 ls -l "$OUT"

@@ -35,10 +35,21 @@ from .canonical import to_canonical
 from .pca import MomentAccumulator, feature_size, hop_features, pca_from_moments
 
 DEFAULT_HOPS = (0, 1, 2)
-DEFAULT_DIMS = {0: 25, 1: 20, 2: 15}
-# First guesses in the units of the normalised-DLT holistic solver; the triangulation
-# helper tunes them on subject 03 and edits scripts/build_default_prior.sh.
-DEFAULT_LAMBDAS = {0: 1.0, 1: 0.5, 2: 0.5}
+#: Default D_s of a fitted prior: the fewest components that explain at least this share of
+#: the hop's variance.  These are the shares at which D = 25 / 20 / 8 were tuned on subject
+#: 03 for the shipped prior (99.68 / 96.75 / 87.76 % there; the thresholds sit between D - 1
+#: and D), so refitting the shipped training data gives the shipped D, and a prior fitted on
+#: other data (another skeleton, more or fewer joints, other motions) keeps the same amount
+#: of detail rather than the same count.  Other hops: 95 %.
+DEFAULT_EXPLAINED = {0: 0.9965, 1: 0.965, 2: 0.87}
+DEFAULT_EXPLAINED_OTHER = 0.95
+#: Default λ_s: tuned on subject 03 (scripts/build_default_prior.sh) for the normalised-DLT
+#: holistic solver.  λ is dimensionless (data term and prior both in mm² at the subject,
+#: confidences normalised: triangulation DEFAULTS["confidence_reference"]), so the same
+#: values serve any prior of human poses in mm; hop 1 is off (it adds nothing once hops 0 and
+#: 2 are on: reports/bench_tables.md, table 3).  Other hops: 0.03.
+DEFAULT_LAMBDAS = {0: 0.3, 1: 0.0, 2: 0.03}
+DEFAULT_LAMBDA_OTHER = 0.03
 DEFAULT_CHUNK = 8192
 
 CANONICAL_FRAME_TEXT = (
@@ -96,6 +107,16 @@ def mirror_canonical(Y: np.ndarray, skeleton: Skeleton) -> np.ndarray:
     return M
 
 
+def default_dims(pca: dict) -> dict:
+    """``{hop: D}``: the fewest components explaining :data:`DEFAULT_EXPLAINED` of each hop's variance."""
+    out = {}
+    for h, p in pca.items():
+        share = DEFAULT_EXPLAINED.get(h, DEFAULT_EXPLAINED_OTHER)
+        cum = np.cumsum(np.asarray(p.explained_variance_ratio, float))
+        out[h] = int(min(len(cum), np.searchsorted(cum, share - 1e-12) + 1)) if len(cum) else 0
+    return out
+
+
 def validate_hop_params(hops, dims, lambdas, skeleton):
     hops = [int(h) for h in hops]
     if not hops:
@@ -120,13 +141,16 @@ def validate_hop_params(hops, dims, lambdas, skeleton):
             raise InputError(f"{name}: {len(vals)} value(s) given for {len(hops)} hop(s) {hops}; give one per hop")
         return dict(zip(hops, vals))
 
-    d = per_hop(dims, "dims", lambda h: min(DEFAULT_DIMS.get(h, 15), sizes[h]))
+    if dims is None:  # chosen from the explained variance once fitted (default_dims)
+        d = {}
+    else:
+        d = per_hop(dims, "dims", None)
     for h, D in d.items():
         if int(D) != D or D < 1:
             raise InputError(f"dims: hop {h}: expected a positive integer, got {D}")
         if D > sizes[h]:
             raise InputError(f"dims: hop {h}: D = {int(D)} exceeds the feature size 3K = {sizes[h]} of skeleton '{skeleton.name}'")
-    lam = per_hop(lambdas, "lambdas", lambda h: DEFAULT_LAMBDAS.get(h, 0.5))
+    lam = per_hop(lambdas, "lambdas", lambda h: DEFAULT_LAMBDAS.get(h, DEFAULT_LAMBDA_OTHER))
     for h, v in lam.items():
         if not np.isfinite(v) or v < 0:
             raise InputError(f"lambdas: hop {h}: expected a finite value >= 0, got {v}")
@@ -154,8 +178,10 @@ def fit_prior(
         skeleton: the prior's skeleton (name or object); every source must use it.
         hops: KCS hops to fit, e.g. ``(0, 1, 2)``.
         dims: default number of components ``D_s`` per hop (list aligned with ``hops`` or
-            ``{hop: D}``); all ``3K_s`` components are stored regardless.
-        lambdas: default HT weights ``λ_s`` per hop (list or dict).
+            ``{hop: D}``); None = the fewest explaining :data:`DEFAULT_EXPLAINED` of each
+            hop's variance (:func:`default_dims`); all ``3K_s`` components are stored regardless.
+        lambdas: default HT weights ``λ_s`` per hop (list or dict); None =
+            :data:`DEFAULT_LAMBDAS` (the values tuned for the shipped prior).
         mirror: add the left/right mirror image of every frame.
         up: world up of the poses (``'z'``, ``'-y'``, a 3-vector).
         extra_accumulators: objects with ``update(world, canonical)`` / ``finalize()``;
@@ -220,6 +246,10 @@ def fit_prior(
     params["n_input_frames"] = int(n_in)
     params["n_dropped_frames"] = int(n_in - n_valid)
     pca = {h: pca_from_moments(accs[h], h) for h in hops}
+    if not dims:
+        dims = default_dims(pca)
+        params["dims_rule"] = {str(h): f"fewest components explaining >= {100 * DEFAULT_EXPLAINED.get(h, DEFAULT_EXPLAINED_OTHER):g} %"
+                               for h in hops}
     sections: dict[str, dict] = {}
     for acc in extras:
         for name, sec in acc.finalize().items():

@@ -50,7 +50,42 @@ def test_no_mirror(imported, tmp_path):
     assert r.exit_code == 0, r.output
     b = load_prior(out)
     assert b.params["mirror"] is False and b.pca[0].n_samples == b.n_train_frames
-    assert b.hops == [0, 1, 2] and b.dims == {0: 25, 1: 20, 2: 15}
+    assert b.hops == [0, 1, 2] and b.lambdas == {0: 0.3, 1: 0.0, 2: 0.03}
+    # default D: the fewest components explaining the tuned share of each hop's variance
+    from ppp_toolkit.priors.fit import DEFAULT_EXPLAINED
+
+    for h, D in b.dims.items():
+        cum = np.cumsum(b.pca[h].explained_variance_ratio)
+        assert cum[D - 1] >= DEFAULT_EXPLAINED[h] > (cum[D - 2] if D > 1 else 0.0)
+    assert "dims_rule" in b.params
+
+
+def test_refit_of_the_shipped_training_data_matches_the_shipped_prior(data, tmp_path):
+    """fit-prior's defaults are the tuned ones: refitting CMU 01/35/49 with no options gives the
+    shipped prior's D and λ, the same means, and the same HT accuracy on subject 03 (< 3 %)."""
+    from ppp_toolkit.io.formats import read_predictions
+    from ppp_toolkit.triangulation import triangulate
+
+    tr = tmp_path / "train.h5"
+    r = runner.invoke(app, ["import-mocap", *(str(data / "cmu-asfamc" / s) for s in ("01", "35", "49")), "--out", str(tr)])
+    assert r.exit_code == 0, r.output
+    out = tmp_path / "prior.h5"
+    r = runner.invoke(app, ["fit-prior", str(tr), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    mine, shipped = load_prior(out), load_prior(None)
+    assert mine.dims == shipped.dims == {0: 25, 1: 20, 2: 8}
+    assert mine.lambdas == shipped.lambdas
+    for h in (0, 1, 2):
+        np.testing.assert_allclose(mine.pca[h].mean, shipped.pca[h].mean, atol=1e-6)
+    s03 = tmp_path / "s03.h5"
+    pred = tmp_path / "pred.npz"
+    assert runner.invoke(app, ["import-mocap", str(data / "cmu-asfamc" / "03"), "--out", str(s03)]).exit_code == 0
+    r = runner.invoke(app, ["simulate", str(s03), "--rig", str(data / "cameras" / "h36m-camera-parameters.json"),
+                            "--subject", "S9", "--noise", "typical", "--seed", "0", "--out", str(pred)])
+    assert r.exit_code == 0, r.output
+    p = read_predictions(pred)
+    err = [np.nanmean(np.linalg.norm(triangulate(p, prior=b).poses - p.joints3d_gt, axis=-1)) for b in (mine, shipped)]
+    assert abs(err[0] - err[1]) <= 0.03 * err[1], err
 
 
 def _tiny(tmp_path):
