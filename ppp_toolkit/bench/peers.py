@@ -234,7 +234,8 @@ def dense_floor(pred, prior, n_frames: int, repeats: int = 3) -> dict:
     Y[..., 2] = Zc[:, 2]
     check = None
     try:
-        r = triangulate(big, method="ht", prior=prior, robust=False, normalization="metric", up=(0.0, 0.0, 1.0))
+        r = triangulate(big, method="ht", prior=prior, robust=False, normalization="metric", up=(0.0, 0.0, 1.0),
+                        adapt=False, ppca_beta=0.0, confidence_reference=0.0)  # the paper's system, as built above
         d = np.linalg.norm(Y - r.poses, axis=-1)
         check = float(np.nanmax(d)) if np.isfinite(d).any() else None
     except Exception as e:  # noqa: BLE001 - the check is informative only

@@ -304,7 +304,8 @@ def triangulate(preds: Predictions, method: str = "ht", prior=None, lambdas=None
                 robust_kernel: str | None = None, robust_iters: tuple[int, int] | None = None,
                 block_frames: int | None = None, chunk_frames: int | None = None, tol: float | None = None,
                 backend: str | None = None, threads: int | None = None, adapt: bool | None = None,
-                adapt_min_frames: int | None = None, ppca_beta: float | None = None) -> TriangulationResult:
+                adapt_min_frames: int | None = None, ppca_beta: float | None = None,
+                confidence_reference: float | None = None) -> TriangulationResult:
     """Triangulate 2D predictions into 3D poses (BLAS limited to one thread during the call).
 
     Args:
@@ -333,6 +334,8 @@ def triangulate(preds: Predictions, method: str = "ht", prior=None, lambdas=None
             frames (default on, 30); ``summary["self_calibration"]`` records what was adapted.
         ppca_beta: HT only: weight of the probabilistic-PCA penalty inside the prior's
             subspaces (:func:`.holistic.build_model`; 0 = the paper's subspace-only prior).
+        confidence_reference: HT only: the median squared confidence the data term is
+            scaled to (default 0.81; 0 = raw confidences); ``params["confidence_gain"]``.
         normalization, robust_kernel, robust_iters (AT, HT), block_frames,
         chunk_frames, tol: advanced knobs, defaults in :data:`DEFAULTS`.
         backend: ``"numba"`` (default: the compiled per-frame kernels of :mod:`.kernels`,
@@ -360,7 +363,7 @@ def triangulate(preds: Predictions, method: str = "ht", prior=None, lambdas=None
     with _one_blas_thread(), _kernel_pool(backend, threads) as (pool, n_threads):
         return _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, rooting, progress, up,
                             normalization, robust_scale, robust_kernel, robust_iters, block_frames, chunk_frames, tol,
-                            backend, n_threads, pool, adapt, adapt_min_frames, ppca_beta)
+                            backend, n_threads, pool, adapt, adapt_min_frames, ppca_beta, confidence_reference)
 
 
 def available_cores() -> int:
@@ -394,7 +397,8 @@ def _kernel_pool(backend, threads):
 
 def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, rooting, progress, up,
                  normalization, robust_scale, robust_kernel, robust_iters, block_frames, chunk_frames, tol,
-                 backend="numpy", n_threads=1, pool=None, adapt=None, adapt_min_frames=None, ppca_beta=None):
+                 backend="numpy", n_threads=1, pool=None, adapt=None, adapt_min_frames=None, ppca_beta=None,
+                 confidence_reference=None):
     t_start = time.perf_counter()
     if method not in METHODS:
         raise InputError(f"method: expected one of {', '.join(METHODS)}, got '{method}'")
@@ -510,7 +514,9 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
     # ---- HT: the data term's confidence scale (λ independent of the detector's score scale)
     conf_gain2 = 1.0
     if model is not None:
-        ref = float(DEFAULTS["confidence_reference"])
+        ref = float(DEFAULTS["confidence_reference"] if confidence_reference is None else confidence_reference)
+        if not np.isfinite(ref) or ref < 0:
+            raise InputError(f"confidence_reference: expected a finite value >= 0 (0 = raw confidences), got {ref}")
         med = first["c2_median"]
         if ref > 0 and method != "lt" and np.isfinite(med) and med > 0:
             conf_gain2 = ref / med
