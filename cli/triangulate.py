@@ -29,7 +29,7 @@ def triangulate(
     rooting: Annotated[Optional[str], typer.Option("--rooting", help="HT prior rooting: self (prior on Y minus its own pelvis, default) or at (the paper's: AT pelvis).")] = None,
     robust_scale: Annotated[str, typer.Option("--robust-scale", help="Cauchy scale: auto (default: 2.43 × the median first-pass residual, bounded; 10 px at f = 1150 on the simulated typical preset) or a number in normalised image units (pixels / focal length, e.g. 0.0087).")] = "auto",
     adapt: Annotated[bool, typer.Option("--adapt/--no-adapt", help="HT: self-calibrate the prior's mean to each sequence's own shape (first-pass robust AT) when it has at least --adapt-min-frames frames.")] = True,
-    adapt_min_frames: Annotated[int, typer.Option("--adapt-min-frames", help="HT: frames a sequence needs for --adapt.")] = 30,
+    adapt_min_frames: Annotated[Optional[int], typer.Option("--adapt-min-frames", help="HT: frames a sequence needs for --adapt (default 20).")] = None,
     ppca_beta: Annotated[Optional[float], typer.Option("--ppca-beta", help="HT: weight of the probabilistic-PCA penalty inside the prior's subspaces (0 = the paper's prior; default 1).")] = None,
     normalization: Annotated[Optional[str], typer.Option("--normalization", help="DLT row normalisation: angle (default) or metric.")] = None,
     up: Annotated[str, typer.Option("--up", help="World up for HT's body frame: auto (the cameras' mean image-up when they agree on an axis, else estimated from the AT poses), x, y, z, -x, -y, -z or a,b,c.")] = "auto",

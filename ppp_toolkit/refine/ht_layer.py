@@ -123,14 +123,25 @@ def prior_operators(skeleton: Skeleton, pcas: dict, rooting: str = "self") -> di
 
 
 def numpy_ht_defaults() -> dict:
-    """The IRLS settings ``ppp triangulate`` uses for HT (kept in sync by reading them)."""
+    """The IRLS settings ``ppp triangulate`` uses for HT (kept in sync by reading them); the
+    robust scale is the fixed reference scale (the layer has no first pass to measure one)."""
     from ..triangulation import DEFAULTS
+    from ..triangulation.calibrate import REFERENCE_SCALE
 
     it = DEFAULTS.get("robust_iters", (1, 4))
     if isinstance(it, dict):
         it = it.get("ht", (1, 4))
-    return {"robust_scale": float(DEFAULTS.get("robust_scale", 0.0087)), "robust_iters": tuple(int(x) for x in it),
-            "robust_kernel": DEFAULTS.get("robust_kernel", "cauchy")}
+    scale = DEFAULTS.get("robust_scale", REFERENCE_SCALE)
+    return {"robust_scale": REFERENCE_SCALE if isinstance(scale, str) else float(scale),
+            "robust_iters": tuple(int(x) for x in it), "robust_kernel": DEFAULTS.get("robust_kernel", "cauchy")}
+
+
+def numpy_equivalent() -> dict:
+    """Keyword arguments of :func:`ppp_toolkit.triangulation.triangulate` whose HT this layer
+    reproduces: the paper's prior (no per-sequence self-calibration, no PPCA penalty inside
+    the subspaces), raw confidences and the fixed robust scale of :func:`numpy_ht_defaults`.
+    The layer solves one batch at a time and has no sequences to calibrate on."""
+    return {"adapt": False, "ppca_beta": 0.0, "confidence_reference": 0.0, "robust_scale": numpy_ht_defaults()["robust_scale"]}
 
 
 def _solve3(A, b, usable):

@@ -68,8 +68,10 @@ DEFAULTS = {
     "robust_scale": "auto",
     # HT: replace the prior's mean by each sequence's own mean shape from a first-pass robust
     # AT (calibrate.person_means) when the sequence has at least adapt_min_frames frames
+    # (measured on subject 03 cut into sequences of N frames: a gain from N = 10 on, a loss
+    # at N = 5 with 2 views; 20 leaves a margin for noisier real detections)
     "adapt": True,
-    "adapt_min_frames": 30,
+    "adapt_min_frames": 20,
     # HT: probabilistic-PCA penalty inside each hop's subspace, β σ²/e_k per component
     # (holistic.build_model); keeps joints that no view sees near the (adapted) mean
     "ppca_beta": 1.0,

@@ -36,6 +36,9 @@ SAMPLE_FRAMES = 512
 #: (measured: 3.59 mrad on CMU 03 through the S9 rig with the ``typical`` preset, whose fixed
 #: scale was 8.7 mrad = 10 px at f = 1150)
 SCALE_FACTOR = 2.43
+#: the fixed scale of earlier versions (10 px at f = 1150), which "auto" reproduces on the
+#: simulated ``typical`` preset; used where no first pass exists (the torch HT layer)
+REFERENCE_SCALE = 0.0087
 #: bounds of the data-driven scale, rad (normalised image units): 3.5 px and 60 px at f = 1150
 SCALE_BOUNDS = (0.003, 0.052)
 

@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from ppp_toolkit.io.formats import read_poses, read_predictions, write_predictions
+from ppp_toolkit.priors.bundle import load_prior
 
 runner = CliRunner()
 
@@ -57,7 +58,7 @@ def test_triangulate_methods(setup, method, tmp_path):
     assert P.meta["method"] == method and "summary" in P.meta and "per_joint" in P.meta
     assert "joints3d_gt" not in P.extra
     if method == "ht":
-        assert P.meta["lambdas"] == [0.3, 0.0, 0.03] and P.meta["hops"] == [0, 1, 2] and P.meta["dims"] == [25, 20, 15]
+        assert P.meta["lambdas"] == [0.3, 0.0, 0.03] and P.meta["hops"] == [0, 1, 2] and P.meta["dims"] == [load_prior(setup["prior"]).dims[h] for h in (0, 1, 2)]
         assert P.meta["prior"]["sha256"] and P.meta["robust"] is True and P.meta["rooting"] == "self"
         shas = [i["path"] for i in P.provenance["inputs"]]
         assert str(setup["prior"]) in shas

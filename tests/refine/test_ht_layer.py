@@ -9,7 +9,7 @@ torch = pytest.importorskip("torch")
 
 from ppp_toolkit.priors.bundle import load_prior  # noqa: E402
 from ppp_toolkit.refine.geometry import TorchRig  # noqa: E402
-from ppp_toolkit.refine.ht_layer import HTLayer, canonical_rotations  # noqa: E402
+from ppp_toolkit.refine.ht_layer import HTLayer, canonical_rotations, numpy_equivalent  # noqa: E402
 from ppp_toolkit.triangulation import triangulate  # noqa: E402
 
 
@@ -32,7 +32,8 @@ def test_matches_numpy_ht_on_real_motion(bench03, prior, robust, rooting, normal
     pred, _ = bench03  # CMU subject 03, hard detector errors (outliers, swaps, misses)
     if hasattr(T, "IRLS_CG_STEPS"):  # numpy: make the intermediate IRLS solves exact as well
         monkeypatch.setattr(T, "IRLS_CG_STEPS", None)
-    res = triangulate(pred, "ht", prior=prior, robust=robust, rooting=rooting, normalization=normalization, up=(0, 0, 1))
+    res = triangulate(pred, "ht", prior=prior, robust=robust, rooting=rooting, normalization=normalization, up=(0, 0, 1),
+                      **numpy_equivalent())
     ht = _layer(prior, pred.skeleton, rooting=rooting, normalization=normalization, robust=robust)
     tr = TorchRig.from_rig(pred.rig.in_units("mm"), torch.float64)
     Y = ht(torch.tensor(pred.keypoints2d), torch.tensor(pred.confidence), tr).detach().numpy()
@@ -112,7 +113,7 @@ def test_robust_close_to_numpy_defaults(bench03, prior):
     """With triangulate's own (approximate, a few CG steps) intermediate IRLS solves the IRLS
     weights differ slightly: a fraction of a millimetre typically."""
     pred, _ = bench03
-    res = triangulate(pred, "ht", prior=prior, up=(0, 0, 1))
+    res = triangulate(pred, "ht", prior=prior, up=(0, 0, 1), **numpy_equivalent())
     ht = _layer(prior, pred.skeleton)
     tr = TorchRig.from_rig(pred.rig.in_units("mm"), torch.float64)
     Y = ht(torch.tensor(pred.keypoints2d), torch.tensor(pred.confidence), tr).detach().numpy()

@@ -9,6 +9,7 @@ torch = pytest.importorskip("torch")
 
 from ppp_toolkit.errors import InputError  # noqa: E402
 from ppp_toolkit.metrics import jdr as J  # noqa: E402
+from ppp_toolkit.refine.ht_layer import numpy_equivalent  # noqa: E402
 from ppp_toolkit.refine.train import RefineConfig, load_model, run, save_model, train  # noqa: E402
 
 
@@ -85,7 +86,7 @@ def test_end_to_end_with_ht_layer(bench01, bench03, tmp_path):
         if hasattr(T, "IRLS_CG_STEPS"):
             T.IRLS_CG_STEPS = None
         X = triangulate(p, "ht", lambdas=[m2.ht.lambdas[s] for s in m2.ht.hops], hops=m2.ht.hops,
-                        up=m2.ht.up).poses
+                        up=m2.ht.up, **numpy_equivalent()).poses
     finally:
         if hasattr(T, "IRLS_CG_STEPS"):
             T.IRLS_CG_STEPS = old
