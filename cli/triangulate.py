@@ -51,7 +51,7 @@ def triangulate(
         from ppp_toolkit.io.formats import Poses
         from ppp_toolkit.io.openpose import load_predictions_any
         from ppp_toolkit.io.store import provenance
-        from ppp_toolkit.simulate import parse_up
+        from ppp_toolkit.up import parse_up
         from ppp_toolkit.triangulation import METHODS, triangulate as run
 
         fmt = format_from_path(out, fmt)
@@ -100,7 +100,7 @@ def triangulate(
 
             from ppp_toolkit.triangulation.temporal import smooth_poses
 
-            from ppp_toolkit.triangulation.temporal import sequence_labels
+            from ppp_toolkit.sequences import sequence_labels
 
             # a sequence = one (subject, action): never filter across either boundary
             seq = sequence_labels(p.subject, p.action, F)

@@ -61,6 +61,7 @@ from .datafiles import builtin_json, read_user_json
 from .errors import InputError
 from .io.formats import Poses, Predictions
 from .skeleton import Skeleton, load_skeleton
+from .up import estimate_rig_up, parse_up  # noqa: F401  (re-exported: the up rules live in ppp_toolkit.up)
 
 PRESETS = ("clean", "typical", "hard")
 
@@ -198,43 +199,6 @@ def load_noise_model(name_or_path: str | Path | NoiseModel) -> NoiseModel:
 
 
 # ---------------------------------------------------------------------- placement
-_AXES = {"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1), "-x": (-1, 0, 0), "-y": (0, -1, 0), "-z": (0, 0, -1),
-         "+x": (1, 0, 0), "+y": (0, 1, 0), "+z": (0, 0, 1)}
-
-
-def parse_up(up, what: str = "up") -> np.ndarray | None:
-    """``'z'``/``'-y'``/... or a 3-vector -> unit ``(3,)``; ``None``/``'auto'`` -> None."""
-    if up is None or (isinstance(up, str) and up.strip().lower() == "auto"):
-        return None
-    if isinstance(up, str):
-        key = up.strip().lower()
-        if key in _AXES:
-            return np.array(_AXES[key], float)
-        try:
-            up = [float(x) for x in key.split(",")]
-        except ValueError:
-            raise InputError(f"{what}: expected x, y, z, -x, -y, -z, auto or 'a,b,c', got '{up}'") from None
-    v = np.asarray(up, float).reshape(-1)
-    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) == 0:
-        raise InputError(f"{what}: expected a non-zero 3-vector, got {up!r}")
-    return v / np.linalg.norm(v)
-
-
-def estimate_rig_up(rig: Rig, snap_deg: float = 30.0) -> np.ndarray:
-    """World up ``(3,)`` from the cameras: mean image-up direction ``-R[1]``, axis-snapped."""
-    m = np.mean([-c.R[1] for c in rig.cameras], axis=0)
-    n = np.linalg.norm(m)
-    if n < 1e-9:
-        return np.array([0.0, 0.0, 1.0])
-    m = m / n
-    k = int(np.argmax(np.abs(m)))
-    if abs(m[k]) > math.cos(math.radians(snap_deg)):
-        s = np.zeros(3)
-        s[k] = np.sign(m[k])
-        return s
-    return m
-
-
 def look_at_point(rig: Rig, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     """Point ``(3,)`` of the plane through the origin normal to ``up`` nearest to all optical axes.
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..skeleton import Skeleton
+from ..up import estimate_up  # noqa: F401  (the pose-based up lives in ppp_toolkit.up)
 
 
 def _unit_up(up) -> np.ndarray:
@@ -38,32 +39,6 @@ def _poses(joints3d, skeleton: Skeleton) -> np.ndarray:
             f"expected poses (F, {skeleton.n_joints}, 3) for skeleton '{skeleton.name}', got shape {X.shape}"
         )
     return X
-
-
-def estimate_up(joints3d: np.ndarray, skeleton: Skeleton) -> np.ndarray:
-    """Estimate the world up vector ``(3,)`` from poses ``(F, J, 3)``.
-
-    The normalised median over frames of ``upper - lower`` (thorax - pelvis for h36m17),
-    snapped to the nearest coordinate axis when within 20° of it (rigs are usually axis
-    aligned; snapping keeps the prior's frame exact there).
-    """
-    joints3d = _poses(joints3d, skeleton)
-    lo, hi = skeleton.fid("lower"), skeleton.fid("upper")
-    v = joints3d[:, hi] - joints3d[:, lo]
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        u = v / n
-    u = u[np.isfinite(u).all(-1)]
-    if len(u) == 0:
-        return np.array([0.0, 0.0, 1.0])
-    m = np.median(u, axis=0)
-    m = m / np.linalg.norm(m)
-    k = int(np.argmax(np.abs(m)))
-    if abs(m[k]) > np.cos(np.deg2rad(20)):
-        s = np.zeros(3)
-        s[k] = np.sign(m[k])
-        return s
-    return m
 
 
 def canonical_rotations(joints3d: np.ndarray, skeleton: Skeleton, up=(0.0, 0.0, 1.0)) -> np.ndarray:

@@ -74,7 +74,7 @@ def default_accumulators(skeleton: Skeleton, params: dict) -> list:
 
 
 def up_vector(up) -> np.ndarray:
-    from ..simulate import parse_up
+    from ..up import parse_up
 
     v = parse_up(up, "up")
     if v is None:

@@ -48,6 +48,7 @@ from ..io.formats import Predictions
 from . import dlt as _dlt
 from . import holistic as _ht
 from .robust import irls_weights
+from ..up import rig_up  # noqa: F401  (public here for callers of triangulation.rig_up)
 
 METHODS = ("lt", "at", "ht")
 #: CG steps of the intermediate IRLS solves of robust HT (the last solve runs to ``cg_tol``)
@@ -258,35 +259,6 @@ def _depth_factor(X, cams, valid):
     return np.where(ok & np.isfinite(f), f, 1.0)
 
 
-#: the cameras agree on the world up when the mean of their image-up directions ``-R[1]``
-#: has at least this length (1 = all parallel; 0.5 = spread by ~60° on average) ...
-RIG_UP_MIN_AGREEMENT = 0.5
-#: ... and lies within this angle of a coordinate axis (as ``simulate.estimate_rig_up``)
-RIG_UP_SNAP_DEG = 30.0
-
-
-def rig_up(rig) -> np.ndarray | None:
-    """The world up ``(3,)`` from the cameras, or None when they do not agree on an axis.
-
-    Mean of the cameras' image-up directions ``-R_v[1]`` (world frame), as
-    :func:`ppp_toolkit.simulate.estimate_rig_up`; returned snapped to the coordinate axis
-    when its length is >= :data:`RIG_UP_MIN_AGREEMENT` and it lies within
-    :data:`RIG_UP_SNAP_DEG` of that axis.  Cameras are mounted upright (roll ~ 0) on real
-    rigs, so this is gravity even when the subject leans; a pose-based estimate is not.
-    """
-    m = np.mean([-np.asarray(c.R, float)[1] for c in rig.cameras], axis=0)
-    n = float(np.linalg.norm(m))
-    if not np.isfinite(n) or n < RIG_UP_MIN_AGREEMENT:
-        return None
-    m = m / n
-    k = int(np.argmax(np.abs(m)))
-    if abs(m[k]) < np.cos(np.deg2rad(RIG_UP_SNAP_DEG)):
-        return None
-    out = np.zeros(3)
-    out[k] = np.sign(m[k])
-    return out
-
-
 def _one_blas_thread():
     """Limit BLAS to one thread for the call: the GEMMs here are small (51×51 by ~1000
     frames), and OpenBLAS's threads make them several times slower (measured: 4× on a
@@ -495,7 +467,7 @@ def _triangulate(preds, method, prior, lambdas, hops, dims, min_views, robust, r
             up_v = rig_up(preds.rig)
             up_source = "rig"
             if up_v is None:
-                from ..priors.canonical import estimate_up
+                from ..up import estimate_up
 
                 up_v = estimate_up(first["X"], sk)
                 up_source = "poses"
@@ -627,13 +599,9 @@ def _base_mean_pose(prior, skeleton) -> np.ndarray:
 def _sequence_ids(preds, F):
     """``(F,)`` int sequence of every frame and the labels: one sequence = one (subject,
     action) of the predictions (:func:`.temporal.sequence_labels`), in any frame order."""
-    from .temporal import sequence_labels
+    from ..sequences import sequence_ids
 
-    lab = sequence_labels(preds.subject, preds.action, F)
-    if lab is None:
-        return np.zeros(F, np.int64), ["all"]
-    names, ids = np.unique(lab, return_inverse=True)
-    return ids.astype(np.int64).reshape(F), [str(n) for n in names]
+    return sequence_ids(preds.subject, preds.action, F)
 
 
 def _first_pass(kp, conf, rig, seq_id, min_views, normalization, robust, scale_auto, scale, kernel, iters, lt):

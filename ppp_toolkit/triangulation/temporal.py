@@ -47,53 +47,16 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError
+from ..sequences import split_runs
 
 METHODS = ("butterworth",)
 DEFAULTS = {"order": 4, "robust": True, "hampel_window": 7, "hampel_k": 3.0, "max_gap": 0}
 
 
-def sequence_labels(subject, action, n_frames: int):
-    """``(F,)`` str labels ``"subject/action"`` (the one rule for what is one sequence: a
-    (subject, action) pair; a missing axis counts as one value), or None when neither is given."""
-    if subject is None and action is None:
-        return None
-    F = int(n_frames)
-    lab = [np.full(F, "all") if x is None else np.asarray(x).astype(str).reshape(F) for x in (subject, action)]
-    return np.char.add(np.char.add(lab[0], "/"), lab[1])
-
-
 def split_sequences(n_frames: int, sequences=None, frame_index=None) -> list[tuple[int, int]]:
-    """Contiguous sequences as ``[(start, stop), ...]`` (``stop`` exclusive), in frame order.
-
-    ``sequences``: ``(F,)`` labels (any dtype) or None; ``frame_index``: ``(F,)`` ints or None
-    (see the module doc for the step rule).
-    """
-    F = int(n_frames)
-    if F == 0:
-        return []
-    cuts = np.zeros(F, bool)  # cuts[f]: a sequence starts at f
-    cuts[0] = True
-    if sequences is not None:
-        lab = np.asarray(sequences)
-        if lab.shape[:1] != (F,):
-            raise InputError(f"smooth_poses: sequences: expected shape ({F},), got {lab.shape}")
-        cuts[1:] |= lab[1:] != lab[:-1]
-    if frame_index is not None:
-        fi = np.asarray(frame_index)
-        if fi.shape != (F,):
-            raise InputError(f"smooth_poses: frame_index: expected shape ({F},), got {fi.shape}")
-        fi = fi.astype(np.int64)
-        starts = np.flatnonzero(cuts).tolist() + [F]
-        for a, b in zip(starts[:-1], starts[1:]):  # one labelled run at a time (a loop over sequences)
-            d = np.diff(fi[a:b])
-            pos = d[d > 0]
-            if len(pos) == 0:
-                cuts[a + 1:b] = True
-                continue
-            step = float(np.median(pos))
-            cuts[a + 1:b] |= (d <= 0) | (d > 1.5 * step)
-    s = np.flatnonzero(cuts).tolist() + [F]
-    return list(zip(s[:-1], s[1:]))
+    """Contiguous sequences as ``[(start, stop), ...]`` (``stop`` exclusive), in frame order
+    (:func:`ppp_toolkit.sequences.split_runs`: labels change or ``frame_index`` jumps)."""
+    return split_runs(n_frames, sequences, frame_index, what="smooth_poses: sequences")
 
 
 def butterworth_gain(freq_hz, fps: float, cutoff_hz: float, order: int = 4):
