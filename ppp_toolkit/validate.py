@@ -55,9 +55,10 @@ class MethodSpec:
 
 
 def _default_robust(name: str) -> bool:
-    from .triangulation import DEFAULTS
+    from .triangulation import get_method
 
-    return bool(DEFAULTS.get("robust", {}).get(name, name == "ht")) and name != "lt"
+    m = get_method(name)
+    return m.supports_robust and m.robust_default
 
 
 def parse_method_spec(spec: str) -> MethodSpec:

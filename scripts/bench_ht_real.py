@@ -9,7 +9,7 @@ joints HT fills with 2 views and forced drops; 3. the Pose2Sim demo (real OpenPo
 held-out-camera reprojection, self-calibration, robust scale, distance to Pose2Sim's points;
 4. speed on 50k frames.  "HT previous default" = the default HT of commit ``--prev`` (a temporary
 ``git worktree``, run in a subprocess); ``--prev none``: the in-process approximation
-(adapt=False, ppca_beta=0, robust_scale=0.0087, DEFAULTS["confidence_reference"] = 0).
+(adapt=False, ppca_beta=0, robust_scale=0.0087, confidence_reference=0).
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ from ppp_toolkit.io.mocap import import_mocap  # noqa: E402
 from ppp_toolkit.io.openpose import load_layout, load_predictions_any  # noqa: E402
 from ppp_toolkit.priors.bundle import load_prior  # noqa: E402
 from ppp_toolkit.simulate import simulate_predictions  # noqa: E402
-from ppp_toolkit.triangulation import DEFAULTS, triangulate  # noqa: E402
+from ppp_toolkit.triangulation import triangulate  # noqa: E402
 from ppp_toolkit.validate import held_out_reprojection  # noqa: E402
 
 APPROX = dict(adapt=False, ppca_beta=0.0, robust_scale=0.0087)
@@ -89,11 +89,7 @@ class Prev:
             self.commit = subprocess.run(["git", "rev-parse", rev], cwd=ROOT, check=True, capture_output=True, text=True).stdout.strip()
 
     def approx(self, p):
-        old, DEFAULTS["confidence_reference"] = DEFAULTS["confidence_reference"], 0.0  # raw confidences
-        try:
-            r = triangulate(p, method="ht", prior=self.prior, **APPROX)
-        finally:
-            DEFAULTS["confidence_reference"] = old
+        r = triangulate(p, method="ht", prior=self.prior, confidence_reference=0.0, **APPROX)  # raw confidences
         return r.poses, r.filled
 
     def run(self, preds, times=False):

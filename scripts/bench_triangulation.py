@@ -48,7 +48,7 @@ from ppp_toolkit import __version__  # noqa: E402
 from ppp_toolkit.bench.common import cpu_model  # noqa: E402
 from ppp_toolkit.io.formats import read_predictions  # noqa: E402
 from ppp_toolkit.priors.bundle import load_prior  # noqa: E402
-from ppp_toolkit.triangulation import DEFAULTS, triangulate  # noqa: E402
+from ppp_toolkit.triangulation import TriangulationConfig, triangulate  # noqa: E402
 from ppp_toolkit.triangulation import holistic as H  # noqa: E402
 
 PPP = [sys.executable, "-m", "cli.main"]
@@ -200,9 +200,9 @@ def speed(inputs, prior, n_frames, repeats):
                                 "at_part_s": summ["seconds_at"], "ht_part_s": summ["seconds_ht"],
                                 "cg_max_iterations": summ.get("cg_max_iterations"), "dense_fallback_frames": summ.get("dense_fallback_frames")}
         print(name, f"{n_frames / med:,.0f} f/s", flush=True)
-    from ppp_toolkit.triangulation import _one_blas_thread
+    from threadpoolctl import threadpool_limits
 
-    with _one_blas_thread():
+    with threadpool_limits(limits=1, user_api="blas"):
         out["solver"] = solver_micro(big, prior, repeats)
     out["load_after"] = load()
     return out
@@ -210,18 +210,18 @@ def speed(inputs, prior, n_frames, repeats):
 
 def solver_micro(big, prior, repeats):
     """The HT linear systems of 50k frames: dense LAPACK solve vs PCG variants."""
-    from ppp_toolkit.triangulation import _Cams, _at, _block_points
     from ppp_toolkit.triangulation import dlt
+    from ppp_toolkit.triangulation.backends.numpy import Cams, algebraic, block_points
 
     sk = big.skeleton
     J = sk.n_joints
     Fb = 1024
     pcas = {h: prior.hop(h) for h in prior.hops}
     model = H.build_model(sk, pcas, prior.lambdas, "self")
-    cm = model._cm()
-    cams = _Cams(big.rig, np.eye(3))
-    x, y, valid, c2, _, _ = _block_points(big.keypoints2d[:Fb], big.confidence[:Fb], cams, False)
-    X, w2, _, _ = _at(x, y, c2, np.ones((1, x.shape[1])), cams, "angle", False, 0.01, "cauchy", 0)
+    cm = model.coordinate_major()
+    cams = Cams(big.rig, np.eye(3))
+    x, y, valid, c2, _, _ = block_points(big.keypoints2d[:Fb], big.confidence[:Fb], cams, False)
+    X, w2, _, _ = algebraic(x, y, c2, np.ones((1, x.shape[1])), cams, "angle", False, 0.01, "cauchy", 0)
     cs, sn, _ = H.yaw_rotations(dlt.planes_to_joints(X, Fb), sk)
     m = dlt.normal_planes(x, y, w2, cams.basis).reshape(9, J, Fb)
     mz = H.rotate_sym_planes(m, cs, sn)
@@ -478,7 +478,7 @@ def main():
            "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
            "machine": f"{platform.machine()}, {os.cpu_count()} CPUs ({cpu_model()}), numpy {np.__version__}, numba {numba_version()}",
            "prior": prior.identity(), "prior_lambdas": {str(k): v for k, v in prior.lambdas.items()},
-           "defaults": DEFAULTS, "repeats": a.repeats,
+           "defaults": TriangulationConfig(backend="numba").to_dict(), "repeats": a.repeats,
            "commands": [
                "ppp import-mocap <data>/cmu-asfamc/03 --out s03.h5",
                "ppp simulate s03.h5 --rig <data>/cameras/h36m-camera-parameters.json --subject S9 --noise typical --seed 0 --out p.npz  [--views 0,1]",

@@ -15,7 +15,10 @@ from ppp_toolkit.validate import held_out_reprojection, parse_method_spec, parse
 from tests.triangulation.tri_synth import distorted_ring, make_prior, place, predictions, subspace_poses
 
 ALL = ("lt", "at", "at:robust", "ht", "ht:plain")
-KW = {"backend": "numpy"}  # the reference implementation: no kernel compilation in unit tests
+# the reference implementation (no kernel compilation in unit tests) and the paper's prior
+# (no PPCA penalty inside the subspace, no self-calibration): the synthetic poses lie in the
+# prior's subspace, so HT is exact and the golden values below hold for every method
+KW = {"backend": "numpy", "ppca_beta": 0.0, "adapt": False}
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +46,14 @@ def test_noise_free_error_is_zero_for_every_method(scene):
         assert np.nanmax(e) < 1e-3, (m, np.nanmax(e))
         assert r.overall()[m]["n"] == V * F * J
     assert r.triangulated()["ht"] == {"joints": V * F * J, "nan": 0, "filled": 0}
+
+
+def test_noise_free_default_ht_is_close(scene):
+    """With the default prior (PPCA penalty, self-calibrated mean) HT is no longer exact on
+    noise-free input, but within a pixel."""
+    p, prior = scene
+    r = held_out_reprojection(p, methods=("ht",), prior=prior, backend="numpy")
+    assert np.nanmax(r.errors["ht"]) < 1.0
 
 
 def test_golden_offset_on_one_camera(scene):

@@ -45,7 +45,7 @@ DEFAULT_EXPLAINED = {0: 0.9965, 1: 0.965, 2: 0.87}
 DEFAULT_EXPLAINED_OTHER = 0.95
 #: Default λ_s: tuned on subject 03 (scripts/build_default_prior.sh) for the normalised-DLT
 #: holistic solver.  λ is dimensionless (data term and prior both in mm² at the subject,
-#: confidences normalised: triangulation DEFAULTS["confidence_reference"]), so the same
+#: confidences normalised: TriangulationConfig.confidence_reference), so the same
 #: values serve any prior of human poses in mm; hop 1 is off (it adds nothing once hops 0 and
 #: 2 are on: reports/bench_tables.md, table 3).  Other hops: 0.03.
 DEFAULT_LAMBDAS = {0: 0.3, 1: 0.0, 2: 0.03}

@@ -24,7 +24,7 @@ equation, so with fixed parameters the two agree to 1e-6 mm in float64 (tests):
   with ``R̃ = I_J ⊗ R_c``;
 - ``robust=True`` (default, as ``triangulate``'s HT): Cauchy IRLS view re-weighting,
   unrolled and differentiable, with ``triangulate``'s steps and scale (read from
-  ``triangulation.DEFAULTS`` when the layer is built: IRLS steps on AT, then HT re-solves).
+  ``TriangulationConfig`` and the method registry when the layer is built: IRLS steps on AT, then HT re-solves).
   Every solve here is exact; ``triangulate`` runs its intermediate IRLS solves with a few
   CG steps only, so with ``robust=True`` the two agree to rounding only when those are
   exact too (tests), and to a fraction of a millimetre otherwise;
@@ -125,15 +125,13 @@ def prior_operators(skeleton: Skeleton, pcas: dict, rooting: str = "self") -> di
 def numpy_ht_defaults() -> dict:
     """The IRLS settings ``ppp triangulate`` uses for HT (kept in sync by reading them); the
     robust scale is the fixed reference scale (the layer has no first pass to measure one)."""
-    from ..triangulation import DEFAULTS
+    from ..triangulation import TriangulationConfig
     from ..triangulation.calibrate import REFERENCE_SCALE
 
-    it = DEFAULTS.get("robust_iters", (1, 4))
-    if isinstance(it, dict):
-        it = it.get("ht", (1, 4))
-    scale = DEFAULTS.get("robust_scale", REFERENCE_SCALE)
+    cfg = TriangulationConfig(method="ht")
+    scale = cfg.robust_scale
     return {"robust_scale": REFERENCE_SCALE if isinstance(scale, str) else float(scale),
-            "robust_iters": tuple(int(x) for x in it), "robust_kernel": DEFAULTS.get("robust_kernel", "cauchy")}
+            "robust_iters": tuple(cfg.spec.irls), "robust_kernel": cfg.robust_kernel}
 
 
 def numpy_equivalent() -> dict:

@@ -51,15 +51,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import distortion as _distortion
 from ..errors import InputError
 
 # index of the 6 unique entries of a symmetric 3×3 matrix: (00, 01, 02, 11, 12, 22)
 _SYM = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 #: relative determinant below which a 3×3 normal matrix counts as singular
 SINGULAR_RTOL = 1e-12
-#: last (chord) step, normalised units, below which an undistorted point has converged (the
-#: error left after it is ~|step| times the Jacobian's relative change, < 1e-10; ~1e-7 px)
-UNDISTORT_TOL = 1e-7
 
 
 # ---------------------------------------------------------------------- cameras
@@ -142,20 +140,14 @@ def planes_to_joints(X: np.ndarray, F: int) -> np.ndarray:
     return np.ascontiguousarray(X.reshape(3, -1, F).transpose(2, 1, 0))
 
 
-def planes_to_views(e: np.ndarray, F: int) -> np.ndarray:
-    """Per-view planes ``(V, N)`` -> ``(F, V, J)``."""
-    V = e.shape[0]
-    return np.ascontiguousarray(e.reshape(V, -1, F).transpose(2, 0, 1))
-
-
 def normalize_planes(u: np.ndarray, v: np.ndarray, K: np.ndarray, dist: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pixel planes ``u, v (V, N)`` -> undistorted normalised planes ``x, y (V, N)`` and ``failed (V, N)``.
 
-    The OpenCV distortion ``[k1, k2, p1, p2, k3]`` (``dist (V, 5)``) is inverted by one
-    fixed-point step and one Newton step with the analytic Jacobian in float32, then one
-    float64 chord step (see :func:`_undistort_segment`; inside the image of the Human3.6M
-    cameras the error is < 1e-11, ~1e-8 px).  A point
-    whose last Newton step exceeds :data:`UNDISTORT_TOL` is flagged in ``failed`` (the
+    The OpenCV distortion ``[k1, k2, p1, p2, k3]`` (``dist (V, 5)``) is inverted by
+    :func:`ppp_toolkit.distortion.undistort_fast` (one fixed-point step and one Newton step
+    with the analytic Jacobian in float32, then one float64 chord step; inside the image
+    of the Human3.6M cameras the error is < 1e-11, ~1e-8 px).  A point
+    whose last Newton step exceeds :data:`~ppp_toolkit.distortion.UNDISTORT_TOL` is flagged in ``failed`` (the
     caller hands it to the camera's own method, :func:`camera_normalized`).  NaN stays NaN.
     """
     V = u.shape[0]
@@ -173,123 +165,11 @@ def normalize_planes(u: np.ndarray, v: np.ndarray, K: np.ndarray, dist: np.ndarr
         k = tuple(float(q) for q in dist[c])
         for s0 in range(0, xd.shape[0], _SEG):  # cache-sized segments
             sl = slice(s0, s0 + _SEG)
-            x[c, sl], y[c, sl], failed[c, sl] = _undistort_segment(xd[sl], yd[sl], k)
+            x[c, sl], y[c, sl], failed[c, sl] = _distortion.undistort_fast(xd[sl], yd[sl], k)
     return x, y, failed
 
 
 _SEG = 32768
-
-
-def _radial(r2, k1, k2, k3):
-    """The radial factor ``1 + k1 r² + k2 r⁴ + k3 r⁶`` (Horner, in place on a new array, in
-    the dtype of ``r2``)."""
-    rad = r2 * k3
-    rad += k2
-    rad *= r2
-    rad += k1
-    rad *= r2
-    rad += 1
-    return rad
-
-
-def _residual_terms(xd, yd, x, y, k):
-    """``distort(x, y) - (xd, yd)`` and the terms it shares with the Jacobian
-    (``xx, yy, xy, r2`` and the radial factor ``rad``), in the dtype of the inputs."""
-    k1, k2, p1, p2, k3 = k
-    xx = x * x
-    yy = y * y
-    xy = x * y
-    r2 = xx + yy
-    rad = _radial(r2, k1, k2, k3)
-    ex = x * rad
-    ex += xy * (2 * p1)
-    ex += p2 * (r2 + 2 * xx)
-    ex -= xd
-    ey = y * rad
-    ey += p1 * (r2 + 2 * yy)
-    ey += xy * (2 * p2)
-    ey -= yd
-    return ex, ey, xx, yy, xy, r2, rad
-
-
-def _distortion_residual(xd, yd, x, y, k):
-    """``distort(x, y) - (xd, yd)`` (float64)."""
-    return _residual_terms(xd, yd, x, y, k)[:2]
-
-
-def _newton_step(xd, yd, xc, yc, k):
-    """One Newton step of ``distort(x) = xd`` (analytic Jacobian, in the dtype of the inputs).
-
-    Returns the new point and the Jacobian's entries ``a, b, d`` (``J = [[a, b], [b, d]]``)
-    at ``(xc, yc)`` with ``1 / det J``, for the chord step of :func:`_undistort_segment`."""
-    k1, k2, p1, p2, k3 = k
-    ex, ey, xx, yy, xy, r2, rad = _residual_terms(xd, yd, xc, yc, k)
-    dr = r2 * (3 * k3)
-    dr += 2 * k2
-    dr *= r2
-    dr += k1
-    dr += dr
-    a = xx * dr
-    a += rad
-    a += (2 * p1) * yc
-    a += (6 * p2) * xc
-    b = xy * dr
-    b += (2 * p1) * xc
-    b += (2 * p2) * yc
-    d = yy * dr
-    d += rad
-    d += (6 * p1) * yc
-    d += (2 * p2) * xc
-    idet = a * d
-    idet -= b * b
-    np.divide(1, idet, out=idet)
-    sx = d * ex
-    sx -= b * ey
-    sx *= idet
-    sy = a * ey
-    sy -= b * ex
-    sy *= idet
-    return xc - sx, yc - sy, (a, b, d, idet)
-
-
-def _undistort_segment(xd, yd, k):
-    """Fixed-point start and one Newton step in float32 (cheap: it only has to land within
-    ~1e-7 of the root), then one chord step in float64: the exact float64 residual times
-    the float32 inverse Jacobian of that Newton step (the correction is ~1e-7, so the
-    Jacobian's float32 rounding and its offset from the root leave < 1e-11, ~1e-8 px, in
-    the image of the Human3.6M cameras; max 8e-12 measured on subject 03 vs three float64
-    Newton steps).  Points whose chord step exceeds :data:`UNDISTORT_TOL` are flagged."""
-    f32 = np.float32
-    k1, k2, p1, p2, k3 = (f32(q) for q in k)
-    with np.errstate(all="ignore"):
-        xs = xd.astype(f32)
-        ys = yd.astype(f32)
-        r2 = xs * xs
-        r2 += ys * ys
-        rad = _radial(r2, k1, k2, k3)
-        xy2 = xs * ys
-        xy2 += xy2
-        x0 = xs - p1 * xy2 - p2 * (r2 + 2 * xs * xs)
-        x0 /= rad
-        y0 = ys - p1 * (r2 + 2 * ys * ys) - p2 * xy2
-        y0 /= rad
-        bad = ~(np.isfinite(x0) & np.isfinite(y0) & (rad > 0))
-        if np.any(bad):
-            x0[bad], y0[bad] = xs[bad], ys[bad]
-        x1, y1, (a, b, d, idet) = _newton_step(xs, ys, x0, y0, (k1, k2, p1, p2, k3))
-        x = x1.astype(np.float64)
-        y = y1.astype(np.float64)
-        ex, ey = _distortion_residual(xd, yd, x, y, k)
-        sx = d * ex
-        sx -= b * ey
-        sx *= idet
-        sy = a * ey
-        sy -= b * ex
-        sy *= idet
-        x -= sx
-        y -= sy
-        failed = ~((np.abs(sx) <= UNDISTORT_TOL) & (np.abs(sy) <= UNDISTORT_TOL)) & np.isfinite(xd) & np.isfinite(yd)
-    return x, y, failed
 
 
 def normalize_points(uv: np.ndarray, K: np.ndarray, dist: np.ndarray | None = None, cameras=None) -> np.ndarray:

@@ -101,6 +101,11 @@ class HolisticModel:
     def active(self) -> bool:
         return any(l > 0 for l in self.lambdas)
 
+    def coordinate_major(self) -> dict:
+        """The model in the solver's coordinate-major order ``[x0..x_{J-1}, y0.., z0..]``:
+        ``perm`` (cm index -> jm index), ``P (3J, 3J)``, ``q (3, J)``, ``Proot (3, J, 3)``."""
+        return self._cm()
+
     # coordinate-major copies used by the solver
     def _cm(self):
         if not hasattr(self, "_cm_cache"):
@@ -403,7 +408,7 @@ def solve_system(A6: np.ndarray, rhs: np.ndarray, Pcm: np.ndarray, x0: np.ndarra
 
 def ht_block(m: np.ndarray, c: np.ndarray, s: np.ndarray, model: HolisticModel, Zroot: np.ndarray | None,
              x0: np.ndarray | None, tol: float = 1e-8, stats: SolveStats | None = None,
-             fixed_iterations: int | None = None, q: np.ndarray | None = None) -> np.ndarray:
+             fixed_iterations: int | None = None, q: np.ndarray | None = None, max_iter: int = 40) -> np.ndarray:
     """HT of a block of frames in an up-aligned world (up = +z), frames on the last axis.
 
     ``m (9, J, Fb)`` normal planes of the data term in that world (6 entries of ``A_j``
@@ -427,7 +432,7 @@ def ht_block(m: np.ndarray, c: np.ndarray, s: np.ndarray, model: HolisticModel, 
         z0[0] = c * x0[0] + s * x0[1]
         z0[1] = c * x0[1] - s * x0[0]
         z0[2] = x0[2]
-    Z = solve_system(mz[:6], rhs, cm["P"], z0, tol=tol, stats=stats, fixed_iterations=fixed_iterations)
+    Z = solve_system(mz[:6], rhs, cm["P"], z0, tol=tol, max_iter=max_iter, stats=stats, fixed_iterations=fixed_iterations)
     Y = np.empty_like(Z)
     Y[0] = c * Z[0] - s * Z[1]
     Y[1] = s * Z[0] + c * Z[1]

@@ -1,7 +1,7 @@
 """Compiled kernels of :func:`ppp_toolkit.triangulation.triangulate` (numba; default backend).
 
 The same algorithm as the numpy backend (:mod:`.dlt`, :mod:`.holistic`, :mod:`.robust`
-driven by ``triangulation._triangulate``), reorganised so that one frame is one unit of
+driven by ``triangulation.backends.numba``), reorganised so that one frame is one unit of
 work: every kernel loops over the frames of its arguments and keeps a frame's views,
 joints and its 51×51 holistic system in registers and the L1 cache, with the loops over
 joints (or over a buffer of points) innermost and branch-free so that they run in SIMD

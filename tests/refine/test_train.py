@@ -79,17 +79,8 @@ def test_end_to_end_with_ht_layer(bench01, bench03, tmp_path):
     np.testing.assert_allclose(run(model, dv)["joints3d"], r["joints3d"])
     # the layer with λ learned is still the same solver as triangulate's HT
     p = Predictions(r["keypoints"], r["confidence"] ** float(np.exp(m2.ht.log_conf_power.item())), dv.rig, dv.skeleton)
-    import ppp_toolkit.triangulation as T
-
-    old = getattr(T, "IRLS_CG_STEPS", None)
-    try:
-        if hasattr(T, "IRLS_CG_STEPS"):
-            T.IRLS_CG_STEPS = None
-        X = triangulate(p, "ht", lambdas=[m2.ht.lambdas[s] for s in m2.ht.hops], hops=m2.ht.hops,
-                        up=m2.ht.up, **numpy_equivalent()).poses
-    finally:
-        if hasattr(T, "IRLS_CG_STEPS"):
-            T.IRLS_CG_STEPS = old
+    X = triangulate(p, "ht", lambdas=[m2.ht.lambdas[s] for s in m2.ht.hops], hops=m2.ht.hops,
+                    up=m2.ht.up, irls_cg_steps=0, **numpy_equivalent()).poses
     assert np.abs(X - r["joints3d"]).max() < 1e-3  # float32 keypoints through float64 solves
 
 

@@ -27,7 +27,5 @@ def scene(skel):
 def backend(request, monkeypatch):
     """Run a test with each backend of ``triangulate`` as the default (the test modules
     that use it say ``pytestmark = pytest.mark.usefixtures("backend")``)."""
-    from ppp_toolkit import triangulation
-
-    monkeypatch.setitem(triangulation.DEFAULTS, "backend", request.param)
+    monkeypatch.setenv("PPP_BACKEND", request.param)  # TriangulationConfig's default backend
     return request.param

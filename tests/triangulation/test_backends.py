@@ -79,9 +79,9 @@ def test_backends_agree_on_real_data(real_preds, cfg, views):
 
 @pytest.mark.parametrize("method", ["at", "ht"])
 def test_result_does_not_depend_on_threads(real_preds, method, monkeypatch):
-    import ppp_toolkit.triangulation as T
+    from ppp_toolkit.triangulation.backends import numba as numba_backend
 
-    monkeypatch.setattr(T, "MIN_FRAMES_PER_SLICE", 7)  # 3 threads -> 6 slices of ~70 frames
+    monkeypatch.setattr(numba_backend, "MIN_FRAMES_PER_SLICE", 7)  # 3 threads -> 6 slices of ~70 frames
     one = triangulate(real_preds, method=method, backend="numba", threads=1)
     three = triangulate(real_preds, method=method, backend="numba", threads=3)
     assert (one.summary["threads"], three.summary["threads"]) == (1, 3)

@@ -11,7 +11,7 @@ import pytest
 
 from ppp_toolkit.cameras import Camera, Rig
 from ppp_toolkit.errors import DataError, InputError
-from ppp_toolkit.io.formats import Predictions
+from ppp_toolkit.types import Predictions
 from ppp_toolkit.skeleton import skeleton_from_dict
 from ppp_toolkit.triangulation import holistic as H
 from ppp_toolkit.triangulation import triangulate

@@ -194,7 +194,7 @@ def test_bad_input():
 # ----------------------------------------------------------------------------- CLI
 @pytest.fixture(scope="module")
 def small_preds(data, tmp_path_factory):
-    from ppp_toolkit.cameras import read_h36m_json
+    from ppp_toolkit.io.calibration import read_h36m_json
     from ppp_toolkit.io.formats import write_predictions
     from ppp_toolkit.io.mocap import import_mocap
     from ppp_toolkit.simulate import simulate_predictions

@@ -8,7 +8,7 @@ import numpy as np
 
 from ppp_toolkit.cameras import Rig
 from ppp_toolkit.demo import ring_rig
-from ppp_toolkit.io.formats import Predictions
+from ppp_toolkit.types import Predictions
 from ppp_toolkit.priors.bundle import HopPCA, PriorBundle
 
 # a canonical (root at origin, right = +x, forward = +y, z up) standing pose, mm

@@ -1,0 +1,217 @@
+"""``TriangulationConfig``: every hyper-parameter of :func:`ppp_toolkit.triangulation.triangulate`.
+
+One frozen object, validated once when it is made, written into every output (``to_dict``),
+built by the CLI from its options and read by ``refine``'s HT layer.  A method's own defaults
+(robust or not, its IRLS schedule, its row normalisation) come from the method registry
+(:mod:`.methods`); :meth:`TriangulationConfig.resolved` fills them in.
+
+The default backend can be set for a whole process with the environment variable
+``PPP_BACKEND`` (``numba`` or ``numpy``), e.g. to run a test suite with the reference
+implementation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError
+from .methods import get_method
+
+BACKENDS = ("numba", "numpy")
+NORMALIZATIONS = ("angle", "metric")
+ROOTINGS = ("self", "at")
+KERNELS = ("cauchy", "huber")
+#: option names of older releases accepted by :meth:`TriangulationConfig.from_options`
+ALIASES = {"tol": "cg_tol"}
+
+
+def _default_backend() -> str:
+    return os.environ.get("PPP_BACKEND", "numba") or "numba"
+
+
+def _tuple(v, kind, name):
+    if v is None:
+        return None
+    try:
+        return tuple(kind(x) for x in (v if np.ndim(v) else [v]))
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected a list of numbers, got {v!r}") from None
+
+
+@dataclass(frozen=True)
+class TriangulationConfig:
+    """Every hyper-parameter of a triangulation, with its default.
+
+    Method and views
+        method: a registered method name (:func:`.methods.method_names`: ``lt``, ``at``, ``ht``).
+        min_views: views a joint needs (>= 2); below it LT/AT give NaN and HT fills the joint.
+    Robust IRLS view down-weighting (AT and HT)
+        robust: on/off; None = the method's default (on for HT).
+        robust_kernel: ``cauchy`` or ``huber``.
+        robust_scale: the kernel's scale in normalised image units (rad), or ``"auto"``:
+            measured from the data (:func:`.calibrate.residual_scale`).
+        robust_iters: ``(AT steps, HT steps)``; None = the method's schedule.
+        irls_cg_steps: CG steps of the intermediate HT solves of the IRLS schedule (0 =
+            solve each to ``cg_tol``).
+    Data term
+        normalization: ``angle`` (rows scaled to angular residual × mean depth) or ``metric``;
+            a method may force one (LT: metric).
+    HT prior (read from the prior bundle unless given)
+        lambdas, hops, dims: λ_s, which hops, D_s per hop; None = the prior's defaults.
+        rooting: ``self`` (prior on the pose minus its own pelvis) or ``at`` (the paper's).
+        up: the world up ``(3,)``; None = the rig's, else estimated from the first-pass poses.
+        adapt, adapt_min_frames: self-calibrate the prior's mean per sequence (>= that many frames).
+        ppca_beta: probabilistic-PCA weight inside the prior's subspaces (0 = the paper's prior).
+        confidence_reference: median squared confidence HT's data term is scaled to (0 = raw).
+    Solver and execution
+        cg_tol (mm), cg_max_iter: conjugate-gradient tolerance and step limit (then dense).
+        block_frames, chunk_frames: frames per numpy block / per chunk (chunk: a multiple of
+            the compiled kernels' 64-frame HT group).
+        backend: ``numba`` (compiled kernels) or ``numpy`` (the reference); threads: numba
+            threads, 0 = every core.  Neither changes the result beyond 1e-6 mm.
+    """
+
+    method: str = "ht"
+    min_views: int = 2
+    robust: bool | None = None
+    robust_kernel: str = "cauchy"
+    robust_scale: float | str = "auto"
+    robust_iters: tuple | None = None
+    irls_cg_steps: int = 3
+    normalization: str = "angle"
+    lambdas: tuple | None = None
+    hops: tuple | None = None
+    dims: tuple | None = None
+    rooting: str = "self"
+    up: tuple | None = None
+    adapt: bool = True
+    adapt_min_frames: int = 20
+    ppca_beta: float = 1.0
+    confidence_reference: float = 0.81
+    cg_tol: float = 1e-7
+    cg_max_iter: int = 40
+    block_frames: int = 1024
+    chunk_frames: int = 20480
+    backend: str = field(default_factory=_default_backend)
+    threads: int = 0
+
+    def __post_init__(self):  # normalise types, then validate every field once
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        spec = get_method(self.method)
+        set_("method", spec.name)
+        set_("lambdas", _tuple(self.lambdas, float, "lambdas"))
+        set_("hops", _tuple(self.hops, int, "hops"))
+        set_("dims", _tuple(self.dims, int, "dims"))
+        if self.robust_iters is not None:
+            it = _tuple(self.robust_iters, int, "robust_iters")
+            if len(it) != 2 or min(it) < 0:
+                raise InputError(f"robust_iters: expected (AT steps, HT steps) >= 0, got {self.robust_iters!r}")
+            set_("robust_iters", it)
+        if self.robust is not None:
+            set_("robust", bool(self.robust))
+        if self.up is not None:
+            u = np.asarray(self.up, float).reshape(-1)
+            if u.shape != (3,) or not np.all(np.isfinite(u)) or np.linalg.norm(u) == 0:
+                raise InputError(f"up: expected a finite non-zero 3-vector, got {np.asarray(self.up).tolist()}")
+            set_("up", tuple(float(a) for a in u / np.linalg.norm(u)))
+        mv = int(self.min_views)
+        if mv < 2:
+            raise InputError(f"min_views: expected >= 2 (a 3D point needs two rays), got {self.min_views}")
+        set_("min_views", mv)
+        if self.normalization not in NORMALIZATIONS:
+            raise InputError(f"normalization: expected one of {', '.join(NORMALIZATIONS)}, got '{self.normalization}'")
+        if self.rooting not in ROOTINGS:
+            raise InputError(f"rooting: expected one of {', '.join(ROOTINGS)}, got '{self.rooting}'")
+        if self.robust_kernel not in KERNELS:
+            raise InputError(f"robust kernel: expected one of {', '.join(KERNELS)}, got '{self.robust_kernel}'")
+        if isinstance(self.robust_scale, str):
+            if self.robust_scale != "auto":
+                raise InputError(f"robust_scale: expected a number > 0 or 'auto', got '{self.robust_scale}'")
+        else:
+            s = float(self.robust_scale)
+            if not (np.isfinite(s) and s > 0):
+                raise InputError(f"robust_scale: expected a finite number > 0 (normalised image units) or 'auto', got {s}")
+            set_("robust_scale", s)
+        if int(self.irls_cg_steps) < 0:
+            raise InputError(f"irls_cg_steps: expected >= 0 (0 = solve to cg_tol), got {self.irls_cg_steps}")
+        set_("irls_cg_steps", int(self.irls_cg_steps))
+        set_("adapt", bool(self.adapt))
+        if int(self.adapt_min_frames) < 1:
+            raise InputError(f"adapt_min_frames: expected >= 1, got {self.adapt_min_frames}")
+        set_("adapt_min_frames", int(self.adapt_min_frames))
+        b = float(self.ppca_beta)
+        if not np.isfinite(b) or b < 0:
+            raise InputError(f"ppca_beta: expected a finite value >= 0, got {b}")
+        set_("ppca_beta", b)
+        r = float(self.confidence_reference)
+        if not np.isfinite(r) or r < 0:
+            raise InputError(f"confidence_reference: expected a finite value >= 0 (0 = raw confidences), got {r}")
+        set_("confidence_reference", r)
+        t = float(self.cg_tol)
+        if not (np.isfinite(t) and t > 0):
+            raise InputError(f"cg_tol: expected a finite value > 0 (mm), got {t}")
+        set_("cg_tol", t)
+        if int(self.cg_max_iter) < 1:
+            raise InputError(f"cg_max_iter: expected >= 1, got {self.cg_max_iter}")
+        set_("cg_max_iter", int(self.cg_max_iter))
+        if int(self.block_frames) < 1 or int(self.chunk_frames) < 1:
+            raise InputError(f"block_frames, chunk_frames: expected >= 1, got {self.block_frames}, {self.chunk_frames}")
+        set_("block_frames", int(self.block_frames))
+        set_("chunk_frames", max(int(self.block_frames), int(self.chunk_frames)))
+        if self.backend not in BACKENDS:
+            raise InputError(f"backend: expected one of {', '.join(BACKENDS)}, got '{self.backend}'")
+        if int(self.threads) < 0:
+            raise InputError(f"threads: expected >= 0 (0 = all cores), got {self.threads}")
+        set_("threads", int(self.threads))
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_options(cls, base: "TriangulationConfig | None" = None, **options) -> "TriangulationConfig":
+        """``base`` (default: all defaults) with the given options; None values are ignored
+        (= keep the default), unknown names are an :class:`InputError` listing the fields."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        kw = {}
+        for k, v in options.items():
+            k = ALIASES.get(k, k)
+            if k not in names:
+                raise InputError(f"unknown triangulation option '{k}'; expected one of {', '.join(sorted(names))}")
+            if v is not None:
+                kw[k] = v
+        return dataclasses.replace(base, **kw) if base is not None else cls(**kw)
+
+    def replace(self, **options) -> "TriangulationConfig":
+        """A copy with some fields changed (validated again)."""
+        return self.from_options(self, **options)
+
+    # ------------------------------------------------------------------ resolution
+    @property
+    def spec(self):
+        """The registry entry of :attr:`method` (:class:`.methods.Method`)."""
+        return get_method(self.method)
+
+    @property
+    def robust_on(self) -> bool:
+        """IRLS on: the given ``robust`` or the method's default, and the method supports it."""
+        m = self.spec
+        return m.supports_robust and (m.robust_default if self.robust is None else bool(self.robust))
+
+    @property
+    def irls(self) -> tuple[int, int]:
+        """``(AT steps, HT steps)`` actually run (0, 0 when not robust)."""
+        if not self.robust_on:
+            return (0, 0)
+        return tuple(self.robust_iters) if self.robust_iters is not None else self.spec.irls
+
+    @property
+    def row_normalization(self) -> str:
+        """The data term's normalisation the method uses (LT: always ``metric``)."""
+        return self.spec.normalization or self.normalization
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able dict of every field (for provenance)."""
+        d = dataclasses.asdict(self)
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}

@@ -1,0 +1,407 @@
+"""The triangulation pipeline: validate -> first pass -> chunks -> backend -> summary.
+
+:func:`triangulate` is the library entry point (``ppp triangulate`` and the workflows are thin
+wrappers around it).  For one call it
+
+1. resolves a :class:`~.config.TriangulationConfig` (defaults, the method's registry entry,
+   options) and validates the predictions (shapes, cameras, at least one point);
+2. HT: builds the prior's fixed model (:func:`.holistic.build_model`);
+3. runs a **first pass** (robust AT, numpy, on at most 512 evenly spaced frames per sequence:
+   :mod:`.calibrate`) for what is measured on the data: the robust scale, the world up when
+   the cameras do not give it, each sequence's own mean shape (the self-calibrated prior) and
+   the detector's confidence scale;
+4. runs the backend (:mod:`.backends.numpy`, the reference, or :mod:`.backends.numba`, its
+   compiled twin) chunk by chunk into the output arrays;
+5. returns the poses, the per-point diagnostics and a summary of what was done.
+
+Normalisation of the DLT rows (what λ means)
+---------------------------------------------
+:mod:`.dlt` writes each view's rows on normalised image points, i.e. the algebraic rows
+``(u P3 - P1)``, ``(v P3 - P2)`` divided by the focal length: the residual is the offset
+of the point from the ray at its depth, in mm ("metric").  With
+``normalization="angle"`` (default for AT and HT) a first metric DLT gives each joint's
+depth ``z_vj`` in every camera, and each view's two rows are then multiplied by
+``z̄_j / z_vj`` (``z̄_j`` = the mean of those depths over the views that see the joint):
+a view's residual becomes its angular reprojection error (``|x̃ - x_c/z_c|``, i.e.
+pixels / focal length) times a common per-joint depth -- millimetres at the subject,
+with every view weighted by its angular error as a detector's noise is.  AT is the
+confidence-weighted DLT on these rows (the per-joint factor ``z̄_j`` does not change AT),
+and HT uses exactly AT's rows as its data term, so λ = 0 reproduces AT (with the
+confidences scaled by ``confidence_gain`` so that their median c² is the reference the λ
+were tuned on).  The data term is in mm² like the prior, λ is dimensionless, and the result
+is unchanged when the images and intrinsics are rescaled (the rows do not depend on ``K``)
+or the world is given in metres (the library converts to mm; every term scales alike).  The
+IRLS weights use the angular residual, so the robust scale is unit-free too.
+``normalization="metric"`` skips the depth step.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import DataError, InputError
+from ..io.formats import Predictions
+from ..up import rig_up
+from . import calibrate as _cal
+from . import dlt as _dlt
+from . import holistic as _ht
+from .backends.common import Cams, Outputs, Plan, YawCarry, one_blas_thread
+from .backends.numba import NumbaBackend, kernel_pool
+from .backends.numpy import NumpyBackend, algebraic, block_points
+from .config import TriangulationConfig
+from .methods import REGISTRY
+
+#: sequences listed one by one in ``summary["self_calibration"]["per_sequence"]``
+SELF_CALIBRATION_LISTED = 200
+
+
+@dataclass
+class TriangulationResult:
+    """Output of :func:`triangulate`.
+
+    Attributes:
+        poses: ``(F, J, 3)`` mm, world frame of the rig (NaN = not triangulated).
+        filled: ``(F, J)`` bool, joint seen in fewer than ``min_views`` views and filled
+            from the prior (HT only; always False for LT/AT).
+        n_views: ``(F, J)`` int, views with a finite 2D point.
+        reproj_error: ``(F, V, J)`` reprojection error in ideal (undistorted) pixels of
+            every view's point against the output pose (NaN where either is missing).
+        summary: counts and timings (see :func:`triangulate`).
+        params: every parameter used (method, λ, hops, dims, prior identity, ...).
+    """
+
+    poses: np.ndarray
+    filled: np.ndarray
+    n_views: np.ndarray
+    reproj_error: np.ndarray
+    summary: dict = field(default_factory=dict)
+    params: dict = field(default_factory=dict)
+
+
+def triangulate(preds: Predictions, method: str | None = None, prior=None, *, config: TriangulationConfig | None = None,
+                progress=None, **options) -> TriangulationResult:
+    """Triangulate 2D predictions into 3D poses (BLAS limited to one thread during the call).
+
+    Args:
+        preds: :class:`~ppp_toolkit.types.Predictions` with ``keypoints2d (F, V, J, 2)`` px
+            (NaN = missing), ``confidence (F, V, J)`` in [0, 1], the rig (any units),
+            optional ``subject`` / ``action`` labels (one sequence = one pair).
+        method: a registered method (:func:`.methods.method_names`: ``"lt"``, ``"at"``,
+            ``"ht"``); None = the config's (default ``"ht"``).
+        prior: HT: a :class:`~ppp_toolkit.priors.bundle.PriorBundle`, a path, or None (the
+            prior shipped with the package); ignored by LT/AT.
+        config: a :class:`~.config.TriangulationConfig` (None = the defaults).
+        progress: callable ``progress(frames_done, frames_total)`` called after each chunk.
+        **options: any field of :class:`~.config.TriangulationConfig` to override (e.g.
+            ``robust=False``, ``lambdas=[0.3, 0, 0.03]``, ``backend="numpy"``,
+            ``adapt=False``); None values keep the default.
+
+    Returns:
+        :class:`TriangulationResult`; ``summary`` has ``frames``, ``nan_frames`` (no
+        usable view), ``filled_joints``, ``filled_per_joint``, ``mean_reproj_px_per_camera``,
+        ``seconds``, ``fps``, ``undistort_fallbacks``, ``robust_scale``, HT's
+        ``self_calibration``, ``borrowed_yaw_frames`` and solver stats; ``params`` every
+        parameter used (the config, the prior's identity, what the first pass measured).
+
+    Raises:
+        InputError: bad shapes, fewer than 2 cameras, an unknown option or method, a prior for
+            another skeleton, λ/hops mismatch, NaN or singular cameras.
+        DataError: no finite 2D point at all.
+    """
+    cfg = TriangulationConfig.from_options(config, method=method, **options)
+    with one_blas_thread(), kernel_pool(cfg.backend, cfg.threads) as (pool, n_threads):
+        return run(preds, cfg, prior, progress, pool, n_threads)
+
+
+def _resolve_prior_params(prior, skeleton, hops, lambdas, dims):
+    if not prior.skeleton.same_as(skeleton):
+        raise InputError(
+            f"prior {prior.path or '<memory>'}: fitted for skeleton '{prior.skeleton.name}' "
+            f"({prior.skeleton.n_joints} joints), but the predictions use '{skeleton.name}' ({skeleton.n_joints} joints)"
+        )
+    if hops is None:
+        hops = sorted(prior.lambdas) if prior.lambdas else prior.hops
+        if lambdas is not None and len(lambdas) != len(hops) and len(lambdas) == len(prior.hops):
+            hops = prior.hops
+    hops = [int(h) for h in hops]
+    if len(set(hops)) != len(hops) or not hops:
+        raise InputError(f"hops: give each hop once, e.g. 0,1,2; got {hops}")
+    for h in hops:
+        if h not in prior.pca:
+            raise InputError(f"hops: the prior {prior.path or '<memory>'} has no PCA for hop {h}; available hops: {prior.hops}")
+    if lambdas is None:
+        missing = [h for h in hops if h not in prior.lambdas]
+        if missing:
+            raise InputError(f"lambdas: the prior stores no default λ for hop(s) {missing}; pass --lambdas")
+        lambdas = [prior.lambdas[h] for h in hops]
+    lambdas = [float(x) for x in lambdas]
+    if len(lambdas) != len(hops):
+        raise InputError(f"lambdas: {len(lambdas)} value(s) for {len(hops)} hop(s) {hops}; give one λ per hop")
+    for h, l in zip(hops, lambdas):
+        if not np.isfinite(l) or l < 0:
+            raise InputError(f"lambdas: hop {h}: expected a finite value >= 0, got {l}")
+    if dims is None:
+        dims = [prior.dims.get(h, prior.pca[h].dim) for h in hops]
+    dims = [int(d) for d in dims]
+    if len(dims) != len(hops):
+        raise InputError(f"dims: {len(dims)} value(s) for {len(hops)} hop(s) {hops}; give one D per hop")
+    for h, d in zip(hops, dims):
+        stored = prior.pca[h].components.shape[0]
+        if d < 0 or d > stored:
+            raise InputError(f"dims: hop {h}: D = {d} outside [0, {stored}] (components stored in the prior)")
+    return hops, lambdas, dims
+
+
+def _check_preds(preds: Predictions):
+    kp = np.asarray(preds.keypoints2d)
+    if kp.ndim != 4 or kp.shape[-1] != 2:
+        raise InputError(f"keypoints2d: expected shape (F, V, J, 2), got {kp.shape}")
+    F, V, J, _ = kp.shape
+    if V < 2:
+        raise InputError(f"keypoints2d: need at least 2 views (cameras) to triangulate, got V = {V}")
+    if len(preds.rig) != V:
+        raise InputError(f"keypoints2d has V = {V} views but the rig has {len(preds.rig)} cameras")
+    if preds.skeleton.n_joints != J:
+        raise InputError(f"keypoints2d has J = {J} joints but skeleton '{preds.skeleton.name}' has {preds.skeleton.n_joints}")
+    conf = np.asarray(preds.confidence) if preds.confidence is not None else np.ones((F, V, J))
+    if conf.shape != (F, V, J):
+        raise InputError(f"confidence: expected shape {(F, V, J)}, got {conf.shape}")
+    return kp, conf
+
+
+def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None, pool=None, n_threads: int = 1):
+    """:func:`triangulate` with a resolved config and an open kernel pool."""
+    t_start = time.perf_counter()
+    spec = cfg.spec
+    kp, conf = _check_preds(preds)
+    F, V, J, _ = kp.shape
+    sk = preds.skeleton
+    min_views = cfg.min_views
+    if min_views > V:
+        raise InputError(f"min_views: {min_views} exceeds the number of views V = {V}")
+    robust = cfg.robust_on
+    scale_auto = isinstance(cfg.robust_scale, str)
+    scale = float("nan") if scale_auto else float(cfg.robust_scale)
+    kernel = cfg.robust_kernel
+    it_at, it_ht = cfg.irls
+    cf = cfg.chunk_frames
+    n_views = _view_counts(kp, conf, spec.uses_confidence, cf)
+
+    norm_eff = cfg.row_normalization
+    params = {"method": spec.name, "min_views": min_views, "robust": robust,
+              "robust_kernel": kernel if robust else None, "robust_scale": None,
+              "robust_iters": [it_at, it_ht] if robust else None, "normalization": norm_eff}
+
+    # ---- prior / model
+    model = mu0 = None
+    if spec.needs_prior:
+        from ..priors.bundle import PriorBundle, load_prior
+
+        if not isinstance(prior, PriorBundle):
+            prior = load_prior(prior)
+        hops_, lams_, dims_ = _resolve_prior_params(prior, sk, cfg.hops, cfg.lambdas, cfg.dims)
+        pcas = {h: prior.hop(h, D) for h, D in zip(hops_, dims_)}
+        model = _ht.build_model(sk, pcas, dict(zip(hops_, lams_)), cfg.rooting, beta=cfg.ppca_beta)
+        mu0 = _base_mean_pose(prior, sk)
+        params.update({"hops": hops_, "lambdas": lams_, "dims": dims_, "rooting": cfg.rooting, "ppca_beta": cfg.ppca_beta,
+                       "prior": prior.identity()})
+
+    # ---- first pass (robust AT on a sample of every sequence's frames): the robust scale
+    # from the data, the world up when the cameras do not give it, the person's shape
+    from ..sequences import sequence_ids
+
+    seq_id, seq_labels = sequence_ids(preds.subject, preds.action, F)
+    first = None
+    scale_info = None
+    if (robust and scale_auto) or model is not None:
+        first = _first_pass(kp, conf, preds.rig, seq_id, min_views, norm_eff, robust, scale_auto, scale, kernel,
+                            REGISTRY["at"].irls[0], not spec.uses_confidence)
+        if robust and scale_auto:
+            scale, scale_info = first["scale"], first["scale_info"]
+    if robust:
+        params["robust_scale"] = scale
+        params["robust_scale_source"] = "data" if scale_auto else "given"
+    # ---- up (HT only): given, else the rig's (cameras agree on an axis), else from AT poses
+    R_up = np.eye(3)
+    if model is not None:
+        if cfg.up is None:
+            up_v = rig_up(preds.rig)
+            up_source = "rig"
+            if up_v is None:
+                from ..up import estimate_up
+
+                up_v = estimate_up(first["X"], sk)
+                up_source = "poses"
+        else:
+            up_v = np.asarray(cfg.up, float)
+            up_source = "given"
+        R_up = _ht.up_alignment(up_v)
+        params["up"] = [float(a) for a in up_v]
+        params["up_source"] = up_source
+    # ---- the prior's right-hand side per sequence (self-calibrated means)
+    calib = None
+    if model is not None:
+        calib = _adapted_prior(model, mu0, first, R_up, seq_id, seq_labels, cfg.adapt, cfg.adapt_min_frames)
+        params["adapt"] = {"enabled": cfg.adapt, "min_frames": cfg.adapt_min_frames,
+                           "sequences_adapted": int(calib["adapted"].sum())}
+    # ---- HT: the data term's confidence scale (λ independent of the detector's score scale)
+    conf_gain2 = 1.0
+    if model is not None:
+        med = first["c2_median"]
+        if cfg.confidence_reference > 0 and spec.uses_confidence and np.isfinite(med) and med > 0:
+            conf_gain2 = cfg.confidence_reference / med
+        params["confidence_gain"] = conf_gain2
+
+    plan = Plan(Cams(preds.rig, R_up), spec, min_views, norm_eff, robust, scale, kernel, it_at, it_ht,
+                cfg.irls_cg_steps, cfg.cg_tol, cfg.cg_max_iter, model, calib, R_up, conf_gain2, cfg.block_frames)
+    out = Outputs(np.empty((F, J, 3)), np.empty((F, V, J)), np.zeros((F, J), bool), np.zeros((2, V)))
+    yaw = YawCarry(sk)
+    backend = (NumbaBackend(plan, yaw, pool, n_threads) if cfg.backend == "numba" else NumpyBackend(plan, yaw))
+    for c0 in range(0, F, cf):
+        c1 = min(F, c0 + cf)
+        backend.chunk(kp[c0:c1], conf[c0:c1], out, c0)
+        if progress is not None:
+            progress(c1, F)
+
+    seconds = time.perf_counter() - t_start
+    summary = _summary(out, preds, spec.name, seconds, backend, cfg.backend, n_threads)
+    stats = plan.stats
+    if robust:
+        summary["robust_scale"] = {"value": scale, "source": params["robust_scale_source"],
+                                   "px_at_f1150": scale * 1150.0, **(scale_info or {})}
+    if model is not None:
+        summary.update({"up": params["up"], "up_source": params["up_source"], "borrowed_yaw_frames": yaw.borrowed,
+                        "cg_max_iterations": stats.iterations, "dense_fallback_frames": stats.dense_frames,
+                        "max_rel_residual": stats.max_rel_residual, "self_calibration": calib["summary"]})
+    return TriangulationResult(out.poses, out.filled, n_views, out.reproj, summary, params)
+
+
+def _view_counts(kp, conf, uses_confidence: bool, cf: int) -> np.ndarray:
+    """Views with a point per (frame, joint) ``(F, J)``, a chunk at a time (no input-sized
+    temporaries); LT counts every finite point, AT/HT drop points of confidence 0."""
+    F, V, J, _ = kp.shape
+    n_views = np.empty((F, J), np.int64)
+    any_point = False
+    for c0 in range(0, F, cf):
+        c1 = min(F, c0 + cf)
+        with np.errstate(all="ignore"):  # isfinite(u + v): one pass (.all(-1) over a length-2 axis is slow)
+            finite = np.isfinite(kp[c0:c1, ..., 0] + kp[c0:c1, ..., 1])
+        if uses_confidence:
+            finite &= conf[c0:c1] > 0
+        np.sum(finite, axis=1, out=n_views[c0:c1])
+        any_point = any_point or bool(finite.any())
+    if not any_point:
+        raise DataError("keypoints2d: no finite 2D point with positive confidence in any frame or view; nothing to triangulate")
+    return n_views
+
+
+def _summary(out: Outputs, preds, method, seconds, backend, backend_name, n_threads) -> dict:
+    poses, filled, esum = out.poses, out.filled, out.esum
+    F, J = filled.shape
+    V = esum.shape[1]
+    sk = preds.skeleton
+    nan_joint = np.isnan(poses[..., 0])  # a joint's coordinates are NaN together
+    with np.errstate(all="ignore"):
+        per_cam = esum[0] / esum[1]
+    return {
+        "method": method,
+        "frames": F,
+        "views": V,
+        "nan_frames": int(nan_joint.all(axis=1).sum()),
+        "filled_joints": int(filled.sum()),
+        "filled_per_joint": {sk.joint_names[j]: int(filled[:, j].sum()) for j in range(J)},
+        "nan_joints": int(nan_joint.sum()),
+        "mean_reproj_px": float(esum[0].sum() / esum[1].sum()) if esum[1].sum() > 0 else float("nan"),
+        "mean_reproj_px_per_camera": {preds.rig.cameras[v].name: float(per_cam[v]) for v in range(V)},
+        "seconds": seconds,
+        "fps": F / seconds if seconds > 0 else float("inf"),
+        "seconds_at": backend.t_at,
+        "seconds_ht": backend.t_ht,
+        "undistort_fallbacks": backend.nfail,
+        "backend": backend_name,
+        "threads": n_threads,
+    }
+
+
+def _base_mean_pose(prior, skeleton) -> np.ndarray:
+    """The base prior's mean pose ``(J, 3)`` (canonical, root-relative, mm): hop 0's mean,
+    else the joints rebuilt from hop 1's mean bones (``G_1`` sums them along the tree)."""
+    J = skeleton.n_joints
+    if 0 in prior.pca:
+        return prior.hop(0, 0).mean.reshape(J, 3).copy()
+    if 1 in prior.pca:
+        return skeleton.G(1) @ prior.hop(1, 0).mean.reshape(-1, 3)
+    return np.zeros((J, 3))
+
+
+def _first_pass(kp, conf, rig, seq_id, min_views, normalization, robust, scale_auto, scale, kernel, iters, lt):
+    """Robust AT on a sample of every sequence's frames (:func:`.calibrate.sample_frames`),
+    world of the rig (mm).  Returns ``{"sub": (N,) frames, "X": (N, J, 3), "usable": (N, J),
+    "scale", "scale_info"}``; with ``scale_auto`` the scale is measured on a plain AT fit
+    of the same frames first (:func:`.calibrate.residual_scale`)."""
+    sub = _cal.sample_frames(seq_id)
+    N = len(sub)
+    cams0 = Cams(rig, np.eye(3))
+    x, y, valid, c2, _, coef = block_points(kp[sub], conf[sub], cams0, lt)
+    nv = valid.sum(0)
+    usable = nv >= min_views
+    uw = usable[None].astype(float)
+    info = None
+    if robust and scale_auto:
+        X0, w2, _, _ = algebraic(x, y, c2, uw, cams0, normalization, False, 1.0, kernel, 0, coef)
+        X0[:, ~usable] = np.nan
+        rx, ry, _ = _dlt.residual_planes(X0, x, y, cams0.R, cams0.t)
+        scale, info = _cal.residual_scale(rx, ry, nv, valid & usable[None])
+    X, _, _, _ = algebraic(x, y, c2, uw, cams0, normalization, robust, scale, kernel, iters if robust else 0, coef)
+    X[:, ~usable] = np.nan
+    J = kp.shape[2]
+    c2_median = float(np.median(c2[valid])) if valid.any() else float("nan")
+    return {"sub": sub, "X": _dlt.planes_to_joints(X, N), "usable": usable.reshape(J, N).T, "scale": scale,
+            "scale_info": info, "c2_median": c2_median}
+
+
+def _adapted_prior(model, mu0, first, R_up, seq_id, seq_labels, adapt, min_frames):
+    """The prior's right-hand side per sequence: ``{"qcm": (S, 3J) coordinate-major, "mu0":
+    (S, J, 3), "row": (F,) each frame's sequence, "adapted": (S,), "summary"}`` (also under the
+    names the compiled backend uses, ``qcm_table`` / ``mu0_table``)."""
+    sk = model.skeleton
+    J = sk.n_joints
+    S = len(seq_labels)
+    perm = model.coordinate_major()["perm"]
+    counts = np.bincount(seq_id, minlength=S)
+    if adapt:
+        X = first["X"] @ R_up.T  # up-aligned world, as HT sees it
+        Z, own = _cal.canonical_poses(X, sk, _ht.yaw_rotations)
+        ok = first["usable"] & np.isfinite(Z).all(-1) & own[:, None] & first["usable"][:, [sk.root]]
+        means, adapted, from_data = _cal.person_means(Z, ok, seq_id[first["sub"]], S, counts, mu0, min_frames)
+    else:
+        means, adapted, from_data = np.broadcast_to(mu0, (S, J, 3)).copy(), np.zeros(S, bool), np.zeros((S, J), bool)
+    q = np.where(adapted[:, None], means.reshape(S, -1) @ model.P.T, model.q[None, :])  # q_for(Z̄) = P vec(Z̄)
+    qcm = np.ascontiguousarray(q[:, perm])
+    summary = {"enabled": bool(adapt), "min_frames": int(min_frames), "sequences": S,
+               "sequences_adapted": int(adapted.sum()), "frames_sampled": int(len(first["sub"])) if adapt else 0}
+    if adapt:
+        summary["per_sequence"] = [_shape_summary(lbl, int(counts[i]), bool(adapted[i]), means[i], mu0, from_data[i], sk)
+                                   for i, lbl in enumerate(seq_labels[:SELF_CALIBRATION_LISTED])]
+        summary["prior_mean"] = _shape_summary("prior", 0, False, mu0, mu0, np.zeros(J, bool), sk)
+    return {"qcm": qcm, "mu0": means, "qcm_table": qcm, "mu0_table": means, "row": seq_id, "adapted": adapted,
+            "summary": summary}
+
+
+def _shape_summary(label, frames, adapted, mean, base, from_data, sk) -> dict:
+    """A few proportions of a mean pose ``(J, 3)`` mm for the summary (and the joints kept
+    from the base prior)."""
+    lh, rh = mean[sk.fid("left_hip")], mean[sk.fid("right_hip")]
+    ls, rs = mean[sk.fid("left_shoulder")], mean[sk.fid("right_shoulder")]
+    out = {"sequence": label, "frames": frames, "adapted": adapted,
+           "hip_width_mm": round(float(np.linalg.norm(rh - lh)), 1),
+           "shoulder_width_mm": round(float(np.linalg.norm(rs - ls)), 1),
+           "pelvis_to_shoulders_mm": round(float(np.linalg.norm(0.5 * (ls + rs) - mean[sk.root])), 1)}
+    if adapted:
+        out["shift_from_prior_mm"] = round(float(np.linalg.norm(mean - base, axis=-1).mean()), 1)
+        out["joints_from_prior"] = [sk.joint_names[j] for j in np.nonzero(~from_data)[0]]
+        out["mean_pose_mm"] = np.round(mean, 1).tolist()
+    return out
