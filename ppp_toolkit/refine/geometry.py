@@ -1,7 +1,8 @@
 """Camera geometry in torch (differentiable): projection, undistortion, pixel rays.
 
 Mirrors :mod:`ppp_toolkit.cameras` (``x_cam = R X + t``, pixels ``= K distort(x/z)``,
-OpenCV distortion ``[k1, k2, p1, p2, k3]``) so gradients can flow through cameras'
+OpenCV distortion ``[k1, k2, p1, p2, k3]``; the distortion functions here are the torch
+twins of :mod:`ppp_toolkit.distortion`, same names and formulas) so gradients can flow through cameras'
 projections inside the MVF / HT layers.  All lengths in the rig's units (mm in the
 library).
 
@@ -61,16 +62,56 @@ def _bc(x: torch.Tensor, nd: int) -> torch.Tensor:
     return x.reshape(x.shape[:1] + (1,) + x.shape[1:])
 
 
-def distort_normalized(xy: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
-    """OpenCV radial-tangential model on normalised coordinates ``(..., V, N, 2)``."""
+def _coefficients(dist: torch.Tensor):
+    """``dist (V, 5)`` -> ``k1, k2, p1, p2, k3``, each ``(V, 1)`` to broadcast against ``(..., V, N)``."""
     d = _bc(dist, 1)
-    k1, k2, p1, p2, k3 = (d[..., i] for i in range(5))
+    return tuple(d[..., i] for i in range(5))
+
+
+def distort_normalized(xy: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
+    """OpenCV model on normalised coordinates ``(..., V, N, 2)`` -> ``(..., V, N, 2)``.
+
+    Torch twin of :func:`ppp_toolkit.distortion.distort` (same formula; ``dist (V, 5)``
+    ``[k1, k2, p1, p2, k3]`` per view instead of one camera's ``(5,)``).
+    """
+    k1, k2, p1, p2, k3 = _coefficients(dist)
+    x, y = xy[..., 0], xy[..., 1]
+    xy_ = x * y
+    r2 = x * x + y * y
+    rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * rad + xy_ * (2 * p1) + p2 * (r2 + 2 * x * x)
+    yd = y * rad + p1 * (r2 + 2 * y * y) + xy_ * (2 * p2)
+    return torch.stack([xd, yd], dim=-1)
+
+
+def distort_jacobian(xy: torch.Tensor, dist: torch.Tensor):
+    """Analytic Jacobian ``(a, b, d)`` of :func:`distort_normalized` at ``xy (..., V, N, 2)``,
+    ``J = [[a, b], [b, d]]``, each ``(..., V, N)``.
+
+    Torch twin of :func:`ppp_toolkit.distortion.jacobian_terms`.
+    """
+    k1, k2, p1, p2, k3 = _coefficients(dist)
     x, y = xy[..., 0], xy[..., 1]
     r2 = x * x + y * y
-    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return torch.stack([xd, yd], dim=-1)
+    rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    dr = 2 * (k1 + r2 * (2 * k2 + 3 * k3 * r2))  # 2 d(radial)/d(r²)
+    a = rad + x * x * dr + 2 * p1 * y + 6 * p2 * x
+    b = x * y * dr + 2 * p1 * x + 2 * p2 * y
+    d = rad + y * y * dr + 6 * p1 * y + 2 * p2 * x
+    return a, b, d
+
+
+def _fixed_point_step(xd: torch.Tensor, x: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
+    """OpenCV's ``undistortPoints`` iteration on ``(..., V, N, 2)``; torch twin of
+    :func:`ppp_toolkit.distortion.fixed_point_step`."""
+    k1, k2, p1, p2, k3 = _coefficients(dist)
+    xx, yy = x[..., 0], x[..., 1]
+    r2 = xx * xx + yy * yy
+    rad = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xy2 = 2 * xx * yy
+    xn = (xd[..., 0] - p1 * xy2 - p2 * (r2 + 2 * xx * xx)) / rad
+    yn = (xd[..., 1] - p1 * (r2 + 2 * yy * yy) - p2 * xy2) / rad
+    return torch.stack([xn, yn], dim=-1)
 
 
 def normalized_to_pixels(xy: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
@@ -101,36 +142,22 @@ def undistort_normalized(uv: torch.Tensor, rig: TorchRig, iterations: int = 30) 
     """Distorted pixels ``(..., V, N, 2)`` -> ideal normalised coordinates ``(..., V, N, 2)``.
 
     Unrolled OpenCV fixed-point iteration (differentiable), then two Newton steps with
-    the analytic Jacobian; agrees with ``Camera.undistort_points`` to < 1e-6 px on the
-    Human3.6M rigs over the image.
+    the analytic Jacobian: the torch twin of :func:`ppp_toolkit.distortion.undistort`
+    (fixed number of steps, no NaN for non-convergence); agrees with
+    ``Camera.undistort_points`` to < 1e-6 px on the Human3.6M rigs over the image.
     """
     xd = pixels_to_normalized(uv, rig.K)
     if not bool(torch.any(rig.dist != 0)):
         return xd
-    d = _bc(rig.dist, 1)
-    k1, k2, p1, p2, k3 = (d[..., i] for i in range(5))
     x = xd
     for _ in range(iterations):
-        xx, yy = x[..., 0], x[..., 1]
-        r2 = xx * xx + yy * yy
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dx = 2 * p1 * xx * yy + p2 * (r2 + 2 * xx * xx)
-        dy = p1 * (r2 + 2 * yy * yy) + 2 * p2 * xx * yy
-        x = torch.stack([(xd[..., 0] - dx) / radial, (xd[..., 1] - dy) / radial], dim=-1)
+        x = _fixed_point_step(xd, x, rig.dist)
     for _ in range(2):  # Newton polish
-        xx, yy = x[..., 0], x[..., 1]
-        r2 = xx * xx + yy * yy
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
         f = distort_normalized(x, rig.dist) - xd
-        # Jacobian of the distortion map
-        a = radial + xx * dradial * 2 * xx + 2 * p1 * yy + p2 * 6 * xx
-        b = xx * dradial * 2 * yy + 2 * p1 * xx + p2 * 2 * yy
-        c = yy * dradial * 2 * xx + p1 * 2 * xx + 2 * p2 * yy
-        e = radial + yy * dradial * 2 * yy + p1 * 6 * yy + 2 * p2 * xx
-        det = a * e - b * c
-        s0 = (e * f[..., 0] - b * f[..., 1]) / det
-        s1 = (-c * f[..., 0] + a * f[..., 1]) / det
+        a, b, d = distort_jacobian(x, rig.dist)
+        det = a * d - b * b
+        s0 = (d * f[..., 0] - b * f[..., 1]) / det
+        s1 = (-b * f[..., 0] + a * f[..., 1]) / det
         x = x - torch.stack([s0, s1], dim=-1)
     return x
 
