@@ -29,7 +29,7 @@ def simulate(
 ):
     """Project ground-truth poses through a real rig and add realistic detector errors."""
     with guard():
-        from ppp_toolkit.cameras import read_rig
+        from ppp_toolkit.io.calibration import read_rig
         from ppp_toolkit.conventions import builtin_conventions, check_skeleton, load_convention
         from ppp_toolkit.errors import InputError
         from ppp_toolkit.io.formats import read_poses, write_predictions

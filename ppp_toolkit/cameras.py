@@ -8,19 +8,19 @@ Conventions (see ``../shared/GUIDE.md``):
   those units so that reading and writing a file is exact.  The library works in
   millimetres: use :meth:`Rig.in_units` ("mm") before triangulating.
 
-Readers/writers: Human3.6M JSON (``read_h36m_json``), anipose / Pose2Sim TOML
-(``read_toml`` / ``write_toml``; Rodrigues rotation, translation in metres).
+Calibration files (Human3.6M JSON, anipose / Pose2Sim TOML) are read and written by
+:mod:`ppp_toolkit.io.calibration` (``read_rig``, ``read_h36m_json``, ``read_toml``,
+``write_toml``); this module holds the geometry only and imports no I/O.
 """
 
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 
+from . import distortion as _distortion
 from .errors import InputError
 
 UNIT_SCALE_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
@@ -178,33 +178,9 @@ class Camera:
         return np.asarray(X, dtype=float) @ self.R.T + self.t
 
     def distort_normalized(self, xy) -> np.ndarray:
-        """Apply the OpenCV model to normalised coordinates ``(..., 2)``.
-
-        ``r² = x² + y²``, ``radial = 1 + k1 r² + k2 r⁴ + k3 r⁶``;
-        ``x_d = x radial + 2 p1 x y + p2 (r² + 2x²)``,
-        ``y_d = y radial + p1 (r² + 2y²) + 2 p2 x y``.
-        """
-        xy = np.asarray(xy, dtype=float)
-        k1, k2, p1, p2, k3 = self.dist
-        x, y = xy[..., 0], xy[..., 1]
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        return np.stack([xd, yd], axis=-1)
-
-    def _distort_jacobian(self, xy):
-        """Analytic Jacobian of :meth:`distort_normalized`: ``(a, b, c, d)`` =
-        ``(dxd/dx, dxd/dy, dyd/dx, dyd/dy)``, each ``(...)``."""
-        k1, k2, p1, p2, k3 = self.dist
-        x, y = xy[..., 0], xy[..., 1]
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        D = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
-        a = radial + 2 * x * x * D + 2 * p1 * y + 6 * p2 * x
-        b = 2 * x * y * D + 2 * p1 * x + 2 * p2 * y
-        d = radial + 2 * y * y * D + 6 * p1 * y + 2 * p2 * x
-        return a, b, b, d
+        """Apply the OpenCV model to normalised coordinates ``(..., 2)`` -> ``(..., 2)``
+        (:func:`ppp_toolkit.distortion.distort`)."""
+        return _distortion.distort(xy, self.dist)
 
     def normalized_to_pixel(self, xy) -> np.ndarray:
         """Normalised coordinates ``(..., 2)`` -> pixels ``(..., 2)`` (applies ``K``)."""
@@ -254,38 +230,16 @@ class Camera:
     def undistort_normalized(self, xd, iterations: int = 50, tol: float = 1e-12) -> np.ndarray:
         """Distorted normalised coordinates ``(..., 2)`` -> ideal normalised ``(..., 2)``.
 
-        Fixed-point iteration (as OpenCV's ``undistortPoints``) to get close, then Newton
-        steps with the analytic Jacobian until ``|distort(x) - xd| <= tol``.  Points where
-        the model cannot be inverted (no convergence: residual > 1e-3 px) become NaN, as
-        do NaN inputs.
+        :func:`ppp_toolkit.distortion.undistort`: fixed-point iteration (as OpenCV's
+        ``undistortPoints``) to get close, then Newton steps with the analytic Jacobian until
+        ``|distort(x) - xd| <= tol``.  Points where the model cannot be inverted (residual >
+        1e-3 px) become NaN, as do NaN inputs.
         """
         xd = np.asarray(xd, dtype=float)
         if not self.has_distortion:
             return xd.copy()
-        k1, k2, p1, p2, k3 = self.dist
-        x = xd.copy()
-        with np.errstate(all="ignore"):
-            for _ in range(20):  # fixed point, gets close
-                xx, yy = x[..., 0], x[..., 1]
-                r2 = xx * xx + yy * yy
-                radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-                dx = 2 * p1 * xx * yy + p2 * (r2 + 2 * xx * xx)
-                dy = p1 * (r2 + 2 * yy * yy) + 2 * p2 * xx * yy
-                x_new = np.stack([(xd[..., 0] - dx) / radial, (xd[..., 1] - dy) / radial], axis=-1)
-                # a diverging fixed point (far outside the image) restarts Newton from xd
-                x = np.where(np.isfinite(x_new), x_new, xd)
-            for _ in range(iterations):  # Newton refinement
-                f = self.distort_normalized(x) - xd
-                if not np.any(np.abs(f) > tol):
-                    break
-                a, b, c, d = self._distort_jacobian(x)
-                det = a * d - b * c
-                step0 = (d * f[..., 0] - b * f[..., 1]) / det
-                step1 = (-c * f[..., 0] + a * f[..., 1]) / det
-                x = x - np.stack([step0, step1], axis=-1)
-            res = np.abs(self.distort_normalized(x) - xd).max(axis=-1) * max(abs(self.K[0, 0]), abs(self.K[1, 1]))
-        bad = ~(res <= 1e-3)
-        return np.where(bad[..., None], np.nan, x)
+        focal = max(abs(self.K[0, 0]), abs(self.K[1, 1]))
+        return _distortion.undistort(xd, self.dist, iterations, tol, focal)
 
     def undistort_points(self, uv, iterations: int = 50, tol: float = 1e-12) -> np.ndarray:
         """Remove lens distortion from pixels ``(..., 2)``; returns ideal pixels ``(..., 2)``.
@@ -435,185 +389,16 @@ class Rig:
         return cls(tuple(cams), units)
 
 
-# ---------------------------------------------------------------------- readers
-H36M_IMAGE_SIZES = {"54138969": (1000, 1002), "60457274": (1000, 1002)}  # others 1000x1000
+# ---------------------------------------------------------------------- files
+#: calibration readers moved to :mod:`ppp_toolkit.io.calibration`; still reachable here
+_MOVED_TO_IO = ("read_rig", "read_toml", "read_h36m_json", "H36M_IMAGE_SIZES", "TOML_CAMERA_KEYS")
 
 
-def _load_text(path: Path, what: str) -> str:
-    try:
-        return path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: cannot read {what} ({e})") from None
+def __getattr__(name: str):
+    """Backward compatibility: ``ppp_toolkit.cameras.read_rig`` etc. come from
+    :mod:`ppp_toolkit.io.calibration` (imported on first use, so this module never imports io)."""
+    if name in _MOVED_TO_IO:
+        from .io import calibration
 
-
-def read_h36m_json(path, subject: str = "S9") -> Rig:
-    """Human3.6M calibration JSON -> :class:`Rig` (mm) of one subject's 4 cameras.
-
-    Fields (see ``data_specs/cameras.md``): ``intrinsics[cam_id].calibration_matrix``
-    (3x3), ``.distortion`` [k1,k2,p1,p2,k3], optional ``.image_size`` [w, h];
-    ``extrinsics[subject][cam_id].R`` (3x3, world->camera) and ``.t`` (3x1, mm).
-    Cameras are ordered by id.  Image sizes default to 1000x1000 (1000x1002 for
-    cameras 54138969 and 60457274).
-    """
-    import json
-
-    path = Path(path)
-    try:
-        d = json.loads(_load_text(path, "Human3.6M camera JSON"))
-    except json.JSONDecodeError as e:
-        raise InputError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(d, dict) or "intrinsics" not in d or "extrinsics" not in d:
-        raise InputError(f"{path}: expected keys 'intrinsics' and 'extrinsics' (Human3.6M camera JSON)")
-    subject = str(subject)
-    if subject not in d["extrinsics"]:
-        raise InputError(f"{path}: key 'extrinsics': no subject '{subject}'; available: {', '.join(sorted(d['extrinsics']))}")
-    cams = []
-    for cam_id in sorted(d["intrinsics"]):
-        intr = d["intrinsics"][cam_id]
-        ext = d["extrinsics"][subject].get(cam_id)
-        if ext is None:
-            raise InputError(f"{path}: key 'extrinsics.{subject}': camera '{cam_id}' missing")
-        size = intr.get("image_size", H36M_IMAGE_SIZES.get(cam_id, (1000, 1000)))
-        try:
-            t = np.asarray(ext["t"], float)
-            if t.size != 3:
-                raise InputError(f"camera '{cam_id}': t: expected 3 values (3x1, mm), got shape {t.shape}")
-            cams.append(Camera(np.array(intr["calibration_matrix"], float), np.array(ext["R"], float), t.reshape(3),
-                               np.array(intr.get("distortion", [0] * 5), float), np.array(size, float), cam_id))
-        except KeyError as e:
-            raise InputError(f"{path}: camera '{cam_id}' (subject {subject}): missing key {e}") from None
-        except (TypeError, ValueError) as e:
-            if isinstance(e, InputError):
-                raise InputError(f"{path}: subject {subject}: {e}") from None
-            raise InputError(f"{path}: camera '{cam_id}' (subject {subject}): bad value ({e})") from None
-    if not cams:
-        raise InputError(f"{path}: key 'intrinsics': no cameras")
-    return Rig(tuple(cams), "mm")
-
-
-TOML_CAMERA_KEYS = ("name", "size", "matrix", "distortions", "rotation", "translation", "fisheye")
-
-
-def read_toml(path, units: str = "m") -> Rig:
-    """anipose / Pose2Sim calibration TOML -> :class:`Rig` in the file's units.
-
-    One table per camera: ``name``, ``size`` [w, h] px, ``matrix`` (3x3 K),
-    ``distortions`` (4 or 5 OpenCV values), ``rotation`` (Rodrigues vector, world->camera),
-    ``translation`` (3, in ``units``: metres for Pose2Sim), ``fisheye`` (must be false);
-    plus an optional ``[metadata]`` table.  Everything needed to write the file back
-    exactly is kept (:func:`write_toml`).
-    """
-    path = Path(path)
-    if units not in UNIT_SCALE_TO_MM:
-        raise InputError(f"{path}: unknown unit '{units}'; expected one of {', '.join(UNIT_SCALE_TO_MM)}")
-    try:
-        d = tomllib.loads(_load_text(path, "calibration TOML"))
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"{path}: not valid TOML ({e})") from None
-    cams = []
-    for key, sec in d.items():
-        if key == "metadata" or not isinstance(sec, dict):
-            continue
-        where_ = f"{path}: camera [{key}]"
-        for k in ("matrix", "rotation", "translation"):
-            if k not in sec:
-                raise InputError(f"{where_}: missing key '{k}'")
-        if sec.get("fisheye", False):
-            raise InputError(f"{where_}: fisheye calibrations are not supported")
-        try:
-            rvec = np.asarray(sec["rotation"], float)
-            K = np.asarray(sec["matrix"], float)
-            t = np.asarray(sec["translation"], float)
-            dist = np.asarray(sec.get("distortions", [0.0] * 5), float).reshape(-1)
-            size = np.asarray(sec.get("size", [np.nan, np.nan]), float)
-        except (TypeError, ValueError) as e:
-            raise InputError(f"{where_}: values must be numbers ({e})") from None
-        if rvec.shape != (3,):
-            raise InputError(f"{where_}: key 'rotation': expected a Rodrigues vector of 3 values, got shape {rvec.shape}")
-        if t.shape != (3,):
-            raise InputError(f"{where_}: key 'translation': expected 3 values, got shape {t.shape}")
-        if K.shape != (3, 3):
-            raise InputError(f"{where_}: key 'matrix': expected a 3x3 matrix, got shape {K.shape}")
-        if dist.size > 5:
-            raise InputError(f"{where_}: key 'distortions': expected at most 5 values [k1,k2,p1,p2,k3], got {dist.size}")
-        if not np.all(np.isfinite(rvec)):
-            raise InputError(f"{where_}: key 'rotation' has non-finite values ({rvec.tolist()})")
-        meta = {"key": key, "n_dist": int(dist.size) if "distortions" in sec else None,
-                "has_size": "size" in sec, "has_fisheye": "fisheye" in sec,
-                "extra": {k: v for k, v in sec.items() if k not in TOML_CAMERA_KEYS}}
-        try:
-            cams.append(Camera(K, rodrigues_to_matrix(rvec), t, dist, size, str(sec.get("name", key)), rvec=rvec, meta=meta))
-        except InputError as e:
-            raise InputError(f"{path}: [{key}] {e}") from None
-    if not cams:
-        raise InputError(f"{path}: no camera sections found (expected tables like [cam_01] with matrix, rotation, translation)")
-    md = d.get("metadata")
-    return Rig(tuple(cams), units, {"metadata": md} if isinstance(md, dict) else {})
-
-
-def _toml_key_ok(k: str) -> bool:
-    return bool(k) and all(ch.isalnum() or ch in "_-" for ch in k)
-
-
-def write_toml(rig: Rig, path, units: str = "m") -> None:
-    """Write a :class:`Rig` as anipose / Pose2Sim TOML, translation in ``units`` (metres). Atomic.
-
-    A rig read with :func:`read_toml` is written back exactly (same tables, keys and
-    values; the Rodrigues vector of the file is kept while it still describes ``R``).
-    """
-    import tomli_w
-
-    from .io.atomic import atomic_write_bytes
-
-    r = rig.in_units(units)
-    doc = {}
-    used = {"metadata"}
-    for i, c in enumerate(r.cameras):
-        key = c.meta.get("key") or c.name
-        if not _toml_key_ok(key) or key in used:
-            key = f"cam_{i:02d}"
-            while key in used:
-                key = key + "_"
-        used.add(key)
-        rvec = c.rvec if c.rvec is not None else matrix_to_rodrigues(c.R)
-        needed = 1 + max([k for k in range(5) if c.dist[k] != 0], default=-1)
-        sec = {"name": c.name}
-        if c.meta.get("has_size", True) or not np.all(np.isnan(c.image_size)):
-            sec["size"] = [float(x) for x in c.image_size]
-        sec["matrix"] = [[float(x) for x in row] for row in c.K]
-        if "n_dist" in c.meta:  # read from a TOML: as many values as the file had
-            n_dist = None if c.meta["n_dist"] is None and needed == 0 else max(c.meta["n_dist"] or 0, needed)
-        else:  # Pose2Sim style: 4 values unless k3 is used
-            n_dist = 5 if needed == 5 else 4
-        if n_dist is not None:
-            sec["distortions"] = [float(x) for x in c.dist[:n_dist]]
-        sec["rotation"] = [float(x) for x in rvec]
-        sec["translation"] = [float(x) for x in c.t]
-        if c.meta.get("has_fisheye", True):
-            sec["fisheye"] = False
-        sec.update(c.meta.get("extra", {}))
-        doc[key] = sec
-    if "metadata" in r.meta:
-        doc["metadata"] = r.meta["metadata"]
-    elif not any("key" in c.meta for c in r.cameras):  # not read from a TOML: Pose2Sim's default
-        doc["metadata"] = {"adjusted": False, "error": 0.0}
-    try:
-        text = tomli_w.dumps(doc)
-    except TypeError as e:
-        raise InputError(f"{path}: cannot write the rig as TOML ({e})") from None
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def read_rig(path, subject: str | None = None, units: str | None = None) -> Rig:
-    """Read a rig by extension: ``.toml`` (anipose/Pose2Sim, ``units`` default "m") or
-    ``.json`` (Human3.6M, mm; ``subject`` default "S9")."""
-    p = Path(path)
-    if p.suffix.lower() == ".toml":
-        return read_toml(p, units or "m")
-    if p.suffix.lower() == ".json":
-        if units not in (None, "mm"):
-            raise InputError(f"{p}: Human3.6M camera JSON is in mm; cannot read it as '{units}'")
-        return read_h36m_json(p, subject or "S9")
-    raise InputError(f"{p}: unknown rig format '{p.suffix}'; expected .toml (anipose/Pose2Sim) or .json (Human3.6M)")
+        return getattr(calibration, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

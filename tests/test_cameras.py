@@ -9,9 +9,8 @@ import tomllib
 import numpy as np
 import pytest
 
-from ppp_toolkit.cameras import (
-    Camera, Rig, matrix_to_rodrigues, read_h36m_json, read_rig, read_toml, rodrigues_to_matrix, unit_scale, write_toml,
-)
+from ppp_toolkit.cameras import Camera, Rig, matrix_to_rodrigues, rodrigues_to_matrix, unit_scale
+from ppp_toolkit.io.calibration import read_h36m_json, read_rig, read_toml, write_toml
 from ppp_toolkit.errors import InputError
 
 H36M_SUBJECTS = ["S1", "S2", "S3", "S4", "S5", "S6", "S7", "S8", "S9", "S10", "S11"]
@@ -428,3 +427,14 @@ def test_rodrigues_round_trip_and_stale_rvec():
     assert cam.rvec is not None
     moved = dataclasses.replace(cam, R=np.eye(3))
     assert moved.rvec is None  # a Rodrigues vector that no longer describes R is dropped
+
+
+def test_cameras_module_imports_no_io_and_keeps_old_reader_names():
+    """The geometry never imports I/O; the readers moved to io.calibration stay reachable."""
+    import subprocess
+    import sys
+
+    code = ("import sys, ppp_toolkit.cameras as c; assert not [m for m in sys.modules if m.startswith('ppp_toolkit.io')]; "
+            "from ppp_toolkit.io import calibration; assert c.read_rig is calibration.read_rig; "
+            "assert not hasattr(c, 'write_toml')")
+    subprocess.run([sys.executable, "-c", code], check=True)

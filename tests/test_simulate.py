@@ -8,7 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ppp_toolkit.cameras import Camera, Rig, read_rig
+from ppp_toolkit.cameras import Camera, Rig
+from ppp_toolkit.io.calibration import read_rig
 from ppp_toolkit.errors import InputError
 from ppp_toolkit.simulate import (
     ERR_CONFIDENT, ERR_MISSED, ERR_OUTLIER, ERR_OUTSIDE, ERR_SWAP_BODY, ERR_SWAP_LIMB, NoiseModel, estimate_rig_up,

@@ -13,7 +13,7 @@ import pytest
 
 
 def _bench(data, subject: str, n_frames: int, seed: int, size: int = 32, noise: str = "hard"):
-    from ppp_toolkit.cameras import read_h36m_json
+    from ppp_toolkit.io.calibration import read_h36m_json
     from ppp_toolkit.io.mocap import import_mocap
     from ppp_toolkit.refine.data import RenderParams, render_benchmark
     from ppp_toolkit.simulate import simulate_predictions
@@ -38,6 +38,6 @@ def bench03(data):
 
 @pytest.fixture(scope="session")
 def rig_s9(data):
-    from ppp_toolkit.cameras import read_h36m_json
+    from ppp_toolkit.io.calibration import read_h36m_json
 
     return read_h36m_json(data / "cameras" / "h36m-camera-parameters.json", "S9")
