@@ -17,7 +17,8 @@ Rules
   the sorted union over cameras; a camera without a file for a frame gets NaN there.
 - **Missing keypoints**: OpenPose writes ``0, 0, 0`` for an undetected keypoint; those,
   and scores below ``min_confidence``, become NaN with confidence 0.
-- **Several people**: see :func:`select_people`.
+- **Several people**: one person per view and frame is chosen by
+  :func:`ppp_toolkit.association.select_people` (this module only reads).
 """
 
 from __future__ import annotations
@@ -31,12 +32,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cameras import Rig, read_rig
+from ..cameras import Rig
 from ..datafiles import builtin_json, read_user_json
 from ..errors import InputError
 from ..skeleton import Skeleton, load_skeleton, skeleton_from_dict
-from .formats import Predictions, read_predictions
+from ..types import Predictions
+from .calibration import read_rig
+from .formats import read_predictions
 from .store import provenance as make_provenance
+from ..association import PersonSelectionParams, select_people
 
 BUILTIN_LAYOUTS = ("body25b", "body25", "coco17", "halpe26")
 NATIVE = "native"
@@ -322,182 +326,6 @@ def read_openpose_people(dirs, n_keypoints: int, min_confidence: float = 0.0):
     people[bad] = np.nan
     scores = np.where(bad, 0.0, np.clip(scores, 0.0, 1.0))
     return people, scores, n_people, frames, rule, sum(len(fs) for fs in files), dirs
-
-
-# ============================================================================ people
-@dataclass
-class PersonSelectionParams:
-    """Hyper-parameters of :func:`select_people` (all in pixels)."""
-
-    missing_penalty_px: float = 50.0  # added per fraction of keypoints that cannot be triangulated
-    continuity_weight: float = 0.5  # weight of the 2D motion term between consecutive frames
-    continuity_cap_px: float = 100.0  # per-view motion is capped at this before weighting
-    max_candidates: int = 3  # most confident people kept per view and frame
-    max_combinations: int = 4096  # per frame; candidates are reduced until below
-
-
-def _normalised_points(rig_mm: Rig, people: np.ndarray) -> np.ndarray:
-    """Undistorted normalised image coordinates ``(..., V, P, K, 2)`` for pixels of shape (F, V, P, K, 2)."""
-    out = np.empty_like(people)
-    for v, cam in enumerate(rig_mm.cameras):
-        uv = cam.undistort_points(people[:, v])
-        Ki = np.linalg.inv(cam.K)
-        out[:, v] = uv @ Ki[:2, :2].T + Ki[:2, 2]
-    return out
-
-
-def select_people(people, scores, n_people, rig: Rig, params: PersonSelectionParams | None = None):
-    """Choose one person per view and frame.
-
-    Rule (documented in ``data_specs/openpose.md``): in every frame where some view has
-    more than one person, each *combination* (one candidate per view that has any) is
-    scored by triangulating every keypoint (confidence-weighted DLT over the combination)
-    and taking, per view, the median reprojection error (px) of its candidate (or
-    ``missing_penalty_px`` if it has no usable point) plus ``missing_penalty_px`` x the
-    fraction of keypoints it lacks, averaged over views, plus ``missing_penalty_px`` x the
-    fraction of keypoints seen in fewer than two views.  Over time a Viterbi pass adds, between consecutive frames, for each view
-    ``continuity_weight x min(median 2D displacement of the candidate, continuity_cap_px)``
-    so the same person is kept across views *and* time; the minimum-cost path is chosen.
-
-    Inputs: ``people (F, V, P, K, 2)`` px, ``scores (F, V, P, K)``, ``n_people (F, V)``.
-    Returns ``(choice (F, V) int, index into P or -1 for no person; info dict)``.
-    """
-    prm = params or PersonSelectionParams()
-    people = np.asarray(people, dtype=float)
-    F, V, P, K, _ = people.shape
-    npl = np.minimum(np.asarray(n_people), P)
-    # keep the most confident candidates (order by mean score, descending)
-    mean_score = np.where(np.arange(P)[None, None, :] < npl[..., None], scores.mean(-1), -np.inf)
-    order = np.argsort(-mean_score, axis=-1, kind="stable")  # (F, V, P)
-    cap = max(1, prm.max_candidates)
-    while cap > 1 and cap ** V > prm.max_combinations:
-        cap -= 1
-    ncand = np.minimum(npl, cap)
-    choice = np.where(npl > 0, order[..., 0], -1)
-    need = (npl > 1).any(axis=1)
-    info = {
-        "frames": int(F),
-        "frames_needing_choice": int(need.sum()),
-        "max_people_in_a_view": int(npl.max()) if npl.size else 0,
-        "frames_choice_not_first": 0, "views_choice_not_first": 0,
-        "rule": "min reprojection error of the per-view combination + 2D continuity (Viterbi)",
-        "params": asdict(prm),
-    }
-    if not need.any():
-        info["per_view_not_first"] = [0] * V
-        return choice, info
-
-    rig_mm = rig.in_units("mm")
-    Rt = np.stack([np.hstack([c.R, c.t[:, None]]) for c in rig_mm.cameras])  # (V, 3, 4)
-    Kmat = np.stack([c.K for c in rig_mm.cameras])
-
-    # candidate tables: cand[f, v, i] = person index of the i-th candidate (or -1)
-    cand = np.where(np.arange(P)[None, None, :] < ncand[..., None], order, -1)
-    # per frame the list of states (combinations) and their unary costs
-    states: list[np.ndarray] = [None] * F
-    unary: list[np.ndarray] = [None] * F
-    for f in np.nonzero(~need)[0]:
-        states[f] = choice[f][None, :]
-        unary[f] = np.zeros(1)
-    need_idx = np.nonzero(need)[0]
-    sig = [tuple(int(x) for x in np.maximum(ncand[f], 1)) for f in need_idx]
-    xn_all = _normalised_points(rig_mm, people[need_idx])  # (Fc, V, P, K, 2)
-    for s in sorted(set(sig)):
-        grp = np.array([i for i, g in enumerate(sig) if g == s])
-        fr = need_idx[grp]
-        combos = np.array(list(itertools.product(*[range(n) for n in s])), dtype=int)  # (C, V)
-        pid = cand[fr][:, np.arange(V)[None, :], combos]  # (G, C, V) person ids (-1 none)
-        has = pid >= 0
-        pidc = np.maximum(pid, 0)
-        G = len(fr)
-        gi = np.arange(G)[:, None, None]
-        vi = np.arange(V)[None, None, :]
-        xn = xn_all[grp][gi, vi, pidc]  # (G, C, V, K, 2)
-        w = scores[fr][gi, vi, pidc] * has[..., None]  # (G, C, V, K)
-        ok = np.isfinite(xn).all(-1) & (w > 0)
-        w = np.where(ok, w, 0.0)
-        x0 = np.where(ok[..., None], xn, 0.0)
-        a = x0[..., 0:1] * Rt[None, None, :, None, 2, :] - Rt[None, None, :, None, 0, :]  # (G, C, V, K, 4)
-        b = x0[..., 1:2] * Rt[None, None, :, None, 2, :] - Rt[None, None, :, None, 1, :]
-        M = np.einsum("gcvk,gcvki,gcvkj->gckij", w, a, a) + np.einsum("gcvk,gcvki,gcvkj->gckij", w, b, b)
-        nview = ok.sum(2)  # (G, C, K)
-        tri = nview >= 2
-        M = np.where(tri[..., None, None], M, np.eye(4))
-        _, vec = np.linalg.eigh(M)
-        Xh = vec[..., 0]  # (G, C, K, 4)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            X = Xh[..., :3] / Xh[..., 3:4]
-        X = np.where(tri[..., None], X, np.nan)
-        xc = np.einsum("vij,gckj->gcvki", Rt[:, :, :3], X) + Rt[None, None, :, None, :, 3]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            proj = xc[..., :2] / xc[..., 2:3]
-        proj = np.where((xc[..., 2:3] > 0), proj, np.nan)
-        # errors in pixels: scale normalised offsets by the focal lengths
-        fxy = np.stack([Kmat[:, 0, 0], Kmat[:, 1, 1]], -1)[None, None, :, None, :]
-        err = np.linalg.norm((proj - xn) * fxy, axis=-1)  # (G, C, V, K)
-        err = np.where(ok & tri[:, :, None, :], err, np.nan)
-        with np.errstate(all="ignore"):
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                e_v = np.nanmedian(err, axis=-1)  # (G, C, V)
-        # a view's term: its median error, or the penalty when its candidate adds no usable point;
-        # plus the penalty times the fraction of keypoints that candidate lacks (an empty or
-        # partial "person" must not win by constraining nothing)
-        pen = prm.missing_penalty_px
-        term = np.where(np.isfinite(e_v), e_v, pen) + pen * (1.0 - ok.mean(-1))
-        nv = np.maximum(has.sum(-1), 1)
-        e = np.where(has, term, 0.0).sum(-1) / nv  # (G, C) mean over views with a candidate
-        frac_missing = 1.0 - tri.mean(-1)
-        cost = e + pen * frac_missing
-        for g, f in enumerate(fr):
-            states[f] = pid[g]
-            unary[f] = cost[g]
-
-    # Viterbi over frames with the continuity term
-    def disp(f1, f0):
-        """(C1, C0) pairwise cost between the states of frame f1 and frame f0 = f1 - 1."""
-        s1, s0 = states[f1], states[f0]
-        tot = np.zeros((len(s1), len(s0)))
-        for v in range(V):
-            p1 = np.unique(s1[:, v])
-            p0 = np.unique(s0[:, v])
-            if (p1 < 0).all() or (p0 < 0).all():
-                continue
-            A = people[f1, v][np.maximum(p1, 0)]  # (n1, K, 2)
-            B = people[f0, v][np.maximum(p0, 0)]  # (n0, K, 2)
-            d = np.linalg.norm(A[:, None] - B[None], axis=-1)  # (n1, n0, K)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                dm = np.nanmedian(d, axis=-1)
-            dm = np.where(np.isfinite(dm), np.minimum(dm, prm.continuity_cap_px), 0.0)
-            dm[p1 < 0, :] = 0.0
-            dm[:, p0 < 0] = 0.0
-            i1 = np.searchsorted(p1, s1[:, v])
-            i0 = np.searchsorted(p0, s0[:, v])
-            tot += dm[i1][:, i0]
-        return prm.continuity_weight * tot
-
-    acc = unary[0].copy()
-    back = [None] * F
-    for f in range(1, F):
-        if len(states[f]) == 1 and len(states[f - 1]) == 1:
-            back[f] = np.zeros(1, dtype=int)
-            acc = unary[f] + acc
-            continue
-        tot = acc[None, :] + disp(f, f - 1)  # (C_f, C_{f-1})
-        back[f] = np.argmin(tot, axis=1)
-        acc = unary[f] + tot[np.arange(len(states[f])), back[f]]
-    k = int(np.argmin(acc))
-    for f in range(F - 1, -1, -1):
-        choice[f] = states[f][k]
-        if f > 0:
-            k = int(back[f][k])
-    first = np.where(npl > 0, 0, -1)
-    differs = (choice != first) & (npl > 0)
-    info["frames_choice_not_first"] = int(differs.any(1).sum())
-    info["views_choice_not_first"] = int(differs.sum())
-    info["per_view_not_first"] = [int(x) for x in differs.sum(0)]
-    return choice, info
 
 
 # ============================================================================ top level

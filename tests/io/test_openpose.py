@@ -8,7 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ppp_toolkit.cameras import Camera, Rig, write_toml
+from ppp_toolkit.cameras import Camera, Rig
+from ppp_toolkit.association import select_people
+from ppp_toolkit.io.calibration import write_toml
 from ppp_toolkit.errors import InputError
 from ppp_toolkit.io.formats import read_predictions, write_predictions
 from ppp_toolkit.io.openpose import (
@@ -17,7 +19,6 @@ from ppp_toolkit.io.openpose import (
     load_layout,
     load_predictions_any,
     read_openpose,
-    select_people,
 )
 from ppp_toolkit.skeleton import load_skeleton
 
