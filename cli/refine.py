@@ -100,7 +100,7 @@ def make_heatmaps(
 
 
 def _select_preds(p, idx):
-    from ppp_toolkit.io.formats import Predictions
+    from ppp_toolkit.types import Predictions
 
     s = lambda a: None if a is None else a[idx]  # noqa: E731
     F = p.keypoints2d.shape[0]

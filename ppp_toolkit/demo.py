@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cameras import Camera, Rig
-from .io.formats import Poses
+from .types import Poses
 from .priors.bundle import PriorBundle
 
 

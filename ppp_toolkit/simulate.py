@@ -59,7 +59,7 @@ from .cameras import Rig
 from .conventions import DEFAULT_CONVENTION, Convention, check_skeleton, load_convention
 from .datafiles import builtin_json, read_user_json
 from .errors import InputError
-from .io.formats import Poses, Predictions
+from .types import Poses, Predictions
 from .skeleton import Skeleton, load_skeleton
 from .up import estimate_rig_up, parse_up  # noqa: F401  (re-exported: the up rules live in ppp_toolkit.up)
 

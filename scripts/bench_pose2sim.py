@@ -246,7 +246,7 @@ def main(argv=None):
     hres_all = dict(hres, **{"ht (up=+z)": ht_z, "ht (up=+z, λ/10)": ht_s})
 
     # coco17 / body25-style approximations checked against BODY_25B's own points (same detections)
-    from ppp_toolkit.io.formats import Predictions
+    from ppp_toolkit.types import Predictions
 
     approx = {}
     for lname in ("coco17",):

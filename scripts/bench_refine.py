@@ -73,8 +73,8 @@ def main():
 
     torch.set_num_threads(1)
     from ppp_toolkit import __version__
-    from ppp_toolkit.cameras import read_h36m_json
-    from ppp_toolkit.io.formats import Predictions
+    from ppp_toolkit.io.calibration import read_h36m_json
+    from ppp_toolkit.types import Predictions
     from ppp_toolkit.io.mocap import import_mocap
     from ppp_toolkit.metrics import jdr as J
     from ppp_toolkit.metrics.report import Params, evaluate

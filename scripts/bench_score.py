@@ -57,7 +57,8 @@ def main():
     ap.add_argument("--no-write", action="store_true", help="print only")
     a = ap.parse_args()
 
-    from ppp_toolkit.io.formats import Poses, read_poses, write_poses
+    from ppp_toolkit.io.formats import read_poses, write_poses
+    from ppp_toolkit.types import Poses
     from ppp_toolkit.io.mocap import import_mocap
     from ppp_toolkit.metrics.report import Params, evaluate, summarize
     from ppp_toolkit.priors.bundle import load_prior

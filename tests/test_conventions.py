@@ -8,7 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ppp_toolkit.cameras import Rig, read_rig
+from ppp_toolkit.cameras import Rig
+from ppp_toolkit.io.calibration import read_rig
 from ppp_toolkit.conventions import builtin_conventions, convention_from_dict, load_convention
 from ppp_toolkit.errors import InputError
 from ppp_toolkit.simulate import place_poses, simulate_predictions, synthetic_walk
@@ -307,7 +308,7 @@ def test_simulate_uses_the_rigs_up(walk, h36m_rig):
 def test_simulate_no_center(walk, h36m_rig):
     """--no-center: the poses are taken as given; up from --up or from the cameras."""
     placed, _ = place_poses(walk, h36m_rig.in_units("mm"))
-    from ppp_toolkit.io.formats import Poses
+    from ppp_toolkit.types import Poses
 
     p = Poses(placed, walk.skeleton, walk.fps, walk.subject, walk.action, walk.frame_index)
     a = simulate_predictions(walk, h36m_rig, "clean", convention="openpose")

@@ -23,7 +23,8 @@ import numpy as np
 from ..cameras import unit_scale
 from ..errors import InputError
 from .atomic import atomic_write_text
-from .formats import Poses, write_poses
+from ..types import Poses
+from .formats import write_poses
 
 EXPORT_FORMATS = ("npz", "h5", "trc", "csv")
 EXPORT_UNITS = ("mm", "m")

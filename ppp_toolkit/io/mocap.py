@@ -36,7 +36,7 @@ from ..errors import InputError
 from ..skeleton import BUILTIN_SKELETONS, Skeleton, load_skeleton
 from . import asf as _asf
 from . import bvh as _bvh
-from .formats import Poses
+from ..types import Poses
 from .store import provenance as make_provenance
 
 # ----------------------------------------------------------------------------- units
@@ -488,7 +488,7 @@ def import_mocap(sources, *, format: str = "auto", joint_map: str | JointMap | N
                  units: str | None = None, fps: float = 30.0, source_fps: float | None = None,
                  skeleton: str | None = None, subject: str | None = None, center: bool = True,
                  source_up: str = "y", progress: Callable[[int, int, str], None] | None = None) -> Poses:
-    """Import mocap trials into one :class:`~ppp_toolkit.io.formats.Poses` (mm, z-up).
+    """Import mocap trials into one :class:`~ppp_toolkit.types.Poses` (mm, z-up).
 
     Parameters
     ----------

@@ -23,7 +23,8 @@ import numpy as np
 
 from ..cameras import Rig, UNIT_SCALE_TO_MM, unit_scale
 from ..errors import InputError
-from ..io.formats import Predictions, _float_array, _per_frame, _skeleton_entry
+from ..io.formats import skeleton_entry
+from ..types import Predictions, float_array, per_frame_labels
 from ..io.store import get_json, get_str, provenance as make_provenance, read_arrays, write_arrays
 from ..skeleton import Skeleton, resolve_skeleton
 
@@ -108,7 +109,7 @@ def write_heatmaps(path, d: HeatmapData, prov: dict | None = None, float16: bool
         "crop": d.crop.astype(np.float64),
         "heatmap_size": np.array([W, H], dtype=np.int64),
         "features": None if d.features is None else d.features.astype(dt),
-        "skeleton": _skeleton_entry(d.skeleton),
+        "skeleton": skeleton_entry(d.skeleton),
         "joint_names": np.array(d.skeleton.joint_names),
         "keypoints2d_gt": d.keypoints2d_gt,
         "joints3d_gt": None if d.joints3d_gt is None else d.joints3d_gt * s,
@@ -137,7 +138,7 @@ def read_heatmaps(path) -> HeatmapData:
     hm = hm.astype(np.float32)
     if not np.all(np.isfinite(hm)):
         raise InputError(f"{where}key 'heatmaps': contains NaN or infinite values")
-    crop = _float_array(d, "crop", (F, V, 4), path, allow_nan=False)
+    crop = float_array(d, "crop", (F, V, 4), path, allow_nan=False)
     if "heatmap_size" in d:
         hs = np.asarray(d["heatmap_size"]).reshape(-1)
         if hs.shape != (2,) or int(hs[0]) != W or int(hs[1]) != H:
@@ -155,13 +156,13 @@ def read_heatmaps(path) -> HeatmapData:
         feats = fe.astype(np.float32)
         if not np.all(np.isfinite(feats)):
             raise InputError(f"{where}key 'features': contains NaN or infinite values")
-    K = _float_array(d, "K", (None, 3, 3), path, allow_nan=False)
+    K = float_array(d, "K", (None, 3, 3), path, allow_nan=False)
     if K.shape[0] != V:
         raise InputError(f"{where}key 'K': {K.shape[0]} cameras but heatmaps have V = {V} views")
-    R = _float_array(d, "R", (V, 3, 3), path, allow_nan=False)
-    t = _float_array(d, "t", (V, 3), path, allow_nan=False)
-    dist = _float_array(d, "dist", (V, 5), path, allow_nan=False) if "dist" in d else None
-    size = _float_array(d, "image_size", (V, 2), path) if "image_size" in d else None
+    R = float_array(d, "R", (V, 3, 3), path, allow_nan=False)
+    t = float_array(d, "t", (V, 3), path, allow_nan=False)
+    dist = float_array(d, "dist", (V, 5), path, allow_nan=False) if "dist" in d else None
+    size = float_array(d, "image_size", (V, 2), path) if "image_size" in d else None
     names = d.get("camera_names")
     units = get_str(d, "units", path)
     if units is None or units not in UNIT_SCALE_TO_MM:
@@ -173,16 +174,16 @@ def read_heatmaps(path) -> HeatmapData:
     sk = resolve_skeleton(get_str(d, "skeleton", path), d.get("joint_names"), source=str(path))
     if sk.n_joints != J:
         raise InputError(f"{where}key 'heatmaps': skeleton '{sk.name}' has {sk.n_joints} joints, got J = {J}")
-    gt2 = _float_array(d, "keypoints2d_gt", (F, V, J, 2), path) if "keypoints2d_gt" in d else None
-    gt3 = _float_array(d, "joints3d_gt", (F, J, 3), path) * unit_scale(units, "mm") if "joints3d_gt" in d else None
-    kp = _float_array(d, "keypoints2d", (F, V, J, 2), path) if "keypoints2d" in d else None
+    gt2 = float_array(d, "keypoints2d_gt", (F, V, J, 2), path) if "keypoints2d_gt" in d else None
+    gt3 = float_array(d, "joints3d_gt", (F, J, 3), path) * unit_scale(units, "mm") if "joints3d_gt" in d else None
+    kp = float_array(d, "keypoints2d", (F, V, J, 2), path) if "keypoints2d" in d else None
     standard = {"format", "heatmaps", "crop", "heatmap_size", "features", "K", "R", "t", "dist", "image_size",
                 "camera_names", "units", "skeleton", "joint_names", "keypoints2d_gt", "joints3d_gt", "keypoints2d",
                 "subject", "action", "frame_index", "fps", "meta", "provenance"}
     extra = {k: v for k, v in d.items() if k not in standard}
     return HeatmapData(hm, crop, rig, sk, feats, gt2, gt3, kp,
-                       _per_frame(d, "subject", F, path, "str"), _per_frame(d, "action", F, path, "str"),
-                       _per_frame(d, "frame_index", F, path, "int"), float(d["fps"]) if "fps" in d else 30.0,
+                       per_frame_labels(d, "subject", F, path, "str"), per_frame_labels(d, "action", F, path, "str"),
+                       per_frame_labels(d, "frame_index", F, path, "int"), float(d["fps"]) if "fps" in d else 30.0,
                        extra, get_json(d, "meta", path, {}), get_json(d, "provenance", path, {}))
 
 

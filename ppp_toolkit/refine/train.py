@@ -3,7 +3,7 @@
 ``train(data, config)`` fits a :class:`RefineModel` on a :class:`~.data.HeatmapData` with
 ground truth (``keypoints2d_gt``; ``joints3d_gt`` for the bone-length term), minimising
 ``L = L_MSE + β_pj L_pj + β_bl L_bl + β_ja L_ja`` (:mod:`.losses`).  ``apply(model, data)``
-returns refined 2D keypoints as :class:`~ppp_toolkit.io.formats.Predictions` (ready for
+returns refined 2D keypoints as :class:`~ppp_toolkit.types.Predictions` (ready for
 ``ppp triangulate``) and, when the model has an HT layer, its 3D poses.
 
 Determinism on CPU: :func:`set_determinism` seeds torch, switches on deterministic
@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from ..errors import DataError, InputError
-from ..io.formats import Predictions
+from ..types import Predictions
 from ..skeleton import Skeleton, skeleton_from_json
 from .data import HeatmapData
 from .epipolar import precompute_cell_rays

@@ -16,7 +16,8 @@ from ppp_toolkit.io.export import (
     write_poses_as,
     write_trc,
 )
-from ppp_toolkit.io.formats import Poses, read_poses
+from ppp_toolkit.io.formats import read_poses
+from ppp_toolkit.types import Poses
 from ppp_toolkit.skeleton import load_skeleton
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ppp_toolkit.errors import DataError, InputError
-from ppp_toolkit.io.formats import Poses
+from ppp_toolkit.types import Poses
 from ppp_toolkit.priors.bundle import load_prior
 from ppp_toolkit.priors.canonical import to_canonical
 from ppp_toolkit.priors.fit import default_accumulators, fit_prior, mirror_canonical

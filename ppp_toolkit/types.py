@@ -1,0 +1,205 @@
+"""The toolkit's domain types: 3D :class:`Poses` and 2D :class:`Predictions`.
+
+Plain containers of numpy arrays (axes in the order F frames, V views, J joints, then
+coordinates; millimetres inside the library), with the validation that is about the type
+(shapes, finite values, confidences in [0, 1], per-frame labels) and raises
+:class:`~ppp_toolkit.errors.InputError` naming the object (or file), the key, the expected
+and the actual shape.  Reading and writing files lives in :mod:`ppp_toolkit.io.formats`
+(which re-exports these names); the file keys are documented in ``data_specs/poses.md``
+and ``data_specs/predictions.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .cameras import Rig
+from .errors import InputError
+from .skeleton import Skeleton
+
+
+# ---------------------------------------------------------------------- array checks
+def per_frame_labels(d, key, F, path, kind):
+    """Per-frame labels ``d[key] (F,)`` as str (``kind="str"``) or int64 (``"int"``); None if absent."""
+    if key not in d:
+        return None
+    a = d[key]
+    if a.shape != (F,):
+        raise InputError(f"{path}: key '{key}': expected shape ({F},) (one per frame), got {a.shape}")
+    if kind == "str":
+        return a.astype(str)
+    if not np.issubdtype(a.dtype, np.integer):
+        raise InputError(f"{path}: key '{key}': expected integers, got dtype {a.dtype}")
+    return a.astype(np.int64)
+
+
+def float_array(d, key, shape, path, allow_nan=True):
+    """Fetch ``d[key]`` and check its shape against ``shape`` (None = any size)."""
+    if key not in d:
+        raise InputError(f"{path}: missing key '{key}' (expected shape {fmt_shape(shape)})")
+    a = d[key]
+    if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
+        raise InputError(f"{path}: key '{key}': expected a float array, got dtype {a.dtype}")
+    if a.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, a.shape)):
+        raise InputError(f"{path}: key '{key}': expected shape {fmt_shape(shape)}, got {a.shape}")
+    a = a.astype(np.float64, copy=False)  # the array was just read: no need to copy it again
+    if not allow_nan and not np.all(np.isfinite(a)):
+        raise InputError(f"{path}: key '{key}': contains NaN or infinite values")
+    if allow_nan and np.any(np.isinf(a)):
+        raise InputError(f"{path}: key '{key}': contains infinite values (use NaN for missing)")
+    return a
+
+
+def fmt_shape(shape):
+    """``(None, 3)`` -> ``"(*, 3)"`` for messages."""
+    return "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+
+
+def check_fps(d, path) -> float:
+    """``d["fps"]`` as a positive float (30 if absent)."""
+    if "fps" not in d:
+        return 30.0
+    a = np.asarray(d["fps"])
+    if a.ndim != 0 or not np.issubdtype(a.dtype, np.number):
+        raise InputError(f"{path}: key 'fps': expected a number (frames per second), got dtype {a.dtype} shape {a.shape}")
+    f = float(a)
+    if not np.isfinite(f) or f <= 0:
+        raise InputError(f"{path}: key 'fps': expected a positive number, got {f}")
+    return f
+
+
+def check_array(path, key, a, shape, allow_nan=True) -> np.ndarray:
+    """Validate an array about to be written (same rules as reading)."""
+    try:
+        a = np.asarray(a, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{path}: key '{key}': expected a float array, got {type(a).__name__}") from None
+    return float_array({key: a}, key, shape, path, allow_nan)
+
+
+def check_labels(path, obj, F) -> dict:
+    """Validated ``subject``, ``action`` (str) and ``frame_index`` (int) of ``obj``, each ``(F,)`` or None."""
+    out = {}
+    for key, kind in (("subject", "str"), ("action", "str"), ("frame_index", "int")):
+        v = getattr(obj, key)
+        out[key] = None if v is None else per_frame_labels({key: np.asarray(v)}, key, F, path, kind)
+    return out
+
+
+def check_confidence(path, conf, kp) -> np.ndarray:
+    """Confidence ``(F, V, J)`` in [0, 1]; NaN -> 0; 0 where a keypoint is NaN."""
+    finite = conf[~np.isnan(conf)]
+    if finite.size and (finite.min() < 0 or finite.max() > 1):
+        lo, hi = finite.min(), finite.max()
+        raise InputError(f"{path}: key 'confidence': values must lie in [0, 1], got min {lo:g}, max {hi:g}")
+    missing = np.isnan(kp).any(-1)
+    return np.where(missing | np.isnan(conf), 0.0, conf)
+
+
+
+# ---------------------------------------------------------------------- types
+@dataclass
+class Poses:
+    """3D poses ``joints3d (F, J, 3)`` in millimetres, with per-frame labels.
+
+    ``extra`` holds further arrays (e.g. ``filled (F, J)``, ``reproj_error (F, J)``);
+    ``meta`` a JSON-able dict (e.g. method, lambdas); ``provenance`` the record of how the
+    file was made.
+    """
+
+    joints3d: np.ndarray
+    skeleton: Skeleton
+    fps: float = 30.0
+    subject: np.ndarray | None = None
+    action: np.ndarray | None = None
+    frame_index: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return self.joints3d.shape[0]
+
+    def labels(self, key: str) -> np.ndarray:
+        """Per-frame labels ``(F,)`` for 'subject' or 'action' ('all' if absent)."""
+        v = getattr(self, key)
+        return v if v is not None else np.full(self.n_frames, "all")
+
+    def select(self, mask) -> "Poses":
+        sel = lambda a: None if a is None else a[mask]
+        extra = {k: v[mask] if isinstance(v, np.ndarray) and v.shape[:1] == (self.n_frames,) else v for k, v in self.extra.items()}
+        return Poses(self.joints3d[mask], self.skeleton, self.fps, sel(self.subject), sel(self.action),
+                     sel(self.frame_index), extra, dict(self.meta), dict(self.provenance))
+
+
+def validate_poses(poses: Poses, path="<poses>") -> None:
+    """Raise :class:`InputError` if ``poses`` cannot be written as a valid poses file."""
+    j = check_array(path, "joints3d", poses.joints3d, (None, None, 3))
+    F, J, _ = j.shape
+    if not isinstance(poses.skeleton, Skeleton):
+        raise InputError(f"{path}: key 'skeleton': expected a Skeleton, got {type(poses.skeleton).__name__}")
+    if poses.skeleton.n_joints != J:
+        raise InputError(f"{path}: key 'joints3d': skeleton '{poses.skeleton.name}' has {poses.skeleton.n_joints} joints, got J = {J}")
+    check_fps({"fps": np.float64(poses.fps)}, path)
+    check_labels(path, poses, F)
+
+
+@dataclass
+class Predictions:
+    """2D predictions for ``triangulate``.
+
+    ``keypoints2d (F, V, J, 2)`` pixels (NaN = missing), ``confidence (F, V, J)`` in [0, 1]
+    (0 where NaN), the rig (``t`` in ``rig.units``), optional ground truth
+    ``joints3d_gt (F, J, 3)`` in mm and ``keypoints2d_gt (F, V, J, 2)``.
+    """
+
+    keypoints2d: np.ndarray
+    confidence: np.ndarray
+    rig: Rig
+    skeleton: Skeleton
+    joints3d_gt: np.ndarray | None = None
+    keypoints2d_gt: np.ndarray | None = None
+    subject: np.ndarray | None = None
+    action: np.ndarray | None = None
+    frame_index: np.ndarray | None = None
+    fps: float = 30.0
+    extra: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)
+
+    @property
+    def shape(self):
+        return self.keypoints2d.shape
+
+    def gt_poses(self) -> Poses | None:
+        if self.joints3d_gt is None:
+            return None
+        return Poses(self.joints3d_gt, self.skeleton, self.fps, self.subject, self.action, self.frame_index)
+
+
+def validate_predictions(p: Predictions, path="<predictions>") -> np.ndarray:
+    """Raise :class:`InputError` if ``p`` cannot be written as a valid predictions file.
+
+    Returns the confidence to write ``(F, V, J)`` (1 where ``p.confidence`` is None, 0
+    where a keypoint is NaN).
+    """
+    kp = check_array(path, "keypoints2d", p.keypoints2d, (None, None, None, 2))
+    F, V, J, _ = kp.shape
+    if not isinstance(p.rig, Rig):
+        raise InputError(f"{path}: key 'rig': expected a Rig, got {type(p.rig).__name__}")
+    if len(p.rig) != V:
+        raise InputError(f"{path}: key 'K': rig has {len(p.rig)} cameras but keypoints2d has V = {V} views")
+    if p.skeleton.n_joints != J:
+        raise InputError(f"{path}: key 'keypoints2d': skeleton '{p.skeleton.name}' has {p.skeleton.n_joints} joints, got J = {J}")
+    conf = np.ones((F, V, J)) if p.confidence is None else check_array(path, "confidence", p.confidence, (F, V, J))
+    conf = check_confidence(path, conf, kp)
+    if p.joints3d_gt is not None:
+        check_array(path, "joints3d_gt", p.joints3d_gt, (F, J, 3))
+    if p.keypoints2d_gt is not None:
+        check_array(path, "keypoints2d_gt", p.keypoints2d_gt, (F, V, J, 2))
+    check_fps({"fps": np.float64(p.fps)}, path)
+    check_labels(path, p, F)
+    return conf
