@@ -171,13 +171,6 @@ def _frames_c(Xc, skeleton, specs):
     }
 
 
-def torso_frames(joints3d: np.ndarray, skeleton: Skeleton, specs: list[AngleSpec] | None = None) -> dict:
-    """The pelvis and chest frames: ``{'pelvis': (x, y, z), 'chest': (x, y, z)}``, each ``(F, 3)``."""
-    Xc = np.ascontiguousarray(np.asarray(joints3d, dtype=float).transpose(2, 1, 0))
-    specs = angle_specs(skeleton) if specs is None else specs
-    return {k: tuple(a.T for a in v) for k, v in _frames_c(Xc, skeleton, specs).items()}
-
-
 def _swing_apply(d0, u, ok, k, v, half_turn):
     """``S v`` for the minimal rotation S taking the constant unit ``d0 (3,)`` onto ``u (3, n)``:
     ``v + w × v + w × (w × v) / (1 + c)`` with ``w = d0 × u``, ``c = d0·u``; ``half_turn`` where singular."""

@@ -155,16 +155,6 @@ class OccupancyMatrix:
         raw = self.counts_ >= max(int(self.min_count), 1)
         self.occupied_ = smooth(raw, int(self.closing_radius), int(self.dilation_radius), bool(self.join_poles))
 
-    def refit_smoothing(self, closing_radius: int, dilation_radius: int, join_poles: bool | None = None) -> "OccupancyMatrix":
-        """A copy with other smoothing on the same counts (for the parameter study)."""
-        jp = self.join_poles if join_poles is None else join_poles
-        o = OccupancyMatrix(self.bin_deg, closing_radius, dilation_radius, self.min_count, jp)
-        self._check()
-        o.counts_ = self.counts_.copy()
-        o.n_samples_ = self.n_samples_
-        o._smooth()
-        return o
-
     # ------------------------------------------------------------------ use
     def _check(self):
         if not hasattr(self, "occupied_"):
