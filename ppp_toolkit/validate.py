@@ -34,7 +34,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .errors import DataError, InputError
-from .io.formats import Predictions
+from .types import Predictions
 
 #: triangulation methods a spec may name, and the variants of each
 SPEC_NAMES = ("lt", "at", "ht")
@@ -340,7 +340,7 @@ def held_out_reprojection(preds: Predictions, methods=DEFAULT_METHODS, min_confi
     distortion ``(F, J, 2)`` px and take ``‖projection − detection_v‖``.
 
     Args:
-        preds: :class:`~ppp_toolkit.io.formats.Predictions`, ``keypoints2d (F, V, J, 2)`` px
+        preds: :class:`~ppp_toolkit.types.Predictions`, ``keypoints2d (F, V, J, 2)`` px
             (NaN = missing), ``confidence (F, V, J)``, a rig of ``V >= 3`` cameras.
         methods: method specs, e.g. ``("at", "at:robust", "ht")`` (module doc).
         min_confidence: a held-out detection is compared when its confidence is ``> 0``

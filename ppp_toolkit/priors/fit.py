@@ -28,7 +28,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import DataError, InputError
-from ..io.formats import Poses
+from ..types import Poses
 from ..skeleton import Skeleton, load_skeleton
 from .bundle import FORMAT_VERSION, PriorBundle
 from .canonical import to_canonical
@@ -173,7 +173,7 @@ def fit_prior(
     """Fit the PCA/KCS prior (and any extra accumulators) from poses.
 
     Args:
-        sources: iterable of :class:`~ppp_toolkit.io.formats.Poses` or arrays ``(F, J, 3)`` mm
+        sources: iterable of :class:`~ppp_toolkit.types.Poses` or arrays ``(F, J, 3)`` mm
             (a generator is fine: it is consumed once, chunk by chunk).
         skeleton: the prior's skeleton (name or object); every source must use it.
         hops: KCS hops to fit, e.g. ``(0, 1, 2)``.
