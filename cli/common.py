@@ -26,8 +26,10 @@ def die(message: str, code: int = 1):
 
 
 @contextlib.contextmanager
-def guard():
-    """Map library errors to a one-line message and an exit code."""
+def guard(flags: dict | None = None):
+    """Map library errors to a one-line message and an exit code.  ``flags`` maps library
+    parameter names to the command's flags: a message that starts with ``name:`` is shown
+    with the flag (``min_views: ...`` -> ``--min-views: ...``)."""
     try:
         yield
     except typer.Exit:
@@ -35,7 +37,11 @@ def guard():
     except PPPError as e:
         if STATE["debug"]:
             raise
-        die(_escape(str(e)), e.exit_code)
+        msg = str(e)
+        head, sep, rest = msg.partition(":")
+        if flags and sep and head in flags:
+            msg = flags[head] + sep + rest
+        die(_escape(msg), e.exit_code)
     except (FileNotFoundError, IsADirectoryError, PermissionError) as e:
         if STATE["debug"]:
             raise
@@ -51,6 +57,14 @@ def guarded(fn):
         with guard():
             return fn(*a, **k)
     return wrapper
+
+
+def choices(name: str, values) -> type:
+    """A str Enum of ``values`` for a Typer option: a value outside it is a usage error
+    (exit 2) that lists the choices."""
+    import enum
+
+    return enum.Enum(name, {str(v): str(v) for v in values}, type=str)
 
 
 def _escape(s: str) -> str:

@@ -7,9 +7,16 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import console, guard, parse_float_list, parse_int_list
+from ppp_toolkit.triangulation.config import BACKENDS
+from ppp_toolkit.triangulation.methods import REGISTRY
+
+from .common import choices, console, guard, parse_float_list, parse_int_list
 
 PROGRESS_MIN_FRAMES = 20000
+#: --method / --backend choices, from the method registry and the config (a wrong value is a usage error, exit 2)
+MethodChoice = choices("MethodChoice", REGISTRY)
+BackendChoice = choices("BackendChoice", BACKENDS)
+METHOD_HELP = "; ".join(f"{m.name}: {m.description}" for m in REGISTRY.values())
 
 
 def register(app: typer.Typer) -> None:
@@ -19,7 +26,7 @@ def register(app: typer.Typer) -> None:
 def triangulate(
     preds: Annotated[list[Path], typer.Argument(help="Predictions file (.npz/.h5): keypoints2d, confidence and cameras (e.g. from `ppp simulate`), or one OpenPose JSON folder per camera (with --rig).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output poses file: .npz or .h5 (or .trc / .csv, see --format).")],
-    method: Annotated[str, typer.Option("--method", help="lt (per-joint DLT), at (confidence-weighted DLT) or ht (holistic, with the pose prior).")] = "ht",
+    method: Annotated[MethodChoice, typer.Option("--method", help=METHOD_HELP + ".")] = "ht",
     prior: Annotated[Optional[Path], typer.Option("--prior", help="Prior bundle (.h5) for HT (default: the prior shipped with the package).")] = None,
     lambdas: Annotated[Optional[str], typer.Option("--lambdas", help="HT prior weights, one per hop, e.g. 0.1,0.05,0.05 (default: tuned values stored in the prior).")] = None,
     hops: Annotated[Optional[str], typer.Option("--hops", help="KCS hops of the prior to use, e.g. 0,1,2 (default: the prior's).")] = None,
@@ -42,25 +49,15 @@ def triangulate(
     smooth: Annotated[float, typer.Option("--smooth", help="Temporal smoothing: zero-phase Butterworth low-pass of the 3D trajectories with this cut-off in Hz, per trial (after an isolated-outlier step); 0 = off.")] = 0.0,
     smooth_order: Annotated[int, typer.Option("--smooth-order", help="Order of the --smooth Butterworth filter.")] = 4,
     threads: Annotated[int, typer.Option("--threads", help="CPU threads of the compiled kernels (0 = every core); the result does not depend on it.")] = 0,
-    backend: Annotated[str, typer.Option("--backend", help="numba (compiled kernels, default) or numpy (the vectorised reference; same results to 1e-6 mm, several times slower).")] = "numba",
+    backend: Annotated[BackendChoice, typer.Option("--backend", help="numba (compiled kernels, default) or numpy (the vectorised reference; same results to 1e-6 mm, several times slower).")] = "numba",
 ):
     """Triangulate multi-view 2D keypoints into 3D poses."""
-    with guard():
+    with guard(flags=FLAGS):
         from ppp_toolkit.errors import InputError
-        from ppp_toolkit.io.export import format_from_path, write_poses_as
-        from ppp_toolkit.io.formats import Poses
-        from ppp_toolkit.io.openpose import load_predictions_any
-        from ppp_toolkit.io.store import provenance
+        from ppp_toolkit.triangulation import TriangulationConfig
         from ppp_toolkit.up import parse_up
-        from ppp_toolkit.triangulation import METHODS, triangulate as run
+        from ppp_toolkit.workflows import triangulate_file
 
-        fmt = format_from_path(out, fmt)
-        units = units or ("m" if fmt == "trc" else "mm")
-        if method not in METHODS:
-            raise InputError(f"--method: expected one of {', '.join(METHODS)}, got '{method}'")
-        if units not in ("mm", "m"):
-            raise InputError(f"--units: expected mm or m, got '{units}'")
-        up_v = parse_up(up, "--up")
         lam = parse_float_list(lambdas, "--lambdas")
         hp = parse_int_list(hops, "--hops")
         dm = parse_int_list(dims, "--dims")
@@ -68,63 +65,62 @@ def triangulate(
             raise InputError(f"--lambdas: {len(lam)} value(s) for {len(hp)} hop(s) {hp}; give one λ per hop")
         if hp is not None and dm is not None and len(dm) != len(hp):
             raise InputError(f"--dims: {len(dm)} value(s) for {len(hp)} hop(s) {hp}; give one D per hop")
-        p = load_predictions_any(preds, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps)
-        if smooth != 0 and not 0 < smooth < p.fps / 2:
-            raise InputError(f"--smooth: expected a cutoff 0 < HZ < fps/2 = {p.fps / 2:g} Hz (or 0 = off), got {smooth:g}")
-        bundle = None
-        if method == "ht":
-            from ppp_toolkit.priors.bundle import load_prior
+        cfg = TriangulationConfig.from_options(
+            method=method.value, lambdas=lam, hops=hp, dims=dm, min_views=min_views, robust=robust, rooting=rooting,
+            robust_scale=_scale(robust_scale), normalization=normalization, up=parse_up(up, "--up"), threads=threads,
+            backend=backend.value, adapt=adapt, adapt_min_frames=adapt_min_frames, ppca_beta=ppca_beta)
+        bar = _Bar()
+        try:
+            run = triangulate_file(preds, out, cfg, prior=prior, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps,
+                                   smooth=smooth, smooth_order=smooth_order, units=units, fmt=fmt, progress=bar,
+                                   before_run=_announce)
+        finally:
+            bar.stop()
+        _summary(run.result, run.predictions, out)
+        sm = run.smooth
+        if sm:
+            console.print(f"temporal smoothing: Butterworth order {sm['order']}, cut-off {sm['cutoff_hz']:g} Hz at {sm['fps']:g} fps, "
+                          f"{sm['sequences']} sequence(s), {sm['outliers']} isolated outlier joint(s) replaced")
 
-            bundle = load_prior(prior)
-        F = p.keypoints2d.shape[0]
-        if backend == "numba":
-            from ppp_toolkit.triangulation.kernels import cache_ready
 
-            if cache_ready() is False:
-                console.print("compiling the triangulation kernels (first run only, ~15 s) ...")
-        kw = dict(method=method, prior=bundle, lambdas=lam, hops=hp, dims=dm, min_views=min_views, robust=robust,
-                  rooting=rooting, robust_scale=_scale(robust_scale), normalization=normalization, up=up_v, threads=threads,
-                  backend=backend, adapt=adapt, adapt_min_frames=adapt_min_frames, ppca_beta=ppca_beta)
-        if F >= PROGRESS_MIN_FRAMES:
+#: library parameter names -> the flags that set them (for error messages)
+FLAGS = {"min_views": "--min-views", "lambdas": "--lambdas", "hops": "--hops", "dims": "--dims", "rooting": "--rooting",
+         "robust_scale": "--robust-scale", "normalization": "--normalization", "threads": "--threads",
+         "backend": "--backend", "adapt_min_frames": "--adapt-min-frames", "ppca_beta": "--ppca-beta", "up": "--up",
+         "units": "--units", "smooth": "--smooth", "method": "--method"}
+
+
+def _announce(preds, cfg):
+    """Before a run whose kernels are not compiled yet, say so (one line)."""
+    if cfg.backend == "numba":
+        from ppp_toolkit.triangulation.kernels import cache_ready
+
+        if cache_ready() is False:
+            console.print("compiling the triangulation kernels (first run only, ~15 s) ...")
+
+
+class _Bar:
+    """A progress bar for long inputs (>= PROGRESS_MIN_FRAMES frames), started on the first report."""
+
+    def __init__(self):
+        self.bar = None
+        self.task = None
+
+    def __call__(self, done, total):
+        if self.bar is None:
+            if total < PROGRESS_MIN_FRAMES:
+                return
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-            with Progress(TextColumn("triangulating"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                          console=console, transient=True) as bar:
-                task = bar.add_task("frames", total=F)
-                res = run(p, progress=lambda done, total: bar.update(task, completed=done), **kw)
-        else:
-            res = run(p, **kw)
-        sm_meta = None
-        if smooth > 0:
-            import numpy as np
+            self.bar = Progress(TextColumn("triangulating"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                                console=console, transient=True)
+            self.bar.start()
+            self.task = self.bar.add_task("frames", total=total)
+        self.bar.update(self.task, completed=done)
 
-            from ppp_toolkit.triangulation.temporal import smooth_poses
-
-            from ppp_toolkit.sequences import sequence_labels
-
-            # a sequence = one (subject, action): never filter across either boundary
-            seq = sequence_labels(p.subject, p.action, F)
-            sm, info = smooth_poses(res.poses, p.fps, smooth, sequences=seq, frame_index=p.frame_index,
-                                    order=smooth_order, return_info=True)
-            res.poses = sm
-            sm_meta = {"method": "butterworth", "cutoff_hz": float(smooth), "order": int(smooth_order), "fps": float(p.fps),
-                       "robust": True, **info}
-        meta = dict(res.params)
-        meta["smooth"] = sm_meta or {}
-        meta["summary"] = {k: v for k, v in res.summary.items() if k not in ("seconds_at", "seconds_ht")}
-        meta["per_joint"] = {
-            "filled": res.summary["filled_per_joint"],
-            "nan": {n: int(c) for n, c in zip(p.skeleton.joint_names, (~(res.poses == res.poses).all(-1)).sum(0))},
-        }
-        meta["source"] = ", ".join(str(x) for x in preds)
-        extra = {"filled": res.filled, "n_views": res.n_views.astype("int16"), "reproj_error": res.reproj_error.astype("float32")}
-        poses = Poses(res.poses, p.skeleton, p.fps, p.subject, p.action, p.frame_index, extra=extra, meta=meta)
-        inputs = [*preds, *([rig] if rig is not None else [])] + ([Path(bundle.path)] if bundle is not None and bundle.path else [])
-        write_poses_as(out, poses, fmt, units, method, prov=provenance(inputs=inputs, params={**res.params, "smooth": meta["smooth"]}))
-        _summary(res, p, out)
-        if sm_meta:
-            console.print(f"temporal smoothing: Butterworth order {smooth_order}, cut-off {smooth:g} Hz at {p.fps:g} fps, "
-                          f"{sm_meta['sequences']} sequence(s), {sm_meta['outliers']} isolated outlier joint(s) replaced")
+    def stop(self):
+        if self.bar is not None:
+            self.bar.stop()
 
 
 def _scale(text: str):

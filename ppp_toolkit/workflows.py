@@ -1,0 +1,166 @@
+"""Workflows: file in -> file out, what the CLI and a Python caller both run.
+
+Each function reads its inputs, validates them against each other, calls the library and
+writes its outputs atomically; it returns a result object and never prints.  A CLI command
+parses its options, calls one of these and prints what it returns.
+
+- :func:`triangulate_file`: predictions (a file or OpenPose JSON folders) -> 3D poses file
+  (npz / h5 / TRC / CSV), with optional temporal smoothing (``ppp triangulate``);
+- :func:`~ppp_toolkit.metrics.workflow.score_files`, :func:`~ppp_toolkit.metrics.workflow.check_file`,
+  :func:`~ppp_toolkit.metrics.workflow.leaderboard_files`: ``ppp score`` / ``check`` / ``leaderboard``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .triangulation import TriangulationConfig, TriangulationResult, triangulate
+from .types import Poses, Predictions
+
+__all__ = ["TriangulateRun", "triangulate_file", "score_files", "check_file", "leaderboard_files"]
+
+
+def __getattr__(name):  # the score workflows live with the metrics (imported on first use)
+    if name in ("score_files", "check_file", "leaderboard_files"):
+        from .metrics import workflow
+
+        return getattr(workflow, name)
+    raise AttributeError(name)
+
+
+@dataclass
+class TriangulateRun:
+    """What :func:`triangulate_file` did: the triangulation ``result`` (poses before
+    smoothing are not kept), the ``predictions`` read, the ``poses`` written (with their
+    ``meta``), ``smooth`` (the smoothing record, ``{}`` when off), the output path and format."""
+
+    result: TriangulationResult
+    predictions: Predictions
+    poses: Poses
+    out: Path
+    fmt: str
+    units: str
+    smooth: dict = field(default_factory=dict)
+
+
+def triangulate_file(inputs, out, config: TriangulationConfig | None = None, *, prior=None, rig=None,
+                     keypoints="body25b", skeleton="h36m17", fps: float = 30.0, smooth: float = 0.0,
+                     smooth_order: int = 4, units: str | None = None, fmt: str | None = None, progress=None,
+                     before_run=None) -> TriangulateRun:
+    """Triangulate a predictions file (or one OpenPose JSON folder per camera) into a poses file.
+
+    Args:
+        inputs: a predictions file (``.npz``/``.h5``) or a list of OpenPose JSON folders.
+        out: output path; the format comes from its suffix unless ``fmt`` is given (``npz``,
+            ``h5``, ``trc``, ``csv``).
+        config: the :class:`~ppp_toolkit.triangulation.TriangulationConfig` (None = defaults).
+        prior: HT's prior bundle or path (None = the shipped prior).
+        rig, keypoints, skeleton, fps: JSON folders only (the calibration, the detector layout,
+            the target skeleton, the frame rate).
+        smooth: zero-phase Butterworth cut-off in Hz (0 = off), per sequence; smooth_order.
+        units: of the written joints (``mm`` or ``m``; default ``m`` for TRC, else ``mm``).
+        progress: ``progress(frames_done, frames_total)`` after each chunk.
+        before_run: ``before_run(predictions, config)`` called once the inputs are read and
+            checked, just before triangulating (the CLI announces a kernel compilation there).
+
+    Returns:
+        :class:`TriangulateRun`.  The file is written atomically (nothing on error).
+    """
+    from .io.export import format_from_path, write_poses_as
+    from .io.openpose import load_predictions_any
+    from .io.store import provenance
+
+    cfg = config if config is not None else TriangulationConfig()
+    paths = [Path(p) for p in (inputs if isinstance(inputs, (list, tuple)) else [inputs])]
+    out = Path(out)
+    fmt = format_from_path(out, fmt)
+    units = units or ("m" if fmt == "trc" else "mm")
+    if units not in ("mm", "m"):
+        raise InputError(f"units: expected mm or m, got '{units}'")
+    p = load_predictions_any(paths, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps)
+    if smooth != 0 and not 0 < smooth < p.fps / 2:
+        raise InputError(f"smooth: expected a cutoff 0 < HZ < fps/2 = {p.fps / 2:g} Hz (or 0 = off), got {smooth:g}")
+    bundle = None
+    if cfg.spec.needs_prior:
+        from .priors.bundle import load_prior
+
+        bundle = load_prior(prior)
+    if before_run is not None:
+        before_run(p, cfg)
+    res = triangulate(p, prior=bundle, config=cfg, progress=progress)
+    sm_meta = {}
+    if smooth > 0:
+        from .sequences import sequence_labels
+        from .triangulation.temporal import smooth_poses
+
+        # a sequence = one (subject, action): never filter across either boundary
+        seq = sequence_labels(p.subject, p.action, p.keypoints2d.shape[0])
+        sm, info = smooth_poses(res.poses, p.fps, smooth, sequences=seq, frame_index=p.frame_index,
+                                order=smooth_order, return_info=True)
+        res.poses = sm
+        sm_meta = {"method": "butterworth", "cutoff_hz": float(smooth), "order": int(smooth_order), "fps": float(p.fps),
+                   "robust": True, **info}
+    meta = dict(res.params)
+    meta["smooth"] = sm_meta
+    meta["summary"] = {k: v for k, v in res.summary.items() if k not in ("seconds_at", "seconds_ht")}
+    meta["per_joint"] = {
+        "filled": res.summary["filled_per_joint"],
+        "nan": {n: int(c) for n, c in zip(p.skeleton.joint_names, (~(res.poses == res.poses).all(-1)).sum(0))},
+    }
+    meta["source"] = ", ".join(str(x) for x in paths)
+    extra = {"filled": res.filled, "n_views": res.n_views.astype("int16"), "reproj_error": res.reproj_error.astype("float32")}
+    poses = Poses(res.poses, p.skeleton, p.fps, p.subject, p.action, p.frame_index, extra=extra, meta=meta)
+    used = [*paths, *([Path(rig)] if rig is not None else [])] + ([Path(bundle.path)] if bundle is not None and bundle.path else [])
+    write_poses_as(out, poses, fmt, units, res.params["method"],
+                   prov=provenance(inputs=used, params={**res.params, "smooth": sm_meta, "config": cfg.to_dict()}))
+    return TriangulateRun(res, p, poses, out, fmt, units, sm_meta)
+
+
+def smooth_summary(run: TriangulateRun) -> dict:
+    """The numbers a caller reports about ``--smooth`` (empty when off)."""
+    return dict(run.smooth)
+
+
+def triangulate_points(points: np.ndarray, cameras, confidence: np.ndarray | None = None, *, skeleton="h36m17",
+                       method: str | None = None, prior=None, config: TriangulationConfig | None = None,
+                       fps: float = 30.0, **options) -> TriangulationResult:
+    """Numpy in, numpy out: 2D points of every camera -> 3D joints.
+
+    Args:
+        points: ``(F, V, J, 2)`` pixels (NaN = missing) or ``(V, J, 2)`` for one frame.
+        cameras: a :class:`~ppp_toolkit.cameras.Rig`, or a list of
+            :class:`~ppp_toolkit.cameras.Camera` (world unit mm).
+        confidence: ``(F, V, J)`` in [0, 1] (or ``(V, J)``); None = 1 for every finite point.
+        skeleton: the joints' skeleton (a name such as ``"h36m17"``, or a
+            :class:`~ppp_toolkit.skeleton.Skeleton`); HT needs the prior's.
+        method, prior, config, **options: as :func:`ppp_toolkit.triangulation.triangulate`.
+
+    Returns:
+        :class:`~ppp_toolkit.triangulation.TriangulationResult`: ``poses (F, J, 3)`` mm in the
+        cameras' world (``(1, J, 3)`` for one frame), ``reproj_error (F, V, J)`` px, ...
+    """
+    from .cameras import Rig
+    from .skeleton import Skeleton, load_skeleton
+
+    kp = np.asarray(points, float)
+    if kp.ndim == 3:
+        kp = kp[None]
+    if kp.ndim != 4 or kp.shape[-1] != 2:
+        raise InputError(f"points: expected (F, V, J, 2) or (V, J, 2) pixels, got shape {np.shape(points)}")
+    F, V, J, _ = kp.shape
+    rig = cameras if isinstance(cameras, Rig) else Rig(tuple(cameras), "mm")
+    sk = skeleton if isinstance(skeleton, Skeleton) else load_skeleton(skeleton)
+    if confidence is None:
+        conf = np.isfinite(kp).all(-1).astype(float)
+    else:
+        conf = np.asarray(confidence, float)
+        if conf.ndim == 2:
+            conf = conf[None]
+        if conf.shape != (F, V, J):
+            raise InputError(f"confidence: expected shape {(F, V, J)}, got {np.shape(confidence)}")
+    preds = Predictions(keypoints2d=kp, confidence=conf, rig=rig, skeleton=sk, fps=fps)
+    return triangulate(preds, method=method, prior=prior, config=config, **options)
