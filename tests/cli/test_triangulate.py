@@ -118,7 +118,7 @@ def test_bad_inputs(setup, tmp_path, data):
     _fails(base + ["--lambdas", "1,2"], "one λ per hop")
     _fails(base + ["--hops", "0,1", "--lambdas", "1,2,3"], "one λ per hop")
     r = runner.invoke(app, base + ["--method", "xyz"])  # a usage error (exit 2) listing the registry's methods
-    assert r.exit_code == 2 and "'lt', 'at', 'ht'" in r.output
+    assert r.exit_code == 2 and all(f"'{m}'" in r.output for m in ("lt", "at", "ht"))
     _fails(base + ["--min-views", "9"], "min_views")
     _fails(base + ["--up", "sideways"], "--up")
     _fails(base + ["--backend", "gpu"], "backend: expected one of numba, numpy")
