@@ -147,7 +147,9 @@ def test_bad_inputs(prior):
         evaluate(pred[:, :16], SK, prior=prior)
     with pytest.raises(InputError, match="R must be"):
         evaluate(pred, SK, prior=prior, params=Params(R=(0.2, -1)))
-    with pytest.raises(InputError, match="--by"):
-        Params(by="camera").validate()
+    with pytest.raises(InputError, match="^by must be one of action, subject, sequence") as e:
+        Params(by="camera").validate()  # the library names the parameter; the CLI maps it to --by
+    from ppp_toolkit.metrics.params import rename_params
+    assert str(rename_params(e.value, {"by": "--by"})).startswith("--by must be one of")
     with pytest.raises(InputError, match="no frames"):
         evaluate(pred[:0], SK, prior=prior)
