@@ -1,33 +1,28 @@
-"""``ppp check``: CI thresholds on a score report (exit 0 all pass, 3 any fails, 1 bad input)."""
+"""``ppp check``: CI thresholds on a score report (exit 0 all pass, 3 any fails, 1 bad input).
+
+One option per metric of the registry that has a ``flag`` (``ppp_toolkit.metrics.registry``),
+plus ``--max FIELD=V`` / ``--min FIELD=V`` for any report field.
+"""
 
 from __future__ import annotations
 
+import inspect
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
+from ppp_toolkit.metrics.registry import check_metrics
+
 from .common import console, guard
+from .score import flags
+
+#: library parameter -> flag (for messages naming parameters; ``gt``/``preds2d`` are ``ppp score``'s)
+FLAGS = {"gt": "--gt", "preds2d": "--preds2d", "example": "--max-mpjpe 25 --min-ppp 0.2=0.8"}
 
 
 def register(app: typer.Typer) -> None:
     app.command("check")(check)
-
-
-def load_report(path: Path) -> dict:
-    """Read and validate a ``ppp score --json`` report."""
-    import json
-
-    from ppp_toolkit.errors import InputError
-    from ppp_toolkit.metrics.report import validate_report
-
-    if not path.is_file():
-        raise InputError(f"{path}: no such report file")
-    try:
-        d = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: not a JSON report ({type(e).__name__}: {e})") from None
-    return validate_report(d, str(path))
 
 
 def _pairs(values, what):
@@ -62,41 +57,34 @@ def _named(values, what):
     return out
 
 
-def check(
-    report: Annotated[Path, typer.Argument(help="Report JSON written by `ppp score --json`.")],
-    max_mpjpe: Annotated[Optional[float], typer.Option("--max-mpjpe", help="MPJPE (mm) must be <= this.")] = None,
-    max_rr_mpjpe: Annotated[Optional[float], typer.Option("--max-rr-mpjpe", help="Root-relative MPJPE (mm) must be <= this.")] = None,
-    max_pa_mpjpe: Annotated[Optional[float], typer.Option("--max-pa-mpjpe", help="PA-MPJPE (mm) must be <= this.")] = None,
-    max_n_mpjpe: Annotated[Optional[float], typer.Option("--max-n-mpjpe", help="N-MPJPE (mm) must be <= this.")] = None,
-    min_pck: Annotated[Optional[float], typer.Option("--min-pck", help="PCK3D (0..1) must be >= this.")] = None,
-    min_auc: Annotated[Optional[float], typer.Option("--min-auc", help="AUC (0..1) must be >= this.")] = None,
-    min_ppp: Annotated[Optional[list[str]], typer.Option("--min-ppp", help="R=VALUE: PPP@R (0..1) must be >= VALUE, e.g. 0.2=0.80; repeatable.")] = None,
-    min_ppp_angles: Annotated[Optional[float], typer.Option("--min-ppp-angles", help="Share of frames with all angles inside the occupancy must be >= this.")] = None,
-    min_jdr: Annotated[Optional[float], typer.Option("--min-jdr", help="JDR (0..1) must be >= this.")] = None,
-    min_pcp: Annotated[Optional[float], typer.Option("--min-pcp", help="PCP (0..1) must be >= this.")] = None,
-    max_nan_frames: Annotated[Optional[int], typer.Option("--max-nan-frames", help="Frames with a NaN joint must be <= this.")] = None,
-    max_field: Annotated[Optional[list[str]], typer.Option("--max", help="FIELD=VALUE: any report field must be <= VALUE; repeatable.")] = None,
-    min_field: Annotated[Optional[list[str]], typer.Option("--min", help="FIELD=VALUE: any report field must be >= VALUE; repeatable.")] = None,
-):
+def _param(m) -> str:
+    return m.flag.lstrip("-").replace("-", "_")
+
+
+def _help(m) -> str:
+    sym = "<=" if m.op == "max" else ">="
+    unit = "0..1" if m.percent else m.unit
+    if m.per_r:
+        return f"R=VALUE: {m.title} ({unit}) must be {sym} VALUE, e.g. 0.2=0.80; repeatable."
+    return f"{m.title}" + ("" if m.integer else f" ({unit})") + f" must be {sym} this."
+
+
+def check(report: Path, max_field=None, min_field=None, **limits):
     """Check a score report against CI thresholds; exit 3 when any threshold fails."""
-    with guard():
+    with guard(), flags(FLAGS):
         from rich.table import Table
 
         from ppp_toolkit.errors import CheckFailed
-        from ppp_toolkit.metrics.report import Threshold, check_thresholds
+        from ppp_toolkit.metrics.board import failure_message, thresholds
+        from ppp_toolkit.metrics.workflow import check_file
 
-        th = []
-        for field, op, v in (("mpjpe", "max", max_mpjpe), ("rr_mpjpe", "max", max_rr_mpjpe), ("pa_mpjpe", "max", max_pa_mpjpe),
-                             ("n_mpjpe", "max", max_n_mpjpe), ("pck", "min", min_pck), ("auc", "min", min_auc),
-                             ("ppp_angles", "min", min_ppp_angles), ("jdr", "min", min_jdr), ("pcp", "min", min_pcp),
-                             ("n_frames_nan", "max", max_nan_frames)):
+        given = {}
+        for m in check_metrics():
+            v = limits.get(_param(m))
             if v is not None:
-                th.append(Threshold(field, op, float(v)))
-        th += [Threshold(f"ppp@{r:g}", "min", v) for r, v in _pairs(min_ppp, "--min-ppp")]
-        th += [Threshold(f, "max", v) for f, v in _named(max_field, "--max")]
-        th += [Threshold(f, "min", v) for f, v in _named(min_field, "--min")]
-        rep = load_report(report)
-        results = check_thresholds(rep, th, str(report))
+                given[m.key] = _pairs(v, m.flag) if m.per_r else v
+        th = thresholds(given, _named(max_field, "--max"), _named(min_field, "--min"))
+        results = check_file(report, th)
         t = Table(title=f"ppp check — {report}")
         for c in ("threshold", "value", "result"):
             t.add_column(c, justify="right" if c == "value" else "left")
@@ -104,8 +92,26 @@ def check(
             val = "n/a" if r.value is None else (f"{r.value:.4g}")
             t.add_row(r.threshold.describe(), val, "[green]pass[/]" if r.passed else "[red]FAIL[/]")
         console.print(t)
-        failed = [r for r in results if not r.passed]
-        if failed:
-            raise CheckFailed(f"{len(failed)} of {len(results)} threshold(s) failed: "
-                              + ", ".join(f"{r.threshold.describe()} (got {'n/a' if r.value is None else f'{r.value:.4g}'})" for r in failed))
+        msg = failure_message(results)
+        if msg:
+            raise CheckFailed(msg)
         console.print(f"all {len(results)} threshold(s) hold", highlight=False)
+
+
+def _signature() -> inspect.Signature:
+    """``check``'s options, one per flagged registry metric (Typer reads this signature)."""
+    P = inspect.Parameter
+    params = [P("report", P.POSITIONAL_OR_KEYWORD,
+                annotation=Annotated[Path, typer.Argument(help="Report JSON written by `ppp score --json`.")])]
+    for m in check_metrics():
+        typ = Optional[list[str]] if m.per_r else Optional[int] if m.integer else Optional[float]
+        params.append(P(_param(m), P.KEYWORD_ONLY, default=None,
+                        annotation=Annotated[typ, typer.Option(m.flag, help=_help(m))]))
+    for name, flag, sym in (("max_field", "--max", "<="), ("min_field", "--min", ">=")):
+        params.append(P(name, P.KEYWORD_ONLY, default=None, annotation=Annotated[
+            Optional[list[str]],
+            typer.Option(flag, help=f"FIELD=VALUE: any report field must be {sym} VALUE; repeatable.")]))
+    return inspect.Signature(params)
+
+
+check.__signature__ = _signature()  # type: ignore[attr-defined]

@@ -94,3 +94,13 @@ def test_bad_input(reports, tmp_path):
     assert r.exit_code == 1 and "unknown column 'speed'" in r.output
     r = board(reports["small"], "--out", tmp_path / "b.txt")
     assert r.exit_code == 1 and ".md or .csv" in r.output
+
+
+def test_shells_share_logic_through_the_library():
+    """cli/leaderboard.py does not import cli/check.py: reading reports lives in ppp_toolkit.metrics."""
+    import ast
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[2] / "cli" / "leaderboard.py"
+    mods = {n.module for n in ast.walk(ast.parse(src.read_text())) if isinstance(n, ast.ImportFrom)}
+    assert not {"check", "cli.check"} & {m for m in mods if m}
