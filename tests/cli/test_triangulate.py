@@ -119,10 +119,11 @@ def test_bad_inputs(setup, tmp_path, data):
     _fails(base + ["--hops", "0,1", "--lambdas", "1,2,3"], "one λ per hop")
     r = runner.invoke(app, base + ["--method", "xyz"])  # a usage error (exit 2) listing the registry's methods
     assert r.exit_code == 2 and all(f"'{m}'" in r.output for m in ("lt", "at", "ht"))
-    _fails(base + ["--min-views", "9"], "min_views")
+    _fails(base + ["--min-views", "9"], "--min-views: 9 exceeds")  # the library's parameter shown as its flag
     _fails(base + ["--up", "sideways"], "--up")
-    _fails(base + ["--backend", "gpu"], "backend: expected one of numba, numpy")
-    _fails(base + ["--threads", "-2"], "threads: expected >= 0")
+    r = runner.invoke(app, base + ["--backend", "gpu"])  # a usage error listing the choices
+    assert r.exit_code == 2 and "'numba'" in r.output and "'numpy'" in r.output
+    _fails(base + ["--threads", "-2"], "--threads: expected >= 0")
     pr = read_predictions(pred)
     # fewer than 2 cameras
     one = tmp_path / "one.npz"
