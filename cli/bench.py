@@ -20,6 +20,7 @@ def bench(
     only: Annotated[Optional[str], typer.Option("--only", help="Comma-separated parts to run: tables, peers, speed (default: all).")] = None,
     data: Annotated[Optional[Path], typer.Option("--data", help="Real data folder (default: $PPP_DATA or ../shared/data).")] = None,
     prior: Annotated[Optional[Path], typer.Option("--prior", help="Prior bundle (default: the shipped prior fitted on CMU 01/35/49).")] = None,
+    conventions: Annotated[Optional[str], typer.Option("--conventions", help="Comma-separated joint conventions (built-in names or JSON files, as `ppp simulate --convention`): every table uses mocap; each other one adds the S9/typical plan to table 1 and typical rows to table 4 (default mocap,openpose).")] = None,
     seeds: Annotated[Optional[str], typer.Option("--seeds", help="Comma-separated simulation seeds (default 0,1,2; --quick 0,1).")] = None,
     max_frames: Annotated[Optional[int], typer.Option("--max-frames", help="Cap on the frames of each evaluation set (evenly subsampled).")] = None,
     optim_frames: Annotated[Optional[int], typer.Option("--optim-frames", help="Frames per seed for aniposelib optim_points (default 300; --quick 30).")] = None,
@@ -40,7 +41,8 @@ def bench(
         parts = tuple(p.strip() for p in only.split(",") if p.strip()) if only else PARTS
         sd = parse_int_list(seeds, "--seeds")
         sz = parse_int_list(sizes, "--sizes")
-        kw = dict(out=out, data=data, prior=prior, only=parts, command=default_command(),
+        conv = tuple(c.strip() for c in conventions.split(",") if c.strip()) if conventions is not None else None
+        kw = dict(out=out, data=data, prior=prior, only=parts, command=default_command(), conventions=conv,
                   seeds=tuple(sd) if sd else None, max_frames=max_frames, optim_frames=optim_frames,
                   scaling_sizes=tuple(sz) if sz else None, repeats=repeats, scaling_budget_s=scaling_budget)
         if quick:

@@ -9,6 +9,11 @@ Protocol (the defaults of :class:`BenchConfig`):
   triangulation work; the λ sweep of this bench also picks single-hop λ on it);
 - held-out: ``131_01.bvh`` (BVH, ``--units cmu``), never used for any choice;
 - rigs: Human3.6M S9 (main) and S11 (second rig), noise presets clean / typical / hard;
+- joint conventions (:mod:`ppp_toolkit.conventions`): every table uses the mocap joints
+  (``mocap``, the identity); each further convention of ``conventions`` (default
+  ``openpose``: detector-style hips, pelvis, shoulders, neck) adds a rig S9 / ``typical``
+  plan to table 1 and ``typical`` rows to table 4, simulated and scored against that
+  convention's ground truth;
 - statistics: mean ± half-width of the 95 % Student-t interval over seeds.
 """
 
@@ -35,6 +40,8 @@ from ..io.atomic import atomic_write_text
 
 #: parts of the bench (``--only``)
 PARTS = ("tables", "peers", "speed")
+#: the reference joint convention (identity): every table runs on it
+REF_CONVENTION = "mocap"
 #: R grid of the PPP@R curves (table 6)
 R_GRID = tuple(round(0.1 + 0.05 * i, 2) for i in range(9))
 H36M_JSON = Path("cameras") / "h36m-camera-parameters.json"
@@ -53,6 +60,7 @@ class BenchConfig:
     seeds: tuple = (0, 1, 2)
     noises: tuple = ("clean", "typical", "hard")
     rigs: tuple = ("S9", "S11")
+    conventions: tuple = ("mocap", "openpose")  # joint conventions (built-in names or JSON paths); module doc
     s03_fps: float = 30.0            # import rate of the tuning subject (the prior's rate)
     b131_fps: float = 120.0          # held-out BVH at its native rate: all 994 frames
     max_frames: int | None = None    # cap on evaluation frames per set (quick mode)
@@ -94,7 +102,17 @@ class BenchConfig:
             raise InputError(f"scaling sizes: expected >= 100 frames each, got {list(self.scaling_sizes)}")
         if self.repeats < 1:
             raise InputError(f"--repeats: expected >= 1, got {self.repeats}")
+        if not self.conventions:
+            raise InputError("--conventions: give at least one joint convention (e.g. mocap,openpose)")
+        from ..conventions import load_convention
+
+        for c in self.conventions:
+            load_convention(c)  # InputError for an unknown name / a bad file
         return self
+
+    def extra_conventions(self) -> tuple:
+        """The conventions other than the reference ``mocap`` one (as given: names or paths)."""
+        return tuple(c for c in dict.fromkeys(self.conventions) if str(c) != REF_CONVENTION)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -292,16 +310,35 @@ class Context:
         except Exception as e:  # noqa: BLE001 - a prior without angles: PPP columns are left out
             self.plaus = None
             self.plaus_error = str(e)
+        from ..conventions import load_convention
+
+        #: label (the convention's name) -> Convention; the reference one first
+        self.conventions = {REF_CONVENTION: load_convention(REF_CONVENTION)}
+        for c in cfg.extra_conventions():
+            conv = load_convention(c)
+            if conv.name in self.conventions:
+                raise InputError(f"--conventions: two conventions are named '{conv.name}'")
+            self.conventions[conv.name] = conv
         self._sim: dict = {}
         self.notes: list[str] = []
 
+    @property
+    def extra_conventions(self) -> list[str]:
+        """Labels of the conventions other than ``mocap`` (extra table 1 plan / table 4 rows)."""
+        return [c for c in self.conventions if c != REF_CONVENTION]
+
     # -------------------------------------------------------------- simulation (cached)
-    def preds(self, set_key: str, rig: str, noise: str, seed: int):
+    def preds(self, set_key: str, rig: str, noise: str, seed: int, convention: str = REF_CONVENTION):
+        """Simulated 2D inputs (cached); ``convention``: a label of :attr:`conventions` (the
+        predictions' 2D points and ``joints3d_gt`` follow it)."""
         from ..simulate import simulate_predictions
 
-        k = (set_key, rig, noise, int(seed))
+        if convention not in self.conventions:
+            raise InputError(f"bench: convention '{convention}' is not one of this run's ({', '.join(self.conventions)})")
+        k = (set_key, rig, noise, int(seed), convention)
         if k not in self._sim:
-            self._sim[k] = simulate_predictions(self.sets[set_key].poses, self.rigs[rig], noise, seed=int(seed))
+            self._sim[k] = simulate_predictions(self.sets[set_key].poses, self.rigs[rig], noise, seed=int(seed),
+                                                convention=self.conventions[convention])
         return self._sim[k]
 
     # -------------------------------------------------------------- scoring
@@ -338,6 +375,7 @@ class Context:
         cam = self.data / H36M_JSON
         return {"data_dir": str(self.data), "sets": sets,
                 "rigs": {"file": str(cam), "sha256": file_sha256(cam), "subjects": list(self.rigs)},
+                "conventions": {k: {"source": c.source, "identity": c.is_identity} for k, c in self.conventions.items()},
                 "prior": self.prior.identity(),
                 "prior_lambdas": {str(k): v for k, v in self.prior.lambdas.items()},
                 "prior_dims": {str(k): v for k, v in self.prior.dims.items()}}
@@ -355,6 +393,9 @@ def header_md(title: str, ctx: Context, extra: list[str] | None = None) -> str:
              f"- data: `{ctx.data}`: "
              + "; ".join(f"{s.label} ({s.role}, {s.n_frames} frames, {s.note})" for s in ctx.sets.values())
              + f"; rigs Human3.6M {', '.join(ctx.rigs)} from `{H36M_JSON}`",
+             f"- joint conventions: `mocap` (mocap joint centres; every table)"
+             + "".join(f", `{k}` ({c.source}; extra plans, see the tables)" for k, c in ctx.conventions.items()
+                       if k != REF_CONVENTION),
              f"- prior: `{ctx.prior.path or '<memory>'}` ({ctx.prior.n_train_frames} training frames, "
              f"hops {ctx.prior.hops}, default D {dict(ctx.prior.dims)}, default λ {dict(ctx.prior.lambdas)})"]
     if ctx.cfg.quick:
@@ -406,5 +447,5 @@ def md_table(header: list[str], rows: list[list], align: str | None = None) -> s
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["BenchConfig", "Context", "EvalSet", "PARTS", "R_GRID", "t_interval", "fmt_ci", "machine_info",
+__all__ = ["BenchConfig", "Context", "EvalSet", "PARTS", "R_GRID", "REF_CONVENTION", "t_interval", "fmt_ci", "machine_info",
            "write_report", "md_table", "header_md", "select_views", "tile_frames", "default_data_dir"]

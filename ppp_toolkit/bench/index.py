@@ -4,7 +4,8 @@ The bench's own files are described here (tables, plots, the command that regene
 each); every other ``*.md`` in the folder (written by other scripts) is listed with its
 title and the command it states (the first backquoted ``python ...`` / ``ppp ...``), and
 every PNG with the report that shows it.  The headline (AT vs HT vs aniposelib) is read
-from ``bench_peers.json`` when present.
+from ``bench_peers.json`` when present (mocap joint convention), plus AT / HT default in the
+other joint conventions from ``bench_tables.json`` (table 1, S9 / typical).
 """
 
 from __future__ import annotations
@@ -21,12 +22,13 @@ FULL = "ppp bench --out reports/"
 OWN = {
     "bench_tables.md": ("tables", [
         "Table 1: method comparison LT / AT / HT hop 0, 1, 2, 0+1, 0+1+2 (plain and robust) + aniposelib triangulate: "
-        "MPJPE, PA-MPJPE, PPP@0.2, NaN joints, ms/frame; rigs S9 (clean, typical, hard) and S11 (typical)",
+        "MPJPE, PA-MPJPE, PPP@0.2, NaN joints, ms/frame; rigs S9 (clean, typical, hard) and S11 (typical), "
+        "mocap joint convention, + S9 typical in the openpose (detector-style) convention",
         "Table 2: PCA dimension D sweep for hop 0 (51 ... 10) with explained variance",
         "Table 3: λ sweep for each hop, chosen values marked",
-        "Table 4: number of views 4 / 3 / 2, LT / AT vs HT",
-        "Table 5: per-action MPJPE (paper Table 2)",
-        "Table 6: PPP@R for R = 0.1 ... 0.5",
+        "Table 4: number of views 4 / 3 / 2, LT / AT vs HT (typical: mocap and openpose convention; hard: mocap)",
+        "Table 5: per-action MPJPE (paper Table 2), per convention",
+        "Table 6: PPP@R for R = 0.1 ... 0.5, per convention",
         "Table 7: joint-angle occupancy / GMM summary for the 9 angle joints",
     ]),
     "bench_peers.md": ("peers", [
@@ -84,12 +86,36 @@ def _ci_txt(e: dict | None, scale: float = 1.0) -> str:
     return f"{e['mean'] * scale:.1f}" + ("" if h is None else f" ± {h * scale:.1f}")
 
 
+def _convention_rows(out: Path) -> list[list]:
+    """AT / HT default on S9 typical in every non-mocap convention (``bench_tables.json``, table 1)."""
+    t = _load(out, "bench_tables.json")
+    t1 = (t or {}).get("method_comparison") or {}
+    rows = []
+    for pl in t1.get("plans", []):
+        if pl.get("convention", "mocap") == "mocap" or pl.get("rig") != "S9":
+            continue
+        by_tag = {e.get("tag"): e for e in t1.get("rows", {}).get(pl["key"], {}).values()}
+        for s in ("b131", "s03"):
+            for k in ("at", "ht_default"):
+                e = (by_tag.get(k) or {}).get(s)
+                if not e:
+                    continue
+                ms = e.get("ms_per_frame")
+                fps = 1e3 / ms if ms else None
+                rows.append([("131 (held out)" if s == "b131" else "S03 (tuning)"), pl["noise"], pl["convention"],
+                             by_tag[k]["label"] + " (bench_tables.md table 1)", _ci_txt(e.get("mpjpe")),
+                             _ci_txt(e.get("median_err")), _ci_txt(e.get("ppp@0.2"), 100),
+                             "–" if not fps else (f"{fps:,.0f}" if fps >= 100 else f"{fps:.1f}")])
+    return rows
+
+
 def _headline(out: Path) -> str:
     """AT vs HT default vs aniposelib from ``bench_peers.json`` (whole sequences; optim_points
-    from the segments)."""
+    from the segments; mocap convention), + :func:`_convention_rows`."""
     d = _load(out, "bench_peers.json")
     if not d or "full" not in d:
         return ""
+    conv = d.get("convention", "mocap")
     order = ["at", "ht_default", "ht_default_smooth", "ani_tri", "optim_on", "optim_off"]
     rows = []
     for s, noise in (("b131", "typical"), ("b131", "hard"), ("s03", "typical"), ("s03", "hard")):
@@ -104,19 +130,23 @@ def _headline(out: Path) -> str:
             if not e:
                 continue
             fps = e.get("fps")
-            rows.append([("131 (held out)" if s == "b131" else "S03 (tuning)"), noise, e["label"], _ci_txt(e.get("mpjpe")),
+            rows.append([("131 (held out)" if s == "b131" else "S03 (tuning)"), noise, conv, e["label"], _ci_txt(e.get("mpjpe")),
                          _ci_txt(e.get("median_err")), _ci_txt(e.get("ppp@0.2"), 100),
                          "–" if not fps else (f"{fps:,.0f}" if fps >= 100 else f"{fps:.1f}")])
     if not rows:
         return ""
+    rows += _convention_rows(out)
     mach = d.get("machine", {})
     return ("\n## Headline: AT vs HT vs aniposelib\n\nFrom `bench_peers.md`: rig Human3.6M S9, the same simulated 2D "
             "inputs for every method, mean ± 95 % t-interval over seeds; f/s on "
             f"{mach.get('nproc')} shared CPU(s) ({mach.get('cpu_model')}).  aniposelib optim_points ran on "
             "short segments (it is slow) and uses temporal smoothness, like our `--smooth` rows (cut-off tuned on S03); see "
-            "`bench_peers.md` section 3.  Regenerate: `ppp bench --out reports/ --only peers`.\n\n"
-            + md_table(["data", "noise", "method", "MPJPE (mm)", "median joint error (mm)", "PPP@0.2 %", "frames / s"],
-                       rows, "lllrrrr"))
+            "`bench_peers.md` section 3.  Convention: the joint convention of the simulated 2D inputs and of the "
+            "ground truth (`mocap` = mocap joint centres; `openpose` = detector-style joints, `ppp simulate "
+            "--convention openpose`; those rows come from `bench_tables.md` table 1, f/s = 1 / its ms per frame).  "
+            "Regenerate: `ppp bench --out reports/ --only peers` (openpose rows: `--only tables`).\n\n"
+            + md_table(["data", "noise", "convention", "method", "MPJPE (mm)", "median joint error (mm)", "PPP@0.2 %",
+                        "frames / s"], rows, "llllrrrr"))
 
 
 def _runs_line(out: Path) -> str:
@@ -137,7 +167,7 @@ def write_index(out: Path, ctx=None, parts: dict | None = None) -> Path:
          "those commands on the data in `../shared/data` (set `PPP_DATA` to use another copy); each report states the "
          "command, the toolkit version, the data and the machine it ran on.", "",
          f"The benchmark: `{FULL}` runs everything below marked *bench* (options: `--quick` for a fast smoke version, "
-         "`--only tables,peers,speed` for some parts, `--data PATH`, `--prior PATH`, `--seeds 0,1,2`).  aniposelib "
+         "`--only tables,peers,speed` for some parts, `--data PATH`, `--prior PATH`, `--seeds 0,1,2`, `--conventions mocap,openpose`).  aniposelib "
          "comes with the `bench` extra: `pip install 'ppp_toolkit[bench]'`.", ""]
     L.append(_headline(out))
     L.append("\n## Benchmark reports (`ppp bench`)\n")

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import methods as M
 from . import peers
-from .common import Context, fmt_ci, header_md, md_table, t_interval, write_report
+from .common import REF_CONVENTION, Context, fmt_ci, header_md, md_table, t_interval, write_report
 from .runner import runner
 
 SETS = ("s03", "b131")
@@ -71,7 +71,7 @@ def run_peers(ctx: Context):
     cfg = ctx.cfg
     t0 = time.perf_counter()
     ok = peers.available()
-    payload: dict = {"aniposelib_available": ok, "optim_kw": dict(peers.OPTIM_KW, scale_smooth_on=peers.SMOOTH_ON,
+    payload: dict = {"convention": REF_CONVENTION, "aniposelib_available": ok, "optim_kw": dict(peers.OPTIM_KW, scale_smooth_on=peers.SMOOTH_ON,
                                                                  scale_smooth_off=0.0)}
     if ok:
         import aniposelib
@@ -300,7 +300,9 @@ def render_md(ctx: Context, P: dict) -> str:
         "initialised with aniposelib triangulate (as anipose does; init time not counted)",
         "- f/s: frames per second on this shared 2-core machine, median over seeds; ours and aniposelib triangulate "
         "over whole sequences (JAX warm: compile time excluded), optim_points over its segments",
-        f"- statistics: mean ± 95 % t-interval over seeds {list(cfg.seeds)}; S03 = tuning subject, 131 = held out"])]
+        f"- statistics: mean ± 95 % t-interval over seeds {list(cfg.seeds)}; S03 = tuning subject, 131 = held out",
+        f"- joint convention: `{REF_CONVENTION}` (mocap joint centres) for every row here; detector-style "
+        "(`openpose`) rows: `bench_tables.md` tables 1 and 4"])]
     L.append("\n## 1. Adapter check on clean input\n\nCameras converted from our rig (mm; Rodrigues rvec; same "
              "OpenCV distortion).  Required: triangulation within 1 mm of our LT everywhere.\n")
     if P["verify"]:

@@ -62,7 +62,9 @@ def _find(rows: dict, tag: str):
 
 
 def ppp_curves(t1: dict, gt: dict, ctx, path: Path) -> Path:
+    """``gt``: the ground truth's PPP@R per set, or per joint convention (``{convention: {set: ...}}``)."""
     plt = _plt()
+    by_conv = gt if "mocap" in gt else {"mocap": gt}
     plans = [p for p in t1["plan"] if p.startswith("S9/") and not p.endswith("/clean")]
     if not plans:
         plans = [p for p in t1["plan"] if p.startswith("S9/")]
@@ -80,9 +82,12 @@ def ppp_curves(t1: dict, gt: dict, ctx, path: Path) -> Path:
                 m, h = _arr([e[s]["ppp_curve"][f"{r:g}"] for r in R_GRID], 100)
                 ax.plot(R, m, color=col, ls=ls, lw=1.8, marker="o", ms=3, label=lab)
                 ax.fill_between(R, m - h, m + h, color=col, alpha=0.15, lw=0)
-            g = np.array([np.nan if gt[s][f"{r:g}"] is None else 100 * gt[s][f"{r:g}"] for r in R_GRID])
+            parts = plan.split("/")
+            conv = parts[2] if len(parts) > 2 else "mocap"
+            gs = by_conv.get(conv, by_conv["mocap"])
+            g = np.array([np.nan if gs[s][f"{r:g}"] is None else 100 * gs[s][f"{r:g}"] for r in R_GRID])
             ax.plot(R, g, color="black", ls="--", lw=1.2, label="ground truth (ceiling)")
-            ax.set_title(f"{SET_LABEL[s]}, rig S9, noise '{plan.split('/')[1]}'", fontsize=10)
+            ax.set_title(f"{SET_LABEL[s]}, rig S9, noise '{parts[1]}', convention '{conv}'", fontsize=10)
             ax.set_xlabel("R (relative bone-length tolerance |len/len_gt - 1|)")
             ax.set_ylabel("PPP@R (% of frames plausible)")
             ax.set_ylim(0, 101)
@@ -165,19 +170,24 @@ def views(vt: dict, path: Path) -> Path:
             by = {}
             for r in vt["rows"]:
                 if r["noise"] == noise:
-                    by.setdefault((r["method"], r["label"]), []).append(r)
-            for (mk, lab), rs in by.items():
+                    by.setdefault((r["method"], r["label"], r.get("convention", "mocap")), []).append(r)
+            convs = list(dict.fromkeys(k[2] for k in by))
+            for (mk, lab, conv), rs in by.items():
                 rs = sorted(rs, key=lambda r: r["views"])
                 x = np.array([r["views"] for r in rs])
                 m, h = _arr([r[s]["mpjpe"] for r in rs])
                 short = STYLE.get(rs[0].get("tag") or mk, (None,))[0] or (lab if len(lab) < 40 else lab[:38] + "…")
-                ax.errorbar(x, m, yerr=h, marker="o", ms=4, capsize=3, color=cols.get(mk, "#d73027"), label=short)
+                if len(convs) > 1:
+                    short += f" ({conv})"
+                ax.errorbar(x, m, yerr=h, marker="o" if conv == "mocap" else "s", ms=4, capsize=3,
+                            ls="-" if conv == "mocap" else "--", color=cols.get(mk, "#d73027"), label=short)
             ax.set_xticks(sorted({r["views"] for r in vt["rows"]}))
             ax.set_xlabel("number of views (cameras)")
             ax.set_ylabel("MPJPE (mm)")
             ax.set_yscale("log")
             _plain_log_labels(ax.yaxis)
-            ax.set_title(f"{SET_LABEL[s]}, S9, noise '{noise}'", fontsize=10)
+            convs_t = "convention " + " / ".join(f"'{c}'" for c in dict.fromkeys(r.get("convention", "mocap") for r in vt["rows"] if r["noise"] == noise))
+            ax.set_title(f"{SET_LABEL[s]}, S9, noise '{noise}', {convs_t}", fontsize=10)
             ax.grid(alpha=0.3, which="both")
             if i == 0 and j == 0:
                 ax.legend(fontsize=7)

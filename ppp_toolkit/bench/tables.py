@@ -7,6 +7,13 @@ configuration shared by two tables is computed once.  Aggregates are mean ± 95 
 over seeds (:func:`~.common.t_interval`); the clean preset has no randomness, so it runs
 with one seed.
 
+Joint conventions: every table runs on the mocap joints (``mocap``); each further
+convention of ``BenchConfig.conventions`` (default ``openpose``, detector-style joint
+placements, :mod:`ppp_toolkit.conventions`) adds the plan "S9 / typical / <convention>" to
+table 1 (so to tables 5 and 6) and ``typical`` rows to table 4: the 2D inputs are simulated
+from that convention's joints and scored against them (its ``joints3d_gt``).  The prior, λ
+and D stay the mocap-tuned ones.
+
 Choices (tuned on subject 03 only):
 
 - the default prior's λ and D (hops 0, 1, 2) were tuned by the triangulation work on S03;
@@ -23,7 +30,7 @@ import time
 import numpy as np
 
 from . import methods as M
-from .common import R_GRID, Context, fmt_ci, header_md, md_table, t_interval, write_report
+from .common import R_GRID, REF_CONVENTION, Context, fmt_ci, header_md, md_table, t_interval, write_report
 from .runner import Runner, runner
 
 SETS = ("s03", "b131")
@@ -33,6 +40,17 @@ SECOND_RIG_TAGS = ("lt", "at", "at_rob", "ht_0_plain", "ht_0_rob", "ht_012_plain
 
 def _ppp(rec, r=0.2):
     return rec.get(f"ppp@{r:g}")
+
+
+def plan_key(rig: str, noise: str, convention: str = REF_CONVENTION) -> str:
+    """``"S9/typical"`` (mocap, the keys of earlier reports) or ``"S9/typical/openpose"``."""
+    return f"{rig}/{noise}" if convention == REF_CONVENTION else f"{rig}/{noise}/{convention}"
+
+
+def plan_parts(key: str) -> tuple[str, str, str]:
+    """``(rig, noise, convention)`` of a table 1 plan key (:func:`plan_key`)."""
+    p = key.split("/", 2)
+    return p[0], p[1], (p[2] if len(p) > 2 else REF_CONVENTION)
 
 
 # ----------------------------------------------------------------------------- table 3: λ sweep
@@ -110,24 +128,39 @@ def table1_methods(ctx: Context, chosen: dict, with_peer: bool) -> list[M.Method
     return ms
 
 
-def method_comparison(ctx: Context, run: Runner, methods: list[M.Method]) -> dict:
+def method_plan(ctx: Context) -> list[tuple[str, str, str]]:
+    """(rig, noise, convention) of table 1: S9 x every noise (mocap), S9 / typical in every
+    further convention (right after the mocap S9 / typical), the other rigs / typical (mocap)."""
     cfg = ctx.cfg
-    plan = [("S9", n) for n in cfg.noises] + [(rg, "typical") for rg in cfg.rigs if rg != "S9" and "typical" in cfg.noises]
+    plan = []
+    for n in cfg.noises:
+        plan.append(("S9", n, REF_CONVENTION))
+        if n == "typical":
+            plan += [("S9", n, c) for c in ctx.extra_conventions]
+    return plan + [(rg, "typical", REF_CONVENTION) for rg in cfg.rigs if rg != "S9" and "typical" in cfg.noises]
+
+
+def method_comparison(ctx: Context, run: Runner, methods: list[M.Method]) -> dict:
+    plan = method_plan(ctx)
     rows = {}
-    for rig, noise in plan:
+    for rig, noise, conv in plan:
+        pk = plan_key(rig, noise, conv)
         for m in methods:
             if rig != "S9" and m.name not in SECOND_RIG_TAGS:
                 continue
-            ctx.progress(f"table 1: {rig} {noise}: {m.label}")
+            ctx.progress(f"table 1: {rig} {noise} {conv}: {m.label}")
             for s in SETS:
-                recs = [run.run(s, rig, noise, seed, m) for seed in run.seeds_for(noise)]
+                recs = [run.run(s, rig, noise, seed, m, convention=conv) for seed in run.seeds_for(noise)]
                 ent = {"mpjpe": run.agg(recs, "mpjpe"), "pa_mpjpe": run.agg(recs, "pa_mpjpe"),
+                       "median_err": run.agg(recs, "median_err"),
                        "ppp@0.2": t_interval([_ppp(x) for x in recs]), "nan_joints": run.agg(recs, "nan_joints"),
                        "ms_per_frame": float(np.median([1e3 * x["seconds"] / x["frames"] for x in recs])),
                        "ppp_curve": {f"{r:g}": t_interval([x.get(f"ppp@{r:g}") for x in recs]) for r in R_GRID},
                        "actions": _actions(recs)}
-                rows.setdefault(f"{rig}/{noise}", {}).setdefault(m.key, {"label": m.label, "tag": m.name, "kwargs": _kw(m)})[s] = ent
-    return {"plan": [f"{a}/{b}" for a, b in plan], "rows": rows}
+                rows.setdefault(pk, {}).setdefault(m.key, {"label": m.label, "tag": m.name, "convention": conv,
+                                                           "kwargs": _kw(m)})[s] = ent
+    return {"plan": [plan_key(*p) for p in plan], "conventions": list(ctx.conventions),
+            "plans": [{"key": plan_key(*p), "rig": p[0], "noise": p[1], "convention": p[2]} for p in plan], "rows": rows}
 
 
 def _kw(m: M.Method) -> dict:
@@ -139,12 +172,12 @@ def _actions(recs):
     return {a: t_interval([r["actions"].get(a) for r in recs if r.get("actions")]) for a in acts}
 
 
-def gt_ppp(ctx: Context) -> dict:
-    """PPP@R of the ground truth itself: the ceiling (angles of the held-out poses outside
-    the occupancy make it < 100 %)."""
+def gt_ppp(ctx: Context, convention: str = REF_CONVENTION) -> dict:
+    """PPP@R of the ground truth itself (in ``convention``): the ceiling (angles of the
+    held-out poses outside the occupancy make it < 100 %)."""
     out = {}
     for s in SETS:
-        pred = ctx.preds(s, "S9", "clean", ctx.cfg.seeds[0])
+        pred = ctx.preds(s, "S9", "clean", ctx.cfg.seeds[0], convention)
         sc = ctx.score(pred.joints3d_gt, pred, R=R_GRID)
         out[s] = {f"{r:g}": sc.get(f"ppp@{r:g}") for r in R_GRID}
     return out
@@ -153,23 +186,25 @@ def gt_ppp(ctx: Context) -> dict:
 # ----------------------------------------------------------------------------- table 4: views
 def views_table(ctx: Context, run: Runner) -> dict:
     """4, 3, 2 views: run i uses seed i mod n_seeds and camera subset i mod n_subsets, for
-    max(n_seeds, n_subsets) runs (so every subset of a size is used)."""
+    max(n_seeds, n_subsets) runs (so every subset of a size is used).  ``typical``: the mocap
+    rows, then the same rows in every further convention; ``hard``: mocap only."""
     cfg = ctx.cfg
     V = len(ctx.rigs["S9"])
     noises = [n for n in ("typical", "hard") if n in cfg.noises]
-    out = {"rig": "S9", "noises": noises, "rows": []}
-    for noise in noises:
+    out = {"rig": "S9", "noises": noises, "conventions": list(ctx.conventions), "rows": []}
+    plan = [(n, c) for n in noises for c in ([REF_CONVENTION] + (ctx.extra_conventions if n == "typical" else []))]
+    for noise, conv in plan:
         for nv in range(V, 1, -1):
             subsets = list(itertools.combinations(range(V), nv))
             n = max(len(cfg.seeds), len(subsets))
             for m in (M.LT, M.AT, M.AT_ROB, M.default_ht(ctx.prior)):
-                ctx.progress(f"table 4: {noise}, {nv} views: {m.label}")
-                row = {"noise": noise, "views": nv, "method": m.key, "tag": m.name, "label": m.label,
+                ctx.progress(f"table 4: {noise} {conv}, {nv} views: {m.label}")
+                row = {"noise": noise, "convention": conv, "views": nv, "method": m.key, "tag": m.name, "label": m.label,
                        "subsets": [list(subsets[i % len(subsets)]) for i in range(n)],
                        "seeds": [int(cfg.seeds[i % len(cfg.seeds)]) for i in range(n)]}
                 for s in SETS:
                     recs = [run.run(s, "S9", noise, cfg.seeds[i % len(cfg.seeds)], m,
-                                    views=None if nv == V else subsets[i % len(subsets)]) for i in range(n)]
+                                    views=None if nv == V else subsets[i % len(subsets)], convention=conv) for i in range(n)]
                     row[s] = {"mpjpe": run.agg(recs, "mpjpe"), "ppp@0.2": t_interval([_ppp(x) for x in recs]),
                               "nan_joints": run.agg(recs, "nan_joints")}
                 out["rows"].append(row)
@@ -209,14 +244,18 @@ def run_tables(ctx: Context) -> list:
     vt = views_table(ctx, run)
     ang = angles_table(ctx)
     gtp = gt_ppp(ctx)
+    gtc = {c: (gtp if c == REF_CONVENTION else gt_ppp(ctx, c)) for c in ctx.conventions}
     seconds = time.perf_counter() - t0
     payload = {"lambda_sweep": lam, "dims_sweep": dsw, "method_comparison": t1, "views": vt, "angles": ang,
-               "gt_ppp": gtp, "methods": [{"key": m.key, "label": m.label, "kwargs": _kw(m)} for m in methods],
+               "convention": {"reference": REF_CONVENTION, "all": list(ctx.conventions),
+                              "extra_plans": [p for p in t1["plan"] if plan_parts(p)[2] != REF_CONVENTION],
+                              "sources": {k: c.source for k, c in ctx.conventions.items()}},
+               "gt_ppp": gtp, "gt_ppp_by_convention": gtc, "methods": [{"key": m.key, "label": m.label, "kwargs": _kw(m)} for m in methods],
                "peer_available": with_peer, "runs": list(run.cache.values()), "n_runs": run.n_runs, "seconds": seconds}
     out = ctx.cfg.out
     pngs = {}
     ctx.progress("tables: plots")
-    pngs["ppp_curves"] = plots.ppp_curves(t1, gtp, ctx, out / "bench_ppp_curves.png")
+    pngs["ppp_curves"] = plots.ppp_curves(t1, gtc, ctx, out / "bench_ppp_curves.png")
     pngs["lambda_sweep"] = plots.lambda_sweep(lam, t1, out / "bench_lambda_sweep.png")
     pngs["dims_sweep"] = plots.dims_sweep(dsw, out / "bench_dims_sweep.png")
     pngs["views"] = plots.views(vt, out / "bench_views.png")
@@ -246,6 +285,12 @@ def render_md(ctx: Context, P: dict, methods: list[M.Method]) -> str:
                     "out and counted in the NaN column); PPP@R in % of frames, GT-referenced bone lengths "
                     "(|len/len_gt - 1| <= R) and joint angles inside the prior's occupancy; a frame with a NaN joint "
                     "is not plausible",
+                    "- joint conventions (`ppp simulate --convention`): every table uses `mocap` (mocap joint "
+                    "centres, the identity); "
+                    + (", ".join(f"`{c}`" for c in ctx.extra_conventions) + " adds the rig S9 / `typical` plan to "
+                       "tables 1, 5 and 6 and `typical` rows to table 4, simulated from and scored against that "
+                       "convention's joints (the prior, λ and D stay the mocap-tuned ones)"
+                       if ctx.extra_conventions else "no other convention in this run (`--conventions`)"),
                     f"- {P['n_runs']} triangulation runs in {P['seconds']:.0f} s"])]
     # ---- table 1
     t1 = P["method_comparison"]
@@ -254,7 +299,7 @@ def render_md(ctx: Context, P: dict, methods: list[M.Method]) -> str:
              "one closed-form solve, *robust* = with Cauchy IRLS view down-weighting.  ms/frame: median wall time per "
              "frame on S03 (2-core machine shared with other jobs; see bench_speed.md for careful timings).\n")
     for plan in t1["plan"]:
-        rig, noise = plan.split("/")
+        rig, noise, conv = plan_parts(plan)
         rows = []
         for m in methods:
             e = t1["rows"][plan].get(m.key)
@@ -264,9 +309,12 @@ def render_md(ctx: Context, P: dict, methods: list[M.Method]) -> str:
             rows.append([m.label, fmt_ci(a.get("mpjpe")), fmt_ci(a.get("pa_mpjpe")), fmt_ci(a.get("ppp@0.2"), 100),
                          fmt_ci(a.get("nan_joints"), 100, 2), fmt_ci(b.get("mpjpe")), fmt_ci(b.get("pa_mpjpe")),
                          fmt_ci(b.get("ppp@0.2"), 100), fmt_ci(b.get("nan_joints"), 100, 2), f"{a.get('ms_per_frame', float('nan')):.3f}"])
-        L.append(f"\n### Rig {rig}, noise `{noise}`\n")
+        L.append(f"\n### Rig {rig}, noise `{noise}`, convention `{conv}`\n")
         if rig != "S9":
             L.append("Second rig: the main methods only (same 3D ground truth, this rig's cameras).\n")
+        if conv != REF_CONVENTION:
+            L.append(f"Detector-style joints: the 2D inputs are simulated from the `{conv}` convention's joints and "
+                     "scored against them (same motion, rig and noise as the mocap `typical` plan).\n")
         L.append(md_table(["method", "S03 MPJPE", "S03 PA", "S03 PPP@0.2 %", "S03 NaN %", "131 MPJPE", "131 PA",
                            "131 PPP@0.2 %", "131 NaN %", "ms/frame"], rows))
     # ---- table 2
@@ -303,17 +351,20 @@ def render_md(ctx: Context, P: dict, methods: list[M.Method]) -> str:
              "cameras dropped (same 2D points).  For k views, run i uses seed i mod #seeds and camera subset i mod "
              "#subsets, max(#seeds, #subsets) runs, so every k-subset is used; the interval therefore also covers the "
              "choice of cameras.  LT/AT leave a joint seen by < 2 views NaN (excluded from MPJPE, counted in NaN %); "
-             "HT fills it from the prior.  Plot: `bench_views.png`.\n")
-    rows = [[r["noise"], r["views"], r["label"], fmt_ci(r["s03"]["mpjpe"]), fmt_ci(r["s03"]["ppp@0.2"], 100),
+             "HT fills it from the prior.  Convention: `mocap` rows for every noise; `typical` also in "
+             + (", ".join(f"`{c}`" for c in vt.get("conventions", [])[1:]) or "no other convention")
+             + " (detector-style joints, simulated from and scored against that convention).  "
+             "Plot: `bench_views.png`.\n")
+    rows = [[r["noise"], r.get("convention", REF_CONVENTION), r["views"], r["label"], fmt_ci(r["s03"]["mpjpe"]), fmt_ci(r["s03"]["ppp@0.2"], 100),
              fmt_ci(r["s03"]["nan_joints"], 100, 2), fmt_ci(r["b131"]["mpjpe"]), fmt_ci(r["b131"]["ppp@0.2"], 100),
              fmt_ci(r["b131"]["nan_joints"], 100, 2)] for r in vt["rows"]]
-    L.append(md_table(["noise", "views", "method", "S03 MPJPE", "S03 PPP@0.2 %", "S03 NaN %", "131 MPJPE",
-                       "131 PPP@0.2 %", "131 NaN %"], rows, "llllrrrrr"))
+    L.append(md_table(["noise", "convention", "views", "method", "S03 MPJPE", "S03 PPP@0.2 %", "S03 NaN %", "131 MPJPE",
+                       "131 PPP@0.2 %", "131 NaN %"], rows, "lllllrrrrr"))
     # ---- table 5
     L.append("\n## Table 5. MPJPE per action (paper Table 2)\n\nActions = trial names; rig S9; mm, mean ± 95 % interval "
              "over seeds.\n")
     for plan in t1["plan"]:
-        rig, noise = plan.split("/")
+        rig, noise, conv = plan_parts(plan)
         if rig != "S9" or noise == "clean":
             continue
         acts = []
@@ -329,7 +380,7 @@ def render_md(ctx: Context, P: dict, methods: list[M.Method]) -> str:
             if e is None:
                 continue
             rows.append([m.label] + [fmt_ci(e[s]["actions"].get(a)) for s, a in acts] + [fmt_ci(e["s03"]["mpjpe"]), fmt_ci(e["b131"]["mpjpe"])])
-        L.append(f"\n### noise `{noise}`\n")
+        L.append(f"\n### noise `{noise}`, convention `{conv}`\n")
         L.append(md_table(["method"] + [a for _, a in acts] + ["S03 all", "131 all"], rows))
     # ---- table 6
     L.append("\n## Table 6. PPP@R, R = 0.1 ... 0.5\n\nRig S9, % of frames plausible (GT bone reference).  'ground truth' "
@@ -338,17 +389,18 @@ def render_md(ctx: Context, P: dict, methods: list[M.Method]) -> str:
     tags = ("lt", "at", "at_rob", "ht_0_plain", "ht_0_rob", "ht_default", "ani_tri")
     keys = [m.key for t in tags for m in methods if m.name == t]
     for plan in t1["plan"]:
-        rig, noise = plan.split("/")
+        rig, noise, conv = plan_parts(plan)
         if rig != "S9":
             continue
+        g = P.get("gt_ppp_by_convention", {}).get(conv, P["gt_ppp"])
         for s in SETS:
-            rows = [["ground truth"] + [f"{100 * P['gt_ppp'][s][f'{r:g}']:.1f}" if P['gt_ppp'][s][f'{r:g}'] is not None else "–" for r in R_GRID]]
+            rows = [["ground truth"] + [f"{100 * g[s][f'{r:g}']:.1f}" if g[s][f'{r:g}'] is not None else "–" for r in R_GRID]]
             for k in keys:
                 e = t1["rows"][plan].get(k)
                 if e is None:
                     continue
                 rows.append([e["label"]] + [fmt_ci(e[s]["ppp_curve"][f"{r:g}"], 100) for r in R_GRID])
-            L.append(f"\n### {_set_h(ctx, s)}, noise `{noise}`\n")
+            L.append(f"\n### {_set_h(ctx, s)}, noise `{noise}`, convention `{conv}`\n")
             L.append(md_table(["method"] + [f"R={r:g}" for r in R_GRID], rows))
     # ---- table 7
     ang = P["angles"]

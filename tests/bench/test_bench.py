@@ -66,6 +66,26 @@ def test_config_validation():
     assert q.quick and q.seeds == (3,) and q.max_frames == 200
 
 
+def test_config_conventions():
+    c = BenchConfig()
+    assert c.conventions == ("mocap", "openpose") and c.extra_conventions() == ("openpose",)
+    assert BenchConfig.quick_preset().conventions == ("mocap", "openpose")
+    assert BenchConfig(conventions=("mocap",)).validate().extra_conventions() == ()
+    with pytest.raises(InputError, match="convention"):
+        BenchConfig(conventions=("mocap", "nope")).validate()
+    with pytest.raises(InputError, match="--conventions"):
+        BenchConfig(conventions=()).validate()
+
+
+def test_plan_keys_round_trip():
+    from ppp_toolkit.bench.tables import plan_key, plan_parts
+
+    assert plan_key("S9", "typical") == "S9/typical"  # mocap keys as in earlier reports
+    assert plan_key("S9", "typical", "openpose") == "S9/typical/openpose"
+    assert plan_parts("S9/typical") == ("S9", "typical", "mocap")
+    assert plan_parts("S9/typical/openpose") == ("S9", "typical", "openpose")
+
+
 def test_ht_method_keys_are_unique_per_configuration():
     a = M.ht([0], [0.3], [25], robust=False)
     b = M.ht([0], [1.0], [25], robust=False)
@@ -114,6 +134,44 @@ def test_runner_clean_is_exact_and_lambda_zero_is_at(ctx):
     n = run.n_runs
     run.run("s03", "S9", "typical", 0, M.AT)
     assert run.n_runs == n  # cached
+
+
+def test_openpose_convention_reaches_the_simulated_predictions(ctx):
+    """Context.preds(..., 'openpose'): the GT and the 2D points follow the convention
+    (pelvis = mean of the mocap hips + 60 mm up; knees untouched); mocap stays the identity."""
+    mo = ctx.preds("s03", "S9", "clean", 0)
+    op = ctx.preds("s03", "S9", "clean", 0, "openpose")
+    assert ctx.preds("s03", "S9", "clean", 0, "mocap") is mo
+    assert mo.meta["convention"]["name"] == "mocap" and op.meta["convention"]["name"] == "openpose"
+    j = {n: i for i, n in enumerate(mo.skeleton.joint_names)}
+    up = np.asarray(op.meta["placement"]["up"], float)
+    hips = 0.5 * (mo.joints3d_gt[:, j["r_hip"]] + mo.joints3d_gt[:, j["l_hip"]])
+    np.testing.assert_allclose(op.joints3d_gt[:, j["pelvis"]], hips + 60.0 * up, atol=1e-6)
+    np.testing.assert_array_equal(op.joints3d_gt[:, j["r_knee"]], mo.joints3d_gt[:, j["r_knee"]])
+    assert np.nanmax(np.abs(op.keypoints2d[:, :, j["pelvis"]] - mo.keypoints2d[:, :, j["pelvis"]])) > 1.0  # px
+    np.testing.assert_allclose(op.keypoints2d[:, :, j["r_knee"]], mo.keypoints2d[:, :, j["r_knee"]], atol=1e-9)
+    with pytest.raises(InputError, match="convention"):
+        ctx.preds("s03", "S9", "clean", 0, "coco")
+
+
+def test_runner_keeps_conventions_apart(ctx):
+    run = Runner(ctx)
+    a = run.run("s03", "S9", "clean", 0, M.LT)
+    b = run.run("s03", "S9", "clean", 0, M.LT, convention="openpose")
+    assert a["convention"] == "mocap" and b["convention"] == "openpose" and run.n_runs == 2
+    assert b["mpjpe"] < 1e-6  # scored against the openpose ground truth: clean LT is exact there too
+
+
+def test_views_and_method_plan_carry_the_convention(ctx):
+    from ppp_toolkit.bench.tables import method_plan, views_table
+
+    plan = method_plan(ctx)
+    i = plan.index(("S9", "typical", "mocap"))
+    assert plan[i + 1] == ("S9", "typical", "openpose")
+    assert ("S9", "clean", "openpose") not in plan
+    vt = views_table(ctx, Runner(ctx))
+    got = {(r["noise"], r["convention"], r["views"]) for r in vt["rows"]}
+    assert {("typical", c, v) for c in ("mocap", "openpose") for v in (2, 3, 4)} <= got
 
 
 def test_select_views_keeps_the_same_points(ctx):
@@ -200,5 +258,18 @@ def test_cli_tables_smoke(data, tmp_path):
     d = json.loads((tmp_path / "bench_tables.json").read_text())
     assert d["format"] == "ppp-bench" and d["config"]["quick"] is True
     assert d["machine"]["nproc"] >= 1 and d["machine"]["cpu_model"]
-    assert "Table 1" in (tmp_path / "bench_tables.md").read_text()
+    md = (tmp_path / "bench_tables.md").read_text()
+    assert "Table 1" in md
+    assert "### Rig S9, noise `typical`, convention `openpose`" in md and "convention `mocap`" in md
+    assert d["convention"]["all"] == ["mocap", "openpose"] and d["convention"]["extra_plans"] == ["S9/typical/openpose"]
+    t1 = d["method_comparison"]
+    assert {p["convention"] for p in t1["plans"]} == {"mocap", "openpose"}
+    assert all(e["convention"] == "openpose" for e in t1["rows"]["S9/typical/openpose"].values())
+    assert {r["convention"] for r in d["views"]["rows"] if r["noise"] == "typical"} == {"mocap", "openpose"}
     assert "bench_tables.md" in (tmp_path / "README.md").read_text()
+
+
+def test_cli_conventions_option(data, tmp_path):
+    r = CliRunner().invoke(app, ["bench", "--only", "tables", "--conventions", "mocap,bogus", "--data", str(data),
+                                 "--out", str(tmp_path)])
+    assert r.exit_code == 1 and "convention" in r.output
