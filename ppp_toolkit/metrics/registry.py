@@ -100,6 +100,8 @@ class Metric:
 
     def field(self, params: Params | None = None, r: float | None = None) -> str:
         if self.per_r:
+            if r is None:
+                raise ValueError(f"metric {self.key}: a per-R field needs R")
             return f"{self.key}@{fmt_r(r)}"
         if self.suffix is not None:
             return f"{self.key}@{self.suffix(params or Params())}"

@@ -32,9 +32,9 @@ import numpy as np
 
 #: at most this many evenly spaced frames of each sequence are used for the first pass
 SAMPLE_FRAMES = 512
-#: robust scale = SCALE_FACTOR × the corrected median angular residual of plain AT
-#: (measured: 3.59 mrad on CMU 03 through the S9 rig with the ``typical`` preset, whose fixed
-#: scale was 8.7 mrad = 10 px at f = 1150)
+#: robust scale = SCALE_FACTOR × the corrected median angular residual of plain AT; chosen so
+#: that the simulated ``typical`` preset (CMU 03 through the S9 rig) keeps the fixed scale of
+#: earlier versions, REFERENCE_SCALE (numbers: reports/ht_real.md)
 SCALE_FACTOR = 2.43
 #: the fixed scale of earlier versions (10 px at f = 1150), which "auto" reproduces on the
 #: simulated ``typical`` preset; used where no first pass exists (the torch HT layer)

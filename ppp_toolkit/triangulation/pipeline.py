@@ -214,7 +214,7 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
     from ..sequences import sequence_ids
 
     seq_id, seq_labels = sequence_ids(preds.subject, preds.action, F)
-    first = None
+    first: dict = {}  # filled when a first pass runs (robust auto scale, or HT)
     scale_info = None
     if (robust and scale_auto) or model is not None:
         first = _first_pass(kp, conf, preds.rig, seq_id, min_views, norm_eff, robust, scale_auto, scale, kernel,
@@ -242,7 +242,7 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
         params["up"] = [float(a) for a in up_v]
         params["up_source"] = up_source
     # ---- the prior's right-hand side per sequence (self-calibrated means)
-    calib = None
+    calib: dict = {}
     if model is not None:
         calib = _adapted_prior(model, mu0, first, R_up, seq_id, seq_labels, cfg.adapt, cfg.adapt_min_frames)
         params["adapt"] = {"enabled": cfg.adapt, "min_frames": cfg.adapt_min_frames,
@@ -256,7 +256,7 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
         params["confidence_gain"] = conf_gain2
 
     plan = Plan(Cams(preds.rig, R_up), spec, min_views, norm_eff, robust, scale, kernel, it_at, it_ht,
-                cfg.irls_cg_steps, cfg.cg_tol, cfg.cg_max_iter, model, calib, R_up, conf_gain2, cfg.block_frames)
+                cfg.irls_cg_steps, cfg.cg_tol, cfg.cg_max_iter, model, calib or None, R_up, conf_gain2, cfg.block_frames)
     out = Outputs(np.empty((F, J, 3)), np.empty((F, V, J)), np.zeros((F, J), bool), np.zeros((2, V)))
     yaw = YawCarry(sk)
     backend = (NumbaBackend(plan, yaw, pool, n_threads) if cfg.backend == "numba" else NumpyBackend(plan, yaw))
