@@ -10,10 +10,6 @@ import typer
 from .common import console, guard
 
 
-def register(app: typer.Typer) -> None:
-    app.command("plot")(plot)
-
-
 def plot(
     poses3d: Annotated[Path, typer.Argument(help="3D poses file (.npz/.h5), e.g. from `ppp triangulate`.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder for the PNG files (created).")],
@@ -34,7 +30,7 @@ def plot(
         from ppp_toolkit.errors import InputError
         from ppp_toolkit.io.formats import read_poses, read_predictions
 
-        pl._plt()  # fail early with the install hint
+        pl.pyplot()  # fail early with the install hint
         if units not in ("mm", "m"):
             raise InputError(f"--units must be 'mm' or 'm', got '{units}'")
         p = read_poses(poses3d)

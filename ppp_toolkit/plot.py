@@ -21,7 +21,7 @@ from .io.atomic import atomic_path
 PLAUSIBLE, IMPLAUSIBLE, UNKNOWN, GT = "#1a9850", "#d73027", "#4575b4", "#7f7f7f"
 
 
-def _plt():
+def pyplot():
     try:
         import matplotlib
     except ImportError:
@@ -32,7 +32,7 @@ def _plt():
     return plt
 
 
-def _save(fig, path) -> Path:
+def save_figure(fig, path) -> Path:
     path = Path(path)
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
@@ -107,7 +107,7 @@ def plot_skeletons_3d(joints3d, skeleton, frames, path, gt=None, plausible=None,
     up (``up=None``: :func:`display_up`); each panel is centred on its pose with equal axes
     and the same scale.  ``units`` 'mm' or 'm' for the axis labels.
     """
-    plt = _plt()
+    plt = pyplot()
     from matplotlib.ticker import MaxNLocator
 
     X = np.asarray(joints3d, float)
@@ -155,7 +155,7 @@ def plot_skeletons_3d(joints3d, skeleton, frames, path, gt=None, plausible=None,
     if title:
         fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_reprojection(keypoints2d, projected, skeleton, path, frame: int = 0, camera_names=None, image_sizes=None,
@@ -166,7 +166,7 @@ def plot_reprojection(keypoints2d, projected, skeleton, path, frame: int = 0, ca
     The image is drawn with y down (as in the camera); ``image_sizes (V, 2)`` (w, h) sets
     the frame when finite.  The median per-joint reprojection error is in each title.
     """
-    plt = _plt()
+    plt = pyplot()
     kp = np.asarray(keypoints2d, float)[frame]
     pr = np.asarray(projected, float)[frame]
     V = kp.shape[0]
@@ -203,13 +203,13 @@ def plot_reprojection(keypoints2d, projected, skeleton, path, frame: int = 0, ca
     fl = frame_label if frame_label is not None else frame
     fig.suptitle(title or f"frame {fl}: 2D detections and reprojected 3D poses", fontsize=11)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_ppp_curves(curves, path, title: str | None = None) -> Path:
     """PPP@R curves: ``curves`` = list of ``(label, R (n,), ppp (n,))`` with PPP in [0, 1]
     (or percent) and R the plausibility radius as the report gives it."""
-    plt = _plt()
+    plt = pyplot()
     if not curves:
         raise InputError("no PPP@R curve to plot (the reports hold none)")
     fig, ax = plt.subplots(figsize=(6.0, 4.2))
@@ -228,12 +228,12 @@ def plot_ppp_curves(curves, path, title: str | None = None) -> Path:
     ax.legend(fontsize=8)
     ax.set_title(title or "PPP@R")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_joint_errors(names, values: dict, path, ylabel: str = "median distance (mm)", title: str | None = None) -> Path:
     """Grouped bars: per joint (``names``) one bar per series in ``values`` {label: (J,)}."""
-    plt = _plt()
+    plt = pyplot()
     J = len(names)
     k = len(values)
     fig, ax = plt.subplots(figsize=(min(14.0, max(6.0, 0.32 * J * max(1, k) ** 0.5 + 2)), 4.2))
@@ -248,4 +248,4 @@ def plot_joint_errors(names, values: dict, path, ylabel: str = "median distance 
     if title:
         ax.set_title(title)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -175,6 +175,7 @@ def ht_systems(pred, prior, n_frames: int):
 
     from ..triangulation import dlt as D
     from ..triangulation import holistic as H
+    from ..triangulation.backends.numpy import Cams, block_points
     from .common import tile_frames
 
     kp = tile_frames(pred.keypoints2d, n_frames)
@@ -182,27 +183,18 @@ def ht_systems(pred, prior, n_frames: int):
     big = replace(pred, keypoints2d=kp, confidence=conf, joints3d_gt=None, keypoints2d_gt=None, subject=None,
                   action=None, frame_index=None, extra={})
     F, V, J, _ = kp.shape
-    rig = pred.rig.in_units("mm")
-    ca = D.camera_arrays(rig)
-    basis = D.camera_basis(ca["R"], ca["t"])
-    u, v = D.pixels_to_planes(kp)
-    dist = ca["dist"] if np.any(ca["dist"] != 0) else None
-    x, y, failed = D.normalize_planes(u, v, ca["K"], dist)
-    D._fix_failed(x, y, failed, u, v, rig.cameras)
-    c = D.values_to_planes(conf)
-    valid = np.isfinite(x) & np.isfinite(y) & (c > 0)
+    cams = Cams(pred.rig, np.eye(3))
+    x, y, valid, c2, _, _ = block_points(kp, conf, cams, False)  # the pipeline's own first step (numpy)
     usable = valid.sum(0) >= 2
-    w2 = np.where(valid & usable[None], c * c, 0.0)
-    x = np.where(valid, x, 0.0)
-    y = np.where(valid, y, 0.0)
-    m = D.normal_planes(x, y, w2, basis)  # (9, N), N = J * F joint-major
+    w2 = c2 * usable[None]
+    m = D.normal_planes(x, y, w2, cams.basis)  # (9, N), N = J * F joint-major
     X = D.solve_sym3_planes(m)
     Xat = D.planes_to_joints(X, F)
     cs, sn, _ = H.yaw_rotations(Xat, pred.skeleton)
     m = m.reshape(9, J, F)  # the layout of holistic.ht_block: frames on the last axis
     hops = sorted(prior.lambdas) if prior.lambdas else prior.hops
     model = H.build_model(pred.skeleton, {h: prior.hop(h) for h in hops}, {h: prior.lambdas.get(h, 0.0) for h in hops}, "self")
-    cm = model._cm()
+    cm = model.coordinate_major()
     mz = H.rotate_sym_planes(m, cs, sn)
     M = H.dense_matrix(mz[:6], cm["P"])  # (F, 3J, 3J) coordinate-major
     rhs = np.ascontiguousarray((cm["q"][:, :, None] - mz[6:9]).transpose(2, 0, 1)).reshape(F, 3 * J)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..plot import _plt, _save
+from ..plot import pyplot, save_figure
 from .common import R_GRID
 
 SET_LABEL = {"s03": "CMU 03 (tuning)", "b131": "CMU 131 (held out)"}
@@ -63,7 +63,7 @@ def _find(rows: dict, tag: str):
 
 def ppp_curves(t1: dict, gt: dict, ctx, path: Path) -> Path:
     """``gt``: the ground truth's PPP@R per set, or per joint convention (``{convention: {set: ...}}``)."""
-    plt = _plt()
+    plt = pyplot()
     by_conv = gt if "mocap" in gt else {"mocap": gt}
     plans = [p for p in t1["plan"] if p.startswith("S9/") and not p.endswith("/clean")]
     if not plans:
@@ -96,11 +96,11 @@ def ppp_curves(t1: dict, gt: dict, ctx, path: Path) -> Path:
                 ax.legend(fontsize=7, loc="lower right")
     fig.suptitle("PPP@R: AT vs HT (bands: 95 % interval over seeds)", fontsize=11)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def lambda_sweep(lam: dict, t1: dict, path: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     hops = list(lam["rows"])
     fig, axes = plt.subplots(1, len(hops), figsize=(4.6 * len(hops), 3.8), squeeze=False)
     for ax, h in zip(axes[0], hops):
@@ -130,11 +130,11 @@ def lambda_sweep(lam: dict, t1: dict, path: Path) -> Path:
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=6.5)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def dims_sweep(d: dict, path: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.2, 4.0))
     rows = d["rows"]
     D = np.array([r["D"] for r in rows])
@@ -155,11 +155,11 @@ def dims_sweep(d: dict, path: Path) -> Path:
     ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
     ax.set_title(f"HT hop 0, λ0 = {d['lambda']:g}, plain, S9 typical", fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def views(vt: dict, path: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     noises = vt["noises"]
     sets = ("s03", "b131")
     fig, axes = plt.subplots(len(noises), len(sets), figsize=(5.0 * len(sets), 3.6 * len(noises)), squeeze=False)
@@ -192,13 +192,13 @@ def views(vt: dict, path: Path) -> Path:
             if i == 0 and j == 0:
                 ax.legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def occupancy(ctx, gts: dict, path: Path) -> Path:
     """3×3 grid: occupied cells (grey), training counts per cell (colour, log), GMM border,
     ground-truth angles of S03 / 131 that fall outside the occupancy."""
-    plt = _plt()
+    plt = pyplot()
     from matplotlib.colors import ListedColormap
 
     pl = ctx.plaus
@@ -246,13 +246,13 @@ def occupancy(ctx, gts: dict, path: Path) -> Path:
         cb.set_label("log10(1 + training angles per cell)")
     fig.suptitle("Joint-angle priors (CMU 01/35/49): occupied cells (grey), training counts (colour), GMM 1 % density "
                  "border (orange dashed),\nground-truth angles outside the occupancy: S03 (red x), 131 (magenta +)", fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def accuracy_speed(rows: list[dict], path: Path, title: str) -> Path:
     """Scatter: frames per second (log x) vs MPJPE (y) with interval bars; ``rows`` =
     ``[{"label", "fps", "mpjpe": ci, "color"}]``."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7.0, 4.4))
     for r in rows:
         m, h = _ci(r["mpjpe"])
@@ -268,12 +268,12 @@ def accuracy_speed(rows: list[dict], path: Path, title: str) -> Path:
     ax.legend(fontsize=7, loc="best")
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def scaling(results: dict, path: Path) -> Path:
     """Time and peak memory against frames (log-log) for every step of the speed part."""
-    plt = _plt()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11.5, 4.3))
     for step, pts in results.items():
         ok = [p for p in pts if p.get("seconds") is not None]
@@ -300,4 +300,4 @@ def scaling(results: dict, path: Path) -> Path:
     h, lab = a1.get_legend_handles_labels()
     fig.tight_layout(rect=(0, 0.17, 1, 1))
     fig.legend(h, lab, loc="lower center", ncol=3, fontsize=8, frameon=False)
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -23,7 +23,7 @@ import numpy as np
 from .. import dlt as _dlt
 from .. import holistic as _ht
 from ..robust import irls_weights
-from .common import Outputs, Plan, YawCarry
+from .common import Cams, Outputs, Plan, YawCarry  # noqa: F401  (Cams: re-exported with the steps)
 
 
 def block_points(kp, conf, cams, lt):
