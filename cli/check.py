@@ -21,10 +21,6 @@ from .score import flags
 FLAGS = {"gt": "--gt", "preds2d": "--preds2d", "example": "--max-mpjpe 25 --min-ppp 0.2=0.8"}
 
 
-def register(app: typer.Typer) -> None:
-    app.command("check")(check)
-
-
 def _pairs(values, what):
     """'R=V' strings -> (R, V) floats."""
     from ppp_toolkit.errors import InputError

@@ -15,10 +15,6 @@ convert_app = typer.Typer(
 )
 
 
-def register(app: typer.Typer) -> None:
-    app.add_typer(convert_app, name="convert")
-
-
 @convert_app.command("openpose")
 def openpose(
     cam_dirs: Annotated[list[Path], typer.Argument(

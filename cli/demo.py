@@ -10,10 +10,6 @@ from rich.table import Table
 from .common import console, guard
 
 
-def register(app: typer.Typer) -> None:
-    app.command("demo")(demo)
-
-
 def demo(
     frames: Annotated[int, typer.Option("--frames", help="Number of synthetic frames.")] = 2000,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the poses and of the detector-error model.")] = 0,

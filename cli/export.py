@@ -10,10 +10,6 @@ import typer
 from .common import console, guard
 
 
-def register(app: typer.Typer) -> None:
-    app.command("export")(export)
-
-
 def export(
     poses3d: Annotated[Path, typer.Argument(help="3D poses file (.npz/.h5), e.g. from `ppp triangulate`.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output file: .trc, .csv, .npz or .h5.")],

@@ -10,10 +10,6 @@ import typer
 from .common import console, guard, parse_float_list, parse_int_list
 
 
-def register(app: typer.Typer) -> None:
-    app.command("fit-prior")(fit_prior)
-
-
 def fit_prior(
     poses: Annotated[list[Path], typer.Argument(help="One or more poses files (.npz/.h5, mm), e.g. from `ppp import-mocap`.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output prior bundle (.h5).")],

@@ -10,10 +10,6 @@ import typer
 from .common import console, err_console, guard
 
 
-def register(app: typer.Typer) -> None:
-    app.command("import-mocap")(import_mocap)
-
-
 def import_mocap(
     sources: Annotated[list[Path], typer.Argument(
         help="Mocap sources: a folder with one .asf and its .amc trials (or a folder of such folders), "

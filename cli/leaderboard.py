@@ -13,10 +13,6 @@ from .score import flags
 FLAGS = {"sort": "--sort", "allow_mixed": "--allow-mixed", "out": "--out"}
 
 
-def register(app: typer.Typer) -> None:
-    app.command("leaderboard")(leaderboard)
-
-
 def leaderboard(
     reports: Annotated[list[Path], typer.Argument(help="Report JSON files written by `ppp score --json`.")],
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Write the board: .md (markdown table) or .csv.")] = None,

@@ -1,14 +1,33 @@
-"""The ``ppp`` Typer application: one module per command, registered here."""
+"""The ``ppp`` Typer application: one module per command, each imported and added here.
+
+Installed as ``ppp_toolkit.cli`` (pyproject.toml maps the top-level ``cli/`` folder onto that
+subpackage), so the modules of this package import each other relatively only.
+"""
 
 from __future__ import annotations
 
-import importlib
 from typing import Annotated, Optional
 
 import typer
 
 from ppp_toolkit import __version__
 
+from . import (
+    bench,
+    check,
+    convert,
+    demo,
+    export,
+    fit_prior,
+    import_mocap,
+    leaderboard,
+    plot,
+    refine,
+    score,
+    simulate,
+    triangulate,
+    validate,
+)
 from .common import STATE
 
 app = typer.Typer(
@@ -19,24 +38,6 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-
-# Each module defines ``register(app)``; the order here is the order in ``ppp --help``.
-COMMAND_MODULES = [
-    "cli.import_mocap",
-    "cli.fit_prior",
-    "cli.simulate",
-    "cli.triangulate",
-    "cli.convert",
-    "cli.export",
-    "cli.plot",
-    "cli.score",
-    "cli.validate",
-    "cli.check",
-    "cli.leaderboard",
-    "cli.refine",
-    "cli.bench",
-    "cli.demo",
-]
 
 
 def _version(value: bool):
@@ -54,8 +55,21 @@ def root(
     STATE["debug"] = debug
 
 
-for _m in COMMAND_MODULES:
-    importlib.import_module(_m).register(app)
+# The order here is the order in ``ppp --help`` (Typer lists the sub-apps after the commands).
+app.command("import-mocap")(import_mocap.import_mocap)
+app.command("fit-prior")(fit_prior.fit_prior)
+app.command("simulate")(simulate.simulate)
+app.command("triangulate")(triangulate.triangulate)
+app.add_typer(convert.convert_app, name="convert")
+app.command("export")(export.export)
+app.command("plot")(plot.plot)
+app.command("score")(score.score)
+app.command("validate")(validate.validate)
+app.command("check")(check.check)
+app.command("leaderboard")(leaderboard.leaderboard)
+app.add_typer(refine.refine_app, name="refine")
+app.command("bench")(bench.bench)
+app.command("demo")(demo.demo)
 
 
 def main():  # console-script entry point

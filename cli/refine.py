@@ -228,7 +228,3 @@ def apply_cmd(
         t.add_row(name, str(d.n_frames), f"{np.mean(cf):.3f}", "-" if e is None else f"{e:.2f}",
                   "-" if j is None else f"{100 * j:.1f}%")
     console.print(t)
-
-
-def register(app: typer.Typer) -> None:
-    app.add_typer(refine_app, name="refine")

@@ -16,10 +16,6 @@ FLAGS = {"gt": "--gt", "preds2d": "--preds2d", "prior": "--prior", "R": "--R", "
          "pck_frame": "--pck-frame", "jdr_factor": "--jdr-factor", "pcp_alpha": "--pcp-alpha"}
 
 
-def register(app: typer.Typer) -> None:
-    app.command("score")(score)
-
-
 @contextmanager
 def flags(names: dict[str, str]):
     """Re-render a library error that names parameters with this command's flags."""

@@ -10,10 +10,6 @@ import typer
 from .common import console, guard, parse_int_list
 
 
-def register(app: typer.Typer) -> None:
-    app.command("simulate")(simulate)
-
-
 def simulate(
     poses: Annotated[Path, typer.Argument(help="Poses file (.npz/.h5, mm, z-up), e.g. from `ppp import-mocap`.")],
     rig: Annotated[Path, typer.Option("--rig", help="Camera rig: Human3.6M JSON (with --subject) or anipose/Pose2Sim TOML.")],

@@ -19,10 +19,6 @@ BackendChoice = choices("BackendChoice", BACKENDS)
 METHOD_HELP = "; ".join(f"{m.name}: {m.description}" for m in REGISTRY.values())
 
 
-def register(app: typer.Typer) -> None:
-    app.command("triangulate")(triangulate)
-
-
 def triangulate(
     preds: Annotated[list[Path], typer.Argument(help="Predictions file (.npz/.h5): keypoints2d, confidence and cameras (e.g. from `ppp simulate`), or one OpenPose JSON folder per camera (with --rig).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output poses file: .npz or .h5 (or .trc / .csv, see --format).")],

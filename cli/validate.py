@@ -27,10 +27,6 @@ def _methods_callback(value):
     return value
 
 
-def register(app: typer.Typer) -> None:
-    app.command("validate")(validate)
-
-
 def validate(
     preds: Annotated[list[Path], typer.Argument(help="Predictions file (.npz/.h5) with >= 3 cameras, or one OpenPose JSON folder per camera (with --rig).")],
     method: Annotated[Optional[list[str]], typer.Option("--method", callback=_methods_callback, help="Method spec, repeatable: lt, at, at:robust, ht, ht:plain (NAME[:robust|:plain]; no variant = triangulate's default: AT plain, HT robust). Default: at and ht.")] = None,

@@ -88,7 +88,7 @@ def main():
         write_poses(f, Poses(P, sk, 120.0, subj, act))
         res["file_mb"] = f.stat().st_size / 1e6
         res["read_s"], res["read_cpu_s"] = best(lambda: read_poses(f), a.repeat)
-        exe = [sys.executable, "-c", "from cli.main import main; main()", "score", str(f), "--json", str(Path(d) / "r.json")]
+        exe = [sys.executable, "-c", "from ppp_toolkit.cli.main import main; main()", "score", str(f), "--json", str(Path(d) / "r.json")]
         res["cli_ppp_only_s"], res["cli_ppp_only_cpu_s"] = best(
             lambda: subprocess.run(exe, check=True, capture_output=True, cwd=ROOT), a.repeat)
     for k in ("ppp_only", "with_gt", "cli_ppp_only"):

@@ -51,7 +51,7 @@ from ppp_toolkit.priors.bundle import load_prior  # noqa: E402
 from ppp_toolkit.triangulation import TriangulationConfig, triangulate  # noqa: E402
 from ppp_toolkit.triangulation import holistic as H  # noqa: E402
 
-PPP = [sys.executable, "-m", "cli.main"]
+PPP = [sys.executable, "-m", "ppp_toolkit.cli.main"]
 GAUSS = {"name": "gaussian", "description": "typical noise without gross errors", "sigma_px": 3.0, "sigma_extremity_px": 6.0,
          "conf_base": 0.95, "conf_scale_px": 15.0, "conf_noise": 0.05, "conf_min": 0.01, "mark_outside": True,
          "focal_scaling": True, "reference_focal_px": 1150.0}

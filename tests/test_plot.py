@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
 from ppp_toolkit import plot as pl
+from ppp_toolkit.cli.main import app
 from ppp_toolkit.errors import InputError, MissingDependencyError
 from ppp_toolkit.io.formats import Poses, Predictions, write_poses, write_predictions
 from ppp_toolkit.skeleton import load_skeleton

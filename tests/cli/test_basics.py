@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 from typer.testing import CliRunner
 
 import ppp_toolkit
-from cli.common import guard
-from cli.main import COMMAND_MODULES, app
+from ppp_toolkit.cli.common import guard
+from ppp_toolkit.cli.main import app
 from ppp_toolkit.errors import CheckFailed, InputError
 
 runner = CliRunner()
+
+# the commands in `ppp --help` order (Typer lists the sub-apps convert and refine last)
+COMMANDS = ["import-mocap", "fit-prior", "simulate", "triangulate", "export", "plot", "score", "validate",
+            "check", "leaderboard", "bench", "demo", "convert", "refine"]
 
 
 def test_version():
@@ -25,9 +31,18 @@ def test_help_long_and_short():
     assert long.exit_code == 0 and short.exit_code == 0
     assert long.output == short.output
     assert "Usage" in long.output and "--version" in long.output and "--debug" in long.output
-    # every registered command appears in the help
-    for name in (m.removeprefix("cli.").replace("_", "-") for m in COMMAND_MODULES):
-        assert name in long.output, name
+    # every command appears in the help, in this order
+    lines = [ln.strip("│ ").split(" ")[0] for ln in long.output.splitlines()]
+    assert [ln for ln in lines if ln in COMMANDS] == COMMANDS
+
+
+def test_commands_are_added_explicitly():
+    """cli/main.py adds each command by app.command / app.add_typer (no importlib, no strings)."""
+    names = [c.name for c in app.registered_commands] + [g.name for g in app.registered_groups]
+    assert sorted(names) == sorted(COMMANDS)
+    import ppp_toolkit.cli.main as m
+
+    assert "importlib" not in Path(m.__file__).read_text()
 
 
 def test_no_args_shows_help():
@@ -42,7 +57,7 @@ def test_unknown_command_is_usage_error():
 
 
 def test_every_command_has_help():
-    for name in (m.removeprefix("cli.").replace("_", "-") for m in COMMAND_MODULES):
+    for name in COMMANDS:
         r = runner.invoke(app, [name, "-h"])
         assert r.exit_code == 0, (name, r.output)
         assert "Usage" in r.output

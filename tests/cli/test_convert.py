@@ -7,7 +7,7 @@ import json
 import numpy as np
 from typer.testing import CliRunner
 
-from cli.main import app
+from ppp_toolkit.cli.main import app
 from ppp_toolkit.io.formats import read_predictions
 
 from ..io.test_openpose import scene

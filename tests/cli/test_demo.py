@@ -2,7 +2,7 @@
 
 from typer.testing import CliRunner
 
-from cli.main import app
+from ppp_toolkit.cli.main import app
 from ppp_toolkit.demo import ring_rig, run_demo, sample_poses
 from ppp_toolkit.priors.bundle import load_prior
 

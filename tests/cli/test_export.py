@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 from typer.testing import CliRunner
 
-from cli.main import app
+from ppp_toolkit.cli.main import app
 from ppp_toolkit.io.export import read_trc
 from ppp_toolkit.io.formats import write_poses
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from ppp_toolkit.cli.main import app
 from ppp_toolkit.io.formats import Poses, read_poses, write_poses
 from ppp_toolkit.priors.bundle import load_prior
 from ppp_toolkit.skeleton import Skeleton

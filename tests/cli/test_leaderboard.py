@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from ppp_toolkit.cli.main import app
 from ppp_toolkit.io.formats import Poses, write_poses
 from ppp_toolkit.simulate import synthetic_walk
 
@@ -103,4 +103,4 @@ def test_shells_share_logic_through_the_library():
 
     src = Path(__file__).resolve().parents[2] / "cli" / "leaderboard.py"
     mods = {n.module for n in ast.walk(ast.parse(src.read_text())) if isinstance(n, ast.ImportFrom)}
-    assert not {"check", "cli.check"} & {m for m in mods if m}
+    assert not {"check", "cli.check", "ppp_toolkit.cli.check"} & {m for m in mods if m}

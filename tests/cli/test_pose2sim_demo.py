@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from ppp_toolkit.cli.main import app
 from ppp_toolkit.io.export import YUP_TO_ZUP, read_trc
 from ppp_toolkit.io.formats import read_poses
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from ppp_toolkit.cli.main import app
 from ppp_toolkit.io.formats import Poses, read_poses, write_poses
 from ppp_toolkit.io.store import file_sha256
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from ppp_toolkit.cli.main import app
 from ppp_toolkit.io.formats import read_poses, read_predictions, write_predictions
 from ppp_toolkit.priors.bundle import load_prior
 

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from ppp_toolkit.cli.main import app
 from ppp_toolkit.io.formats import write_predictions
 from ppp_toolkit.skeleton import load_skeleton
 from tests.triangulation.tri_synth import distorted_ring, place, predictions, subspace_poses

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from ppp_toolkit.cli.main import app
 
 runner = CliRunner()
 
@@ -53,7 +53,7 @@ def test_train_apply_triangulate(hm_file, tmp_path):
     assert p.provenance["inputs"][1]["path"] == str(model)
     import importlib.util
 
-    if importlib.util.find_spec("cli.triangulate") is not None:
+    if importlib.util.find_spec("ppp_toolkit.cli.triangulate") is not None:
         r = runner.invoke(app, ["triangulate", str(out), "--out", str(tmp_path / "poses.npz")])
         assert r.exit_code == 0, r.output
 

@@ -213,7 +213,7 @@ def small_preds(data, tmp_path_factory):
 def test_cli_smooth_option(small_preds, tmp_path):
     from typer.testing import CliRunner
 
-    from cli.main import app
+    from ppp_toolkit.cli.main import app
     from ppp_toolkit.io.formats import read_poses
 
     path, pred = small_preds
