@@ -10,10 +10,6 @@ import typer
 from .common import console, guard, parse_int_list
 
 
-def register(app: typer.Typer) -> None:
-    app.command("bench")(bench)
-
-
 def bench(
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output folder for the Markdown / JSON / PNG reports (default: reports, or reports/quick with --quick so that a smoke run never overwrites the real reports).")] = None,
     quick: Annotated[bool, typer.Option("--quick", help="Fast smoke version: 200 frames per set, 2 seeds, small sweeps and sizes (not a result).")] = False,

@@ -391,14 +391,3 @@ class Rig:
 
 # ---------------------------------------------------------------------- files
 #: calibration readers moved to :mod:`ppp_toolkit.io.calibration`; still reachable here
-_MOVED_TO_IO = ("read_rig", "read_toml", "read_h36m_json", "H36M_IMAGE_SIZES", "TOML_CAMERA_KEYS")
-
-
-def __getattr__(name: str):
-    """Backward compatibility: ``ppp_toolkit.cameras.read_rig`` etc. come from
-    :mod:`ppp_toolkit.io.calibration` (imported on first use, so this module never imports io)."""
-    if name in _MOVED_TO_IO:
-        from .io import calibration
-
-        return getattr(calibration, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -69,8 +69,23 @@ def sample_poses(prior: PriorBundle, n_frames: int = 2000, seed: int = 0, fps: f
 
 
 #: the method rows of the demo comparison: (label, method, robust)
-DEMO_METHODS = (("LT", "lt", False), ("AT", "at", False), ("AT robust", "at", True),
-                ("HT (default)", "ht", None))
+def demo_methods() -> tuple:
+    """``(label, method, robust)`` rows of the demo, from the method registry: every method
+    with its defaults, plus the robust variant of a method whose default is not robust."""
+    from .triangulation.methods import REGISTRY
+
+    rows = []
+    for m in REGISTRY.values():
+        if m.robust_default:
+            rows.append((f"{m.name.upper()} (default)", m.name, None))
+            continue
+        rows.append((m.name.upper(), m.name, False))
+        if m.supports_robust:
+            rows.append((f"{m.name.upper()} robust", m.name, True))
+    return tuple(rows)
+
+
+DEMO_METHODS = demo_methods()
 
 
 def run_demo(n_frames: int = 2000, seed: int = 0, noise: str = "typical", n_views: int = 4,

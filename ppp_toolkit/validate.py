@@ -36,8 +36,10 @@ import numpy as np
 from .errors import DataError, InputError
 from .types import Predictions
 
-#: triangulation methods a spec may name, and the variants of each
-SPEC_NAMES = ("lt", "at", "ht")
+from .triangulation.methods import get_method as _get_method, method_names as _method_names
+
+#: triangulation methods a spec may name (the method registry), and the variants of each
+SPEC_NAMES = _method_names()
 SPEC_VARIANTS = ("robust", "plain")
 DEFAULT_METHODS = ("at", "ht")
 #: keyword arguments of triangulate() that the method spec sets (not allowed in **kwargs)
@@ -73,8 +75,8 @@ def parse_method_spec(spec: str) -> MethodSpec:
         raise InputError(f"methods: expected NAME[:robust|:plain] with NAME one of {', '.join(SPEC_NAMES)} "
                          f"(e.g. at, at:robust, ht, ht:plain), got '{spec}'")
     robust = None if not sep else variant == "robust"
-    if name == "lt" and robust:
-        raise InputError(f"methods: '{spec}': lt has no robust variant (LT ignores confidences and weights); use at:robust")
+    if robust and not _get_method(name).supports_robust:
+        raise InputError(f"methods: '{spec}': {name} has no robust variant (it ignores confidences and weights); use at:robust")
     default = _default_robust(name)
     eff = default if robust is None else robust
     label = name if eff == default else f"{name}:{'robust' if eff else 'plain'}"

@@ -58,7 +58,7 @@ if "--worker" in sys.argv:  # run under PYTHONPATH=<previous tree>: triangulate 
 
 from ppp_toolkit import __version__  # noqa: E402
 from ppp_toolkit.bench.common import cpu_model  # noqa: E402
-from ppp_toolkit.cameras import read_rig  # noqa: E402
+from ppp_toolkit.io.calibration import read_rig  # noqa: E402
 from ppp_toolkit.io.export import YUP_TO_ZUP, read_trc  # noqa: E402
 from ppp_toolkit.io.formats import write_predictions  # noqa: E402
 from ppp_toolkit.io.mocap import import_mocap  # noqa: E402

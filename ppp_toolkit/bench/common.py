@@ -263,7 +263,7 @@ def load_eval_sets(data: Path, cfg: BenchConfig) -> dict[str, EvalSet]:
 
 
 def load_rigs(data: Path, names) -> dict:
-    from ..cameras import read_h36m_json
+    from ..io.calibration import read_h36m_json
 
     return {n: read_h36m_json(data / H36M_JSON, n) for n in names}
 

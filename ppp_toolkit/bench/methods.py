@@ -46,9 +46,24 @@ def ht(hops, lambdas, dims, robust: bool, note: str = "") -> Method:
     return Method(key, label, dict(method="ht", hops=hops, lambdas=lambdas, dims=dims, robust=robust), tag=tag)
 
 
-LT = Method("lt", "LT (DLT, all views weight 1)", dict(method="lt"))
-AT = Method("at", "AT plain (confidence-weighted DLT)", dict(method="at", robust=False))
-AT_ROB = Method("at_rob", "AT robust (Cauchy IRLS)", dict(method="at", robust=True))
+def baseline_methods() -> list[Method]:
+    """Every registered method that needs no prior (the method registry), plain and, where it
+    has one, its robust variant: keys ``name`` / ``name_rob`` (``lt``, ``at``, ``at_rob``)."""
+    from ..triangulation.methods import REGISTRY
+
+    out = []
+    for m in REGISTRY.values():
+        if m.needs_prior:
+            continue
+        if not m.supports_robust:
+            out.append(Method(m.name, f"{m.name.upper()} ({m.description})", dict(method=m.name)))
+            continue
+        out.append(Method(m.name, f"{m.name.upper()} plain ({m.description})", dict(method=m.name, robust=False)))
+        out.append(Method(f"{m.name}_rob", f"{m.name.upper()} robust (Cauchy IRLS)", dict(method=m.name, robust=True)))
+    return out
+
+
+LT, AT, AT_ROB = (m for m in baseline_methods() if m.key in ("lt", "at", "at_rob"))
 HT_DEFAULT = Method("ht_default", "HT default (prior's hops, λ, D; robust)", dict(method="ht"))
 ANI_TRI = Method("ani_tri", "aniposelib triangulate (DLT)", {}, peer="anipose_tri")
 

@@ -85,7 +85,7 @@ def tiled_amc(src_amc: Path, n_frames: int, out: Path) -> None:
 
 def build(step: str, frames: int, data: Path, prior_path: str | None):
     """Inputs of ``step`` with ``frames`` frames; returns ``(fn, inputs_bytes, units, cleanup)``."""
-    from ..cameras import read_h36m_json
+    from ..io.calibration import read_h36m_json
     from ..io.mocap import import_mocap
     from ..priors.bundle import load_prior
     from ..simulate import simulate_predictions

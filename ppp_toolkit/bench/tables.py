@@ -101,7 +101,7 @@ def dims_sweep(ctx: Context, run: Runner, lam0: float) -> dict:
 def table1_methods(ctx: Context, chosen: dict, with_peer: bool) -> list[M.Method]:
     prior = ctx.prior
     dims = {h: int(prior.dims.get(h, prior.pca[h].dim)) for h in prior.hops}
-    ms = [M.LT, M.AT, M.AT_ROB]
+    ms = M.baseline_methods()
     for h in prior.hops:
         lam = chosen.get(h, {}).get("lambda", prior.lambdas.get(h, 0.3))
         for rob in (False, True):

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DataError, InputError
-from ..io.formats import Predictions
+from ..types import Predictions
 from ..up import rig_up
 from . import calibrate as _cal
 from . import dlt as _dlt

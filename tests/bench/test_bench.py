@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from ppp_toolkit.cli.main import app
 from ppp_toolkit.bench import methods as M
 from ppp_toolkit.bench.common import BenchConfig, Context, fmt_ci, md_table, select_views, t_interval, tile_frames
 from ppp_toolkit.bench.index import write_index

@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ppp_toolkit.cameras import read_rig
+from ppp_toolkit.io.calibration import read_rig
 from ppp_toolkit.errors import InputError
 from ppp_toolkit.triangulation import kernels, triangulate
 
