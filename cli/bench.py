@@ -11,18 +11,61 @@ from .common import console, guard, parse_int_list
 
 
 def bench(
-    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output folder for the Markdown / JSON / PNG reports (default: reports, or reports/quick with --quick so that a smoke run never overwrites the real reports).")] = None,
-    quick: Annotated[bool, typer.Option("--quick", help="Fast smoke version: 200 frames per set, 2 seeds, small sweeps and sizes (not a result).")] = False,
-    only: Annotated[Optional[str], typer.Option("--only", help="Comma-separated parts to run: tables, peers, speed (default: all).")] = None,
-    data: Annotated[Optional[Path], typer.Option("--data", help="Real data folder (default: $PPP_DATA or ../shared/data).")] = None,
-    prior: Annotated[Optional[Path], typer.Option("--prior", help="Prior bundle (default: the shipped prior fitted on CMU 01/35/49).")] = None,
-    conventions: Annotated[Optional[str], typer.Option("--conventions", help="Comma-separated joint conventions (built-in names or JSON files, as `ppp simulate --convention`): every table uses mocap; each other one adds the S9/typical plan to table 1 and typical rows to table 4 (default mocap,openpose).")] = None,
-    seeds: Annotated[Optional[str], typer.Option("--seeds", help="Comma-separated simulation seeds (default 0,1,2; --quick 0,1).")] = None,
-    max_frames: Annotated[Optional[int], typer.Option("--max-frames", help="Cap on the frames of each evaluation set (evenly subsampled).")] = None,
-    optim_frames: Annotated[Optional[int], typer.Option("--optim-frames", help="Frames per seed for aniposelib optim_points (default 300; --quick 30).")] = None,
-    sizes: Annotated[Optional[str], typer.Option("--sizes", help="Scaling sizes in frames, e.g. 10000,100000,1000000.")] = None,
-    repeats: Annotated[Optional[int], typer.Option("--repeats", help="Timing: median of this many runs (default 3).")] = None,
-    scaling_budget: Annotated[Optional[float], typer.Option("--scaling-budget", help="Skip a scaling point predicted to take longer than this many seconds (0 = never skip).")] = None,
+    out: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--out",
+            "-o",
+            help="Output folder for the Markdown / JSON / PNG reports (default: reports, or reports/quick with --quick so that a smoke run never overwrites the real reports).",
+        ),
+    ] = None,
+    quick: Annotated[
+        bool,
+        typer.Option(
+            "--quick", help="Fast smoke version: 200 frames per set, 2 seeds, small sweeps and sizes (not a result)."
+        ),
+    ] = False,
+    only: Annotated[
+        Optional[str], typer.Option("--only", help="Comma-separated parts to run: tables, peers, speed (default: all).")
+    ] = None,
+    data: Annotated[
+        Optional[Path], typer.Option("--data", help="Real data folder (default: $PPP_DATA or ../shared/data).")
+    ] = None,
+    prior: Annotated[
+        Optional[Path],
+        typer.Option("--prior", help="Prior bundle (default: the shipped prior fitted on CMU 01/35/49)."),
+    ] = None,
+    conventions: Annotated[
+        Optional[str],
+        typer.Option(
+            "--conventions",
+            help="Comma-separated joint conventions (built-in names or JSON files, as `ppp simulate --convention`): every table uses mocap; each other one adds the S9/typical plan to table 1 and typical rows to table 4 (default mocap,openpose).",
+        ),
+    ] = None,
+    seeds: Annotated[
+        Optional[str], typer.Option("--seeds", help="Comma-separated simulation seeds (default 0,1,2; --quick 0,1).")
+    ] = None,
+    max_frames: Annotated[
+        Optional[int],
+        typer.Option("--max-frames", help="Cap on the frames of each evaluation set (evenly subsampled)."),
+    ] = None,
+    optim_frames: Annotated[
+        Optional[int],
+        typer.Option("--optim-frames", help="Frames per seed for aniposelib optim_points (default 300; --quick 30)."),
+    ] = None,
+    sizes: Annotated[
+        Optional[str], typer.Option("--sizes", help="Scaling sizes in frames, e.g. 10000,100000,1000000.")
+    ] = None,
+    repeats: Annotated[
+        Optional[int], typer.Option("--repeats", help="Timing: median of this many runs (default 3).")
+    ] = None,
+    scaling_budget: Annotated[
+        Optional[float],
+        typer.Option(
+            "--scaling-budget",
+            help="Skip a scaling point predicted to take longer than this many seconds (0 = never skip).",
+        ),
+    ] = None,
 ):
     """Reproduce the paper's tables on CMU mocap + Human3.6M rigs, compare with aniposelib, time every step."""
     with guard():
@@ -38,9 +81,20 @@ def bench(
         sd = parse_int_list(seeds, "--seeds")
         sz = parse_int_list(sizes, "--sizes")
         conv = tuple(c.strip() for c in conventions.split(",") if c.strip()) if conventions is not None else None
-        kw = dict(out=out, data=data, prior=prior, only=parts, command=default_command(), conventions=conv,
-                  seeds=tuple(sd) if sd else None, max_frames=max_frames, optim_frames=optim_frames,
-                  scaling_sizes=tuple(sz) if sz else None, repeats=repeats, scaling_budget_s=scaling_budget)
+        kw = dict(
+            out=out,
+            data=data,
+            prior=prior,
+            only=parts,
+            command=default_command(),
+            conventions=conv,
+            seeds=tuple(sd) if sd else None,
+            max_frames=max_frames,
+            optim_frames=optim_frames,
+            scaling_sizes=tuple(sz) if sz else None,
+            repeats=repeats,
+            scaling_budget_s=scaling_budget,
+        )
         if quick:
             cfg = BenchConfig.quick_preset(**kw)
         else:
@@ -76,7 +130,11 @@ def _summary(res: dict, out: Path) -> None:
             e = h[key].get(k)
             if not e or e.get("mpjpe") is None:
                 continue
-            ht.add_row(e["label"], f"{e['mpjpe']:.1f}", "–" if e.get("ppp@0.2") is None else f"{100 * e['ppp@0.2']:.1f}",
-                       "–" if not e.get("fps") else f"{e['fps']:,.0f}")
+            ht.add_row(
+                e["label"],
+                f"{e['mpjpe']:.1f}",
+                "–" if e.get("ppp@0.2") is None else f"{100 * e['ppp@0.2']:.1f}",
+                "–" if not e.get("fps") else f"{e['fps']:,.0f}",
+            )
         console.print(ht)
     console.print(f"wrote {len(res['files'])} files; index: {Path(out) / 'README.md'}")

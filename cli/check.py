@@ -97,16 +97,30 @@ def check(report: Path, max_field=None, min_field=None, **limits):
 def _signature() -> inspect.Signature:
     """``check``'s options, one per flagged registry metric (Typer reads this signature)."""
     P = inspect.Parameter
-    params = [P("report", P.POSITIONAL_OR_KEYWORD,
-                annotation=Annotated[Path, typer.Argument(help="Report JSON written by `ppp score --json`.")])]
+    params = [
+        P(
+            "report",
+            P.POSITIONAL_OR_KEYWORD,
+            annotation=Annotated[Path, typer.Argument(help="Report JSON written by `ppp score --json`.")],
+        )
+    ]
     for m in check_metrics():
         typ = Optional[list[str]] if m.per_r else Optional[int] if m.integer else Optional[float]
-        params.append(P(_param(m), P.KEYWORD_ONLY, default=None,
-                        annotation=Annotated[typ, typer.Option(m.flag, help=_help(m))]))
+        params.append(
+            P(_param(m), P.KEYWORD_ONLY, default=None, annotation=Annotated[typ, typer.Option(m.flag, help=_help(m))])
+        )
     for name, flag, sym in (("max_field", "--max", "<="), ("min_field", "--min", ">=")):
-        params.append(P(name, P.KEYWORD_ONLY, default=None, annotation=Annotated[
-            Optional[list[str]],
-            typer.Option(flag, help=f"FIELD=VALUE: any report field must be {sym} VALUE; repeatable.")]))
+        params.append(
+            P(
+                name,
+                P.KEYWORD_ONLY,
+                default=None,
+                annotation=Annotated[
+                    Optional[list[str]],
+                    typer.Option(flag, help=f"FIELD=VALUE: any report field must be {sym} VALUE; repeatable."),
+                ],
+            )
+        )
     return inspect.Signature(params)
 
 

@@ -52,10 +52,12 @@ def guard(flags: dict | None = None):
 
 def guarded(fn):
     """Decorator form of :func:`guard` for command functions."""
+
     @functools.wraps(fn)
     def wrapper(*a, **k):
         with guard():
             return fn(*a, **k)
+
     return wrapper
 
 

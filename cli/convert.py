@@ -17,15 +17,35 @@ convert_app = typer.Typer(
 
 @convert_app.command("openpose")
 def openpose(
-    cam_dirs: Annotated[list[Path], typer.Argument(
-        help="One folder of OpenPose JSON per camera, in the calibration's camera order "
-             "(or one folder holding the camera folders, taken in sorted order).")],
+    cam_dirs: Annotated[
+        list[Path],
+        typer.Argument(
+            help="One folder of OpenPose JSON per camera, in the calibration's camera order "
+            "(or one folder holding the camera folders, taken in sorted order)."
+        ),
+    ],
     rig: Annotated[Path, typer.Option("--rig", help="Calibration: anipose/Pose2Sim TOML (or Human3.6M JSON).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output predictions file (.npz or .h5).")],
-    keypoints: Annotated[str, typer.Option("--keypoints", help="Detector keypoint layout: body25b, body25, coco17, halpe26 or a layout JSON file (data_specs/keypoint-layouts.md).")] = "body25b",
-    skeleton: Annotated[str, typer.Option("--skeleton", help="Target skeleton: h36m17 (derived joints, needed by the HT prior) or native (the detector's own joints).")] = "h36m17",
-    min_confidence: Annotated[float, typer.Option("--min-confidence", help="Detector scores below this become missing (NaN, confidence 0).")] = 0.0,
-    fps: Annotated[float, typer.Option("--fps", help="Frame rate of the recording (OpenPose JSON does not store it).")] = 30.0,
+    keypoints: Annotated[
+        str,
+        typer.Option(
+            "--keypoints",
+            help="Detector keypoint layout: body25b, body25, coco17, halpe26 or a layout JSON file (data_specs/keypoint-layouts.md).",
+        ),
+    ] = "body25b",
+    skeleton: Annotated[
+        str,
+        typer.Option(
+            "--skeleton",
+            help="Target skeleton: h36m17 (derived joints, needed by the HT prior) or native (the detector's own joints).",
+        ),
+    ] = "h36m17",
+    min_confidence: Annotated[
+        float, typer.Option("--min-confidence", help="Detector scores below this become missing (NaN, confidence 0).")
+    ] = 0.0,
+    fps: Annotated[
+        float, typer.Option("--fps", help="Frame rate of the recording (OpenPose JSON does not store it).")
+    ] = 30.0,
 ):
     """Read OpenPose/AlphaPose-style JSON (one file per frame, `people[i].pose_keypoints_2d`)."""
     with guard():
@@ -53,8 +73,14 @@ def summary(info: dict, preds, out) -> None:
         t.add_row(f"  {cam}", Path(d).name)
     t.add_row("layout -> skeleton", f"{info['layout']} -> {info['skeleton']}")
     t.add_row("files read / missing", f"{info['files_read']} / {info['missing_files']}")
-    t.add_row("frames needing a person choice", f"{sel['frames_needing_choice']} of {F} (max {sel['max_people_in_a_view']} people in a view)")
-    t.add_row("frames where the choice was not the first listed", f"{sel['frames_choice_not_first']} ({sel['views_choice_not_first']} views)")
+    t.add_row(
+        "frames needing a person choice",
+        f"{sel['frames_needing_choice']} of {F} (max {sel['max_people_in_a_view']} people in a view)",
+    )
+    t.add_row(
+        "frames where the choice was not the first listed",
+        f"{sel['frames_choice_not_first']} ({sel['views_choice_not_first']} views)",
+    )
     t.add_row("views with no person", str(info["views_without_person"]))
     t.add_row("joints detected", f"{100 * info['detected_fraction']:.1f} %")
     console.print(t)

@@ -13,10 +13,25 @@ from .common import console, guard
 def export(
     poses3d: Annotated[Path, typer.Argument(help="3D poses file (.npz/.h5), e.g. from `ppp triangulate`.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output file: .trc, .csv, .npz or .h5.")],
-    units: Annotated[Optional[str], typer.Option("--units", help="Units written: m or mm (default: m for .trc, as OpenSim and Pose2Sim use; mm otherwise).")] = None,
-    fmt: Annotated[Optional[str], typer.Option("--format", help="npz, h5, trc or csv (default: from the suffix of --out).")] = None,
-    method: Annotated[Optional[str], typer.Option("--method", help="Value of the CSV 'method' column (default: the poses file's meta.method).")] = None,
-    y_up: Annotated[bool, typer.Option("--y-up", help="TRC only: rotate a z-up world to OpenSim's y-up as Pose2Sim does (TRC X,Y,Z = world Y,Z,X).")] = False,
+    units: Annotated[
+        Optional[str],
+        typer.Option(
+            "--units", help="Units written: m or mm (default: m for .trc, as OpenSim and Pose2Sim use; mm otherwise)."
+        ),
+    ] = None,
+    fmt: Annotated[
+        Optional[str], typer.Option("--format", help="npz, h5, trc or csv (default: from the suffix of --out).")
+    ] = None,
+    method: Annotated[
+        Optional[str],
+        typer.Option("--method", help="Value of the CSV 'method' column (default: the poses file's meta.method)."),
+    ] = None,
+    y_up: Annotated[
+        bool,
+        typer.Option(
+            "--y-up", help="TRC only: rotate a z-up world to OpenSim's y-up as Pose2Sim does (TRC X,Y,Z = world Y,Z,X)."
+        ),
+    ] = False,
 ):
     """Write 3D poses for other tools (data_specs/trc-csv.md)."""
     with guard():

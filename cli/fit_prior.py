@@ -11,13 +11,31 @@ from .common import console, guard, parse_float_list, parse_int_list
 
 
 def fit_prior(
-    poses: Annotated[list[Path], typer.Argument(help="One or more poses files (.npz/.h5, mm), e.g. from `ppp import-mocap`.")],
+    poses: Annotated[
+        list[Path], typer.Argument(help="One or more poses files (.npz/.h5, mm), e.g. from `ppp import-mocap`.")
+    ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output prior bundle (.h5).")],
     hops: Annotated[str, typer.Option("--hops", help="KCS hops to fit, comma-separated.")] = "0,1,2",
-    dims: Annotated[Optional[str], typer.Option("--dims", help="Default number of PCA components per hop (one per hop), e.g. 25,20,8 (default: the fewest explaining 99.65 / 96.5 / 87 % of hop 0 / 1 / 2's variance, the shares the shipped prior was tuned at).")] = None,
-    lambdas: Annotated[Optional[str], typer.Option("--lambdas", help="Default holistic-triangulation weights per hop (default 0.3,0,0.03: tuned for the shipped prior, dimensionless).")] = None,
-    skeleton: Annotated[str, typer.Option("--skeleton", help="Skeleton of the prior: built-in name or JSON file.")] = "h36m17",
-    mirror: Annotated[bool, typer.Option("--mirror/--no-mirror", help="Add the left/right mirror image of every training frame.")] = True,
+    dims: Annotated[
+        Optional[str],
+        typer.Option(
+            "--dims",
+            help="Default number of PCA components per hop (one per hop), e.g. 25,20,8 (default: the fewest explaining 99.65 / 96.5 / 87 % of hop 0 / 1 / 2's variance, the shares the shipped prior was tuned at).",
+        ),
+    ] = None,
+    lambdas: Annotated[
+        Optional[str],
+        typer.Option(
+            "--lambdas",
+            help="Default holistic-triangulation weights per hop (default 0.3,0,0.03: tuned for the shipped prior, dimensionless).",
+        ),
+    ] = None,
+    skeleton: Annotated[
+        str, typer.Option("--skeleton", help="Skeleton of the prior: built-in name or JSON file.")
+    ] = "h36m17",
+    mirror: Annotated[
+        bool, typer.Option("--mirror/--no-mirror", help="Add the left/right mirror image of every training frame.")
+    ] = True,
     up: Annotated[str, typer.Option("--up", help="World up axis of the poses: x, y, z, -x, -y, -z.")] = "z",
     chunk_size: Annotated[int, typer.Option("--chunk-size", min=1, help="Frames per streamed chunk.")] = 8192,
 ):
@@ -28,7 +46,8 @@ def fit_prior(
         from ppp_toolkit.errors import InputError
         from ppp_toolkit.io.formats import read_poses
         from ppp_toolkit.io.store import provenance
-        from ppp_toolkit.priors.fit import default_accumulators, fit_prior as fit, up_vector, validate_hop_params
+        from ppp_toolkit.priors.fit import default_accumulators, up_vector, validate_hop_params
+        from ppp_toolkit.priors.fit import fit_prior as fit
         from ppp_toolkit.skeleton import load_skeleton
 
         if out.suffix.lower() not in (".h5", ".hdf5"):
@@ -40,14 +59,27 @@ def fit_prior(
         hop_list = parse_int_list(hops, "--hops") or []
         dim_list = parse_int_list(dims, "--dims")
         lam_list = parse_float_list(lambdas, "--lambdas")
-        params = {"skeleton": sk.name, "hops": hop_list, "dims": dim_list, "lambdas": lam_list, "mirror": mirror, "up": up,
-                  "chunk_size": chunk_size}
+        params = {
+            "skeleton": sk.name,
+            "hops": hop_list,
+            "dims": dim_list,
+            "lambdas": lam_list,
+            "mirror": mirror,
+            "up": up,
+            "chunk_size": chunk_size,
+        }
         # validate every option before reading (no output on bad input)
         validate_hop_params(hop_list, dim_list, lam_list, sk)
         up_vector(up)
         extras = default_accumulators(sk, params)
-        with Progress(TextColumn("fitting prior: {task.fields[name]}"), BarColumn(), MofNCompleteColumn(),
-                      TextColumn("files, {task.fields[frames]} frames"), console=console, transient=True) as bar:
+        with Progress(
+            TextColumn("fitting prior: {task.fields[name]}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("files, {task.fields[frames]} frames"),
+            console=console,
+            transient=True,
+        ) as bar:
             task = bar.add_task("fit", total=len(poses), name="", frames=0)
 
             def sources():  # one file in memory at a time; the fit itself streams in chunks
@@ -59,9 +91,19 @@ def fit_prior(
             def on_progress(n):
                 bar.update(task, frames=n)
 
-            bundle = fit(sources(), sk, hop_list, dim_list, lam_list, mirror, up, extra_accumulators=extras,
-                         chunk_size=chunk_size, progress=on_progress,
-                         provenance=provenance(inputs=poses, params=params))
+            bundle = fit(
+                sources(),
+                sk,
+                hop_list,
+                dim_list,
+                lam_list,
+                mirror,
+                up,
+                extra_accumulators=extras,
+                chunk_size=chunk_size,
+                progress=on_progress,
+                provenance=provenance(inputs=poses, params=params),
+            )
         bundle.save(out)
         _summary(bundle, out)
 
@@ -70,15 +112,23 @@ def _summary(bundle, out):
     import numpy as np
     from rich.table import Table
 
-    t = Table(title=f"ppp fit-prior -> {out} ({bundle.n_train_frames} training frames"
-              + (", mirrored x2" if bundle.params.get("mirror") else "") + ")")
+    t = Table(
+        title=f"ppp fit-prior -> {out} ({bundle.n_train_frames} training frames"
+        + (", mirrored x2" if bundle.params.get("mirror") else "")
+        + ")"
+    )
     for col in ("hop", "features 3K", "D (default)", "explained @ D", "lambda"):
         t.add_column(col, justify="right")
     for s in bundle.hops:
         h = bundle.pca[s]
         D = bundle.dims[s]
-        t.add_row(str(s), str(h.components.shape[1]), str(D), f"{100 * float(np.sum(h.explained_variance_ratio[:D])):.2f} %",
-                  f"{bundle.lambdas[s]:g}")
+        t.add_row(
+            str(s),
+            str(h.components.shape[1]),
+            str(D),
+            f"{100 * float(np.sum(h.explained_variance_ratio[:D])):.2f} %",
+            f"{bundle.lambdas[s]:g}",
+        )
     console.print(t)
     if bundle.params.get("n_dropped_frames"):
         console.print(f"dropped {bundle.params['n_dropped_frames']} frame(s) with missing joints")

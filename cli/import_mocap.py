@@ -11,26 +11,56 @@ from .common import console, err_console, guard
 
 
 def import_mocap(
-    sources: Annotated[list[Path], typer.Argument(
-        help="Mocap sources: a folder with one .asf and its .amc trials (or a folder of such folders), "
-             "explicit .asf + .amc files, or .bvh files.")],
+    sources: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Mocap sources: a folder with one .asf and its .amc trials (or a folder of such folders), "
+            "explicit .asf + .amc files, or .bvh files."
+        ),
+    ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output poses file (.h5 or .npz).")],
     format: Annotated[str, typer.Option("--format", help="Source format: auto (by extension), asf or bvh.")] = "auto",
-    joint_map: Annotated[Optional[str], typer.Option(
-        "--joint-map", help="Joint map: built-in name (cmu-asf, cmu-bvh) or a JSON file (data_specs/joint-map.md). "
-                            "Default: cmu-asf for ASF, cmu-bvh for BVH.")] = None,
-    units: Annotated[Optional[str], typer.Option(
-        "--units", help="Source length unit: mm, cm, m, inch or cmu (1/0.45 inch). Default: ASF from its "
-                        ":units length; BVH from the joint map (cmu for cmu-bvh), required if the map states none.")] = None,
-    fps: Annotated[float, typer.Option("--fps", help="Output frame rate; 120 fps sources keep every 4th frame for 30.")] = 30.0,
-    source_fps: Annotated[Optional[float], typer.Option(
-        "--source-fps", help="Source frame rate (AMC stores none: default 120, the CMU rate; BVH: 1/Frame Time).")] = None,
-    skeleton: Annotated[Optional[str], typer.Option(
-        "--skeleton", help="Target skeleton (name or JSON file). Default: the joint map's, else h36m17.")] = None,
-    subject: Annotated[Optional[str], typer.Option(
-        "--subject", help="Subject id for every trial (default: folder / .asf name; BVH: file name up to '_').")] = None,
-    center: Annotated[bool, typer.Option(
-        "--center/--no-center", help="Subtract each trial's mean pelvis x, y (default) or keep the mocap origin.")] = True,
+    joint_map: Annotated[
+        Optional[str],
+        typer.Option(
+            "--joint-map",
+            help="Joint map: built-in name (cmu-asf, cmu-bvh) or a JSON file (data_specs/joint-map.md). "
+            "Default: cmu-asf for ASF, cmu-bvh for BVH.",
+        ),
+    ] = None,
+    units: Annotated[
+        Optional[str],
+        typer.Option(
+            "--units",
+            help="Source length unit: mm, cm, m, inch or cmu (1/0.45 inch). Default: ASF from its "
+            ":units length; BVH from the joint map (cmu for cmu-bvh), required if the map states none.",
+        ),
+    ] = None,
+    fps: Annotated[
+        float, typer.Option("--fps", help="Output frame rate; 120 fps sources keep every 4th frame for 30.")
+    ] = 30.0,
+    source_fps: Annotated[
+        Optional[float],
+        typer.Option(
+            "--source-fps", help="Source frame rate (AMC stores none: default 120, the CMU rate; BVH: 1/Frame Time)."
+        ),
+    ] = None,
+    skeleton: Annotated[
+        Optional[str],
+        typer.Option("--skeleton", help="Target skeleton (name or JSON file). Default: the joint map's, else h36m17."),
+    ] = None,
+    subject: Annotated[
+        Optional[str],
+        typer.Option(
+            "--subject", help="Subject id for every trial (default: folder / .asf name; BVH: file name up to '_')."
+        ),
+    ] = None,
+    center: Annotated[
+        bool,
+        typer.Option(
+            "--center/--no-center", help="Subtract each trial's mean pelvis x, y (default) or keep the mocap origin."
+        ),
+    ] = True,
     source_up: Annotated[str, typer.Option("--source-up", help="Up axis of the source: y (CMU, BVH) or z.")] = "y",
 ):
     """Import real motion capture (CMU ASF/AMC, BVH) into one poses file: mm, z-up, feet on the floor, resampled."""
@@ -38,19 +68,38 @@ def import_mocap(
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
         from ppp_toolkit.io.formats import write_poses
-        from ppp_toolkit.io.mocap import import_mocap as run, limb_lengths
+        from ppp_toolkit.io.mocap import import_mocap as run
+        from ppp_toolkit.io.mocap import limb_lengths
         from ppp_toolkit.io.store import check_format
 
         check_format(out)
-        with Progress(TextColumn("importing"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.description}"),
-                      TimeElapsedColumn(), console=err_console, transient=True) as bar:
+        with Progress(
+            TextColumn("importing"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.description}"),
+            TimeElapsedColumn(),
+            console=err_console,
+            transient=True,
+        ) as bar:
             task = bar.add_task("", total=None)
 
             def progress(done, total, action):
                 bar.update(task, total=total, completed=done, description=action)
 
-            poses = run(sources, format=format, joint_map=joint_map, units=units, fps=fps, source_fps=source_fps,
-                        skeleton=skeleton, subject=subject, center=center, source_up=source_up, progress=progress)
+            poses = run(
+                sources,
+                format=format,
+                joint_map=joint_map,
+                units=units,
+                fps=fps,
+                source_fps=source_fps,
+                skeleton=skeleton,
+                subject=subject,
+                center=center,
+                source_up=source_up,
+                progress=progress,
+            )
         write_poses(out, poses, units="mm", prov=poses.provenance)
         for w in poses.meta.get("warnings", []):
             err_console.print(f"[yellow]warning:[/] {w}", highlight=False, markup=True, soft_wrap=True)
@@ -62,23 +111,52 @@ def _summary(poses, out: Path, limbs: dict) -> None:
     from rich.table import Table
 
     trials = poses.meta["trials"]
-    t = Table(title=f"ppp import-mocap -> {out}", caption="femur = hip->knee, tibia = knee->ankle: median, mm",
-              box=box.SIMPLE_HEAD, pad_edge=False)
-    for c, j in (("subject", "left"), ("trials", "right"), ("frames in", "right"), ("out", "right"),
-                 ("fps", "right"), ("femur R/L", "right"), ("tibia R/L", "right")):
+    t = Table(
+        title=f"ppp import-mocap -> {out}",
+        caption="femur = hip->knee, tibia = knee->ankle: median, mm",
+        box=box.SIMPLE_HEAD,
+        pad_edge=False,
+    )
+    for c, j in (
+        ("subject", "left"),
+        ("trials", "right"),
+        ("frames in", "right"),
+        ("out", "right"),
+        ("fps", "right"),
+        ("femur R/L", "right"),
+        ("tibia R/L", "right"),
+    ):
         t.add_column(c, justify=j, no_wrap=True)
     for s in dict.fromkeys(r["subject"] for r in trials):
         rs = [r for r in trials if r["subject"] == s]
         fin = sorted({r["source_fps"] for r in rs})
         L = limbs.get(s, {})
-        pair = lambda a: (f"{L[a + '_r']:.1f}/{L[a + '_l']:.1f}" if a + "_r" in L and a + "_l" in L else "-")
-        t.add_row(s, str(len(rs)), f"{sum(r['n_frames_in'] for r in rs):,}", f"{sum(r['n_frames_out'] for r in rs):,}",
-                  f"{'/'.join(f'{x:g}' for x in fin)}->{poses.fps:g}", pair("femur"), pair("tibia"))
+        pair = lambda a: f"{L[a + '_r']:.1f}/{L[a + '_l']:.1f}" if a + "_r" in L and a + "_l" in L else "-"
+        t.add_row(
+            s,
+            str(len(rs)),
+            f"{sum(r['n_frames_in'] for r in rs):,}",
+            f"{sum(r['n_frames_out'] for r in rs):,}",
+            f"{'/'.join(f'{x:g}' for x in fin)}->{poses.fps:g}",
+            pair("femur"),
+            pair("tibia"),
+        )
     if len({r["subject"] for r in trials}) > 1:
-        t.add_row("all", str(len(trials)), f"{sum(r['n_frames_in'] for r in trials):,}", f"{poses.n_frames:,}",
-                  "", "", "", style="bold")
+        t.add_row(
+            "all",
+            str(len(trials)),
+            f"{sum(r['n_frames_in'] for r in trials):,}",
+            f"{poses.n_frames:,}",
+            "",
+            "",
+            "",
+            style="bold",
+        )
     console.print(t)
     maps = ", ".join(m["name"] for m in poses.meta["joint_maps"].values())
-    console.print(f"skeleton {poses.skeleton.name}, joint map {maps}, mm, z-up, floor = min ankle height per trial, "
-                  f"{'centred on mean pelvis x,y' if poses.meta['center'] else 'not centred'}; "
-                  f"resampling: {trials[0]['resampling']}", highlight=False)
+    console.print(
+        f"skeleton {poses.skeleton.name}, joint map {maps}, mm, z-up, floor = min ankle height per trial, "
+        f"{'centred on mean pelvis x,y' if poses.meta['center'] else 'not centred'}; "
+        f"resampling: {trials[0]['resampling']}",
+        highlight=False,
+    )

@@ -15,9 +15,15 @@ FLAGS = {"sort": "--sort", "allow_mixed": "--allow-mixed", "out": "--out"}
 
 def leaderboard(
     reports: Annotated[list[Path], typer.Argument(help="Report JSON files written by `ppp score --json`.")],
-    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Write the board: .md (markdown table) or .csv.")] = None,
-    sort: Annotated[Optional[str], typer.Option("--sort", help="Sort by a column, e.g. mpjpe (ascending) or ppp@0.2 (descending).")] = None,
-    allow_mixed: Annotated[bool, typer.Option("--allow-mixed", help="Allow reports scored with different priors or thresholds.")] = False,
+    out: Annotated[
+        Optional[Path], typer.Option("--out", "-o", help="Write the board: .md (markdown table) or .csv.")
+    ] = None,
+    sort: Annotated[
+        Optional[str], typer.Option("--sort", help="Sort by a column, e.g. mpjpe (ascending) or ppp@0.2 (descending).")
+    ] = None,
+    allow_mixed: Annotated[
+        bool, typer.Option("--allow-mixed", help="Allow reports scored with different priors or thresholds.")
+    ] = False,
 ):
     """One row per report with a fixed column order and provenance; refuses mixed priors/thresholds."""
     with guard(), flags(FLAGS):
@@ -33,12 +39,21 @@ def leaderboard(
             err_console.print(f"[yellow]mixed:[/] {n}", highlight=False)
         # the terminal gets the scores (registry rows shown in "board"); the provenance columns go to --out
         metric = {c: find(c) for c in b.columns if c not in ("rank", "report", "method")}
-        show = [c for c in b.columns if c in ("rank", "report", "method")
-                or (metric.get(c) is not None and "board" in metric[c].tables)]
+        show = [
+            c
+            for c in b.columns
+            if c in ("rank", "report", "method") or (metric.get(c) is not None and "board" in metric[c].tables)
+        ]
         show = [c for c in show if c in ("rank", "report") or any(r[c] is not None for r in b.rows)]
         head = {"rank": "#", **{c: m.short for c, m in metric.items() if m is not None and m.short and "@" not in c}}
-        t = Table(title=f"ppp leaderboard ({len(b.rows)} reports)" + (f", sorted by {sort}" if sort else "")
-                  + "; shares in %, errors in mm", box=box.SIMPLE_HEAD, padding=(0, 1), pad_edge=False)
+        t = Table(
+            title=f"ppp leaderboard ({len(b.rows)} reports)"
+            + (f", sorted by {sort}" if sort else "")
+            + "; shares in %, errors in mm",
+            box=box.SIMPLE_HEAD,
+            padding=(0, 1),
+            pad_edge=False,
+        )
         for c in show:
             t.add_column(head.get(c, c), justify="left" if c in ("report", "method") else "right", no_wrap=True)
         for r in b.rows:

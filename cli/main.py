@@ -48,7 +48,9 @@ def _version(value: bool):
 
 @app.callback()
 def root(
-    version: Annotated[Optional[bool], typer.Option("--version", callback=_version, is_eager=True, help="Show the version and exit.")] = None,
+    version: Annotated[
+        Optional[bool], typer.Option("--version", callback=_version, is_eager=True, help="Show the version and exit.")
+    ] = None,
     debug: Annotated[bool, typer.Option("--debug", help="Show full tracebacks on errors.")] = False,
 ):
     """ppp_toolkit: triangulate multi-view 2D keypoints and score 3D poses (MPJPE, PPP@R, JDR, PCP)."""

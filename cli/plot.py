@@ -13,14 +13,44 @@ from .common import console, guard
 def plot(
     poses3d: Annotated[Path, typer.Argument(help="3D poses file (.npz/.h5), e.g. from `ppp triangulate`.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder for the PNG files (created).")],
-    gt: Annotated[Optional[Path], typer.Option("--gt", help="Ground truth: a poses file or a predictions file with joints3d_gt (drawn dashed grey).")] = None,
-    preds2d: Annotated[Optional[Path], typer.Option("--preds2d", help="The 2D predictions the poses came from: draws the reprojections over the detections per camera.")] = None,
-    report: Annotated[Optional[list[Path]], typer.Option("--report", help="Score report(s) (JSON from `ppp score --json`) for the PPP@R curves; repeat for several.")] = None,
-    frames: Annotated[Optional[str], typer.Option("--frames", help="Frames to draw: start:stop:step (e.g. 0:100:10) or a list 0,10,20 (default: 6 evenly spaced).")] = None,
-    prior: Annotated[Optional[Path], typer.Option("--prior", help="Prior bundle for the plausible / implausible colours (default: the shipped prior).")] = None,
+    gt: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--gt", help="Ground truth: a poses file or a predictions file with joints3d_gt (drawn dashed grey)."
+        ),
+    ] = None,
+    preds2d: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--preds2d",
+            help="The 2D predictions the poses came from: draws the reprojections over the detections per camera.",
+        ),
+    ] = None,
+    report: Annotated[
+        Optional[list[Path]],
+        typer.Option(
+            "--report", help="Score report(s) (JSON from `ppp score --json`) for the PPP@R curves; repeat for several."
+        ),
+    ] = None,
+    frames: Annotated[
+        Optional[str],
+        typer.Option(
+            "--frames",
+            help="Frames to draw: start:stop:step (e.g. 0:100:10) or a list 0,10,20 (default: 6 evenly spaced).",
+        ),
+    ] = None,
+    prior: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--prior", help="Prior bundle for the plausible / implausible colours (default: the shipped prior)."
+        ),
+    ] = None,
     R: Annotated[float, typer.Option("--R", help="PPP bone-length tolerance used for the colours.")] = 0.2,
     units: Annotated[str, typer.Option("--units", help="Axis units of the 3D views: mm or m.")] = "mm",
-    max_reproj: Annotated[int, typer.Option("--max-reproj", min=1, help="At most this many reprojection figures (the first selected frames).")] = 3,
+    max_reproj: Annotated[
+        int,
+        typer.Option("--max-reproj", min=1, help="At most this many reprojection figures (the first selected frames)."),
+    ] = 3,
 ):
     """Draw 3D skeleton views (green plausible / red implausible / blue unknown), reprojections and PPP@R curves."""
     with guard():
@@ -41,22 +71,43 @@ def plot(
             if preds.keypoints2d.shape[0] != p.n_frames or not preds.skeleton.same_as(p.skeleton):
                 raise InputError(
                     f"{preds2d}: {preds.keypoints2d.shape[0]} frames of skeleton '{preds.skeleton.name}', but {poses3d} has "
-                    f"{p.n_frames} frames of '{p.skeleton.name}' (give the predictions the poses were triangulated from)")
+                    f"{p.n_frames} frames of '{p.skeleton.name}' (give the predictions the poses were triangulated from)"
+                )
         curves = [_curve(r) for r in (report or [])]
         out.mkdir(parents=True, exist_ok=True)
         plaus, note = _plausibility(p, G, prior, R)
         labels = p.frame_index if p.frame_index is not None else None
-        written = [pl.plot_skeletons_3d(p.joints3d, p.skeleton, idx, out / "skeletons3d.png", gt=G, plausible=plaus,
-                                        units=units, frame_labels=labels,
-                                        title=f"{poses3d.name}: {p.skeleton.name}" + (f", PPP@{R:g} colours" if plaus is not None else ""))]
+        written = [
+            pl.plot_skeletons_3d(
+                p.joints3d,
+                p.skeleton,
+                idx,
+                out / "skeletons3d.png",
+                gt=G,
+                plausible=plaus,
+                units=units,
+                frame_labels=labels,
+                title=f"{poses3d.name}: {p.skeleton.name}" + (f", PPP@{R:g} colours" if plaus is not None else ""),
+            )
+        ]
         if preds is not None:
             rig = preds.rig.in_units("mm")
             proj = rig.project(p.joints3d)
             sizes = np.stack([c.image_size for c in rig.cameras])
             for f in idx[:max_reproj]:
                 fl = int(labels[f]) if labels is not None else int(f)
-                written.append(pl.plot_reprojection(preds.keypoints2d, proj, p.skeleton, out / f"reprojection_{fl:05d}.png",
-                                                    frame=int(f), camera_names=rig.names, image_sizes=sizes, frame_label=fl))
+                written.append(
+                    pl.plot_reprojection(
+                        preds.keypoints2d,
+                        proj,
+                        p.skeleton,
+                        out / f"reprojection_{fl:05d}.png",
+                        frame=int(f),
+                        camera_names=rig.names,
+                        image_sizes=sizes,
+                        frame_label=fl,
+                    )
+                )
         if curves:
             written.append(pl.plot_ppp_curves(curves, out / "ppp_curves.png"))
         _summary(written, note, idx)
@@ -88,10 +139,16 @@ def _plausibility(p, G, prior, R):
 
         plaus = PlausibilityPrior.from_bundle(load_prior(prior))
         if not plaus.skeleton.same_as(p.skeleton):
-            return None, f"no plausibility colours: the prior is for '{plaus.skeleton.name}', the poses are '{p.skeleton.name}'"
-        fm = evaluate(p.joints3d, p.skeleton, gt=G, prior=plaus, params=Params(R=(float(R),)),
-                      subject=p.subject, action=p.action)
-        return fm.ppp[float(R)].plausible.astype(float), f"colours: PPP@{R:g} ({fm.bone_reference}-referenced bones + joint angles)"
+            return (
+                None,
+                f"no plausibility colours: the prior is for '{plaus.skeleton.name}', the poses are '{p.skeleton.name}'",
+            )
+        fm = evaluate(
+            p.joints3d, p.skeleton, gt=G, prior=plaus, params=Params(R=(float(R),)), subject=p.subject, action=p.action
+        )
+        return fm.ppp[float(R)].plausible.astype(
+            float
+        ), f"colours: PPP@{R:g} ({fm.bone_reference}-referenced bones + joint angles)"
     except Exception as e:  # no occupancy in the prior, metrics not installed, ...
         from ppp_toolkit.errors import InputError
 
@@ -119,7 +176,9 @@ def _curve(path):
     pairs = [(float(r), float(v)) for r, v in zip(Rs, vals) if v is not None]
     if not pairs:
         raise InputError(f"{path}: the report holds no PPP@R values (score with a prior and --R)")
-    label = (d.get("pred_meta") or {}).get("method") or Path((d.get("inputs") or {}).get("pred", {}).get("path", path)).stem
+    label = (d.get("pred_meta") or {}).get("method") or Path(
+        (d.get("inputs") or {}).get("pred", {}).get("path", path)
+    ).stem
     label = f"{label} ({d.get('ppp_label') or 'PPP'})"
     r, v = zip(*sorted(pairs))
     return (label, list(r), list(v), "relative bone-length tolerance")
@@ -132,9 +191,13 @@ def _summary(written, note, idx):
     t.add_column("file")
     t.add_column("what")
     for w in written:
-        what = ("3D skeletons, frames " + ",".join(str(int(i)) for i in idx[:12]) + ("..." if len(idx) > 12 else "")
-                if w.name.startswith("skeletons") else "reprojection over the 2D detections" if w.name.startswith("reprojection")
-                else "PPP@R curves")
+        what = (
+            "3D skeletons, frames " + ",".join(str(int(i)) for i in idx[:12]) + ("..." if len(idx) > 12 else "")
+            if w.name.startswith("skeletons")
+            else "reprojection over the 2D detections"
+            if w.name.startswith("reprojection")
+            else "PPP@R curves"
+        )
         t.add_row(str(w), what)
     console.print(t)
     if note:

@@ -16,9 +16,11 @@ from rich.table import Table
 
 from .common import console, guarded, parse_float_list
 
-refine_app = typer.Typer(help="Refine 2D detections with multi-view fusion of heatmaps (MVF) and a differentiable "
-                              "HT layer, trained end to end (needs the `refine` extra: torch).",
-                         no_args_is_help=True)
+refine_app = typer.Typer(
+    help="Refine 2D detections with multi-view fusion of heatmaps (MVF) and a differentiable "
+    "HT layer, trained end to end (needs the `refine` extra: torch).",
+    no_args_is_help=True,
+)
 
 
 def _torch():
@@ -30,8 +32,15 @@ def _torch():
 def _progress():
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.fields[info]}"), TimeElapsedColumn(), console=console, transient=False)
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=False,
+    )
 
 
 def _check_out(out: Path, suffixes, what: str):
@@ -61,9 +70,15 @@ def make_heatmaps(
     sigma: Annotated[float, typer.Option(help="Gaussian sigma of the detection heatmaps, cells.")] = 2.0,
     channels: Annotated[int, typer.Option(help="Feature channels of the idealised backbone (0 = no features).")] = 16,
     feature_noise: Annotated[float, typer.Option(help="Std of the Gaussian noise on the features.")] = 0.1,
-    heatmap_noise: Annotated[float, typer.Option(help="Std of the |Gaussian| background noise of the heatmaps.")] = 0.02,
-    occluded_gain: Annotated[float, typer.Option(help="Feature strength of a joint the detector got grossly wrong.")] = 0.5,
-    margin: Annotated[float, typer.Option(help="Crop margin around the true 2D bounding box (fraction of its side).")] = 0.2,
+    heatmap_noise: Annotated[
+        float, typer.Option(help="Std of the |Gaussian| background noise of the heatmaps.")
+    ] = 0.02,
+    occluded_gain: Annotated[
+        float, typer.Option(help="Feature strength of a joint the detector got grossly wrong.")
+    ] = 0.5,
+    margin: Annotated[
+        float, typer.Option(help="Crop margin around the true 2D bounding box (fraction of its side).")
+    ] = 0.2,
     stride: Annotated[int, typer.Option(help="Keep every stride-th frame.")] = 1,
     max_frames: Annotated[Optional[int], typer.Option(help="Keep at most this many frames (evenly spaced).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the noise.")] = 0,
@@ -85,17 +100,32 @@ def make_heatmaps(
     if max_frames is not None and len(idx) > max_frames:
         idx = idx[np.unique(np.linspace(0, len(idx) - 1, max_frames).round().astype(int))]
     p = _select_preds(p, idx)
-    params = RenderParams(size=size, sigma=sigma, heatmap_noise=heatmap_noise, channels=channels,
-                          feature_noise=feature_noise, occluded_gain=occluded_gain, margin=margin)
+    params = RenderParams(
+        size=size,
+        sigma=sigma,
+        heatmap_noise=heatmap_noise,
+        channels=channels,
+        feature_noise=feature_noise,
+        occluded_gain=occluded_gain,
+        margin=margin,
+    )
     d = render_benchmark(p, params, seed=seed)
-    prov = provenance(inputs=[preds], params={**params.to_dict(), "stride": stride, "max_frames": max_frames}, seed=seed)
+    prov = provenance(
+        inputs=[preds], params={**params.to_dict(), "stride": stride, "max_frames": max_frames}, seed=seed
+    )
     write_heatmaps(out, d, prov)
     t = Table(title=f"heatmaps -> {out}")
     for c in ("frames", "views", "joints", "heatmap", "features", "mean crop px/cell"):
         t.add_column(c)
     cs = ((d.crop[..., 2] - d.crop[..., 0]) / size).mean()
-    t.add_row(str(d.n_frames), str(d.heatmaps.shape[1]), str(d.heatmaps.shape[2]), f"{size} x {size}",
-              "none" if d.features is None else f"{d.features.shape[2]} ch", f"{cs:.1f}")
+    t.add_row(
+        str(d.n_frames),
+        str(d.heatmaps.shape[1]),
+        str(d.heatmaps.shape[2]),
+        f"{size} x {size}",
+        "none" if d.features is None else f"{d.features.shape[2]} ch",
+        f"{cs:.1f}",
+    )
     console.print(t)
 
 
@@ -105,8 +135,21 @@ def _select_preds(p, idx):
     s = lambda a: None if a is None else a[idx]  # noqa: E731
     F = p.keypoints2d.shape[0]
     extra = {k: (v[idx] if isinstance(v, np.ndarray) and v.shape[:1] == (F,) else v) for k, v in p.extra.items()}
-    return Predictions(p.keypoints2d[idx], p.confidence[idx], p.rig, p.skeleton, s(p.joints3d_gt), s(p.keypoints2d_gt),
-                       s(p.subject), s(p.action), s(p.frame_index), p.fps, extra, p.meta, p.provenance)
+    return Predictions(
+        p.keypoints2d[idx],
+        p.confidence[idx],
+        p.rig,
+        p.skeleton,
+        s(p.joints3d_gt),
+        s(p.keypoints2d_gt),
+        s(p.subject),
+        s(p.action),
+        s(p.frame_index),
+        p.fps,
+        extra,
+        p.meta,
+        p.provenance,
+    )
 
 
 # ---------------------------------------------------------------------- train
@@ -122,7 +165,9 @@ def train_cmd(
     lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 0.01,
     seed: Annotated[int, typer.Option(help="Seed (weights, batch order).")] = 0,
     threads: Annotated[int, typer.Option(help="torch CPU threads (fixed for determinism).")] = 1,
-    ht: Annotated[bool, typer.Option("--ht/--no-ht", help="Append the differentiable HT layer and train end to end.")] = False,
+    ht: Annotated[
+        bool, typer.Option("--ht/--no-ht", help="Append the differentiable HT layer and train end to end.")
+    ] = False,
     prior: Annotated[Optional[Path], typer.Option(help="Prior bundle for HT (default: the shipped prior).")] = None,
     lambdas: Annotated[Optional[str], typer.Option(help="Initial HT λ per hop of the prior, e.g. 1,0.5,0.5.")] = None,
     beta_pj: Annotated[float, typer.Option(help="Weight of the reprojection loss L_pj.")] = 0.1,
@@ -146,10 +191,20 @@ def train_cmd(
     from ppp_toolkit.refine.train import RefineConfig, check_trainable, save_model, train
 
     lam = parse_float_list(lambdas, "--lambdas")
-    cfg = RefineConfig(matching=matching, views=views, gamma=gamma, power=power, ht=ht, epochs=epochs,
-                       batch_size=batch_size, lr=lr, seed=seed, threads=threads,
-                       loss=LossWeights(pj=beta_pj, bl=beta_bl, ja=beta_ja),
-                       prior=None if prior is None else str(prior))
+    cfg = RefineConfig(
+        matching=matching,
+        views=views,
+        gamma=gamma,
+        power=power,
+        ht=ht,
+        epochs=epochs,
+        batch_size=batch_size,
+        lr=lr,
+        seed=seed,
+        threads=threads,
+        loss=LossWeights(pj=beta_pj, bl=beta_bl, ja=beta_ja),
+        prior=None if prior is None else str(prior),
+    )
     cfg.validate()
     d = read_heatmaps(data)
     check_trainable(d, cfg, f"{data}: ")
@@ -173,15 +228,25 @@ def train_cmd(
             prog.update(task, advance=1, info=info)
 
         model, hist = train(d, cfg, prior=pr, progress=cb, checkpoint=checkpoint, val=dv)
-    prov = provenance(inputs=[data] + ([val] if val else []) + ([prior] if prior else []), params=cfg.to_dict(), seed=seed)
+    prov = provenance(
+        inputs=[data] + ([val] if val else []) + ([prior] if prior else []), params=cfg.to_dict(), seed=seed
+    )
     save_model(out, model, history=hist, provenance=prov)
     t = Table(title=f"refine model -> {out}")
     for c in ("epoch", "loss", "mse", "pj", "bl", "ja", "val loss", "s"):
         t.add_column(c, justify="right")
     f = lambda r, k: f"{r[k]:.4g}" if k in r else "-"  # noqa: E731
     for r in hist["epochs"]:
-        t.add_row(str(r["epoch"]), f(r, "loss"), f(r, "mse"), f(r, "pj"), f(r, "bl"), f(r, "ja"), f(r, "val_loss"),
-                  f"{r['seconds']:.0f}")
+        t.add_row(
+            str(r["epoch"]),
+            f(r, "loss"),
+            f(r, "mse"),
+            f(r, "pj"),
+            f(r, "bl"),
+            f(r, "ja"),
+            f(r, "val_loss"),
+            f"{r['seconds']:.0f}",
+        )
     console.print(t)
     for note in hist.get("notes", []):
         console.print(f"[yellow]note:[/] {note}")
@@ -222,9 +287,16 @@ def apply_cmd(
     t = Table(title=f"refined predictions -> {out}")
     for c in ("keypoints", "frames", "mean conf", "2D error px", "JDR"):
         t.add_column(c, justify="right")
-    for name, kp, cf in (("raw soft-argmax", res["raw_keypoints"], res["raw_confidence"]),
-                         ("MVF refined", res["keypoints"], res["confidence"])):
+    for name, kp, cf in (
+        ("raw soft-argmax", res["raw_keypoints"], res["raw_confidence"]),
+        ("MVF refined", res["keypoints"], res["confidence"]),
+    ):
         e, j = _err2d(kp, d.keypoints2d_gt, d.skeleton)
-        t.add_row(name, str(d.n_frames), f"{np.mean(cf):.3f}", "-" if e is None else f"{e:.2f}",
-                  "-" if j is None else f"{100 * j:.1f}%")
+        t.add_row(
+            name,
+            str(d.n_frames),
+            f"{np.mean(cf):.3f}",
+            "-" if e is None else f"{e:.2f}",
+            "-" if j is None else f"{100 * j:.1f}%",
+        )
     console.print(t)

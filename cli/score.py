@@ -11,9 +11,19 @@ import typer
 from .common import console, guard
 
 #: library parameter -> this command's flag (library messages name parameters)
-FLAGS = {"gt": "--gt", "preds2d": "--preds2d", "prior": "--prior", "R": "--R", "by": "--by",
-         "head_size_px": "--head-size", "bone_reference": "--bone-ref", "pck_threshold_mm": "--pck-threshold",
-         "pck_frame": "--pck-frame", "jdr_factor": "--jdr-factor", "pcp_alpha": "--pcp-alpha"}
+FLAGS = {
+    "gt": "--gt",
+    "preds2d": "--preds2d",
+    "prior": "--prior",
+    "R": "--R",
+    "by": "--by",
+    "head_size_px": "--head-size",
+    "bone_reference": "--bone-ref",
+    "pck_threshold_mm": "--pck-threshold",
+    "pck_frame": "--pck-frame",
+    "jdr_factor": "--jdr-factor",
+    "pcp_alpha": "--pcp-alpha",
+}
 
 
 @contextmanager
@@ -32,29 +42,70 @@ def flags(names: dict[str, str]):
 
 def score(
     pred3d: Annotated[Path, typer.Argument(help="Predicted 3D poses file (.npz/.h5), e.g. from `ppp triangulate`.")],
-    gt: Annotated[Optional[Path], typer.Option("--gt", help="Ground truth: a poses file, or a predictions file holding joints3d_gt (from `ppp simulate`).")] = None,
-    prior: Annotated[Optional[Path], typer.Option("--prior", help="Prior bundle with occupancy matrices (default: the shipped prior).")] = None,
-    R: Annotated[Optional[list[float]], typer.Option("--R", help="PPP bone-length tolerance |len/ref - 1| <= R; repeat for several (default 0.2).")] = None,
+    gt: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--gt", help="Ground truth: a poses file, or a predictions file holding joints3d_gt (from `ppp simulate`)."
+        ),
+    ] = None,
+    prior: Annotated[
+        Optional[Path],
+        typer.Option("--prior", help="Prior bundle with occupancy matrices (default: the shipped prior)."),
+    ] = None,
+    R: Annotated[
+        Optional[list[float]],
+        typer.Option("--R", help="PPP bone-length tolerance |len/ref - 1| <= R; repeat for several (default 0.2)."),
+    ] = None,
     by: Annotated[str, typer.Option("--by", help="Summary groups: action, subject or sequence.")] = "action",
-    json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the full report (JSON, data_specs/report.md).")] = None,
-    csv_out: Annotated[Optional[Path], typer.Option("--csv", help="Write one row per frame with each metric (CSV).")] = None,
-    preds2d: Annotated[Optional[Path], typer.Option("--preds2d", help="2D predictions file with keypoints2d_gt, for JDR.")] = None,
-    head_size: Annotated[Optional[float], typer.Option("--head-size", help="JDR: fixed head size in pixels (default: per-frame GT head-neck distance).")] = None,
-    bone_ref: Annotated[str, typer.Option("--bone-ref", help="PPP bone reference: auto (GT if --gt, else self), gt, self (per-subject median of the prediction), prior (prior's median).")] = "auto",
+    json_out: Annotated[
+        Optional[Path], typer.Option("--json", help="Write the full report (JSON, data_specs/report.md).")
+    ] = None,
+    csv_out: Annotated[
+        Optional[Path], typer.Option("--csv", help="Write one row per frame with each metric (CSV).")
+    ] = None,
+    preds2d: Annotated[
+        Optional[Path], typer.Option("--preds2d", help="2D predictions file with keypoints2d_gt, for JDR.")
+    ] = None,
+    head_size: Annotated[
+        Optional[float],
+        typer.Option("--head-size", help="JDR: fixed head size in pixels (default: per-frame GT head-neck distance)."),
+    ] = None,
+    bone_ref: Annotated[
+        str,
+        typer.Option(
+            "--bone-ref",
+            help="PPP bone reference: auto (GT if --gt, else self), gt, self (per-subject median of the prediction), prior (prior's median).",
+        ),
+    ] = "auto",
     pck_threshold: Annotated[float, typer.Option("--pck-threshold", help="PCK3D threshold in mm.")] = 150.0,
-    pck_frame: Annotated[str, typer.Option("--pck-frame", help="PCK/AUC on 'absolute' or 'root_relative' errors.")] = "absolute",
-    jdr_factor: Annotated[float, typer.Option("--jdr-factor", help="JDR: detected when the 2D error <= factor x head size.")] = 0.5,
-    pcp_alpha: Annotated[float, typer.Option("--pcp-alpha", help="PCP: both endpoints within alpha x limb length.")] = 0.5,
+    pck_frame: Annotated[
+        str, typer.Option("--pck-frame", help="PCK/AUC on 'absolute' or 'root_relative' errors.")
+    ] = "absolute",
+    jdr_factor: Annotated[
+        float, typer.Option("--jdr-factor", help="JDR: detected when the 2D error <= factor x head size.")
+    ] = 0.5,
+    pcp_alpha: Annotated[
+        float, typer.Option("--pcp-alpha", help="PCP: both endpoints within alpha x limb length.")
+    ] = 0.5,
 ):
     """Score 3D poses: MPJPE / PA / N-MPJPE / PCK / AUC, PPP@R (plausibility), PCP, and JDR of 2D predictions."""
     with guard(), flags(FLAGS):
         from ppp_toolkit.metrics.params import Params
         from ppp_toolkit.metrics.workflow import score_files
 
-        params = Params(R=tuple(R) if R else (0.2,), pck_threshold_mm=pck_threshold, pck_frame=pck_frame,
-                        jdr_factor=jdr_factor, head_size_px=head_size, pcp_alpha=pcp_alpha, by=by,
-                        bone_reference=bone_ref)
-        res = score_files(pred3d, gt=gt, preds2d=preds2d, prior=prior, params=params, json_out=json_out, csv_out=csv_out)
+        params = Params(
+            R=tuple(R) if R else (0.2,),
+            pck_threshold_mm=pck_threshold,
+            pck_frame=pck_frame,
+            jdr_factor=jdr_factor,
+            head_size_px=head_size,
+            pcp_alpha=pcp_alpha,
+            by=by,
+            bone_reference=bone_ref,
+        )
+        res = score_files(
+            pred3d, gt=gt, preds2d=preds2d, prior=prior, params=params, json_out=json_out, csv_out=csv_out
+        )
         print_report(res.report, json_out, csv_out)
 
 
@@ -130,7 +181,9 @@ def print_report(d: dict, json_out=None, csv_out=None) -> None:
                 name = "bone" if k.startswith("bones") else "joint"
                 parts.append(f"{k}: " + ", ".join(f"{x[name]} {_fmt(x['rate'], 'rate')}" for x in lst[:3]))
         if parts:
-            console.print("[bold]most frequent PPP failures[/] (share of frames) — " + "; ".join(parts), highlight=False)
+            console.print(
+                "[bold]most frequent PPP failures[/] (share of frames) — " + "; ".join(parts), highlight=False
+            )
     for p, what in ((json_out, "report"), (csv_out, "per-frame table")):
         if p is not None:
             console.print(f"wrote {what}: {p}", highlight=False)

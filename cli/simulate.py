@@ -12,22 +12,49 @@ from .common import console, guard, parse_int_list
 
 def simulate(
     poses: Annotated[Path, typer.Argument(help="Poses file (.npz/.h5, mm, z-up), e.g. from `ppp import-mocap`.")],
-    rig: Annotated[Path, typer.Option("--rig", help="Camera rig: Human3.6M JSON (with --subject) or anipose/Pose2Sim TOML.")],
+    rig: Annotated[
+        Path, typer.Option("--rig", help="Camera rig: Human3.6M JSON (with --subject) or anipose/Pose2Sim TOML.")
+    ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output predictions file (.npz or .h5).")],
-    noise: Annotated[str, typer.Option("--noise", help="Detector-error model: clean, typical, hard or a JSON file (data_specs/noise-models.md).")] = "typical",
-    subject: Annotated[str, typer.Option("--subject", help="Human3.6M subject whose extrinsics to use (JSON rigs only).")] = "S9",
-    views: Annotated[Optional[str], typer.Option("--views", help="Comma-separated camera indices, e.g. 0,1,2,3 (default: all).")] = None,
+    noise: Annotated[
+        str,
+        typer.Option(
+            "--noise", help="Detector-error model: clean, typical, hard or a JSON file (data_specs/noise-models.md)."
+        ),
+    ] = "typical",
+    subject: Annotated[
+        str, typer.Option("--subject", help="Human3.6M subject whose extrinsics to use (JSON rigs only).")
+    ] = "S9",
+    views: Annotated[
+        Optional[str], typer.Option("--views", help="Comma-separated camera indices, e.g. 0,1,2,3 (default: all).")
+    ] = None,
     seed: Annotated[int, typer.Option("--seed", help="Random seed (same seed -> identical output).")] = 0,
-    center: Annotated[bool, typer.Option("--center/--no-center", help="Place each sequence under the rig's look-at point (default) or use the poses' coordinates as they are.")] = True,
-    up: Annotated[str, typer.Option("--up", help="The rig world's up axis: auto (from the cameras), x, y, z, -x, -y, -z.")] = "auto",
-    stride: Annotated[int, typer.Option("--stride", min=1, help="Use every N-th frame (e.g. 4 turns 120 fps mocap into 30 fps).")] = 1,
-    convention: Annotated[str, typer.Option("--convention", help="Joint convention applied to the ground truth before projection: mocap (identity), openpose or a JSON file (data_specs/conventions.md).")] = "mocap",
+    center: Annotated[
+        bool,
+        typer.Option(
+            "--center/--no-center",
+            help="Place each sequence under the rig's look-at point (default) or use the poses' coordinates as they are.",
+        ),
+    ] = True,
+    up: Annotated[
+        str, typer.Option("--up", help="The rig world's up axis: auto (from the cameras), x, y, z, -x, -y, -z.")
+    ] = "auto",
+    stride: Annotated[
+        int, typer.Option("--stride", min=1, help="Use every N-th frame (e.g. 4 turns 120 fps mocap into 30 fps).")
+    ] = 1,
+    convention: Annotated[
+        str,
+        typer.Option(
+            "--convention",
+            help="Joint convention applied to the ground truth before projection: mocap (identity), openpose or a JSON file (data_specs/conventions.md).",
+        ),
+    ] = "mocap",
 ):
     """Project ground-truth poses through a real rig and add realistic detector errors."""
     with guard():
-        from ppp_toolkit.io.calibration import read_rig
         from ppp_toolkit.conventions import builtin_conventions, check_skeleton, load_convention
         from ppp_toolkit.errors import InputError
+        from ppp_toolkit.io.calibration import read_rig
         from ppp_toolkit.io.formats import read_poses, write_predictions
         from ppp_toolkit.io.store import check_format, provenance
         from ppp_toolkit.simulate import PRESETS, load_noise_model, parse_up, simulate_predictions
@@ -46,10 +73,20 @@ def simulate(
         if p.n_frames == 0:
             raise InputError(f"{poses}: no frames")
         pred = simulate_predictions(p, cams, model, seed=seed, views=v, center=center, up=up, convention=conv)
-        inputs = ([poses, rig] + ([Path(noise)] if noise not in PRESETS else [])
-                  + ([Path(convention)] if convention not in builtin_conventions() else []))
-        params = {"noise": model.to_dict(), "views": pred.meta["views"], "subject": subject if rig.suffix.lower() == ".json" else None,
-                  "center": center, "up": up, "stride": stride, "convention": conv.name}
+        inputs = (
+            [poses, rig]
+            + ([Path(noise)] if noise not in PRESETS else [])
+            + ([Path(convention)] if convention not in builtin_conventions() else [])
+        )
+        params = {
+            "noise": model.to_dict(),
+            "views": pred.meta["views"],
+            "subject": subject if rig.suffix.lower() == ".json" else None,
+            "center": center,
+            "up": up,
+            "stride": stride,
+            "convention": conv.name,
+        }
         write_predictions(out, pred, prov=provenance(inputs=inputs, params=params, seed=seed))
 
         _summary(pred, out, model.name)
@@ -73,18 +110,28 @@ def _summary(pred, out, noise_name):
     t.add_row("noise model / seed", f"{noise_name} / {pred.meta['seed']}")
     conv = pred.meta.get("convention", {})
     n_conv = len(conv.get("definition", {}).get("joints", {}))
-    t.add_row("joint convention", f"{conv.get('name', 'mocap')}" + (f" ({n_conv} joints moved)" if n_conv else " (identity)"))
+    t.add_row(
+        "joint convention", f"{conv.get('name', 'mocap')}" + (f" ({n_conv} joints moved)" if n_conv else " (identity)")
+    )
     pl = pred.meta["placement"]
     if pl.get("center"):
-        t.add_row("placement", f"{len(pl['sequences'])} sequence(s) under look-at "
-                  + "(" + ", ".join(f"{x:.0f}" for x in pl["look_at_mm"]) + ") mm, up " + str([round(x, 3) for x in pl["up"]]))
+        t.add_row(
+            "placement",
+            f"{len(pl['sequences'])} sequence(s) under look-at "
+            + "("
+            + ", ".join(f"{x:.0f}" for x in pl["look_at_mm"])
+            + ") mm, up "
+            + str([round(x, 3) for x in pl["up"]]),
+        )
     else:
         t.add_row("placement", "as given (--no-center)")
     t.add_row("missing points (all causes)", f"{100 * r['missing']:.2f} %")
     t.add_row("  outside image / behind camera", f"{100 * r['outside']:.2f} %")
     t.add_row("  missed detections", f"{100 * r['missed']:.2f} %")
     t.add_row("gross outliers", f"{100 * r['outlier']:.2f} %")
-    t.add_row("views with a limb / body swap", f"{100 * r['swap_limb_views']:.2f} % / {100 * r['swap_body_views']:.2f} %")
+    t.add_row(
+        "views with a limb / body swap", f"{100 * r['swap_limb_views']:.2f} % / {100 * r['swap_body_views']:.2f} %"
+    )
     if vis.any():
         t.add_row("pixel error median / 95th pct", f"{np.median(err[vis]):.2f} / {np.percentile(err[vis], 95):.2f} px")
         t.add_row("mean confidence (visible)", f"{pred.confidence[vis].mean():.3f}")

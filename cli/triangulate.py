@@ -20,32 +20,133 @@ METHOD_HELP = "; ".join(f"{m.name}: {m.description}" for m in REGISTRY.values())
 
 
 def triangulate(
-    preds: Annotated[list[Path], typer.Argument(help="Predictions file (.npz/.h5): keypoints2d, confidence and cameras (e.g. from `ppp simulate`), or one OpenPose JSON folder per camera (with --rig).")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Output poses file: .npz or .h5 (or .trc / .csv, see --format).")],
+    preds: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Predictions file (.npz/.h5): keypoints2d, confidence and cameras (e.g. from `ppp simulate`), or one OpenPose JSON folder per camera (with --rig)."
+        ),
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Output poses file: .npz or .h5 (or .trc / .csv, see --format).")
+    ],
     method: Annotated[MethodChoice, typer.Option("--method", help=METHOD_HELP + ".")] = "ht",
-    prior: Annotated[Optional[Path], typer.Option("--prior", help="Prior bundle (.h5) for HT (default: the prior shipped with the package).")] = None,
-    lambdas: Annotated[Optional[str], typer.Option("--lambdas", help="HT prior weights, one per hop, e.g. 0.1,0.05,0.05 (default: tuned values stored in the prior).")] = None,
-    hops: Annotated[Optional[str], typer.Option("--hops", help="KCS hops of the prior to use, e.g. 0,1,2 (default: the prior's).")] = None,
-    dims: Annotated[Optional[str], typer.Option("--dims", help="PCA components per hop, e.g. 25,20,15 (default: the prior's).")] = None,
-    min_views: Annotated[int, typer.Option("--min-views", help="Views a joint needs; below it LT/AT give NaN and HT fills it from the prior.")] = 2,
-    robust: Annotated[Optional[bool], typer.Option("--robust/--no-robust", help="Down-weight outlier views (Cauchy IRLS) for AT and HT (default: on for HT, off for AT).")] = None,
-    rooting: Annotated[Optional[str], typer.Option("--rooting", help="HT prior rooting: self (prior on Y minus its own pelvis, default) or at (the paper's: AT pelvis).")] = None,
-    robust_scale: Annotated[str, typer.Option("--robust-scale", help="Cauchy scale: auto (default: 2.43 × the median first-pass residual, bounded; 10 px at f = 1150 on the simulated typical preset) or a number in normalised image units (pixels / focal length, e.g. 0.0087).")] = "auto",
-    adapt: Annotated[bool, typer.Option("--adapt/--no-adapt", help="HT: self-calibrate the prior's mean to each sequence's own shape (first-pass robust AT) when it has at least --adapt-min-frames frames.")] = True,
-    adapt_min_frames: Annotated[Optional[int], typer.Option("--adapt-min-frames", help="HT: frames a sequence needs for --adapt (default 20).")] = None,
-    ppca_beta: Annotated[Optional[float], typer.Option("--ppca-beta", help="HT: weight of the probabilistic-PCA penalty inside the prior's subspaces (0 = the paper's prior; default 1).")] = None,
-    normalization: Annotated[Optional[str], typer.Option("--normalization", help="DLT row normalisation: angle (default) or metric.")] = None,
-    up: Annotated[str, typer.Option("--up", help="World up for HT's body frame: auto (the cameras' mean image-up when they agree on an axis, else estimated from the AT poses), x, y, z, -x, -y, -z or a,b,c.")] = "auto",
-    units: Annotated[Optional[str], typer.Option("--units", help="Units of the written joints3d: mm or m (default: m for .trc, mm otherwise).")] = None,
-    fmt: Annotated[Optional[str], typer.Option("--format", help="Output format: npz, h5, trc (OpenSim) or csv (tidy); default from the suffix of --out.")] = None,
-    rig: Annotated[Optional[Path], typer.Option("--rig", help="JSON folders only: calibration TOML (anipose/Pose2Sim), cameras in folder order.")] = None,
-    keypoints: Annotated[str, typer.Option("--keypoints", help="JSON folders only: detector layout body25b, body25, coco17, halpe26 or a layout JSON.")] = "body25b",
-    skeleton: Annotated[str, typer.Option("--skeleton", help="JSON folders only: h36m17 (needed by HT) or native (the detector's joints).")] = "h36m17",
+    prior: Annotated[
+        Optional[Path],
+        typer.Option("--prior", help="Prior bundle (.h5) for HT (default: the prior shipped with the package)."),
+    ] = None,
+    lambdas: Annotated[
+        Optional[str],
+        typer.Option(
+            "--lambdas",
+            help="HT prior weights, one per hop, e.g. 0.1,0.05,0.05 (default: tuned values stored in the prior).",
+        ),
+    ] = None,
+    hops: Annotated[
+        Optional[str], typer.Option("--hops", help="KCS hops of the prior to use, e.g. 0,1,2 (default: the prior's).")
+    ] = None,
+    dims: Annotated[
+        Optional[str], typer.Option("--dims", help="PCA components per hop, e.g. 25,20,15 (default: the prior's).")
+    ] = None,
+    min_views: Annotated[
+        int,
+        typer.Option(
+            "--min-views", help="Views a joint needs; below it LT/AT give NaN and HT fills it from the prior."
+        ),
+    ] = 2,
+    robust: Annotated[
+        Optional[bool],
+        typer.Option(
+            "--robust/--no-robust",
+            help="Down-weight outlier views (Cauchy IRLS) for AT and HT (default: on for HT, off for AT).",
+        ),
+    ] = None,
+    rooting: Annotated[
+        Optional[str],
+        typer.Option(
+            "--rooting",
+            help="HT prior rooting: self (prior on Y minus its own pelvis, default) or at (the paper's: AT pelvis).",
+        ),
+    ] = None,
+    robust_scale: Annotated[
+        str,
+        typer.Option(
+            "--robust-scale",
+            help="Cauchy scale: auto (default: 2.43 × the median first-pass residual, bounded; 10 px at f = 1150 on the simulated typical preset) or a number in normalised image units (pixels / focal length, e.g. 0.0087).",
+        ),
+    ] = "auto",
+    adapt: Annotated[
+        bool,
+        typer.Option(
+            "--adapt/--no-adapt",
+            help="HT: self-calibrate the prior's mean to each sequence's own shape (first-pass robust AT) when it has at least --adapt-min-frames frames.",
+        ),
+    ] = True,
+    adapt_min_frames: Annotated[
+        Optional[int], typer.Option("--adapt-min-frames", help="HT: frames a sequence needs for --adapt (default 20).")
+    ] = None,
+    ppca_beta: Annotated[
+        Optional[float],
+        typer.Option(
+            "--ppca-beta",
+            help="HT: weight of the probabilistic-PCA penalty inside the prior's subspaces (0 = the paper's prior; default 1).",
+        ),
+    ] = None,
+    normalization: Annotated[
+        Optional[str], typer.Option("--normalization", help="DLT row normalisation: angle (default) or metric.")
+    ] = None,
+    up: Annotated[
+        str,
+        typer.Option(
+            "--up",
+            help="World up for HT's body frame: auto (the cameras' mean image-up when they agree on an axis, else estimated from the AT poses), x, y, z, -x, -y, -z or a,b,c.",
+        ),
+    ] = "auto",
+    units: Annotated[
+        Optional[str],
+        typer.Option("--units", help="Units of the written joints3d: mm or m (default: m for .trc, mm otherwise)."),
+    ] = None,
+    fmt: Annotated[
+        Optional[str],
+        typer.Option(
+            "--format", help="Output format: npz, h5, trc (OpenSim) or csv (tidy); default from the suffix of --out."
+        ),
+    ] = None,
+    rig: Annotated[
+        Optional[Path],
+        typer.Option("--rig", help="JSON folders only: calibration TOML (anipose/Pose2Sim), cameras in folder order."),
+    ] = None,
+    keypoints: Annotated[
+        str,
+        typer.Option(
+            "--keypoints", help="JSON folders only: detector layout body25b, body25, coco17, halpe26 or a layout JSON."
+        ),
+    ] = "body25b",
+    skeleton: Annotated[
+        str,
+        typer.Option("--skeleton", help="JSON folders only: h36m17 (needed by HT) or native (the detector's joints)."),
+    ] = "h36m17",
     fps: Annotated[float, typer.Option("--fps", help="JSON folders only: frame rate of the recording.")] = 30.0,
-    smooth: Annotated[float, typer.Option("--smooth", help="Temporal smoothing: zero-phase Butterworth low-pass of the 3D trajectories with this cut-off in Hz, per trial (after an isolated-outlier step); 0 = off.")] = 0.0,
+    smooth: Annotated[
+        float,
+        typer.Option(
+            "--smooth",
+            help="Temporal smoothing: zero-phase Butterworth low-pass of the 3D trajectories with this cut-off in Hz, per trial (after an isolated-outlier step); 0 = off.",
+        ),
+    ] = 0.0,
     smooth_order: Annotated[int, typer.Option("--smooth-order", help="Order of the --smooth Butterworth filter.")] = 4,
-    threads: Annotated[int, typer.Option("--threads", help="CPU threads of the compiled kernels (0 = every core); the result does not depend on it.")] = 0,
-    backend: Annotated[BackendChoice, typer.Option("--backend", help="numba (compiled kernels, default) or numpy (the vectorised reference; same results to 1e-6 mm, several times slower).")] = "numba",
+    threads: Annotated[
+        int,
+        typer.Option(
+            "--threads", help="CPU threads of the compiled kernels (0 = every core); the result does not depend on it."
+        ),
+    ] = 0,
+    backend: Annotated[
+        BackendChoice,
+        typer.Option(
+            "--backend",
+            help="numba (compiled kernels, default) or numpy (the vectorised reference; same results to 1e-6 mm, several times slower).",
+        ),
+    ] = "numba",
 ):
     """Triangulate multi-view 2D keypoints into 3D poses."""
     with guard(flags=FLAGS):
@@ -62,28 +163,69 @@ def triangulate(
         if hp is not None and dm is not None and len(dm) != len(hp):
             raise InputError(f"--dims: {len(dm)} value(s) for {len(hp)} hop(s) {hp}; give one D per hop")
         cfg = TriangulationConfig.from_options(
-            method=method.value, lambdas=lam, hops=hp, dims=dm, min_views=min_views, robust=robust, rooting=rooting,
-            robust_scale=_scale(robust_scale), normalization=normalization, up=parse_up(up, "--up"), threads=threads,
-            backend=backend.value, adapt=adapt, adapt_min_frames=adapt_min_frames, ppca_beta=ppca_beta)
+            method=method.value,
+            lambdas=lam,
+            hops=hp,
+            dims=dm,
+            min_views=min_views,
+            robust=robust,
+            rooting=rooting,
+            robust_scale=_scale(robust_scale),
+            normalization=normalization,
+            up=parse_up(up, "--up"),
+            threads=threads,
+            backend=backend.value,
+            adapt=adapt,
+            adapt_min_frames=adapt_min_frames,
+            ppca_beta=ppca_beta,
+        )
         bar = _Bar()
         try:
-            run = triangulate_file(preds, out, cfg, prior=prior, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps,
-                                   smooth=smooth, smooth_order=smooth_order, units=units, fmt=fmt, progress=bar,
-                                   before_run=_announce)
+            run = triangulate_file(
+                preds,
+                out,
+                cfg,
+                prior=prior,
+                rig=rig,
+                keypoints=keypoints,
+                skeleton=skeleton,
+                fps=fps,
+                smooth=smooth,
+                smooth_order=smooth_order,
+                units=units,
+                fmt=fmt,
+                progress=bar,
+                before_run=_announce,
+            )
         finally:
             bar.stop()
         _summary(run.result, run.predictions, out)
         sm = run.smooth
         if sm:
-            console.print(f"temporal smoothing: Butterworth order {sm['order']}, cut-off {sm['cutoff_hz']:g} Hz at {sm['fps']:g} fps, "
-                          f"{sm['sequences']} sequence(s), {sm['outliers']} isolated outlier joint(s) replaced")
+            console.print(
+                f"temporal smoothing: Butterworth order {sm['order']}, cut-off {sm['cutoff_hz']:g} Hz at {sm['fps']:g} fps, "
+                f"{sm['sequences']} sequence(s), {sm['outliers']} isolated outlier joint(s) replaced"
+            )
 
 
 #: library parameter names -> the flags that set them (for error messages)
-FLAGS = {"min_views": "--min-views", "lambdas": "--lambdas", "hops": "--hops", "dims": "--dims", "rooting": "--rooting",
-         "robust_scale": "--robust-scale", "normalization": "--normalization", "threads": "--threads",
-         "backend": "--backend", "adapt_min_frames": "--adapt-min-frames", "ppca_beta": "--ppca-beta", "up": "--up",
-         "units": "--units", "smooth": "--smooth", "method": "--method"}
+FLAGS = {
+    "min_views": "--min-views",
+    "lambdas": "--lambdas",
+    "hops": "--hops",
+    "dims": "--dims",
+    "rooting": "--rooting",
+    "robust_scale": "--robust-scale",
+    "normalization": "--normalization",
+    "threads": "--threads",
+    "backend": "--backend",
+    "adapt_min_frames": "--adapt-min-frames",
+    "ppca_beta": "--ppca-beta",
+    "up": "--up",
+    "units": "--units",
+    "smooth": "--smooth",
+    "method": "--method",
+}
 
 
 def _announce(preds, cfg):
@@ -108,8 +250,14 @@ class _Bar:
                 return
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-            self.bar = Progress(TextColumn("triangulating"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                                console=console, transient=True)
+            self.bar = Progress(
+                TextColumn("triangulating"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeRemainingColumn(),
+                console=console,
+                transient=True,
+            )
             self.bar.start()
             self.task = self.bar.add_task("frames", total=total)
         self.bar.update(self.task, completed=done)
@@ -128,7 +276,9 @@ def _scale(text: str):
     try:
         return float(text)
     except ValueError:
-        raise InputError(f"--robust-scale: expected 'auto' or a number > 0 (normalised image units), got '{text}'") from None
+        raise InputError(
+            f"--robust-scale: expected 'auto' or a number > 0 (normalised image units), got '{text}'"
+        ) from None
 
 
 def _summary(res, p, out):
@@ -150,25 +300,35 @@ def _summary(res, p, out):
     t.add_row("frames x views x joints", f"{F} x {V} x {J}")
     rs = s.get("robust_scale")
     if rs:
-        src = rs["source"] + (f", median residual {rs['median_residual'] * 1150:.1f} px" if rs.get("median_residual") else "")
+        src = rs["source"] + (
+            f", median residual {rs['median_residual'] * 1150:.1f} px" if rs.get("median_residual") else ""
+        )
         t.add_row("robust scale (at f = 1150 px)", f"{rs['px_at_f1150']:.1f} px ({src})")
     sc = s.get("self_calibration")
     if sc:
         if not sc["enabled"]:
             t.add_row("self-calibrated prior", "off (--no-adapt)")
         else:
-            t.add_row("self-calibrated prior", f"{sc['sequences_adapted']} of {sc['sequences']} sequence(s) "
-                      f"(>= {sc['min_frames']} frames; {sc['frames_sampled']} frames sampled)")
+            t.add_row(
+                "self-calibrated prior",
+                f"{sc['sequences_adapted']} of {sc['sequences']} sequence(s) "
+                f"(>= {sc['min_frames']} frames; {sc['frames_sampled']} frames sampled)",
+            )
             ad = [q for q in sc.get("per_sequence", []) if q["adapted"]]
             if ad:
                 hw = np.median([q["hip_width_mm"] for q in ad])
                 ps = np.median([q["pelvis_to_shoulders_mm"] for q in ad])
                 pm = sc["prior_mean"]
-                t.add_row("  hip width / pelvis-shoulders", f"{hw:.0f} / {ps:.0f} mm (prior {pm['hip_width_mm']:.0f} / "
-                          f"{pm['pelvis_to_shoulders_mm']:.0f})")
+                t.add_row(
+                    "  hip width / pelvis-shoulders",
+                    f"{hw:.0f} / {ps:.0f} mm (prior {pm['hip_width_mm']:.0f} / {pm['pelvis_to_shoulders_mm']:.0f})",
+                )
     sel = (p.meta or {}).get("openpose", {}).get("person_selection")
     if sel:  # read from JSON folders
-        t.add_row("frames needing a person choice", f"{sel['frames_needing_choice']} (not the first listed: {sel['frames_choice_not_first']})")
+        t.add_row(
+            "frames needing a person choice",
+            f"{sel['frames_needing_choice']} (not the first listed: {sel['frames_choice_not_first']})",
+        )
     t.add_row("NaN frames (no usable view)", str(s["nan_frames"]))
     t.add_row("NaN joints", str(s["nan_joints"]))
     t.add_row("filled joints (from the prior)", str(s["filled_joints"]))

@@ -28,20 +28,75 @@ def _methods_callback(value):
 
 
 def validate(
-    preds: Annotated[list[Path], typer.Argument(help="Predictions file (.npz/.h5) with >= 3 cameras, or one OpenPose JSON folder per camera (with --rig).")],
-    method: Annotated[Optional[list[str]], typer.Option("--method", callback=_methods_callback, help="Method spec, repeatable: lt, at, at:robust, ht, ht:plain (NAME[:robust|:plain]; no variant = triangulate's default: AT plain, HT robust). Default: at and ht.")] = None,
-    prior: Annotated[Optional[Path], typer.Option("--prior", help="Prior bundle (.h5) for HT (default: the prior shipped with the package).")] = None,
-    lambdas: Annotated[Optional[str], typer.Option("--lambdas", help="HT prior weights, one per hop of the prior, e.g. 0.03,0,0.003 (default: the prior's).")] = None,
-    min_views: Annotated[int, typer.Option("--min-views", help="Views a joint needs among the V - 1 cameras left; below it LT/AT give NaN and HT fills it from the prior.")] = 2,
-    min_confidence: Annotated[float, typer.Option("--min-confidence", help="Compare a held-out detection only when its confidence is >= this (and > 0); 0 = every detection. The triangulation still uses every point.")] = 0.0,
-    json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the report (JSON, data_specs/validate.md).")] = None,
-    csv_out: Annotated[Optional[Path], typer.Option("--csv", help="Write one row per (method, camera, joint), plus COMBINED rows (CSV).")] = None,
-    rig: Annotated[Optional[Path], typer.Option("--rig", help="JSON folders only: calibration TOML (anipose/Pose2Sim), cameras in folder order.")] = None,
-    keypoints: Annotated[str, typer.Option("--keypoints", help="JSON folders only: detector layout body25b, body25, coco17, halpe26 or a layout JSON.")] = "body25b",
-    skeleton: Annotated[str, typer.Option("--skeleton", help="JSON folders only: h36m17 (needed by HT) or native (the detector's joints).")] = "h36m17",
+    preds: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Predictions file (.npz/.h5) with >= 3 cameras, or one OpenPose JSON folder per camera (with --rig)."
+        ),
+    ],
+    method: Annotated[
+        Optional[list[str]],
+        typer.Option(
+            "--method",
+            callback=_methods_callback,
+            help="Method spec, repeatable: lt, at, at:robust, ht, ht:plain (NAME[:robust|:plain]; no variant = triangulate's default: AT plain, HT robust). Default: at and ht.",
+        ),
+    ] = None,
+    prior: Annotated[
+        Optional[Path],
+        typer.Option("--prior", help="Prior bundle (.h5) for HT (default: the prior shipped with the package)."),
+    ] = None,
+    lambdas: Annotated[
+        Optional[str],
+        typer.Option(
+            "--lambdas", help="HT prior weights, one per hop of the prior, e.g. 0.03,0,0.003 (default: the prior's)."
+        ),
+    ] = None,
+    min_views: Annotated[
+        int,
+        typer.Option(
+            "--min-views",
+            help="Views a joint needs among the V - 1 cameras left; below it LT/AT give NaN and HT fills it from the prior.",
+        ),
+    ] = 2,
+    min_confidence: Annotated[
+        float,
+        typer.Option(
+            "--min-confidence",
+            help="Compare a held-out detection only when its confidence is >= this (and > 0); 0 = every detection. The triangulation still uses every point.",
+        ),
+    ] = 0.0,
+    json_out: Annotated[
+        Optional[Path], typer.Option("--json", help="Write the report (JSON, data_specs/validate.md).")
+    ] = None,
+    csv_out: Annotated[
+        Optional[Path],
+        typer.Option("--csv", help="Write one row per (method, camera, joint), plus COMBINED rows (CSV)."),
+    ] = None,
+    rig: Annotated[
+        Optional[Path],
+        typer.Option("--rig", help="JSON folders only: calibration TOML (anipose/Pose2Sim), cameras in folder order."),
+    ] = None,
+    keypoints: Annotated[
+        str,
+        typer.Option(
+            "--keypoints", help="JSON folders only: detector layout body25b, body25, coco17, halpe26 or a layout JSON."
+        ),
+    ] = "body25b",
+    skeleton: Annotated[
+        str,
+        typer.Option("--skeleton", help="JSON folders only: h36m17 (needed by HT) or native (the detector's joints)."),
+    ] = "h36m17",
     fps: Annotated[float, typer.Option("--fps", help="JSON folders only: frame rate of the recording.")] = 30.0,
-    threads: Annotated[int, typer.Option("--threads", help="CPU threads of the compiled kernels (0 = every core); the result does not depend on it.")] = 0,
-    backend: Annotated[str, typer.Option("--backend", help="numba (compiled kernels, default) or numpy (the vectorised reference).")] = "numba",
+    threads: Annotated[
+        int,
+        typer.Option(
+            "--threads", help="CPU threads of the compiled kernels (0 = every core); the result does not depend on it."
+        ),
+    ] = 0,
+    backend: Annotated[
+        str, typer.Option("--backend", help="numba (compiled kernels, default) or numpy (the vectorised reference).")
+    ] = "numba",
 ):
     """Held-out-camera reprojection: triangulate without each camera in turn, reproject into it, compare with its detections (px)."""
     with guard():
@@ -62,7 +117,7 @@ def validate(
             msg = str(e)
             for name, flag in FLAGS.items():
                 if msg.startswith(name + ":"):
-                    raise InputError(flag + msg[len(name):]) from None
+                    raise InputError(flag + msg[len(name) :]) from None
             raise
         if backend == "numba":
             from ppp_toolkit.triangulation.kernels import cache_ready
@@ -169,20 +224,29 @@ def _print(res, source: str, json_out, csv_out) -> None:
     com = res.common()
     same = len({ov[m]["n"] for m in ms}) == 1 and com["n"] == ov[ms[0]]["n"]
     common = None if same else com
-    console.print(f"{source}: {F} frames, {V} cameras, {J} joints; each camera held out in turn, triangulated "
-                  f"from the other {V - 1}", highlight=False)
-    console.print(_table("held-out-camera reprojection error (px) per camera", "camera",
-                         res.per_camera(), ov, common, ms))
+    console.print(
+        f"{source}: {F} frames, {V} cameras, {J} joints; each camera held out in turn, triangulated "
+        f"from the other {V - 1}",
+        highlight=False,
+    )
+    console.print(
+        _table("held-out-camera reprojection error (px) per camera", "camera", res.per_camera(), ov, common, ms)
+    )
     console.print(_table("per joint (px; all held-out cameras)", "joint", res.per_joint(), ov, common, ms))
     tri = res.triangulated()
-    console.print(f"held-out 3D joints ({V} x {F} x {J}): "
-                  + "; ".join(f"{m} {tri[m]['nan']} NaN, {tri[m]['filled']} filled from the prior" for m in ms),
-                  highlight=False)
+    console.print(
+        f"held-out 3D joints ({V} x {F} x {J}): "
+        + "; ".join(f"{m} {tri[m]['nan']} NaN, {tri[m]['filled']} filled from the prior" for m in ms),
+        highlight=False,
+    )
     b = res.best()
     if b["method"] is not None:
-        on = (f"the {com['n']} points every method evaluated" if b["basis"] == "common" else "each method's own points")
-        console.print(f"[bold]best overall: {b['method']}[/] (lowest mean, {b['mean_px']:.2f} px; median "
-                      f"{b['median_px']:.2f} px; on {on})", highlight=False)
+        on = f"the {com['n']} points every method evaluated" if b["basis"] == "common" else "each method's own points"
+        console.print(
+            f"[bold]best overall: {b['method']}[/] (lowest mean, {b['mean_px']:.2f} px; median "
+            f"{b['median_px']:.2f} px; on {on})",
+            highlight=False,
+        )
     for p, what in ((json_out, "report"), (csv_out, "per (method, camera, joint) table")):
         if p is not None:
             console.print(f"wrote {what}: {p}", highlight=False)

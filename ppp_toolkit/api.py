@@ -42,6 +42,13 @@ def score(poses, gt=None, *, skeleton="h36m17", prior=None, R=(0.2,), subject=No
         sk = skeleton if isinstance(skeleton, Skeleton) else load_skeleton(skeleton)
     G = gt.joints3d if isinstance(gt, Poses) else gt
     bundle = prior if isinstance(prior, PriorBundle) else load_prior(prior)
-    fm = evaluate(X, sk, gt=G, prior=PlausibilityPrior.from_bundle(bundle), params=Params(R=R, **params),
-                  subject=subject, action=action)
+    fm = evaluate(
+        X,
+        sk,
+        gt=G,
+        prior=PlausibilityPrior.from_bundle(bundle),
+        params=Params(R=R, **params),
+        subject=subject,
+        action=action,
+    )
     return summarize(fm).to_dict()

@@ -44,8 +44,9 @@ def _normalised_points(rig_mm: Rig, people: np.ndarray) -> np.ndarray:
     return xn.reshape(F, V, P, K, 2)
 
 
-def _combination_errors(xn: np.ndarray, w: np.ndarray, basis: np.ndarray, R: np.ndarray, t: np.ndarray,
-                        Kmat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _combination_errors(
+    xn: np.ndarray, w: np.ndarray, basis: np.ndarray, R: np.ndarray, t: np.ndarray, Kmat: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Triangulate every keypoint of every combination and reproject it.
 
     ``xn (N, V, K, 2)`` normalised points (NaN = missing), ``w (N, V, K)`` confidences (0 =
@@ -84,7 +85,7 @@ def select_people(people, scores, n_people, rig: Rig, params: PersonSelectionPar
     mean_score = np.where(np.arange(P)[None, None, :] < npl[..., None], scores.mean(-1), -np.inf)
     order = np.argsort(-mean_score, axis=-1, kind="stable")  # (F, V, P)
     cap = max(1, prm.max_candidates)
-    while cap > 1 and cap ** V > prm.max_combinations:
+    while cap > 1 and cap**V > prm.max_combinations:
         cap -= 1
     ncand = np.minimum(npl, cap)
     choice = np.where(npl > 0, order[..., 0], -1)
@@ -93,7 +94,8 @@ def select_people(people, scores, n_people, rig: Rig, params: PersonSelectionPar
         "frames": int(F),
         "frames_needing_choice": int(need.sum()),
         "max_people_in_a_view": int(npl.max()) if npl.size else 0,
-        "frames_choice_not_first": 0, "views_choice_not_first": 0,
+        "frames_choice_not_first": 0,
+        "views_choice_not_first": 0,
         "rule": "min reprojection error of the per-view combination + 2D continuity (Viterbi)",
         "params": asdict(prm),
     }
@@ -131,8 +133,14 @@ def select_people(people, scores, n_people, rig: Rig, params: PersonSelectionPar
         ok = np.isfinite(xn).all(-1) & (w > 0)
         w = np.where(ok, w, 0.0)
         Cn = combos.shape[0]
-        err, nview = _combination_errors(np.where(ok[..., None], xn, np.nan).reshape(G * Cn, V, K, 2),
-                                         w.reshape(G * Cn, V, K), basis, ca["R"], ca["t"], ca["K"])
+        err, nview = _combination_errors(
+            np.where(ok[..., None], xn, np.nan).reshape(G * Cn, V, K, 2),
+            w.reshape(G * Cn, V, K),
+            basis,
+            ca["R"],
+            ca["t"],
+            ca["K"],
+        )
         err = err.reshape(G, Cn, V, K)
         tri = nview.reshape(G, Cn, K) >= 2
         err = np.where(ok & tri[:, :, None, :], err, np.nan)

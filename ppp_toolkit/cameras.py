@@ -120,12 +120,14 @@ class Camera:
         if self.dist.shape != (5,):
             raise InputError(f"{n}: dist: distortion must have at most 5 values [k1,k2,p1,p2,k3], got {self.dist.size}")
         if self.image_size.shape != (2,):
-            raise InputError(f"{n}: image_size: expected 2 values (width, height) in pixels, got {self.image_size.size}")
+            raise InputError(
+                f"{n}: image_size: expected 2 values (width, height) in pixels, got {self.image_size.size}"
+            )
         for key, a in (("K", self.K), ("R", self.R), ("t", self.t), ("dist", self.dist)):
             if not np.all(np.isfinite(a)):
                 raise InputError(f"{n}: {key} has non-finite values ({a.tolist()})")
         if self.K[0, 0] == 0 or self.K[1, 1] == 0:
-            raise InputError(f"{n}: K has zero focal length (fx={self.K[0,0]}, fy={self.K[1,1]})")
+            raise InputError(f"{n}: K has zero focal length (fx={self.K[0, 0]}, fy={self.K[1, 1]})")
         if np.abs(self.K[2] - [0.0, 0.0, 1.0]).max() > 1e-12 or self.K[1, 0] != 0:
             raise InputError(
                 f"{n}: K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]]; got rows {self.K[1].tolist()}, {self.K[2].tolist()}"
@@ -136,7 +138,9 @@ class Camera:
             raise InputError(f"{n}: R is not a rotation (|R^T R - I| = {err:.2e}, det = {det:.6f}; expected 0 and 1)")
         sz = self.image_size
         if np.any(np.isinf(sz)) or np.any(sz[np.isfinite(sz)] <= 0):
-            raise InputError(f"{n}: image_size must be positive (width, height) in pixels or NaN if unknown, got {sz.tolist()}")
+            raise InputError(
+                f"{n}: image_size must be positive (width, height) in pixels or NaN if unknown, got {sz.tolist()}"
+            )
 
     @property
     def width(self) -> float:
@@ -257,7 +261,9 @@ class Camera:
     def scaled(self, world_scale: float = 1.0, pixel_scale: float = 1.0) -> "Camera":
         """Camera for a world scaled by ``world_scale`` and images by ``pixel_scale``."""
         S = np.diag([pixel_scale, pixel_scale, 1.0])
-        return replace(self, K=S @ self.K, t=self.t * world_scale, image_size=self.image_size * pixel_scale, rvec=self.rvec)
+        return replace(
+            self, K=S @ self.K, t=self.t * world_scale, image_size=self.image_size * pixel_scale, rvec=self.rvec
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -380,7 +386,9 @@ class Rig:
         for v in range(V):
             cams.append(
                 Camera(
-                    K[v], R[v], t[v],
+                    K[v],
+                    R[v],
+                    t[v],
                     dist[v] if dist is not None else np.zeros(5),
                     image_size[v] if image_size is not None else np.array([np.nan, np.nan]),
                     str(camera_names[v]) if camera_names is not None else f"cam{v}",

@@ -140,6 +140,7 @@ def convention_from_dict(d, source: str = "<dict>", base_dir: Path | None = None
 
     ``base_dir``: folder against which a relative skeleton path is resolved (the file's).
     """
+
     def fail(msg):
         raise InputError(f"{source}: {msg}")
 
@@ -154,15 +155,26 @@ def convention_from_dict(d, source: str = "<dict>", base_dir: Path | None = None
     for k in ("name", "description"):
         if k in d and not isinstance(d[k], str):
             fail(f"key '{k}': expected a string, got {d[k]!r}")
-    if "notes" in d and not (isinstance(d["notes"], str) or (isinstance(d["notes"], list) and all(isinstance(x, str) for x in d["notes"]))):
+    if "notes" in d and not (
+        isinstance(d["notes"], str) or (isinstance(d["notes"], list) and all(isinstance(x, str) for x in d["notes"]))
+    ):
         fail(f"key 'notes': expected a string or a list of strings, got {d['notes']!r}")
     skn = d["skeleton"]
     if not isinstance(skn, str) or not skn:
-        fail(f"key 'skeleton': expected a skeleton name ({', '.join(BUILTIN_SKELETONS)}) or a skeleton JSON path, got {skn!r}")
-    if skn not in BUILTIN_SKELETONS and base_dir is not None and not Path(skn).is_absolute() and (base_dir / skn).is_file():
+        fail(
+            f"key 'skeleton': expected a skeleton name ({', '.join(BUILTIN_SKELETONS)}) or a skeleton JSON path, got {skn!r}"
+        )
+    if (
+        skn not in BUILTIN_SKELETONS
+        and base_dir is not None
+        and not Path(skn).is_absolute()
+        and (base_dir / skn).is_file()
+    ):
         skn = str(base_dir / skn)
     if skn not in BUILTIN_SKELETONS and not Path(skn).is_file():
-        fail(f"key 'skeleton': unknown skeleton '{d['skeleton']}'; expected {', '.join(BUILTIN_SKELETONS)} or a skeleton JSON file")
+        fail(
+            f"key 'skeleton': unknown skeleton '{d['skeleton']}'; expected {', '.join(BUILTIN_SKELETONS)} or a skeleton JSON file"
+        )
     try:
         sk = load_skeleton(skn)
     except InputError as e:
@@ -185,7 +197,9 @@ def convention_from_dict(d, source: str = "<dict>", base_dir: Path | None = None
         if isinstance(src, str):
             src = {src: 1.0}
         if not isinstance(src, dict) or not src:
-            fail(f"key '{key}.from': expected a joint name or a non-empty object {{joint name: weight}}, got {spec.get('from')!r}")
+            fail(
+                f"key '{key}.from': expected a joint name or a non-empty object {{joint name: weight}}, got {spec.get('from')!r}"
+            )
         w = {}
         for j, v in src.items():
             if j not in sk.joint_names:
@@ -205,8 +219,14 @@ def convention_from_dict(d, source: str = "<dict>", base_dir: Path | None = None
         resolved[o] = (w, tuple(float(x) for x in off))
     order = {n: i for i, n in enumerate(sk.joint_names)}
     resolved = dict(sorted(resolved.items(), key=lambda kv: order[kv[0]]))
-    return Convention(name=str(d.get("name", "custom")), skeleton=sk, joints=resolved,
-                      description=str(d.get("description", "")), notes=d.get("notes"), source=source)
+    return Convention(
+        name=str(d.get("name", "custom")),
+        skeleton=sk,
+        joints=resolved,
+        description=str(d.get("description", "")),
+        notes=d.get("notes"),
+        source=source,
+    )
 
 
 def load_convention(name_or_path: str | Path | Convention = DEFAULT_CONVENTION) -> Convention:

@@ -12,12 +12,18 @@ from __future__ import annotations
 import numpy as np
 
 from .cameras import Camera, Rig
-from .types import Poses
 from .priors.bundle import PriorBundle
+from .types import Poses
 
 
-def ring_rig(n_views: int = 4, radius_mm: float = 4500.0, height_mm: float = 1600.0,
-             target=(0.0, 0.0, 900.0), focal_px: float = 1150.0, size=(1000, 1000)) -> Rig:
+def ring_rig(
+    n_views: int = 4,
+    radius_mm: float = 4500.0,
+    height_mm: float = 1600.0,
+    target=(0.0, 0.0, 900.0),
+    focal_px: float = 1150.0,
+    size=(1000, 1000),
+) -> Rig:
     """``n_views`` pinhole cameras on a circle, all looking at ``target`` (z-up world, mm)."""
     cams = []
     w, h = size
@@ -36,8 +42,14 @@ def ring_rig(n_views: int = 4, radius_mm: float = 4500.0, height_mm: float = 160
     return Rig(tuple(cams), "mm")
 
 
-def sample_poses(prior: PriorBundle, n_frames: int = 2000, seed: int = 0, fps: float = 30.0,
-                 smoothness: float = 0.97, latent_dims: int = 10) -> Poses:
+def sample_poses(
+    prior: PriorBundle,
+    n_frames: int = 2000,
+    seed: int = 0,
+    fps: float = 30.0,
+    smoothness: float = 0.97,
+    latent_dims: int = 10,
+) -> Poses:
     """Smooth synthetic poses ``(F, J, 3)`` mm from the prior's hop-0 PCA (see module doc)."""
     rng = np.random.default_rng(seed)
     sk = prior.skeleton
@@ -64,8 +76,15 @@ def sample_poses(prior: PriorBundle, n_frames: int = 2000, seed: int = 0, fps: f
     world[..., :2] += pos[:, None, :]
     ankles = [sk.index(n) for n in sk.joint_names if "ankle" in n] or list(range(J))
     world[..., 2] -= np.nanmin(world[:, ankles, 2], axis=1, keepdims=True)
-    return Poses(world, sk, fps, np.full(n_frames, "synthetic"), np.full(n_frames, "demo"),
-                 np.arange(n_frames), meta={"synthetic": True, "seed": seed, "generator": "ppp_toolkit.demo.sample_poses"})
+    return Poses(
+        world,
+        sk,
+        fps,
+        np.full(n_frames, "synthetic"),
+        np.full(n_frames, "demo"),
+        np.arange(n_frames),
+        meta={"synthetic": True, "seed": seed, "generator": "ppp_toolkit.demo.sample_poses"},
+    )
 
 
 #: the method rows of the demo comparison: (label, method, robust)
@@ -88,8 +107,9 @@ def demo_methods() -> tuple:
 DEMO_METHODS = demo_methods()
 
 
-def run_demo(n_frames: int = 2000, seed: int = 0, noise: str = "typical", n_views: int = 4,
-             R: float = 0.2, prior=None) -> dict:
+def run_demo(
+    n_frames: int = 2000, seed: int = 0, noise: str = "typical", n_views: int = 4, R: float = 0.2, prior=None
+) -> dict:
     """The whole pipeline on built-in synthetic data; returns the comparison rows.
 
     Poses from :func:`sample_poses` (seeded), the :func:`ring_rig`, the ``noise`` preset of
@@ -125,10 +145,33 @@ def run_demo(n_frames: int = 2000, seed: int = 0, noise: str = "typical", n_view
     warm_up()  # load (on a fresh install: compile) the kernels outside the timed calls
     for label, method, robust in DEMO_METHODS:
         res = triangulate(preds, method=method, prior=bundle, robust=robust)
-        fm = evaluate(res.poses, bundle.skeleton, gt=preds.joints3d_gt, prior=plaus, params=params,
-                      subject=preds.subject, action=preds.action)
+        fm = evaluate(
+            res.poses,
+            bundle.skeleton,
+            gt=preds.joints3d_gt,
+            prior=plaus,
+            params=params,
+            subject=preds.subject,
+            action=preds.action,
+        )
         o = summarize(fm).overall
-        rows.append({"method": label, "mpjpe_mm": o["mpjpe"], "pa_mpjpe_mm": o["pa_mpjpe"],
-                     "ppp": o[key], "ppp_bones": o[f"ppp_bones@{R:g}"], "fps": res.summary.get("fps")})
-    return {"rows": rows, "frames": n_frames, "views": n_views, "noise": noise, "seed": seed, "R": R,
-            "prior": bundle.identity(), "data_seconds": t_data}
+        rows.append(
+            {
+                "method": label,
+                "mpjpe_mm": o["mpjpe"],
+                "pa_mpjpe_mm": o["pa_mpjpe"],
+                "ppp": o[key],
+                "ppp_bones": o[f"ppp_bones@{R:g}"],
+                "fps": res.summary.get("fps"),
+            }
+        )
+    return {
+        "rows": rows,
+        "frames": n_frames,
+        "views": n_views,
+        "noise": noise,
+        "seed": seed,
+        "R": R,
+        "prior": bundle.identity(),
+        "data_seconds": t_data,
+    }

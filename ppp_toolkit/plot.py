@@ -25,7 +25,9 @@ def pyplot():
     try:
         import matplotlib
     except ImportError:
-        raise MissingDependencyError("plotting needs matplotlib: install the plot extra: pip install 'ppp_toolkit[plot]'") from None
+        raise MissingDependencyError(
+            "plotting needs matplotlib: install the plot extra: pip install 'ppp_toolkit[plot]'"
+        ) from None
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
@@ -98,8 +100,19 @@ def _display_rotation(X: np.ndarray, skeleton, up=None) -> np.ndarray:
     return np.eye(3) + vx + vx @ vx * ((1 - c) / s**2)
 
 
-def plot_skeletons_3d(joints3d, skeleton, frames, path, gt=None, plausible=None, up=None, units: str = "mm",
-                      title: str | None = None, frame_labels=None, ncols: int = 3) -> Path:
+def plot_skeletons_3d(
+    joints3d,
+    skeleton,
+    frames,
+    path,
+    gt=None,
+    plausible=None,
+    up=None,
+    units: str = "mm",
+    title: str | None = None,
+    frame_labels=None,
+    ncols: int = 3,
+) -> Path:
     """3D skeleton views of ``frames`` (one panel each) of poses ``(F, J, 3)`` mm.
 
     ``plausible (F,)`` bool (or None = unknown) colours the skeleton; ``gt (F, J, 3)`` mm is
@@ -122,7 +135,11 @@ def plot_skeletons_3d(joints3d, skeleton, frames, path, gt=None, plausible=None,
     fig = plt.figure(figsize=(4.2 * ncols, 4.4 * nrows))
     bones = skeleton.bones
     with np.errstate(all="ignore"):
-        ext = np.nanmax(np.nanmax(Xd[frames], axis=1) - np.nanmin(Xd[frames], axis=1)) if np.isfinite(Xd[frames]).any() else 0
+        ext = (
+            np.nanmax(np.nanmax(Xd[frames], axis=1) - np.nanmin(Xd[frames], axis=1))
+            if np.isfinite(Xd[frames]).any()
+            else 0
+        )
     half = max(0.55 * float(ext), 500 * s) if np.isfinite(ext) else 1000 * s
     for i, f in enumerate(frames):
         ax = fig.add_subplot(nrows, ncols, i + 1, projection="3d")
@@ -158,8 +175,17 @@ def plot_skeletons_3d(joints3d, skeleton, frames, path, gt=None, plausible=None,
     return save_figure(fig, path)
 
 
-def plot_reprojection(keypoints2d, projected, skeleton, path, frame: int = 0, camera_names=None, image_sizes=None,
-                      title: str | None = None, frame_label=None) -> Path:
+def plot_reprojection(
+    keypoints2d,
+    projected,
+    skeleton,
+    path,
+    frame: int = 0,
+    camera_names=None,
+    image_sizes=None,
+    title: str | None = None,
+    frame_label=None,
+) -> Path:
     """Per camera: the 2D detections ``(F, V, J, 2)`` px (dots + thin skeleton) and the
     reprojection ``(F, V, J, 2)`` px of the 3D poses (thick lines) at ``frame``.
 
@@ -231,7 +257,9 @@ def plot_ppp_curves(curves, path, title: str | None = None) -> Path:
     return save_figure(fig, path)
 
 
-def plot_joint_errors(names, values: dict, path, ylabel: str = "median distance (mm)", title: str | None = None) -> Path:
+def plot_joint_errors(
+    names, values: dict, path, ylabel: str = "median distance (mm)", title: str | None = None
+) -> Path:
     """Grouped bars: per joint (``names``) one bar per series in ``values`` {label: (J,)}."""
     plt = pyplot()
     J = len(names)

@@ -62,9 +62,9 @@ def split_runs(n_frames: int, sequences=None, frame_index=None, what: str = "seq
             d = np.diff(fi[a:b])
             pos = d[d > 0]
             if len(pos) == 0:
-                cuts[a + 1:b] = True
+                cuts[a + 1 : b] = True
                 continue
             step = float(np.median(pos))
-            cuts[a + 1:b] |= (d <= 0) | (d > 1.5 * step)
+            cuts[a + 1 : b] |= (d <= 0) | (d > 1.5 * step)
     s = np.flatnonzero(cuts).tolist() + [F]
     return list(zip(s[:-1], s[1:]))

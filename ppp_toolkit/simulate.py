@@ -59,8 +59,8 @@ from .cameras import Rig
 from .conventions import DEFAULT_CONVENTION, Convention, check_skeleton, load_convention
 from .datafiles import builtin_json, read_user_json
 from .errors import InputError
-from .types import Poses, Predictions
 from .skeleton import Skeleton, load_skeleton
+from .types import Poses, Predictions
 from .up import estimate_rig_up, parse_up  # noqa: F401  (re-exported: the up rules live in ppp_toolkit.up)
 
 PRESETS = ("clean", "typical", "hard")
@@ -144,7 +144,8 @@ def noise_model_from_dict(d: dict, source: str = "<dict>") -> NoiseModel:
             kw[k] = v
         elif k == "sigma_joint_px":
             if not isinstance(v, dict) or not all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0 for x in v.values()
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0
+                for x in v.values()
             ):
                 raise bad("expected an object {joint name: pixels >= 0}")
             kw[k] = {str(a): float(b) for a, b in v.items()}
@@ -267,8 +268,15 @@ def place_poses(poses: Poses, rig_mm: Rig, up=None, poses_up=(0.0, 0.0, 1.0)) ->
         s, a = k.split("\x1f")
         groups.append({"subject": s, "action": a, "offset_mm": d.tolist(), "n_frames": int((inv == g).sum())})
     X = X + offsets[inv][:, None, :]
-    info = {"center": True, "up": rig_up.tolist(), "up_source": up_source, "poses_up": list(map(float, poses_up)),
-            "rotation": Rw.tolist(), "look_at_mm": target.tolist(), "sequences": groups}
+    info = {
+        "center": True,
+        "up": rig_up.tolist(),
+        "up_source": up_source,
+        "poses_up": list(map(float, poses_up)),
+        "rotation": Rw.tolist(),
+        "look_at_mm": target.tolist(),
+        "sequences": groups,
+    }
     return X, info
 
 
@@ -370,9 +378,16 @@ def _corrupt(uv_gt, rig_mm: Rig, noise: NoiseModel, sigmas, scale, limbs, rng):
     return uv, conf, flags
 
 
-def simulate_predictions(poses: Poses, rig: Rig, noise: NoiseModel | str = "typical", seed: int = 0,
-                         views: list[int] | None = None, center: bool = True, up=None,
-                         convention: Convention | str = DEFAULT_CONVENTION) -> Predictions:
+def simulate_predictions(
+    poses: Poses,
+    rig: Rig,
+    noise: NoiseModel | str = "typical",
+    seed: int = 0,
+    views: list[int] | None = None,
+    center: bool = True,
+    up=None,
+    convention: Convention | str = DEFAULT_CONVENTION,
+) -> Predictions:
     """Project ``poses`` through ``rig`` and apply the detector-error model ``noise``.
 
     Args:
@@ -457,9 +472,18 @@ def simulate_predictions(poses: Poses, rig: Rig, noise: NoiseModel | str = "typi
         "convention": conv_meta,
     }
     return Predictions(
-        keypoints2d=uv, confidence=conf, rig=sel, skeleton=sk, joints3d_gt=X, keypoints2d_gt=uv_gt,
-        subject=poses.subject, action=poses.action, frame_index=poses.frame_index, fps=poses.fps,
-        extra={"sim_errors": flags}, meta=meta,
+        keypoints2d=uv,
+        confidence=conf,
+        rig=sel,
+        skeleton=sk,
+        joints3d_gt=X,
+        keypoints2d_gt=uv_gt,
+        subject=poses.subject,
+        action=poses.action,
+        frame_index=poses.frame_index,
+        fps=poses.fps,
+        extra={"sim_errors": flags},
+        meta=meta,
     )
 
 
@@ -483,17 +507,35 @@ def error_rates(pred: Predictions) -> dict:
 
 # ---------------------------------------------------------------------- synthetic poses
 _H36M_TEMPLATE = {  # body frame, mm: x = left -> right, y = forward, z = up (bone vectors)
-    "r_hip": (120, 0, 0), "r_knee": (0, 0, -430), "r_ankle": (0, 0, -430),
-    "l_hip": (-120, 0, 0), "l_knee": (0, 0, -430), "l_ankle": (0, 0, -430),
-    "spine": (0, 10, 230), "thorax": (0, 10, 250), "neck": (0, 0, 100), "head": (0, 20, 120),
-    "l_shoulder": (-160, 0, -20), "l_elbow": (0, 0, -280), "l_wrist": (0, 0, -250),
-    "r_shoulder": (160, 0, -20), "r_elbow": (0, 0, -280), "r_wrist": (0, 0, -250),
+    "r_hip": (120, 0, 0),
+    "r_knee": (0, 0, -430),
+    "r_ankle": (0, 0, -430),
+    "l_hip": (-120, 0, 0),
+    "l_knee": (0, 0, -430),
+    "l_ankle": (0, 0, -430),
+    "spine": (0, 10, 230),
+    "thorax": (0, 10, 250),
+    "neck": (0, 0, 100),
+    "head": (0, 20, 120),
+    "l_shoulder": (-160, 0, -20),
+    "l_elbow": (0, 0, -280),
+    "l_wrist": (0, 0, -250),
+    "r_shoulder": (160, 0, -20),
+    "r_elbow": (0, 0, -280),
+    "r_wrist": (0, 0, -250),
 }
 
 
-def synthetic_walk(n_frames: int = 600, seed: int = 0, fps: float = 30.0, skeleton: Skeleton | None = None,
-                   jitter_deg: float = 4.0, radius_mm: float = 1500.0, subject: str = "synthetic",
-                   action: str = "walk") -> Poses:
+def synthetic_walk(
+    n_frames: int = 600,
+    seed: int = 0,
+    fps: float = 30.0,
+    skeleton: Skeleton | None = None,
+    jitter_deg: float = 4.0,
+    radius_mm: float = 1500.0,
+    subject: str = "synthetic",
+    action: str = "walk",
+) -> Poses:
     """A seeded synthetic ``h36m17`` walk around a circle (z-up mm, feet near z = 0).
 
     Not real data: legs and arms swing sinusoidally, elbows and knees flex, every bone
@@ -553,5 +595,12 @@ def synthetic_walk(n_frames: int = 600, seed: int = 0, fps: float = 30.0, skelet
     W[..., :2] += pos[:, None, :]
     ankles = [sk.index("l_ankle"), sk.index("r_ankle")]
     W[..., 2] -= W[:, ankles, 2].min(axis=1, keepdims=True) - 80.0  # ankle ~80 mm above the floor
-    return Poses(W, sk, fps, np.full(F, subject), np.full(F, action), np.arange(F),
-                 meta={"synthetic": True, "seed": seed, "generator": "ppp_toolkit.simulate.synthetic_walk"})
+    return Poses(
+        W,
+        sk,
+        fps,
+        np.full(F, subject),
+        np.full(F, action),
+        np.arange(F),
+        meta={"synthetic": True, "seed": seed, "generator": "ppp_toolkit.simulate.synthetic_walk"},
+    )

@@ -101,11 +101,15 @@ class Skeleton:
                 raise InputError(f"{where_}: key 'extremities': joint index {x} out of range for J = {J}")
         for role, nm in self.frame.items():
             if nm not in self.joint_names:
-                raise InputError(f"{where_}: key 'frame.{role}': unknown joint '{nm}'; valid joints: {', '.join(self.joint_names)}")
+                raise InputError(
+                    f"{where_}: key 'frame.{role}': unknown joint '{nm}'; valid joints: {', '.join(self.joint_names)}"
+                )
         for a in self.angle_joints:
             for i in (*a.parent, *a.child):
                 if not 0 <= i < J:
-                    raise InputError(f"{where_}: key 'angle_joints' ({a.name}): joint index {i} out of range for J = {J}")
+                    raise InputError(
+                        f"{where_}: key 'angle_joints' ({a.name}): joint index {i} out of range for J = {J}"
+                    )
 
     # ------------------------------------------------------------------ basics
     @property
@@ -121,8 +125,7 @@ class Skeleton:
             return self.joint_names.index(name)
         except ValueError:
             raise InputError(
-                f"skeleton '{self.name}': unknown joint '{name}'; valid joints: "
-                + ", ".join(self.joint_names)
+                f"skeleton '{self.name}': unknown joint '{name}'; valid joints: " + ", ".join(self.joint_names)
             ) from None
 
     def fid(self, role: str) -> int:
@@ -302,7 +305,9 @@ def _check_tree(names, parents, where_: str) -> None:
     J = len(names)
     for j, p in enumerate(parents):
         if p != -1 and not 0 <= p < J:
-            raise InputError(f"{where_}: key 'parents': joint '{names[j]}' has parent index {p} out of range for J = {J}")
+            raise InputError(
+                f"{where_}: key 'parents': joint '{names[j]}' has parent index {p} out of range for J = {J}"
+            )
         if p == j:
             raise InputError(f"{where_}: key 'parents': joint '{names[j]}' is its own parent")
     roots = [names[j] for j, p in enumerate(parents) if p == -1]
@@ -317,9 +322,10 @@ def _check_tree(names, parents, where_: str) -> None:
         seen, k = [], j
         while k >= 0:
             if k in seen:
-                cyc = seen[seen.index(k):] + [k]
+                cyc = seen[seen.index(k) :] + [k]
                 raise InputError(
-                    f"{where_}: key 'parents': cycle " + " -> ".join(names[i] for i in cyc)
+                    f"{where_}: key 'parents': cycle "
+                    + " -> ".join(names[i] for i in cyc)
                     + " (every joint must lead up to the root)"
                 )
             seen.append(k)
@@ -333,6 +339,7 @@ def skeleton_from_dict(d: dict, source: str = "<dict>") -> Skeleton:
     joint names, unknown joints anywhere (parents, left_right, frame, angle_joints,
     limbs_pcp, extremities), zero or several roots, cycles, bad left/right pairs.
     """
+
     def fail(msg):
         raise InputError(f"{source}: {msg}")
 
@@ -432,9 +439,7 @@ def load_skeleton(name_or_path: str | Path = "h36m17") -> Skeleton:
     if s in BUILTIN_SKELETONS:
         return _builtin(s)
     if not Path(s).is_file():
-        raise InputError(
-            f"skeleton '{s}': not a built-in skeleton ({', '.join(BUILTIN_SKELETONS)}) and no such file"
-        )
+        raise InputError(f"skeleton '{s}': not a built-in skeleton ({', '.join(BUILTIN_SKELETONS)}) and no such file")
     return skeleton_from_dict(read_user_json(s), source=s)
 
 

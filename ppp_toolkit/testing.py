@@ -13,11 +13,23 @@ from .skeleton import Skeleton, load_skeleton
 
 #: joint positions (mm) of the upright reference pose, by h36m17 joint name
 STANDING_MM = {
-    "pelvis": (0, 0, 1000), "r_hip": (130, 0, 1000), "r_knee": (130, 0, 560), "r_ankle": (130, 0, 120),
-    "l_hip": (-130, 0, 1000), "l_knee": (-130, 0, 560), "l_ankle": (-130, 0, 120),
-    "spine": (0, 0, 1230), "thorax": (0, 0, 1480), "neck": (0, 0, 1580), "head": (0, 0, 1700),
-    "l_shoulder": (-180, 0, 1450), "l_elbow": (-180, 0, 1170), "l_wrist": (-180, 0, 920),
-    "r_shoulder": (180, 0, 1450), "r_elbow": (180, 0, 1170), "r_wrist": (180, 0, 920),
+    "pelvis": (0, 0, 1000),
+    "r_hip": (130, 0, 1000),
+    "r_knee": (130, 0, 560),
+    "r_ankle": (130, 0, 120),
+    "l_hip": (-130, 0, 1000),
+    "l_knee": (-130, 0, 560),
+    "l_ankle": (-130, 0, 120),
+    "spine": (0, 0, 1230),
+    "thorax": (0, 0, 1480),
+    "neck": (0, 0, 1580),
+    "head": (0, 0, 1700),
+    "l_shoulder": (-180, 0, 1450),
+    "l_elbow": (-180, 0, 1170),
+    "l_wrist": (-180, 0, 920),
+    "r_shoulder": (180, 0, 1450),
+    "r_elbow": (180, 0, 1170),
+    "r_wrist": (180, 0, 920),
 }
 
 

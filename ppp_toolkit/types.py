@@ -63,7 +63,9 @@ def check_fps(d, path) -> float:
         return 30.0
     a = np.asarray(d["fps"])
     if a.ndim != 0 or not np.issubdtype(a.dtype, np.number):
-        raise InputError(f"{path}: key 'fps': expected a number (frames per second), got dtype {a.dtype} shape {a.shape}")
+        raise InputError(
+            f"{path}: key 'fps': expected a number (frames per second), got dtype {a.dtype} shape {a.shape}"
+        )
     f = float(a)
     if not np.isfinite(f) or f <= 0:
         raise InputError(f"{path}: key 'fps': expected a positive number, got {f}")
@@ -98,7 +100,6 @@ def check_confidence(path, conf, kp) -> np.ndarray:
     return np.where(missing | np.isnan(conf), 0.0, conf)
 
 
-
 # ---------------------------------------------------------------------- types
 @dataclass
 class Poses:
@@ -130,9 +131,21 @@ class Poses:
 
     def select(self, mask) -> "Poses":
         sel = lambda a: None if a is None else a[mask]
-        extra = {k: v[mask] if isinstance(v, np.ndarray) and v.shape[:1] == (self.n_frames,) else v for k, v in self.extra.items()}
-        return Poses(self.joints3d[mask], self.skeleton, self.fps, sel(self.subject), sel(self.action),
-                     sel(self.frame_index), extra, dict(self.meta), dict(self.provenance))
+        extra = {
+            k: v[mask] if isinstance(v, np.ndarray) and v.shape[:1] == (self.n_frames,) else v
+            for k, v in self.extra.items()
+        }
+        return Poses(
+            self.joints3d[mask],
+            self.skeleton,
+            self.fps,
+            sel(self.subject),
+            sel(self.action),
+            sel(self.frame_index),
+            extra,
+            dict(self.meta),
+            dict(self.provenance),
+        )
 
 
 def validate_poses(poses: Poses, path="<poses>") -> None:
@@ -142,7 +155,9 @@ def validate_poses(poses: Poses, path="<poses>") -> None:
     if not isinstance(poses.skeleton, Skeleton):
         raise InputError(f"{path}: key 'skeleton': expected a Skeleton, got {type(poses.skeleton).__name__}")
     if poses.skeleton.n_joints != J:
-        raise InputError(f"{path}: key 'joints3d': skeleton '{poses.skeleton.name}' has {poses.skeleton.n_joints} joints, got J = {J}")
+        raise InputError(
+            f"{path}: key 'joints3d': skeleton '{poses.skeleton.name}' has {poses.skeleton.n_joints} joints, got J = {J}"
+        )
     check_fps({"fps": np.float64(poses.fps)}, path)
     check_labels(path, poses, F)
 
@@ -193,7 +208,9 @@ def validate_predictions(p: Predictions, path="<predictions>") -> np.ndarray:
     if len(p.rig) != V:
         raise InputError(f"{path}: key 'K': rig has {len(p.rig)} cameras but keypoints2d has V = {V} views")
     if p.skeleton.n_joints != J:
-        raise InputError(f"{path}: key 'keypoints2d': skeleton '{p.skeleton.name}' has {p.skeleton.n_joints} joints, got J = {J}")
+        raise InputError(
+            f"{path}: key 'keypoints2d': skeleton '{p.skeleton.name}' has {p.skeleton.n_joints} joints, got J = {J}"
+        )
     conf = np.ones((F, V, J)) if p.confidence is None else check_array(path, "confidence", p.confidence, (F, V, J))
     conf = check_confidence(path, conf, kp)
     if p.joints3d_gt is not None:

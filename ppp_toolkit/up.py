@@ -18,8 +18,17 @@ import numpy as np
 
 from .errors import InputError
 
-AXES = {"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1), "-x": (-1, 0, 0), "-y": (0, -1, 0), "-z": (0, 0, -1),
-        "+x": (1, 0, 0), "+y": (0, 1, 0), "+z": (0, 0, 1)}
+AXES = {
+    "x": (1, 0, 0),
+    "y": (0, 1, 0),
+    "z": (0, 0, 1),
+    "-x": (-1, 0, 0),
+    "-y": (0, -1, 0),
+    "-z": (0, 0, -1),
+    "+x": (1, 0, 0),
+    "+y": (0, 1, 0),
+    "+z": (0, 0, 1),
+}
 #: the cameras agree on the world up when the mean of their image-up directions has at
 #: least this length (1 = all parallel; 0.5 = spread by ~60° on average) ...
 RIG_UP_MIN_AGREEMENT = 0.5
@@ -96,7 +105,9 @@ def estimate_up(joints3d: np.ndarray, skeleton) -> np.ndarray:
     """
     X = np.asarray(joints3d, float)
     if X.ndim != 3 or X.shape[1:] != (skeleton.n_joints, 3):
-        raise InputError(f"expected poses (F, {skeleton.n_joints}, 3) for skeleton '{skeleton.name}', got shape {X.shape}")
+        raise InputError(
+            f"expected poses (F, {skeleton.n_joints}, 3) for skeleton '{skeleton.name}', got shape {X.shape}"
+        )
     lo, hi = skeleton.fid("lower"), skeleton.fid("upper")
     v = X[:, hi] - X[:, lo]
     n = np.linalg.norm(v, axis=-1, keepdims=True)

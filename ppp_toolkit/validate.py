@@ -34,9 +34,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .errors import DataError, InputError
+from .triangulation.methods import get_method as _get_method
+from .triangulation.methods import method_names as _method_names
 from .types import Predictions
-
-from .triangulation.methods import get_method as _get_method, method_names as _method_names
 
 #: triangulation methods a spec may name (the method registry), and the variants of each
 SPEC_NAMES = _method_names()
@@ -72,11 +72,15 @@ def parse_method_spec(spec: str) -> MethodSpec:
     s = str(spec).strip().lower()
     name, sep, variant = s.partition(":")
     if name not in SPEC_NAMES or (sep and variant not in SPEC_VARIANTS):
-        raise InputError(f"methods: expected NAME[:robust|:plain] with NAME one of {', '.join(SPEC_NAMES)} "
-                         f"(e.g. at, at:robust, ht, ht:plain), got '{spec}'")
+        raise InputError(
+            f"methods: expected NAME[:robust|:plain] with NAME one of {', '.join(SPEC_NAMES)} "
+            f"(e.g. at, at:robust, ht, ht:plain), got '{spec}'"
+        )
     robust = None if not sep else variant == "robust"
     if robust and not _get_method(name).supports_robust:
-        raise InputError(f"methods: '{spec}': {name} has no robust variant (it ignores confidences and weights); use at:robust")
+        raise InputError(
+            f"methods: '{spec}': {name} has no robust variant (it ignores confidences and weights); use at:robust"
+        )
     default = _default_robust(name)
     eff = default if robust is None else robust
     label = name if eff == default else f"{name}:{'robust' if eff else 'plain'}"
@@ -91,7 +95,9 @@ def parse_method_specs(specs) -> list[MethodSpec]:
     for s in specs:
         m = s if isinstance(s, MethodSpec) else parse_method_spec(s)
         if m.label in seen:
-            raise InputError(f"methods: '{s}' is the same method as '{seen[m.label]}' ({m.label}); give each method once")
+            raise InputError(
+                f"methods: '{s}' is the same method as '{seen[m.label]}' ({m.label}); give each method once"
+            )
         seen[m.label] = s
         out.append(m)
     if not out:
@@ -236,8 +242,10 @@ class HeldOutResult:
     def triangulated(self) -> dict:
         """``{label: {"joints", "nan", "filled"}}``: held-out 3D joints (``V·F·J``), NaN ones
         and ones filled from the prior."""
-        return {m: {"joints": int(self.nan[m].size), "nan": int(self.nan[m].sum()), "filled": int(self.filled[m].sum())}
-                for m in self.methods}
+        return {
+            m: {"joints": int(self.nan[m].size), "nan": int(self.nan[m].sum()), "filled": int(self.filled[m].sum())}
+            for m in self.methods
+        }
 
     def rows(self) -> list[dict]:
         """Flat rows ``{"method", "camera", "joint", "n", "mean_px", "median_px", "filled"}``:
@@ -254,9 +262,23 @@ class HeldOutResult:
                 for k, j in enumerate(self.joint_names):
                     out.append({"method": m, "camera": c, **_row("joint", j, n[v, k], mean[v, k], med[v, k], fl[v, k])})
             for r in self.per_camera()[m]:
-                out.append({"method": m, "camera": r["camera"], "joint": "COMBINED", **{k: r[k] for k in ("n", "mean_px", "median_px", "filled")}})
+                out.append(
+                    {
+                        "method": m,
+                        "camera": r["camera"],
+                        "joint": "COMBINED",
+                        **{k: r[k] for k in ("n", "mean_px", "median_px", "filled")},
+                    }
+                )
             for r in self.per_joint()[m]:
-                out.append({"method": m, "camera": "COMBINED", "joint": r["joint"], **{k: r[k] for k in ("n", "mean_px", "median_px", "filled")}})
+                out.append(
+                    {
+                        "method": m,
+                        "camera": "COMBINED",
+                        "joint": r["joint"],
+                        **{k: r[k] for k in ("n", "mean_px", "median_px", "filled")},
+                    }
+                )
             o = self.overall()[m]
             out.append({"method": m, "camera": "COMBINED", "joint": "COMBINED", **o})
         return out
@@ -272,21 +294,23 @@ class HeldOutResult:
             d["time"] = provenance.get("time")
             d["command"] = provenance.get("command")
             d["inputs"] = provenance.get("inputs", [])
-        d.update({
-            "params": self.params,
-            "frames": F,
-            "cameras": list(self.camera_names),
-            "joints": list(self.joint_names),
-            "methods": list(self.methods),
-            "detected_points": int(self.detected.sum()),
-            "overall": self.overall(),
-            "per_camera": self.per_camera(),
-            "per_joint": self.per_joint(),
-            "triangulated": self.triangulated(),
-            "common": self.common(),
-            "best": self.best(),
-            "seconds": {m: float(s) for m, s in self.seconds.items()},
-        })
+        d.update(
+            {
+                "params": self.params,
+                "frames": F,
+                "cameras": list(self.camera_names),
+                "joints": list(self.joint_names),
+                "methods": list(self.methods),
+                "detected_points": int(self.detected.sum()),
+                "overall": self.overall(),
+                "per_camera": self.per_camera(),
+                "per_joint": self.per_joint(),
+                "triangulated": self.triangulated(),
+                "common": self.common(),
+                "best": self.best(),
+                "seconds": {m: float(s) for m, s in self.seconds.items()},
+            }
+        )
         return d
 
 
@@ -307,33 +331,42 @@ def check_inputs(preds: Predictions, methods=DEFAULT_METHODS, min_confidence: fl
     specs = parse_method_specs(methods)
     bad = [k for k in _SPEC_KEYS if k in triangulate_kwargs]
     if bad:
-        raise InputError(f"{bad[0]}: set by the method specs (e.g. 'at:robust'), not as a keyword of held_out_reprojection")
+        raise InputError(
+            f"{bad[0]}: set by the method specs (e.g. 'at:robust'), not as a keyword of held_out_reprojection"
+        )
     kp = np.asarray(preds.keypoints2d, dtype=float)
     if kp.ndim != 4 or kp.shape[-1] != 2:
         raise InputError(f"keypoints2d: expected shape (F, V, J, 2), got {kp.shape}")
     F, V, J, _ = kp.shape
     if V < 3:
-        raise InputError(f"keypoints2d: held-out-camera validation needs at least 3 cameras (2 left to triangulate "
-                         f"when one is held out), got V = {V}")
+        raise InputError(
+            f"keypoints2d: held-out-camera validation needs at least 3 cameras (2 left to triangulate "
+            f"when one is held out), got V = {V}"
+        )
     if len(preds.rig) != V:
         raise InputError(f"keypoints2d has V = {V} views but the rig has {len(preds.rig)} cameras")
     if preds.skeleton.n_joints != J:
-        raise InputError(f"keypoints2d has J = {J} joints but skeleton '{preds.skeleton.name}' has {preds.skeleton.n_joints}")
+        raise InputError(
+            f"keypoints2d has J = {J} joints but skeleton '{preds.skeleton.name}' has {preds.skeleton.n_joints}"
+        )
     conf = np.ones((F, V, J)) if preds.confidence is None else np.asarray(preds.confidence, dtype=float)
     if conf.shape != (F, V, J):
         raise InputError(f"confidence: expected shape {(F, V, J)}, got {conf.shape}")
     conf = np.where(np.isnan(conf), 0.0, conf)
     mc = float(min_confidence)
     if not 0.0 <= mc <= 1.0:
-        raise InputError(f"min_confidence: expected a value in [0, 1] (0 = every detection with confidence > 0), got {min_confidence}")
+        raise InputError(
+            f"min_confidence: expected a value in [0, 1] (0 = every detection with confidence > 0), got {min_confidence}"
+        )
     mv = int(triangulate_kwargs.get("min_views", 2) or 2)
     if mv > V - 1:
         raise InputError(f"min_views: {mv} exceeds the V - 1 = {V - 1} cameras left when one is held out")
     return specs, kp, conf, mc
 
 
-def held_out_reprojection(preds: Predictions, methods=DEFAULT_METHODS, min_confidence: float = 0.0,
-                          **triangulate_kwargs) -> HeldOutResult:
+def held_out_reprojection(
+    preds: Predictions, methods=DEFAULT_METHODS, min_confidence: float = 0.0, **triangulate_kwargs
+) -> HeldOutResult:
     """Held-out-camera reprojection error of each method, per camera, frame and joint.
 
     For each camera ``v`` (a loop over ``V``, and over methods; frames vectorised):
@@ -384,8 +417,14 @@ def held_out_reprojection(preds: Predictions, methods=DEFAULT_METHODS, min_confi
     run_params: dict = {s.label: None for s in specs}
     for v in range(V):
         keep = [u for u in range(V) if u != v]
-        sub = replace(preds, keypoints2d=kp[:, keep], confidence=conf[:, keep], rig=preds.rig.select(keep),
-                      keypoints2d_gt=None, extra={})
+        sub = replace(
+            preds,
+            keypoints2d=kp[:, keep],
+            confidence=conf[:, keep],
+            rig=preds.rig.select(keep),
+            keypoints2d_gt=None,
+            extra={},
+        )
         ref = kp[:, v]  # (F, J, 2) camera v's detections
         cam = rig_mm.cameras[v]
         for s in specs:
@@ -403,16 +442,33 @@ def held_out_reprojection(preds: Predictions, methods=DEFAULT_METHODS, min_confi
             filled[s.label][v] = res.filled
             nan[s.label][v] = np.isnan(X).any(-1)
     if not any(np.isfinite(e).any() for e in errors.values()):
-        raise DataError("keypoints2d: no held-out point to compare: no camera has a detection (confidence > 0"
-                        + (f", >= {mc:g}" if mc > 0 else "") + ") where the other cameras triangulate the joint")
-    params = {"min_confidence": mc,
-              "triangulate": {k: _jsonable(v) for k, v in triangulate_kwargs.items() if k != "prior"},
-              "methods": {s.label: {"method": s.name, "robust": s.robust, "triangulate_params": run_params[s.label]} for s in specs}}
+        raise DataError(
+            "keypoints2d: no held-out point to compare: no camera has a detection (confidence > 0"
+            + (f", >= {mc:g}" if mc > 0 else "")
+            + ") where the other cameras triangulate the joint"
+        )
+    params = {
+        "min_confidence": mc,
+        "triangulate": {k: _jsonable(v) for k, v in triangulate_kwargs.items() if k != "prior"},
+        "methods": {
+            s.label: {"method": s.name, "robust": s.robust, "triangulate_params": run_params[s.label]} for s in specs
+        },
+    }
     prior = kw.get("prior")
     if _is_bundle(prior):
         params["prior"] = _jsonable(prior.identity())
-    return HeldOutResult([s.label for s in specs], {s.label: s for s in specs}, list(preds.rig.names),
-                         list(preds.skeleton.joint_names), errors, filled, nan, detected, params, seconds)
+    return HeldOutResult(
+        [s.label for s in specs],
+        {s.label: s for s in specs},
+        list(preds.rig.names),
+        list(preds.skeleton.joint_names),
+        errors,
+        filled,
+        nan,
+        detected,
+        params,
+        seconds,
+    )
 
 
 def _is_bundle(p) -> bool:

@@ -18,18 +18,11 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .metrics.workflow import check_file, leaderboard_files, score_files  # the score workflows live with the metrics
 from .triangulation import TriangulationConfig, TriangulationResult, triangulate
 from .types import Poses, Predictions
 
-__all__ = ["TriangulateRun", "triangulate_file", "score_files", "check_file", "leaderboard_files"]
-
-
-def __getattr__(name):  # the score workflows live with the metrics (imported on first use)
-    if name in ("score_files", "check_file", "leaderboard_files"):
-        from .metrics import workflow
-
-        return getattr(workflow, name)
-    raise AttributeError(name)
+__all__ = ["TriangulateRun", "triangulate_file", "triangulate_points", "score_files", "check_file", "leaderboard_files"]
 
 
 @dataclass
@@ -47,10 +40,23 @@ class TriangulateRun:
     smooth: dict = field(default_factory=dict)
 
 
-def triangulate_file(inputs, out, config: TriangulationConfig | None = None, *, prior=None, rig=None,
-                     keypoints="body25b", skeleton="h36m17", fps: float = 30.0, smooth: float = 0.0,
-                     smooth_order: int = 4, units: str | None = None, fmt: str | None = None, progress=None,
-                     before_run=None) -> TriangulateRun:
+def triangulate_file(
+    inputs,
+    out,
+    config: TriangulationConfig | None = None,
+    *,
+    prior=None,
+    rig=None,
+    keypoints="body25b",
+    skeleton="h36m17",
+    fps: float = 30.0,
+    smooth: float = 0.0,
+    smooth_order: int = 4,
+    units: str | None = None,
+    fmt: str | None = None,
+    progress=None,
+    before_run=None,
+) -> TriangulateRun:
     """Triangulate a predictions file (or one OpenPose JSON folder per camera) into a poses file.
 
     Args:
@@ -99,11 +105,18 @@ def triangulate_file(inputs, out, config: TriangulationConfig | None = None, *, 
 
         # a sequence = one (subject, action): never filter across either boundary
         seq = sequence_labels(p.subject, p.action, p.keypoints2d.shape[0])
-        sm, info = smooth_poses(res.poses, p.fps, smooth, sequences=seq, frame_index=p.frame_index,
-                                order=smooth_order, return_info=True)
+        sm, info = smooth_poses(
+            res.poses, p.fps, smooth, sequences=seq, frame_index=p.frame_index, order=smooth_order, return_info=True
+        )
         res.poses = sm
-        sm_meta = {"method": "butterworth", "cutoff_hz": float(smooth), "order": int(smooth_order), "fps": float(p.fps),
-                   "robust": True, **info}
+        sm_meta = {
+            "method": "butterworth",
+            "cutoff_hz": float(smooth),
+            "order": int(smooth_order),
+            "fps": float(p.fps),
+            "robust": True,
+            **info,
+        }
     meta = dict(res.params)
     meta["smooth"] = sm_meta
     meta["summary"] = {k: v for k, v in res.summary.items() if k not in ("seconds_at", "seconds_ht")}
@@ -112,11 +125,23 @@ def triangulate_file(inputs, out, config: TriangulationConfig | None = None, *, 
         "nan": {n: int(c) for n, c in zip(p.skeleton.joint_names, (~(res.poses == res.poses).all(-1)).sum(0))},
     }
     meta["source"] = ", ".join(str(x) for x in paths)
-    extra = {"filled": res.filled, "n_views": res.n_views.astype("int16"), "reproj_error": res.reproj_error.astype("float32")}
+    extra = {
+        "filled": res.filled,
+        "n_views": res.n_views.astype("int16"),
+        "reproj_error": res.reproj_error.astype("float32"),
+    }
     poses = Poses(res.poses, p.skeleton, p.fps, p.subject, p.action, p.frame_index, extra=extra, meta=meta)
-    used = [*paths, *([Path(rig)] if rig is not None else [])] + ([Path(bundle.path)] if bundle is not None and bundle.path else [])
-    write_poses_as(out, poses, fmt, units, res.params["method"],
-                   prov=provenance(inputs=used, params={**res.params, "smooth": sm_meta, "config": cfg.to_dict()}))
+    used = [*paths, *([Path(rig)] if rig is not None else [])] + (
+        [Path(bundle.path)] if bundle is not None and bundle.path else []
+    )
+    write_poses_as(
+        out,
+        poses,
+        fmt,
+        units,
+        res.params["method"],
+        prov=provenance(inputs=used, params={**res.params, "smooth": sm_meta, "config": cfg.to_dict()}),
+    )
     return TriangulateRun(res, p, poses, out, fmt, units, sm_meta)
 
 
@@ -125,9 +150,18 @@ def smooth_summary(run: TriangulateRun) -> dict:
     return dict(run.smooth)
 
 
-def triangulate_points(points: np.ndarray, cameras, confidence: np.ndarray | None = None, *, skeleton="h36m17",
-                       method: str | None = None, prior=None, config: TriangulationConfig | None = None,
-                       fps: float = 30.0, **options) -> TriangulationResult:
+def triangulate_points(
+    points: np.ndarray,
+    cameras,
+    confidence: np.ndarray | None = None,
+    *,
+    skeleton="h36m17",
+    method: str | None = None,
+    prior=None,
+    config: TriangulationConfig | None = None,
+    fps: float = 30.0,
+    **options,
+) -> TriangulationResult:
     """Numpy in, numpy out: 2D points of every camera -> 3D joints.
 
     Args:

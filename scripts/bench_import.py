@@ -103,14 +103,29 @@ def main(argv=None):
     for name, src in sources.items():
         med, ts, p = timed(lambda: import_mocap([src]), a.repeat)
         n_in = sum(t["n_frames_in"] for t in p.meta["trials"])
-        rows.append({"source": name, "path": str(src), "trials": len(p.meta["trials"]), "frames_in": n_in,
-                     "frames_out": int(p.n_frames), "seconds_median": med, "seconds_all": ts,
-                     "frames_per_s": n_in / med})
+        rows.append(
+            {
+                "source": name,
+                "path": str(src),
+                "trials": len(p.meta["trials"]),
+                "frames_in": n_in,
+                "frames_out": int(p.n_frames),
+                "seconds_median": med,
+                "seconds_all": ts,
+                "frames_per_s": n_in / med,
+            }
+        )
     all_src = list(sources.values())
     med, ts, p = timed(lambda: import_mocap(all_src), a.repeat)
     n_all = sum(t["n_frames_in"] for t in p.meta["trials"])
-    total = {"trials": len(p.meta["trials"]), "frames_in": n_all, "frames_out": int(p.n_frames),
-             "seconds_median": med, "seconds_all": ts, "frames_per_s": n_all / med}
+    total = {
+        "trials": len(p.meta["trials"]),
+        "frames_in": n_all,
+        "frames_out": int(p.n_frames),
+        "seconds_median": med,
+        "seconds_all": ts,
+        "frames_per_s": n_all / med,
+    }
     tp, tf, nf = split_parse_fk(all_src)
     split = {"parse_s": tp, "fk_s": tf, "frames": nf, "parse_frames_per_s": nf / tp, "fk_frames_per_s": nf / tf}
 
@@ -124,19 +139,33 @@ def main(argv=None):
         if r.returncode != 0:
             sys.exit(f"bench_import: CLI failed ({r.returncode}): {r.stderr.strip()}")
         size = out_h5.stat().st_size
-    cli = {"command": " ".join(["ppp", "import-mocap", *map(str, all_src), "--out", "cmu_all.h5"]),
-           "seconds": t_cli, "frames_in": n_all, "frames_per_s": n_all / t_cli, "output_bytes": size}
+    cli = {
+        "command": " ".join(["ppp", "import-mocap", *map(str, all_src), "--out", "cmu_all.h5"]),
+        "seconds": t_cli,
+        "frames_in": n_all,
+        "frames_per_s": n_all / t_cli,
+        "output_bytes": size,
+    }
 
     info = {
         "command": " ".join(["python", "scripts/bench_import.py", *(argv if argv is not None else sys.argv[1:])]),
         "toolkit_version": __version__,
         "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-        "machine": {"nproc": os.cpu_count(), "cpu_model": cpu_model(), "python": platform.python_version(),
-                    "numpy": np.__version__, "platform": platform.platform()},
-        "data": str(data), "repeat": a.repeat,
-        "per_source": rows, "library_all": total, "parse_vs_fk": split, "cli_once": cli,
+        "machine": {
+            "nproc": os.cpu_count(),
+            "cpu_model": cpu_model(),
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "platform": platform.platform(),
+        },
+        "data": str(data),
+        "repeat": a.repeat,
+        "per_source": rows,
+        "library_all": total,
+        "parse_vs_fk": split,
+        "cli_once": cli,
         "note": "frames/s = source frames (120 fps) read per second of wall time; median of --repeat runs; "
-                "the machine may be shared with other jobs, so times are indicative",
+        "the machine may be shared with other jobs, so times are indicative",
     }
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -158,10 +187,14 @@ def main(argv=None):
         "|---|---:|---:|---:|---:|---:|",
     ]
     for r_ in rows:
-        lines.append(f"| {r_['source']} | {r_['trials']} | {r_['frames_in']:,} | {r_['frames_out']:,} | "
-                     f"{r_['seconds_median']:.3f} | {r_['frames_per_s']:,.0f} |")
-    lines.append(f"| **all, one call** | {total['trials']} | {total['frames_in']:,} | {total['frames_out']:,} | "
-                 f"{total['seconds_median']:.3f} | {total['frames_per_s']:,.0f} |")
+        lines.append(
+            f"| {r_['source']} | {r_['trials']} | {r_['frames_in']:,} | {r_['frames_out']:,} | "
+            f"{r_['seconds_median']:.3f} | {r_['frames_per_s']:,.0f} |"
+        )
+    lines.append(
+        f"| **all, one call** | {total['trials']} | {total['frames_in']:,} | {total['frames_out']:,} | "
+        f"{total['seconds_median']:.3f} | {total['frames_per_s']:,.0f} |"
+    )
     lines += [
         "",
         f"Split (all sources, one pass): parsing {tp:.3f} s ({split['parse_frames_per_s']:,.0f} frames/s), "

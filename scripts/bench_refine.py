@@ -74,7 +74,6 @@ def main():
     torch.set_num_threads(1)
     from ppp_toolkit import __version__
     from ppp_toolkit.io.calibration import read_h36m_json
-    from ppp_toolkit.types import Predictions
     from ppp_toolkit.io.mocap import import_mocap
     from ppp_toolkit.metrics import jdr as J
     from ppp_toolkit.metrics.report import Params, evaluate
@@ -85,6 +84,7 @@ def main():
     from ppp_toolkit.refine.train import RefineConfig, run, train
     from ppp_toolkit.simulate import ERR_MISSED, ERR_OUTLIER, ERR_SWAP_BODY, ERR_SWAP_LIMB, simulate_predictions
     from ppp_toolkit.triangulation import triangulate
+    from ppp_toolkit.types import Predictions
 
     data = Path(a.data)
     t_all = time.perf_counter()
@@ -111,9 +111,13 @@ def main():
         det = J.detected(kp, gt2, hs)
         e = np.linalg.norm(kp - gt2, axis=-1)
         clean = ~gross & ~missed
-        return {"jdr": J.jdr(det), "jdr_gross": J.jdr(np.where(gross, det, np.nan)),
-                "jdr_clean": J.jdr(np.where(clean, det, np.nan)), "err_px": float(np.nanmean(e)),
-                "median_err_px": float(np.nanmedian(e))}
+        return {
+            "jdr": J.jdr(det),
+            "jdr_gross": J.jdr(np.where(gross, det, np.nan)),
+            "jdr_clean": J.jdr(np.where(clean, det, np.nan)),
+            "err_px": float(np.nanmean(e)),
+            "median_err_px": float(np.nanmedian(e)),
+        }
 
     results = {"mvf": [], "e2e": [], "baselines": []}
     # ---------------------------------------------------------------- MVF ablation
@@ -130,8 +134,16 @@ def main():
         if raw is None:
             raw = r
             results["mvf"].append({"method": "raw soft-argmax", **m2d(r["raw_keypoints"])})
-        results["mvf"].append({"method": f"MVF {matching} / {views}", "matching": matching, "views": views,
-                               **m2d(r["keypoints"]), "train_s": t_train, "final_loss": hist["epochs"][-1]["loss"]})
+        results["mvf"].append(
+            {
+                "method": f"MVF {matching} / {views}",
+                "matching": matching,
+                "views": views,
+                **m2d(r["keypoints"]),
+                "train_s": t_train,
+                "final_loss": hist["epochs"][-1]["loss"],
+            }
+        )
         print(results["mvf"][-1], flush=True)
 
     # ---------------------------------------------------------------- 3D
@@ -145,39 +157,68 @@ def main():
         from ppp_toolkit.priors.bones import bone_lengths
 
         bl = np.abs(bone_lengths(X, sk) / bone_lengths(gt3, sk) - 1)
-        return {"mpjpe": float(np.nanmean(err)), "pa_mpjpe": float(np.nanmean(fm.pa)),
-                "ppp@0.2": float(fm.ppp[0.2].plausible.mean()), "bone_err": float(np.nanmean(bl))}
+        return {
+            "mpjpe": float(np.nanmean(err)),
+            "pa_mpjpe": float(np.nanmean(fm.pa)),
+            "ppp@0.2": float(fm.ppp[0.2].plausible.mean()),
+            "bone_err": float(np.nanmean(bl)),
+        }
 
     def tri(kp, conf, method):
         p = Predictions(kp, conf, d_va.rig, sk)
         return triangulate(p, method, prior=prior).poses
 
     mvf_r = models[("dot", "all")][1]
-    for name, kp, cf in (("raw", raw["raw_keypoints"], raw["raw_confidence"]),
-                         ("MVF dot/all", mvf_r["keypoints"], mvf_r["confidence"])):
+    for name, kp, cf in (
+        ("raw", raw["raw_keypoints"], raw["raw_confidence"]),
+        ("MVF dot/all", mvf_r["keypoints"], mvf_r["confidence"]),
+    ):
         for method in ("at", "ht"):
             t0 = time.perf_counter()
             X = tri(kp, cf, method)
-            results["baselines"].append({"method": f"{method.upper()} (numpy) on {name} keypoints",
-                                         **m3d(X), "seconds": time.perf_counter() - t0})
+            results["baselines"].append(
+                {
+                    "method": f"{method.upper()} (numpy) on {name} keypoints",
+                    **m3d(X),
+                    "seconds": time.perf_counter() - t0,
+                }
+            )
             print(results["baselines"][-1], flush=True)
 
     base_model = models[("dot", "all")][0]
-    ablation = [("MSE only", dict(pj=0.0, bl=0.0, ja=0.0)), ("MSE + PJ", dict(pj=0.1, bl=0.0, ja=0.0)),
-                ("MSE + PJ + BL", dict(pj=0.1, bl=0.01, ja=0.0)), ("MSE + PJ + JA", dict(pj=0.1, bl=0.0, ja=0.01)),
-                ("full (PJ + BL + JA)", dict(pj=0.1, bl=0.01, ja=0.01)),
-                ("full, BL and JA x10", dict(pj=0.1, bl=0.1, ja=0.1))]
+    ablation = [
+        ("MSE only", dict(pj=0.0, bl=0.0, ja=0.0)),
+        ("MSE + PJ", dict(pj=0.1, bl=0.0, ja=0.0)),
+        ("MSE + PJ + BL", dict(pj=0.1, bl=0.01, ja=0.0)),
+        ("MSE + PJ + JA", dict(pj=0.1, bl=0.0, ja=0.01)),
+        ("full (PJ + BL + JA)", dict(pj=0.1, bl=0.01, ja=0.01)),
+        ("full, BL and JA x10", dict(pj=0.1, bl=0.1, ja=0.1)),
+    ]
     for name, w in ablation:
-        cfg = RefineConfig(matching="dot", views="all", ht=True, epochs=a.e2e_epochs, batch_size=a.batch_size,
-                           lr=a.lr, seed=0, loss=LossWeights(**w))
+        cfg = RefineConfig(
+            matching="dot",
+            views="all",
+            ht=True,
+            epochs=a.e2e_epochs,
+            batch_size=a.batch_size,
+            lr=a.lr,
+            seed=0,
+            loss=LossWeights(**w),
+        )
         t0 = time.perf_counter()
         model, hist = train(d_tr, cfg, prior=prior, init=base_model)
         t_train = time.perf_counter() - t0
         r = run(model, d_va)
-        rec = {"method": f"MVF + HT layer, {name}", "loss": w, **m3d(r["joints3d"]), **{"2d_" + k: v for k, v in m2d(r["keypoints"]).items()},
-               "lambdas": {str(k): v for k, v in model.ht.lambdas.items()},
-               "conf_power": float(np.exp(model.ht.log_conf_power.item())), "train_s": t_train,
-               "last_epoch": hist["epochs"][-1]}
+        rec = {
+            "method": f"MVF + HT layer, {name}",
+            "loss": w,
+            **m3d(r["joints3d"]),
+            **{"2d_" + k: v for k, v in m2d(r["keypoints"]).items()},
+            "lambdas": {str(k): v for k, v in model.ht.lambdas.items()},
+            "conf_power": float(np.exp(model.ht.log_conf_power.item())),
+            "train_s": t_train,
+            "last_epoch": hist["epochs"][-1],
+        }
         results["e2e"].append(rec)
         print({k: v for k, v in rec.items() if k != "last_epoch"}, flush=True)
 
@@ -185,13 +226,22 @@ def main():
     meta = {
         "command": " ".join(["python scripts/bench_refine.py"] + sys.argv[1:]),
         "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-        "toolkit": __version__, "torch": torch.__version__, "python": platform.python_version(),
+        "toolkit": __version__,
+        "torch": torch.__version__,
+        "python": platform.python_version(),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs (torch threads 1)",
-        "noise": a.noise, "train": {"subject": "01", "frames": int(d_tr.n_frames)},
-        "val": {"subject": "03", "frames": int(d_va.n_frames)}, "heatmap": f"{a.size}x{a.size}",
-        "epochs": a.epochs, "e2e_epochs": a.e2e_epochs, "batch_size": a.batch_size, "lr": a.lr,
-        "seconds_data": t_data, "seconds_total": total,
-        "gross_error_share_val": float(gross.mean()), "missed_share_val": float(missed.mean()),
+        "noise": a.noise,
+        "train": {"subject": "01", "frames": int(d_tr.n_frames)},
+        "val": {"subject": "03", "frames": int(d_va.n_frames)},
+        "heatmap": f"{a.size}x{a.size}",
+        "epochs": a.epochs,
+        "e2e_epochs": a.e2e_epochs,
+        "batch_size": a.batch_size,
+        "lr": a.lr,
+        "seconds_data": t_data,
+        "seconds_total": total,
+        "gross_error_share_val": float(gross.mean()),
+        "missed_share_val": float(missed.mean()),
         "prior": prior.identity(),
     }
     out = Path(a.out)
@@ -205,34 +255,48 @@ def _markdown(meta, res) -> str:
     L = []
     f1 = lambda x: f"{100 * x:.1f}"  # noqa: E731
     L.append("# ppp refine: MVF and MVF + HT on real motion\n")
-    L.append(f"Command: `{meta['command']}`  \nDate: {meta['date']}; ppp_toolkit {meta['toolkit']}, torch "
-             f"{meta['torch']}, Python {meta['python']}; {meta['machine']}; total {meta['seconds_total']:.0f} s "
-             f"(data {meta['seconds_data']:.0f} s).\n")
-    L.append(f"Train: CMU subject 01, {meta['train']['frames']} frames; validation: subject 03, "
-             f"{meta['val']['frames']} frames (both at 10 fps, subsampled evenly); Human3.6M S9 rig (4 views); "
-             f"detector errors `{meta['noise']}` (validation: {f1(meta['gross_error_share_val'])} % of the points "
-             f"grossly wrong -- outlier or swap -- and {f1(meta['missed_share_val'])} % missed); heatmaps "
-             f"{meta['heatmap']}, idealised 16-channel features; {meta['epochs']} epochs per MVF model, "
-             f"{meta['e2e_epochs']} end-to-end epochs, batch {meta['batch_size']}, Adam lr {meta['lr']}, seed 0.\n")
+    L.append(
+        f"Command: `{meta['command']}`  \nDate: {meta['date']}; ppp_toolkit {meta['toolkit']}, torch "
+        f"{meta['torch']}, Python {meta['python']}; {meta['machine']}; total {meta['seconds_total']:.0f} s "
+        f"(data {meta['seconds_data']:.0f} s).\n"
+    )
+    L.append(
+        f"Train: CMU subject 01, {meta['train']['frames']} frames; validation: subject 03, "
+        f"{meta['val']['frames']} frames (both at 10 fps, subsampled evenly); Human3.6M S9 rig (4 views); "
+        f"detector errors `{meta['noise']}` (validation: {f1(meta['gross_error_share_val'])} % of the points "
+        f"grossly wrong -- outlier or swap -- and {f1(meta['missed_share_val'])} % missed); heatmaps "
+        f"{meta['heatmap']}, idealised 16-channel features; {meta['epochs']} epochs per MVF model, "
+        f"{meta['e2e_epochs']} end-to-end epochs, batch {meta['batch_size']}, Adam lr {meta['lr']}, seed 0.\n"
+    )
     L.append("## 2D: matching and view ablation (subject 03)\n")
-    L.append("JDR = share of joints within 0.5 head size (head-neck 2D distance) of the truth; "
-             "'gross' = joints the simulator made outliers or swapped, 'clean' = the others (not missed).\n")
+    L.append(
+        "JDR = share of joints within 0.5 head size (head-neck 2D distance) of the truth; "
+        "'gross' = joints the simulator made outliers or swapped, 'clean' = the others (not missed).\n"
+    )
     L.append("| method | JDR % | JDR gross % | JDR clean % | mean 2D error px | median px | train s |")
     L.append("|---|---:|---:|---:|---:|---:|---:|")
     for r in res["mvf"]:
-        L.append(f"| {r['method']} | {f1(r['jdr'])} | {f1(r['jdr_gross'])} | {f1(r['jdr_clean'])} | "
-                 f"{r['err_px']:.1f} | {r['median_err_px']:.1f} | {r.get('train_s', 0):.0f} |")
+        L.append(
+            f"| {r['method']} | {f1(r['jdr'])} | {f1(r['jdr_gross'])} | {f1(r['jdr_clean'])} | "
+            f"{r['err_px']:.1f} | {r['median_err_px']:.1f} | {r.get('train_s', 0):.0f} |"
+        )
     L.append("\n## 3D: MVF + HT end to end, loss ablation (subject 03)\n")
-    L.append("MPJPE in mm; PPP@0.2 with ground-truth bone lengths and the default prior's occupancy; bone error = "
-             "mean |length / true - 1|.  Numpy rows use `ppp triangulate` defaults (HT: robust, prior's λ).\n")
+    L.append(
+        "MPJPE in mm; PPP@0.2 with ground-truth bone lengths and the default prior's occupancy; bone error = "
+        "mean |length / true - 1|.  Numpy rows use `ppp triangulate` defaults (HT: robust, prior's λ).\n"
+    )
     L.append("| method | MPJPE mm | PA-MPJPE mm | PPP@0.2 % | bone error % | JDR % | λ (hop 0, 1, 2) |")
     L.append("|---|---:|---:|---:|---:|---:|---|")
     for r in res["baselines"]:
-        L.append(f"| {r['method']} | {r['mpjpe']:.1f} | {r['pa_mpjpe']:.1f} | {f1(r['ppp@0.2'])} | {f1(r['bone_err'])} | - | - |")
+        L.append(
+            f"| {r['method']} | {r['mpjpe']:.1f} | {r['pa_mpjpe']:.1f} | {f1(r['ppp@0.2'])} | {f1(r['bone_err'])} | - | - |"
+        )
     for r in res["e2e"]:
         lam = ", ".join(f"{v:.3g}" for v in r["lambdas"].values())
-        L.append(f"| {r['method']} | {r['mpjpe']:.1f} | {r['pa_mpjpe']:.1f} | {f1(r['ppp@0.2'])} | {f1(r['bone_err'])} | "
-                 f"{f1(r['2d_jdr'])} | {lam} |")
+        L.append(
+            f"| {r['method']} | {r['mpjpe']:.1f} | {r['pa_mpjpe']:.1f} | {f1(r['ppp@0.2'])} | {f1(r['bone_err'])} | "
+            f"{f1(r['2d_jdr'])} | {lam} |"
+        )
     L.append("")
     L.append(_notes(res))
     return "\n".join(L) + "\n"
@@ -252,27 +316,27 @@ def _notes(res) -> str:
     return f"""## Reading the tables
 
 - **MVF works where the views disagree.**  Dot matching with all source views raises JDR from
-  {pc(raw['jdr'])} (raw soft-argmax) to {pc(best['jdr'])}, and on the grossly wrong joints from
-  {pc(raw['jdr_gross'])} to {pc(best['jdr_gross'])}; the `none` control (the same 1x1 fusion
-  trained on the reference heatmaps alone) stays at {pc(none['jdr'])}, so the gain comes from the
+  {pc(raw["jdr"])} (raw soft-argmax) to {pc(best["jdr"])}, and on the grossly wrong joints from
+  {pc(raw["jdr_gross"])} to {pc(best["jdr_gross"])}; the `none` control (the same 1x1 fusion
+  trained on the reference heatmaps alone) stays at {pc(none["jdr"])}, so the gain comes from the
   other views' pseudo heatmaps, not from a learned re-weighting of one view.
-- `most-conf` (one source per joint): JDR {pc(mv['MVF dot / most-conf']['jdr'])} vs {pc(best['jdr'])} for
+- `most-conf` (one source per joint): JDR {pc(mv["MVF dot / most-conf"]["jdr"])} vs {pc(best["jdr"])} for
   `all`.  A likely reading: the simulated detector is confidently wrong on 25-40 % of its gross
   errors, so the single most confident source is sometimes the wrong one, while the
   confidence-weighted mean over three sources dilutes it.
-- `fcl` is the brief's single linear layer `w^T [F(i,j); F(p')]` (JDR {pc(mv['MVF fcl / all']['jdr'])} with
+- `fcl` is the brief's single linear layer `w^T [F(i,j); F(p')]` (JDR {pc(mv["MVF fcl / all"]["jdr"])} with
   `all`): linear in each argument, it can score *where a body part is* in the reference view but
   not *whether it is the same part* as the source point; dot matching compares the two.
 - **End to end.**  MVF + the differentiable HT layer (starting from the trained MVF dot/all,
   then fine-tuning MVF, λ and the confidence exponent together) takes MPJPE from
-  {at_raw['mpjpe']:.1f} mm (AT on the raw heatmaps) to {full['mpjpe']:.1f} mm with the full loss, and
-  PPP@0.2 from {pc(at_raw['ppp@0.2'])} to {pc(full['ppp@0.2'])}.  Training through HT with the
-  reprojection term also improves the 2D output of MVF (JDR {pc(mse['2d_jdr'])} -> {pc(full['2d_jdr'])}).
+  {at_raw["mpjpe"]:.1f} mm (AT on the raw heatmaps) to {full["mpjpe"]:.1f} mm with the full loss, and
+  PPP@0.2 from {pc(at_raw["ppp@0.2"])} to {pc(full["ppp@0.2"])}.  Training through HT with the
+  reprojection term also improves the 2D output of MVF (JDR {pc(mse["2d_jdr"])} -> {pc(full["2d_jdr"])}).
 - With the paper's weights (β_bl = β_ja = 0.01) the bone-length and joint-angle terms are small
-  next to L_pj in our dimensionless units (below): PPP@0.2 {pc(pj['ppp@0.2'])} with PJ only,
-  {pc(full['ppp@0.2'])} with the full loss; with ten times larger β_bl, β_ja: MPJPE
-  {x10['mpjpe']:.1f} mm, PPP@0.2 {pc(x10['ppp@0.2'])} (last row).  L_pj pulls the poses towards the
-  data: MPJPE {mse['mpjpe']:.1f} -> {pj['mpjpe']:.1f} mm, PPP@0.2 {pc(mse['ppp@0.2'])} -> {pc(pj['ppp@0.2'])}
+  next to L_pj in our dimensionless units (below): PPP@0.2 {pc(pj["ppp@0.2"])} with PJ only,
+  {pc(full["ppp@0.2"])} with the full loss; with ten times larger β_bl, β_ja: MPJPE
+  {x10["mpjpe"]:.1f} mm, PPP@0.2 {pc(x10["ppp@0.2"])} (last row).  L_pj pulls the poses towards the
+  data: MPJPE {mse["mpjpe"]:.1f} -> {pj["mpjpe"]:.1f} mm, PPP@0.2 {pc(mse["ppp@0.2"])} -> {pc(pj["ppp@0.2"])}
   against the MSE-only model.
 - The features are idealised (each joint's identity at its true location plus noise, weaker where
   the detector failed); a real backbone's features are less clean, so these MVF numbers are an

@@ -58,11 +58,11 @@ def main():
     a = ap.parse_args()
 
     from ppp_toolkit.io.formats import read_poses, write_poses
-    from ppp_toolkit.types import Poses
     from ppp_toolkit.io.mocap import import_mocap
     from ppp_toolkit.metrics.report import Params, evaluate, summarize
     from ppp_toolkit.priors.bundle import load_prior
     from ppp_toolkit.priors.plausibility import PlausibilityPrior
+    from ppp_toolkit.types import Poses
 
     gt03 = import_mocap([Path(a.data) / "cmu-asfamc" / "03"], fps=120)
     sk = gt03.skeleton
@@ -88,39 +88,54 @@ def main():
         write_poses(f, Poses(P, sk, 120.0, subj, act))
         res["file_mb"] = f.stat().st_size / 1e6
         res["read_s"], res["read_cpu_s"] = best(lambda: read_poses(f), a.repeat)
-        exe = [sys.executable, "-c", "from ppp_toolkit.cli.main import main; main()", "score", str(f), "--json", str(Path(d) / "r.json")]
+        exe = [
+            sys.executable,
+            "-c",
+            "from ppp_toolkit.cli.main import main; main()",
+            "score",
+            str(f),
+            "--json",
+            str(Path(d) / "r.json"),
+        ]
         res["cli_ppp_only_s"], res["cli_ppp_only_cpu_s"] = best(
-            lambda: subprocess.run(exe, check=True, capture_output=True, cwd=ROOT), a.repeat)
+            lambda: subprocess.run(exe, check=True, capture_output=True, cwd=ROOT), a.repeat
+        )
     for k in ("ppp_only", "with_gt", "cli_ppp_only"):
         res[f"{k}_fps"] = N / res[f"{k}_s"]
         res[f"{k}_cpu_fps"] = N / res[f"{k}_cpu_s"]
-    res["machine"] = {"python": platform.python_version(), "numpy": np.__version__, "cpus": os.cpu_count(),
-                      "processor": platform.processor() or platform.machine(),
-                      "load_avg_1m_at_end": os.getloadavg()[0]}
+    res["machine"] = {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "cpus": os.cpu_count(),
+        "processor": platform.processor() or platform.machine(),
+        "load_avg_1m_at_end": os.getloadavg()[0],
+    }
     res["command"] = "python scripts/bench_score.py" + (f" --frames {N}" if N != 1_000_000 else "")
     res["time"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
 
-    md = "\n".join([
-        START,
-        f"Command: `{res['command']}` ({res['time']}; {res['machine']['cpus']} CPUs, load average "
-        f"{res['machine']['load_avg_1m_at_end']:.1f} at the end; numpy {np.__version__}; best of {a.repeat}).",
-        f"{N:,} frames = CMU 03 ground truth tiled, + N(0, 10 mm) noise, 4 actions.",
-        "",
-        "Wall-clock time depends on what else runs on the machine; CPU time (this process and its",
-        "children) much less, so both are given.",
-        "",
-        "| what | wall (s) | frames / s (wall) | CPU (s) | frames / s (CPU) |",
-        "|---|---|---|---|---|",
-        f"| library `evaluate` + `summarize`, PPP@0.2 only (self-referenced) | {res['ppp_only_s']:.2f} | "
-        f"{res['ppp_only_fps']:,.0f} | {res['ppp_only_cpu_s']:.2f} | {res['ppp_only_cpu_fps']:,.0f} |",
-        f"| library, with GT: PPP + MPJPE, RR, PA, N-MPJPE, PCK, AUC, PCP | {res['with_gt_s']:.2f} | "
-        f"{res['with_gt_fps']:,.0f} | {res['with_gt_cpu_s']:.2f} | {res['with_gt_cpu_fps']:,.0f} |",
-        f"| `ppp score PRED.npz --json` end to end (process start, read, PPP, write) | {res['cli_ppp_only_s']:.2f} | "
-        f"{res['cli_ppp_only_fps']:,.0f} | {res['cli_ppp_only_cpu_s']:.2f} | {res['cli_ppp_only_cpu_fps']:,.0f} |",
-        f"| of which reading the {res['file_mb']:.0f} MB compressed .npz poses file | {res['read_s']:.2f} | | "
-        f"{res['read_cpu_s']:.2f} | |",
-        END,
-    ])
+    md = "\n".join(
+        [
+            START,
+            f"Command: `{res['command']}` ({res['time']}; {res['machine']['cpus']} CPUs, load average "
+            f"{res['machine']['load_avg_1m_at_end']:.1f} at the end; numpy {np.__version__}; best of {a.repeat}).",
+            f"{N:,} frames = CMU 03 ground truth tiled, + N(0, 10 mm) noise, 4 actions.",
+            "",
+            "Wall-clock time depends on what else runs on the machine; CPU time (this process and its",
+            "children) much less, so both are given.",
+            "",
+            "| what | wall (s) | frames / s (wall) | CPU (s) | frames / s (CPU) |",
+            "|---|---|---|---|---|",
+            f"| library `evaluate` + `summarize`, PPP@0.2 only (self-referenced) | {res['ppp_only_s']:.2f} | "
+            f"{res['ppp_only_fps']:,.0f} | {res['ppp_only_cpu_s']:.2f} | {res['ppp_only_cpu_fps']:,.0f} |",
+            f"| library, with GT: PPP + MPJPE, RR, PA, N-MPJPE, PCK, AUC, PCP | {res['with_gt_s']:.2f} | "
+            f"{res['with_gt_fps']:,.0f} | {res['with_gt_cpu_s']:.2f} | {res['with_gt_cpu_fps']:,.0f} |",
+            f"| `ppp score PRED.npz --json` end to end (process start, read, PPP, write) | {res['cli_ppp_only_s']:.2f} | "
+            f"{res['cli_ppp_only_fps']:,.0f} | {res['cli_ppp_only_cpu_s']:.2f} | {res['cli_ppp_only_cpu_fps']:,.0f} |",
+            f"| of which reading the {res['file_mb']:.0f} MB compressed .npz poses file | {res['read_s']:.2f} | | "
+            f"{res['read_cpu_s']:.2f} | |",
+            END,
+        ]
+    )
     print(md)
     if not a.no_write:
         jp = ROOT / "reports" / "ppp.json"
@@ -130,7 +145,7 @@ def main():
         mp = ROOT / "reports" / "ppp.md"
         text = mp.read_text() if mp.exists() else ""
         if START in text and END in text:
-            text = text[: text.index(START)] + md + text[text.index(END) + len(END):]
+            text = text[: text.index(START)] + md + text[text.index(END) + len(END) :]
         else:
             text += "\n## Speed\n\n" + md + "\n"
         mp.write_text(text)

@@ -52,9 +52,19 @@ from ppp_toolkit.triangulation import TriangulationConfig, triangulate  # noqa: 
 from ppp_toolkit.triangulation import holistic as H  # noqa: E402
 
 PPP = [sys.executable, "-m", "ppp_toolkit.cli.main"]
-GAUSS = {"name": "gaussian", "description": "typical noise without gross errors", "sigma_px": 3.0, "sigma_extremity_px": 6.0,
-         "conf_base": 0.95, "conf_scale_px": 15.0, "conf_noise": 0.05, "conf_min": 0.01, "mark_outside": True,
-         "focal_scaling": True, "reference_focal_px": 1150.0}
+GAUSS = {
+    "name": "gaussian",
+    "description": "typical noise without gross errors",
+    "sigma_px": 3.0,
+    "sigma_extremity_px": 6.0,
+    "conf_base": 0.95,
+    "conf_scale_px": 15.0,
+    "conf_noise": 0.05,
+    "conf_min": 0.01,
+    "mark_outside": True,
+    "focal_scaling": True,
+    "reference_focal_px": 1150.0,
+}
 
 METHODS = [
     ("LT", dict(method="lt")),
@@ -65,7 +75,10 @@ METHODS = [
     ("HT robust, self-rooted (default)", dict(method="ht")),
 ]
 ABLATIONS = [
-    ("paper HT: hop 0 only, AT-rooted, plain", dict(method="ht", robust=False, rooting="at", hops=[0], lambdas=[0.3], dims=[25])),
+    (
+        "paper HT: hop 0 only, AT-rooted, plain",
+        dict(method="ht", robust=False, rooting="at", hops=[0], lambdas=[0.3], dims=[25]),
+    ),
     ("+ self-rooted", dict(method="ht", robust=False, rooting="self", hops=[0], lambdas=[0.3], dims=[25])),
     ("+ hop 2 (hops 0,1,2, tuned λ)", dict(method="ht", robust=False)),
     ("+ robust (IRLS, default)", dict(method="ht")),
@@ -92,15 +105,36 @@ def prepare(data: Path, work: Path) -> dict:
     gjson = work / "gaussian.json"
     gjson.write_text(json.dumps(GAUSS))
     inputs = {}
-    plan = [("s03", "typical", 0, None), ("s03", "typical", 0, "0,1"), ("s03", "typical", 1, None), ("s03", "typical", 1, "0,1"),
-            ("s03", "clean", 0, None), ("s03", "hard", 0, None), ("s03", str(gjson), 0, None),
-            ("b131", "typical", 0, None), ("b131", "typical", 0, "0,1")]
+    plan = [
+        ("s03", "typical", 0, None),
+        ("s03", "typical", 0, "0,1"),
+        ("s03", "typical", 1, None),
+        ("s03", "typical", 1, "0,1"),
+        ("s03", "clean", 0, None),
+        ("s03", "hard", 0, None),
+        ("s03", str(gjson), 0, None),
+        ("b131", "typical", 0, None),
+        ("b131", "typical", 0, "0,1"),
+    ]
     for subj, noise, seed, views in plan:
         nname = Path(noise).stem if noise.endswith(".json") else noise
         key = f"{subj} {nname} seed{seed} {'2v' if views else '4v'}"
         out = work / (key.replace(" ", "_") + ".npz")
         if not out.exists():
-            cmd = PPP + ["simulate", str(poses[subj]), "--rig", str(rig), "--subject", "S9", "--noise", noise, "--seed", str(seed), "--out", str(out)]
+            cmd = PPP + [
+                "simulate",
+                str(poses[subj]),
+                "--rig",
+                str(rig),
+                "--subject",
+                "S9",
+                "--noise",
+                noise,
+                "--seed",
+                str(seed),
+                "--out",
+                str(out),
+            ]
             if views:
                 cmd += ["--views", views]
             run(cmd)
@@ -119,9 +153,13 @@ def bones_ok(pred, gt, skeleton, tol=0.2):
 
 def score(res, p, common):
     d = np.linalg.norm(res.poses - p.joints3d_gt, axis=-1)
-    return {"mpjpe_common": float(np.nanmean(d[common])), "mpjpe_all": float(np.nanmean(d)) if np.isfinite(d).any() else None,
-            "nan_joints": int(np.isnan(d).sum()), "filled": int(res.filled.sum()),
-            "bones_within_20pct": bones_ok(res.poses, p.joints3d_gt, p.skeleton)}
+    return {
+        "mpjpe_common": float(np.nanmean(d[common])),
+        "mpjpe_all": float(np.nanmean(d)) if np.isfinite(d).any() else None,
+        "nan_joints": int(np.isnan(d).sum()),
+        "filled": int(res.filled.sum()),
+        "bones_within_20pct": bones_ok(res.poses, p.joints3d_gt, p.skeleton),
+    }
 
 
 def accuracy(inputs, prior):
@@ -167,38 +205,62 @@ def numba_version():
 def speed(inputs, prior, n_frames, repeats):
     p = read_predictions(inputs["s03 typical seed0 4v"])
     rep = n_frames // p.keypoints2d.shape[0] + 1
-    big = replace(p, keypoints2d=np.tile(p.keypoints2d, (rep, 1, 1, 1))[:n_frames], confidence=np.tile(p.confidence, (rep, 1, 1))[:n_frames],
-                  joints3d_gt=None, keypoints2d_gt=None, subject=None, action=None, frame_index=None, extra={})
+    big = replace(
+        p,
+        keypoints2d=np.tile(p.keypoints2d, (rep, 1, 1, 1))[:n_frames],
+        confidence=np.tile(p.confidence, (rep, 1, 1))[:n_frames],
+        joints3d_gt=None,
+        keypoints2d_gt=None,
+        subject=None,
+        action=None,
+        frame_index=None,
+        extra={},
+    )
     out = {"frames": n_frames, "load_before": load(), "methods": {}}
     from ppp_toolkit.cameras import Rig
 
     nodist = replace(big, rig=Rig(tuple(replace(c, dist=np.zeros(5)) for c in big.rig.cameras), big.rig.units))
-    cfgs = [("LT", dict(method="lt")), ("AT plain", dict(method="at", robust=False)), ("AT robust", dict(method="at", robust=True)),
-            ("AT plain, metric rows (one pass)", dict(method="at", robust=False, normalization="metric")),
-            ("AT plain, rig without lens distortion", dict(method="at", robust=False, _input=nodist)),
-            ("HT plain (self-rooted)", dict(method="ht", robust=False)), ("HT robust (default)", dict(method="ht")),
-            ("HT plain, rig without lens distortion", dict(method="ht", robust=False, _input=nodist)),
-            ("AT plain, 1 thread", dict(method="at", robust=False, threads=1)),
-            ("HT plain (self-rooted), 1 thread", dict(method="ht", robust=False, threads=1)),
-            ("HT robust (default), 1 thread", dict(method="ht", threads=1)),
-            ("AT plain, numpy backend", dict(method="at", robust=False, backend="numpy")),
-            ("HT plain (self-rooted), numpy backend", dict(method="ht", robust=False, backend="numpy")),
-            ("HT robust (default), numpy backend", dict(method="ht", backend="numpy"))]
+    cfgs = [
+        ("LT", dict(method="lt")),
+        ("AT plain", dict(method="at", robust=False)),
+        ("AT robust", dict(method="at", robust=True)),
+        ("AT plain, metric rows (one pass)", dict(method="at", robust=False, normalization="metric")),
+        ("AT plain, rig without lens distortion", dict(method="at", robust=False, _input=nodist)),
+        ("HT plain (self-rooted)", dict(method="ht", robust=False)),
+        ("HT robust (default)", dict(method="ht")),
+        ("HT plain, rig without lens distortion", dict(method="ht", robust=False, _input=nodist)),
+        ("AT plain, 1 thread", dict(method="at", robust=False, threads=1)),
+        ("HT plain (self-rooted), 1 thread", dict(method="ht", robust=False, threads=1)),
+        ("HT robust (default), 1 thread", dict(method="ht", threads=1)),
+        ("AT plain, numpy backend", dict(method="at", robust=False, backend="numpy")),
+        ("HT plain (self-rooted), numpy backend", dict(method="ht", robust=False, backend="numpy")),
+        ("HT robust (default), numpy backend", dict(method="ht", backend="numpy")),
+    ]
     for name, kw in cfgs:
         ts, summ = [], None
         kw = dict(kw)
         data = kw.pop("_input", big)
-        triangulate(replace(data, keypoints2d=data.keypoints2d[:500], confidence=data.confidence[:500]), prior=prior, **kw)  # warm-up
+        triangulate(
+            replace(data, keypoints2d=data.keypoints2d[:500], confidence=data.confidence[:500]), prior=prior, **kw
+        )  # warm-up
         for _ in range(repeats):
             t = time.perf_counter()
             r = triangulate(data, prior=prior, **kw)
             ts.append(time.perf_counter() - t)
             summ = r.summary
         med = float(np.median(ts))
-        out["methods"][name] = {"seconds": ts, "median_s": med, "fps": n_frames / med, "fps_best": n_frames / min(ts),
-                                "backend": summ["backend"], "threads": summ["threads"],
-                                "at_part_s": summ["seconds_at"], "ht_part_s": summ["seconds_ht"],
-                                "cg_max_iterations": summ.get("cg_max_iterations"), "dense_fallback_frames": summ.get("dense_fallback_frames")}
+        out["methods"][name] = {
+            "seconds": ts,
+            "median_s": med,
+            "fps": n_frames / med,
+            "fps_best": n_frames / min(ts),
+            "backend": summ["backend"],
+            "threads": summ["threads"],
+            "at_part_s": summ["seconds_at"],
+            "ht_part_s": summ["seconds_ht"],
+            "cg_max_iterations": summ.get("cg_max_iterations"),
+            "dense_fallback_frames": summ.get("dense_fallback_frames"),
+        }
         print(name, f"{n_frames / med:,.0f} f/s", flush=True)
     from threadpoolctl import threadpool_limits
 
@@ -253,15 +315,24 @@ def solver_micro(big, prior, repeats):
         for tol in (1e-8, 1e-11):
             st = H.SolveStats()
             t, Z = timeit(lambda: H.solve_system(mz[:6], rhs, cm["P"], z0, tol=tol, precond=pc, stats=st))
-            res[f"PCG {pc} tol {tol:g} float64"] = {"fps": 1 / t, "max_abs_err_mm": float(np.abs(Z - ref).max()), "iterations": st.iterations}
+            res[f"PCG {pc} tol {tol:g} float64"] = {
+                "fps": 1 / t,
+                "max_abs_err_mm": float(np.abs(Z - ref).max()),
+                "iterations": st.iterations,
+            }
     st = H.SolveStats()
     A32, r32, z32, P32 = (a.astype(np.float32) for a in (mz[:6], rhs, z0, cm["P"]))
     t, Z = timeit(lambda: H.solve_system(A32, r32, P32, z32, tol=1e-5, precond="jacobi", dense_fraction=0.0, stats=st))
-    res["PCG jacobi tol 1e-5 float32"] = {"fps": 1 / t, "max_abs_err_mm": float(np.abs(Z - ref).max()), "iterations": st.iterations}
+    res["PCG jacobi tol 1e-5 float32"] = {
+        "fps": 1 / t,
+        "max_abs_err_mm": float(np.abs(Z - ref).max()),
+        "iterations": st.iterations,
+    }
     return res
 
 
-NOTES = """## How it works and what was decided
+NOTES = (
+    """## How it works and what was decided
 
 - **Two backends, one algorithm.** `backend="numba"` (default) runs compiled per-frame
   kernels (`ppp_toolkit/triangulation/kernels.py`) on slices of frames in a thread pool, one
@@ -347,7 +418,9 @@ NOTES = """## How it works and what was decided
   kept: blocks of 256/512/2048 frames for numpy, float32 GEMMs (slower, and float32 rows
   would cost ~1e-3 mm), 2 CG steps in the intermediate IRLS solves (+0.07/+0.11 mm typical,
   +0.67 mm hard), 2 IRLS HT steps (+0.19/+0.20 mm).
-""".splitlines() + [""]
+""".splitlines()
+    + [""]
+)
 
 
 def fmt(x, d=1):
@@ -381,15 +454,23 @@ def targets_table(res: dict) -> list[str]:
             (tag, "bones: default HT - plain AT, 4 views", ">= 30 points", pts(k4, D, AP), 30),
             (tag, "bones: default HT - plain AT, 2 views", ">= 30 points", pts(k2, D, AP), 30),
         ]
-    L = ["## Targets", "", "Validation = `s03 typical seed0` (the runs the defaults were chosen on); seed 1 and subject 131 for information.", "",
-         "| data | target | wanted | measured | met |", "|---|---|---|---|---|"]
+    L = [
+        "## Targets",
+        "",
+        "Validation = `s03 typical seed0` (the runs the defaults were chosen on); seed 1 and subject 131 for information.",
+        "",
+        "| data | target | wanted | measured | met |",
+        "|---|---|---|---|---|",
+    ]
     for tag, name, want, val, thr in rows:
         L.append(f"| {tag} | {name} | {want} | {val:.1f} | {'yes' if val >= thr else 'no'} |")
     if "speed" in res:
         for name, thr in (("AT plain", 150000), ("HT plain (self-rooted)", 50000), ("HT robust (default)", 50000)):
             f = res["speed"]["methods"][name]["fps"]
             fb = res["speed"]["methods"][name].get("fps_best", f)
-            L.append(f"| speed, {res['speed']['frames']:,} frames | {name} | >= {thr:,} f/s | {f:,.0f} f/s (median; best run {fb:,.0f}) | {'yes' if f >= thr else 'no'} |")
+            L.append(
+                f"| speed, {res['speed']['frames']:,} frames | {name} | >= {thr:,} f/s | {f:,.0f} f/s (median; best run {fb:,.0f}) | {'yes' if f >= thr else 'no'} |"
+            )
     L.append("")
     return L
 
@@ -397,57 +478,95 @@ def targets_table(res: dict) -> list[str]:
 def write_report(out: Path, res: dict):
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(res, indent=1))
-    L = ["# Triangulation benchmark (`ppp triangulate`)", "",
-         f"Generated by `{res['command']}` on {res['date']} (ppp_toolkit {res['version']}, {res['machine']}).", "",
-         "Validation data: CMU subject 03 (4 trials, 2,522 frames at 30 fps) and `131_01.bvh` (never used for tuning), "
-         "projected through the Human3.6M S9 rig by `ppp simulate` (real distortion). "
-         f"Prior: `{res['prior']['path']}` (sha256 {str(res['prior']['sha256'])[:12]}…, fitted on subjects 01/35/49 with mirror augmentation; "
-         f"hops {res['prior']['hops']}, D {res['prior']['dims']}, λ {res['prior_lambdas']}). "
-         "λ, D, rooting and the robust scale/iterations were chosen on subject 03 with seed 0 only; seed 1 is a fresh noise realisation of the same motion.", "",
-         "MPJPE in mm over the joints plain AT triangulates (the common set); `all` = over every joint (HT fills joints seen in < 2 views); "
-         "`bones` = % of frames whose every bone is within 20% of its true length. Relative change vs plain AT in brackets.", ""]
+    L = [
+        "# Triangulation benchmark (`ppp triangulate`)",
+        "",
+        f"Generated by `{res['command']}` on {res['date']} (ppp_toolkit {res['version']}, {res['machine']}).",
+        "",
+        "Validation data: CMU subject 03 (4 trials, 2,522 frames at 30 fps) and `131_01.bvh` (never used for tuning), "
+        "projected through the Human3.6M S9 rig by `ppp simulate` (real distortion). "
+        f"Prior: `{res['prior']['path']}` (sha256 {str(res['prior']['sha256'])[:12]}…, fitted on subjects 01/35/49 with mirror augmentation; "
+        f"hops {res['prior']['hops']}, D {res['prior']['dims']}, λ {res['prior_lambdas']}). "
+        "λ, D, rooting and the robust scale/iterations were chosen on subject 03 with seed 0 only; seed 1 is a fresh noise realisation of the same motion.",
+        "",
+        "MPJPE in mm over the joints plain AT triangulates (the common set); `all` = over every joint (HT fills joints seen in < 2 views); "
+        "`bones` = % of frames whose every bone is within 20% of its true length. Relative change vs plain AT in brackets.",
+        "",
+    ]
     L += targets_table(res)
     for key, r in res["accuracy"].items():
-        L += [f"### {key} ({r['frames']} frames, {r['views']} views)", "",
-              "| method | MPJPE (common) | vs AT plain | MPJPE (all) | bones | NaN joints | filled |", "|---|---|---|---|---|---|---|"]
+        L += [
+            f"### {key} ({r['frames']} frames, {r['views']} views)",
+            "",
+            "| method | MPJPE (common) | vs AT plain | MPJPE (all) | bones | NaN joints | filled |",
+            "|---|---|---|---|---|---|---|",
+        ]
         base = r["methods"]["AT plain"]
         for name, s in r["methods"].items():
             rel = 100 * (s["mpjpe_common"] / base["mpjpe_common"] - 1)
-            L.append(f"| {name} | {fmt(s['mpjpe_common'], 2)} | {rel:+.1f}% | {fmt(s['mpjpe_all'], 2)} | {100 * s['bones_within_20pct']:.1f}% "
-                     f"| {s['nan_joints']} | {s['filled']} |")
+            L.append(
+                f"| {name} | {fmt(s['mpjpe_common'], 2)} | {rel:+.1f}% | {fmt(s['mpjpe_all'], 2)} | {100 * s['bones_within_20pct']:.1f}% "
+                f"| {s['nan_joints']} | {s['filled']} |"
+            )
         L.append("")
-    L += ["## Ablation (each step's effect, MPJPE common set, mm)", "", "| step | " + " | ".join(res["ablation"]) + " |",
-          "|---|" + "---|" * len(res["ablation"])]
+    L += [
+        "## Ablation (each step's effect, MPJPE common set, mm)",
+        "",
+        "| step | " + " | ".join(res["ablation"]) + " |",
+        "|---|" + "---|" * len(res["ablation"]),
+    ]
     names = list(next(iter(res["ablation"].values())))
     for n in names:
-        L.append(f"| {n} | " + " | ".join(f"{res['ablation'][k][n]['mpjpe_common']:.2f}" for k in res["ablation"]) + " |")
+        L.append(
+            f"| {n} | " + " | ".join(f"{res['ablation'][k][n]['mpjpe_common']:.2f}" for k in res["ablation"]) + " |"
+        )
     L.append("")
     if "speed" in res:
         sp = res["speed"]
-        L += [f"## Speed ({sp['frames']:,} frames, 4 views, 17 joints; median of {res['repeats']} runs; "
-              f"load average before {', '.join(f'{x:.2f}' for x in sp['load_before'])}, after {', '.join(f'{x:.2f}' for x in sp['load_after'])})", "",
-              "Whole `triangulate()` calls (undistortion of the H36M lens model, AT, robust steps, HT, reprojection errors); "
-              "the rows 'without lens distortion' run the same input through the rig with its distortion set to zero (speed only).", "",
-              "| method | backend, threads | frames/s (median) | frames/s (best run) | median s | AT part s | HT part s | CG iterations (max) | dense fallback frames |",
-              "|---|---|---|---|---|---|---|---|---|"]
+        L += [
+            f"## Speed ({sp['frames']:,} frames, 4 views, 17 joints; median of {res['repeats']} runs; "
+            f"load average before {', '.join(f'{x:.2f}' for x in sp['load_before'])}, after {', '.join(f'{x:.2f}' for x in sp['load_after'])})",
+            "",
+            "Whole `triangulate()` calls (undistortion of the H36M lens model, AT, robust steps, HT, reprojection errors); "
+            "the rows 'without lens distortion' run the same input through the rig with its distortion set to zero (speed only).",
+            "",
+            "| method | backend, threads | frames/s (median) | frames/s (best run) | median s | AT part s | HT part s | CG iterations (max) | dense fallback frames |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
         for name, s in sp["methods"].items():
-            L.append(f"| {name} | {s.get('backend', 'numpy')}, {s.get('threads', 1)} | {s['fps']:,.0f} | {s.get('fps_best', s['fps']):,.0f} | {s['median_s']:.3f} | {s['at_part_s']:.3f} | {s['ht_part_s']:.3f} | "
-                     f"{s['cg_max_iterations'] if s['cg_max_iterations'] is not None else '–'} | {s['dense_fallback_frames'] if s['dense_fallback_frames'] is not None else '–'} |")
-        L += ["", "Solver alone (numpy backend's building blocks) on the HT systems of real frames (51×51 per frame), one thread, frames/s:", "", "| solver | frames/s | max error vs dense (mm) | iterations |", "|---|---|---|---|"]
+            L.append(
+                f"| {name} | {s.get('backend', 'numpy')}, {s.get('threads', 1)} | {s['fps']:,.0f} | {s.get('fps_best', s['fps']):,.0f} | {s['median_s']:.3f} | {s['at_part_s']:.3f} | {s['ht_part_s']:.3f} | "
+                f"{s['cg_max_iterations'] if s['cg_max_iterations'] is not None else '–'} | {s['dense_fallback_frames'] if s['dense_fallback_frames'] is not None else '–'} |"
+            )
+        L += [
+            "",
+            "Solver alone (numpy backend's building blocks) on the HT systems of real frames (51×51 per frame), one thread, frames/s:",
+            "",
+            "| solver | frames/s | max error vs dense (mm) | iterations |",
+            "|---|---|---|---|",
+        ]
         for name, s in sp["solver"].items():
-            L.append(f"| {name} | {s['fps']:,.0f} | {fmt(s.get('max_abs_err_mm'), 9) if s.get('max_abs_err_mm') is not None else '–'} | {s.get('iterations', '–')} |")
+            L.append(
+                f"| {name} | {s['fps']:,.0f} | {fmt(s.get('max_abs_err_mm'), 9) if s.get('max_abs_err_mm') is not None else '–'} | {s.get('iterations', '–')} |"
+            )
         L.append("")
     steps = ROOT / "reports" / "triangulation_steps.json"
     if steps.exists():
         st = json.loads(steps.read_text())
         ms = list(st["steps"][0]["fps"])
-        L += ["### Speed, step by step (frames/s)", "",
-              f"`{st['command']}`: every commit's `ppp_toolkit` in its own process on the same {st['frames']:,} frames, "
-              f"commits interleaved over {st['rounds']} rounds; median over rounds of each round's best of 3 calls.  Load averages "
-              "(1, 5, 15 min) at the start and after each round: " + "; ".join(", ".join(f"{x:.2f}" for x in la) for la in st["load_averages"]) +
-              ".  The machine is shared with another helper's benchmarks: the same code varies by ~±10% between rounds, so "
-              "steps below that size are not resolved; the first and last rows are the reliable comparison.", "",
-              "| commit | change | " + " | ".join(ms) + " |", "|---|---|" + "---|" * len(ms)]
+        L += [
+            "### Speed, step by step (frames/s)",
+            "",
+            f"`{st['command']}`: every commit's `ppp_toolkit` in its own process on the same {st['frames']:,} frames, "
+            f"commits interleaved over {st['rounds']} rounds; median over rounds of each round's best of 3 calls.  Load averages "
+            "(1, 5, 15 min) at the start and after each round: "
+            + "; ".join(", ".join(f"{x:.2f}" for x in la) for la in st["load_averages"])
+            + ".  The machine is shared with another helper's benchmarks: the same code varies by ~±10% between rounds, so "
+            "steps below that size are not resolved; the first and last rows are the reliable comparison.",
+            "",
+            "| commit | change | " + " | ".join(ms) + " |",
+            "|---|---|" + "---|" * len(ms),
+        ]
         for r in st["steps"]:
             L.append(f"| {r['commit']} | {r['change']} | " + " | ".join(f"{r['fps'][m]:,.0f}" for m in ms) + " |")
         L.append("")
@@ -464,9 +583,15 @@ def main():
     ap.add_argument("--speed-frames", type=int, default=50000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skip-speed", action="store_true")
-    ap.add_argument("--reuse-accuracy", action="store_true", help="take the accuracy/ablation results from an existing <out>.json (re-time only)")
+    ap.add_argument(
+        "--reuse-accuracy",
+        action="store_true",
+        help="take the accuracy/ablation results from an existing <out>.json (re-time only)",
+    )
     ap.add_argument("--out", default=str(ROOT / "reports" / "triangulation"))
-    ap.add_argument("--render-only", action="store_true", help="rewrite <out>.md from the existing <out>.json (no runs)")
+    ap.add_argument(
+        "--render-only", action="store_true", help="rewrite <out>.md from the existing <out>.json (no runs)"
+    )
     a = ap.parse_args()
     if a.render_only:
         write_report(Path(a.out), json.loads(Path(a.out).with_suffix(".json").read_text()))
@@ -474,19 +599,24 @@ def main():
         return
     prior = load_prior(a.prior)
     inputs = prepare(Path(a.data), Path(a.work))
-    res = {"command": "python scripts/bench_triangulation.py " + " ".join(sys.argv[1:]), "version": __version__,
-           "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-           "machine": f"{platform.machine()}, {os.cpu_count()} CPUs ({cpu_model()}), numpy {np.__version__}, numba {numba_version()}",
-           "prior": prior.identity(), "prior_lambdas": {str(k): v for k, v in prior.lambdas.items()},
-           "defaults": TriangulationConfig(backend="numba").to_dict(), "repeats": a.repeats,
-           "commands": [
-               "ppp import-mocap <data>/cmu-asfamc/03 --out s03.h5",
-               "ppp simulate s03.h5 --rig <data>/cameras/h36m-camera-parameters.json --subject S9 --noise typical --seed 0 --out p.npz  [--views 0,1]",
-               "ppp triangulate p.npz --out poses3d.npz                                   # default: HT, robust, self-rooted",
-               "ppp triangulate p.npz --out at.npz --method at --no-robust                # plain AT",
-               "ppp triangulate p.npz --out ht.npz --no-robust --rooting at              # plain paper HT",
-               "python scripts/bench_triangulation.py " + " ".join(sys.argv[1:]),
-           ]}
+    res = {
+        "command": "python scripts/bench_triangulation.py " + " ".join(sys.argv[1:]),
+        "version": __version__,
+        "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs ({cpu_model()}), numpy {np.__version__}, numba {numba_version()}",
+        "prior": prior.identity(),
+        "prior_lambdas": {str(k): v for k, v in prior.lambdas.items()},
+        "defaults": TriangulationConfig(backend="numba").to_dict(),
+        "repeats": a.repeats,
+        "commands": [
+            "ppp import-mocap <data>/cmu-asfamc/03 --out s03.h5",
+            "ppp simulate s03.h5 --rig <data>/cameras/h36m-camera-parameters.json --subject S9 --noise typical --seed 0 --out p.npz  [--views 0,1]",
+            "ppp triangulate p.npz --out poses3d.npz                                   # default: HT, robust, self-rooted",
+            "ppp triangulate p.npz --out at.npz --method at --no-robust                # plain AT",
+            "ppp triangulate p.npz --out ht.npz --no-robust --rooting at              # plain paper HT",
+            "python scripts/bench_triangulation.py " + " ".join(sys.argv[1:]),
+        ],
+    }
     old = Path(a.out).with_suffix(".json")
     if a.reuse_accuracy and old.exists():
         prev = json.loads(old.read_text())

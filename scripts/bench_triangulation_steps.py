@@ -36,14 +36,28 @@ STEPS = [  # (commit, what changed)
     ("57012b0", "CG loop without temporaries (preallocated products, out=)"),
     ("049410e", "IRLS weights in place, weight products once per block"),
     ("b5f0c34", "numpy backend at the end of the founding session (049410e's solver; I/O changes since)"),
-    ("f889e32", "compiled numba backend: per-frame kernels (SIMD undistortion buffer, joints-innermost AT), numba parallel loops"),
-    ("80f96f9", "kernels serial + nogil on frame slices in a thread pool (compile ~40 s -> ~10 s; AT ~25% slower than numba's parallel loops here, HT ~15%)"),
-    ("1c6651b", "HT 64 frames at a time (prior product one BLAS GEMM per CG step); robust HT 4 IRLS HT steps (was 3: +1 solve, -0.06 mm)"),
+    (
+        "f889e32",
+        "compiled numba backend: per-frame kernels (SIMD undistortion buffer, joints-innermost AT), numba parallel loops",
+    ),
+    (
+        "80f96f9",
+        "kernels serial + nogil on frame slices in a thread pool (compile ~40 s -> ~10 s; AT ~25% slower than numba's parallel loops here, HT ~15%)",
+    ),
+    (
+        "1c6651b",
+        "HT 64 frames at a time (prior product one BLAS GEMM per CG step); robust HT 4 IRLS HT steps (was 3: +1 solve, -0.06 mm)",
+    ),
     ("8f5f200", "small per-joint helpers inlined at numba level (compile ~11 s -> ~15 s)"),
 ]
-METHODS = {"LT": dict(method="lt"), "AT plain": dict(method="at", robust=False), "AT robust": dict(method="at", robust=True),
-           "HT plain": dict(method="ht", robust=False), "HT robust (default)": dict(method="ht")}
-WORKER = r'''
+METHODS = {
+    "LT": dict(method="lt"),
+    "AT plain": dict(method="at", robust=False),
+    "AT robust": dict(method="at", robust=True),
+    "HT plain": dict(method="ht", robust=False),
+    "HT robust (default)": dict(method="ht"),
+}
+WORKER = r"""
 import json, sys, time
 from dataclasses import replace
 import numpy as np
@@ -67,7 +81,7 @@ for name, kw in json.loads(sys.argv[4]).items():
         t = time.perf_counter(); triangulate(big, prior=prior, **kw); ts.append(time.perf_counter() - t)
     out[name] = min(ts)
 print(json.dumps(out))
-'''
+"""
 
 
 def main():
@@ -86,20 +100,38 @@ def main():
         for c in commits:
             d = Path(tmp) / c
             d.mkdir()
-            arch = subprocess.run(["git", "archive", c, "ppp_toolkit"], cwd=ROOT, capture_output=True, check=True).stdout
+            arch = subprocess.run(
+                ["git", "archive", c, "ppp_toolkit"], cwd=ROOT, capture_output=True, check=True
+            ).stdout
             subprocess.run(["tar", "-x", "-C", str(d)], input=arch, check=True)
         for _ in range(a.rounds):
             for c in commits:
-                r = subprocess.run([sys.executable, "-c", WORKER, str(Path(tmp) / c), a.input, str(a.frames), json.dumps(METHODS)],
-                                   capture_output=True, text=True, check=True)
+                r = subprocess.run(
+                    [sys.executable, "-c", WORKER, str(Path(tmp) / c), a.input, str(a.frames), json.dumps(METHODS)],
+                    capture_output=True,
+                    text=True,
+                    check=True,
+                )
                 for m, t in json.loads(r.stdout.strip().splitlines()[-1]).items():
                     times[c][m].append(t)
                 print(c, {m: f"{a.frames / v[-1]:,.0f}" for m, v in times[c].items()}, flush=True)
             load.append(os.getloadavg())
-    rows = [{"commit": c, "change": what.get(c, ""), "fps": {m: a.frames / float(np.median(v)) for m, v in times[c].items()},
-             "seconds": times[c]} for c in commits]
-    res = {"command": "python scripts/bench_triangulation_steps.py " + " ".join(sys.argv[1:]), "frames": a.frames,
-           "rounds": a.rounds, "load_averages": load, "steps": rows}
+    rows = [
+        {
+            "commit": c,
+            "change": what.get(c, ""),
+            "fps": {m: a.frames / float(np.median(v)) for m, v in times[c].items()},
+            "seconds": times[c],
+        }
+        for c in commits
+    ]
+    res = {
+        "command": "python scripts/bench_triangulation_steps.py " + " ".join(sys.argv[1:]),
+        "frames": a.frames,
+        "rounds": a.rounds,
+        "load_averages": load,
+        "steps": rows,
+    }
     Path(a.out).write_text(json.dumps(res, indent=1))
     print("wrote", a.out)
 

@@ -19,7 +19,6 @@ import json
 import os
 import platform
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -47,8 +46,13 @@ def main(argv=None):
         F = p.keypoints2d.shape[0]
         for views in ((0, 1, 2, 3), (0, 2)):
             v = list(views)
-            q0 = dataclasses.replace(p, keypoints2d=p.keypoints2d[:, v], confidence=p.confidence[:, v],
-                                     rig=p.rig.select(v), keypoints2d_gt=None)
+            q0 = dataclasses.replace(
+                p,
+                keypoints2d=p.keypoints2d[:, v],
+                confidence=p.confidence[:, v],
+                rig=p.rig.select(v),
+                keypoints2d_gt=None,
+            )
             err = lambda r: float(np.nanmean(np.linalg.norm(r.poses - p.joints3d_gt, axis=-1)))  # noqa: E731
             row = {"convention": conv, "views": len(v), "no_adapt": err(ppp.triangulate(q0, adapt=False))}
             for N in NS:
@@ -60,16 +64,25 @@ def main(argv=None):
             rows.append(row)
             print(row, flush=True)
     cols = [str(N or "trial") for N in NS]
-    L = ["# Self-calibrated prior: how many frames a sequence needs", "",
-         "Regenerate: `python scripts/study_adapt_threshold.py`  ",
-         f"ppp_toolkit {ppp.__version__}, {dt.datetime.now(dt.timezone.utc).isoformat(timespec='seconds')}, "
-         f"{platform.machine()}, {os.cpu_count()} CPU(s); data: {D}", "",
-         "CMU 03 (tuning subject), Human3.6M S9, `typical`, seed 0.  HT default MPJPE (mm) when the frames are cut into "
-         "sequences of N consecutive frames, each self-calibrated on its own, vs the uncalibrated prior (`--no-adapt`).", "",
-         "| convention | views | no adapt | " + " | ".join(f"N = {c}" for c in cols) + " |",
-         "| --- | ---: | ---: | " + " | ".join("---:" for _ in cols) + " |"]
+    L = [
+        "# Self-calibrated prior: how many frames a sequence needs",
+        "",
+        "Regenerate: `python scripts/study_adapt_threshold.py`  ",
+        f"ppp_toolkit {ppp.__version__}, {dt.datetime.now(dt.timezone.utc).isoformat(timespec='seconds')}, "
+        f"{platform.machine()}, {os.cpu_count()} CPU(s); data: {D}",
+        "",
+        "CMU 03 (tuning subject), Human3.6M S9, `typical`, seed 0.  HT default MPJPE (mm) when the frames are cut into "
+        "sequences of N consecutive frames, each self-calibrated on its own, vs the uncalibrated prior (`--no-adapt`).",
+        "",
+        "| convention | views | no adapt | " + " | ".join(f"N = {c}" for c in cols) + " |",
+        "| --- | ---: | ---: | " + " | ".join("---:" for _ in cols) + " |",
+    ]
     for r in rows:
-        L.append(f"| {r['convention']} | {r['views']} | {r['no_adapt']:.2f} | " + " | ".join(f"{r[c]:.2f}" for c in cols) + " |")
+        L.append(
+            f"| {r['convention']} | {r['views']} | {r['no_adapt']:.2f} | "
+            + " | ".join(f"{r[c]:.2f}" for c in cols)
+            + " |"
+        )
     L += ["", "The default `adapt_min_frames` (20) sits above the smallest N at which calibrating helps in every row."]
     out = Path(args.out)
     (out / "adapt_threshold.md").write_text("\n".join(L) + "\n")

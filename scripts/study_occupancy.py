@@ -46,16 +46,22 @@ def _implausible(sk) -> dict:
         q = dict(P, **m)
         return np.array([q[n] for n in sk.joint_names], float)[None]
 
-    return {"r_elbow backwards 90°": pose(r_wrist=(180, -250, 1170)),
-            "r_knee forwards 90°": pose(r_ankle=(130, 440, 560))}
+    return {
+        "r_elbow backwards 90°": pose(r_wrist=(180, -250, 1170)),
+        "r_knee forwards 90°": pose(r_ankle=(130, 440, 560)),
+    }
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", default=os.environ.get("PPP_DATA", str(ROOT.parent / "shared" / "data")))
     ap.add_argument("--json", default=None)
-    ap.add_argument("--fps", type=float, default=30.0,
-                    help="training frame rate (30 = what scripts/build_default_prior.sh imports); held-out data at 120")
+    ap.add_argument(
+        "--fps",
+        type=float,
+        default=30.0,
+        help="training frame rate (30 = what scripts/build_default_prior.sh imports); held-out data at 120",
+    )
     a = ap.parse_args()
     D = Path(a.data)
     sk = load_skeleton("h36m17")
@@ -71,10 +77,19 @@ def main():
     bad = _implausible(sk)  # hand-made implausible bends: must fall outside
     A_bad = {k: joint_angles(v, sk)[0] for k, v in bad.items()}
     rows = []
-    grid = [(b, c, d, True, True, mc) for mc in (1, 2) for b in (5, 10, 15, 20)
-            for (c, d) in ((0, 0), (1, 0), (2, 0), (1, 1), (2, 1), (3, 1), (2, 2))]
-    grid += [(10, 2, 1, jp, mir, mc) for mc in (1, 2, 3) for jp in (False, True) for mir in (False, True)
-             if (jp, mir) != (True, True) or mc == 3]
+    grid = [
+        (b, c, d, True, True, mc)
+        for mc in (1, 2)
+        for b in (5, 10, 15, 20)
+        for (c, d) in ((0, 0), (1, 0), (2, 0), (1, 1), (2, 1), (3, 1), (2, 2))
+    ]
+    grid += [
+        (10, 2, 1, jp, mir, mc)
+        for mc in (1, 2, 3)
+        for jp in (False, True)
+        for mir in (False, True)
+        if (jp, mir) != (True, True) or mc == 3
+    ]
     for b, c, d, jp, mir, mc in grid:
         in03, in131, area = [], [], []
         rejected = {k: True for k in A_bad}
@@ -89,29 +104,53 @@ def main():
                     rejected[k] = not bool(o.contains(ang[i]))
         in03, in131 = np.array(in03).T, np.array(in131).T
         rate = in03.mean(0)
-        rows.append({"bin_deg": b, "closing_radius": c, "dilation_radius": d, "join_poles": jp, "mirror": mir,
-                     "min_count": mc, "rejected": rejected,
-                     "s03_all_in": float(in03.all(1).mean()), "s03_min_joint": float(rate.min()),
-                     "s03_min_joint_name": names[int(rate.argmin())],
-                     "s03_per_joint": {n: float(r) for n, r in zip(names, rate)},
-                     "b131_all_in": float(in131.all(1).mean()), "area": float(np.mean(area)),
-                     "area_per_joint": {n: float(x) for n, x in zip(names, area)}})
-    print(f"train frames {len(train)} at {a.fps:g} fps (+ mirror), s03 {len(s03)}, 131 {len(b131)}; {time.time() - t0:.1f} s\n")
+        rows.append(
+            {
+                "bin_deg": b,
+                "closing_radius": c,
+                "dilation_radius": d,
+                "join_poles": jp,
+                "mirror": mir,
+                "min_count": mc,
+                "rejected": rejected,
+                "s03_all_in": float(in03.all(1).mean()),
+                "s03_min_joint": float(rate.min()),
+                "s03_min_joint_name": names[int(rate.argmin())],
+                "s03_per_joint": {n: float(r) for n, r in zip(names, rate)},
+                "b131_all_in": float(in131.all(1).mean()),
+                "area": float(np.mean(area)),
+                "area_per_joint": {n: float(x) for n, x in zip(names, area)},
+            }
+        )
+    print(
+        f"train frames {len(train)} at {a.fps:g} fps (+ mirror), s03 {len(s03)}, 131 {len(b131)}; {time.time() - t0:.1f} s\n"
+    )
     keys = list(A_bad)
-    print("| bin ° | closing r | dilation r | join poles | mirror | min count | s03 all 9 in | s03 worst joint | 131 all 9 in "
-          "| area | " + " | ".join(f"rejects {k}" for k in keys) + " |")
+    print(
+        "| bin ° | closing r | dilation r | join poles | mirror | min count | s03 all 9 in | s03 worst joint | 131 all 9 in "
+        "| area | " + " | ".join(f"rejects {k}" for k in keys) + " |"
+    )
     print("|" + "---|" * (10 + len(keys)))
     for r in rows:
-        print(f"| {r['bin_deg']} | {r['closing_radius']} | {r['dilation_radius']} | {'y' if r['join_poles'] else 'n'} | "
-              f"{'y' if r['mirror'] else 'n'} | {r['min_count']} | {r['s03_all_in']:.4f} | {r['s03_min_joint']:.4f} "
-              f"{r['s03_min_joint_name']} | {r['b131_all_in']:.4f} | {r['area']:.3f} | "
-              + " | ".join("y" if r["rejected"][k] else "**n**" for k in keys) + " |")
+        print(
+            f"| {r['bin_deg']} | {r['closing_radius']} | {r['dilation_radius']} | {'y' if r['join_poles'] else 'n'} | "
+            f"{'y' if r['mirror'] else 'n'} | {r['min_count']} | {r['s03_all_in']:.4f} | {r['s03_min_joint']:.4f} "
+            f"{r['s03_min_joint_name']} | {r['b131_all_in']:.4f} | {r['area']:.3f} | "
+            + " | ".join("y" if r["rejected"][k] else "**n**" for k in keys)
+            + " |"
+        )
     if a.json:
         p = Path(a.json)
         doc = json.loads(p.read_text()) if p.exists() else {}
-        doc["occupancy_study"] = {"command": f"python scripts/study_occupancy.py --fps {a.fps:g} --json {a.json}",
-                                  "train": f"CMU 01, 35, 49 at {a.fps:g} fps", "heldout": ["CMU 03 at 120 fps", "131_01.bvh at 120 fps"],
-                                  "n_train": int(len(train)), "n_s03": int(len(s03)), "n_131": int(len(b131)), "rows": rows}
+        doc["occupancy_study"] = {
+            "command": f"python scripts/study_occupancy.py --fps {a.fps:g} --json {a.json}",
+            "train": f"CMU 01, 35, 49 at {a.fps:g} fps",
+            "heldout": ["CMU 03 at 120 fps", "131_01.bvh at 120 fps"],
+            "n_train": int(len(train)),
+            "n_s03": int(len(s03)),
+            "n_131": int(len(b131)),
+            "rows": rows,
+        }
         p.write_text(json.dumps(doc, indent=1))
 
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from ppp_toolkit.cameras import Camera, Rig, matrix_to_rodrigues, rodrigues_to_matrix, unit_scale
-from ppp_toolkit.io.calibration import read_h36m_json, read_rig, read_toml, write_toml
 from ppp_toolkit.errors import InputError
+from ppp_toolkit.io.calibration import read_h36m_json, read_rig, read_toml, write_toml
 
 H36M_SUBJECTS = ["S1", "S2", "S3", "S4", "S5", "S6", "S7", "S8", "S9", "S10", "S11"]
 
@@ -88,7 +88,6 @@ def test_short_distortion_is_padded_and_skew_used():
 # ---------------------------------------------------------------------- shapes
 def test_project_batched_shapes(s9):
     cam = s9[0]
-    rng = np.random.default_rng(1)
     J, F, V = 17, 6, 3
     X = standing_person(F * V * J).reshape(F, V, J, 3)
     full = cam.project(X)
@@ -346,24 +345,33 @@ def test_toml_errors(tmp_path, p2s_toml):
 
 # ---------------------------------------------------------------------- validation
 def _base():
-    return dict(K=np.array([[1000.0, 0, 500], [0, 1000.0, 500], [0, 0, 1]]), R=np.eye(3), t=np.zeros(3),
-                dist=np.zeros(5), image_size=(1000, 1000), name="camX")
+    return dict(
+        K=np.array([[1000.0, 0, 500], [0, 1000.0, 500], [0, 0, 1]]),
+        R=np.eye(3),
+        t=np.zeros(3),
+        dist=np.zeros(5),
+        image_size=(1000, 1000),
+        name="camX",
+    )
 
 
-@pytest.mark.parametrize("change,msg", [
-    ({"R": 1.01 * np.eye(3)}, r"camera 'camX': R is not a rotation"),
-    ({"R": np.diag([1.0, 1.0, -1.0])}, r"camera 'camX': R is not a rotation.*det = -1"),
-    ({"R": np.eye(3) + 1e-5}, r"R is not a rotation"),
-    ({"t": [0.0, np.inf, 0.0]}, r"camera 'camX': t has non-finite"),
-    ({"K": [[np.nan, 0, 500], [0, 1000.0, 500], [0, 0, 1]]}, r"camera 'camX': K has non-finite"),
-    ({"K": [[0.0, 0, 500], [0, 1000.0, 500], [0, 0, 1]]}, r"camera 'camX': K has zero focal length"),
-    ({"K": [[1000.0, 0, 500], [0, 0.0, 500], [0, 0, 1]]}, r"zero focal length"),
-    ({"K": [[1000.0, 0, 500], [0, 1000.0, 500], [0, 0, 2]]}, r"camera 'camX': K must be"),
-    ({"dist": [0.1, 0, 0, 0, 0, 0.3]}, r"camera 'camX': dist.*at most 5"),
-    ({"dist": [np.nan, 0, 0, 0, 0]}, r"dist has non-finite"),
-    ({"t": [1.0, 2.0]}, r"camera 'camX': t: expected shape \(3,\)"),
-    ({"image_size": (-5, 100)}, r"camera 'camX': image_size must be positive"),
-])
+@pytest.mark.parametrize(
+    "change,msg",
+    [
+        ({"R": 1.01 * np.eye(3)}, r"camera 'camX': R is not a rotation"),
+        ({"R": np.diag([1.0, 1.0, -1.0])}, r"camera 'camX': R is not a rotation.*det = -1"),
+        ({"R": np.eye(3) + 1e-5}, r"R is not a rotation"),
+        ({"t": [0.0, np.inf, 0.0]}, r"camera 'camX': t has non-finite"),
+        ({"K": [[np.nan, 0, 500], [0, 1000.0, 500], [0, 0, 1]]}, r"camera 'camX': K has non-finite"),
+        ({"K": [[0.0, 0, 500], [0, 1000.0, 500], [0, 0, 1]]}, r"camera 'camX': K has zero focal length"),
+        ({"K": [[1000.0, 0, 500], [0, 0.0, 500], [0, 0, 1]]}, r"zero focal length"),
+        ({"K": [[1000.0, 0, 500], [0, 1000.0, 500], [0, 0, 2]]}, r"camera 'camX': K must be"),
+        ({"dist": [0.1, 0, 0, 0, 0, 0.3]}, r"camera 'camX': dist.*at most 5"),
+        ({"dist": [np.nan, 0, 0, 0, 0]}, r"dist has non-finite"),
+        ({"t": [1.0, 2.0]}, r"camera 'camX': t: expected shape \(3,\)"),
+        ({"image_size": (-5, 100)}, r"camera 'camX': image_size must be positive"),
+    ],
+)
 def test_camera_validation(change, msg):
     kw = _base()
     kw.update(change)
@@ -401,7 +409,9 @@ def test_rig_helpers(s9):
     with pytest.raises(InputError, match="at least one camera"):
         Rig(())
     arr = s9.to_arrays()
-    back = Rig.from_arrays(arr["K"], arr["R"], arr["t"], arr["dist"], arr["image_size"], arr["camera_names"], arr["units"])
+    back = Rig.from_arrays(
+        arr["K"], arr["R"], arr["t"], arr["dist"], arr["image_size"], arr["camera_names"], arr["units"]
+    )
     assert back.names == s9.names and np.array_equal(back.P, s9.P)
 
 
@@ -429,12 +439,13 @@ def test_rodrigues_round_trip_and_stale_rvec():
     assert moved.rvec is None  # a Rodrigues vector that no longer describes R is dropped
 
 
-def test_cameras_module_imports_no_io_and_keeps_old_reader_names():
-    """The geometry never imports I/O; the readers moved to io.calibration stay reachable."""
+def test_cameras_module_imports_no_io():
+    """The geometry never imports I/O; the calibration readers and writer live in io.calibration."""
     import subprocess
     import sys
 
-    code = ("import sys, ppp_toolkit.cameras as c; assert not [m for m in sys.modules if m.startswith('ppp_toolkit.io')]; "
-            "from ppp_toolkit.io import calibration; assert c.read_rig is calibration.read_rig; "
-            "assert not hasattr(c, 'write_toml')")
+    code = (
+        "import sys, ppp_toolkit.cameras as c; assert not [m for m in sys.modules if m.startswith('ppp_toolkit.io')]; "
+        "assert not hasattr(c, 'read_rig') and not hasattr(c, 'write_toml')"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from ppp_toolkit.cameras import Rig
-from ppp_toolkit.io.calibration import read_rig
 from ppp_toolkit.conventions import builtin_conventions, convention_from_dict, load_convention
 from ppp_toolkit.errors import InputError
+from ppp_toolkit.io.calibration import read_rig
 from ppp_toolkit.simulate import place_poses, simulate_predictions, synthetic_walk
 from ppp_toolkit.skeleton import load_skeleton
 
@@ -23,11 +23,23 @@ def tiny_pose() -> np.ndarray:
     """One frame (1, 17, 3) mm facing +y (right = +x, z up); every joint a distinct point."""
     X = np.zeros((1, SK.n_joints, 3))
     pts = {
-        "pelvis": (0, -30, 1000), "r_hip": (100, 0, 900), "l_hip": (-100, 0, 900),
-        "r_knee": (100, 0, 480), "l_knee": (-100, 10, 480), "r_ankle": (100, -20, 80), "l_ankle": (-100, 0, 80),
-        "spine": (0, -20, 1120), "thorax": (0, 0, 1340), "neck": (0, 20, 1550), "head": (0, 40, 1650),
-        "r_shoulder": (180, 0, 1400), "l_shoulder": (-180, 0, 1400), "r_elbow": (200, 0, 1120),
-        "l_elbow": (-200, 0, 1120), "r_wrist": (210, 30, 870), "l_wrist": (-210, 30, 870),
+        "pelvis": (0, -30, 1000),
+        "r_hip": (100, 0, 900),
+        "l_hip": (-100, 0, 900),
+        "r_knee": (100, 0, 480),
+        "l_knee": (-100, 10, 480),
+        "r_ankle": (100, -20, 80),
+        "l_ankle": (-100, 0, 80),
+        "spine": (0, -20, 1120),
+        "thorax": (0, 0, 1340),
+        "neck": (0, 20, 1550),
+        "head": (0, 40, 1650),
+        "r_shoulder": (180, 0, 1400),
+        "l_shoulder": (-180, 0, 1400),
+        "r_elbow": (200, 0, 1120),
+        "l_elbow": (-200, 0, 1120),
+        "r_wrist": (210, 30, 870),
+        "l_wrist": (-210, 30, 870),
     }
     for n, p in pts.items():
         X[0, IX[n]] = p
@@ -58,9 +70,11 @@ def test_openpose_golden_tiny_pose():
     X = tiny_pose()
     Y = load_convention("openpose").apply(X)[0]
     exp = {
-        "r_hip": (135, 0, 960), "l_hip": (-135, 0, 960),
+        "r_hip": (135, 0, 960),
+        "l_hip": (-135, 0, 960),
         "pelvis": (0, 0, 960),  # mean of (135, 0, 960) and (-135, 0, 960)
-        "r_shoulder": (180, 0, 1425), "l_shoulder": (-180, 0, 1425),
+        "r_shoulder": (180, 0, 1425),
+        "l_shoulder": (-180, 0, 1425),
         "thorax": (0, 0, 1425),  # mean of the offset shoulders
         "spine": (0, 0, 2 / 3 * 960 + 1 / 3 * 1425),  # 2/3 pelvis + 1/3 thorax of the convention = 1115
         "neck": (0, 30 + 90, 1600),  # mean of neck and head, 90 mm forward (+y)
@@ -79,11 +93,18 @@ def test_openpose_golden_tiny_pose():
 
 def test_custom_golden(tmp_path):
     f = tmp_path / "lab.json"
-    f.write_text(json.dumps({"skeleton": "h36m17", "joints": {
-        "pelvis": {"from": {"r_hip": 0.75, "l_hip": 0.25}, "offset_mm": [10, 20, 30]},
-        "head": {"from": {"head": 2.0, "neck": -1.0}},  # extrapolation: weights may be negative
-        "r_wrist": {"offset_mm": [0, -5, 0]},  # "from" defaults to the joint itself
-    }}))
+    f.write_text(
+        json.dumps(
+            {
+                "skeleton": "h36m17",
+                "joints": {
+                    "pelvis": {"from": {"r_hip": 0.75, "l_hip": 0.25}, "offset_mm": [10, 20, 30]},
+                    "head": {"from": {"head": 2.0, "neck": -1.0}},  # extrapolation: weights may be negative
+                    "r_wrist": {"offset_mm": [0, -5, 0]},  # "from" defaults to the joint itself
+                },
+            }
+        )
+    )
     c = load_convention(f)
     assert c.name == "lab"  # the file stem
     Y = c.apply(tiny_pose())[0]
@@ -98,8 +119,12 @@ def test_custom_golden(tmp_path):
 
 def test_all_outputs_from_original_joints():
     """A chain (thorax from shoulders, shoulders moved) uses the ORIGINAL shoulders, not the moved ones."""
-    c = convention_from_dict({"skeleton": "h36m17", "joints": {
-        "l_shoulder": {"offset_mm": [0, 0, 100]}, "thorax": {"from": {"l_shoulder": 1.0}}}})
+    c = convention_from_dict(
+        {
+            "skeleton": "h36m17",
+            "joints": {"l_shoulder": {"offset_mm": [0, 0, 100]}, "thorax": {"from": {"l_shoulder": 1.0}}},
+        }
+    )
     X = tiny_pose()
     Y = c.apply(X)[0]
     np.testing.assert_allclose(Y[IX["thorax"]], X[0, IX["l_shoulder"]])
@@ -172,8 +197,16 @@ def test_nan_joints():
     np.testing.assert_allclose(np.delete(Y[1], IX["l_wrist"], 0), np.delete(ref, IX["l_wrist"], 0))
     nan2 = np.isnan(Y[2]).any(-1)
     # every joint with an offset needs the body frame (undefined); unlisted joints are copied
-    assert set(np.array(SK.joint_names)[nan2]) == {"pelvis", "r_hip", "l_hip", "spine", "thorax", "neck",
-                                                    "l_shoulder", "r_shoulder"}
+    assert set(np.array(SK.joint_names)[nan2]) == {
+        "pelvis",
+        "r_hip",
+        "l_hip",
+        "spine",
+        "thorax",
+        "neck",
+        "l_shoulder",
+        "r_shoulder",
+    }
     assert np.isfinite(X).sum() - np.isfinite(Y).sum() == 3 * (8 - 1)  # l_hip was NaN already
 
 
@@ -195,10 +228,16 @@ def _with(**joint):
 @pytest.mark.parametrize(
     "content, match",
     [
-        ({"skeleton": "h36m17", "joints": {"nose": {"offset_mm": [0, 90, 0]}}}, "key 'joints.nose': unknown joint 'nose'"),
+        (
+            {"skeleton": "h36m17", "joints": {"nose": {"offset_mm": [0, 90, 0]}}},
+            "key 'joints.nose': unknown joint 'nose'",
+        ),
         (_with(**{"from": {"r_hip": 0.5, "mid_hip": 0.5}}), "key 'joints.pelvis.from': unknown joint 'mid_hip'"),
         (_with(**{"from": {"r_hip": 0.5, "l_hip": 0.6}}), "key 'joints.pelvis.from': weights must sum to 1, got 1.1"),
-        (_with(**{"from": {"r_hip": "half", "l_hip": 0.5}}), "key 'joints.pelvis.from.r_hip': expected a finite number"),
+        (
+            _with(**{"from": {"r_hip": "half", "l_hip": 0.5}}),
+            "key 'joints.pelvis.from.r_hip': expected a finite number",
+        ),
         (_with(**{"from": {}}), "key 'joints.pelvis.from': expected a joint name or a non-empty object"),
         (_with(offset_mm=[0, 60]), "key 'joints.pelvis.offset_mm': expected 3 finite numbers"),
         (_with(offset_mm=[0, "up", 60]), "key 'joints.pelvis.offset_mm': expected 3 finite numbers"),
@@ -261,8 +300,10 @@ def test_mocap_is_bit_identical(walk, h36m_rig, tmp_path):
     ground truth is exactly the placed poses (no convention arithmetic on it)."""
     ident = tmp_path / "ident.json"
     ident.write_text(json.dumps({"skeleton": "h36m17", "joints": {"head": {"from": "head", "offset_mm": [0, 0, 0]}}}))
-    runs = [simulate_predictions(walk, h36m_rig, "typical", seed=9, **kw)
-            for kw in ({}, {"convention": "mocap"}, {"convention": ident})]
+    runs = [
+        simulate_predictions(walk, h36m_rig, "typical", seed=9, **kw)
+        for kw in ({}, {"convention": "mocap"}, {"convention": ident})
+    ]
     placed, _ = place_poses(walk, h36m_rig.in_units("mm"))
     assert runs[0].joints3d_gt.tobytes() == placed.tobytes()
     for r in runs[1:]:
@@ -286,7 +327,9 @@ def test_simulate_openpose(walk, h36m_rig):
     assert np.all(np.linalg.norm(b.joints3d_gt[:, moved] - a.joints3d_gt[:, moved], axis=-1) > 1)
     # same seed: the same noise draws (the Gaussian error of an untouched point is identical)
     ok = (a.extra["sim_errors"] == 0) & (b.extra["sim_errors"] == 0)
-    np.testing.assert_allclose((b.keypoints2d - b.keypoints2d_gt)[ok], (a.keypoints2d - a.keypoints2d_gt)[ok], atol=1e-9)
+    np.testing.assert_allclose(
+        (b.keypoints2d - b.keypoints2d_gt)[ok], (a.keypoints2d - a.keypoints2d_gt)[ok], atol=1e-9
+    )
     m = b.meta["convention"]
     assert m["name"] == "openpose" and m["up"] == [0.0, 0.0, 1.0]
     assert m["definition"] == conv.to_dict()

@@ -27,8 +27,11 @@ def test_cli_imports_itself_relatively():
     """No module of cli/ imports `cli.*` by absolute name (it is installed as ppp_toolkit.cli)."""
     for f in sorted((ROOT / "cli").glob("*.py")):
         for n in ast.walk(ast.parse(f.read_text())):
-            names = [n.module or ""] if isinstance(n, ast.ImportFrom) and n.level == 0 else (
-                [a.name for a in n.names] if isinstance(n, ast.Import) else [])
+            names = (
+                [n.module or ""]
+                if isinstance(n, ast.ImportFrom) and n.level == 0
+                else ([a.name for a in n.names] if isinstance(n, ast.Import) else [])
+            )
             assert not any(m == "cli" or m.startswith("cli.") for m in names), (f.name, names)
 
 

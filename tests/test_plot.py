@@ -25,10 +25,22 @@ runner = CliRunner()
 def standing(F=5):
     sk = load_skeleton("h36m17")
     base = {
-        "pelvis": (0, 0, 950), "r_hip": (-100, 0, 940), "r_knee": (-110, 20, 520), "r_ankle": (-110, 0, 90),
-        "l_hip": (100, 0, 940), "l_knee": (110, 20, 520), "l_ankle": (110, 0, 90), "spine": (0, 0, 1150),
-        "thorax": (0, 0, 1400), "neck": (0, 10, 1540), "head": (0, 20, 1640), "l_shoulder": (180, 0, 1420),
-        "l_elbow": (230, 0, 1150), "l_wrist": (250, 50, 900), "r_shoulder": (-180, 0, 1420), "r_elbow": (-230, 0, 1150),
+        "pelvis": (0, 0, 950),
+        "r_hip": (-100, 0, 940),
+        "r_knee": (-110, 20, 520),
+        "r_ankle": (-110, 0, 90),
+        "l_hip": (100, 0, 940),
+        "l_knee": (110, 20, 520),
+        "l_ankle": (110, 0, 90),
+        "spine": (0, 0, 1150),
+        "thorax": (0, 0, 1400),
+        "neck": (0, 10, 1540),
+        "head": (0, 20, 1640),
+        "l_shoulder": (180, 0, 1420),
+        "l_elbow": (230, 0, 1150),
+        "l_wrist": (250, 50, 900),
+        "r_shoulder": (-180, 0, 1420),
+        "r_elbow": (-230, 0, 1150),
         "r_wrist": (-250, 50, 900),
     }
     X = np.array([base[n] for n in sk.joint_names], float)
@@ -54,12 +66,21 @@ def test_parse_frames():
 
 def test_library_pngs(tmp_path):
     X, sk = standing()
-    a = pl.plot_skeletons_3d(X, sk, [0, 2, 4], tmp_path / "s.png", gt=X + 30, plausible=np.array([1, 0, np.nan, 1, 1.0]))
+    a = pl.plot_skeletons_3d(
+        X, sk, [0, 2, 4], tmp_path / "s.png", gt=X + 30, plausible=np.array([1, 0, np.nan, 1, 1.0])
+    )
     assert is_png(a)
     rig = ring_rig(3)
     uv = rig.project(X)
-    b = pl.plot_reprojection(uv + 3.0, uv, sk, tmp_path / "r.png", frame=1, camera_names=rig.names,
-                             image_sizes=np.stack([c.image_size for c in rig.cameras]))
+    b = pl.plot_reprojection(
+        uv + 3.0,
+        uv,
+        sk,
+        tmp_path / "r.png",
+        frame=1,
+        camera_names=rig.names,
+        image_sizes=np.stack([c.image_size for c in rig.cameras]),
+    )
     assert is_png(b)
     c = pl.plot_ppp_curves([("lt", [0.1, 0.2], [0.5, 0.8]), ("ht", [0.1, 0.2], [70, 95.0])], tmp_path / "c.png")
     assert is_png(c)
@@ -95,15 +116,40 @@ def _files(tmp_path, F=5):
 
 def test_cli_plot(tmp_path):
     _files(tmp_path)
-    rep = {"format": "ppp-report", "format_version": 1, "params": {"R": [0.1, 0.2]}, "fields": ["ppp@0.1", "ppp@0.2"],
-           "overall": {"ppp@0.1": 0.6, "ppp@0.2": 0.9}, "pred_meta": {"method": "ht"}, "ppp_label": "self-referenced PPP"}
+    rep = {
+        "format": "ppp-report",
+        "format_version": 1,
+        "params": {"R": [0.1, 0.2]},
+        "fields": ["ppp@0.1", "ppp@0.2"],
+        "overall": {"ppp@0.1": 0.6, "ppp@0.2": 0.9},
+        "pred_meta": {"method": "ht"},
+        "ppp_label": "self-referenced PPP",
+    }
     (tmp_path / "r.json").write_text(json.dumps(rep))
     out = tmp_path / "figs"
-    r = runner.invoke(app, ["plot", str(tmp_path / "p.npz"), "--preds2d", str(tmp_path / "pred.npz"), "--report",
-                            str(tmp_path / "r.json"), "--frames", "0:5:2", "--out", str(out), "--max-reproj", "2"])
+    r = runner.invoke(
+        app,
+        [
+            "plot",
+            str(tmp_path / "p.npz"),
+            "--preds2d",
+            str(tmp_path / "pred.npz"),
+            "--report",
+            str(tmp_path / "r.json"),
+            "--frames",
+            "0:5:2",
+            "--out",
+            str(out),
+            "--max-reproj",
+            "2",
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert is_png(out / "skeletons3d.png") and is_png(out / "ppp_curves.png")
-    assert sorted(p.name for p in out.glob("reprojection_*.png")) == ["reprojection_00000.png", "reprojection_00002.png"]
+    assert sorted(p.name for p in out.glob("reprojection_*.png")) == [
+        "reprojection_00000.png",
+        "reprojection_00002.png",
+    ]
 
 
 def test_cli_plot_errors(tmp_path):

@@ -9,11 +9,22 @@ import numpy as np
 import pytest
 
 from ppp_toolkit.cameras import Camera, Rig
-from ppp_toolkit.io.calibration import read_rig
 from ppp_toolkit.errors import InputError
+from ppp_toolkit.io.calibration import read_rig
 from ppp_toolkit.simulate import (
-    ERR_CONFIDENT, ERR_MISSED, ERR_OUTLIER, ERR_OUTSIDE, ERR_SWAP_BODY, ERR_SWAP_LIMB, NoiseModel, estimate_rig_up,
-    limb_groups, load_noise_model, look_at_point, simulate_predictions, synthetic_walk,
+    ERR_CONFIDENT,
+    ERR_MISSED,
+    ERR_OUTLIER,
+    ERR_OUTSIDE,
+    ERR_SWAP_BODY,
+    ERR_SWAP_LIMB,
+    NoiseModel,
+    estimate_rig_up,
+    limb_groups,
+    load_noise_model,
+    look_at_point,
+    simulate_predictions,
+    synthetic_walk,
 )
 from ppp_toolkit.skeleton import load_skeleton
 
@@ -80,7 +91,6 @@ def test_typical_statistics_match_parameters(typical_run):
     F, V, J = f.shape
     scale = np.array(p.meta["pixel_scale"])
     assert np.allclose(scale, [0.5 * (c.K[0, 0] + c.K[1, 1]) / 1150 for c in p.rig.cameras])
-    inside = (f & ERR_OUTSIDE) == 0
     # rates of the injected errors (binomial sd ~ 4e-4 per point, ~1e-3 per view)
     assert abs(((f & ERR_OUTLIER) != 0).mean() - m.outlier_rate) < 0.003
     assert abs(((f & ERR_MISSED) != 0).mean() - m.miss_rate) < 0.002
@@ -96,7 +106,7 @@ def test_typical_statistics_match_parameters(typical_run):
     assert np.array_equal(missing, ((f & (ERR_MISSED | ERR_OUTSIDE)) != 0))
     assert np.all(p.confidence[missing] == 0)
     # measured Gaussian std on clean points (no gross error), per coordinate, in reference px
-    clean = (f == 0)
+    clean = f == 0
     err = (p.keypoints2d - p.keypoints2d_gt) / scale[None, :, None, None]
     sk = p.skeleton
     ext = np.zeros(J, bool)
@@ -154,9 +164,13 @@ def test_views_select_cameras(walk, h36m_rig):
 def test_placement_per_sequence_keeps_motion(h36m_rig):
     a = synthetic_walk(100, seed=0, action="a")
     b = synthetic_walk(100, seed=1, action="b")
-    both = replace(a, joints3d=np.concatenate([a.joints3d, b.joints3d + 5000.0 * np.array([1, 0, 0])]),
-                   subject=np.concatenate([a.subject, b.subject]), action=np.concatenate([a.action, b.action]),
-                   frame_index=np.arange(200))
+    both = replace(
+        a,
+        joints3d=np.concatenate([a.joints3d, b.joints3d + 5000.0 * np.array([1, 0, 0])]),
+        subject=np.concatenate([a.subject, b.subject]),
+        action=np.concatenate([a.action, b.action]),
+        frame_index=np.arange(200),
+    )
     p = simulate_predictions(both, h36m_rig, "clean")
     target = np.array(p.meta["placement"]["look_at_mm"])
     assert abs(target[2]) < 1e-9 and np.linalg.norm(target[:2]) < 600  # H36M looks near the origin

@@ -12,8 +12,25 @@ from hypothesis import strategies as st
 from ppp_toolkit.errors import InputError
 from ppp_toolkit.skeleton import Skeleton, load_skeleton, resolve_skeleton, skeleton_from_dict, skeleton_from_json
 
-H36M_ORDER = ["pelvis", "r_hip", "r_knee", "r_ankle", "l_hip", "l_knee", "l_ankle", "spine", "thorax",
-              "neck", "head", "l_shoulder", "l_elbow", "l_wrist", "r_shoulder", "r_elbow", "r_wrist"]
+H36M_ORDER = [
+    "pelvis",
+    "r_hip",
+    "r_knee",
+    "r_ankle",
+    "l_hip",
+    "l_knee",
+    "l_ankle",
+    "spine",
+    "thorax",
+    "neck",
+    "head",
+    "l_shoulder",
+    "l_elbow",
+    "l_wrist",
+    "r_shoulder",
+    "r_elbow",
+    "r_wrist",
+]
 
 
 @pytest.fixture(scope="module")
@@ -43,8 +60,9 @@ def test_h36m17_joint_order_root_and_bones(sk):
 
 def test_h36m17_angle_joints(sk):
     names = sk.angle_joint_names
-    assert sorted(names) == sorted(["r_shoulder", "l_shoulder", "r_elbow", "l_elbow", "r_hip", "l_hip",
-                                    "r_knee", "l_knee", "spine"])
+    assert sorted(names) == sorted(
+        ["r_shoulder", "l_shoulder", "r_elbow", "l_elbow", "r_hip", "l_hip", "r_knee", "l_knee", "spine"]
+    )
     n = sk.joint_names
     by = {a.name: a for a in sk.angle_joints}
     assert (n[by["r_elbow"].parent[0]], n[by["r_elbow"].parent[1]]) == ("r_shoulder", "r_elbow")
@@ -129,12 +147,27 @@ def test_hop2_pairs_are_graph_distance_2(sk):
     assert got == want
     n = lambda *names: tuple(sorted(sk.index(x) for x in names))
     # by hand: grand-parent / grand-child and siblings
-    for pair in [("pelvis", "r_knee"), ("r_hip", "r_ankle"), ("r_hip", "l_hip"), ("r_hip", "spine"),
-                 ("spine", "neck"), ("l_shoulder", "r_shoulder"), ("neck", "l_shoulder"),
-                 ("thorax", "head"), ("thorax", "l_elbow"), ("spine", "r_shoulder"), ("pelvis", "thorax")]:
+    for pair in [
+        ("pelvis", "r_knee"),
+        ("r_hip", "r_ankle"),
+        ("r_hip", "l_hip"),
+        ("r_hip", "spine"),
+        ("spine", "neck"),
+        ("l_shoulder", "r_shoulder"),
+        ("neck", "l_shoulder"),
+        ("thorax", "head"),
+        ("thorax", "l_elbow"),
+        ("spine", "r_shoulder"),
+        ("pelvis", "thorax"),
+    ]:
         assert n(*pair) in got, pair
-    for pair in [("pelvis", "r_hip"), ("pelvis", "r_ankle"), ("head", "l_shoulder"), ("r_knee", "l_knee"),
-                 ("neck", "l_elbow")]:  # distances 1, 3, 3, 4, 3
+    for pair in [
+        ("pelvis", "r_hip"),
+        ("pelvis", "r_ankle"),
+        ("head", "l_shoulder"),
+        ("r_knee", "l_knee"),
+        ("neck", "l_elbow"),
+    ]:  # distances 1, 3, 3, 4, 3
         assert n(*pair) not in got, pair
     # count by hand: 13 grand-parent pairs (one per joint of depth >= 2: r/l knee, r/l ankle, thorax,
     # neck, head, r/l shoulder, r/l elbow, r/l wrist) + 6 sibling pairs (3 among the pelvis's children
@@ -197,7 +230,9 @@ def test_dict_round_trip(sk):
     sk2 = skeleton_from_dict(sk.to_dict())
     assert sk2.same_as(sk)
     assert sk2.left_right == sk.left_right and sk2.frame == sk.frame
-    assert [(a.name, a.parent, a.child) for a in sk2.angle_joints] == [(a.name, a.parent, a.child) for a in sk.angle_joints]
+    assert [(a.name, a.parent, a.child) for a in sk2.angle_joints] == [
+        (a.name, a.parent, a.child) for a in sk.angle_joints
+    ]
     sk3 = skeleton_from_json(sk.to_json())
     assert sk3.same_as(sk)
 
@@ -232,12 +267,24 @@ BAD = [
     ("cycle", lambda d: d["parents"].update({"pelvis": "thorax"}), r"cycle"),
     ("self parent", lambda d: d["parents"].update({"neck": "neck"}), r"own parent|cycle"),
     ("duplicate names", lambda d: d["joints"].__setitem__(10, "neck"), r"unique; duplicated: neck"),
-    ("unknown in left_right", lambda d: d["left_right"].append(["l_ear", "r_ear"]), r"key 'left_right': unknown joint 'l_ear'"),
-    ("joint twice in left_right", lambda d: d["left_right"].append(["l_hip", "r_wrist"]), r"left_right.*at most one pair"),
+    (
+        "unknown in left_right",
+        lambda d: d["left_right"].append(["l_ear", "r_ear"]),
+        r"key 'left_right': unknown joint 'l_ear'",
+    ),
+    (
+        "joint twice in left_right",
+        lambda d: d["left_right"].append(["l_hip", "r_wrist"]),
+        r"left_right.*at most one pair",
+    ),
     ("missing parents key", lambda d: d.pop("parents"), r"missing key 'parents'"),
     ("parent entry missing", lambda d: d["parents"].pop("r_wrist"), r"one entry per joint; missing: r_wrist"),
     ("unknown in frame", lambda d: d["frame"].update({"upper": "chest"}), r"frame.upper.*unknown joint 'chest'"),
-    ("unknown in angle_joints", lambda d: d["angle_joints"][0].update({"child": ["r_shoulder", "r_hand"]}), r"angle_joints.*unknown joint 'r_hand'"),
+    (
+        "unknown in angle_joints",
+        lambda d: d["angle_joints"][0].update({"child": ["r_shoulder", "r_hand"]}),
+        r"angle_joints.*unknown joint 'r_hand'",
+    ),
     ("bad angle bone", lambda d: d["angle_joints"][0].update({"child": ["r_elbow"]}), r"expected a bone"),
     ("empty joints", lambda d: d.update({"joints": [], "parents": {}}), r"non-empty list"),
 ]

@@ -61,34 +61,47 @@ class BenchConfig:
     noises: tuple = ("clean", "typical", "hard")
     rigs: tuple = ("S9", "S11")
     conventions: tuple = ("mocap", "openpose")  # joint conventions (built-in names or JSON paths); module doc
-    s03_fps: float = 30.0            # import rate of the tuning subject (the prior's rate)
-    b131_fps: float = 120.0          # held-out BVH at its native rate: all 994 frames
-    max_frames: int | None = None    # cap on evaluation frames per set (quick mode)
+    s03_fps: float = 30.0  # import rate of the tuning subject (the prior's rate)
+    b131_fps: float = 120.0  # held-out BVH at its native rate: all 994 frames
+    max_frames: int | None = None  # cap on evaluation frames per set (quick mode)
     lambda_grid: tuple = (0.0, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0)
     dims_grid: tuple = (51, 35, 30, 25, 20, 15, 10)
-    optim_frames: int = 100          # aniposelib optim_points: contiguous frames per seed
+    optim_frames: int = 100  # aniposelib optim_points: contiguous frames per seed
     optim_plan: tuple = (("b131", "typical"), ("b131", "hard"), ("s03", "typical"))  # (set, noise) with optim_points
-    floor_frames: int = 10_000       # frames of the np.linalg.solve floor
-    speed_frames: int = 100_000      # frames of the speed table (tiled real frames)
+    floor_frames: int = 10_000  # frames of the np.linalg.solve floor
+    speed_frames: int = 100_000  # frames of the speed table (tiled real frames)
     scaling_sizes: tuple = (10_000, 100_000, 1_000_000)
-    repeats: int = 3                 # timing: median of this many runs
-    big_repeats: int = 1             # timing runs at sizes >= 1M frames
+    repeats: int = 3  # timing: median of this many runs
+    big_repeats: int = 1  # timing runs at sizes >= 1M frames
     scaling_budget_s: float = 240.0  # skip a scaling point predicted to take longer (0 = never skip)
-    peer_max_frames: int = 100_000   # aniposelib triangulate is scaled up to this size only (a peer, not the toolkit)
+    peer_max_frames: int = 100_000  # aniposelib triangulate is scaled up to this size only (a peer, not the toolkit)
     command: str = ""
 
     @classmethod
     def quick_preset(cls, **kw) -> "BenchConfig":
-        base = dict(quick=True, seeds=(0, 1), max_frames=200, lambda_grid=(0.0, 0.1, 1.0), dims_grid=(51, 25, 10),
-                    optim_frames=30, floor_frames=2000, speed_frames=5000, scaling_sizes=(2_000, 10_000),
-                    repeats=1, scaling_budget_s=60.0, rigs=("S9", "S11"))
+        base = dict(
+            quick=True,
+            seeds=(0, 1),
+            max_frames=200,
+            lambda_grid=(0.0, 0.1, 1.0),
+            dims_grid=(51, 25, 10),
+            optim_frames=30,
+            floor_frames=2000,
+            speed_frames=5000,
+            scaling_sizes=(2_000, 10_000),
+            repeats=1,
+            scaling_budget_s=60.0,
+            rigs=("S9", "S11"),
+        )
         base.update({k: v for k, v in kw.items() if v is not None})
         return cls(**base)
 
     def validate(self) -> "BenchConfig":
         bad = [p for p in self.only if p not in PARTS]
         if bad or not self.only:
-            raise InputError(f"--only: expected a comma-separated subset of {','.join(PARTS)}, got '{','.join(self.only)}'")
+            raise InputError(
+                f"--only: expected a comma-separated subset of {','.join(PARTS)}, got '{','.join(self.only)}'"
+            )
         if not self.seeds:
             raise InputError("--seeds: give at least one seed")
         for n in self.noises:
@@ -227,10 +240,10 @@ def default_command(argv=None) -> str:
 class EvalSet:
     """One evaluation set: ground-truth poses and where they came from."""
 
-    key: str          # "s03" | "b131"
-    label: str        # "CMU 03"
-    role: str         # "tuning" | "held out"
-    poses: object     # Poses
+    key: str  # "s03" | "b131"
+    label: str  # "CMU 03"
+    role: str  # "tuning" | "held out"
+    poses: object  # Poses
     files: list
     note: str = ""
 
@@ -251,7 +264,14 @@ def load_eval_sets(data: Path, cfg: BenchConfig) -> dict[str, EvalSet]:
     p03 = import_mocap([s03_dir], fps=cfg.s03_fps)
     p131 = import_mocap([b131], fps=cfg.b131_fps, units="cmu")
     for key, label, role, poses, files, note in (
-        ("s03", "CMU 03", "tuning", p03, sorted(s03_dir.iterdir()), f"ASF/AMC, 4 trials, imported at {cfg.s03_fps:g} fps"),
+        (
+            "s03",
+            "CMU 03",
+            "tuning",
+            p03,
+            sorted(s03_dir.iterdir()),
+            f"ASF/AMC, 4 trials, imported at {cfg.s03_fps:g} fps",
+        ),
         ("b131", "CMU 131 (BVH)", "held out", p131, [b131], f"BVH --units cmu, imported at {cfg.b131_fps:g} fps"),
     ):
         if cfg.max_frames is not None and poses.n_frames > cfg.max_frames:
@@ -271,11 +291,19 @@ def load_rigs(data: Path, names) -> dict:
 def select_views(pred, views):
     """The same 2D inputs restricted to the cameras ``views`` (a copy, arrays sliced)."""
     v = list(views)
-    extra = {k: (a[:, v] if isinstance(a, np.ndarray) and a.ndim >= 2 and a.shape[1] == pred.keypoints2d.shape[1] else a)
-             for k, a in pred.extra.items()}
-    return replace(pred, keypoints2d=pred.keypoints2d[:, v], confidence=pred.confidence[:, v], rig=pred.rig.select(v),
-                   keypoints2d_gt=None if pred.keypoints2d_gt is None else pred.keypoints2d_gt[:, v], extra=extra,
-                   meta={**pred.meta, "views": v})
+    extra = {
+        k: (a[:, v] if isinstance(a, np.ndarray) and a.ndim >= 2 and a.shape[1] == pred.keypoints2d.shape[1] else a)
+        for k, a in pred.extra.items()
+    }
+    return replace(
+        pred,
+        keypoints2d=pred.keypoints2d[:, v],
+        confidence=pred.confidence[:, v],
+        rig=pred.rig.select(v),
+        keypoints2d_gt=None if pred.keypoints2d_gt is None else pred.keypoints2d_gt[:, v],
+        extra=extra,
+        meta={**pred.meta, "views": v},
+    )
 
 
 def tile_frames(a: np.ndarray, n: int) -> np.ndarray:
@@ -296,8 +324,10 @@ class Context:
         self.progress = progress or (lambda msg: None)
         data = cfg.data or default_data_dir()
         if data is None or not Path(data).exists():
-            raise InputError("bench: the real data folder was not found; pass --data PATH or set PPP_DATA "
-                             "(it must hold cmu-asfamc/03, cmu-bvh/131_01.bvh and cameras/h36m-camera-parameters.json)")
+            raise InputError(
+                "bench: the real data folder was not found; pass --data PATH or set PPP_DATA "
+                "(it must hold cmu-asfamc/03, cmu-bvh/131_01.bvh and cameras/h36m-camera-parameters.json)"
+            )
         self.data = Path(data).resolve()
         self.machine = machine_info()
         self.t0 = time.perf_counter()
@@ -334,11 +364,14 @@ class Context:
         from ..simulate import simulate_predictions
 
         if convention not in self.conventions:
-            raise InputError(f"bench: convention '{convention}' is not one of this run's ({', '.join(self.conventions)})")
+            raise InputError(
+                f"bench: convention '{convention}' is not one of this run's ({', '.join(self.conventions)})"
+            )
         k = (set_key, rig, noise, int(seed), convention)
         if k not in self._sim:
-            self._sim[k] = simulate_predictions(self.sets[set_key].poses, self.rigs[rig], noise, seed=int(seed),
-                                                convention=self.conventions[convention])
+            self._sim[k] = simulate_predictions(
+                self.sets[set_key].poses, self.rigs[rig], noise, seed=int(seed), convention=self.conventions[convention]
+            )
         return self._sim[k]
 
     # -------------------------------------------------------------- scoring
@@ -348,14 +381,25 @@ class Context:
         from ..metrics.report import Params, evaluate, summarize
 
         params = Params(R=tuple(R), by="action")
-        fm = evaluate(poses, pred.skeleton, gt=pred.joints3d_gt, prior=self.plaus, params=params,
-                      subject=pred.subject, action=pred.action)
+        fm = evaluate(
+            poses,
+            pred.skeleton,
+            gt=pred.joints3d_gt,
+            prior=self.plaus,
+            params=params,
+            subject=pred.subject,
+            action=pred.action,
+        )
         rep = summarize(fm)
         o = rep.overall
         n = max(int(o["n_frames"]), 1) * pred.skeleton.n_joints
         fin = np.isfinite(fm.err)
-        out = {"mpjpe": o["mpjpe"], "pa_mpjpe": o["pa_mpjpe"], "nan_joints": o["n_joints_nan"] / n,
-               "median_err": float(np.median(fm.err[fin])) if fin.any() else None}
+        out = {
+            "mpjpe": o["mpjpe"],
+            "pa_mpjpe": o["pa_mpjpe"],
+            "nan_joints": o["n_joints_nan"] / n,
+            "median_err": float(np.median(fm.err[fin])) if fin.any() else None,
+        }
         if self.plaus is not None:
             for r in R:
                 out[f"ppp@{r:g}"] = o[f"ppp@{r:g}"]
@@ -369,35 +413,49 @@ class Context:
 
         sets = {}
         for k, s in self.sets.items():
-            sets[k] = {"label": s.label, "role": s.role, "frames": s.n_frames, "note": s.note,
-                       "actions": sorted(set(map(str, s.poses.labels("action")))),
-                       "files": [{"path": f, "sha256": file_sha256(f)} for f in s.files]}
+            sets[k] = {
+                "label": s.label,
+                "role": s.role,
+                "frames": s.n_frames,
+                "note": s.note,
+                "actions": sorted(set(map(str, s.poses.labels("action")))),
+                "files": [{"path": f, "sha256": file_sha256(f)} for f in s.files],
+            }
         cam = self.data / H36M_JSON
-        return {"data_dir": str(self.data), "sets": sets,
-                "rigs": {"file": str(cam), "sha256": file_sha256(cam), "subjects": list(self.rigs)},
-                "conventions": {k: {"source": c.source, "identity": c.is_identity} for k, c in self.conventions.items()},
-                "prior": self.prior.identity(),
-                "prior_lambdas": {str(k): v for k, v in self.prior.lambdas.items()},
-                "prior_dims": {str(k): v for k, v in self.prior.dims.items()}}
+        return {
+            "data_dir": str(self.data),
+            "sets": sets,
+            "rigs": {"file": str(cam), "sha256": file_sha256(cam), "subjects": list(self.rigs)},
+            "conventions": {k: {"source": c.source, "identity": c.is_identity} for k, c in self.conventions.items()},
+            "prior": self.prior.identity(),
+            "prior_lambdas": {str(k): v for k, v in self.prior.lambdas.items()},
+            "prior_dims": {str(k): v for k, v in self.prior.dims.items()},
+        }
 
 
 # ----------------------------------------------------------------------------- writers
 def header_md(title: str, ctx: Context, extra: list[str] | None = None) -> str:
     m = ctx.machine
-    lines = [f"# {title}", "",
-             f"- command: `{ctx.cfg.command or 'ppp bench'}`",
-             f"- toolkit: ppp_toolkit {m['toolkit_version']} (git {m['git_commit'] or '?'}{', uncommitted changes' if m['git_dirty'] else ''}), "
-             f"python {m['python']}, numpy {m['numpy']}",
-             f"- machine: {m['nproc']} CPU(s) ({m['cpu_model']}), {m['memory_gib']} GiB RAM, "
-             f"load average at start {m['loadavg']}; date {m['date']}",
-             f"- data: `{ctx.data}`: "
-             + "; ".join(f"{s.label} ({s.role}, {s.n_frames} frames, {s.note})" for s in ctx.sets.values())
-             + f"; rigs Human3.6M {', '.join(ctx.rigs)} from `{H36M_JSON}`",
-             f"- joint conventions: `mocap` (mocap joint centres; every table)"
-             + "".join(f", `{k}` ({c.source}; extra plans, see the tables)" for k, c in ctx.conventions.items()
-                       if k != REF_CONVENTION),
-             f"- prior: `{ctx.prior.path or '<memory>'}` ({ctx.prior.n_train_frames} training frames, "
-             f"hops {ctx.prior.hops}, default D {dict(ctx.prior.dims)}, default λ {dict(ctx.prior.lambdas)})"]
+    lines = [
+        f"# {title}",
+        "",
+        f"- command: `{ctx.cfg.command or 'ppp bench'}`",
+        f"- toolkit: ppp_toolkit {m['toolkit_version']} (git {m['git_commit'] or '?'}{', uncommitted changes' if m['git_dirty'] else ''}), "
+        f"python {m['python']}, numpy {m['numpy']}",
+        f"- machine: {m['nproc']} CPU(s) ({m['cpu_model']}), {m['memory_gib']} GiB RAM, "
+        f"load average at start {m['loadavg']}; date {m['date']}",
+        f"- data: `{ctx.data}`: "
+        + "; ".join(f"{s.label} ({s.role}, {s.n_frames} frames, {s.note})" for s in ctx.sets.values())
+        + f"; rigs Human3.6M {', '.join(ctx.rigs)} from `{H36M_JSON}`",
+        "- joint conventions: `mocap` (mocap joint centres; every table)"
+        + "".join(
+            f", `{k}` ({c.source}; extra plans, see the tables)"
+            for k, c in ctx.conventions.items()
+            if k != REF_CONVENTION
+        ),
+        f"- prior: `{ctx.prior.path or '<memory>'}` ({ctx.prior.n_train_frames} training frames, "
+        f"hops {ctx.prior.hops}, default D {dict(ctx.prior.dims)}, default λ {dict(ctx.prior.lambdas)})",
+    ]
     if ctx.cfg.quick:
         lines.append("- **quick mode** (`--quick`): few frames and seeds; a smoke test, not a result")
     lines += extra or []
@@ -427,9 +485,17 @@ def _jsonable(o):
 def write_report(out: Path, stem: str, md: str, payload: dict, ctx: Context) -> list[Path]:
     """Write ``<stem>.md`` and ``<stem>.json`` (atomic) with the run record."""
     out.mkdir(parents=True, exist_ok=True)
-    rec = {"format": "ppp-bench", "format_version": 1, "part": stem, "command": ctx.cfg.command,
-           "machine": ctx.machine, "machine_end": {"loadavg": [round(x, 2) for x in os.getloadavg()]},
-           "config": ctx.cfg.to_dict(), "inputs": ctx.inputs_record(), **payload}
+    rec = {
+        "format": "ppp-bench",
+        "format_version": 1,
+        "part": stem,
+        "command": ctx.cfg.command,
+        "machine": ctx.machine,
+        "machine_end": {"loadavg": [round(x, 2) for x in os.getloadavg()]},
+        "config": ctx.cfg.to_dict(),
+        "inputs": ctx.inputs_record(),
+        **payload,
+    }
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         text = json.dumps(_jsonable(rec), indent=1, allow_nan=False)
@@ -447,5 +513,20 @@ def md_table(header: list[str], rows: list[list], align: str | None = None) -> s
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["BenchConfig", "Context", "EvalSet", "PARTS", "R_GRID", "REF_CONVENTION", "t_interval", "fmt_ci", "machine_info",
-           "write_report", "md_table", "header_md", "select_views", "tile_frames", "default_data_dir"]
+__all__ = [
+    "BenchConfig",
+    "Context",
+    "EvalSet",
+    "PARTS",
+    "R_GRID",
+    "REF_CONVENTION",
+    "t_interval",
+    "fmt_ci",
+    "machine_info",
+    "write_report",
+    "md_table",
+    "header_md",
+    "select_views",
+    "tile_frames",
+    "default_data_dir",
+]

@@ -20,27 +20,36 @@ from .common import md_table
 FULL = "ppp bench --out reports/"
 
 OWN = {
-    "bench_tables.md": ("tables", [
-        "Table 1: method comparison LT / AT / HT hop 0, 1, 2, 0+1, 0+1+2 (plain and robust) + aniposelib triangulate: "
-        "MPJPE, PA-MPJPE, PPP@0.2, NaN joints, ms/frame; rigs S9 (clean, typical, hard) and S11 (typical), "
-        "mocap joint convention, + S9 typical in the openpose (detector-style) convention",
-        "Table 2: PCA dimension D sweep for hop 0 (51 ... 10) with explained variance",
-        "Table 3: λ sweep for each hop, chosen values marked",
-        "Table 4: number of views 4 / 3 / 2, LT / AT vs HT (typical: mocap and openpose convention; hard: mocap)",
-        "Table 5: per-action MPJPE (paper Table 2), per convention",
-        "Table 6: PPP@R for R = 0.1 ... 0.5, per convention",
-        "Table 7: joint-angle occupancy / GMM summary for the 9 angle joints",
-    ]),
-    "bench_peers.md": ("peers", [
-        "aniposelib adapter check on clean input (< 1 mm vs our LT)",
-        "whole sequences: LT, AT, AT robust, HT default vs aniposelib triangulate (MPJPE, PA, PPP@0.2, f/s)",
-        "segments: + aniposelib optim_points with limb lengths, temporal smoothing on / off",
-        "HT speed floor: bare batched numpy.linalg.solve of the (F, 51, 51) systems",
-    ]),
-    "bench_speed.md": ("speed", [
-        "frames per second of import-mocap, simulate, fit-prior (per 1k frames), triangulate LT/AT/HT, score, aniposelib",
-        "scaling from 10k to 1M frames: time, linearity ratio, peak memory",
-    ]),
+    "bench_tables.md": (
+        "tables",
+        [
+            "Table 1: method comparison LT / AT / HT hop 0, 1, 2, 0+1, 0+1+2 (plain and robust) + aniposelib triangulate: "
+            "MPJPE, PA-MPJPE, PPP@0.2, NaN joints, ms/frame; rigs S9 (clean, typical, hard) and S11 (typical), "
+            "mocap joint convention, + S9 typical in the openpose (detector-style) convention",
+            "Table 2: PCA dimension D sweep for hop 0 (51 ... 10) with explained variance",
+            "Table 3: λ sweep for each hop, chosen values marked",
+            "Table 4: number of views 4 / 3 / 2, LT / AT vs HT (typical: mocap and openpose convention; hard: mocap)",
+            "Table 5: per-action MPJPE (paper Table 2), per convention",
+            "Table 6: PPP@R for R = 0.1 ... 0.5, per convention",
+            "Table 7: joint-angle occupancy / GMM summary for the 9 angle joints",
+        ],
+    ),
+    "bench_peers.md": (
+        "peers",
+        [
+            "aniposelib adapter check on clean input (< 1 mm vs our LT)",
+            "whole sequences: LT, AT, AT robust, HT default vs aniposelib triangulate (MPJPE, PA, PPP@0.2, f/s)",
+            "segments: + aniposelib optim_points with limb lengths, temporal smoothing on / off",
+            "HT speed floor: bare batched numpy.linalg.solve of the (F, 51, 51) systems",
+        ],
+    ),
+    "bench_speed.md": (
+        "speed",
+        [
+            "frames per second of import-mocap, simulate, fit-prior (per 1k frames), triangulate LT/AT/HT, score, aniposelib",
+            "scaling from 10k to 1M frames: time, linearity ratio, peak memory",
+        ],
+    ),
 }
 OWN_PNG = {
     "bench_ppp_curves.png": ("tables", "PPP@R vs R, AT vs HT (table 6)"),
@@ -102,10 +111,18 @@ def _convention_rows(out: Path) -> list[list]:
                     continue
                 ms = e.get("ms_per_frame")
                 fps = 1e3 / ms if ms else None
-                rows.append([("131 (held out)" if s == "b131" else "S03 (tuning)"), pl["noise"], pl["convention"],
-                             by_tag[k]["label"] + " (bench_tables.md table 1)", _ci_txt(e.get("mpjpe")),
-                             _ci_txt(e.get("median_err")), _ci_txt(e.get("ppp@0.2"), 100),
-                             "–" if not fps else (f"{fps:,.0f}" if fps >= 100 else f"{fps:.1f}")])
+                rows.append(
+                    [
+                        ("131 (held out)" if s == "b131" else "S03 (tuning)"),
+                        pl["noise"],
+                        pl["convention"],
+                        by_tag[k]["label"] + " (bench_tables.md table 1)",
+                        _ci_txt(e.get("mpjpe")),
+                        _ci_txt(e.get("median_err")),
+                        _ci_txt(e.get("ppp@0.2"), 100),
+                        "–" if not fps else (f"{fps:,.0f}" if fps >= 100 else f"{fps:.1f}"),
+                    ]
+                )
     return rows
 
 
@@ -124,29 +141,54 @@ def _headline(out: Path) -> str:
         by_tag = {e.get("tag"): e for e in full.values()}
         for k in ("optim_on", "optim_off"):
             if k in seg.get("rows", {}):
-                by_tag[k] = dict(seg["rows"][k], label=seg["rows"][k]["label"] + f" ({seg['frames_per_seed']} frames/seed)")
+                by_tag[k] = dict(
+                    seg["rows"][k], label=seg["rows"][k]["label"] + f" ({seg['frames_per_seed']} frames/seed)"
+                )
         for k in order:
             e = by_tag.get(k)
             if not e:
                 continue
             fps = e.get("fps")
-            rows.append([("131 (held out)" if s == "b131" else "S03 (tuning)"), noise, conv, e["label"], _ci_txt(e.get("mpjpe")),
-                         _ci_txt(e.get("median_err")), _ci_txt(e.get("ppp@0.2"), 100),
-                         "–" if not fps else (f"{fps:,.0f}" if fps >= 100 else f"{fps:.1f}")])
+            rows.append(
+                [
+                    ("131 (held out)" if s == "b131" else "S03 (tuning)"),
+                    noise,
+                    conv,
+                    e["label"],
+                    _ci_txt(e.get("mpjpe")),
+                    _ci_txt(e.get("median_err")),
+                    _ci_txt(e.get("ppp@0.2"), 100),
+                    "–" if not fps else (f"{fps:,.0f}" if fps >= 100 else f"{fps:.1f}"),
+                ]
+            )
     if not rows:
         return ""
     rows += _convention_rows(out)
     mach = d.get("machine", {})
-    return ("\n## Headline: AT vs HT vs aniposelib\n\nFrom `bench_peers.md`: rig Human3.6M S9, the same simulated 2D "
-            "inputs for every method, mean ± 95 % t-interval over seeds; f/s on "
-            f"{mach.get('nproc')} shared CPU(s) ({mach.get('cpu_model')}).  aniposelib optim_points ran on "
-            "short segments (it is slow) and uses temporal smoothness, like our `--smooth` rows (cut-off tuned on S03); see "
-            "`bench_peers.md` section 3.  Convention: the joint convention of the simulated 2D inputs and of the "
-            "ground truth (`mocap` = mocap joint centres; `openpose` = detector-style joints, `ppp simulate "
-            "--convention openpose`; those rows come from `bench_tables.md` table 1, f/s = 1 / its ms per frame).  "
-            "Regenerate: `ppp bench --out reports/ --only peers` (openpose rows: `--only tables`).\n\n"
-            + md_table(["data", "noise", "convention", "method", "MPJPE (mm)", "median joint error (mm)", "PPP@0.2 %",
-                        "frames / s"], rows, "llllrrrr"))
+    return (
+        "\n## Headline: AT vs HT vs aniposelib\n\nFrom `bench_peers.md`: rig Human3.6M S9, the same simulated 2D "
+        "inputs for every method, mean ± 95 % t-interval over seeds; f/s on "
+        f"{mach.get('nproc')} shared CPU(s) ({mach.get('cpu_model')}).  aniposelib optim_points ran on "
+        "short segments (it is slow) and uses temporal smoothness, like our `--smooth` rows (cut-off tuned on S03); see "
+        "`bench_peers.md` section 3.  Convention: the joint convention of the simulated 2D inputs and of the "
+        "ground truth (`mocap` = mocap joint centres; `openpose` = detector-style joints, `ppp simulate "
+        "--convention openpose`; those rows come from `bench_tables.md` table 1, f/s = 1 / its ms per frame).  "
+        "Regenerate: `ppp bench --out reports/ --only peers` (openpose rows: `--only tables`).\n\n"
+        + md_table(
+            [
+                "data",
+                "noise",
+                "convention",
+                "method",
+                "MPJPE (mm)",
+                "median joint error (mm)",
+                "PPP@0.2 %",
+                "frames / s",
+            ],
+            rows,
+            "llllrrrr",
+        )
+    )
 
 
 def _runs_line(out: Path) -> str:
@@ -162,13 +204,18 @@ def _runs_line(out: Path) -> str:
 def write_index(out: Path, ctx=None, parts: dict | None = None) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    L = ["# Reports", "",
-         "Every table and plot in this folder, with the one command that regenerates it.  Numbers are real outputs of "
-         "those commands on the data in `../shared/data` (set `PPP_DATA` to use another copy); each report states the "
-         "command, the toolkit version, the data and the machine it ran on.", "",
-         f"The benchmark: `{FULL}` runs everything below marked *bench* (options: `--quick` for a fast smoke version, "
-         "`--only tables,peers,speed` for some parts, `--data PATH`, `--prior PATH`, `--seeds 0,1,2`, `--conventions mocap,openpose`).  aniposelib "
-         "comes with the `bench` extra: `pip install 'ppp_toolkit[bench]'`.", ""]
+    L = [
+        "# Reports",
+        "",
+        "Every table and plot in this folder, with the one command that regenerates it.  Numbers are real outputs of "
+        "those commands on the data in `../shared/data` (set `PPP_DATA` to use another copy); each report states the "
+        "command, the toolkit version, the data and the machine it ran on.",
+        "",
+        f"The benchmark: `{FULL}` runs everything below marked *bench* (options: `--quick` for a fast smoke version, "
+        "`--only tables,peers,speed` for some parts, `--data PATH`, `--prior PATH`, `--seeds 0,1,2`, `--conventions mocap,openpose`).  aniposelib "
+        "comes with the `bench` extra: `pip install 'ppp_toolkit[bench]'`.",
+        "",
+    ]
     L.append(_headline(out))
     L.append("\n## Benchmark reports (`ppp bench`)\n")
     rows = []
@@ -194,8 +241,15 @@ def write_index(out: Path, ctx=None, parts: dict | None = None) -> Path:
     listed = {p.name for p in others} | set(OWN) | set(OWN_PNG)
     for p in others:
         listed |= {q.name for q in out.glob("*.png") if q.name in p.read_text(errors="replace")}
-    rest = sorted(q.name for q in out.iterdir() if q.is_file() and q.name != "README.md" and q.name not in listed
-                  and q.suffix in (".png", ".json") and not (q.suffix == ".json" and (out / (q.stem + ".md")).exists()))
+    rest = sorted(
+        q.name
+        for q in out.iterdir()
+        if q.is_file()
+        and q.name != "README.md"
+        and q.name not in listed
+        and q.suffix in (".png", ".json")
+        and not (q.suffix == ".json" and (out / (q.stem + ".md")).exists())
+    )
     for q in rest:
         rows.append([f"[{q}]({q})", "(no Markdown report names it)", "see the scripts in `scripts/`"])
     if rows:

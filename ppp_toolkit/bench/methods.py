@@ -20,7 +20,7 @@ class Method:
     label: str
     kwargs: dict = field(default_factory=dict, hash=False, compare=False)
     peer: str | None = None  # None = ours; "anipose_tri" | "anipose_optim"
-    tag: str = ""            # short role name for picking rows ("ht_0_plain", "ht_012_rob"); "" = key
+    tag: str = ""  # short role name for picking rows ("ht_0_plain", "ht_012_rob"); "" = key
 
     @property
     def name(self) -> str:

@@ -39,7 +39,9 @@ def aniposelib():
     try:
         import aniposelib.cameras as ac
     except ImportError:
-        raise MissingDependencyError("the aniposelib peer needs the bench extra: pip install 'ppp_toolkit[bench]'") from None
+        raise MissingDependencyError(
+            "the aniposelib peer needs the bench extra: pip install 'ppp_toolkit[bench]'"
+        ) from None
     return ac
 
 
@@ -67,9 +69,17 @@ def camera_group(rig):
 
     ac = aniposelib()
     rig = rig.in_units("mm")
-    cams = [ac.Camera(matrix=np.asarray(c.K, float), dist=np.asarray(c.dist, float), size=tuple(float(s) for s in c.image_size),
-                      rvec=np.asarray(matrix_to_rodrigues(c.R), float).ravel(), tvec=np.asarray(c.t, float).ravel(), name=c.name)
-            for c in rig.cameras]
+    cams = [
+        ac.Camera(
+            matrix=np.asarray(c.K, float),
+            dist=np.asarray(c.dist, float),
+            size=tuple(float(s) for s in c.image_size),
+            rvec=np.asarray(matrix_to_rodrigues(c.R), float).ravel(),
+            tvec=np.asarray(c.t, float).ravel(),
+            name=c.name,
+        )
+        for c in rig.cameras
+    ]
     return ac.CameraGroup(cams)
 
 
@@ -127,7 +137,9 @@ def anipose_optim(pred, frames: np.ndarray, smooth: bool, init: np.ndarray | Non
         cons = [[int(a), int(b)] for a, b in pred.skeleton.bones]
         scores = np.transpose(sub_c, (1, 0, 2)).astype(float)
         t = time.perf_counter()
-        Y = cg.optim_points(pts, init, constraints=cons, scale_smooth=SMOOTH_ON if smooth else 0.0, scores=scores, **OPTIM_KW)
+        Y = cg.optim_points(
+            pts, init, constraints=cons, scale_smooth=SMOOTH_ON if smooth else 0.0, scores=scores, **OPTIM_KW
+        )
         dt = time.perf_counter() - t
     return np.asarray(Y, float).reshape(n, J, 3), dt
 
@@ -152,11 +164,14 @@ def verify(pred_clean, our_lt: np.ndarray) -> dict:
     d = np.linalg.norm(X - our_lt, axis=-1)
     e = np.linalg.norm(X - gt, axis=-1)
     fin = np.isfinite(d)
-    out = {"frames": int(F), "projection_max_px": float(np.nanmax(dproj)),
-           "triangulation_max_mm": float(np.nanmax(d)) if fin.any() else None,
-           "triangulation_mean_mm": float(np.nanmean(d)) if fin.any() else None,
-           "mpjpe_vs_gt_mm": float(np.nanmean(e)) if np.isfinite(e).any() else None,
-           "nan_mismatch": int((np.isnan(X).any(-1) != np.isnan(our_lt).any(-1)).sum())}
+    out = {
+        "frames": int(F),
+        "projection_max_px": float(np.nanmax(dproj)),
+        "triangulation_max_mm": float(np.nanmax(d)) if fin.any() else None,
+        "triangulation_mean_mm": float(np.nanmean(d)) if fin.any() else None,
+        "mpjpe_vs_gt_mm": float(np.nanmean(e)) if np.isfinite(e).any() else None,
+        "nan_mismatch": int((np.isnan(X).any(-1) != np.isnan(our_lt).any(-1)).sum()),
+    }
     out["ok"] = bool(fin.any() and out["triangulation_max_mm"] < VERIFY_TOL_MM and out["nan_mismatch"] == 0)
     return out
 
@@ -180,8 +195,17 @@ def ht_systems(pred, prior, n_frames: int):
 
     kp = tile_frames(pred.keypoints2d, n_frames)
     conf = tile_frames(pred.confidence, n_frames)
-    big = replace(pred, keypoints2d=kp, confidence=conf, joints3d_gt=None, keypoints2d_gt=None, subject=None,
-                  action=None, frame_index=None, extra={})
+    big = replace(
+        pred,
+        keypoints2d=kp,
+        confidence=conf,
+        joints3d_gt=None,
+        keypoints2d_gt=None,
+        subject=None,
+        action=None,
+        frame_index=None,
+        extra={},
+    )
     F, V, J, _ = kp.shape
     cams = Cams(pred.rig, np.eye(3))
     x, y, valid, c2, _, _ = block_points(kp, conf, cams, False)  # the pipeline's own first step (numpy)
@@ -193,7 +217,9 @@ def ht_systems(pred, prior, n_frames: int):
     cs, sn, _ = H.yaw_rotations(Xat, pred.skeleton)
     m = m.reshape(9, J, F)  # the layout of holistic.ht_block: frames on the last axis
     hops = sorted(prior.lambdas) if prior.lambdas else prior.hops
-    model = H.build_model(pred.skeleton, {h: prior.hop(h) for h in hops}, {h: prior.lambdas.get(h, 0.0) for h in hops}, "self")
+    model = H.build_model(
+        pred.skeleton, {h: prior.hop(h) for h in hops}, {h: prior.lambdas.get(h, 0.0) for h in hops}, "self"
+    )
     cm = model.coordinate_major()
     mz = H.rotate_sym_planes(m, cs, sn)
     M = H.dense_matrix(mz[:6], cm["P"])  # (F, 3J, 3J) coordinate-major
@@ -226,13 +252,29 @@ def dense_floor(pred, prior, n_frames: int, repeats: int = 3) -> dict:
     Y[..., 2] = Zc[:, 2]
     check = None
     try:
-        r = triangulate(big, method="ht", prior=prior, robust=False, normalization="metric", up=(0.0, 0.0, 1.0),
-                        adapt=False, ppca_beta=0.0, confidence_reference=0.0)  # the paper's system, as built above
+        r = triangulate(
+            big,
+            method="ht",
+            prior=prior,
+            robust=False,
+            normalization="metric",
+            up=(0.0, 0.0, 1.0),
+            adapt=False,
+            ppca_beta=0.0,
+            confidence_reference=0.0,
+        )  # the paper's system, as built above
         d = np.linalg.norm(Y - r.poses, axis=-1)
         check = float(np.nanmax(d)) if np.isfinite(d).any() else None
     except Exception as e:  # noqa: BLE001 - the check is informative only
         check = f"check failed: {e}"
     med = float(np.median(ts))
-    return {"frames": int(F), "system_size": int(M.shape[1]), "solve_seconds": ts, "solve_median_s": med,
-            "fps": F / med if med > 0 else None, "build_seconds": t_build, "max_diff_vs_ht_mm": check,
-            "bytes": int(M.nbytes)}
+    return {
+        "frames": int(F),
+        "system_size": int(M.shape[1]),
+        "solve_seconds": ts,
+        "solve_median_s": med,
+        "fps": F / med if med > 0 else None,
+        "build_seconds": t_build,
+        "max_diff_vs_ht_mm": check,
+        "bytes": int(M.nbytes),
+    }

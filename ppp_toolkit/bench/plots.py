@@ -119,7 +119,15 @@ def lambda_sweep(lam: dict, t1: dict, path: Path) -> Path:
         pd = lam["prior_default"].get(h)
         mc = [r for r in pos if r["lambda"] == ch]
         if mc:
-            ax.plot([ch], [_ci(mc[0]["s03"]["mpjpe"])[0]], marker="*", ms=14, color="black", ls="none", label=f"S03 argmin λ = {ch:g}")
+            ax.plot(
+                [ch],
+                [_ci(mc[0]["s03"]["mpjpe"])[0]],
+                marker="*",
+                ms=14,
+                color="black",
+                ls="none",
+                label=f"S03 argmin λ = {ch:g}",
+            )
         if pd is not None and pd > 0:
             ax.axvline(pd, color="#666666", lw=1, ls="-.", label=f"prior default λ{h} = {pd:g}")
         ax.set_xscale("log")
@@ -146,7 +154,15 @@ def dims_sweep(d: dict, path: Path) -> Path:
     ax.set_ylabel("MPJPE (mm)")
     ax.grid(alpha=0.3)
     ax2 = ax.twinx()
-    ax2.plot(D, [100 * r["explained_variance"] for r in rows], color="#1a9850", marker="s", ms=3, lw=1, label="explained variance")
+    ax2.plot(
+        D,
+        [100 * r["explained_variance"] for r in rows],
+        color="#1a9850",
+        marker="s",
+        ms=3,
+        lw=1,
+        label="explained variance",
+    )
     ax2.set_ylabel("explained variance of hop-0 features (%)", color="#1a9850")
     ev = [100 * r["explained_variance"] for r in rows]
     ax2.set_ylim(max(0.0, min(ev) - 3), 100.5)
@@ -179,14 +195,25 @@ def views(vt: dict, path: Path) -> Path:
                 short = STYLE.get(rs[0].get("tag") or mk, (None,))[0] or (lab if len(lab) < 40 else lab[:38] + "…")
                 if len(convs) > 1:
                     short += f" ({conv})"
-                ax.errorbar(x, m, yerr=h, marker="o" if conv == "mocap" else "s", ms=4, capsize=3,
-                            ls="-" if conv == "mocap" else "--", color=cols.get(mk, "#d73027"), label=short)
+                ax.errorbar(
+                    x,
+                    m,
+                    yerr=h,
+                    marker="o" if conv == "mocap" else "s",
+                    ms=4,
+                    capsize=3,
+                    ls="-" if conv == "mocap" else "--",
+                    color=cols.get(mk, "#d73027"),
+                    label=short,
+                )
             ax.set_xticks(sorted({r["views"] for r in vt["rows"]}))
             ax.set_xlabel("number of views (cameras)")
             ax.set_ylabel("MPJPE (mm)")
             ax.set_yscale("log")
             _plain_log_labels(ax.yaxis)
-            convs_t = "convention " + " / ".join(f"'{c}'" for c in dict.fromkeys(r.get("convention", "mocap") for r in vt["rows"] if r["noise"] == noise))
+            convs_t = "convention " + " / ".join(
+                f"'{c}'" for c in dict.fromkeys(r.get("convention", "mocap") for r in vt["rows"] if r["noise"] == noise)
+            )
             ax.set_title(f"{SET_LABEL[s]}, S9, noise '{noise}', {convs_t}", fontsize=10)
             ax.grid(alpha=0.3, which="both")
             if i == 0 and j == 0:
@@ -215,15 +242,26 @@ def occupancy(ctx, gts: dict, path: Path) -> Path:
         o = pl.occupancy[k]
         nt, npf = o.occupied_.shape
         ext = (-180, 180, 180, 0)
-        ax.imshow(o.occupied_.astype(float), extent=ext, aspect="auto", cmap=grey, vmin=0, vmax=1, interpolation="nearest")
+        ax.imshow(
+            o.occupied_.astype(float), extent=ext, aspect="auto", cmap=grey, vmin=0, vmax=1, interpolation="nearest"
+        )
         cnt = np.ma.masked_equal(np.log10(o.counts_.astype(float) + 1.0), 0.0)
         im = ax.imshow(cnt, extent=ext, aspect="auto", cmap="viridis", interpolation="nearest", vmin=0, vmax=4)
         g = pl.gmm[k]
         if g is not None:
-            tt, pp = np.meshgrid(np.deg2rad(np.linspace(0.5, 179.5, 180)), np.deg2rad(np.linspace(-179.5, 179.5, 360)), indexing="ij")
+            tt, pp = np.meshgrid(
+                np.deg2rad(np.linspace(0.5, 179.5, 180)), np.deg2rad(np.linspace(-179.5, 179.5, 360)), indexing="ij"
+            )
             ld = g.score_samples(np.stack([tt, pp], -1))
-            ax.contour(np.rad2deg(pp[0]), np.rad2deg(tt[:, 0]), ld, levels=[g.border_a_], colors="#e66101", linewidths=1.1,
-                       linestyles="--")
+            ax.contour(
+                np.rad2deg(pp[0]),
+                np.rad2deg(tt[:, 0]),
+                ld,
+                levels=[g.border_a_],
+                colors="#e66101",
+                linewidths=1.1,
+                linestyles="--",
+            )
         txt = []
         for s, mk, col in (("s03", "x", "#d7191c"), ("b131", "+", "#c51b7d")):
             a = ang[s][:, k]
@@ -244,8 +282,11 @@ def occupancy(ctx, gts: dict, path: Path) -> Path:
     if im is not None:
         cb = fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.5, pad=0.01)
         cb.set_label("log10(1 + training angles per cell)")
-    fig.suptitle("Joint-angle priors (CMU 01/35/49): occupied cells (grey), training counts (colour), GMM 1 % density "
-                 "border (orange dashed),\nground-truth angles outside the occupancy: S03 (red x), 131 (magenta +)", fontsize=10)
+    fig.suptitle(
+        "Joint-angle priors (CMU 01/35/49): occupied cells (grey), training counts (colour), GMM 1 % density "
+        "border (orange dashed),\nground-truth angles outside the occupancy: S03 (red x), 131 (magenta +)",
+        fontsize=10,
+    )
     return save_figure(fig, path)
 
 
@@ -258,8 +299,17 @@ def accuracy_speed(rows: list[dict], path: Path, title: str) -> Path:
         m, h = _ci(r["mpjpe"])
         if not np.isfinite(m) or not r.get("fps"):
             continue
-        ax.errorbar([r["fps"]], [m], yerr=[h], marker=r.get("marker", "o"), ms=7, capsize=3, color=r.get("color"),
-                    ls="none", label=r["label"])
+        ax.errorbar(
+            [r["fps"]],
+            [m],
+            yerr=[h],
+            marker=r.get("marker", "o"),
+            ms=7,
+            capsize=3,
+            color=r.get("color"),
+            ls="none",
+            label=r["label"],
+        )
     ax.set_xscale("log")
     _plain_log_labels(ax.xaxis, short=True)
     ax.set_xlabel("frames per second on this machine (log scale)")

@@ -5,7 +5,6 @@ from __future__ import annotations
 from . import methods as M
 from .common import R_GRID, REF_CONVENTION, Context, select_views, t_interval
 
-
 #: poses of these methods (rig S9, all views) are kept for the peers' segment scoring
 KEEP_TAGS = ("lt", "at", "at_rob", "ht_default", "ani_tri")
 
@@ -40,19 +39,44 @@ class Runner:
             pred = select_views(pred, views)
         return pred
 
-    def run(self, set_key, rig, noise, seed, method: M.Method, views=None, keep: bool = False,
-            convention: str = REF_CONVENTION) -> dict:
+    def run(
+        self,
+        set_key,
+        rig,
+        noise,
+        seed,
+        method: M.Method,
+        views=None,
+        keep: bool = False,
+        convention: str = REF_CONVENTION,
+    ) -> dict:
         k = self.key(set_key, rig, noise, seed, method, views, convention)
         if k in self.cache and (not keep or k in self.poses):
             return self.cache[k]
         pred = self.pred(set_key, rig, noise, seed, views, convention)
         poses, secs = M.run_method(method, pred, self.ctx.prior, self.peer_cache)
         rec = self.ctx.score(poses, pred, R=R_GRID, by_action=True)
-        rec.update({"set": set_key, "rig": rig, "noise": noise, "seed": int(seed), "views": list(k[4]) if k[4] else None,
-                    "method": method.key, "convention": convention, "seconds": secs, "frames": int(pred.keypoints2d.shape[0])})
+        rec.update(
+            {
+                "set": set_key,
+                "rig": rig,
+                "noise": noise,
+                "seed": int(seed),
+                "views": list(k[4]) if k[4] else None,
+                "method": method.key,
+                "convention": convention,
+                "seconds": secs,
+                "frames": int(pred.keypoints2d.shape[0]),
+            }
+        )
         self.cache[k] = rec
-        if keep or (method.name in KEEP_TAGS and rig == "S9" and k[4] is None and noise != "clean"
-                    and convention == REF_CONVENTION):
+        if keep or (
+            method.name in KEEP_TAGS
+            and rig == "S9"
+            and k[4] is None
+            and noise != "clean"
+            and convention == REF_CONVENTION
+        ):
             self.poses[k] = poses
         self.n_runs += 1
         return rec

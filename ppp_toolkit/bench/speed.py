@@ -38,8 +38,19 @@ LABELS = {
 
 
 def _worker(ctx: Context, step: str, frames: int, repeats: int, timeout: float) -> dict:
-    cmd = [sys.executable, "-m", "ppp_toolkit.bench.speed_worker", "--step", step, "--frames", str(frames),
-           "--repeats", str(repeats), "--data", str(ctx.data)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "ppp_toolkit.bench.speed_worker",
+        "--step",
+        step,
+        "--frames",
+        str(frames),
+        "--repeats",
+        str(repeats),
+        "--data",
+        str(ctx.data),
+    ]
     if ctx.cfg.prior is not None:
         cmd += ["--prior", str(ctx.cfg.prior)]
     env = dict(os.environ)
@@ -89,13 +100,21 @@ def scaling(ctx: Context, steps=None) -> dict:
         for F in sorted(cfg.scaling_sizes):
             reps = cfg.big_repeats if F >= 1_000_000 else cfg.repeats
             if step.startswith("aniposelib") and F > cfg.peer_max_frames:
-                pts.append({"step": step, "frames": F, "skipped": f"peer scaled up to {cfg.peer_max_frames:,} frames only"})
+                pts.append(
+                    {"step": step, "frames": F, "skipped": f"peer scaled up to {cfg.peer_max_frames:,} frames only"}
+                )
                 continue
             pred_s = predict_seconds(done, F)
             if pred_s is not None and cfg.scaling_budget_s > 0:
                 if pred_s > cfg.scaling_budget_s:
-                    pts.append({"step": step, "frames": F, "predicted_s": pred_s,
-                                "skipped": f"predicted {pred_s:.0f} s per run > budget {cfg.scaling_budget_s:.0f} s (--scaling-budget)"})
+                    pts.append(
+                        {
+                            "step": step,
+                            "frames": F,
+                            "predicted_s": pred_s,
+                            "skipped": f"predicted {pred_s:.0f} s per run > budget {cfg.scaling_budget_s:.0f} s (--scaling-budget)",
+                        }
+                    )
                     continue
                 reps = max(1, min(reps, int(cfg.scaling_budget_s // max(pred_s, 1e-9))))
             ctx.progress(f"speed: {step}, {F:,} frames x {reps}")
@@ -121,15 +140,27 @@ def run_speed(ctx: Context) -> list:
     fl = floor(ctx)
     optim = None
     seg = getattr(ctx, "peers_segments", None)
-    payload = {"scaling": sc, "floor": fl, "loadavg_start": load0, "loadavg_end": [round(x, 2) for x in os.getloadavg()],
-               "seconds": time.perf_counter() - t0}
+    payload = {
+        "scaling": sc,
+        "floor": fl,
+        "loadavg_start": load0,
+        "loadavg_end": [round(x, 2) for x in os.getloadavg()],
+        "seconds": time.perf_counter() - t0,
+    }
     if seg:
         optim = seg
         payload["optim_points"] = optim
     ok_pts = {s: [p for p in pts if p.get("median_s") is not None] for s, pts in sc.items()}
-    png = plots.scaling({LABELS.get(s, s): [{"frames": p["frames"], "seconds": p["median_s"],
-                                              "peak_mib": max(p.get("peak_extra_mib") or 0.0, 1e-3)} for p in v]
-                         for s, v in ok_pts.items()}, ctx.cfg.out / "bench_scaling.png")
+    png = plots.scaling(
+        {
+            LABELS.get(s, s): [
+                {"frames": p["frames"], "seconds": p["median_s"], "peak_mib": max(p.get("peak_extra_mib") or 0.0, 1e-3)}
+                for p in v
+            ]
+            for s, v in ok_pts.items()
+        },
+        ctx.cfg.out / "bench_scaling.png",
+    )
     payload["plots"] = {"scaling": png.name}
     md = render_md(ctx, payload)
     return write_report(ctx.cfg.out, "bench_speed", md, payload, ctx) + [png]
@@ -144,14 +175,21 @@ def _fmt_fps(x):
 def render_md(ctx: Context, P: dict) -> str:
     cfg = ctx.cfg
     sc = P["scaling"]
-    L = [header_md("Speed: frames per second and scaling from 10k to 1M frames", ctx, [
-        f"- each point: a fresh process; inputs = real frames tiled (not timed); time = median of {cfg.repeats} runs "
-        f"({cfg.big_repeats} at >= 1M frames); memory = peak RSS during the step minus RSS before it (the step's working "
-        "memory plus its output; inputs excluded)",
-        f"- load average at the start of this part {P['loadavg_start']}, at the end {P['loadavg_end']} (2 cores shared "
-        "with other jobs: treat small differences as noise)",
-        f"- points predicted to exceed {cfg.scaling_budget_s:.0f} s are skipped (`--scaling-budget`); part took "
-        f"{P['seconds']:.0f} s"])]
+    L = [
+        header_md(
+            "Speed: frames per second and scaling from 10k to 1M frames",
+            ctx,
+            [
+                f"- each point: a fresh process; inputs = real frames tiled (not timed); time = median of {cfg.repeats} runs "
+                f"({cfg.big_repeats} at >= 1M frames); memory = peak RSS during the step minus RSS before it (the step's working "
+                "memory plus its output; inputs excluded)",
+                f"- load average at the start of this part {P['loadavg_start']}, at the end {P['loadavg_end']} (2 cores shared "
+                "with other jobs: treat small differences as noise)",
+                f"- points predicted to exceed {cfg.scaling_budget_s:.0f} s are skipped (`--scaling-budget`); part took "
+                f"{P['seconds']:.0f} s",
+            ],
+        )
+    ]
     # ---- 1. the speed table at the reference size
     ref = cfg.speed_frames
     L.append(f"\n## 1. Frames per second (at {ref:,} frames, or the nearest measured size)\n")
@@ -169,24 +207,43 @@ def render_md(ctx: Context, P: dict) -> str:
             if len(ok) >= 2:
                 a, b = ok[0], ok[-1]
                 slope = (b["median_s"] - a["median_s"]) / (b["frames"] - a["frames"])
-                extra += (f"; marginal {1e3 * slope:.3f} s per 1k frames + fixed {a['median_s'] - slope * a['frames']:.1f} s "
-                          f"(GMM fits on bounded samples), from {a['frames']:,} -> {b['frames']:,}")
-        rows.append([LABELS.get(step, step), f"{p['frames']:,}", f"{p['median_s']:.2f}", _fmt_fps(p["fps"]), extra or p["units"]])
+                extra += (
+                    f"; marginal {1e3 * slope:.3f} s per 1k frames + fixed {a['median_s'] - slope * a['frames']:.1f} s "
+                    f"(GMM fits on bounded samples), from {a['frames']:,} -> {b['frames']:,}"
+                )
+        rows.append(
+            [
+                LABELS.get(step, step),
+                f"{p['frames']:,}",
+                f"{p['median_s']:.2f}",
+                _fmt_fps(p["fps"]),
+                extra or p["units"],
+            ]
+        )
     fl = P["floor"]
-    rows.append(["HT floor: bare batched numpy.linalg.solve (F, 51, 51)", f"{fl['frames']:,}", f"{fl['solve_median_s']:.3f}",
-                 _fmt_fps(fl["fps"]), "solve only, systems prebuilt (bench_peers.md section 4)"])
+    rows.append(
+        [
+            "HT floor: bare batched numpy.linalg.solve (F, 51, 51)",
+            f"{fl['frames']:,}",
+            f"{fl['solve_median_s']:.3f}",
+            _fmt_fps(fl["fps"]),
+            "solve only, systems prebuilt (bench_peers.md section 4)",
+        ]
+    )
     opt = P.get("optim_points")
     if opt:
         for k, v in opt.items():
             rows.append([v["label"], str(v["frames"]), "–", _fmt_fps(v["fps"]), "from bench_peers.md (segments)"])
     L.append(md_table(["step", "frames", "seconds", "frames / s", "note"], rows, "lrrrl"))
     # ---- 2. scaling
-    L.append("\n## 2. Scaling: time and peak memory from the smallest to the largest size\n\n"
-             "time ratio / frames ratio = 1 means exactly linear time.  Memory: *peak extra RSS* = the process's peak "
-             "resident memory during the first run minus its resident memory before it (inputs already loaded); it "
-             "includes the step's result (*output*, the arrays it returns), so *working* = what the step needs beyond "
-             "its inputs and outputs.  A step whose working memory stays flat as frames grow is bounded.  Plot: "
-             "`bench_scaling.png`.\n")
+    L.append(
+        "\n## 2. Scaling: time and peak memory from the smallest to the largest size\n\n"
+        "time ratio / frames ratio = 1 means exactly linear time.  Memory: *peak extra RSS* = the process's peak "
+        "resident memory during the first run minus its resident memory before it (inputs already loaded); it "
+        "includes the step's result (*output*, the arrays it returns), so *working* = what the step needs beyond "
+        "its inputs and outputs.  A step whose working memory stays flat as frames grow is bounded.  Plot: "
+        "`bench_scaling.png`.\n"
+    )
     rows = []
     for step, pts in sc.items():
         prev = None
@@ -197,12 +254,37 @@ def render_md(ctx: Context, P: dict) -> str:
                 continue
             lin = "–" if prev is None else f"{(p['median_s'] / prev['median_s']) / (p['frames'] / prev['frames']):.2f}"
             pk, ou = p.get("peak_extra_mib"), p.get("output_mib")
-            rows.append([LABELS.get(step, step), f"{p['frames']:,}", f"{p['median_s']:.3f}", _fmt_fps(p["fps"]), lin,
-                         "–" if pk is None else f"{pk:.0f}", "–" if ou is None else f"{ou:.0f}",
-                         "–" if pk is None or ou is None else f"{pk - ou:.0f}", f"{p.get('input_mib', float('nan')):.0f}",
-                         f"runs {len(p['seconds'])}, load {p.get('loadavg_after')}"])
+            rows.append(
+                [
+                    LABELS.get(step, step),
+                    f"{p['frames']:,}",
+                    f"{p['median_s']:.3f}",
+                    _fmt_fps(p["fps"]),
+                    lin,
+                    "–" if pk is None else f"{pk:.0f}",
+                    "–" if ou is None else f"{ou:.0f}",
+                    "–" if pk is None or ou is None else f"{pk - ou:.0f}",
+                    f"{p.get('input_mib', float('nan')):.0f}",
+                    f"runs {len(p['seconds'])}, load {p.get('loadavg_after')}",
+                ]
+            )
             prev = p
-    L.append(md_table(["step", "frames", "seconds (median)", "frames / s", "time ratio / frames ratio",
-                       "peak extra RSS (MiB)", "output (MiB)", "working = peak - output (MiB)", "input (MiB)", "note"], rows,
-                      "lrrrrrrrrl"))
+    L.append(
+        md_table(
+            [
+                "step",
+                "frames",
+                "seconds (median)",
+                "frames / s",
+                "time ratio / frames ratio",
+                "peak extra RSS (MiB)",
+                "output (MiB)",
+                "working = peak - output (MiB)",
+                "input (MiB)",
+                "note",
+            ],
+            rows,
+            "lrrrrrrrrl",
+        )
+    )
     return "\n".join(L) + "\n"

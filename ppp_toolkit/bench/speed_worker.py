@@ -26,8 +26,17 @@ from pathlib import Path
 
 import numpy as np
 
-STEPS = ("import-mocap", "simulate", "fit-prior", "triangulate-lt", "triangulate-at", "triangulate-ht-plain",
-         "triangulate-ht", "score", "aniposelib-triangulate")
+STEPS = (
+    "import-mocap",
+    "simulate",
+    "fit-prior",
+    "triangulate-lt",
+    "triangulate-at",
+    "triangulate-ht-plain",
+    "triangulate-ht",
+    "score",
+    "aniposelib-triangulate",
+)
 
 
 def _status() -> dict:
@@ -104,14 +113,24 @@ def build(step: str, frames: int, data: Path, prior_path: str | None):
             tmp.rmdir()
 
         cleanup.append(rm)
-        return (lambda: import_mocap([tmp])), (tmp / "03_01.amc").stat().st_size, "source frames (120 fps AMC, output at 30 fps)", cleanup
+        return (
+            (lambda: import_mocap([tmp])),
+            (tmp / "03_01.amc").stat().st_size,
+            "source frames (120 fps AMC, output at 30 fps)",
+            cleanup,
+        )
     if step == "fit-prior":
         from ..priors.fit import fit_prior
 
         tr = import_mocap([data / "cmu-asfamc" / s for s in ("01", "35", "49")])
         X = tile_frames(tr.joints3d, frames)
         pr = load_prior(prior_path)
-        return (lambda: fit_prior([X], dims=[pr.dims[h] for h in pr.hops], hops=pr.hops)), X.nbytes, "training frames", cleanup
+        return (
+            (lambda: fit_prior([X], dims=[pr.dims[h] for h in pr.hops], hops=pr.hops)),
+            X.nbytes,
+            "training frames",
+            cleanup,
+        )
     p03 = import_mocap([data / "cmu-asfamc" / "03"])
     rig = read_h36m_json(data / H36M_JSON, "S9")
     if step == "simulate":
@@ -135,20 +154,38 @@ def build(step: str, frames: int, data: Path, prior_path: str | None):
             return summarize(fm)
 
         return fn, X.nbytes + G.nbytes, "frames (MPJPE family + PPP@0.2 + PCP, per action)", cleanup
-    big = replace(pred, keypoints2d=tile_frames(pred.keypoints2d, frames), confidence=tile_frames(pred.confidence, frames),
-                  joints3d_gt=None, keypoints2d_gt=None, subject=None, action=None, frame_index=None, extra={})
+    big = replace(
+        pred,
+        keypoints2d=tile_frames(pred.keypoints2d, frames),
+        confidence=tile_frames(pred.confidence, frames),
+        joints3d_gt=None,
+        keypoints2d_gt=None,
+        subject=None,
+        action=None,
+        frame_index=None,
+        extra={},
+    )
     nb = big.keypoints2d.nbytes + big.confidence.nbytes
     if step == "aniposelib-triangulate":
         from .peers import anipose_triangulate
 
         cache: dict = {}
-        return (lambda: anipose_triangulate(big, cache=cache, warm=True)), nb, "frames (JAX compilation excluded)", cleanup
+        return (
+            (lambda: anipose_triangulate(big, cache=cache, warm=True)),
+            nb,
+            "frames (JAX compilation excluded)",
+            cleanup,
+        )
     from ..triangulation import triangulate
     from ..triangulation.kernels import warm_up
 
     warm_up()  # load the compiled kernels before the timed runs (a fresh process would time it in run 1)
-    kw = {"triangulate-lt": dict(method="lt"), "triangulate-at": dict(method="at"),
-          "triangulate-ht-plain": dict(method="ht", robust=False), "triangulate-ht": dict(method="ht")}[step]
+    kw = {
+        "triangulate-lt": dict(method="lt"),
+        "triangulate-at": dict(method="at"),
+        "triangulate-ht-plain": dict(method="ht", robust=False),
+        "triangulate-ht": dict(method="ht"),
+    }[step]
     return (lambda: triangulate(big, prior=prior, **kw)), nb, "frames", cleanup
 
 
@@ -161,8 +198,14 @@ def measure(step: str, frames: int, repeats: int, data: Path, prior_path: str | 
         gc.collect()
         before = _status().get("VmRSS")
         can_reset = _reset_peak()
-        out = {"step": step, "frames": frames, "units": units, "input_mib": in_bytes / 2**20, "rss_before_mib": before,
-               "memory_method": "peak RSS (VmHWM reset)" if can_reset else "tracemalloc"}
+        out = {
+            "step": step,
+            "frames": frames,
+            "units": units,
+            "input_mib": in_bytes / 2**20,
+            "rss_before_mib": before,
+            "memory_method": "peak RSS (VmHWM reset)" if can_reset else "tracemalloc",
+        }
         secs = []
         out_b = None
         for i in range(repeats):

@@ -67,12 +67,19 @@ def lambda_sweep(ctx: Context, run: Runner) -> dict:
             r = {"lambda": float(lam), "D": D}
             for s in SETS:
                 recs = [run.run(s, "S9", "typical", seed, m) for seed in ctx.cfg.seeds]
-                r[s] = {"mpjpe": run.agg(recs, "mpjpe"), "pa_mpjpe": run.agg(recs, "pa_mpjpe"),
-                        "ppp@0.2": t_interval([_ppp(x) for x in recs])}
+                r[s] = {
+                    "mpjpe": run.agg(recs, "mpjpe"),
+                    "pa_mpjpe": run.agg(recs, "pa_mpjpe"),
+                    "ppp@0.2": t_interval([_ppp(x) for x in recs]),
+                }
             rows.append(r)
         best = min((r for r in rows if r["lambda"] > 0), key=lambda r: r["s03"]["mpjpe"]["mean"])
         out["rows"][h] = rows
-        out["chosen"][h] = {"lambda": best["lambda"], "D": D, "by": "lowest mean MPJPE on S03 (tuning subject), typical noise"}
+        out["chosen"][h] = {
+            "lambda": best["lambda"],
+            "D": D,
+            "by": "lowest mean MPJPE on S03 (tuning subject), typical noise",
+        }
         out["prior_default"][h] = float(prior.lambdas[h]) if h in prior.lambdas else None
     return out
 
@@ -90,11 +97,22 @@ def dims_sweep(ctx: Context, run: Runner, lam0: float) -> dict:
         r = {"D": D, "explained_variance": float(evr[D - 1]) if D > 0 else 0.0}
         for s in SETS:
             recs = [run.run(s, "S9", "typical", seed, m) for seed in ctx.cfg.seeds]
-            r[s] = {"mpjpe": run.agg(recs, "mpjpe"), "pa_mpjpe": run.agg(recs, "pa_mpjpe"),
-                    "ppp@0.2": t_interval([_ppp(x) for x in recs])}
+            r[s] = {
+                "mpjpe": run.agg(recs, "mpjpe"),
+                "pa_mpjpe": run.agg(recs, "pa_mpjpe"),
+                "ppp@0.2": t_interval([_ppp(x) for x in recs]),
+            }
         rows.append(r)
-    return {"hop": 0, "lambda": lam0, "robust": False, "noise": "typical", "rig": "S9", "rows": rows,
-            "default_D": int(ctx.prior.dims.get(0, pca.dim)), "n_features": int(pca.components.shape[1])}
+    return {
+        "hop": 0,
+        "lambda": lam0,
+        "robust": False,
+        "noise": "typical",
+        "rig": "S9",
+        "rows": rows,
+        "default_D": int(ctx.prior.dims.get(0, pca.dim)),
+        "n_features": int(pca.components.shape[1]),
+    }
 
 
 # ----------------------------------------------------------------------------- table 1
@@ -151,16 +169,25 @@ def method_comparison(ctx: Context, run: Runner, methods: list[M.Method]) -> dic
             ctx.progress(f"table 1: {rig} {noise} {conv}: {m.label}")
             for s in SETS:
                 recs = [run.run(s, rig, noise, seed, m, convention=conv) for seed in run.seeds_for(noise)]
-                ent = {"mpjpe": run.agg(recs, "mpjpe"), "pa_mpjpe": run.agg(recs, "pa_mpjpe"),
-                       "median_err": run.agg(recs, "median_err"),
-                       "ppp@0.2": t_interval([_ppp(x) for x in recs]), "nan_joints": run.agg(recs, "nan_joints"),
-                       "ms_per_frame": float(np.median([1e3 * x["seconds"] / x["frames"] for x in recs])),
-                       "ppp_curve": {f"{r:g}": t_interval([x.get(f"ppp@{r:g}") for x in recs]) for r in R_GRID},
-                       "actions": _actions(recs)}
-                rows.setdefault(pk, {}).setdefault(m.key, {"label": m.label, "tag": m.name, "convention": conv,
-                                                           "kwargs": _kw(m)})[s] = ent
-    return {"plan": [plan_key(*p) for p in plan], "conventions": list(ctx.conventions),
-            "plans": [{"key": plan_key(*p), "rig": p[0], "noise": p[1], "convention": p[2]} for p in plan], "rows": rows}
+                ent = {
+                    "mpjpe": run.agg(recs, "mpjpe"),
+                    "pa_mpjpe": run.agg(recs, "pa_mpjpe"),
+                    "median_err": run.agg(recs, "median_err"),
+                    "ppp@0.2": t_interval([_ppp(x) for x in recs]),
+                    "nan_joints": run.agg(recs, "nan_joints"),
+                    "ms_per_frame": float(np.median([1e3 * x["seconds"] / x["frames"] for x in recs])),
+                    "ppp_curve": {f"{r:g}": t_interval([x.get(f"ppp@{r:g}") for x in recs]) for r in R_GRID},
+                    "actions": _actions(recs),
+                }
+                rows.setdefault(pk, {}).setdefault(
+                    m.key, {"label": m.label, "tag": m.name, "convention": conv, "kwargs": _kw(m)}
+                )[s] = ent
+    return {
+        "plan": [plan_key(*p) for p in plan],
+        "conventions": list(ctx.conventions),
+        "plans": [{"key": plan_key(*p), "rig": p[0], "noise": p[1], "convention": p[2]} for p in plan],
+        "rows": rows,
+    }
 
 
 def _kw(m: M.Method) -> dict:
@@ -199,14 +226,34 @@ def views_table(ctx: Context, run: Runner) -> dict:
             n = max(len(cfg.seeds), len(subsets))
             for m in (M.LT, M.AT, M.AT_ROB, M.default_ht(ctx.prior)):
                 ctx.progress(f"table 4: {noise} {conv}, {nv} views: {m.label}")
-                row = {"noise": noise, "convention": conv, "views": nv, "method": m.key, "tag": m.name, "label": m.label,
-                       "subsets": [list(subsets[i % len(subsets)]) for i in range(n)],
-                       "seeds": [int(cfg.seeds[i % len(cfg.seeds)]) for i in range(n)]}
+                row = {
+                    "noise": noise,
+                    "convention": conv,
+                    "views": nv,
+                    "method": m.key,
+                    "tag": m.name,
+                    "label": m.label,
+                    "subsets": [list(subsets[i % len(subsets)]) for i in range(n)],
+                    "seeds": [int(cfg.seeds[i % len(cfg.seeds)]) for i in range(n)],
+                }
                 for s in SETS:
-                    recs = [run.run(s, "S9", noise, cfg.seeds[i % len(cfg.seeds)], m,
-                                    views=None if nv == V else subsets[i % len(subsets)], convention=conv) for i in range(n)]
-                    row[s] = {"mpjpe": run.agg(recs, "mpjpe"), "ppp@0.2": t_interval([_ppp(x) for x in recs]),
-                              "nan_joints": run.agg(recs, "nan_joints")}
+                    recs = [
+                        run.run(
+                            s,
+                            "S9",
+                            noise,
+                            cfg.seeds[i % len(cfg.seeds)],
+                            m,
+                            views=None if nv == V else subsets[i % len(subsets)],
+                            convention=conv,
+                        )
+                        for i in range(n)
+                    ]
+                    row[s] = {
+                        "mpjpe": run.agg(recs, "mpjpe"),
+                        "ppp@0.2": t_interval([_ppp(x) for x in recs]),
+                        "nan_joints": run.agg(recs, "nan_joints"),
+                    }
                 out["rows"].append(row)
     return out
 
@@ -222,11 +269,16 @@ def angles_table(ctx: Context) -> dict:
     for i, name in enumerate(pl.joint_names):
         o = pl.occupancy[i]
         g = pl.gmm[i]
-        rows.append({"joint": name, "area": o.area_fraction(), "n_train_angles": int(o.n_samples_),
-                     "gmm_components": None if g is None else int(g.n_components_),
-                     **{f"{s}_inside": float(ins[s][:, i].mean()) for s in SETS}})
-    return {"rows": rows, "all_inside": {s: float(ins[s].all(1).mean()) for s in SETS},
-            "params": pl.identity()}
+        rows.append(
+            {
+                "joint": name,
+                "area": o.area_fraction(),
+                "n_train_angles": int(o.n_samples_),
+                "gmm_components": None if g is None else int(g.n_components_),
+                **{f"{s}_inside": float(ins[s][:, i].mean()) for s in SETS},
+            }
+        )
+    return {"rows": rows, "all_inside": {s: float(ins[s].all(1).mean()) for s in SETS}, "params": pl.identity()}
 
 
 # ----------------------------------------------------------------------------- driver
@@ -246,12 +298,26 @@ def run_tables(ctx: Context) -> list:
     gtp = gt_ppp(ctx)
     gtc = {c: (gtp if c == REF_CONVENTION else gt_ppp(ctx, c)) for c in ctx.conventions}
     seconds = time.perf_counter() - t0
-    payload = {"lambda_sweep": lam, "dims_sweep": dsw, "method_comparison": t1, "views": vt, "angles": ang,
-               "convention": {"reference": REF_CONVENTION, "all": list(ctx.conventions),
-                              "extra_plans": [p for p in t1["plan"] if plan_parts(p)[2] != REF_CONVENTION],
-                              "sources": {k: c.source for k, c in ctx.conventions.items()}},
-               "gt_ppp": gtp, "gt_ppp_by_convention": gtc, "methods": [{"key": m.key, "label": m.label, "kwargs": _kw(m)} for m in methods],
-               "peer_available": with_peer, "runs": list(run.cache.values()), "n_runs": run.n_runs, "seconds": seconds}
+    payload = {
+        "lambda_sweep": lam,
+        "dims_sweep": dsw,
+        "method_comparison": t1,
+        "views": vt,
+        "angles": ang,
+        "convention": {
+            "reference": REF_CONVENTION,
+            "all": list(ctx.conventions),
+            "extra_plans": [p for p in t1["plan"] if plan_parts(p)[2] != REF_CONVENTION],
+            "sources": {k: c.source for k, c in ctx.conventions.items()},
+        },
+        "gt_ppp": gtp,
+        "gt_ppp_by_convention": gtc,
+        "methods": [{"key": m.key, "label": m.label, "kwargs": _kw(m)} for m in methods],
+        "peer_available": with_peer,
+        "runs": list(run.cache.values()),
+        "n_runs": run.n_runs,
+        "seconds": seconds,
+    }
     out = ctx.cfg.out
     pngs = {}
     ctx.progress("tables: plots")
@@ -260,8 +326,11 @@ def run_tables(ctx: Context) -> list:
     pngs["dims_sweep"] = plots.dims_sweep(dsw, out / "bench_dims_sweep.png")
     pngs["views"] = plots.views(vt, out / "bench_views.png")
     if ctx.plaus is not None:
-        pngs["occupancy"] = plots.occupancy(ctx, gts={s: ctx.preds(s, "S9", "clean", ctx.cfg.seeds[0]).joints3d_gt for s in SETS},
-                                            path=out / "bench_angles.png")
+        pngs["occupancy"] = plots.occupancy(
+            ctx,
+            gts={s: ctx.preds(s, "S9", "clean", ctx.cfg.seeds[0]).joints3d_gt for s in SETS},
+            path=out / "bench_angles.png",
+        )
     payload["plots"] = {k: str(v.name) for k, v in pngs.items() if v is not None}
     md = render_md(ctx, payload, methods)
     files = write_report(out, "bench_tables", md, payload, ctx)
@@ -276,28 +345,40 @@ def _set_h(ctx, s):
 
 def render_md(ctx: Context, P: dict, methods: list[M.Method]) -> str:
     cfg = ctx.cfg
-    L = [header_md("Benchmark tables: the paper's tables on CMU mocap through Human3.6M rigs", ctx,
-                   [f"- seeds {list(cfg.seeds)} (clean: seed {cfg.seeds[0]} only, it has no randomness); values are "
-                    "mean ± half-width of the 95 % Student-t interval over seeds",
-                    "- **S03 is the tuning subject** (λ, D, robust scale were tuned on it); **131 is held out** "
-                    "(never used for any choice)",
-                    "- metrics: MPJPE and PA-MPJPE in mm over the joints a method triangulates (NaN joints are left "
-                    "out and counted in the NaN column); PPP@R in % of frames, GT-referenced bone lengths "
-                    "(|len/len_gt - 1| <= R) and joint angles inside the prior's occupancy; a frame with a NaN joint "
-                    "is not plausible",
-                    "- joint conventions (`ppp simulate --convention`): every table uses `mocap` (mocap joint "
-                    "centres, the identity); "
-                    + (", ".join(f"`{c}`" for c in ctx.extra_conventions) + " adds the rig S9 / `typical` plan to "
-                       "tables 1, 5 and 6 and `typical` rows to table 4, simulated from and scored against that "
-                       "convention's joints (the prior, λ and D stay the mocap-tuned ones)"
-                       if ctx.extra_conventions else "no other convention in this run (`--conventions`)"),
-                    f"- {P['n_runs']} triangulation runs in {P['seconds']:.0f} s"])]
+    L = [
+        header_md(
+            "Benchmark tables: the paper's tables on CMU mocap through Human3.6M rigs",
+            ctx,
+            [
+                f"- seeds {list(cfg.seeds)} (clean: seed {cfg.seeds[0]} only, it has no randomness); values are "
+                "mean ± half-width of the 95 % Student-t interval over seeds",
+                "- **S03 is the tuning subject** (λ, D, robust scale were tuned on it); **131 is held out** "
+                "(never used for any choice)",
+                "- metrics: MPJPE and PA-MPJPE in mm over the joints a method triangulates (NaN joints are left "
+                "out and counted in the NaN column); PPP@R in % of frames, GT-referenced bone lengths "
+                "(|len/len_gt - 1| <= R) and joint angles inside the prior's occupancy; a frame with a NaN joint "
+                "is not plausible",
+                "- joint conventions (`ppp simulate --convention`): every table uses `mocap` (mocap joint "
+                "centres, the identity); "
+                + (
+                    ", ".join(f"`{c}`" for c in ctx.extra_conventions) + " adds the rig S9 / `typical` plan to "
+                    "tables 1, 5 and 6 and `typical` rows to table 4, simulated from and scored against that "
+                    "convention's joints (the prior, λ and D stay the mocap-tuned ones)"
+                    if ctx.extra_conventions
+                    else "no other convention in this run (`--conventions`)"
+                ),
+                f"- {P['n_runs']} triangulation runs in {P['seconds']:.0f} s",
+            ],
+        )
+    ]
     # ---- table 1
     t1 = P["method_comparison"]
-    L.append("\n## Table 1. Method comparison (paper Table 3, \"effect of skeletal structure feature\")\n")
-    L.append("HT rows: hop 0 = joint positions (KCS hop 0), hop 1 = bones, hop 2 = joints two bones apart; *plain* = "
-             "one closed-form solve, *robust* = with Cauchy IRLS view down-weighting.  ms/frame: median wall time per "
-             "frame on S03 (2-core machine shared with other jobs; see bench_speed.md for careful timings).\n")
+    L.append('\n## Table 1. Method comparison (paper Table 3, "effect of skeletal structure feature")\n')
+    L.append(
+        "HT rows: hop 0 = joint positions (KCS hop 0), hop 1 = bones, hop 2 = joints two bones apart; *plain* = "
+        "one closed-form solve, *robust* = with Cauchy IRLS view down-weighting.  ms/frame: median wall time per "
+        "frame on S03 (2-core machine shared with other jobs; see bench_speed.md for careful timings).\n"
+    )
     for plan in t1["plan"]:
         rig, noise, conv = plan_parts(plan)
         rows = []
@@ -306,63 +387,145 @@ def render_md(ctx: Context, P: dict, methods: list[M.Method]) -> str:
             if e is None:
                 continue
             a, b = e.get("s03", {}), e.get("b131", {})
-            rows.append([m.label, fmt_ci(a.get("mpjpe")), fmt_ci(a.get("pa_mpjpe")), fmt_ci(a.get("ppp@0.2"), 100),
-                         fmt_ci(a.get("nan_joints"), 100, 2), fmt_ci(b.get("mpjpe")), fmt_ci(b.get("pa_mpjpe")),
-                         fmt_ci(b.get("ppp@0.2"), 100), fmt_ci(b.get("nan_joints"), 100, 2), f"{a.get('ms_per_frame', float('nan')):.3f}"])
+            rows.append(
+                [
+                    m.label,
+                    fmt_ci(a.get("mpjpe")),
+                    fmt_ci(a.get("pa_mpjpe")),
+                    fmt_ci(a.get("ppp@0.2"), 100),
+                    fmt_ci(a.get("nan_joints"), 100, 2),
+                    fmt_ci(b.get("mpjpe")),
+                    fmt_ci(b.get("pa_mpjpe")),
+                    fmt_ci(b.get("ppp@0.2"), 100),
+                    fmt_ci(b.get("nan_joints"), 100, 2),
+                    f"{a.get('ms_per_frame', float('nan')):.3f}",
+                ]
+            )
         L.append(f"\n### Rig {rig}, noise `{noise}`, convention `{conv}`\n")
         if rig != "S9":
             L.append("Second rig: the main methods only (same 3D ground truth, this rig's cameras).\n")
         if conv != REF_CONVENTION:
-            L.append(f"Detector-style joints: the 2D inputs are simulated from the `{conv}` convention's joints and "
-                     "scored against them (same motion, rig and noise as the mocap `typical` plan).\n")
-        L.append(md_table(["method", "S03 MPJPE", "S03 PA", "S03 PPP@0.2 %", "S03 NaN %", "131 MPJPE", "131 PA",
-                           "131 PPP@0.2 %", "131 NaN %", "ms/frame"], rows))
+            L.append(
+                f"Detector-style joints: the 2D inputs are simulated from the `{conv}` convention's joints and "
+                "scored against them (same motion, rig and noise as the mocap `typical` plan).\n"
+            )
+        L.append(
+            md_table(
+                [
+                    "method",
+                    "S03 MPJPE",
+                    "S03 PA",
+                    "S03 PPP@0.2 %",
+                    "S03 NaN %",
+                    "131 MPJPE",
+                    "131 PA",
+                    "131 PPP@0.2 %",
+                    "131 NaN %",
+                    "ms/frame",
+                ],
+                rows,
+            )
+        )
     # ---- table 2
     d = P["dims_sweep"]
-    L.append(f"\n## Table 2. PCA dimension D, hop 0 (paper supplementary)\n\nHT hop 0 alone, plain, λ0 = {d['lambda']:g}, "
-             f"rig {d['rig']}, noise `{d['noise']}`. Explained variance: share of the hop-0 feature variance "
-             f"({d['n_features']} features) kept by the first D principal directions of the prior; D = "
-             f"{d['n_features']} keeps everything, so the prior constrains nothing (= AT plain). ◀ = the prior's default D "
-             f"({d['default_D']}). Plot: `bench_dims_sweep.png`.\n")
-    rows = [[f"{r['D']}{' ◀' if r['D'] == d['default_D'] else ''}", f"{100 * r['explained_variance']:.1f}",
-             fmt_ci(r["s03"]["mpjpe"]), fmt_ci(r["s03"]["ppp@0.2"], 100), fmt_ci(r["b131"]["mpjpe"]),
-             fmt_ci(r["b131"]["ppp@0.2"], 100)] for r in d["rows"]]
+    L.append(
+        f"\n## Table 2. PCA dimension D, hop 0 (paper supplementary)\n\nHT hop 0 alone, plain, λ0 = {d['lambda']:g}, "
+        f"rig {d['rig']}, noise `{d['noise']}`. Explained variance: share of the hop-0 feature variance "
+        f"({d['n_features']} features) kept by the first D principal directions of the prior; D = "
+        f"{d['n_features']} keeps everything, so the prior constrains nothing (= AT plain). ◀ = the prior's default D "
+        f"({d['default_D']}). Plot: `bench_dims_sweep.png`.\n"
+    )
+    rows = [
+        [
+            f"{r['D']}{' ◀' if r['D'] == d['default_D'] else ''}",
+            f"{100 * r['explained_variance']:.1f}",
+            fmt_ci(r["s03"]["mpjpe"]),
+            fmt_ci(r["s03"]["ppp@0.2"], 100),
+            fmt_ci(r["b131"]["mpjpe"]),
+            fmt_ci(r["b131"]["ppp@0.2"], 100),
+        ]
+        for r in d["rows"]
+    ]
     L.append(md_table(["D", "explained variance %", "S03 MPJPE", "S03 PPP@0.2 %", "131 MPJPE", "131 PPP@0.2 %"], rows))
     # ---- table 3
     lam = P["lambda_sweep"]
-    L.append("\n## Table 3. λ sweep per hop\n\nEach hop alone, plain HT, D = the prior's default for the hop, rig S9, "
-             "noise `typical`; λ = 0 is AT plain (HT with λ = 0 is AT).  ★ = lowest mean MPJPE on S03 (used for the "
-             "single-hop rows of table 1); ◀ = the prior's default λ for that hop (tuned by the triangulation work "
-             "for the *combination* of hops, on S03).  The 131 columns show how the choice transfers to held-out "
-             "data; they were not used.  Plot: `bench_lambda_sweep.png`.\n")
+    L.append(
+        "\n## Table 3. λ sweep per hop\n\nEach hop alone, plain HT, D = the prior's default for the hop, rig S9, "
+        "noise `typical`; λ = 0 is AT plain (HT with λ = 0 is AT).  ★ = lowest mean MPJPE on S03 (used for the "
+        "single-hop rows of table 1); ◀ = the prior's default λ for that hop (tuned by the triangulation work "
+        "for the *combination* of hops, on S03).  The 131 columns show how the choice transfers to held-out "
+        "data; they were not used.  Plot: `bench_lambda_sweep.png`.\n"
+    )
     for h, rows_h in lam["rows"].items():
         ch = lam["chosen"][h]["lambda"]
         pd = lam["prior_default"].get(h)
         rows = []
         for r in rows_h:
-            mark = (" ★" if r["lambda"] == ch else "") + (" ◀" if pd is not None and abs(r["lambda"] - pd) < 1e-12 else "")
-            rows.append([f"{r['lambda']:g}{mark}", fmt_ci(r["s03"]["mpjpe"]), fmt_ci(r["s03"]["pa_mpjpe"]),
-                         fmt_ci(r["s03"]["ppp@0.2"], 100), fmt_ci(r["b131"]["mpjpe"]), fmt_ci(r["b131"]["ppp@0.2"], 100)])
+            mark = (" ★" if r["lambda"] == ch else "") + (
+                " ◀" if pd is not None and abs(r["lambda"] - pd) < 1e-12 else ""
+            )
+            rows.append(
+                [
+                    f"{r['lambda']:g}{mark}",
+                    fmt_ci(r["s03"]["mpjpe"]),
+                    fmt_ci(r["s03"]["pa_mpjpe"]),
+                    fmt_ci(r["s03"]["ppp@0.2"], 100),
+                    fmt_ci(r["b131"]["mpjpe"]),
+                    fmt_ci(r["b131"]["ppp@0.2"], 100),
+                ]
+            )
         L.append(f"\n### hop {h} (D = {rows_h[0]['D']}; prior default λ{h} = {pd if pd is not None else '–'})\n")
         L.append(md_table(["λ", "S03 MPJPE", "S03 PA", "S03 PPP@0.2 %", "131 MPJPE", "131 PPP@0.2 %"], rows))
     # ---- table 4
     vt = P["views"]
-    L.append("\n## Table 4. Number of views, baseline vs HT\n\nRig S9.  The inputs are the 4-view simulations with "
-             "cameras dropped (same 2D points).  For k views, run i uses seed i mod #seeds and camera subset i mod "
-             "#subsets, max(#seeds, #subsets) runs, so every k-subset is used; the interval therefore also covers the "
-             "choice of cameras.  LT/AT leave a joint seen by < 2 views NaN (excluded from MPJPE, counted in NaN %); "
-             "HT fills it from the prior.  Convention: `mocap` rows for every noise; `typical` also in "
-             + (", ".join(f"`{c}`" for c in vt.get("conventions", [])[1:]) or "no other convention")
-             + " (detector-style joints, simulated from and scored against that convention).  "
-             "Plot: `bench_views.png`.\n")
-    rows = [[r["noise"], r.get("convention", REF_CONVENTION), r["views"], r["label"], fmt_ci(r["s03"]["mpjpe"]), fmt_ci(r["s03"]["ppp@0.2"], 100),
-             fmt_ci(r["s03"]["nan_joints"], 100, 2), fmt_ci(r["b131"]["mpjpe"]), fmt_ci(r["b131"]["ppp@0.2"], 100),
-             fmt_ci(r["b131"]["nan_joints"], 100, 2)] for r in vt["rows"]]
-    L.append(md_table(["noise", "convention", "views", "method", "S03 MPJPE", "S03 PPP@0.2 %", "S03 NaN %", "131 MPJPE",
-                       "131 PPP@0.2 %", "131 NaN %"], rows, "lllllrrrrr"))
+    L.append(
+        "\n## Table 4. Number of views, baseline vs HT\n\nRig S9.  The inputs are the 4-view simulations with "
+        "cameras dropped (same 2D points).  For k views, run i uses seed i mod #seeds and camera subset i mod "
+        "#subsets, max(#seeds, #subsets) runs, so every k-subset is used; the interval therefore also covers the "
+        "choice of cameras.  LT/AT leave a joint seen by < 2 views NaN (excluded from MPJPE, counted in NaN %); "
+        "HT fills it from the prior.  Convention: `mocap` rows for every noise; `typical` also in "
+        + (", ".join(f"`{c}`" for c in vt.get("conventions", [])[1:]) or "no other convention")
+        + " (detector-style joints, simulated from and scored against that convention).  "
+        "Plot: `bench_views.png`.\n"
+    )
+    rows = [
+        [
+            r["noise"],
+            r.get("convention", REF_CONVENTION),
+            r["views"],
+            r["label"],
+            fmt_ci(r["s03"]["mpjpe"]),
+            fmt_ci(r["s03"]["ppp@0.2"], 100),
+            fmt_ci(r["s03"]["nan_joints"], 100, 2),
+            fmt_ci(r["b131"]["mpjpe"]),
+            fmt_ci(r["b131"]["ppp@0.2"], 100),
+            fmt_ci(r["b131"]["nan_joints"], 100, 2),
+        ]
+        for r in vt["rows"]
+    ]
+    L.append(
+        md_table(
+            [
+                "noise",
+                "convention",
+                "views",
+                "method",
+                "S03 MPJPE",
+                "S03 PPP@0.2 %",
+                "S03 NaN %",
+                "131 MPJPE",
+                "131 PPP@0.2 %",
+                "131 NaN %",
+            ],
+            rows,
+            "lllllrrrrr",
+        )
+    )
     # ---- table 5
-    L.append("\n## Table 5. MPJPE per action (paper Table 2)\n\nActions = trial names; rig S9; mm, mean ± 95 % interval "
-             "over seeds.\n")
+    L.append(
+        "\n## Table 5. MPJPE per action (paper Table 2)\n\nActions = trial names; rig S9; mm, mean ± 95 % interval "
+        "over seeds.\n"
+    )
     for plan in t1["plan"]:
         rig, noise, conv = plan_parts(plan)
         if rig != "S9" or noise == "clean":
@@ -371,7 +534,7 @@ def render_md(ctx: Context, P: dict, methods: list[M.Method]) -> str:
         for m in methods:
             e = t1["rows"][plan].get(m.key, {})
             for s in SETS:
-                for a in (e.get(s, {}).get("actions") or {}):
+                for a in e.get(s, {}).get("actions") or {}:
                     if (s, a) not in acts:
                         acts.append((s, a))
         rows = []
@@ -379,13 +542,19 @@ def render_md(ctx: Context, P: dict, methods: list[M.Method]) -> str:
             e = t1["rows"][plan].get(m.key)
             if e is None:
                 continue
-            rows.append([m.label] + [fmt_ci(e[s]["actions"].get(a)) for s, a in acts] + [fmt_ci(e["s03"]["mpjpe"]), fmt_ci(e["b131"]["mpjpe"])])
+            rows.append(
+                [m.label]
+                + [fmt_ci(e[s]["actions"].get(a)) for s, a in acts]
+                + [fmt_ci(e["s03"]["mpjpe"]), fmt_ci(e["b131"]["mpjpe"])]
+            )
         L.append(f"\n### noise `{noise}`, convention `{conv}`\n")
         L.append(md_table(["method"] + [a for _, a in acts] + ["S03 all", "131 all"], rows))
     # ---- table 6
-    L.append("\n## Table 6. PPP@R, R = 0.1 ... 0.5\n\nRig S9, % of frames plausible (GT bone reference).  'ground truth' "
-             "is the ceiling: held-out poses whose joint angles fall outside the prior's occupancy are implausible "
-             "whatever the method.  Plot: `bench_ppp_curves.png`.\n")
+    L.append(
+        "\n## Table 6. PPP@R, R = 0.1 ... 0.5\n\nRig S9, % of frames plausible (GT bone reference).  'ground truth' "
+        "is the ceiling: held-out poses whose joint angles fall outside the prior's occupancy are implausible "
+        "whatever the method.  Plot: `bench_ppp_curves.png`.\n"
+    )
     tags = ("lt", "at", "at_rob", "ht_0_plain", "ht_0_rob", "ht_default", "ani_tri")
     keys = [m.key for t in tags for m in methods if m.name == t]
     for plan in t1["plan"]:
@@ -394,7 +563,10 @@ def render_md(ctx: Context, P: dict, methods: list[M.Method]) -> str:
             continue
         g = P.get("gt_ppp_by_convention", {}).get(conv, P["gt_ppp"])
         for s in SETS:
-            rows = [["ground truth"] + [f"{100 * g[s][f'{r:g}']:.1f}" if g[s][f'{r:g}'] is not None else "–" for r in R_GRID]]
+            rows = [
+                ["ground truth"]
+                + [f"{100 * g[s][f'{r:g}']:.1f}" if g[s][f"{r:g}"] is not None else "–" for r in R_GRID]
+            ]
             for k in keys:
                 e = t1["rows"][plan].get(k)
                 if e is None:
@@ -404,16 +576,38 @@ def render_md(ctx: Context, P: dict, methods: list[M.Method]) -> str:
             L.append(md_table(["method"] + [f"R={r:g}" for r in R_GRID], rows))
     # ---- table 7
     ang = P["angles"]
-    L.append("\n## Table 7. Joint-angle occupancy and GMMs of the prior (9 joints)\n\nFrom the prior's `occupancy` / "
-             "`gmm` sections (fitted on subjects 01, 35, 49).  area = share of the sphere of child-bone directions "
-             "marked feasible; inside = share of ground-truth frames of S03 / 131 whose angle at that joint lies "
-             "inside.  Picture: `bench_angles.png` (training counts, occupancy boundary, GMM density border, held-out "
-             "angles outside).\n")
+    L.append(
+        "\n## Table 7. Joint-angle occupancy and GMMs of the prior (9 joints)\n\nFrom the prior's `occupancy` / "
+        "`gmm` sections (fitted on subjects 01, 35, 49).  area = share of the sphere of child-bone directions "
+        "marked feasible; inside = share of ground-truth frames of S03 / 131 whose angle at that joint lies "
+        "inside.  Picture: `bench_angles.png` (training counts, occupancy boundary, GMM density border, held-out "
+        "angles outside).\n"
+    )
     if "rows" in ang:
-        rows = [[r["joint"], f"{100 * r['area']:.1f}", r["n_train_angles"], r["gmm_components"],
-                 f"{100 * r['s03_inside']:.1f}", f"{100 * r['b131_inside']:.1f}"] for r in ang["rows"]]
-        rows.append(["all 9 joints", "", "", "", f"{100 * ang['all_inside']['s03']:.1f}", f"{100 * ang['all_inside']['b131']:.1f}"])
-        L.append(md_table(["joint", "area %", "training angles", "GMM components", "S03 inside %", "131 inside %"], rows))
+        rows = [
+            [
+                r["joint"],
+                f"{100 * r['area']:.1f}",
+                r["n_train_angles"],
+                r["gmm_components"],
+                f"{100 * r['s03_inside']:.1f}",
+                f"{100 * r['b131_inside']:.1f}",
+            ]
+            for r in ang["rows"]
+        ]
+        rows.append(
+            [
+                "all 9 joints",
+                "",
+                "",
+                "",
+                f"{100 * ang['all_inside']['s03']:.1f}",
+                f"{100 * ang['all_inside']['b131']:.1f}",
+            ]
+        )
+        L.append(
+            md_table(["joint", "area %", "training angles", "GMM components", "S03 inside %", "131 inside %"], rows)
+        )
     else:
         L.append(f"(not available: {ang.get('error')})\n")
     return "\n".join(L) + "\n"

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import numpy as np
 
-
 # ASCII whitespace as Python's bytes regex ``\s`` sees it: space \t \n \v \f \r
 _WS = np.zeros(256, dtype=bool)
 _WS[[9, 10, 11, 12, 13, 32]] = True
@@ -122,7 +121,7 @@ def first_bad_number(lines: list[bytes], skip_first: list[bool]):
     """(line index, token) of the first token that is not a number, or ``None``."""
     for i, line in enumerate(lines):
         toks = line.split()
-        for t in toks[1 if skip_first[i] else 0:]:
+        for t in toks[1 if skip_first[i] else 0 :]:
             try:
                 float(t)
             except ValueError:

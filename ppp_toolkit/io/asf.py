@@ -38,8 +38,15 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ._mocap_common import (axis_rotation, blank_spans, first_bad_number, matmul_chain, parse_numbers,
-                            scan_lines, token_codes)
+from ._mocap_common import (
+    axis_rotation,
+    blank_spans,
+    first_bad_number,
+    matmul_chain,
+    parse_numbers,
+    scan_lines,
+    token_codes,
+)
 
 ROT_DOFS = ("rx", "ry", "rz")
 TRANS_DOFS = ("tx", "ty", "tz")
@@ -182,8 +189,10 @@ def read_asf(path) -> AsfSkeleton:
                 root_order = tuple(t.lower() for t in tok[1:])
                 bad = [t for t in root_order if t not in ROT_DOFS + TRANS_DOFS]
                 if bad or len(set(root_order)) != len(root_order):
-                    raise InputError(f"{path}: line {i}: root 'order' must list distinct channels among "
-                                     f"TX TY TZ RX RY RZ, got '{' '.join(tok[1:])}'")
+                    raise InputError(
+                        f"{path}: line {i}: root 'order' must list distinct channels among "
+                        f"TX TY TZ RX RY RZ, got '{' '.join(tok[1:])}'"
+                    )
             elif k == "axis":
                 root_axis = _order(tok[1] if len(tok) > 1 else "", path, i, "root axis")
             elif k == "position":
@@ -216,7 +225,8 @@ def read_asf(path) -> AsfSkeleton:
                 if bad:
                     raise InputError(
                         f"{path}: line {i}: bone '{cur.get('name', '?')}': dof '{bad[0]}' is not supported "
-                        f"(supported: rx ry rz; translation/length dofs are not implemented)")
+                        f"(supported: rx ry rz; translation/length dofs are not implemented)"
+                    )
                 if len(set(dof)) != len(dof):
                     raise InputError(f"{path}: line {i}: bone '{cur.get('name', '?')}': repeated dof in '{line}'")
                 cur["dof"] = dof
@@ -275,8 +285,9 @@ def read_asf(path) -> AsfSkeleton:
     bones = {}
     for n in order:
         b = by_name[n]
-        bones[n] = AsfBone(n, parent[n], b["direction"], b["length"], b.get("axis", np.zeros(3)),
-                           b.get("axis_order", "XYZ"), b["dof"])
+        bones[n] = AsfBone(
+            n, parent[n], b["direction"], b["length"], b.get("axis", np.zeros(3)), b.get("axis_order", "XYZ"), b["dof"]
+        )
     return AsfSkeleton(str(path), name, length_unit, angle_unit, root_order, root_axis, root_pos, root_ori, bones)
 
 
@@ -304,7 +315,7 @@ def read_amc(path, asf: AsfSkeleton) -> AmcMotion:
     m = _FRAME_LINE.search(data)
     if m is None:
         raise InputError(f"{path}: no frames found (expected a frame-number line such as '1')")
-    header, body = data[: m.start()], data[m.start():]
+    header, body = data[: m.start()], data[m.start() :]
     angle_unit = asf.angle_unit
     for hl in header.splitlines():
         h = hl.strip().upper()
@@ -323,7 +334,7 @@ def read_amc(path, asf: AsfSkeleton) -> AmcMotion:
     code[named] = token_codes(buf, fs[named], fe[named], owners)
     frame_of = np.cumsum(is_frame) - 1
     F = int(is_frame.sum())
-    first_token = lambda i: body[fs[i]:fe[i]].decode("latin-1")
+    first_token = lambda i: body[fs[i] : fe[i]].decode("latin-1")
 
     def at(i, msg):  # i = index into the scanned lines
         return InputError(f"{path}: line {int(line_no[i]) + line0} (frame {int(frame_of[i]) + 1} of {F}): {msg}")
@@ -331,8 +342,11 @@ def read_amc(path, asf: AsfSkeleton) -> AmcMotion:
     bad = np.flatnonzero(code == -1)
     if bad.size:
         i = bad[0]
-        raise at(i, f"bone '{first_token(i)}' is not in the ASF {Path(asf.path).name} "
-                    f"(bones with motion there: {', '.join(owners)})")
+        raise at(
+            i,
+            f"bone '{first_token(i)}' is not in the ASF {Path(asf.path).name} "
+            f"(bones with motion there: {', '.join(owners)})",
+        )
     bad = np.flatnonzero(is_frame & (n_tok != 1))
     if bad.size:
         i = bad[0]
@@ -344,8 +358,11 @@ def read_amc(path, asf: AsfSkeleton) -> AmcMotion:
     if bad.size:
         i = bad[0]
         o = owners[code[i]]
-        raise at(i, f"bone '{o}' expects {len(chans[o])} values ({' '.join(chans[o])}), got {int(n_num[i])}"
-                    + (" (truncated line?)" if n_num[i] < len(chans[o]) else ""))
+        raise at(
+            i,
+            f"bone '{o}' expects {len(chans[o])} values ({' '.join(chans[o])}), got {int(n_num[i])}"
+            + (" (truncated line?)" if n_num[i] < len(chans[o]) else ""),
+        )
     for k, o in enumerate(owners):
         sel = code == k
         cnt = np.bincount(frame_of[sel], minlength=F)
@@ -354,8 +371,9 @@ def read_amc(path, asf: AsfSkeleton) -> AmcMotion:
             fl = np.flatnonzero(is_frame)[f]
             what = "is missing" if cnt[f] == 0 else f"appears {int(cnt[f])} times"
             trunc = " (truncated frame?)" if cnt[f] == 0 and f == F - 1 else ""
-            raise InputError(f"{path}: frame {f + 1} of {F} (line {int(line_no[fl]) + line0}): "
-                             f"bone '{o}' {what}{trunc}")
+            raise InputError(
+                f"{path}: frame {f + 1} of {F} (line {int(line_no[fl]) + line0}): bone '{o}' {what}{trunc}"
+            )
     vals = parse_numbers(blank_spans(buf, fs[named], fe[named]), int(n_num.sum()))
     if vals is None:
         lines = body.split(b"\n")

@@ -97,7 +97,7 @@ def count_bvh_frames(path) -> int:
     """Frame count declared by ``Frames:`` (light: does not parse the motion)."""
     path = Path(path)
     data, k = _header(path)
-    for line in data[k:k + 400].splitlines()[1:3]:
+    for line in data[k : k + 400].splitlines()[1:3]:
         t = line.decode("latin-1").split()
         if t and t[0].lower() == "frames:":
             return int(t[1])
@@ -128,7 +128,9 @@ def read_bvh(path) -> Bvh:
             continue
         if key in ("ROOT", "JOINT"):
             if (key == "ROOT") != (not stack):
-                raise InputError(f"{path}: line {i}: {tok[0]} {'outside' if key == 'JOINT' else 'inside'} the hierarchy")
+                raise InputError(
+                    f"{path}: line {i}: {tok[0]} {'outside' if key == 'JOINT' else 'inside'} the hierarchy"
+                )
             if key == "ROOT" and raw:
                 raise InputError(f"{path}: line {i}: only one ROOT is supported")
             name = " ".join(tok[1:]).rstrip("{").strip()
@@ -187,8 +189,10 @@ def read_bvh(path) -> Bvh:
                 raise InputError(f"{path}: line {i}: CHANNELS declares {n} channels but names {len(cs)}")
             bad = [c for c in cs if c not in CHANNELS]
             if bad or len(set(cs)) != len(cs):
-                raise InputError(f"{path}: line {i}: unknown or repeated channel '{(bad or cs)[0]}' "
-                                 "(valid: Xposition Yposition Zposition Xrotation Yrotation Zrotation)")
+                raise InputError(
+                    f"{path}: line {i}: unknown or repeated channel '{(bad or cs)[0]}' "
+                    "(valid: Xposition Yposition Zposition Xrotation Yrotation Zrotation)"
+                )
             chans[stack[-1]] = cs
         else:
             raise InputError(f"{path}: line {i}: unexpected '{tok[0]}' in HIERARCHY")
@@ -224,8 +228,10 @@ def read_bvh(path) -> Bvh:
     bad = np.flatnonzero(n_tok != n_ch)
     if bad.size:
         i = bad[0]
-        raise InputError(f"{path}: line {int(line_no[i]) + body_line0} (frame {i + 1}): expected {n_ch} channel "
-                         f"values, got {int(n_tok[i])}")
+        raise InputError(
+            f"{path}: line {int(line_no[i]) + body_line0} (frame {i + 1}): expected {n_ch} channel "
+            f"values, got {int(n_tok[i])}"
+        )
     if line_no.size != n_frames:
         raise InputError(f"{path}: 'Frames: {n_frames}' but the MOTION section holds {line_no.size} frames")
     vals = parse_numbers(body, n_frames * n_ch)
@@ -233,8 +239,9 @@ def read_bvh(path) -> Bvh:
         blines = body.split(b"\n")
         hit = first_bad_number([blines[int(n)] for n in line_no], [False] * line_no.size)
         i = hit[0] if hit else 0
-        raise InputError(f"{path}: line {int(line_no[i]) + body_line0} (frame {i + 1}): "
-                         f"'{hit[1] if hit else '?'}' is not a number")
+        raise InputError(
+            f"{path}: line {int(line_no[i]) + body_line0} (frame {i + 1}): '{hit[1] if hit else '?'}' is not a number"
+        )
     return Bvh(str(path), joints, vals.reshape(n_frames, n_ch), frame_time)
 
 

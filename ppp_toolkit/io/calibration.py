@@ -49,7 +49,9 @@ def read_h36m_json(path, subject: str = "S9") -> Rig:
         raise InputError(f"{path}: expected keys 'intrinsics' and 'extrinsics' (Human3.6M camera JSON)")
     subject = str(subject)
     if subject not in d["extrinsics"]:
-        raise InputError(f"{path}: key 'extrinsics': no subject '{subject}'; available: {', '.join(sorted(d['extrinsics']))}")
+        raise InputError(
+            f"{path}: key 'extrinsics': no subject '{subject}'; available: {', '.join(sorted(d['extrinsics']))}"
+        )
     cams = []
     for cam_id in sorted(d["intrinsics"]):
         intr = d["intrinsics"][cam_id]
@@ -61,8 +63,16 @@ def read_h36m_json(path, subject: str = "S9") -> Rig:
             t = np.asarray(ext["t"], float)
             if t.size != 3:
                 raise InputError(f"camera '{cam_id}': t: expected 3 values (3x1, mm), got shape {t.shape}")
-            cams.append(Camera(np.array(intr["calibration_matrix"], float), np.array(ext["R"], float), t.reshape(3),
-                               np.array(intr.get("distortion", [0] * 5), float), np.array(size, float), cam_id))
+            cams.append(
+                Camera(
+                    np.array(intr["calibration_matrix"], float),
+                    np.array(ext["R"], float),
+                    t.reshape(3),
+                    np.array(intr.get("distortion", [0] * 5), float),
+                    np.array(size, float),
+                    cam_id,
+                )
+            )
         except KeyError as e:
             raise InputError(f"{path}: camera '{cam_id}' (subject {subject}): missing key {e}") from None
         except (TypeError, ValueError) as e:
@@ -112,24 +122,36 @@ def read_toml(path, units: str = "m") -> Rig:
         except (TypeError, ValueError) as e:
             raise InputError(f"{where_}: values must be numbers ({e})") from None
         if rvec.shape != (3,):
-            raise InputError(f"{where_}: key 'rotation': expected a Rodrigues vector of 3 values, got shape {rvec.shape}")
+            raise InputError(
+                f"{where_}: key 'rotation': expected a Rodrigues vector of 3 values, got shape {rvec.shape}"
+            )
         if t.shape != (3,):
             raise InputError(f"{where_}: key 'translation': expected 3 values, got shape {t.shape}")
         if K.shape != (3, 3):
             raise InputError(f"{where_}: key 'matrix': expected a 3x3 matrix, got shape {K.shape}")
         if dist.size > 5:
-            raise InputError(f"{where_}: key 'distortions': expected at most 5 values [k1,k2,p1,p2,k3], got {dist.size}")
+            raise InputError(
+                f"{where_}: key 'distortions': expected at most 5 values [k1,k2,p1,p2,k3], got {dist.size}"
+            )
         if not np.all(np.isfinite(rvec)):
             raise InputError(f"{where_}: key 'rotation' has non-finite values ({rvec.tolist()})")
-        meta = {"key": key, "n_dist": int(dist.size) if "distortions" in sec else None,
-                "has_size": "size" in sec, "has_fisheye": "fisheye" in sec,
-                "extra": {k: v for k, v in sec.items() if k not in TOML_CAMERA_KEYS}}
+        meta = {
+            "key": key,
+            "n_dist": int(dist.size) if "distortions" in sec else None,
+            "has_size": "size" in sec,
+            "has_fisheye": "fisheye" in sec,
+            "extra": {k: v for k, v in sec.items() if k not in TOML_CAMERA_KEYS},
+        }
         try:
-            cams.append(Camera(K, rodrigues_to_matrix(rvec), t, dist, size, str(sec.get("name", key)), rvec=rvec, meta=meta))
+            cams.append(
+                Camera(K, rodrigues_to_matrix(rvec), t, dist, size, str(sec.get("name", key)), rvec=rvec, meta=meta)
+            )
         except InputError as e:
             raise InputError(f"{path}: [{key}] {e}") from None
     if not cams:
-        raise InputError(f"{path}: no camera sections found (expected tables like [cam_01] with matrix, rotation, translation)")
+        raise InputError(
+            f"{path}: no camera sections found (expected tables like [cam_01] with matrix, rotation, translation)"
+        )
     md = d.get("metadata")
     return Rig(tuple(cams), units, {"metadata": md} if isinstance(md, dict) else {})
 

@@ -22,8 +22,8 @@ import numpy as np
 
 from ..cameras import unit_scale
 from ..errors import InputError
-from .atomic import atomic_write_text
 from ..types import Poses
+from .atomic import atomic_write_text
 from .formats import write_poses
 
 EXPORT_FORMATS = ("npz", "h5", "trc", "csv")
@@ -33,8 +33,16 @@ _SUFFIX = {".npz": "npz", ".h5": "h5", ".hdf5": "h5", ".trc": "trc", ".csv": "cs
 ZUP_TO_YUP = np.array([1, 2, 0])
 #: its inverse: world (X, Y, Z) = TRC (Z, X, Y)
 YUP_TO_ZUP = np.array([2, 0, 1])
-TRC_HEADER_KEYS = ("DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units", "OrigDataRate",
-                   "OrigDataStartFrame", "OrigNumFrames")
+TRC_HEADER_KEYS = (
+    "DataRate",
+    "CameraRate",
+    "NumFrames",
+    "NumMarkers",
+    "Units",
+    "OrigDataRate",
+    "OrigDataStartFrame",
+    "OrigNumFrames",
+)
 
 
 def format_from_path(path, fmt: str | None = None) -> str:
@@ -72,8 +80,9 @@ def _fmt(a: np.ndarray, precision: int = 10) -> np.ndarray:
 
 
 # ============================================================================ TRC
-def trc_text(poses: Poses, units: str = "m", name: str = "poses.trc", marker_names=None, precision: int = 10,
-             y_up: bool = False) -> str:
+def trc_text(
+    poses: Poses, units: str = "m", name: str = "poses.trc", marker_names=None, precision: int = 10, y_up: bool = False
+) -> str:
     """The TRC file content for ``poses`` (``joints3d`` mm) written in ``units``.
 
     ``y_up``: write a z-up world y-up, as Pose2Sim does for OpenSim (``ZUP_TO_YUP``).
@@ -184,13 +193,16 @@ def read_trc(path) -> TRCData:
         if len(cells) < ncol:
             cells = cells + [""] * (ncol - len(cells))  # trailing empty (missing) markers
         if len(cells) != ncol:
-            raise InputError(f"{path}: data row {i + 1} has {len(cells)} columns, expected {ncol} (Frame#, Time, 3 x {n_markers})")
+            raise InputError(
+                f"{path}: data row {i + 1} has {len(cells)} columns, expected {ncol} (Frame#, Time, 3 x {n_markers})"
+            )
         try:
             arr[i] = [float(c) if c.strip() != "" else np.nan for c in cells]
         except ValueError:
             raise InputError(f"{path}: data row {i + 1}: non-numeric value") from None
-    return TRCData(markers, arr[:, 0].astype(np.int64), arr[:, 1], arr[:, 2:].reshape(n_frames, n_markers, 3),
-                   units, rate, header)
+    return TRCData(
+        markers, arr[:, 0].astype(np.int64), arr[:, 1], arr[:, 2:].reshape(n_frames, n_markers, 3), units, rate, header
+    )
 
 
 # ============================================================================ CSV
@@ -204,13 +216,18 @@ def csv_text(poses: Poses, units: str = "mm", method: str | None = None, precisi
     fi = _frame_index(poses)
     fps = float(poses.fps)
     meth = method if method is not None else str(poses.meta.get("method", "")) if poses.meta else ""
-    df = pd.DataFrame({
-        "frame": np.repeat(fi, J),
-        "time": np.repeat(fi / fps, J) if fps > 0 else np.nan,
-        "joint": np.tile(np.array(poses.skeleton.joint_names), F),
-        "x": X[..., 0].ravel(), "y": X[..., 1].ravel(), "z": X[..., 2].ravel(),
-        "method": meth, "units": units,
-    })
+    df = pd.DataFrame(
+        {
+            "frame": np.repeat(fi, J),
+            "time": np.repeat(fi / fps, J) if fps > 0 else np.nan,
+            "joint": np.tile(np.array(poses.skeleton.joint_names), F),
+            "x": X[..., 0].ravel(),
+            "y": X[..., 1].ravel(),
+            "z": X[..., 2].ravel(),
+            "method": meth,
+            "units": units,
+        }
+    )
     buf = io.StringIO()
     df.to_csv(buf, index=False, float_format=f"%.{precision}g", lineterminator="\n")
     return buf.getvalue()
@@ -244,8 +261,15 @@ def read_csv_poses(path):
 
 
 # ============================================================================ dispatch
-def write_poses_as(path, poses: Poses, format: str | None = None, units: str = "mm", method: str | None = None,
-                   prov: dict | None = None, y_up: bool = False) -> str:
+def write_poses_as(
+    path,
+    poses: Poses,
+    format: str | None = None,
+    units: str = "mm",
+    method: str | None = None,
+    prov: dict | None = None,
+    y_up: bool = False,
+) -> str:
     """Write ``poses`` (mm) to ``path`` as npz / h5 / trc / csv (from ``format`` or the suffix).
 
     ``units``: 'mm' or 'm' (what the file holds).  ``method`` goes into the CSV ``method``
@@ -257,8 +281,17 @@ def write_poses_as(path, poses: Poses, format: str | None = None, units: str = "
     if y_up and fmt != "trc":
         raise InputError(f"{path}: --y-up applies to TRC files only (got format {fmt})")
     if method is not None:
-        poses = Poses(poses.joints3d, poses.skeleton, poses.fps, poses.subject, poses.action, poses.frame_index,
-                      dict(poses.extra), {**(poses.meta or {}), "method": method}, dict(poses.provenance))
+        poses = Poses(
+            poses.joints3d,
+            poses.skeleton,
+            poses.fps,
+            poses.subject,
+            poses.action,
+            poses.frame_index,
+            dict(poses.extra),
+            {**(poses.meta or {}), "method": method},
+            dict(poses.provenance),
+        )
     if fmt in ("npz", "h5"):
         write_poses(path, poses, units=units, prov=prov)
     elif fmt == "trc":

@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..cameras import Rig, UNIT_SCALE_TO_MM, unit_scale
+from ..cameras import UNIT_SCALE_TO_MM, Rig, unit_scale
 from ..errors import InputError
 from ..skeleton import Skeleton, load_skeleton, resolve_skeleton
+
 # the domain types live in ppp_toolkit.types; re-exported here for backward compatibility
 from ..types import (  # noqa: F401  (Poses ... validate_predictions re-exported)
     Poses,
@@ -27,7 +28,8 @@ from ..types import (  # noqa: F401  (Poses ... validate_predictions re-exported
     validate_poses,
     validate_predictions,
 )
-from .store import get_json, get_str, provenance as make_provenance, read_arrays, write_arrays
+from .store import get_json, get_str, read_arrays, write_arrays
+from .store import provenance as make_provenance
 
 POSES_UNITS = ("mm", "m")
 
@@ -94,13 +96,29 @@ def read_poses(path, skeleton: Skeleton | None = None) -> Poses:
     if skeleton is not None and not skeleton.same_as(sk):
         raise InputError(f"{path}: skeleton '{sk.name}' differs from the expected '{skeleton.name}'")
     fps = check_fps(d, path)
-    standard = {"joints3d", "units", "skeleton", "joint_names", "fps", "subject", "action", "frame_index", "meta", "provenance"}
+    standard = {
+        "joints3d",
+        "units",
+        "skeleton",
+        "joint_names",
+        "fps",
+        "subject",
+        "action",
+        "frame_index",
+        "meta",
+        "provenance",
+    }
     extra = {k: v for k, v in d.items() if k not in standard}
     return Poses(
-        _to_mm(j, units), sk, fps,
-        per_frame_labels(d, "subject", F, path, "str"), per_frame_labels(d, "action", F, path, "str"),
-        per_frame_labels(d, "frame_index", F, path, "int"), extra,
-        get_json(d, "meta", path, {}), get_json(d, "provenance", path, {}),
+        _to_mm(j, units),
+        sk,
+        fps,
+        per_frame_labels(d, "subject", F, path, "str"),
+        per_frame_labels(d, "action", F, path, "str"),
+        per_frame_labels(d, "frame_index", F, path, "int"),
+        extra,
+        get_json(d, "meta", path, {}),
+        get_json(d, "provenance", path, {}),
     )
 
 
@@ -112,20 +130,22 @@ def write_predictions(path, p: Predictions, prov: dict | None = None) -> None:
     conf = validate_predictions(p, path)
     s = unit_scale("mm", p.rig.units)
     data = dict(p.rig.to_arrays())
-    data.update({
-        "keypoints2d": np.asarray(p.keypoints2d, dtype=np.float64),
-        "confidence": conf,
-        "skeleton": skeleton_entry(p.skeleton),
-        "joint_names": np.array(p.skeleton.joint_names),
-        "fps": np.float64(p.fps),
-        "joints3d_gt": None if p.joints3d_gt is None else np.asarray(p.joints3d_gt, dtype=np.float64) * s,
-        "keypoints2d_gt": p.keypoints2d_gt,
-        "subject": p.subject,
-        "action": p.action,
-        "frame_index": p.frame_index,
-        "meta": p.meta or {},
-        "provenance": prov if prov is not None else (p.provenance or make_provenance()),
-    })
+    data.update(
+        {
+            "keypoints2d": np.asarray(p.keypoints2d, dtype=np.float64),
+            "confidence": conf,
+            "skeleton": skeleton_entry(p.skeleton),
+            "joint_names": np.array(p.skeleton.joint_names),
+            "fps": np.float64(p.fps),
+            "joints3d_gt": None if p.joints3d_gt is None else np.asarray(p.joints3d_gt, dtype=np.float64) * s,
+            "keypoints2d_gt": p.keypoints2d_gt,
+            "subject": p.subject,
+            "action": p.action,
+            "frame_index": p.frame_index,
+            "meta": p.meta or {},
+            "provenance": prov if prov is not None else (p.provenance or make_provenance()),
+        }
+    )
     for k, v in p.extra.items():
         if k in data:
             raise InputError(f"{path}: extra key '{k}' clashes with a standard key")
@@ -160,7 +180,9 @@ def read_predictions(path) -> Predictions:
     if units is None:
         raise InputError(f"{path}: missing key 'units' (unit of t and joints3d_gt: 'mm' or 'm')")
     if units not in UNIT_SCALE_TO_MM:
-        raise InputError(f"{path}: key 'units': expected one of {', '.join(map(repr, UNIT_SCALE_TO_MM))}, got '{units}'")
+        raise InputError(
+            f"{path}: key 'units': expected one of {', '.join(map(repr, UNIT_SCALE_TO_MM))}, got '{units}'"
+        )
     try:
         rig = Rig.from_arrays(K, R, t, dist, size, names, units)
     except InputError as e:
@@ -170,12 +192,40 @@ def read_predictions(path) -> Predictions:
         raise InputError(f"{path}: key 'keypoints2d': skeleton '{sk.name}' has {sk.n_joints} joints, got J = {J}")
     gt3 = _to_mm(float_array(d, "joints3d_gt", (F, J, 3), path), units) if "joints3d_gt" in d else None
     gt2 = float_array(d, "keypoints2d_gt", (F, V, J, 2), path) if "keypoints2d_gt" in d else None
-    standard = {"keypoints2d", "confidence", "K", "R", "t", "dist", "image_size", "camera_names", "units", "skeleton",
-                "joint_names", "fps", "joints3d_gt", "keypoints2d_gt", "subject", "action", "frame_index", "meta", "provenance"}
+    standard = {
+        "keypoints2d",
+        "confidence",
+        "K",
+        "R",
+        "t",
+        "dist",
+        "image_size",
+        "camera_names",
+        "units",
+        "skeleton",
+        "joint_names",
+        "fps",
+        "joints3d_gt",
+        "keypoints2d_gt",
+        "subject",
+        "action",
+        "frame_index",
+        "meta",
+        "provenance",
+    }
     extra = {k: v for k, v in d.items() if k not in standard}
     return Predictions(
-        kp, conf, rig, sk, gt3, gt2,
-        per_frame_labels(d, "subject", F, path, "str"), per_frame_labels(d, "action", F, path, "str"),
-        per_frame_labels(d, "frame_index", F, path, "int"), check_fps(d, path),
-        extra, get_json(d, "meta", path, {}), get_json(d, "provenance", path, {}),
+        kp,
+        conf,
+        rig,
+        sk,
+        gt3,
+        gt2,
+        per_frame_labels(d, "subject", F, path, "str"),
+        per_frame_labels(d, "action", F, path, "str"),
+        per_frame_labels(d, "frame_index", F, path, "int"),
+        check_fps(d, path),
+        extra,
+        get_json(d, "meta", path, {}),
+        get_json(d, "provenance", path, {}),
     )

@@ -34,9 +34,9 @@ import numpy as np
 from ..datafiles import builtin_json, builtin_names, read_user_json
 from ..errors import InputError
 from ..skeleton import BUILTIN_SKELETONS, Skeleton, load_skeleton
+from ..types import Poses
 from . import asf as _asf
 from . import bvh as _bvh
-from ..types import Poses
 from .store import provenance as make_provenance
 
 # ----------------------------------------------------------------------------- units
@@ -197,16 +197,19 @@ def check_map_targets(jmap: JointMap, skeleton: Skeleton) -> None:
     valid = skeleton.joint_names
     unknown = [t for t in jmap.joints if t not in valid]
     if unknown:
-        raise InputError(f"{jmap.source}: target joint '{unknown[0]}' is not in skeleton '{skeleton.name}'; "
-                         f"valid target joints: {', '.join(valid)}")
+        raise InputError(
+            f"{jmap.source}: target joint '{unknown[0]}' is not in skeleton '{skeleton.name}'; "
+            f"valid target joints: {', '.join(valid)}"
+        )
     missing = [t for t in valid if t not in jmap.joints]
     if missing:
         raise InputError(f"{jmap.source}: skeleton '{skeleton.name}' joints not mapped: {', '.join(missing)}")
     if jmap.floor_joints:
         bad = [t for t in jmap.floor_joints if t not in valid]
         if bad:
-            raise InputError(f"{jmap.source}: floor joint '{bad[0]}' is not in skeleton '{skeleton.name}'; "
-                             f"valid: {', '.join(valid)}")
+            raise InputError(
+                f"{jmap.source}: floor joint '{bad[0]}' is not in skeleton '{skeleton.name}'; valid: {', '.join(valid)}"
+            )
 
 
 def _resolve_asf(ref: SourceRef, sk: _asf.AsfSkeleton) -> str:
@@ -243,8 +246,10 @@ def resolve_sources(jmap: JointMap, skeleton: Skeleton, fmt: str, src, src_path)
             try:
                 pts.append(fn(ref, src))
             except KeyError:
-                raise InputError(f"{jmap.source}: target '{t}' -> source '{ref.label()}' is not a joint of "
-                                 f"{src_path}; valid source names in {what}: {', '.join(valid)}") from None
+                raise InputError(
+                    f"{jmap.source}: target '{t}' -> source '{ref.label()}' is not a joint of "
+                    f"{src_path}; valid source names in {what}: {', '.join(valid)}"
+                ) from None
         out.append(pts)
     return out
 
@@ -336,9 +341,14 @@ def _scan_folder(p: Path, fmt: str, depth: int = 0) -> list[Trial]:
     trials: list[Trial] = []
     if asfs or amcs:
         if len(asfs) != 1:
-            raise InputError(f"{p}: a subject folder must hold exactly one .asf skeleton, found {len(asfs)}"
-                             + (f" ({', '.join(a.name for a in asfs)}); pass the .asf and its .amc files explicitly"
-                                if asfs else " next to its .amc files"))
+            raise InputError(
+                f"{p}: a subject folder must hold exactly one .asf skeleton, found {len(asfs)}"
+                + (
+                    f" ({', '.join(a.name for a in asfs)}); pass the .asf and its .amc files explicitly"
+                    if asfs
+                    else " next to its .amc files"
+                )
+            )
         if not amcs:
             raise InputError(f"{p}: folder holds {asfs[0].name} but no .amc trials")
         trials += [Trial("asf", a, asfs[0], p.name, a.stem) for a in amcs]
@@ -385,8 +395,10 @@ def find_trials(sources, fmt: str = "auto", subject: str | None = None) -> list[
             elif e == ".bvh":
                 kind = "bvh"
             else:
-                raise InputError(f"{p}: unknown mocap file type '{e or '(none)'}'; expected .asf, .amc or .bvh "
-                                 "(or pass --format asf|bvh)")
+                raise InputError(
+                    f"{p}: unknown mocap file type '{e or '(none)'}'; expected .asf, .amc or .bvh "
+                    "(or pass --format asf|bvh)"
+                )
         if kind == "bvh":
             trials.append(Trial("bvh", p, None, _bvh_subject(p), p.stem))
         elif _is_asf_skeleton(p):
@@ -438,8 +450,9 @@ def _pick_skeleton(params: MocapParams, maps: list[JointMap]) -> Skeleton:
     if params.skeleton is not None:
         for m in maps:
             if m.skeleton and m.skeleton != params.skeleton:
-                raise InputError(f"{m.source}: the joint map targets skeleton '{m.skeleton}' "
-                                 f"but --skeleton is '{params.skeleton}'")
+                raise InputError(
+                    f"{m.source}: the joint map targets skeleton '{m.skeleton}' but --skeleton is '{params.skeleton}'"
+                )
         return load_skeleton(params.skeleton)
     if len(stated) > 1:
         raise InputError(f"joint maps target different skeletons: {', '.join(sorted(stated))}")
@@ -484,10 +497,20 @@ def _load(trial: Trial, cache: dict) -> tuple:
     return (_bvh.read_bvh(trial.motion),)
 
 
-def import_mocap(sources, *, format: str = "auto", joint_map: str | JointMap | None = None,
-                 units: str | None = None, fps: float = 30.0, source_fps: float | None = None,
-                 skeleton: str | None = None, subject: str | None = None, center: bool = True,
-                 source_up: str = "y", progress: Callable[[int, int, str], None] | None = None) -> Poses:
+def import_mocap(
+    sources,
+    *,
+    format: str = "auto",
+    joint_map: str | JointMap | None = None,
+    units: str | None = None,
+    fps: float = 30.0,
+    source_fps: float | None = None,
+    skeleton: str | None = None,
+    subject: str | None = None,
+    center: bool = True,
+    source_up: str = "y",
+    progress: Callable[[int, int, str], None] | None = None,
+) -> Poses:
     """Import mocap trials into one :class:`~ppp_toolkit.types.Poses` (mm, z-up).
 
     Parameters
@@ -510,8 +533,17 @@ def import_mocap(sources, *, format: str = "auto", joint_map: str | JointMap | N
     ``(F,)`` str, ``frame_index (F,)`` (0-based source frame of each output frame), ``meta``
     (per-trial record under ``meta['trials']``) and ``provenance``.
     """
-    params = MocapParams(format, None if isinstance(joint_map, JointMap) else joint_map, units, float(fps),
-                         source_fps, skeleton, subject, bool(center), source_up)
+    params = MocapParams(
+        format,
+        None if isinstance(joint_map, JointMap) else joint_map,
+        units,
+        float(fps),
+        source_fps,
+        skeleton,
+        subject,
+        bool(center),
+        source_up,
+    )
     if not fps > 0:
         raise InputError(f"--fps must be > 0, got {fps}")
     if source_fps is not None and not source_fps > 0:
@@ -527,8 +559,9 @@ def import_mocap(sources, *, format: str = "auto", joint_map: str | JointMap | N
         if t.format not in maps:
             m = user_map or load_joint_map(DEFAULT_MAPS[t.format])
             if m.format is not None and m.format != t.format:
-                raise InputError(f"{m.source}: joint map is for {m.format.upper()} files but {t.motion} is "
-                                 f"{t.format.upper()}")
+                raise InputError(
+                    f"{m.source}: joint map is for {m.format.upper()} files but {t.motion} is {t.format.upper()}"
+                )
             maps[t.format] = m
     sk = _pick_skeleton(params, list(maps.values()))
     for m in maps.values():
@@ -536,8 +569,10 @@ def import_mocap(sources, *, format: str = "auto", joint_map: str | JointMap | N
     # check every unit before any heavy work
     for t in trials:
         if t.format == "bvh" and units is None and maps["bvh"].units is None:
-            raise InputError(f"{t.motion}: BVH files declare no length unit; pass --units "
-                             f"({', '.join(UNITS_TO_MM)}; CMU BVH files use cmu)")
+            raise InputError(
+                f"{t.motion}: BVH files declare no length unit; pass --units "
+                f"({', '.join(UNITS_TO_MM)}; CMU BVH files use cmu)"
+            )
     cache: dict = {}
     chunks, subj, act, fidx, records, warnings = [], [], [], [], [], []
     root = sk.root
@@ -580,26 +615,52 @@ def import_mocap(sources, *, format: str = "auto", joint_map: str | JointMap | N
         fidx.append(idx)
         subj += [t.subject] * len(idx)
         act += [t.action] * len(idx)
-        rec = {"action": t.action, "subject": t.subject, "format": t.format,
-               "files": [str(p) for p in t.files], "joint_map": jmap.name, "units": unit_desc,
-               "mm_per_unit": scale, "source_fps": sfps, "fps": float(fps), "n_frames_in": int(F),
-               "n_frames_out": int(len(idx)), "resampling": rule, "floor_offset_mm": fl,
-               "center_offset_mm": [float(c[0]), float(c[1])]}
+        rec = {
+            "action": t.action,
+            "subject": t.subject,
+            "format": t.format,
+            "files": [str(p) for p in t.files],
+            "joint_map": jmap.name,
+            "units": unit_desc,
+            "mm_per_unit": scale,
+            "source_fps": sfps,
+            "fps": float(fps),
+            "n_frames_in": int(F),
+            "n_frames_out": int(len(idx)),
+            "resampling": rule,
+            "floor_offset_mm": fl,
+            "center_offset_mm": [float(c[0]), float(c[1])],
+        }
         records.append(rec)
         if "r_hip" in sk.joint_names and "r_knee" in sk.joint_names:
             fem = float(np.median(np.linalg.norm(J[:, sk.index("r_knee")] - J[:, sk.index("r_hip")], axis=-1)))
             lo, hi = PLAUSIBLE_FEMUR_MM
             if not lo <= fem <= hi:
-                warnings.append(f"{t.motion}: median femur {fem:.0f} mm is implausible for an adult "
-                                f"(expected {lo:.0f}-{hi:.0f} mm); check --units (source unit: {unit_desc})")
+                warnings.append(
+                    f"{t.motion}: median femur {fem:.0f} mm is implausible for an adult "
+                    f"(expected {lo:.0f}-{hi:.0f} mm); check --units (source unit: {unit_desc})"
+                )
         if progress is not None:
             progress(n + 1, len(trials), t.action)
     files = list(dict.fromkeys(p for t in trials for p in t.files))
     meta = {
-        "source": "mocap", "units": "mm", "up": "z",
+        "source": "mocap",
+        "units": "mm",
+        "up": "z",
         "joint_maps": {k: {"name": m.name, "source": m.source} for k, m in maps.items()},
-        "center": bool(center), "trials": records, "warnings": warnings,
+        "center": bool(center),
+        "trials": records,
+        "warnings": warnings,
     }
     prov = make_provenance(inputs=files, params={k: v for k, v in vars(params).items()})
-    return Poses(np.concatenate(chunks, axis=0), sk, float(fps), np.array(subj), np.array(act),
-                 np.concatenate(fidx).astype(np.int64), {}, meta, prov)
+    return Poses(
+        np.concatenate(chunks, axis=0),
+        sk,
+        float(fps),
+        np.array(subj),
+        np.array(act),
+        np.concatenate(fidx).astype(np.int64),
+        {},
+        meta,
+        prov,
+    )

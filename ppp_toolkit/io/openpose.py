@@ -23,15 +23,14 @@ Rules
 
 from __future__ import annotations
 
-import itertools
 import json
 import re
-import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ..association import PersonSelectionParams, select_people
 from ..cameras import Rig
 from ..datafiles import builtin_json, read_user_json
 from ..errors import InputError
@@ -40,7 +39,6 @@ from ..types import Predictions
 from .calibration import read_rig
 from .formats import read_predictions
 from .store import provenance as make_provenance
-from ..association import PersonSelectionParams, select_people
 
 BUILTIN_LAYOUTS = ("body25b", "body25", "coco17", "halpe26")
 NATIVE = "native"
@@ -80,8 +78,14 @@ class KeypointLayout:
             )
         return load_skeleton(target)
 
-    def map(self, keypoints2d: np.ndarray, confidence: np.ndarray, target: str = "h36m17",
-            view_axis: int | None = None, min_views: int = 2):
+    def map(
+        self,
+        keypoints2d: np.ndarray,
+        confidence: np.ndarray,
+        target: str = "h36m17",
+        view_axis: int | None = None,
+        min_views: int = 2,
+    ):
         """Map detector keypoints ``(..., K, 2)`` + scores ``(..., K)`` onto ``target``.
 
         Returns ``(..., J, 2)`` pixels and ``(..., J)`` confidences (NaN / 0 where no
@@ -134,7 +138,6 @@ class KeypointLayout:
                 done |= claimed
         return out, oc
 
-
     def map3d(self, joints3d: np.ndarray, target: str = "h36m17") -> np.ndarray:
         """Map triangulated detector joints ``(..., K, 3)`` (mm) onto ``target`` in 3D.
 
@@ -146,7 +149,9 @@ class KeypointLayout:
         """
         X = np.asarray(joints3d, dtype=float)
         if X.shape[-2:] != (self.n_keypoints, 3):
-            raise InputError(f"keypoint layout '{self.name}': expected joints (..., {self.n_keypoints}, 3), got {X.shape}")
+            raise InputError(
+                f"keypoint layout '{self.name}': expected joints (..., {self.n_keypoints}, 3), got {X.shape}"
+            )
         if target == NATIVE:
             return X.copy()
         sk = self.skeleton(target)
@@ -159,9 +164,12 @@ class KeypointLayout:
                 sup = np.nonzero(w)[0]
                 ok = present[..., sup].all(-1) & ~done
                 if ok.any():
-                    out[..., j, :] = np.where(ok[..., None], np.tensordot(X0[..., sup, :], w[sup], axes=([-2], [0])), out[..., j, :])
+                    out[..., j, :] = np.where(
+                        ok[..., None], np.tensordot(X0[..., sup, :], w[sup], axes=([-2], [0])), out[..., j, :]
+                    )
                     done |= ok
         return out
+
 
 def _layout_from_dict(d: dict, source: str) -> KeypointLayout:
     def fail(msg):
@@ -194,7 +202,9 @@ def _layout_from_dict(d: dict, source: str) -> KeypointLayout:
                 if isinstance(c, str):
                     c = {c: 1.0}
                 if not isinstance(c, dict) or not c:
-                    fail(f"key 'targets.{tname}.{jn}': expected a keypoint name, a {{name: weight}} dict or a list of those")
+                    fail(
+                        f"key 'targets.{tname}.{jn}': expected a keypoint name, a {{name: weight}} dict or a list of those"
+                    )
                 w = np.zeros(len(names))
                 for k, v in c.items():
                     if k not in idx:
@@ -205,8 +215,15 @@ def _layout_from_dict(d: dict, source: str) -> KeypointLayout:
                 ws.append(w)
             per_joint.append(ws)
         targets[tname] = per_joint
-    return KeypointLayout(str(d["name"]), tuple(names), native, targets, dict(d.get("approximations") or {}),
-                          dict(d.get("detector_names") or {}), str(d.get("source", "")))
+    return KeypointLayout(
+        str(d["name"]),
+        tuple(names),
+        native,
+        targets,
+        dict(d.get("approximations") or {}),
+        dict(d.get("detector_names") or {}),
+        str(d.get("source", "")),
+    )
 
 
 def load_layout(name_or_path: str | Path = "body25b") -> KeypointLayout:
@@ -219,7 +236,9 @@ def load_layout(name_or_path: str | Path = "body25b") -> KeypointLayout:
         return _layout_from_dict(builtin_json("keypoint_layouts", s), f"built-in keypoint layout '{s}'")
     p = Path(s)
     if not p.is_file():
-        raise InputError(f"keypoint layout '{s}': not a built-in layout ({', '.join(BUILTIN_LAYOUTS)}) and no such file")
+        raise InputError(
+            f"keypoint layout '{s}': not a built-in layout ({', '.join(BUILTIN_LAYOUTS)}) and no such file"
+        )
     d = read_user_json(p)
     if not isinstance(d, dict):
         raise InputError(f"{p}: expected a JSON object (keypoint layout)")
@@ -268,7 +287,9 @@ def _read_people(path: Path, n_keypoints: int, key: str = "pose_keypoints_2d") -
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise InputError(f"{path}: not valid JSON ({e})") from None
     if not isinstance(d, dict) or "people" not in d:
-        raise InputError(f"{path}: missing key 'people' (expected an OpenPose JSON: {{\"people\": [{{\"{key}\": [...]}}]}})")
+        raise InputError(
+            f'{path}: missing key \'people\' (expected an OpenPose JSON: {{"people": [{{"{key}": [...]}}]}})'
+        )
     people = d["people"]
     if not isinstance(people, list):
         raise InputError(f"{path}: key 'people': expected a list, got {type(people).__name__}")
@@ -280,7 +301,9 @@ def _read_people(path: Path, n_keypoints: int, key: str = "pose_keypoints_2d") -
         if not isinstance(v, list):
             raise InputError(f"{path}: people[{i}].{key}: expected a list of numbers")
         if len(v) % 3 != 0:
-            raise InputError(f"{path}: people[{i}].{key}: length {len(v)} is not a multiple of 3 (x, y, score per keypoint)")
+            raise InputError(
+                f"{path}: people[{i}].{key}: length {len(v)} is not a multiple of 3 (x, y, score per keypoint)"
+            )
         if len(v) != 3 * n_keypoints:
             raise InputError(
                 f"{path}: people[{i}].{key}: {len(v) // 3} keypoints, but the keypoint layout has {n_keypoints} "
@@ -365,7 +388,8 @@ def read_openpose(
             "give one folder per camera, in the calibration's order"
         )
     people, scores, n_people, frames, rule, n_files, cam_dirs = read_openpose_people(
-        cam_dirs, layout.n_keypoints, min_confidence)
+        cam_dirs, layout.n_keypoints, min_confidence
+    )
     choice, sel = select_people(people, scores, n_people, rig, params)
     F, V, P, K, _ = people.shape
     fi = np.arange(F)[:, None]
@@ -391,11 +415,23 @@ def read_openpose(
         "person_selection": sel,
         "detected_fraction": float((conf > 0).mean()) if conf.size else 0.0,
     }
-    prov = make_provenance(inputs=[*cam_dirs, *( [rig_path] if rig_path else [])],
-                           params={"keypoints": layout.name, "skeleton": sk.name, "min_confidence": float(min_confidence),
-                                   "fps": float(fps), "person_selection": sel["params"]})
+    prov = make_provenance(
+        inputs=[*cam_dirs, *([rig_path] if rig_path else [])],
+        params={
+            "keypoints": layout.name,
+            "skeleton": sk.name,
+            "min_confidence": float(min_confidence),
+            "fps": float(fps),
+            "person_selection": sel["params"],
+        },
+    )
     preds = Predictions(
-        keypoints2d=kp2, confidence=conf, rig=rig, skeleton=sk, frame_index=frames, fps=float(fps),
+        keypoints2d=kp2,
+        confidence=conf,
+        rig=rig,
+        skeleton=sk,
+        frame_index=frames,
+        fps=float(fps),
         extra={"n_people": n_people, "person_index": choice},
         meta={"source": "openpose-json", "openpose": {k: v for k, v in info.items() if k != "cameras"}},
         provenance=prov,
@@ -431,7 +467,8 @@ def load_predictions_any(
     if rig is None:
         raise InputError(
             f"{ps[0]}: a folder of OpenPose JSON needs the calibration: pass --rig calibration.toml"
-            if ps[0].is_dir() else f"{ps[0]}: no such file or folder"
+            if ps[0].is_dir()
+            else f"{ps[0]}: no such file or folder"
         )
     preds, _ = read_openpose(ps, rig, keypoints, skeleton, min_confidence, fps)
     return preds

@@ -152,8 +152,11 @@ def write_arrays(path, data: dict) -> None:
             with h5py.File(tmp, "w") as f:
                 for k, a in items.items():
                     if a.dtype.kind == "U":
-                        f.create_dataset(k, data=np.char.encode(a, "utf-8") if a.ndim else a.item().encode("utf-8"),
-                                         dtype=h5py.string_dtype("utf-8"))
+                        f.create_dataset(
+                            k,
+                            data=np.char.encode(a, "utf-8") if a.ndim else a.item().encode("utf-8"),
+                            dtype=h5py.string_dtype("utf-8"),
+                        )
                     else:
                         f.create_dataset(k, data=a, compression="gzip" if a.ndim and a.size > 1024 else None)
 
@@ -193,8 +196,9 @@ def read_arrays(path) -> dict:
                     if isinstance(a, bytes):
                         a = np.array(a.decode("utf-8"))
                     elif isinstance(a, np.ndarray) and a.dtype.kind in ("O", "S"):
-                        a = np.array([x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in a.ravel()],
-                                     dtype=str).reshape(a.shape)
+                        a = np.array(
+                            [x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in a.ravel()], dtype=str
+                        ).reshape(a.shape)
                     out[k] = np.asarray(a)
     except InputError:
         raise

@@ -16,8 +16,17 @@ from dataclasses import dataclass
 
 from ..errors import InputError
 from .params import fmt_r, param_error
-from .registry import (METRICS, NEED_INPUT, board_metrics, check_metrics, expand, find, get, percent_families,
-                       percent_field)
+from .registry import (
+    METRICS,
+    NEED_INPUT,
+    board_metrics,
+    check_metrics,
+    expand,
+    find,
+    get,
+    percent_families,
+    percent_field,
+)
 
 #: fields where lower is better (sorting ascending; ``ppp check`` op ``max``)
 LOWER_IS_BETTER = tuple(m.key for m in METRICS if m.lower_is_better)
@@ -90,15 +99,25 @@ def resolve_field(report: dict, name: str, source: str = "<report>") -> str:
         if cand in fields:
             return cand
         have = [f.split("@")[1] for f in fields if f.startswith(base + "@")]
-        raise InputError(f"{source}: has no '{cand}'" + (f" (scored at {base}@ {', '.join(have)}; re-run ppp score with it)" if have
-                                                          else f"; fields: {', '.join(fields)}"))
+        raise InputError(
+            f"{source}: has no '{cand}'"
+            + (
+                f" (scored at {base}@ {', '.join(have)}; re-run ppp score with it)"
+                if have
+                else f"; fields: {', '.join(fields)}"
+            )
+        )
     pref = [f for f in fields if f.startswith(name + "@")]
     if len(pref) == 1:
         return pref[0]
     m = find(name)
     need = NEED_INPUT.get(m.needs) if m is not None else None
-    raise param_error("{s}: has no field '{n}'" + (" (score with {p:%s})" % need if need else "") + "; fields: {f}",
-                      s=source, n=name, f=", ".join(fields))
+    raise param_error(
+        "{s}: has no field '{n}'" + (" (score with {p:%s})" % need if need else "") + "; fields: {f}",
+        s=source,
+        n=name,
+        f=", ".join(fields),
+    )
 
 
 def check_thresholds(report: dict, thresholds: list[Threshold], source: str = "<report>") -> list[CheckResult]:
@@ -127,8 +146,9 @@ def failure_message(results: list[CheckResult]) -> str | None:
     failed = [r for r in results if not r.passed]
     if not failed:
         return None
-    return (f"{len(failed)} of {len(results)} threshold(s) failed: "
-            + ", ".join(f"{r.threshold.describe()} (got {'n/a' if r.value is None else f'{r.value:.4g}'})" for r in failed))
+    return f"{len(failed)} of {len(results)} threshold(s) failed: " + ", ".join(
+        f"{r.threshold.describe()} (got {'n/a' if r.value is None else f'{r.value:.4g}'})" for r in failed
+    )
 
 
 # ----------------------------------------------------------------------------- leaderboard
@@ -145,8 +165,11 @@ def _comparable_params(rep: dict) -> dict:
 
 def board_columns(Rs) -> list[str]:
     """Leaderboard columns: :data:`BOARD_HEAD`, the board metrics (one ``key@R`` per R), :data:`BOARD_TAIL`."""
-    return list(BOARD_HEAD) + [m.field(None, r) if m.per_r else m.key for m, r in expand(board_metrics(), Rs)] \
+    return (
+        list(BOARD_HEAD)
+        + [m.field(None, r) if m.per_r else m.key for m, r in expand(board_metrics(), Rs)]
         + list(BOARD_TAIL)
+    )
 
 
 def _board_value(m, col, ov):
@@ -167,40 +190,54 @@ def leaderboard(reports: list[tuple[str, dict]], sort: str | None = None, allow_
     if not reports:
         raise InputError("give at least one report")
     per_r = [m.key for m in board_metrics() if m.per_r]
-    Rs = sorted({float(f.split("@")[1]) for _, r in reports for f in r["overall"]
-                 if "@" in f and f.split("@")[0] in per_r})
+    Rs = sorted(
+        {float(f.split("@")[1]) for _, r in reports for f in r["overall"] if "@" in f and f.split("@")[0] in per_r}
+    )
     cols = board_columns(Rs)
     # provenance consistency
     diffs = []
     ident = []
     for name, r in reports:
-        ident.append({"prior": (r.get("prior") or {}).get("sha256"), "bone_reference": r.get("bone_reference"),
-                      "params": _comparable_params(r)})
+        ident.append(
+            {
+                "prior": (r.get("prior") or {}).get("sha256"),
+                "bone_reference": r.get("bone_reference"),
+                "params": _comparable_params(r),
+            }
+        )
     base_name = reports[0][0]
     for (name, _), idn in zip(reports[1:], ident[1:]):
         b = ident[0]
         if idn["prior"] != b["prior"]:
-            diffs.append(f"prior: {name} was scored with prior sha256 {str(idn['prior'])[:12]}, {base_name} with {str(b['prior'])[:12]}")
+            diffs.append(
+                f"prior: {name} was scored with prior sha256 {str(idn['prior'])[:12]}, {base_name} with {str(b['prior'])[:12]}"
+            )
         if idn["bone_reference"] != b["bone_reference"]:
             diffs.append(f"bone reference: {name} uses '{idn['bone_reference']}', {base_name} '{b['bone_reference']}'")
         for k in sorted(set(idn["params"]) | set(b["params"])):
             if idn["params"].get(k) != b["params"].get(k):
                 diffs.append(f"threshold {k}: {name} has {idn['params'].get(k)!r}, {base_name} {b['params'].get(k)!r}")
     if diffs and not allow_mixed:
-        raise param_error("reports are not comparable (use {p:allow_mixed} to list them anyway): {d}",
-                          d="; ".join(diffs))
+        raise param_error(
+            "reports are not comparable (use {p:allow_mixed} to list them anyway): {d}", d="; ".join(diffs)
+        )
     metric_cols = {c: find(c) for c in cols if c not in BOARD_HEAD and c not in BOARD_TAIL}
     rows = []
     for name, r in reports:
         ov = r["overall"]
         row = {"rank": None, "report": name, "method": (r.get("pred_meta") or {}).get("method")}
         row.update({c: _board_value(m, c, ov) for c, m in metric_cols.items()})
-        row.update({"bone_reference": r.get("bone_reference"),
-                    "prior_sha256": (str((r.get("prior") or {}).get("sha256") or "")[:12]) or None,
-                    "params_sha256": _sha(_comparable_params(r))[:12],
-                    "pred_sha256": (str(((r.get("inputs") or {}).get("pred") or {}).get("sha256") or "")[:12]) or None,
-                    "gt_sha256": (str(((r.get("inputs") or {}).get("gt") or {}).get("sha256") or "")[:12]) or None,
-                    "version": (r.get("toolkit") or {}).get("version"), "time": r.get("time")})
+        row.update(
+            {
+                "bone_reference": r.get("bone_reference"),
+                "prior_sha256": (str((r.get("prior") or {}).get("sha256") or "")[:12]) or None,
+                "params_sha256": _sha(_comparable_params(r))[:12],
+                "pred_sha256": (str(((r.get("inputs") or {}).get("pred") or {}).get("sha256") or "")[:12]) or None,
+                "gt_sha256": (str(((r.get("inputs") or {}).get("gt") or {}).get("sha256") or "")[:12]) or None,
+                "version": (r.get("toolkit") or {}).get("version"),
+                "time": r.get("time"),
+            }
+        )
         rows.append(row)
     if sort is not None:
         key = sort if sort in cols else None
@@ -210,8 +247,9 @@ def leaderboard(reports: list[tuple[str, dict]], sort: str | None = None, allow_
             except ValueError:
                 key = None
         if key not in cols or key in ("rank",):
-            raise param_error("{p:sort}: unknown column '{s}'; columns: {c}", s=sort,
-                              c=", ".join(c for c in cols if c != "rank"))
+            raise param_error(
+                "{p:sort}: unknown column '{s}'; columns: {c}", s=sort, c=", ".join(c for c in cols if c != "rank")
+            )
         m = metric_cols.get(key)
         asc = m.lower_is_better if m is not None else key in _ASCENDING_TEXT
         have = [r for r in rows if r[key] is not None]

@@ -24,7 +24,6 @@ import numpy as np
 
 from ..errors import InputError
 
-
 BLOCK = 32768  # frames per block: temporaries stay in the CPU cache
 
 

@@ -57,16 +57,16 @@ def fmt_r(r: float) -> str:
 class Params:
     """Every threshold of a score run (written into the report as ``params``)."""
 
-    R: tuple = (0.2,)                       # PPP bone-length tolerances |len/ref - 1| <= R
-    pck_threshold_mm: float = 150.0         # PCK3D threshold
+    R: tuple = (0.2,)  # PPP bone-length tolerances |len/ref - 1| <= R
+    pck_threshold_mm: float = 150.0  # PCK3D threshold
     auc_thresholds_mm: tuple = tuple(float(t) for t in range(0, 151, 5))  # AUC: mean PCK over these
-    pck_frame: str = "absolute"             # PCK/AUC on absolute or root-relative errors
-    jdr_factor: float = 0.5                 # JDR: detected when error <= factor * head size
-    head_size_px: float | None = None       # None: per-frame GT head-neck 2D distance
-    pcp_alpha: float = 0.5                  # PCP: both endpoints within alpha * limb length
-    by: str = "action"                      # summary groups: action | subject | sequence
-    bone_reference: str = "auto"            # auto (gt if given, else self) | gt | self | prior
-    self_reference_by: str = "subject"      # self-referenced PPP: median per subject
+    pck_frame: str = "absolute"  # PCK/AUC on absolute or root-relative errors
+    jdr_factor: float = 0.5  # JDR: detected when error <= factor * head size
+    head_size_px: float | None = None  # None: per-frame GT head-neck 2D distance
+    pcp_alpha: float = 0.5  # PCP: both endpoints within alpha * limb length
+    by: str = "action"  # summary groups: action | subject | sequence
+    bone_reference: str = "auto"  # auto (gt if given, else self) | gt | self | prior
+    self_reference_by: str = "subject"  # self-referenced PPP: median per subject
 
     def validate(self) -> "Params":
         """Check and normalise every value (R to a tuple of floats); returns self."""
@@ -80,8 +80,11 @@ class Params:
         if not (self.pck_threshold_mm > 0):
             raise InputError(f"PCK threshold must be > 0 mm, got {self.pck_threshold_mm}")
         self.auc_thresholds_mm = tuple(float(t) for t in self.auc_thresholds_mm)
-        if not self.auc_thresholds_mm or any(t < 0 for t in self.auc_thresholds_mm) or \
-                list(self.auc_thresholds_mm) != sorted(self.auc_thresholds_mm):
+        if (
+            not self.auc_thresholds_mm
+            or any(t < 0 for t in self.auc_thresholds_mm)
+            or list(self.auc_thresholds_mm) != sorted(self.auc_thresholds_mm)
+        ):
             raise InputError("AUC thresholds must be a non-empty increasing list of values >= 0 mm")
         if self.pck_frame not in PCK_FRAMES:
             raise InputError(f"pck_frame must be 'absolute' or 'root_relative', got '{self.pck_frame}'")

@@ -17,7 +17,9 @@ import numpy as np
 from ..errors import InputError
 
 
-def correct_parts(pred: np.ndarray, gt: np.ndarray, limbs, alpha: float = 0.5, errors: np.ndarray | None = None) -> np.ndarray:
+def correct_parts(
+    pred: np.ndarray, gt: np.ndarray, limbs, alpha: float = 0.5, errors: np.ndarray | None = None
+) -> np.ndarray:
     """``correct (F, L)``; ``errors (F, J)`` = ``|pred - gt|`` per joint when already computed."""
     p, g = np.asarray(pred, dtype=float), np.asarray(gt, dtype=float)
     if p.shape != g.shape or p.ndim != 3 or p.shape[-1] != 3:

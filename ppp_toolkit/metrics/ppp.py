@@ -96,7 +96,9 @@ class PPPResult:
     finite: np.ndarray
 
 
-def plausibility(deviation: np.ndarray, inside: np.ndarray, R: float, angle_finite: np.ndarray | None = None) -> PPPResult:
+def plausibility(
+    deviation: np.ndarray, inside: np.ndarray, R: float, angle_finite: np.ndarray | None = None
+) -> PPPResult:
     """Per-frame PPP at ``R`` from bone deviations ``(F, B)`` and angle occupancy ``(F, A)``.
 
     ``angle_finite (F, A)`` marks defined angles (default: all); undefined ones count as

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import InputError
 from .params import Params, fmt_r
-from .stats import Grouper, fin_sum, num, ratio
+from .stats import fin_sum, num, ratio
 
 #: units: ``mm`` (an error), ``share`` (a fraction in [0, 1], shown in %), ``count`` (int)
 UNITS = ("mm", "share", "count")
@@ -121,17 +121,20 @@ def _frame_mean(attr):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             return {attr[1]: np.nanmean(getattr(fm, attr[0]), 1)}
+
     return frame
 
 
 def _error_metric(attr: str, stat: str):
     """accumulate / value / frame of a mean joint error ``fm.<attr> (F, J)`` mm."""
+
     def acc(fm, g):
         s, n = fin_sum(getattr(fm, attr), g)
         return {f"{stat}_sum": s, f"{stat}_n": n}
 
     def value(S, p, joint, ri):
         return num(ratio(_sel(S[f"{stat}_sum"], joint), _sel(S[f"{stat}_n"], joint)))
+
     return acc, value
 
 
@@ -168,8 +171,10 @@ def _acc_ppp(fm, g):
 
 def _acc_ppp_bones(fm, g):
     R = fm.params.R
-    return {"bones_ok": np.stack([g.sum(fm.ppp[r].bones_ok) for r in R], 1),          # (G, nR)
-            "bone_fail": np.stack([g.sum(fm.ppp[r].bone_fail) for r in R], 1)}        # (G, nR, B)
+    return {
+        "bones_ok": np.stack([g.sum(fm.ppp[r].bones_ok) for r in R], 1),  # (G, nR)
+        "bone_fail": np.stack([g.sum(fm.ppp[r].bone_fail) for r in R], 1),
+    }  # (G, nR, B)
 
 
 def _acc_angles(fm, g):
@@ -182,8 +187,11 @@ def _frame_unevaluable(fm, r):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         dev = np.nanmax(np.where(np.isfinite(fm.deviation), fm.deviation, np.nan), 1)
-    return {"max_bone_deviation": dev, "n_angles_outside": first.angle_fail.sum(1),
-            "evaluable": first.finite.astype(int)}
+    return {
+        "max_bone_deviation": dev,
+        "n_angles_outside": first.angle_fail.sum(1),
+        "evaluable": first.finite.astype(int),
+    }
 
 
 def _acc_pcp(fm, g):
@@ -215,61 +223,221 @@ _nm_acc, _nm_val = _error_metric("nm", "nm")
 
 # ----------------------------------------------------------------------------- the rows
 METRICS: tuple[Metric, ...] = (
-    Metric("n_frames", "frames scored", "Frames", "count", False,
-           lambda S, p, j, ri: int(S["n_frames"]), board=True, tables=("groups",), short="frames",
-           accumulate=lambda fm, g: {"n_frames": g.counts.astype(np.int64)}),
-    Metric("n_frames_nan", "frames with at least one NaN predicted joint (counted, never dropped)",
-           "Frames with a NaN joint", "count", True, lambda S, p, j, ri: int(S["n_frames_nan"]),
-           flag="--max-nan-frames", check_order=9, board=True,
-           accumulate=lambda fm, g: {"n_frames_nan": g.sum(fm.pred_nan.any(1))}),
-    Metric("n_joints_nan", "NaN predicted joint entries (of F·J)", "NaN joints", "count", True,
-           lambda S, p, j, ri: int(S["n_joints_nan"] if j is None else S["nan_per_joint"][j]), per_joint=True,
-           tables=("joints",),
-           accumulate=lambda fm, g: (lambda n: {"nan_per_joint": n, "n_joints_nan": n.sum(1)})(g.sum(fm.pred_nan)),
-           frame=lambda fm, r: {"n_joints_nan": fm.pred_nan.sum(1)}),
-    Metric("mpjpe", "mean over finite (frame, joint) of ‖pred − gt‖", "MPJPE", "mm", True, _mp_val, needs="gt",
-           flag="--max-mpjpe", check_order=0, board=True, per_joint=True, tables=("groups", "joints", "board"),
-           accumulate=_mp_acc, frame=_frame_mean(("err", "mpjpe"))),
-    Metric("rr_mpjpe", "MPJPE after moving each pose's root to the origin", "Root-relative MPJPE", "mm", True,
-           _rr_val, needs="gt", flag="--max-rr-mpjpe", check_order=1, board=True, per_joint=True,
-           accumulate=_rr_acc, frame=_frame_mean(("rr", "rr_mpjpe"))),
-    Metric("pa_mpjpe", "MPJPE after the per-frame similarity transform (Procrustes)", "PA-MPJPE", "mm", True,
-           _pa_val, needs="gt", flag="--max-pa-mpjpe", check_order=2, board=True, per_joint=True,
-           tables=("joints", "board"), short="pa-mpjpe", accumulate=_pa_acc, frame=_frame_mean(("pa", "pa_mpjpe"))),
-    Metric("n_mpjpe", "root-relative MPJPE with the prediction scaled to the GT", "N-MPJPE", "mm", True,
-           _nm_val, needs="gt", flag="--max-n-mpjpe", check_order=3, board=True, per_joint=True,
-           accumulate=_nm_acc, frame=_frame_mean(("nm", "n_mpjpe"))),
-    Metric("pck", "share of finite joint errors <= the PCK threshold", "PCK3D", "share", False,
-           lambda S, p, j, ri: num(ratio(_sel(S["pck_hit"], j), _sel(S["pck_n"], j))), needs="gt",
-           suffix=lambda p: f"{p.pck_threshold_mm:g}", flag="--min-pck", check_order=4, board=True, per_joint=True,
-           tables=("joints",), accumulate=_acc_pck, frame=_frame_pck),
-    Metric("auc", "mean of PCK over the AUC thresholds", "AUC", "share", False,
-           lambda S, p, j, ri: num(np.mean(ratio(_sel(S["auc_hit"], j), _sel(S["pck_n"], j)))), needs="gt",
-           flag="--min-auc", check_order=5, board=True, per_joint=True, accumulate=_acc_auc),
-    Metric("ppp", "share of all frames plausible at R (bones within R, angles inside the occupancy)", "PPP@R",
-           "share", False, lambda S, p, j, ri: num(ratio(S["plausible"][ri], S["n_frames"])), needs="ppp",
-           per_r=True, flag="--min-ppp", check_order=10, board=True, tables=("groups", "board"),
-           accumulate=_acc_ppp, frame=lambda fm, r: {f"plausible@{fmt_r(r)}": fm.ppp[r].plausible.astype(int)}),
-    Metric("ppp_bones", "share of frames whose bones all pass at R", "PPP bones@R", "share", False,
-           lambda S, p, j, ri: num(ratio(S["bones_ok"][ri], S["n_frames"])), needs="ppp", per_r=True,
-           accumulate=_acc_ppp_bones, frame=lambda fm, r: {f"bones_ok@{fmt_r(r)}": fm.ppp[r].bones_ok.astype(int)}),
-    Metric("ppp_angles", "share of frames whose angles are all inside the occupancy",
-           "Share of frames with all angles inside the occupancy", "share", False,
-           lambda S, p, j, ri: num(ratio(S["angles_ok"], S["n_frames"])), needs="ppp", flag="--min-ppp-angles",
-           check_order=6, board=True, short="angles", accumulate=_acc_angles,
-           frame=lambda fm, r: {"angles_ok": fm.ppp[fm.params.R[0]].angles_ok.astype(int)}),
-    Metric("n_frames_unevaluable", "frames where a bone length or an angle is undefined (NaN joints)",
-           "Unevaluable frames", "count", True, lambda S, p, j, ri: int(S["unevaluable"]), needs="ppp",
-           accumulate=lambda fm, g: {"unevaluable": g.sum(~fm.ppp[fm.params.R[0]].finite)}, frame=_frame_unevaluable),
-    Metric("pcp", "share of (frame, limb) with both endpoints within alpha x the limb length", "PCP", "share", False,
-           lambda S, p, j, ri: num(ratio(S["pcp_hit"].sum(), S["pcp_n"].sum())) if "pcp_hit" in S else None,
-           needs="gt", flag="--min-pcp", check_order=8, board=True, accumulate=_acc_pcp, frame=_frame_pcp),
-    Metric("jdr", "share of 2D (frame, view, joint) within factor x head size of the GT", "JDR", "share", False,
-           lambda S, p, j, ri: num(ratio(_sel(S["jdr_hit"], j), _sel(S["jdr_n"], j))), needs="2d",
-           flag="--min-jdr", check_order=7, board=True, per_joint=True, tables=("groups", "joints", "board"),
-           accumulate=_acc_jdr, frame=_frame_jdr),
+    Metric(
+        "n_frames",
+        "frames scored",
+        "Frames",
+        "count",
+        False,
+        lambda S, p, j, ri: int(S["n_frames"]),
+        board=True,
+        tables=("groups",),
+        short="frames",
+        accumulate=lambda fm, g: {"n_frames": g.counts.astype(np.int64)},
+    ),
+    Metric(
+        "n_frames_nan",
+        "frames with at least one NaN predicted joint (counted, never dropped)",
+        "Frames with a NaN joint",
+        "count",
+        True,
+        lambda S, p, j, ri: int(S["n_frames_nan"]),
+        flag="--max-nan-frames",
+        check_order=9,
+        board=True,
+        accumulate=lambda fm, g: {"n_frames_nan": g.sum(fm.pred_nan.any(1))},
+    ),
+    Metric(
+        "n_joints_nan",
+        "NaN predicted joint entries (of F·J)",
+        "NaN joints",
+        "count",
+        True,
+        lambda S, p, j, ri: int(S["n_joints_nan"] if j is None else S["nan_per_joint"][j]),
+        per_joint=True,
+        tables=("joints",),
+        accumulate=lambda fm, g: (lambda n: {"nan_per_joint": n, "n_joints_nan": n.sum(1)})(g.sum(fm.pred_nan)),
+        frame=lambda fm, r: {"n_joints_nan": fm.pred_nan.sum(1)},
+    ),
+    Metric(
+        "mpjpe",
+        "mean over finite (frame, joint) of ‖pred − gt‖",
+        "MPJPE",
+        "mm",
+        True,
+        _mp_val,
+        needs="gt",
+        flag="--max-mpjpe",
+        check_order=0,
+        board=True,
+        per_joint=True,
+        tables=("groups", "joints", "board"),
+        accumulate=_mp_acc,
+        frame=_frame_mean(("err", "mpjpe")),
+    ),
+    Metric(
+        "rr_mpjpe",
+        "MPJPE after moving each pose's root to the origin",
+        "Root-relative MPJPE",
+        "mm",
+        True,
+        _rr_val,
+        needs="gt",
+        flag="--max-rr-mpjpe",
+        check_order=1,
+        board=True,
+        per_joint=True,
+        accumulate=_rr_acc,
+        frame=_frame_mean(("rr", "rr_mpjpe")),
+    ),
+    Metric(
+        "pa_mpjpe",
+        "MPJPE after the per-frame similarity transform (Procrustes)",
+        "PA-MPJPE",
+        "mm",
+        True,
+        _pa_val,
+        needs="gt",
+        flag="--max-pa-mpjpe",
+        check_order=2,
+        board=True,
+        per_joint=True,
+        tables=("joints", "board"),
+        short="pa-mpjpe",
+        accumulate=_pa_acc,
+        frame=_frame_mean(("pa", "pa_mpjpe")),
+    ),
+    Metric(
+        "n_mpjpe",
+        "root-relative MPJPE with the prediction scaled to the GT",
+        "N-MPJPE",
+        "mm",
+        True,
+        _nm_val,
+        needs="gt",
+        flag="--max-n-mpjpe",
+        check_order=3,
+        board=True,
+        per_joint=True,
+        accumulate=_nm_acc,
+        frame=_frame_mean(("nm", "n_mpjpe")),
+    ),
+    Metric(
+        "pck",
+        "share of finite joint errors <= the PCK threshold",
+        "PCK3D",
+        "share",
+        False,
+        lambda S, p, j, ri: num(ratio(_sel(S["pck_hit"], j), _sel(S["pck_n"], j))),
+        needs="gt",
+        suffix=lambda p: f"{p.pck_threshold_mm:g}",
+        flag="--min-pck",
+        check_order=4,
+        board=True,
+        per_joint=True,
+        tables=("joints",),
+        accumulate=_acc_pck,
+        frame=_frame_pck,
+    ),
+    Metric(
+        "auc",
+        "mean of PCK over the AUC thresholds",
+        "AUC",
+        "share",
+        False,
+        lambda S, p, j, ri: num(np.mean(ratio(_sel(S["auc_hit"], j), _sel(S["pck_n"], j)))),
+        needs="gt",
+        flag="--min-auc",
+        check_order=5,
+        board=True,
+        per_joint=True,
+        accumulate=_acc_auc,
+    ),
+    Metric(
+        "ppp",
+        "share of all frames plausible at R (bones within R, angles inside the occupancy)",
+        "PPP@R",
+        "share",
+        False,
+        lambda S, p, j, ri: num(ratio(S["plausible"][ri], S["n_frames"])),
+        needs="ppp",
+        per_r=True,
+        flag="--min-ppp",
+        check_order=10,
+        board=True,
+        tables=("groups", "board"),
+        accumulate=_acc_ppp,
+        frame=lambda fm, r: {f"plausible@{fmt_r(r)}": fm.ppp[r].plausible.astype(int)},
+    ),
+    Metric(
+        "ppp_bones",
+        "share of frames whose bones all pass at R",
+        "PPP bones@R",
+        "share",
+        False,
+        lambda S, p, j, ri: num(ratio(S["bones_ok"][ri], S["n_frames"])),
+        needs="ppp",
+        per_r=True,
+        accumulate=_acc_ppp_bones,
+        frame=lambda fm, r: {f"bones_ok@{fmt_r(r)}": fm.ppp[r].bones_ok.astype(int)},
+    ),
+    Metric(
+        "ppp_angles",
+        "share of frames whose angles are all inside the occupancy",
+        "Share of frames with all angles inside the occupancy",
+        "share",
+        False,
+        lambda S, p, j, ri: num(ratio(S["angles_ok"], S["n_frames"])),
+        needs="ppp",
+        flag="--min-ppp-angles",
+        check_order=6,
+        board=True,
+        short="angles",
+        accumulate=_acc_angles,
+        frame=lambda fm, r: {"angles_ok": fm.ppp[fm.params.R[0]].angles_ok.astype(int)},
+    ),
+    Metric(
+        "n_frames_unevaluable",
+        "frames where a bone length or an angle is undefined (NaN joints)",
+        "Unevaluable frames",
+        "count",
+        True,
+        lambda S, p, j, ri: int(S["unevaluable"]),
+        needs="ppp",
+        accumulate=lambda fm, g: {"unevaluable": g.sum(~fm.ppp[fm.params.R[0]].finite)},
+        frame=_frame_unevaluable,
+    ),
+    Metric(
+        "pcp",
+        "share of (frame, limb) with both endpoints within alpha x the limb length",
+        "PCP",
+        "share",
+        False,
+        lambda S, p, j, ri: num(ratio(S["pcp_hit"].sum(), S["pcp_n"].sum())) if "pcp_hit" in S else None,
+        needs="gt",
+        flag="--min-pcp",
+        check_order=8,
+        board=True,
+        accumulate=_acc_pcp,
+        frame=_frame_pcp,
+    ),
+    Metric(
+        "jdr",
+        "share of 2D (frame, view, joint) within factor x head size of the GT",
+        "JDR",
+        "share",
+        False,
+        lambda S, p, j, ri: num(ratio(_sel(S["jdr_hit"], j), _sel(S["jdr_n"], j))),
+        needs="2d",
+        flag="--min-jdr",
+        check_order=7,
+        board=True,
+        per_joint=True,
+        tables=("groups", "joints", "board"),
+        accumulate=_acc_jdr,
+        frame=_frame_jdr,
+    ),
 )
-
 
 
 # ----------------------------------------------------------------------------- look-ups
@@ -300,7 +468,7 @@ def expand(metrics, R) -> Iterator[tuple[Metric, float | None]]:
         if m is not None and m.per_r:
             block.append(m)
             continue
-        for r in (R if block else ()):
+        for r in R if block else ():
             for b in block:
                 yield b, r
         block = []
@@ -357,8 +525,10 @@ def docs_table() -> str:
     lines = ["| metric | unit | better | `ppp check` | description |", "|---|---|---|---|---|"]
     for m in METRICS:
         name = m.field(None, 0.2).replace("0.2", "R") if m.per_r else (f"{m.key}@T" if m.suffix else m.key)
-        lines.append(f"| `{name}` | {m.unit} | {'lower' if m.lower_is_better else 'higher'} | "
-                     f"{'`' + m.flag + '`' if m.flag else ''} | {m.description} |")
+        lines.append(
+            f"| `{name}` | {m.unit} | {'lower' if m.lower_is_better else 'higher'} | "
+            f"{'`' + m.flag + '`' if m.flag else ''} | {m.description} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -371,8 +541,10 @@ def validate_rows(rows=None) -> None:
         raise InputError(f"metric registry: keys and flags must be unique, got {keys} / {flags}")
     for m in rows:
         if m.unit not in UNITS or m.needs not in NEEDS or "@" in m.key:
-            raise InputError(f"metric registry: row '{m.key}': unit must be one of {UNITS}, needs one of {NEEDS}, "
-                             "and the key has no '@'")
+            raise InputError(
+                f"metric registry: row '{m.key}': unit must be one of {UNITS}, needs one of {NEEDS}, "
+                "and the key has no '@'"
+            )
         if m.per_r and m.suffix is not None:
             raise InputError(f"metric registry: row '{m.key}': per_r and suffix exclude each other")
 

@@ -11,10 +11,8 @@ before it was split (kept so that existing imports keep working).
 
 from __future__ import annotations
 
-from .board import (LOWER_IS_BETTER, CheckResult, Threshold, check_thresholds, leaderboard,  # noqa: F401
-                    resolve_field)
+from .board import LOWER_IS_BETTER, CheckResult, Threshold, check_thresholds, leaderboard, resolve_field  # noqa: F401
 from .params import BONE_REFERENCES, BY_CHOICES, Params, fmt_r  # noqa: F401
 from .registry import output_fields  # noqa: F401
 from .schema import COMBINED, REPORT_FORMAT, REPORT_VERSION, Report, validate_report  # noqa: F401
-from .scoring import (STAT_KEYS, FrameMetrics, accumulate, combine, derive, evaluate, frame_table,  # noqa: F401
-                      summarize)
+from .scoring import STAT_KEYS, FrameMetrics, accumulate, combine, derive, evaluate, frame_table, summarize  # noqa: F401

@@ -41,16 +41,24 @@ class Report:
     def to_dict(self) -> dict:
         d = {"format": REPORT_FORMAT, "format_version": REPORT_VERSION}
         d.update(self.meta)
-        d.update({
-            "params": self.params.to_dict(), "skeleton": self.skeleton,
-            "bone_reference": self.bone_reference,
-            "ppp_label": None if self.bone_reference is None
-            else PPP_LABELS.get(self.bone_reference, PPP_LABELS["prior"]),
-            "fields": list(self.fields), "overall": self.overall,
-            "groups": {"by": self.by, "fields": ["group"] + list(self.fields), "rows": self.groups},
-            "per_joint": self.per_joint, "per_bone": self.per_bone,
-            "per_angle_joint": self.per_angle_joint, "per_limb": self.per_limb, "failures": self.failures,
-        })
+        d.update(
+            {
+                "params": self.params.to_dict(),
+                "skeleton": self.skeleton,
+                "bone_reference": self.bone_reference,
+                "ppp_label": None
+                if self.bone_reference is None
+                else PPP_LABELS.get(self.bone_reference, PPP_LABELS["prior"]),
+                "fields": list(self.fields),
+                "overall": self.overall,
+                "groups": {"by": self.by, "fields": ["group"] + list(self.fields), "rows": self.groups},
+                "per_joint": self.per_joint,
+                "per_bone": self.per_bone,
+                "per_angle_joint": self.per_angle_joint,
+                "per_limb": self.per_limb,
+                "failures": self.failures,
+            }
+        )
         return d
 
 
@@ -61,7 +69,9 @@ def validate_report(d, source: str = "<report>") -> dict:
         raise InputError(f"{source}: not a ppp score report (key 'format' is {got!r}, expected '{REPORT_FORMAT}')")
     ver = d.get("format_version")
     if not isinstance(ver, int) or ver > REPORT_VERSION:
-        raise InputError(f"{source}: report format version {ver!r} is not supported (this toolkit reads <= {REPORT_VERSION})")
+        raise InputError(
+            f"{source}: report format version {ver!r} is not supported (this toolkit reads <= {REPORT_VERSION})"
+        )
     for k in ("params", "overall", "fields"):
         if k not in d:
             raise InputError(f"{source}: report lacks key '{k}'")

@@ -37,8 +37,8 @@ from . import jdr as _jdr
 from . import mpjpe as _mp
 from . import pcp as _pcp
 from . import ppp as _ppp
-from .params import Params, fmt_r, param_error
 from . import registry
+from .params import Params, fmt_r, param_error
 from .registry import expand, field_spec, output_fields
 from .schema import COMBINED, Report
 from .stats import Grouper, num, ratio
@@ -52,23 +52,23 @@ class FrameMetrics:
     params: Params
     skeleton: Skeleton
     n_frames: int
-    subject: np.ndarray                        # (F,) str
-    action: np.ndarray                         # (F,) str
-    pred_nan: np.ndarray                       # (F, J) bool
-    err: np.ndarray | None = None              # (F, J) mm
+    subject: np.ndarray  # (F,) str
+    action: np.ndarray  # (F,) str
+    pred_nan: np.ndarray  # (F, J) bool
+    err: np.ndarray | None = None  # (F, J) mm
     rr: np.ndarray | None = None
     pa: np.ndarray | None = None
     nm: np.ndarray | None = None
-    deviation: np.ndarray | None = None        # (F, B)
-    angles: np.ndarray | None = None           # (F, A, 2) rad
-    inside: np.ndarray | None = None           # (F, A) bool
-    ppp: dict = field(default_factory=dict)    # {R: PPPResult}
-    jdr: np.ndarray | None = None              # (F, V, J) 1/0/NaN
-    pcp: np.ndarray | None = None              # (F, L) 1/0/NaN
+    deviation: np.ndarray | None = None  # (F, B)
+    angles: np.ndarray | None = None  # (F, A, 2) rad
+    inside: np.ndarray | None = None  # (F, A) bool
+    ppp: dict = field(default_factory=dict)  # {R: PPPResult}
+    jdr: np.ndarray | None = None  # (F, V, J) 1/0/NaN
+    pcp: np.ndarray | None = None  # (F, L) 1/0/NaN
     bone_reference: str | None = None
     angle_names: tuple = ()
-    pred: np.ndarray | None = None             # (F, J, 3) mm, the inputs (for metrics computed later)
-    gt: np.ndarray | None = None               # (F, J, 3) mm
+    pred: np.ndarray | None = None  # (F, J, 3) mm, the inputs (for metrics computed later)
+    gt: np.ndarray | None = None  # (F, J, 3) mm
 
     @property
     def has_gt(self) -> bool:
@@ -101,9 +101,18 @@ def _labels(x, F, what):
     return a
 
 
-def evaluate(pred: np.ndarray, skeleton: Skeleton, *, gt: np.ndarray | None = None, prior=None,
-             params: Params | None = None, subject=None, action=None,
-             pred2d: np.ndarray | None = None, gt2d: np.ndarray | None = None) -> FrameMetrics:
+def evaluate(
+    pred: np.ndarray,
+    skeleton: Skeleton,
+    *,
+    gt: np.ndarray | None = None,
+    prior=None,
+    params: Params | None = None,
+    subject=None,
+    action=None,
+    pred2d: np.ndarray | None = None,
+    gt2d: np.ndarray | None = None,
+) -> FrameMetrics:
     """Per-frame metrics of predicted poses ``pred (F, J, 3)`` mm.
 
     Args:
@@ -123,12 +132,21 @@ def evaluate(pred: np.ndarray, skeleton: Skeleton, *, gt: np.ndarray | None = No
     if gt is not None:
         G = np.asarray(gt, dtype=float)
         if G.shape != X.shape:
-            raise InputError(f"ground truth has shape {G.shape} but the prediction has {X.shape} "
-                             "(frames F and joints J must match)")
+            raise InputError(
+                f"ground truth has shape {G.shape} but the prediction has {X.shape} (frames F and joints J must match)"
+            )
     else:
         G = None
-    fm = FrameMetrics(p, skeleton, F, _labels(subject, F, "subject"), _labels(action, F, "action"),
-                      ~np.isfinite(X[..., 0] + X[..., 1] + X[..., 2]), pred=X, gt=G)
+    fm = FrameMetrics(
+        p,
+        skeleton,
+        F,
+        _labels(subject, F, "subject"),
+        _labels(action, F, "action"),
+        ~np.isfinite(X[..., 0] + X[..., 1] + X[..., 2]),
+        pred=X,
+        gt=G,
+    )
     if G is not None:
         root = skeleton.root
         fm.err = _mp.joint_errors(X, G)
@@ -144,7 +162,9 @@ def evaluate(pred: np.ndarray, skeleton: Skeleton, *, gt: np.ndarray | None = No
             raise InputError("JDR needs both the 2D predictions and keypoints2d_gt")
         P2, G2 = np.asarray(pred2d, dtype=float), np.asarray(gt2d, dtype=float)
         if P2.ndim != 4 or P2.shape[0] != F or P2.shape[2] != J or P2.shape != G2.shape:
-            raise InputError(f"2D predictions {P2.shape} / keypoints2d_gt {G2.shape}: expected (F={F}, V, J={J}, 2) both")
+            raise InputError(
+                f"2D predictions {P2.shape} / keypoints2d_gt {G2.shape}: expected (F={F}, V, J={J}, 2) both"
+            )
         hs = p.head_size_px if p.head_size_px is not None else _jdr.head_size_2d(G2, skeleton)
         fm.jdr = _jdr.detected(P2, G2, hs, p.jdr_factor)
     return fm
@@ -156,7 +176,9 @@ def _evaluate_ppp(fm: FrameMetrics, X, G, prior, p: Params):
 
     sk = fm.skeleton
     if not prior.skeleton.same_as(sk):
-        raise InputError(f"prior {prior.source}: skeleton '{prior.skeleton.name}' differs from the prediction's '{sk.name}'")
+        raise InputError(
+            f"prior {prior.source}: skeleton '{prior.skeleton.name}' differs from the prediction's '{sk.name}'"
+        )
     ref_kind = p.bone_reference
     if ref_kind == "auto":
         ref_kind = "gt" if G is not None else "self"
@@ -172,7 +194,9 @@ def _evaluate_ppp(fm: FrameMetrics, X, G, prior, p: Params):
         if prior.bones is None:
             raise InputError(f"prior {prior.source}: has no 'bones' section for the prior bone reference")
         if len(prior.bones.median_) != sk.n_bones:
-            raise InputError(f"prior {prior.source}: bones section has {len(prior.bones.median_)} bones, skeleton has {sk.n_bones}")
+            raise InputError(
+                f"prior {prior.source}: bones section has {len(prior.bones.median_)} bones, skeleton has {sk.n_bones}"
+            )
         ref = prior.bones.median_
     fm.bone_reference = ref_kind
     fm.deviation = _ppp.bone_deviation(L, ref)
@@ -186,9 +210,33 @@ def _evaluate_ppp(fm: FrameMetrics, X, G, prior, p: Params):
 # ----------------------------------------------------------------------------- accumulate / combine
 #: additive statistics of a sequence, as the registry rows accumulate them (shapes: J joints,
 #: B bones, A angle joints, L limbs, T AUC thresholds, nR values of R)
-STAT_KEYS = ("n_frames", "n_frames_nan", "n_joints_nan", "nan_per_joint", "err_sum", "err_n", "rr_sum", "rr_n",
-             "pa_sum", "pa_n", "nm_sum", "nm_n", "pck_hit", "pck_n", "auc_hit", "plausible", "bones_ok", "angles_ok",
-             "unevaluable", "bone_fail", "angle_fail", "pcp_hit", "pcp_n", "jdr_hit", "jdr_n")
+STAT_KEYS = (
+    "n_frames",
+    "n_frames_nan",
+    "n_joints_nan",
+    "nan_per_joint",
+    "err_sum",
+    "err_n",
+    "rr_sum",
+    "rr_n",
+    "pa_sum",
+    "pa_n",
+    "nm_sum",
+    "nm_n",
+    "pck_hit",
+    "pck_n",
+    "auc_hit",
+    "plausible",
+    "bones_ok",
+    "angles_ok",
+    "unevaluable",
+    "bone_fail",
+    "angle_fail",
+    "pcp_hit",
+    "pcp_n",
+    "jdr_hit",
+    "jdr_n",
+)
 
 
 def _metrics(fm: FrameMetrics):
@@ -251,8 +299,10 @@ def summarize(fm: FrameMetrics, meta: dict | None = None) -> Report:
     # 3) per joint: the per-joint metrics, counts last
     jm = sorted((m for m in _metrics(fm) if m.per_joint), key=lambda m: m.integer)
     jf = [m.field(p) for m in jm]
-    jrows = [{"joint": name, **{f: m.value(total, p, j, None) for f, m in zip(jf, jm)}}
-             for j, name in enumerate(sk.joint_names)]
+    jrows = [
+        {"joint": name, **{f: m.value(total, p, j, None) for f, m in zip(jf, jm)}}
+        for j, name in enumerate(sk.joint_names)
+    ]
     jrows.append({"joint": COMBINED, **{f: (overall[f] if f in overall else None) for f in jf}})
     per_joint = {"fields": ["joint"] + jf, "rows": jrows}
     # 4) per bone / per angle joint / failures (PPP diagnostics)
@@ -264,30 +314,63 @@ def summarize(fm: FrameMetrics, meta: dict | None = None) -> Report:
         per_bone["fields"] += bf
         n = max(int(total["n_frames"]), 1)
         for b, name in enumerate(sk.bone_names):
-            per_bone["rows"].append({"bone": name, **{f: float(total["bone_fail"][i][b]) / n for i, f in enumerate(bf)}})
+            per_bone["rows"].append(
+                {"bone": name, **{f: float(total["bone_fail"][i][b]) / n for i, f in enumerate(bf)}}
+            )
         ok = [overall[f"ppp_bones@{fmt_r(r)}"] for r in p.R]
-        per_bone["rows"].append({"bone": COMBINED, **{f: float(1.0 - v) if v is not None else None for f, v in zip(bf, ok)}})
+        per_bone["rows"].append(
+            {"bone": COMBINED, **{f: float(1.0 - v) if v is not None else None for f, v in zip(bf, ok)}}
+        )
         for a, name in enumerate(fm.angle_names):
-            per_angle["rows"].append({"joint": name, "outside": float(total["angle_fail"][a]) / n,
-                                      "n_outside": int(total["angle_fail"][a])})
+            per_angle["rows"].append(
+                {"joint": name, "outside": float(total["angle_fail"][a]) / n, "n_outside": int(total["angle_fail"][a])}
+            )
         pa = overall["ppp_angles"]
-        per_angle["rows"].append({"joint": COMBINED, "outside": None if pa is None else 1.0 - pa,
-                                  "n_outside": int(total["n_frames"] - total["angles_ok"])})
+        per_angle["rows"].append(
+            {
+                "joint": COMBINED,
+                "outside": None if pa is None else 1.0 - pa,
+                "n_outside": int(total["n_frames"] - total["angles_ok"]),
+            }
+        )
         for i, r in enumerate(p.R):
             order = np.argsort(-total["bone_fail"][i], kind="stable")
-            failures[f"bones@{fmt_r(r)}"] = [{"bone": sk.bone_names[b], "rate": float(total["bone_fail"][i][b]) / n}
-                                             for b in order[:5] if total["bone_fail"][i][b] > 0]
+            failures[f"bones@{fmt_r(r)}"] = [
+                {"bone": sk.bone_names[b], "rate": float(total["bone_fail"][i][b]) / n}
+                for b in order[:5]
+                if total["bone_fail"][i][b] > 0
+            ]
         order = np.argsort(-total["angle_fail"], kind="stable")
-        failures["angles"] = [{"joint": fm.angle_names[a], "rate": float(total["angle_fail"][a]) / n}
-                              for a in order[:5] if total["angle_fail"][a] > 0]
+        failures["angles"] = [
+            {"joint": fm.angle_names[a], "rate": float(total["angle_fail"][a]) / n}
+            for a in order[:5]
+            if total["angle_fail"][a] > 0
+        ]
     per_limb = {"fields": ["limb", "pcp"], "rows": []}
     if fm.pcp is not None:
         for k, (a, b) in enumerate(sk.limbs_pcp):
-            per_limb["rows"].append({"limb": f"{sk.joint_names[a]}-{sk.joint_names[b]}",
-                                     "pcp": num(ratio(total["pcp_hit"][k], total["pcp_n"][k]))})
+            per_limb["rows"].append(
+                {
+                    "limb": f"{sk.joint_names[a]}-{sk.joint_names[b]}",
+                    "pcp": num(ratio(total["pcp_hit"][k], total["pcp_n"][k])),
+                }
+            )
         per_limb["rows"].append({"limb": COMBINED, "pcp": overall["pcp"]})
-    return Report(p, fields, overall, p.by, rows, per_joint, per_bone, per_angle, per_limb, failures,
-                  fm.bone_reference, sk.name, dict(meta or {}))
+    return Report(
+        p,
+        fields,
+        overall,
+        p.by,
+        rows,
+        per_joint,
+        per_bone,
+        per_angle,
+        per_limb,
+        failures,
+        fm.bone_reference,
+        sk.name,
+        dict(meta or {}),
+    )
 
 
 # ----------------------------------------------------------------------------- per-frame table

@@ -36,8 +36,9 @@ class ScoreResult:
 
 
 # ----------------------------------------------------------------------------- score
-def score_files(pred3d, *, gt=None, preds2d=None, prior=None, params: Params | None = None,
-                json_out=None, csv_out=None) -> ScoreResult:
+def score_files(
+    pred3d, *, gt=None, preds2d=None, prior=None, params: Params | None = None, json_out=None, csv_out=None
+) -> ScoreResult:
     """Score a 3D poses file.
 
     Args:
@@ -61,8 +62,17 @@ def score_files(pred3d, *, gt=None, preds2d=None, prior=None, params: Params | N
     inputs = load_inputs(pred3d, gt, preds2d)
     bundle = load_prior(None if prior is None else Path(prior))
     plaus = PlausibilityPrior.from_bundle(bundle)
-    fm = evaluate(inputs["pred"], inputs["skeleton"], gt=inputs["gt"], prior=plaus, params=params,
-                  subject=inputs["subject"], action=inputs["action"], pred2d=inputs["pred2d"], gt2d=inputs["gt2d"])
+    fm = evaluate(
+        inputs["pred"],
+        inputs["skeleton"],
+        gt=inputs["gt"],
+        prior=plaus,
+        params=params,
+        subject=inputs["subject"],
+        action=inputs["action"],
+        pred2d=inputs["pred2d"],
+        gt2d=inputs["gt2d"],
+    )
     rep = summarize(fm, report_meta(inputs, bundle, plaus, params)).to_dict()
     if json_out is not None:
         write_report_json(json_out, rep)
@@ -84,17 +94,30 @@ def load_inputs(pred3d, gt=None, preds2d=None) -> dict:
     pred3d = Path(pred3d)
     pred = read_poses(pred3d)
     sk = pred.skeleton
-    out = {"pred_poses": pred, "pred": pred.joints3d, "skeleton": sk, "gt": None, "pred2d": None, "gt2d": None,
-           "paths": {"pred": pred3d}, "subject": pred.subject, "action": pred.action}
+    out = {
+        "pred_poses": pred,
+        "pred": pred.joints3d,
+        "skeleton": sk,
+        "gt": None,
+        "pred2d": None,
+        "gt2d": None,
+        "paths": {"pred": pred3d},
+        "subject": pred.subject,
+        "action": pred.action,
+    }
     F = pred.n_frames
 
     def same_skeleton(other, path):
         if other.n_joints != sk.n_joints:
-            raise InputError(f"{path}: {other.n_joints} joints (skeleton '{other.name}'), but the prediction "
-                             f"{pred3d} has {sk.n_joints} (skeleton '{sk.name}')")
+            raise InputError(
+                f"{path}: {other.n_joints} joints (skeleton '{other.name}'), but the prediction "
+                f"{pred3d} has {sk.n_joints} (skeleton '{sk.name}')"
+            )
         if not other.same_as(sk):
-            raise InputError(f"{path}: skeleton '{other.name}' differs from the prediction's skeleton '{sk.name}' "
-                             "(joint names or parents differ)")
+            raise InputError(
+                f"{path}: skeleton '{other.name}' differs from the prediction's skeleton '{sk.name}' "
+                "(joint names or parents differ)"
+            )
 
     def same_frames(n, path, what):
         if n != F:
@@ -103,8 +126,10 @@ def load_inputs(pred3d, gt=None, preds2d=None) -> dict:
     def same_index(idx, path):
         if idx is not None and pred.frame_index is not None and not np.array_equal(idx, pred.frame_index):
             k = int(np.argmax(idx != pred.frame_index))
-            raise InputError(f"{path}: key 'frame_index' differs from the prediction's at frame {k} "
-                             f"({idx[k]} vs {pred.frame_index[k]}): the frames are not aligned")
+            raise InputError(
+                f"{path}: key 'frame_index' differs from the prediction's at frame {k} "
+                f"({idx[k]} vs {pred.frame_index[k]}): the frames are not aligned"
+            )
 
     if gt is not None:
         gt = Path(gt)
@@ -118,14 +143,18 @@ def load_inputs(pred3d, gt=None, preds2d=None) -> dict:
         elif "keypoints2d" in keys:
             g = read_predictions(gt)
             if g.joints3d_gt is None:
-                raise InputError(f"{gt}: a predictions file without key 'joints3d_gt'; give a poses file or the output of `ppp simulate`")
+                raise InputError(
+                    f"{gt}: a predictions file without key 'joints3d_gt'; give a poses file or the output of `ppp simulate`"
+                )
             same_skeleton(g.skeleton, gt)
             same_frames(len(g.joints3d_gt), gt, "joints3d_gt")
             same_index(g.frame_index, gt)
             out["gt"], gsub, gact = g.joints3d_gt, g.subject, g.action
         else:
-            raise InputError(f"{gt}: neither a poses file (key 'joints3d') nor a predictions file (key 'keypoints2d' "
-                             f"with 'joints3d_gt'); keys found: {', '.join(sorted(keys)) or 'none'}")
+            raise InputError(
+                f"{gt}: neither a poses file (key 'joints3d') nor a predictions file (key 'keypoints2d' "
+                f"with 'joints3d_gt'); keys found: {', '.join(sorted(keys)) or 'none'}"
+            )
         out["paths"]["gt"] = gt
         if out["subject"] is None:
             out["subject"] = gsub
@@ -135,7 +164,9 @@ def load_inputs(pred3d, gt=None, preds2d=None) -> dict:
         preds2d = Path(preds2d)
         p2 = read_predictions(preds2d)
         if p2.keypoints2d_gt is None:
-            raise InputError(f"{preds2d}: missing key 'keypoints2d_gt' (JDR needs the 2D ground truth, e.g. from `ppp simulate`)")
+            raise InputError(
+                f"{preds2d}: missing key 'keypoints2d_gt' (JDR needs the 2D ground truth, e.g. from `ppp simulate`)"
+            )
         same_skeleton(p2.skeleton, preds2d)
         same_frames(p2.keypoints2d.shape[0], preds2d, "keypoints2d")
         same_index(p2.frame_index, preds2d)

@@ -70,8 +70,14 @@ class AngleSpec:
 
     def to_dict(self, skeleton: Skeleton) -> dict:
         n = skeleton.joint_names
-        return {"name": self.name, "kind": self.kind, "side": self.side, "torso": self.torso,
-                "parent": [n[i] for i in self.parent], "child": [n[i] for i in self.child]}
+        return {
+            "name": self.name,
+            "kind": self.kind,
+            "side": self.side,
+            "torso": self.torso,
+            "parent": [n[i] for i in self.parent],
+            "child": [n[i] for i in self.child],
+        }
 
 
 def _side(skeleton: Skeleton, j: int) -> int:

@@ -62,8 +62,15 @@ class BoneStats:
 
     def to_arrays(self) -> dict:
         self._check()
-        d = {"median": self.median_, "mad": self.mad_, "spread": self.spread_, "q01": self.q01_, "q99": self.q99_,
-             "n_samples": self.n_samples_, "units": "mm"}
+        d = {
+            "median": self.median_,
+            "mad": self.mad_,
+            "spread": self.spread_,
+            "q01": self.q01_,
+            "q99": self.q99_,
+            "n_samples": self.n_samples_,
+            "units": "mm",
+        }
         if self.bone_names is not None:
             d["names"] = np.array(self.bone_names)
         return d

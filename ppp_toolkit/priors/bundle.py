@@ -70,22 +70,43 @@ class HopPCA:
             sigma2 = self.noise_variance
         else:  # every stored direction kept: what the stored total leaves over
             sigma2 = max(0.0, float(self.total_variance - ev.sum())) / max(1, self.mean.shape[0] - ev.size)
-        return HopPCA(self.hop, self.mean, self.components[:D], self.explained_variance[:D],
-                      self.explained_variance_ratio[:D], self.total_variance, self.n_samples, sigma2)
+        return HopPCA(
+            self.hop,
+            self.mean,
+            self.components[:D],
+            self.explained_variance[:D],
+            self.explained_variance_ratio[:D],
+            self.total_variance,
+            self.n_samples,
+            sigma2,
+        )
 
     def to_arrays(self) -> dict:
-        return {"mean": self.mean, "components": self.components, "explained_variance": self.explained_variance,
-                "explained_variance_ratio": self.explained_variance_ratio,
-                "total_variance": np.float64(self.total_variance), "n_samples": np.int64(self.n_samples)}
+        return {
+            "mean": self.mean,
+            "components": self.components,
+            "explained_variance": self.explained_variance,
+            "explained_variance_ratio": self.explained_variance_ratio,
+            "total_variance": np.float64(self.total_variance),
+            "n_samples": np.int64(self.n_samples),
+        }
 
     @classmethod
     def from_arrays(cls, hop: int, d: dict) -> "HopPCA":
-        h = cls(hop, np.asarray(d["mean"], float), np.asarray(d["components"], float),
-                np.asarray(d["explained_variance"], float), np.asarray(d["explained_variance_ratio"], float),
-                float(d["total_variance"]), int(d["n_samples"]))
+        h = cls(
+            hop,
+            np.asarray(d["mean"], float),
+            np.asarray(d["components"], float),
+            np.asarray(d["explained_variance"], float),
+            np.asarray(d["explained_variance_ratio"], float),
+            float(d["total_variance"]),
+            int(d["n_samples"]),
+        )
         n = h.mean.shape
         if h.mean.ndim != 1 or h.components.ndim != 2 or h.components.shape[1] != n[0]:
-            raise InputError(f"hop {hop}: expected mean (3K,) and components (D, 3K); got {h.mean.shape} and {h.components.shape}")
+            raise InputError(
+                f"hop {hop}: expected mean (3K,) and components (D, 3K); got {h.mean.shape} and {h.components.shape}"
+            )
         D = h.components.shape[0]
         for key in ("explained_variance", "explained_variance_ratio"):
             if getattr(h, key).shape != (D,):
@@ -97,7 +118,7 @@ class HopPCA:
 class PriorBundle:
     skeleton: Skeleton
     pca: dict[int, HopPCA] = field(default_factory=dict)
-    dims: dict[int, int] = field(default_factory=dict)       # D_s used by default
+    dims: dict[int, int] = field(default_factory=dict)  # D_s used by default
     lambdas: dict[int, float] = field(default_factory=dict)  # default λ_s (tuned)
     params: dict = field(default_factory=dict)
     sections: dict[str, dict] = field(default_factory=dict)  # 'angles', 'bones', ...
@@ -127,8 +148,14 @@ class PriorBundle:
         from ..io.store import file_sha256
 
         sha = file_sha256(self.path) if self.path and Path(self.path).is_file() else None
-        return {"path": self.path, "sha256": sha, "skeleton": self.skeleton.name, "hops": self.hops,
-                "dims": {str(k): v for k, v in self.dims.items()}, "n_train_frames": self.n_train_frames}
+        return {
+            "path": self.path,
+            "sha256": sha,
+            "skeleton": self.skeleton.name,
+            "hops": self.hops,
+            "dims": {str(k): v for k, v in self.dims.items()},
+            "n_train_frames": self.n_train_frames,
+        }
 
     # ------------------------------------------------------------------ I/O
     def save(self, path) -> None:
@@ -237,7 +264,9 @@ def _read_group(g) -> dict:
             if isinstance(a, bytes):
                 a = a.decode("utf-8")
             elif isinstance(a, np.ndarray) and a.dtype.kind in ("O", "S"):
-                a = np.array([x.decode() if isinstance(x, bytes) else str(x) for x in a.ravel()], dtype=str).reshape(a.shape)
+                a = np.array([x.decode() if isinstance(x, bytes) else str(x) for x in a.ravel()], dtype=str).reshape(
+                    a.shape
+                )
             out[k] = a
     return out
 
@@ -261,7 +290,9 @@ def load_prior(path=None) -> PriorBundle:
     if path is None:
         ref = resources.files("ppp_toolkit").joinpath(f"data/{DEFAULT_PRIOR_NAME}")
         if not ref.is_file():
-            raise InputError("the default prior is not installed; build it with scripts/build_default_prior.sh or pass --prior")
+            raise InputError(
+                "the default prior is not installed; build it with scripts/build_default_prior.sh or pass --prior"
+            )
         path = Path(str(ref))
     path = Path(path)
     if not path.exists():
@@ -284,7 +315,9 @@ def load_prior(path=None) -> PriorBundle:
         try:
             ver = int(f.attrs["format_version"])
         except (TypeError, ValueError):
-            raise InputError(f"{path}: attribute 'format_version' is {f.attrs['format_version']!r}, expected an integer") from None
+            raise InputError(
+                f"{path}: attribute 'format_version' is {f.attrs['format_version']!r}, expected an integer"
+            ) from None
         if ver > FORMAT_VERSION:
             raise InputError(
                 f"{path}: prior format version {ver} is newer than this toolkit understands "
@@ -315,8 +348,13 @@ def load_prior(path=None) -> PriorBundle:
         except (ValueError, TypeError, AttributeError) as e:
             raise InputError(f"{path}: attributes 'dims' / 'lambdas': expected {{hop: value}} ({e})") from None
         return PriorBundle(
-            skeleton=sk, pca=pca, dims=dims, lambdas=lambdas,
-            params=_attr_json(f, "params", {}, path), sections=sections,
+            skeleton=sk,
+            pca=pca,
+            dims=dims,
+            lambdas=lambdas,
+            params=_attr_json(f, "params", {}, path),
+            sections=sections,
             n_train_frames=int(f.attrs.get("n_train_frames", 0)),
-            provenance=_attr_json(f, "provenance", {}, path), path=str(path),
+            provenance=_attr_json(f, "provenance", {}, path),
+            path=str(path),
         )

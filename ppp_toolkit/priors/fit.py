@@ -28,8 +28,8 @@ from typing import Callable
 import numpy as np
 
 from ..errors import DataError, InputError
-from ..types import Poses
 from ..skeleton import Skeleton, load_skeleton
+from ..types import Poses
 from .bundle import FORMAT_VERSION, PriorBundle
 from .canonical import to_canonical
 from .pca import MomentAccumulator, feature_size, hop_features, pca_from_moments
@@ -149,7 +149,9 @@ def validate_hop_params(hops, dims, lambdas, skeleton):
         if int(D) != D or D < 1:
             raise InputError(f"dims: hop {h}: expected a positive integer, got {D}")
         if D > sizes[h]:
-            raise InputError(f"dims: hop {h}: D = {int(D)} exceeds the feature size 3K = {sizes[h]} of skeleton '{skeleton.name}'")
+            raise InputError(
+                f"dims: hop {h}: D = {int(D)} exceeds the feature size 3K = {sizes[h]} of skeleton '{skeleton.name}'"
+            )
     lam = per_hop(lambdas, "lambdas", lambda h: DEFAULT_LAMBDAS.get(h, DEFAULT_LAMBDA_OTHER))
     for h, v in lam.items():
         if not np.isfinite(v) or v < 0:
@@ -248,13 +250,25 @@ def fit_prior(
     pca = {h: pca_from_moments(accs[h], h) for h in hops}
     if not dims:
         dims = default_dims(pca)
-        params["dims_rule"] = {str(h): f"fewest components explaining >= {100 * DEFAULT_EXPLAINED.get(h, DEFAULT_EXPLAINED_OTHER):g} %"
-                               for h in hops}
+        params["dims_rule"] = {
+            str(h): f"fewest components explaining >= {100 * DEFAULT_EXPLAINED.get(h, DEFAULT_EXPLAINED_OTHER):g} %"
+            for h in hops
+        }
     sections: dict[str, dict] = {}
     for acc in extras:
         for name, sec in acc.finalize().items():
             if name == "pca" or name in sections:
-                raise InputError(f"extra accumulator {type(acc).__name__}: section '{name}' is reserved or already taken")
+                raise InputError(
+                    f"extra accumulator {type(acc).__name__}: section '{name}' is reserved or already taken"
+                )
             sections[name] = sec
-    return PriorBundle(skeleton=sk, pca=pca, dims=dims, lambdas=lams, params=params, sections=sections,
-                       n_train_frames=int(n_valid), provenance=provenance or {})
+    return PriorBundle(
+        skeleton=sk,
+        pca=pca,
+        dims=dims,
+        lambdas=lams,
+        params=params,
+        sections=sections,
+        n_train_frames=int(n_valid),
+        provenance=provenance or {},
+    )

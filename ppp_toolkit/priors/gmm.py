@@ -37,9 +37,17 @@ DEFAULT_BORDER_QUANTILE = 0.01
 
 
 class AngleGMM:
-    def __init__(self, n_components_range: tuple[int, int] = DEFAULT_RANGE, random_state: int = 0,
-                 max_samples: int = DEFAULT_MAX_SAMPLES, border_quantile: float = DEFAULT_BORDER_QUANTILE,
-                 reg_covar: float = 1e-4, max_iter: int = 200, n_init: int = 1, bic_samples: int = 5000):
+    def __init__(
+        self,
+        n_components_range: tuple[int, int] = DEFAULT_RANGE,
+        random_state: int = 0,
+        max_samples: int = DEFAULT_MAX_SAMPLES,
+        border_quantile: float = DEFAULT_BORDER_QUANTILE,
+        reg_covar: float = 1e-4,
+        max_iter: int = 200,
+        n_init: int = 1,
+        bic_samples: int = 5000,
+    ):
         self.n_components_range = n_components_range
         self.random_state = random_state
         self.max_samples = max_samples
@@ -68,15 +76,26 @@ class AngleGMM:
         hi = min(hi, max(lo, len(X) // 10))
         if len(X) < max(lo * 4, 10):
             raise InputError(f"gmm: need at least {max(lo * 4, 10)} finite angles to fit, got {len(X)}")
+
         def gm(k, data):
             # one thread: on 3-D features the BLAS/OpenMP start-up costs far more than it saves
             # (measured 0.4 s vs 2.5 s per 8-component fit of 20k samples on 2 busy cores)
             with threadpool_limits(1):
-                return GaussianMixture(k, covariance_type="full", reg_covar=self.reg_covar, max_iter=self.max_iter,
-                                       n_init=self.n_init, random_state=self.random_state).fit(data)
+                return GaussianMixture(
+                    k,
+                    covariance_type="full",
+                    reg_covar=self.reg_covar,
+                    max_iter=self.max_iter,
+                    n_init=self.n_init,
+                    random_state=self.random_state,
+                ).fit(data)
 
         # BIC model selection on a seeded subset (bounded time), final fit on every sample
-        Xb = X if len(X) <= int(self.bic_samples) else X[np.sort(rng.choice(len(X), int(self.bic_samples), replace=False))]
+        Xb = (
+            X
+            if len(X) <= int(self.bic_samples)
+            else X[np.sort(rng.choice(len(X), int(self.bic_samples), replace=False))]
+        )
         best, bics = None, []
         for k in range(lo, hi + 1):
             g = gm(k, Xb)
@@ -98,8 +117,9 @@ class AngleGMM:
     def _prepare(self):
         L = np.linalg.cholesky(self.covariances_)  # (K, 3, 3)
         self._prec_chol = np.linalg.inv(L)  # L^-1, so (x - mu) L^-T is whitened
-        self._log_norm = (np.log(self.weights_) - 0.5 * 3 * np.log(2 * np.pi)
-                          - np.log(np.diagonal(L, axis1=1, axis2=2)).sum(-1))
+        self._log_norm = (
+            np.log(self.weights_) - 0.5 * 3 * np.log(2 * np.pi) - np.log(np.diagonal(L, axis1=1, axis2=2)).sum(-1)
+        )
 
     def _check(self):
         if not hasattr(self, "weights_"):
@@ -127,17 +147,30 @@ class AngleGMM:
 
     # ------------------------------------------------------------------ I/O
     def get_params(self) -> dict:
-        return {"n_components_range": [int(x) for x in self.n_components_range], "random_state": self.random_state,
-                "max_samples": int(self.max_samples), "border_quantile": float(self.border_quantile),
-                "reg_covar": float(self.reg_covar), "max_iter": int(self.max_iter), "n_init": int(self.n_init),
-                "bic_samples": int(self.bic_samples)}
+        return {
+            "n_components_range": [int(x) for x in self.n_components_range],
+            "random_state": self.random_state,
+            "max_samples": int(self.max_samples),
+            "border_quantile": float(self.border_quantile),
+            "reg_covar": float(self.reg_covar),
+            "max_iter": int(self.max_iter),
+            "n_init": int(self.n_init),
+            "bic_samples": int(self.bic_samples),
+        }
 
     def to_arrays(self) -> dict:
         self._check()
-        return {"weights": self.weights_, "means": self.means_, "covariances": self.covariances_,
-                "n_components": np.int64(self.n_components_), "bic": self.bic_, "border_a": np.float64(self.border_a_),
-                "border_quantile": np.float64(self.border_quantile), "n_samples": np.int64(self.n_samples_),
-                "features": "sin_theta,sin_phi,cos_phi"}
+        return {
+            "weights": self.weights_,
+            "means": self.means_,
+            "covariances": self.covariances_,
+            "n_components": np.int64(self.n_components_),
+            "bic": self.bic_,
+            "border_a": np.float64(self.border_a_),
+            "border_quantile": np.float64(self.border_quantile),
+            "n_samples": np.int64(self.n_samples_),
+            "features": "sin_theta,sin_phi,cos_phi",
+        }
 
     @classmethod
     def from_arrays(cls, d: dict, where: str = "gmm") -> "AngleGMM":
@@ -151,8 +184,10 @@ class AngleGMM:
             raise InputError(f"{where}: missing key {e} (expected weights, means, covariances, border_a)") from None
         K = len(g.weights_)
         if g.means_.shape != (K, 3) or g.covariances_.shape != (K, 3, 3):
-            raise InputError(f"{where}: expected means (K, 3) and covariances (K, 3, 3) with K = {K}, "
-                             f"got {g.means_.shape} and {g.covariances_.shape}")
+            raise InputError(
+                f"{where}: expected means (K, 3) and covariances (K, 3, 3) with K = {K}, "
+                f"got {g.means_.shape} and {g.covariances_.shape}"
+            )
         g.n_components_ = K
         g.bic_ = np.asarray(d.get("bic", []), float)
         g.n_samples_ = int(d.get("n_samples", 0))

@@ -93,9 +93,14 @@ class OccupancyMatrix:
     bool, ``n_samples_`` int.
     """
 
-    def __init__(self, bin_deg: float = DEFAULT_BIN_DEG, closing_radius: int = DEFAULT_CLOSING_RADIUS,
-                 dilation_radius: int = DEFAULT_DILATION_RADIUS, min_count: int = DEFAULT_MIN_COUNT,
-                 join_poles: bool = True):
+    def __init__(
+        self,
+        bin_deg: float = DEFAULT_BIN_DEG,
+        closing_radius: int = DEFAULT_CLOSING_RADIUS,
+        dilation_radius: int = DEFAULT_DILATION_RADIUS,
+        min_count: int = DEFAULT_MIN_COUNT,
+        join_poles: bool = True,
+    ):
         self.bin_deg = bin_deg
         self.closing_radius = closing_radius
         self.dilation_radius = dilation_radius
@@ -176,14 +181,21 @@ class OccupancyMatrix:
 
     # ------------------------------------------------------------------ I/O
     def get_params(self) -> dict:
-        return {"bin_deg": float(self.bin_deg), "closing_radius": int(self.closing_radius),
-                "dilation_radius": int(self.dilation_radius), "min_count": int(self.min_count),
-                "join_poles": bool(self.join_poles)}
+        return {
+            "bin_deg": float(self.bin_deg),
+            "closing_radius": int(self.closing_radius),
+            "dilation_radius": int(self.dilation_radius),
+            "min_count": int(self.min_count),
+            "join_poles": bool(self.join_poles),
+        }
 
     def to_arrays(self) -> dict:
         self._check()
-        d = {"occupied": self.occupied_.astype(np.uint8), "counts": self.counts_.astype(np.int64),
-             "n_samples": np.int64(self.n_samples_)}
+        d = {
+            "occupied": self.occupied_.astype(np.uint8),
+            "counts": self.counts_.astype(np.int64),
+            "n_samples": np.int64(self.n_samples_),
+        }
         d.update({k: np.asarray(v) for k, v in self.get_params().items()})
         d["join_poles"] = np.uint8(self.join_poles)
         return d
@@ -191,15 +203,24 @@ class OccupancyMatrix:
     @classmethod
     def from_arrays(cls, d: dict, where: str = "occupancy") -> "OccupancyMatrix":
         try:
-            o = cls(float(d["bin_deg"]), int(d["closing_radius"]), int(d["dilation_radius"]), int(d["min_count"]),
-                    bool(d.get("join_poles", 1)))
+            o = cls(
+                float(d["bin_deg"]),
+                int(d["closing_radius"]),
+                int(d["dilation_radius"]),
+                int(d["min_count"]),
+                bool(d.get("join_poles", 1)),
+            )
             occ = np.asarray(d["occupied"]).astype(bool)
             counts = np.asarray(d["counts"]).astype(np.int64)
         except KeyError as e:
-            raise InputError(f"{where}: missing key {e} (expected occupied, counts, bin_deg, closing_radius, dilation_radius, min_count)") from None
+            raise InputError(
+                f"{where}: missing key {e} (expected occupied, counts, bin_deg, closing_radius, dilation_radius, min_count)"
+            ) from None
         nt, npf = o._grid()
         if occ.shape != (nt, npf) or counts.shape != (nt, npf):
-            raise InputError(f"{where}: expected occupancy of shape ({nt}, {npf}) for bin_deg {o.bin_deg}, got {occ.shape}")
+            raise InputError(
+                f"{where}: expected occupancy of shape ({nt}, {npf}) for bin_deg {o.bin_deg}, got {occ.shape}"
+            )
         o.occupied_, o.counts_ = occ, counts
         o.n_samples_ = int(d.get("n_samples", counts.sum()))
         return o

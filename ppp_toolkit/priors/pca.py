@@ -102,8 +102,15 @@ def pca_from_moments(acc: MomentAccumulator, hop: int) -> HopPCA:
     comps = comps * signs[:, None]
     total = float(np.trace(cov))
     ratio = w / total if total > 0 else np.zeros_like(w)
-    return HopPCA(hop=hop, mean=acc.mean(), components=comps, explained_variance=w,
-                  explained_variance_ratio=ratio, total_variance=total, n_samples=int(acc.n))
+    return HopPCA(
+        hop=hop,
+        mean=acc.mean(),
+        components=comps,
+        explained_variance=w,
+        explained_variance_ratio=ratio,
+        total_variance=total,
+        n_samples=int(acc.n),
+    )
 
 
 def _sign_probe(n: int) -> np.ndarray:

@@ -35,8 +35,13 @@ from ..skeleton import Skeleton
 from .angles import ANGLES_VERSION, angle_definition, angle_specs, joint_angles
 from .bones import BoneStats, bone_lengths
 from .gmm import DEFAULT_BORDER_QUANTILE, DEFAULT_MAX_SAMPLES, AngleGMM
-from .occupancy import (DEFAULT_BIN_DEG, DEFAULT_CLOSING_RADIUS, DEFAULT_DILATION_RADIUS, DEFAULT_MIN_COUNT,
-                        OccupancyMatrix)
+from .occupancy import (
+    DEFAULT_BIN_DEG,
+    DEFAULT_CLOSING_RADIUS,
+    DEFAULT_DILATION_RADIUS,
+    DEFAULT_MIN_COUNT,
+    OccupancyMatrix,
+)
 
 SECTIONS = ("angles", "occupancy", "gmm", "bones")
 
@@ -77,8 +82,16 @@ class PlausibilityParams:
         p = cls(**kw)
         p.bin_deg, p.gmm_border_quantile = float(p.bin_deg), float(p.gmm_border_quantile)
         p.join_poles, p.mirror = bool(p.join_poles), bool(p.mirror)
-        for k in ("closing_radius", "dilation_radius", "min_count", "gmm_min_components", "gmm_max_components",
-                  "gmm_max_samples", "bone_reservoir", "random_state"):
+        for k in (
+            "closing_radius",
+            "dilation_radius",
+            "min_count",
+            "gmm_min_components",
+            "gmm_max_components",
+            "gmm_max_samples",
+            "bone_reservoir",
+            "random_state",
+        ):
             setattr(p, k, int(getattr(p, k)))
         return p
 
@@ -99,7 +112,7 @@ class Reservoir:
         filled = min(self.seen, self.cap)
         take = min(self.cap - filled, n)
         if take > 0:
-            self.data[filled:filled + take] = rows[:take]
+            self.data[filled : filled + take] = rows[:take]
         rest = rows[take:]
         if len(rest):
             idx = self.seen + take + np.arange(len(rest))  # global index of each row
@@ -128,8 +141,10 @@ class PlausibilityAccumulator:
         p = self.params
         self.specs = angle_specs(skeleton)
         rng = np.random.default_rng(p.random_state)
-        self.occupancy = [OccupancyMatrix(p.bin_deg, p.closing_radius, p.dilation_radius, p.min_count, p.join_poles)
-                          for _ in self.specs]
+        self.occupancy = [
+            OccupancyMatrix(p.bin_deg, p.closing_radius, p.dilation_radius, p.min_count, p.join_poles)
+            for _ in self.specs
+        ]
         for o in self.occupancy:
             o._grid()  # validate the parameters now, not after a long pass over the data
         self.angle_samples = [Reservoir(p.gmm_max_samples, (2,), rng) for _ in self.specs]
@@ -161,16 +176,21 @@ class PlausibilityAccumulator:
             if not hasattr(o, "occupied_"):
                 raise InputError(f"plausibility prior: joint '{s.name}' has no finite angle in the training poses")
             occ[s.name] = o.to_arrays()
-            g = AngleGMM((p.gmm_min_components, p.gmm_max_components), p.random_state, p.gmm_max_samples,
-                         p.gmm_border_quantile).fit(r.sample())
+            g = AngleGMM(
+                (p.gmm_min_components, p.gmm_max_components), p.random_state, p.gmm_max_samples, p.gmm_border_quantile
+            ).fit(r.sample())
             gmm[s.name] = g.to_arrays()
         if self.bone_samples.seen == 0:
             raise InputError("plausibility prior: no training frame with all bones finite")
         bones = BoneStats(self.skeleton.bone_names).fit(self.bone_samples.sample())
         return {
-            "angles": {"definition": json.dumps(angle_definition(self.skeleton)), "version": np.int64(ANGLES_VERSION),
-                       "joint_names": np.array(names), "params": json.dumps(asdict(p)),
-                       "n_frames": np.int64(self.n_frames)},
+            "angles": {
+                "definition": json.dumps(angle_definition(self.skeleton)),
+                "version": np.int64(ANGLES_VERSION),
+                "joint_names": np.array(names),
+                "params": json.dumps(asdict(p)),
+                "n_frames": np.int64(self.n_frames),
+            },
             "occupancy": occ,
             "gmm": gmm,
             "bones": bones.to_arrays(),
@@ -182,7 +202,7 @@ def fit_plausibility(joints3d: np.ndarray, skeleton: Skeleton, params=None, batc
     acc = PlausibilityAccumulator(skeleton, params)
     X = np.asarray(joints3d, dtype=float)
     for i in range(0, len(X), batch):
-        acc.update(X[i:i + batch])
+        acc.update(X[i : i + batch])
     return acc.finalize()
 
 
@@ -214,13 +234,17 @@ class PlausibilityPrior:
         ang = sections["angles"]
         ver = int(ang.get("version", -1))
         if ver != ANGLES_VERSION:
-            raise InputError(f"prior {source}: angles section version {ver}, this toolkit computes version "
-                             f"{ANGLES_VERSION}; refit the prior")
+            raise InputError(
+                f"prior {source}: angles section version {ver}, this toolkit computes version "
+                f"{ANGLES_VERSION}; refit the prior"
+            )
         want = angle_definition(skeleton)
         got = json.loads(str(ang["definition"]))
         if got != want:
-            raise InputError(f"prior {source}: its joint-angle definition differs from the skeleton "
-                             f"'{skeleton.name}' used for scoring; refit the prior")
+            raise InputError(
+                f"prior {source}: its joint-angle definition differs from the skeleton "
+                f"'{skeleton.name}' used for scoring; refit the prior"
+            )
         names = tuple(s["name"] for s in want["joints"])
         occ, gmm = [], []
         for n in names:
@@ -229,7 +253,9 @@ class PlausibilityPrior:
             occ.append(OccupancyMatrix.from_arrays(sections["occupancy"][n], where=f"prior {source}: occupancy/{n}"))
             g = sections.get("gmm", {}).get(n)
             gmm.append(AngleGMM.from_arrays(g, where=f"prior {source}: gmm/{n}") if g is not None else None)
-        bones = BoneStats.from_arrays(sections["bones"], where=f"prior {source}: bones") if "bones" in sections else None
+        bones = (
+            BoneStats.from_arrays(sections["bones"], where=f"prior {source}: bones") if "bones" in sections else None
+        )
         params = json.loads(str(ang["params"])) if "params" in ang else {}
         return cls(skeleton, names, occ, gmm, bones, params, source)
 
@@ -259,5 +285,8 @@ class PlausibilityPrior:
         return out
 
     def identity(self) -> dict:
-        return {"joints": list(self.joint_names), "params": self.params,
-                "bin_deg": float(self.occupancy[0].bin_deg) if self.occupancy else None}
+        return {
+            "joints": list(self.joint_names),
+            "params": self.params,
+            "bin_deg": float(self.occupancy[0].bin_deg) if self.occupancy else None,
+        }

@@ -21,8 +21,13 @@ from torch import nn
 
 from ..errors import InputError
 
-DEPTHS = {18: ("basic", [2, 2, 2, 2]), 34: ("basic", [3, 4, 6, 3]), 50: ("bottleneck", [3, 4, 6, 3]),
-          101: ("bottleneck", [3, 4, 23, 3]), 152: ("bottleneck", [3, 8, 36, 3])}
+DEPTHS = {
+    18: ("basic", [2, 2, 2, 2]),
+    34: ("basic", [3, 4, 6, 3]),
+    50: ("bottleneck", [3, 4, 6, 3]),
+    101: ("bottleneck", [3, 4, 23, 3]),
+    152: ("bottleneck", [3, 8, 36, 3]),
+}
 
 
 class BasicBlock(nn.Module):
@@ -87,8 +92,11 @@ class SimpleBaseline(nn.Module):
         self.layer4 = self._make_layer(block, 512, layers[3], 2)
         mods, c = [], self.inplanes
         for _ in range(3):
-            mods += [nn.ConvTranspose2d(c, deconv_channels, 4, 2, 1, output_padding=0, bias=False),
-                     nn.BatchNorm2d(deconv_channels), nn.ReLU(inplace=True)]
+            mods += [
+                nn.ConvTranspose2d(c, deconv_channels, 4, 2, 1, output_padding=0, bias=False),
+                nn.BatchNorm2d(deconv_channels),
+                nn.ReLU(inplace=True),
+            ]
             c = deconv_channels
         self.deconv_layers = nn.Sequential(*mods)
         self.final_layer = nn.Conv2d(deconv_channels, n_joints, 1)
@@ -97,8 +105,10 @@ class SimpleBaseline(nn.Module):
     def _make_layer(self, block, planes, blocks, stride=1):
         down = None
         if stride != 1 or self.inplanes != planes * block.expansion:
-            down = nn.Sequential(nn.Conv2d(self.inplanes, planes * block.expansion, 1, stride, bias=False),
-                                 nn.BatchNorm2d(planes * block.expansion))
+            down = nn.Sequential(
+                nn.Conv2d(self.inplanes, planes * block.expansion, 1, stride, bias=False),
+                nn.BatchNorm2d(planes * block.expansion),
+            )
         layers = [block(self.inplanes, planes, stride, down)]
         self.inplanes = planes * block.expansion
         layers += [block(self.inplanes, planes) for _ in range(1, blocks)]
@@ -170,24 +180,31 @@ def load_backbone(path, depth: int = 50, n_joints: int = 17) -> nn.Module:
     except Exception as e:
         raise InputError(f"{p}: neither a TorchScript file nor a torch state dict ({type(e).__name__}: {e})") from None
     if not isinstance(sd, dict):
-        raise InputError(f"{p}: expected a state dict (a mapping of parameter names to tensors), got {type(sd).__name__}")
+        raise InputError(
+            f"{p}: expected a state dict (a mapping of parameter names to tensors), got {type(sd).__name__}"
+        )
     sd = _strip(sd)
     fw = sd.get("final_layer.weight")
     if fw is None:
         raise InputError(f"{p}: not a SimpleBaseline state dict (no key 'final_layer.weight')")
     if fw.shape[0] != n_joints:
-        raise InputError(f"{p}: key 'final_layer.weight': the network predicts {fw.shape[0]} joints, expected {n_joints}")
+        raise InputError(
+            f"{p}: key 'final_layer.weight': the network predicts {fw.shape[0]} joints, expected {n_joints}"
+        )
     net = SimpleBaseline(depth, n_joints, deconv_channels=fw.shape[1])
     try:
         missing, unexpected = net.load_state_dict(sd, strict=False)
     except RuntimeError as e:
         first = [ln.strip() for ln in str(e).splitlines() if "size mismatch" in ln][:1]
-        raise InputError(f"{p}: weights do not fit a ResNet-{depth} SimpleBaseline ({first[0] if first else e}); "
-                         "is --depth right?") from None
+        raise InputError(
+            f"{p}: weights do not fit a ResNet-{depth} SimpleBaseline ({first[0] if first else e}); is --depth right?"
+        ) from None
     if missing or unexpected:
-        raise InputError(f"{p}: weights do not fit a ResNet-{depth} SimpleBaseline "
-                         f"(missing {missing[:3]}{'...' if len(missing) > 3 else ''}, "
-                         f"unexpected {unexpected[:3]}{'...' if len(unexpected) > 3 else ''}); is --depth right?")
+        raise InputError(
+            f"{p}: weights do not fit a ResNet-{depth} SimpleBaseline "
+            f"(missing {missing[:3]}{'...' if len(missing) > 3 else ''}, "
+            f"unexpected {unexpected[:3]}{'...' if len(unexpected) > 3 else ''}); is --depth right?"
+        )
     return net
 
 
@@ -208,7 +225,7 @@ def run_backbone(net: nn.Module, crops, batch: int = 16):
     net.eval()
     hms, feats = [], []
     for s in range(0, x.shape[0], batch):
-        h, f = net(x[s:s + batch])
+        h, f = net(x[s : s + batch])
         hms.append(h.numpy())
         feats.append(f.numpy())
     return np.concatenate(hms), np.concatenate(feats)

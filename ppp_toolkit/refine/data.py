@@ -21,12 +21,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..cameras import Rig, UNIT_SCALE_TO_MM, unit_scale
+from ..cameras import UNIT_SCALE_TO_MM, Rig, unit_scale
 from ..errors import InputError
 from ..io.formats import skeleton_entry
-from ..types import Predictions, float_array, per_frame_labels
-from ..io.store import get_json, get_str, provenance as make_provenance, read_arrays, write_arrays
+from ..io.store import get_json, get_str, read_arrays, write_arrays
+from ..io.store import provenance as make_provenance
 from ..skeleton import Skeleton, resolve_skeleton
+from ..types import Predictions, float_array, per_frame_labels
 
 FORMAT = "ppp-heatmaps"
 ASPECT_RTOL = 0.02
@@ -68,11 +69,27 @@ class HeatmapData:
     def select(self, idx) -> "HeatmapData":
         idx = np.asarray(idx)
         s = lambda a: None if a is None else a[idx]  # noqa: E731
-        extra = {k: (v[idx] if isinstance(v, np.ndarray) and v.shape[:1] == (self.n_frames,) else v)
-                 for k, v in self.extra.items()}
-        return HeatmapData(self.heatmaps[idx], self.crop[idx], self.rig, self.skeleton, s(self.features),
-                           s(self.keypoints2d_gt), s(self.joints3d_gt), s(self.keypoints2d), s(self.subject),
-                           s(self.action), s(self.frame_index), self.fps, extra, dict(self.meta), dict(self.provenance))
+        extra = {
+            k: (v[idx] if isinstance(v, np.ndarray) and v.shape[:1] == (self.n_frames,) else v)
+            for k, v in self.extra.items()
+        }
+        return HeatmapData(
+            self.heatmaps[idx],
+            self.crop[idx],
+            self.rig,
+            self.skeleton,
+            s(self.features),
+            s(self.keypoints2d_gt),
+            s(self.joints3d_gt),
+            s(self.keypoints2d),
+            s(self.subject),
+            s(self.action),
+            s(self.frame_index),
+            self.fps,
+            extra,
+            dict(self.meta),
+            dict(self.provenance),
+        )
 
 
 def validate_crops(crop: np.ndarray, hw: tuple[int, int], where: str = "") -> None:
@@ -84,8 +101,10 @@ def validate_crops(crop: np.ndarray, hw: tuple[int, int], where: str = "") -> No
         raise InputError(f"{where}key 'crop': contains NaN or infinite values")
     if np.any(w <= 0) or np.any(h <= 0):
         f, v = np.argwhere((w <= 0) | (h <= 0))[0]
-        raise InputError(f"{where}key 'crop': frame {f}, view {v}: box {crop[f, v].tolist()} has no area "
-                         "(expected [x0, y0, x1, y1] with x1 > x0, y1 > y0)")
+        raise InputError(
+            f"{where}key 'crop': frame {f}, view {v}: box {crop[f, v].tolist()} has no area "
+            "(expected [x0, y0, x1, y1] with x1 > x0, y1 > y0)"
+        )
     ratio = (w / h) / (W / H)
     bad = np.abs(ratio - 1) > ASPECT_RTOL
     if np.any(bad):
@@ -103,21 +122,26 @@ def write_heatmaps(path, d: HeatmapData, prov: dict | None = None, float16: bool
     H, W = d.hw
     data = dict(d.rig.to_arrays())
     s = unit_scale("mm", d.rig.units)
-    data.update({
-        "format": FORMAT,
-        "heatmaps": d.heatmaps.astype(dt),
-        "crop": d.crop.astype(np.float64),
-        "heatmap_size": np.array([W, H], dtype=np.int64),
-        "features": None if d.features is None else d.features.astype(dt),
-        "skeleton": skeleton_entry(d.skeleton),
-        "joint_names": np.array(d.skeleton.joint_names),
-        "keypoints2d_gt": d.keypoints2d_gt,
-        "joints3d_gt": None if d.joints3d_gt is None else d.joints3d_gt * s,
-        "keypoints2d": d.keypoints2d,
-        "subject": d.subject, "action": d.action, "frame_index": d.frame_index,
-        "fps": np.float64(d.fps), "meta": d.meta or {},
-        "provenance": prov if prov is not None else (d.provenance or make_provenance()),
-    })
+    data.update(
+        {
+            "format": FORMAT,
+            "heatmaps": d.heatmaps.astype(dt),
+            "crop": d.crop.astype(np.float64),
+            "heatmap_size": np.array([W, H], dtype=np.int64),
+            "features": None if d.features is None else d.features.astype(dt),
+            "skeleton": skeleton_entry(d.skeleton),
+            "joint_names": np.array(d.skeleton.joint_names),
+            "keypoints2d_gt": d.keypoints2d_gt,
+            "joints3d_gt": None if d.joints3d_gt is None else d.joints3d_gt * s,
+            "keypoints2d": d.keypoints2d,
+            "subject": d.subject,
+            "action": d.action,
+            "frame_index": d.frame_index,
+            "fps": np.float64(d.fps),
+            "meta": d.meta or {},
+            "provenance": prov if prov is not None else (d.provenance or make_provenance()),
+        }
+    )
     for k, v in d.extra.items():
         data.setdefault(k, v)
     write_arrays(path, data)
@@ -131,7 +155,9 @@ def read_heatmaps(path) -> HeatmapData:
         raise InputError(f"{where}missing key 'heatmaps' (expected shape (F, V, J, H, W)); is this a heatmap file?")
     hm = d["heatmaps"]
     if hm.ndim != 5 or not np.issubdtype(hm.dtype, np.floating):
-        raise InputError(f"{where}key 'heatmaps': expected a float array of shape (F, V, J, H, W), got {hm.dtype} {hm.shape}")
+        raise InputError(
+            f"{where}key 'heatmaps': expected a float array of shape (F, V, J, H, W), got {hm.dtype} {hm.shape}"
+        )
     F, V, J, H, W = hm.shape
     if V < 2:
         raise InputError(f"{where}key 'heatmaps': need at least 2 views, got V = {V}")
@@ -142,8 +168,10 @@ def read_heatmaps(path) -> HeatmapData:
     if "heatmap_size" in d:
         hs = np.asarray(d["heatmap_size"]).reshape(-1)
         if hs.shape != (2,) or int(hs[0]) != W or int(hs[1]) != H:
-            raise InputError(f"{where}key 'heatmap_size': the crop info says heatmaps of {hs.tolist()} (W, H), "
-                             f"but key 'heatmaps' is {W} x {H} (shape {hm.shape})")
+            raise InputError(
+                f"{where}key 'heatmap_size': the crop info says heatmaps of {hs.tolist()} (W, H), "
+                f"but key 'heatmaps' is {W} x {H} (shape {hm.shape})"
+            )
     validate_crops(crop, (H, W), where)
     feats = None
     if "features" in d:
@@ -151,8 +179,10 @@ def read_heatmaps(path) -> HeatmapData:
         if fe.ndim != 5 or fe.shape[:2] != (F, V):
             raise InputError(f"{where}key 'features': expected shape ({F}, {V}, C, H', W'), got {fe.shape}")
         if abs((fe.shape[4] / fe.shape[3]) / (W / H) - 1) > ASPECT_RTOL:
-            raise InputError(f"{where}key 'features': maps of {fe.shape[4]} x {fe.shape[3]} do not cover the same crop "
-                             f"as the {W} x {H} heatmaps (aspect differs)")
+            raise InputError(
+                f"{where}key 'features': maps of {fe.shape[4]} x {fe.shape[3]} do not cover the same crop "
+                f"as the {W} x {H} heatmaps (aspect differs)"
+            )
         feats = fe.astype(np.float32)
         if not np.all(np.isfinite(feats)):
             raise InputError(f"{where}key 'features': contains NaN or infinite values")
@@ -177,14 +207,49 @@ def read_heatmaps(path) -> HeatmapData:
     gt2 = float_array(d, "keypoints2d_gt", (F, V, J, 2), path) if "keypoints2d_gt" in d else None
     gt3 = float_array(d, "joints3d_gt", (F, J, 3), path) * unit_scale(units, "mm") if "joints3d_gt" in d else None
     kp = float_array(d, "keypoints2d", (F, V, J, 2), path) if "keypoints2d" in d else None
-    standard = {"format", "heatmaps", "crop", "heatmap_size", "features", "K", "R", "t", "dist", "image_size",
-                "camera_names", "units", "skeleton", "joint_names", "keypoints2d_gt", "joints3d_gt", "keypoints2d",
-                "subject", "action", "frame_index", "fps", "meta", "provenance"}
+    standard = {
+        "format",
+        "heatmaps",
+        "crop",
+        "heatmap_size",
+        "features",
+        "K",
+        "R",
+        "t",
+        "dist",
+        "image_size",
+        "camera_names",
+        "units",
+        "skeleton",
+        "joint_names",
+        "keypoints2d_gt",
+        "joints3d_gt",
+        "keypoints2d",
+        "subject",
+        "action",
+        "frame_index",
+        "fps",
+        "meta",
+        "provenance",
+    }
     extra = {k: v for k, v in d.items() if k not in standard}
-    return HeatmapData(hm, crop, rig, sk, feats, gt2, gt3, kp,
-                       per_frame_labels(d, "subject", F, path, "str"), per_frame_labels(d, "action", F, path, "str"),
-                       per_frame_labels(d, "frame_index", F, path, "int"), float(d["fps"]) if "fps" in d else 30.0,
-                       extra, get_json(d, "meta", path, {}), get_json(d, "provenance", path, {}))
+    return HeatmapData(
+        hm,
+        crop,
+        rig,
+        sk,
+        feats,
+        gt2,
+        gt3,
+        kp,
+        per_frame_labels(d, "subject", F, path, "str"),
+        per_frame_labels(d, "action", F, path, "str"),
+        per_frame_labels(d, "frame_index", F, path, "int"),
+        float(d["fps"]) if "fps" in d else 30.0,
+        extra,
+        get_json(d, "meta", path, {}),
+        get_json(d, "provenance", path, {}),
+    )
 
 
 # ---------------------------------------------------------------------- the benchmark
@@ -221,7 +286,6 @@ def boxes_from_keypoints(kp, image_size=None, margin: float = 0.25, aspect: floa
             full = np.broadcast_to(np.array([0, 0, min_size, min_size / aspect]), box.shape)
         box = np.where(bad[..., None], full, box)
     return box
-
 
 
 @dataclass
@@ -287,8 +351,13 @@ def image_to_cells(uv: np.ndarray, crop: np.ndarray, H: int, W: int) -> np.ndarr
 def cells_to_image(xy: np.ndarray, crop: np.ndarray, H: int, W: int) -> np.ndarray:
     sx = (crop[..., 2] - crop[..., 0]) / W
     sy = (crop[..., 3] - crop[..., 1]) / H
-    return np.stack([crop[..., None, 0] + (xy[..., 0] + 0.5) * sx[..., None],
-                     crop[..., None, 1] + (xy[..., 1] + 0.5) * sy[..., None]], -1)
+    return np.stack(
+        [
+            crop[..., None, 0] + (xy[..., 0] + 0.5) * sx[..., None],
+            crop[..., None, 1] + (xy[..., 1] + 0.5) * sy[..., None],
+        ],
+        -1,
+    )
 
 
 def render_benchmark(pred: Predictions, params: RenderParams | None = None, seed: int = 0) -> HeatmapData:
@@ -300,8 +369,10 @@ def render_benchmark(pred: Predictions, params: RenderParams | None = None, seed
 
     p = params or RenderParams()
     if pred.keypoints2d_gt is None:
-        raise InputError("make-heatmaps: the predictions file has no 'keypoints2d_gt' (true 2D keypoints); the "
-                         "benchmark renders features at the true locations (use `ppp simulate` output)")
+        raise InputError(
+            "make-heatmaps: the predictions file has no 'keypoints2d_gt' (true 2D keypoints); the "
+            "benchmark renders features at the true locations (use `ppp simulate` output)"
+        )
     if p.size < 8:
         raise InputError(f"make-heatmaps: --size must be at least 8 cells, got {p.size}")
     F, V, J, _ = pred.keypoints2d.shape
@@ -337,5 +408,19 @@ def render_benchmark(pred: Predictions, params: RenderParams | None = None, seed
     if "sim_errors" in pred.extra:
         extra["sim_errors"] = np.asarray(pred.extra["sim_errors"])
     meta = {"benchmark": True, "render": p.to_dict(), "seed": int(seed), "source_meta": pred.meta}
-    return HeatmapData(hm, crop, pred.rig, pred.skeleton, feats, gt, pred.joints3d_gt, kp, pred.subject,
-                       pred.action, pred.frame_index, pred.fps, extra, meta)
+    return HeatmapData(
+        hm,
+        crop,
+        pred.rig,
+        pred.skeleton,
+        feats,
+        gt,
+        pred.joints3d_gt,
+        kp,
+        pred.subject,
+        pred.action,
+        pred.frame_index,
+        pred.fps,
+        extra,
+        meta,
+    )

@@ -39,8 +39,14 @@ def cell_rays(crop: torch.Tensor, hw: tuple[int, int], rig: TorchRig) -> torch.T
     return pixel_rays(uv, rig)
 
 
-def epipolar_field(src_uv: torch.Tensor, crop: torch.Tensor, hw: tuple[int, int], rig: TorchRig,
-                   gamma: float = 10.0, ref_rays: torch.Tensor | None = None) -> torch.Tensor:
+def epipolar_field(
+    src_uv: torch.Tensor,
+    crop: torch.Tensor,
+    hw: tuple[int, int],
+    rig: TorchRig,
+    gamma: float = 10.0,
+    ref_rays: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Epipolar fields of every source keypoint in every other view.
 
     Args:
@@ -91,5 +97,5 @@ def _power(x: torch.Tensor, gamma: float) -> torch.Tensor:
 
 def precompute_cell_rays(crop, hw: tuple[int, int], rig: TorchRig, chunk: int = 64) -> torch.Tensor:
     """:func:`cell_rays` for many frames, in chunks: ``crop (F, V, 4)`` -> ``(F, V, H*W, 3)``."""
-    out = [cell_rays(crop[s:s + chunk], hw, rig) for s in range(0, crop.shape[0], chunk)]
+    out = [cell_rays(crop[s : s + chunk], hw, rig) for s in range(0, crop.shape[0], chunk)]
     return torch.cat(out) if out else crop.new_zeros((0, crop.shape[1], hw[0] * hw[1], 3))

@@ -24,10 +24,10 @@ from ..cameras import Rig
 class TorchRig:
     """A :class:`~ppp_toolkit.cameras.Rig` as tensors (``V`` cameras, units of ``Rig.units``)."""
 
-    K: torch.Tensor      # (V, 3, 3)
-    R: torch.Tensor      # (V, 3, 3)
-    t: torch.Tensor      # (V, 3)
-    dist: torch.Tensor   # (V, 5)
+    K: torch.Tensor  # (V, 3, 3)
+    R: torch.Tensor  # (V, 3, 3)
+    t: torch.Tensor  # (V, 3)
+    dist: torch.Tensor  # (V, 5)
 
     @classmethod
     def from_rig(cls, rig: Rig, dtype=torch.float32, device=None) -> "TorchRig":

@@ -54,8 +54,11 @@ def image_to_heatmap(uv: torch.Tensor, crop: torch.Tensor, hw: tuple[int, int]) 
 def cell_centers_image(crop: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
     """Image-pixel coordinates of every cell centre: ``(..., H*W, 2)`` (row-major)."""
     H, W = hw
-    ys, xs = torch.meshgrid(torch.arange(H, dtype=crop.dtype, device=crop.device),
-                            torch.arange(W, dtype=crop.dtype, device=crop.device), indexing="ij")
+    ys, xs = torch.meshgrid(
+        torch.arange(H, dtype=crop.dtype, device=crop.device),
+        torch.arange(W, dtype=crop.dtype, device=crop.device),
+        indexing="ij",
+    )
     grid = torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=-1)  # (HW, 2)
     return heatmap_to_image(grid, crop, hw)
 

@@ -54,7 +54,8 @@ def canonical_rotations(X: torch.Tensor, skeleton: Skeleton, up=(0.0, 0.0, 1.0))
     """Torch twin of :func:`ppp_toolkit.priors.canonical.canonical_rotations`: ``(B, J, 3)`` -> ``(B, 3, 3)``."""
     z = torch.as_tensor(np.asarray(up, float) / np.linalg.norm(up), dtype=X.dtype, device=X.device)
     across = (X[:, skeleton.fid("right_hip")] - X[:, skeleton.fid("left_hip")]) + (
-        X[:, skeleton.fid("right_shoulder")] - X[:, skeleton.fid("left_shoulder")])
+        X[:, skeleton.fid("right_shoulder")] - X[:, skeleton.fid("left_shoulder")]
+    )
     across = across - (across @ z)[:, None] * z
     x = across / torch.linalg.norm(across, dim=-1, keepdim=True).clamp_min(1e-9)
     zz = z.expand_as(x)
@@ -130,8 +131,11 @@ def numpy_ht_defaults() -> dict:
 
     cfg = TriangulationConfig(method="ht")
     scale = cfg.robust_scale
-    return {"robust_scale": REFERENCE_SCALE if isinstance(scale, str) else float(scale),
-            "robust_iters": tuple(cfg.spec.irls), "robust_kernel": cfg.robust_kernel}
+    return {
+        "robust_scale": REFERENCE_SCALE if isinstance(scale, str) else float(scale),
+        "robust_iters": tuple(cfg.spec.irls),
+        "robust_kernel": cfg.robust_kernel,
+    }
 
 
 def numpy_equivalent() -> dict:
@@ -139,7 +143,12 @@ def numpy_equivalent() -> dict:
     reproduces: the paper's prior (no per-sequence self-calibration, no PPCA penalty inside
     the subspaces), raw confidences and the fixed robust scale of :func:`numpy_ht_defaults`.
     The layer solves one batch at a time and has no sequences to calibrate on."""
-    return {"adapt": False, "ppca_beta": 0.0, "confidence_reference": 0.0, "robust_scale": numpy_ht_defaults()["robust_scale"]}
+    return {
+        "adapt": False,
+        "ppca_beta": 0.0,
+        "confidence_reference": 0.0,
+        "robust_scale": numpy_ht_defaults()["robust_scale"],
+    }
 
 
 def _solve3(A, b, usable):
@@ -165,11 +174,23 @@ class HTLayer(nn.Module):
         learn_lambda / learn_confidence: make ``λ`` / the confidence exponent trainable.
     """
 
-    def __init__(self, skeleton: Skeleton, pcas: dict, lambdas: dict, up=(0.0, 0.0, 1.0), rooting: str = "self",
-                 normalization: str = "angle", min_views: int = 2, learn_lambda: bool = True,
-                 learn_confidence: bool = True, mean_pose=None, robust: bool = True,
-                 robust_scale: float | None = None, robust_iters: tuple | None = None,
-                 robust_kernel: str | None = None):
+    def __init__(
+        self,
+        skeleton: Skeleton,
+        pcas: dict,
+        lambdas: dict,
+        up=(0.0, 0.0, 1.0),
+        rooting: str = "self",
+        normalization: str = "angle",
+        min_views: int = 2,
+        learn_lambda: bool = True,
+        learn_confidence: bool = True,
+        mean_pose=None,
+        robust: bool = True,
+        robust_scale: float | None = None,
+        robust_iters: tuple | None = None,
+        robust_kernel: str | None = None,
+    ):
         super().__init__()
         if rooting not in ROOTINGS:
             raise ValueError(f"rooting must be one of {ROOTINGS}, got {rooting!r}")
@@ -193,22 +214,32 @@ class HTLayer(nn.Module):
         self.register_buffer("c", torch.tensor(np.stack([ops[s][1] for s in self.hops]), dtype=torch.float64))
         if mean_pose is None:
             mean_pose = np.asarray(pcas[0][0], float) if 0 in pcas else np.zeros(3 * skeleton.n_joints)
-        self.register_buffer("mean_pose", torch.tensor(np.asarray(mean_pose, float).reshape(skeleton.n_joints, 3),
-                                                       dtype=torch.float64))
+        self.register_buffer(
+            "mean_pose", torch.tensor(np.asarray(mean_pose, float).reshape(skeleton.n_joints, 3), dtype=torch.float64)
+        )
         lam = torch.tensor([math.log(max(float(lambdas.get(s, 0.0)), 1e-12)) for s in self.hops], dtype=torch.float64)
         self.log_lambda = nn.Parameter(lam, requires_grad=learn_lambda)
         self.log_conf_power = nn.Parameter(torch.zeros((), dtype=torch.float64), requires_grad=learn_confidence)
 
     def extra_repr(self) -> str:
-        return (f"hops={self.hops}, rooting={self.rooting}, normalization={self.normalization}, up={self.up}, "
-                f"robust={self.robust}")
+        return (
+            f"hops={self.hops}, rooting={self.rooting}, normalization={self.normalization}, up={self.up}, "
+            f"robust={self.robust}"
+        )
 
     def config(self) -> dict:
         """The fixed (non-learned) settings, as saved in model files."""
-        return {"hops": list(self.hops), "up": list(self.up), "rooting": self.rooting,
-                "normalization": self.normalization, "min_views": self.min_views, "robust": self.robust,
-                "robust_scale": self.robust_scale, "robust_iters": list(self.robust_iters),
-                "robust_kernel": self.robust_kernel}
+        return {
+            "hops": list(self.hops),
+            "up": list(self.up),
+            "rooting": self.rooting,
+            "normalization": self.normalization,
+            "min_views": self.min_views,
+            "robust": self.robust,
+            "robust_scale": self.robust_scale,
+            "robust_iters": list(self.robust_iters),
+            "robust_kernel": self.robust_kernel,
+        }
 
     def _irls(self, Y, xn, rig):
         """IRLS weights ``(B, V, J)`` from normalised residuals of ``Y (B, J, 3)`` (as ``robust.irls_weights``)."""
@@ -219,7 +250,7 @@ class HTLayer(nn.Module):
         r = xn - xc[..., :2] / zs[..., None]
         e2 = (r * r).sum(-1)
         if self.robust_kernel == "cauchy":
-            w = 1.0 / (1.0 + e2 / (self.robust_scale ** 2))
+            w = 1.0 / (1.0 + e2 / (self.robust_scale**2))
         else:
             e = torch.sqrt(e2 + 1e-300)
             w = torch.clamp(self.robust_scale / e, max=1.0)
@@ -315,6 +346,7 @@ class HTLayer(nn.Module):
         Pw = KR.transpose(1, 2) @ P @ KR
         prior_rhs = torch.einsum("bji,bj->bi", KR, rhs_c)
         n_ht = 1 + (self.robust_iters[1] if self.robust else 0)
+        Y = None  # the current HT pose (set by the first solve, re-weighted from by the next)
         for k in range(n_ht):
             if k > 0:
                 w2h = c2u * self._irls(Y, xn, rig) * fw

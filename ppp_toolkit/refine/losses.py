@@ -86,7 +86,9 @@ def bone_length_loss(Y: torch.Tensor, ref_lengths: torch.Tensor, skeleton: Skele
     L = bone_lengths(Y, skeleton)
     ref = ref_lengths.expand_as(L)
     ok = torch.isfinite(ref) & (ref > 0)
-    r = torch.where(ok, (L - torch.nan_to_num(ref)).abs() / torch.where(ok, ref, torch.ones_like(ref)), torch.zeros_like(L))
+    r = torch.where(
+        ok, (L - torch.nan_to_num(ref)).abs() / torch.where(ok, ref, torch.ones_like(ref)), torch.zeros_like(L)
+    )
     return r.sum() / ok.sum().clamp_min(1)
 
 
@@ -224,8 +226,9 @@ class TorchGMMs:
         return torch.logsumexp(lp, dim=-1)
 
 
-def joint_angle_loss(Y: torch.Tensor, features: AngleFeatures, gmms: TorchGMMs, temperature: float = 1.0,
-                     form: str = "sigmoid") -> torch.Tensor:
+def joint_angle_loss(
+    Y: torch.Tensor, features: AngleFeatures, gmms: TorchGMMs, temperature: float = 1.0, form: str = "sigmoid"
+) -> torch.Tensor:
     lp = gmms.log_prob(features(Y))
     gap = gmms.border.to(Y.dtype) - lp
     if form == "hinge":
@@ -234,8 +237,21 @@ def joint_angle_loss(Y: torch.Tensor, features: AngleFeatures, gmms: TorchGMMs, 
 
 
 # ---------------------------------------------------------------------- total
-def total_loss(weights: LossWeights, *, fused=None, target=None, visible=None, Y=None, uv_gt=None, rig=None,
-               cell_px=None, ref_lengths=None, skeleton=None, angle_features=None, gmms=None) -> tuple[torch.Tensor, dict]:
+def total_loss(
+    weights: LossWeights,
+    *,
+    fused=None,
+    target=None,
+    visible=None,
+    Y=None,
+    uv_gt=None,
+    rig=None,
+    cell_px=None,
+    ref_lengths=None,
+    skeleton=None,
+    angle_features=None,
+    gmms=None,
+) -> tuple[torch.Tensor, dict]:
     """Weighted sum of the available terms; returns ``(loss, {term: value})``."""
     terms = {}
     if weights.mse > 0 and fused is not None:

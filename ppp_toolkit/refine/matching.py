@@ -36,8 +36,13 @@ def sample_features(features: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
     ok = torch.isfinite(xy).all(-1)
     xy = torch.where(ok[..., None], xy, torch.full_like(xy, -10.0))
     g = torch.stack([(xy[..., 0] + 0.5) / W * 2 - 1, (xy[..., 1] + 0.5) / H * 2 - 1], dim=-1)
-    out = Fnn.grid_sample(features.reshape(B * V, C, H, W), g.reshape(B * V, J, 1, 2),
-                          mode="bilinear", padding_mode="zeros", align_corners=False)  # (BV, C, J, 1)
+    out = Fnn.grid_sample(
+        features.reshape(B * V, C, H, W),
+        g.reshape(B * V, J, 1, 2),
+        mode="bilinear",
+        padding_mode="zeros",
+        align_corners=False,
+    )  # (BV, C, J, 1)
     return out[..., 0].permute(0, 2, 1).reshape(B, V, J, C)
 
 

@@ -49,8 +49,15 @@ class MVF(nn.Module):
         power: soft-argmax power (``heatmaps.soft_argmax``).
     """
 
-    def __init__(self, n_joints: int, channels: int, matching: str = "dot", views: str = "all",
-                 gamma: float = 10.0, power: float = 8.0):
+    def __init__(
+        self,
+        n_joints: int,
+        channels: int,
+        matching: str = "dot",
+        views: str = "all",
+        gamma: float = 10.0,
+        power: float = 8.0,
+    ):
         super().__init__()
         if views not in VIEWS:
             raise ValueError(f"views must be one of {VIEWS}, got {views!r}")
@@ -100,8 +107,9 @@ class MVF(nn.Module):
         H, W = heatmaps.shape[-2:]
         if features.shape[-2:] != (H, W):
             B, V, C = features.shape[:3]
-            features = Fnn.interpolate(features.reshape(B * V, C, *features.shape[-2:]), size=(H, W),
-                                       mode="bilinear", align_corners=False).reshape(B, V, C, H, W)
+            features = Fnn.interpolate(
+                features.reshape(B * V, C, *features.shape[-2:]), size=(H, W), mode="bilinear", align_corners=False
+            ).reshape(B, V, C, H, W)
         return features
 
     @torch.no_grad()

@@ -29,16 +29,16 @@ import torch
 from torch import nn
 
 from ..errors import DataError, InputError
-from ..types import Predictions
 from ..skeleton import Skeleton, skeleton_from_json
+from ..types import Predictions
 from .data import HeatmapData
 from .epipolar import precompute_cell_rays
 from .geometry import TorchRig
 from .heatmaps import cell_size, image_to_heatmap, render_gaussians
 from .ht_layer import HTLayer
 from .losses import AngleFeatures, LossWeights, TorchGMMs, total_loss
-from .mvf import MVF, VIEWS
 from .matching import MATCHING
+from .mvf import MVF, VIEWS
 
 MODEL_FORMAT = "ppp-refine-model"
 MODEL_VERSION = 1
@@ -52,8 +52,8 @@ class RefineConfig:
     views: str = "all"
     gamma: float = 10.0
     power: float = 8.0
-    sigma: float = 2.0          # target heatmap Gaussian, cells
-    ht: bool = False            # append the differentiable HT layer (end to end)
+    sigma: float = 2.0  # target heatmap Gaussian, cells
+    ht: bool = False  # append the differentiable HT layer (end to end)
     epochs: int = 5
     batch_size: int = 8
     lr: float = 0.01
@@ -61,13 +61,13 @@ class RefineConfig:
     threads: int = 1
     calibrate_frames: int = 32
     loss: LossWeights = field(default_factory=LossWeights)
-    lambdas: dict | None = None   # initial λ per hop (default: the prior's)
-    dims: dict | None = None      # PCA dims per hop (default: the prior's)
-    prior: str | None = None      # prior bundle path (None = the shipped default)
-    rooting: str = "self"         # HT prior rooting (as `ppp triangulate`)
+    lambdas: dict | None = None  # initial λ per hop (default: the prior's)
+    dims: dict | None = None  # PCA dims per hop (default: the prior's)
+    prior: str | None = None  # prior bundle path (None = the shipped default)
+    rooting: str = "self"  # HT prior rooting (as `ppp triangulate`)
     normalization: str = "angle"  # HT DLT row normalisation (as `ppp triangulate`)
-    up: list | None = None        # world up for HT (None: estimated from AT of the raw keypoints)
-    robust: bool = True           # HT IRLS view re-weighting (as `ppp triangulate`)
+    up: list | None = None  # world up for HT (None: estimated from AT of the raw keypoints)
+    robust: bool = True  # HT IRLS view re-weighting (as `ppp triangulate`)
 
     def validate(self) -> None:
         if self.matching not in MATCHING:
@@ -141,8 +141,11 @@ def estimate_data_up(data: HeatmapData, power: float = 8.0, max_frames: int = 51
 
     idx = np.unique(np.linspace(0, data.n_frames - 1, min(data.n_frames, max_frames)).astype(int))
     with torch.no_grad():
-        kp, conf = keypoints_from_heatmaps(torch.from_numpy(data.heatmaps[idx].astype(np.float32)),
-                                           torch.from_numpy(data.crop[idx].astype(np.float32)), power)
+        kp, conf = keypoints_from_heatmaps(
+            torch.from_numpy(data.heatmaps[idx].astype(np.float32)),
+            torch.from_numpy(data.crop[idx].astype(np.float32)),
+            power,
+        )
     kp, conf = kp.double().numpy(), conf.double().numpy()
     kp[conf <= 0] = np.nan
     p = Predictions(kp, conf, data.rig, data.skeleton)
@@ -155,8 +158,10 @@ def estimate_data_up(data: HeatmapData, power: float = 8.0, max_frames: int = 51
 
 def build_ht(prior, skeleton: Skeleton, data: HeatmapData, config: RefineConfig) -> HTLayer:
     if not prior.skeleton.same_as(skeleton):
-        raise InputError(f"prior {prior.path}: skeleton '{prior.skeleton.name}' ({prior.skeleton.n_joints} joints) "
-                         f"differs from the data's '{skeleton.name}' ({skeleton.n_joints} joints)")
+        raise InputError(
+            f"prior {prior.path}: skeleton '{prior.skeleton.name}' ({prior.skeleton.n_joints} joints) "
+            f"differs from the data's '{skeleton.name}' ({skeleton.n_joints} joints)"
+        )
     dims = config.dims or prior.dims
     lambdas = config.lambdas or prior.lambdas
     pcas = {}
@@ -170,8 +175,16 @@ def build_ht(prior, skeleton: Skeleton, data: HeatmapData, config: RefineConfig)
     up = np.asarray(config.up, float) if config.up is not None else estimate_data_up(data, config.power)
     config.up = [float(x) for x in up]
     mean_pose = prior.hop(0, 0).mean if 0 in prior.pca else None
-    return HTLayer(skeleton, pcas, lambdas, up=up, rooting=config.rooting, normalization=config.normalization,
-                   mean_pose=mean_pose, robust=config.robust)
+    return HTLayer(
+        skeleton,
+        pcas,
+        lambdas,
+        up=up,
+        rooting=config.rooting,
+        normalization=config.normalization,
+        mean_pose=mean_pose,
+        robust=config.robust,
+    )
 
 
 class Prepared:
@@ -182,14 +195,20 @@ class Prepared:
         self.rig = TorchRig.from_rig(data.rig.in_units("mm"), torch.float32)
         self.rig64 = self.rig.to(torch.float64)
         self.hm = torch.from_numpy(np.ascontiguousarray(data.heatmaps, dtype=np.float32))
-        self.fe = None if data.features is None else torch.from_numpy(np.ascontiguousarray(data.features, dtype=np.float32))
+        self.fe = (
+            None if data.features is None else torch.from_numpy(np.ascontiguousarray(data.features, dtype=np.float32))
+        )
         self.crop = torch.from_numpy(np.ascontiguousarray(data.crop, dtype=np.float32))
         self.rays = precompute_cell_rays(self.crop, data.hw, self.rig) if rays else None
 
     def batch(self, idx):
         i = torch.as_tensor(np.asarray(idx), dtype=torch.long)
-        return (self.hm[i], None if self.fe is None else self.fe[i], self.crop[i],
-                None if self.rays is None else self.rays[i])
+        return (
+            self.hm[i],
+            None if self.fe is None else self.fe[i],
+            self.crop[i],
+            None if self.rays is None else self.rays[i],
+        )
 
 
 def _targets(data: HeatmapData, idx, sigma: float):
@@ -198,8 +217,13 @@ def _targets(data: HeatmapData, idx, sigma: float):
     gt = torch.from_numpy(np.ascontiguousarray(data.keypoints2d_gt[idx], dtype=np.float64))
     crop = torch.from_numpy(np.ascontiguousarray(data.crop[idx], dtype=np.float64))
     xy = image_to_heatmap(gt, crop, (H, W))
-    inside = torch.isfinite(xy).all(-1) & (xy[..., 0] >= -0.5) & (xy[..., 0] <= W - 0.5) & \
-        (xy[..., 1] >= -0.5) & (xy[..., 1] <= H - 0.5)
+    inside = (
+        torch.isfinite(xy).all(-1)
+        & (xy[..., 0] >= -0.5)
+        & (xy[..., 0] <= W - 0.5)
+        & (xy[..., 1] >= -0.5)
+        & (xy[..., 1] <= H - 0.5)
+    )
     xy = torch.where(inside[..., None], xy, torch.full_like(xy, float("nan")))
     target = render_gaussians(xy.to(torch.float32), (H, W), sigma)
     return target, inside, gt
@@ -213,9 +237,15 @@ def check_trainable(data: HeatmapData, config: RefineConfig, where: str = "") ->
 
 
 # ---------------------------------------------------------------------- train
-def train(data: HeatmapData, config: RefineConfig | None = None, prior=None, progress=None,
-          checkpoint: str | Path | None = None, val: HeatmapData | None = None,
-          init: RefineModel | None = None) -> tuple[RefineModel, dict]:
+def train(
+    data: HeatmapData,
+    config: RefineConfig | None = None,
+    prior=None,
+    progress=None,
+    checkpoint: str | Path | None = None,
+    val: HeatmapData | None = None,
+    init: RefineModel | None = None,
+) -> tuple[RefineModel, dict]:
     """Train a refine model; returns ``(model, history)``.
 
     ``init``: a trained model whose MVF weights start this training (e.g. fine-tuning MVF
@@ -274,7 +304,7 @@ def train(data: HeatmapData, config: RefineConfig | None = None, prior=None, pro
         tot, cnt, agg = 0.0, 0, {}
         model.train()
         for k in range(steps):
-            idx = np.sort(perm[k * config.batch_size:(k + 1) * config.batch_size])
+            idx = np.sort(perm[k * config.batch_size : (k + 1) * config.batch_size])
             loss, terms = _step_loss(model, prep, idx, config, angle_f, gmms, ref_bones)
             opt.zero_grad()
             loss.backward()
@@ -285,8 +315,12 @@ def train(data: HeatmapData, config: RefineConfig | None = None, prior=None, pro
                 agg[a] = agg.get(a, 0.0) + b * len(idx)
             if progress is not None:
                 progress(epoch, k + 1, steps, float(loss.detach()), terms)
-        rec = {"epoch": epoch + 1, "loss": tot / cnt, **{a: b / cnt for a, b in agg.items()},
-               "seconds": time.time() - t0}
+        rec = {
+            "epoch": epoch + 1,
+            "loss": tot / cnt,
+            **{a: b / cnt for a, b in agg.items()},
+            "seconds": time.time() - t0,
+        }
         if ht is not None:
             rec["lambdas"] = {str(s): v for s, v in ht.lambdas.items()}
             rec["conf_power"] = float(torch.exp(ht.log_conf_power.detach()))
@@ -311,8 +345,16 @@ def _step_loss(model, prep: Prepared, idx, config, angle_f, gmms, ref_bones):
             from .losses import bone_lengths
 
             ref = bone_lengths(torch.from_numpy(data.joints3d_gt[idx].astype(np.float64)), data.skeleton)
-        kw.update(Y=out["joints3d"], uv_gt=gt, rig=prep.rig64, cell_px=cs, ref_lengths=ref, skeleton=data.skeleton,
-                  angle_features=angle_f, gmms=gmms)
+        kw.update(
+            Y=out["joints3d"],
+            uv_gt=gt,
+            rig=prep.rig64,
+            cell_px=cs,
+            ref_lengths=ref,
+            skeleton=data.skeleton,
+            angle_features=angle_f,
+            gmms=gmms,
+        )
     return total_loss(config.loss, **kw)
 
 
@@ -360,17 +402,30 @@ def apply(model: RefineModel, data: HeatmapData, batch: int = 16, progress=None)
     extra = {}
     if "joints3d" in res:
         extra["joints3d_refine_ht"] = res["joints3d"]
-    pred = Predictions(res["keypoints"], res["confidence"], data.rig, data.skeleton, data.joints3d_gt,
-                       data.keypoints2d_gt, data.subject, data.action, data.frame_index, data.fps, extra,
-                       {"refined": True, "model_config": model.config.to_dict()})
+    pred = Predictions(
+        res["keypoints"],
+        res["confidence"],
+        data.rig,
+        data.skeleton,
+        data.joints3d_gt,
+        data.keypoints2d_gt,
+        data.subject,
+        data.action,
+        data.frame_index,
+        data.fps,
+        extra,
+        {"refined": True, "model_config": model.config.to_dict()},
+    )
     return pred, res
 
 
 def check_compatible(model: RefineModel, data: HeatmapData, where: str = "") -> None:
     sk = model.skeleton
     if not sk.same_as(data.skeleton):
-        raise InputError(f"{where}the model was trained for skeleton '{sk.name}' ({sk.n_joints} joints) but the data "
-                         f"uses '{data.skeleton.name}' ({data.skeleton.n_joints} joints)")
+        raise InputError(
+            f"{where}the model was trained for skeleton '{sk.name}' ({sk.n_joints} joints) but the data "
+            f"uses '{data.skeleton.name}' ({data.skeleton.n_joints} joints)"
+        )
     C = data.features.shape[2] if data.features is not None else data.skeleton.n_joints
     if C != model.mvf.channels:
         raise InputError(f"{where}the model expects {model.mvf.channels} feature channels, the data has {C}")
@@ -383,12 +438,17 @@ def save_model(path, model: RefineModel, history: dict | None = None, provenance
 
     sk = model.skeleton
     obj = {
-        "format": MODEL_FORMAT, "format_version": MODEL_VERSION,
-        "skeleton": sk.to_json(), "joint_names": list(sk.joint_names), "n_joints": sk.n_joints,
-        "channels": int(model.mvf.channels), "config": json.dumps(model.config.to_dict()),
+        "format": MODEL_FORMAT,
+        "format_version": MODEL_VERSION,
+        "skeleton": sk.to_json(),
+        "joint_names": list(sk.joint_names),
+        "n_joints": sk.n_joints,
+        "channels": int(model.mvf.channels),
+        "config": json.dumps(model.config.to_dict()),
         "ht": None if model.ht is None else model.ht.config(),
         "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
-        "history": json.dumps(history or {}), "provenance": json.dumps(provenance or {}),
+        "history": json.dumps(history or {}),
+        "provenance": json.dumps(provenance or {}),
     }
     with atomic_path(path, suffix=".pt") as tmp:
         torch.save(obj, str(tmp))
@@ -402,16 +462,22 @@ def load_model(path, skeleton: Skeleton | None = None) -> tuple[RefineModel, dic
     try:
         obj = torch.load(str(p), map_location="cpu", weights_only=True)
     except Exception as e:
-        raise InputError(f"{p}: not a ppp refine model file ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from None
+        raise InputError(
+            f"{p}: not a ppp refine model file ({type(e).__name__}: {str(e).splitlines()[0][:120]})"
+        ) from None
     if not isinstance(obj, dict) or obj.get("format") != MODEL_FORMAT:
-        raise InputError(f"{p}: not a ppp refine model file (key 'format' is {obj.get('format') if isinstance(obj, dict) else None!r}, "
-                         f"expected '{MODEL_FORMAT}')")
+        raise InputError(
+            f"{p}: not a ppp refine model file (key 'format' is {obj.get('format') if isinstance(obj, dict) else None!r}, "
+            f"expected '{MODEL_FORMAT}')"
+        )
     if int(obj.get("format_version", -1)) > MODEL_VERSION:
         raise InputError(f"{p}: model format version {obj['format_version']} is newer than this toolkit understands")
     sk = skeleton_from_json(obj["skeleton"], source=f"{p}: key 'skeleton'")
     if skeleton is not None and not skeleton.same_as(sk):
-        raise InputError(f"{p}: the model was trained for skeleton '{sk.name}' ({sk.n_joints} joints) but the data "
-                         f"uses '{skeleton.name}' ({skeleton.n_joints} joints)")
+        raise InputError(
+            f"{p}: the model was trained for skeleton '{sk.name}' ({sk.n_joints} joints) but the data "
+            f"uses '{skeleton.name}' ({skeleton.n_joints} joints)"
+        )
     config = RefineConfig.from_dict(json.loads(obj["config"]))
     sd = obj["state_dict"]
     ht = None
@@ -421,9 +487,14 @@ def load_model(path, skeleton: Skeleton | None = None) -> tuple[RefineModel, dic
     try:
         model.load_state_dict(sd, strict=True)
     except RuntimeError as e:
-        raise InputError(f"{p}: the weights do not fit the model they declare ({str(e).splitlines()[0][:160]})") from None
-    info = {"history": json.loads(obj.get("history", "{}")), "provenance": json.loads(obj.get("provenance", "{}")),
-            "config": config.to_dict()}
+        raise InputError(
+            f"{p}: the weights do not fit the model they declare ({str(e).splitlines()[0][:160]})"
+        ) from None
+    info = {
+        "history": json.loads(obj.get("history", "{}")),
+        "provenance": json.loads(obj.get("provenance", "{}")),
+        "config": config.to_dict(),
+    }
     return model, info
 
 
@@ -434,9 +505,17 @@ def _empty_ht(sk: Skeleton, info: dict) -> HTLayer:
     for s in hops:
         n = 3 * sk.C(s).shape[0]
         pcas[s] = (np.zeros(n), np.zeros((0, n)))
-    return HTLayer(sk, pcas, {s: 1.0 for s in hops}, up=info["up"], rooting=info.get("rooting", "self"),
-                   normalization=info.get("normalization", "angle"), min_views=int(info.get("min_views", 2)),
-                   mean_pose=np.zeros(3 * sk.n_joints), robust=bool(info.get("robust", True)),
-                   robust_scale=float(info.get("robust_scale", 0.0087)),
-                   robust_iters=tuple(info.get("robust_iters", (4, 2))),
-                   robust_kernel=info.get("robust_kernel", "cauchy"))
+    return HTLayer(
+        sk,
+        pcas,
+        {s: 1.0 for s in hops},
+        up=info["up"],
+        rooting=info.get("rooting", "self"),
+        normalization=info.get("normalization", "angle"),
+        min_views=int(info.get("min_views", 2)),
+        mean_pose=np.zeros(3 * sk.n_joints),
+        robust=bool(info.get("robust", True)),
+        robust_scale=float(info.get("robust_scale", 0.0087)),
+        robust_iters=tuple(info.get("robust_iters", (4, 2))),
+        robust_kernel=info.get("robust_kernel", "cauchy"),
+    )

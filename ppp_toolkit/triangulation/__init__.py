@@ -29,5 +29,17 @@ from .pipeline import TriangulationResult, triangulate
 #: the registered method names (``lt``, ``at``, ``ht``)
 METHODS = method_names()
 
-__all__ = ["triangulate", "TriangulationConfig", "TriangulationResult", "METHODS", "REGISTRY", "Method",
-           "get_method", "method_names", "BACKENDS", "NORMALIZATIONS", "rig_up", "available_cores"]
+__all__ = [
+    "triangulate",
+    "TriangulationConfig",
+    "TriangulationResult",
+    "METHODS",
+    "REGISTRY",
+    "Method",
+    "get_method",
+    "method_names",
+    "BACKENDS",
+    "NORMALIZATIONS",
+    "rig_up",
+    "available_cores",
+]

@@ -60,8 +60,14 @@ def sample_frames(seq_id: np.ndarray, per_sequence: int = SAMPLE_FRAMES) -> np.n
     return np.sort(order[pos])
 
 
-def residual_scale(rx: np.ndarray, ry: np.ndarray, n_views: np.ndarray, used: np.ndarray,
-                   factor: float = SCALE_FACTOR, bounds=SCALE_BOUNDS) -> tuple[float, dict]:
+def residual_scale(
+    rx: np.ndarray,
+    ry: np.ndarray,
+    n_views: np.ndarray,
+    used: np.ndarray,
+    factor: float = SCALE_FACTOR,
+    bounds=SCALE_BOUNDS,
+) -> tuple[float, dict]:
     """Data-driven robust scale from first-pass residuals.
 
     ``rx, ry (V, N)`` angular residuals (normalised image units) of every view's point
@@ -91,7 +97,7 @@ def canonical_poses(X: np.ndarray, skeleton, yaw_rotations) -> tuple[np.ndarray,
     (root-relative, yaw removed with ``yaw_rotations``, the HT convention) and ``own (F,)``
     (the frame had its own yaw)."""
     c, s, own = yaw_rotations(X, skeleton)
-    D = X - X[:, skeleton.root:skeleton.root + 1]
+    D = X - X[:, skeleton.root : skeleton.root + 1]
     Z = np.empty_like(D)
     Z[..., 0] = c[:, None] * D[..., 0] + s[:, None] * D[..., 1]
     Z[..., 1] = c[:, None] * D[..., 1] - s[:, None] * D[..., 0]
@@ -99,8 +105,15 @@ def canonical_poses(X: np.ndarray, skeleton, yaw_rotations) -> tuple[np.ndarray,
     return Z, own
 
 
-def person_means(Z: np.ndarray, ok: np.ndarray, seq_id: np.ndarray, n_seq: int, seq_frames: np.ndarray,
-                 base_mean: np.ndarray, min_frames: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def person_means(
+    Z: np.ndarray,
+    ok: np.ndarray,
+    seq_id: np.ndarray,
+    n_seq: int,
+    seq_frames: np.ndarray,
+    base_mean: np.ndarray,
+    min_frames: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-sequence mean shape: the per-joint, per-coordinate median of canonical poses.
 
     ``Z (N, J, 3)`` canonical first-pass poses of the sampled frames, ``ok (N, J)`` usable
@@ -121,7 +134,7 @@ def person_means(Z: np.ndarray, ok: np.ndarray, seq_id: np.ndarray, n_seq: int, 
     for s, a, k in zip(ids, start, count):
         if not adapted[s]:
             continue
-        idx = order[a:a + k]
+        idx = order[a : a + k]
         Zs = np.where(ok[idx][..., None], Z[idx], np.nan)
         cnt = ok[idx].sum(0)
         enough = cnt >= min(int(min_frames), len(idx))

@@ -134,7 +134,9 @@ class TriangulationConfig:
         else:
             s = float(self.robust_scale)
             if not (np.isfinite(s) and s > 0):
-                raise InputError(f"robust_scale: expected a finite number > 0 (normalised image units) or 'auto', got {s}")
+                raise InputError(
+                    f"robust_scale: expected a finite number > 0 (normalised image units) or 'auto', got {s}"
+                )
             set_("robust_scale", s)
         if int(self.irls_cg_steps) < 0:
             raise InputError(f"irls_cg_steps: expected >= 0 (0 = solve to cg_tol), got {self.irls_cg_steps}")

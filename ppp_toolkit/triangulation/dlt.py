@@ -140,7 +140,9 @@ def planes_to_joints(X: np.ndarray, F: int) -> np.ndarray:
     return np.ascontiguousarray(X.reshape(3, -1, F).transpose(2, 1, 0))
 
 
-def normalize_planes(u: np.ndarray, v: np.ndarray, K: np.ndarray, dist: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def normalize_planes(
+    u: np.ndarray, v: np.ndarray, K: np.ndarray, dist: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pixel planes ``u, v (V, N)`` -> undistorted normalised planes ``x, y (V, N)`` and ``failed (V, N)``.
 
     The OpenCV distortion ``[k1, k2, p1, p2, k3]`` (``dist (V, 5)``) is inverted by
@@ -328,7 +330,9 @@ def dlt(xn: np.ndarray, w: np.ndarray | None, basis: np.ndarray, min_views: int 
     return X, n
 
 
-def dlt_pixels(uv: np.ndarray, P: np.ndarray, w: np.ndarray | None = None, min_views: int = 2) -> tuple[np.ndarray, np.ndarray]:
+def dlt_pixels(
+    uv: np.ndarray, P: np.ndarray, w: np.ndarray | None = None, min_views: int = 2
+) -> tuple[np.ndarray, np.ndarray]:
     """DLT on *undistorted* pixels ``uv (F, V, J, 2)`` with projection matrices ``P (V, 3, 4)``.
 
     Same rows as :func:`dlt` (each view's algebraic rows divided by its focal length);

@@ -120,7 +120,9 @@ class HolisticModel:
         return self._cm_cache
 
 
-def build_model(skeleton: Skeleton, pcas: dict, lambdas: dict, rooting: str = "self", beta: float = 0.0) -> HolisticModel:
+def build_model(
+    skeleton: Skeleton, pcas: dict, lambdas: dict, rooting: str = "self", beta: float = 0.0
+) -> HolisticModel:
     """Build :class:`HolisticModel` from ``pcas {hop: HopPCA}`` (already truncated to ``D_s``)
     and ``lambdas {hop: λ_s}`` (``λ_s >= 0``).
 
@@ -149,8 +151,10 @@ def build_model(skeleton: Skeleton, pcas: dict, lambdas: dict, rooting: str = "s
         C3 = skeleton.C3(s)
         G3 = skeleton.G3(s)
         if M.shape[1] != C3.shape[0]:
-            raise InputError(f"prior hop {s}: components have {M.shape[1]} features, skeleton '{skeleton.name}' "
-                             f"has {C3.shape[0]} (3K) -- the prior was fitted for another skeleton")
+            raise InputError(
+                f"prior hop {s}: components have {M.shape[1]} features, skeleton '{skeleton.name}' "
+                f"has {C3.shape[0]} (3K) -- the prior was fitted for another skeleton"
+            )
         N = np.eye(M.shape[1]) - M.T @ M
         if beta > 0 and M.shape[0] > 0:
             ev = np.asarray(h.explained_variance, float)[: M.shape[0]]
@@ -168,8 +172,19 @@ def build_model(skeleton: Skeleton, pcas: dict, lambdas: dict, rooting: str = "s
         q += lam * Hs.T @ cs
     P = 0.5 * (P + P.T)
     Proot = P @ np.kron(np.ones((J, 1)), np.eye(3)) if rooting == "at" else np.zeros((n, 3))
-    return HolisticModel(skeleton, hops, tuple(pcas[s].dim for s in hops), tuple(float(lambdas.get(s, 0.0)) for s in hops),
-                         rooting, H, c, P, q, Proot, beta)
+    return HolisticModel(
+        skeleton,
+        hops,
+        tuple(pcas[s].dim for s in hops),
+        tuple(float(lambdas.get(s, 0.0)) for s in hops),
+        rooting,
+        H,
+        c,
+        P,
+        q,
+        Proot,
+        beta,
+    )
 
 
 # ---------------------------------------------------------------------- rotations
@@ -295,10 +310,18 @@ def _pblocks(Pcm, J):
     return np.stack([Pcm[r * J + jj, c * J + jj] for r, c in _SYM])
 
 
-def solve_system(A6: np.ndarray, rhs: np.ndarray, Pcm: np.ndarray, x0: np.ndarray | None = None,
-                 tol: float = 1e-8, max_iter: int = 40, precond: str = "jacobi",
-                 dense_fraction: float = 0.01, fixed_iterations: int | None = None,
-                 stats: SolveStats | None = None) -> np.ndarray:
+def solve_system(
+    A6: np.ndarray,
+    rhs: np.ndarray,
+    Pcm: np.ndarray,
+    x0: np.ndarray | None = None,
+    tol: float = 1e-8,
+    max_iter: int = 40,
+    precond: str = "jacobi",
+    dense_fraction: float = 0.01,
+    fixed_iterations: int | None = None,
+    stats: SolveStats | None = None,
+) -> np.ndarray:
     """Solve ``(D + P) Z = rhs`` for a block of frames (frames on the last axis).
 
     ``A6 (6, J, Fb)`` block-diagonal data term (symmetric 3×3 per joint and frame),
@@ -334,6 +357,7 @@ def solve_system(A6: np.ndarray, rhs: np.ndarray, Pcm: np.ndarray, x0: np.ndarra
 
         def apply_m(r, out):
             return np.einsum("abjf,bjf->ajf", B33, r, out=out)
+
     A33 = A6[_FULL]  # (3, 3, J, Fb): einsum on full blocks beats 15 ufunc calls
 
     def matvec(p, out):
@@ -406,9 +430,19 @@ def solve_system(A6: np.ndarray, rhs: np.ndarray, Pcm: np.ndarray, x0: np.ndarra
     return x
 
 
-def ht_block(m: np.ndarray, c: np.ndarray, s: np.ndarray, model: HolisticModel, Zroot: np.ndarray | None,
-             x0: np.ndarray | None, tol: float = 1e-8, stats: SolveStats | None = None,
-             fixed_iterations: int | None = None, q: np.ndarray | None = None, max_iter: int = 40) -> np.ndarray:
+def ht_block(
+    m: np.ndarray,
+    c: np.ndarray,
+    s: np.ndarray,
+    model: HolisticModel,
+    Zroot: np.ndarray | None,
+    x0: np.ndarray | None,
+    tol: float = 1e-8,
+    stats: SolveStats | None = None,
+    fixed_iterations: int | None = None,
+    q: np.ndarray | None = None,
+    max_iter: int = 40,
+) -> np.ndarray:
     """HT of a block of frames in an up-aligned world (up = +z), frames on the last axis.
 
     ``m (9, J, Fb)`` normal planes of the data term in that world (6 entries of ``A_j``
@@ -432,7 +466,9 @@ def ht_block(m: np.ndarray, c: np.ndarray, s: np.ndarray, model: HolisticModel, 
         z0[0] = c * x0[0] + s * x0[1]
         z0[1] = c * x0[1] - s * x0[0]
         z0[2] = x0[2]
-    Z = solve_system(mz[:6], rhs, cm["P"], z0, tol=tol, max_iter=max_iter, stats=stats, fixed_iterations=fixed_iterations)
+    Z = solve_system(
+        mz[:6], rhs, cm["P"], z0, tol=tol, max_iter=max_iter, stats=stats, fixed_iterations=fixed_iterations
+    )
     Y = np.empty_like(Z)
     Y[0] = c * Z[0] - s * Z[1]
     Y[1] = s * Z[0] + c * Z[1]
@@ -441,7 +477,9 @@ def ht_block(m: np.ndarray, c: np.ndarray, s: np.ndarray, model: HolisticModel, 
 
 
 # ---------------------------------------------------------------------- reference
-def ht_direct(A: np.ndarray, B: np.ndarray, Rf: np.ndarray, model: HolisticModel, Yroot: np.ndarray | None = None) -> np.ndarray:
+def ht_direct(
+    A: np.ndarray, B: np.ndarray, Rf: np.ndarray, model: HolisticModel, Yroot: np.ndarray | None = None
+) -> np.ndarray:
     """Reference HT of one frame by a direct least-squares solve of the stacked objective.
 
     ``A (m, 3J)``, ``B (m,)`` the (weighted, normalised) stacked DLT rows of the frame

@@ -49,7 +49,6 @@ NEWTON_STEPS = 2
 UNDISTORT_RESIDUAL = 1e-12
 
 
-
 def _probe():  # pragma: no cover - never called; only its source file is looked at
     pass
 
@@ -213,18 +212,50 @@ def _normals_j(xc, yc, w2, basis, V, J, M9):
         for j in range(J):
             M9[i, j] = 0.0
     for v in range(V):
-        b00, b01, b02, b03, b04, b05, b06, b07, b08 = (basis[v, 0, 0], basis[v, 0, 1], basis[v, 0, 2], basis[v, 0, 3],
-                                                       basis[v, 0, 4], basis[v, 0, 5], basis[v, 0, 6], basis[v, 0, 7],
-                                                       basis[v, 0, 8])
-        b10, b11, b12, b13, b14, b15, b16, b17, b18 = (basis[v, 1, 0], basis[v, 1, 1], basis[v, 1, 2], basis[v, 1, 3],
-                                                       basis[v, 1, 4], basis[v, 1, 5], basis[v, 1, 6], basis[v, 1, 7],
-                                                       basis[v, 1, 8])
-        b20, b21, b22, b23, b24, b25, b26, b27, b28 = (basis[v, 2, 0], basis[v, 2, 1], basis[v, 2, 2], basis[v, 2, 3],
-                                                       basis[v, 2, 4], basis[v, 2, 5], basis[v, 2, 6], basis[v, 2, 7],
-                                                       basis[v, 2, 8])
-        b30, b31, b32, b33, b34, b35, b36, b37, b38 = (basis[v, 3, 0], basis[v, 3, 1], basis[v, 3, 2], basis[v, 3, 3],
-                                                       basis[v, 3, 4], basis[v, 3, 5], basis[v, 3, 6], basis[v, 3, 7],
-                                                       basis[v, 3, 8])
+        b00, b01, b02, b03, b04, b05, b06, b07, b08 = (
+            basis[v, 0, 0],
+            basis[v, 0, 1],
+            basis[v, 0, 2],
+            basis[v, 0, 3],
+            basis[v, 0, 4],
+            basis[v, 0, 5],
+            basis[v, 0, 6],
+            basis[v, 0, 7],
+            basis[v, 0, 8],
+        )
+        b10, b11, b12, b13, b14, b15, b16, b17, b18 = (
+            basis[v, 1, 0],
+            basis[v, 1, 1],
+            basis[v, 1, 2],
+            basis[v, 1, 3],
+            basis[v, 1, 4],
+            basis[v, 1, 5],
+            basis[v, 1, 6],
+            basis[v, 1, 7],
+            basis[v, 1, 8],
+        )
+        b20, b21, b22, b23, b24, b25, b26, b27, b28 = (
+            basis[v, 2, 0],
+            basis[v, 2, 1],
+            basis[v, 2, 2],
+            basis[v, 2, 3],
+            basis[v, 2, 4],
+            basis[v, 2, 5],
+            basis[v, 2, 6],
+            basis[v, 2, 7],
+            basis[v, 2, 8],
+        )
+        b30, b31, b32, b33, b34, b35, b36, b37, b38 = (
+            basis[v, 3, 0],
+            basis[v, 3, 1],
+            basis[v, 3, 2],
+            basis[v, 3, 3],
+            basis[v, 3, 4],
+            basis[v, 3, 5],
+            basis[v, 3, 6],
+            basis[v, 3, 7],
+            basis[v, 3, 8],
+        )
         for j in range(J):  # SIMD over joints
             w = w2[v, j]
             xv = xc[v, j]
@@ -314,8 +345,26 @@ def _irls_j(Xs, xc, yc, base, R, t, scale, kernel, V, J, w2):
 
 
 @njit(**_OPTS)
-def algebraic(x, y, conf, use_conf, min_views, R, t, basis, angle, n_irls, scale, kernel, rtol,
-              X, w2_out, base_out, valid_out, usable_out):
+def algebraic(
+    x,
+    y,
+    conf,
+    use_conf,
+    min_views,
+    R,
+    t,
+    basis,
+    angle,
+    n_irls,
+    scale,
+    kernel,
+    rtol,
+    X,
+    w2_out,
+    base_out,
+    valid_out,
+    usable_out,
+):
     """LT / AT of every (frame, joint); see the module docstring.
 
     ``x, y (F, V, J)`` normalised points (NaN = missing), ``conf (F, V, J)`` (ignored when
@@ -676,11 +725,17 @@ def _frame_system(xc, yc, w2, x0, zr, c, s, basis, Pblk, qcm, Proot, J, V, M9, A
         g2 = M9[8, j]
         rhs[j, g] = qcm[j] - g0 + Proot[j, 0] * zr[0] + Proot[j, 1] * zr[1] + Proot[j, 2] * zr[2]
         rhs[J + j, g] = qcm[J + j] - g1 + Proot[J + j, 0] * zr[0] + Proot[J + j, 1] * zr[1] + Proot[J + j, 2] * zr[2]
-        rhs[2 * J + j, g] = (qcm[2 * J + j] - g2 + Proot[2 * J + j, 0] * zr[0] + Proot[2 * J + j, 1] * zr[1]
-                             + Proot[2 * J + j, 2] * zr[2])
+        rhs[2 * J + j, g] = (
+            qcm[2 * J + j]
+            - g2
+            + Proot[2 * J + j, 0] * zr[0]
+            + Proot[2 * J + j, 1] * zr[1]
+            + Proot[2 * J + j, 2] * zr[2]
+        )
         # inverse of the diagonal block A' + P_jj
         B6[0, j, g], B6[1, j, g], B6[2, j, g], B6[3, j, g], B6[4, j, g], B6[5, j, g] = _inv_sym3(
-            a2 + Pblk[0, j], b2 + Pblk[1, j], c2 + Pblk[2, j], d2 + Pblk[3, j], e2 + Pblk[4, j], f_ + Pblk[5, j])
+            a2 + Pblk[0, j], b2 + Pblk[1, j], c2 + Pblk[2, j], d2 + Pblk[3, j], e2 + Pblk[4, j], f_ + Pblk[5, j]
+        )
         # start: the current pose in the canonical frame
         xs[j, g] = c * x0[0, j] + s * x0[1, j]
         xs[J + j, g] = c * x0[1, j] - s * x0[0, j]
@@ -688,8 +743,36 @@ def _frame_system(xc, yc, w2, x0, zr, c, s, basis, Pblk, qcm, Proot, J, V, M9, A
 
 
 @njit(**_OPTS)
-def holistic(x, y, w2_at, base, X_at, cs, sn, P, Pblk, qcm, Proot, rooting_at, root, mu0, seq,
-             R, t, basis, n_solves, cg_steps, tol, max_iter, scale, kernel, Y, used_out, iters, dense):
+def holistic(
+    x,
+    y,
+    w2_at,
+    base,
+    X_at,
+    cs,
+    sn,
+    P,
+    Pblk,
+    qcm,
+    Proot,
+    rooting_at,
+    root,
+    mu0,
+    seq,
+    R,
+    t,
+    basis,
+    n_solves,
+    cg_steps,
+    tol,
+    max_iter,
+    scale,
+    kernel,
+    Y,
+    used_out,
+    iters,
+    dense,
+):
     """HT of every frame (see the module docstring), :data:`HT_GROUP` frames at a time.
 
     ``x, y (F, V, J)`` normalised points, ``w2_at, base (F, V, J)`` from :func:`algebraic`,
@@ -729,7 +812,8 @@ def holistic(x, y, w2_at, base, X_at, cs, sn, P, Pblk, qcm, Proot, rooting_at, r
     dB6 = np.empty((6, J))  # padding / unused frames: identity data term, a trivially solved system
     for j in range(J):
         dB6[0, j], dB6[1, j], dB6[2, j], dB6[3, j], dB6[4, j], dB6[5, j] = _inv_sym3(
-            1.0 + Pblk[0, j], Pblk[1, j], Pblk[2, j], 1.0 + Pblk[3, j], Pblk[4, j], 1.0 + Pblk[5, j])
+            1.0 + Pblk[0, j], Pblk[1, j], Pblk[2, j], 1.0 + Pblk[3, j], Pblk[4, j], 1.0 + Pblk[5, j]
+        )
     for f0 in range(0, F, G):
         m = min(G, F - f0)
         for g in range(G):
@@ -762,10 +846,31 @@ def holistic(x, y, w2_at, base, X_at, cs, sn, P, Pblk, qcm, Proot, rooting_at, r
                             w2[v, j] = w2_at[f, v, j] if bl[g, v, j] > 0 else 0.0
                 else:  # IRLS weights from the current HT pose
                     _irls_j(x0[g], xc[g], yc[g], bl[g], R, t, scale, kernel, V, J, w2)
-                _frame_system(xc[g], yc[g], w2, x0[g], zr[g], cs[f], sn[f], basis, Pblk, qcm[seq[f]], Proot, J, V, M9,
-                              A6, B6, rhs, xs, g)
+                _frame_system(
+                    xc[g],
+                    yc[g],
+                    w2,
+                    x0[g],
+                    zr[g],
+                    cs[f],
+                    sn[f],
+                    basis,
+                    Pblk,
+                    qcm[seq[f]],
+                    Proot,
+                    J,
+                    V,
+                    M9,
+                    A6,
+                    B6,
+                    rhs,
+                    xs,
+                    g,
+                )
             last = k == n_solves - 1
-            _gcg(A6, B6, P, rhs, xs, n, J, G, 0 if last else cg_steps, tol, max_iter, ws, vs, active, its, dn, M, b1, o1)
+            _gcg(
+                A6, B6, P, rhs, xs, n, J, G, 0 if last else cg_steps, tol, max_iter, ws, vs, active, its, dn, M, b1, o1
+            )
             for g in range(G):  # back to the world: Y = Rᵀ Z
                 if not ok[g]:
                     continue
@@ -850,7 +955,34 @@ def warm_up() -> None:
     X = np.empty((F, J, 3))
     algebraic(x, y, conf, True, 2, R, t, basis, True, 1, 0.01, 0, 1e-12, X, w2, base, valid, np.empty((F, J), np.bool_))
     Y = np.empty((F, J, 3))
-    holistic(x, y, w2, base, X, np.ones(F), np.zeros(F), np.eye(n), np.zeros((6, J)), np.zeros((1, n)), np.zeros((n, 3)), False, 0,
-             np.zeros((1, J, 3)), np.zeros(F, np.int64), R, t, basis, 2, 3, 1e-7, 40, 0.01, 0, Y, np.empty(F, np.bool_), np.empty(F, np.int64),
-             np.empty(F, np.bool_))
+    holistic(
+        x,
+        y,
+        w2,
+        base,
+        X,
+        np.ones(F),
+        np.zeros(F),
+        np.eye(n),
+        np.zeros((6, J)),
+        np.zeros((1, n)),
+        np.zeros((n, 3)),
+        False,
+        0,
+        np.zeros((1, J, 3)),
+        np.zeros(F, np.int64),
+        R,
+        t,
+        basis,
+        2,
+        3,
+        1e-7,
+        40,
+        0.01,
+        0,
+        Y,
+        np.empty(F, np.bool_),
+        np.empty(F, np.int64),
+        np.empty(F, np.bool_),
+    )
     finish(X, x, y, valid, R, t, K, np.eye(3), False, np.empty((F, J, 3)), np.empty((F, V, J)), np.empty((F, 2, V)))

@@ -62,14 +62,37 @@ class Method:
 REGISTRY: dict[str, Method] = {
     m.name: m
     for m in (
-        Method("lt", "linear triangulation: per-joint DLT, every view with weight 1", ("algebraic",),
-               uses_confidence=False, needs_prior=False, supports_robust=False, robust_default=False, irls=(0, 0),
-               normalization="metric"),
-        Method("at", "algebraic triangulation: confidence-weighted DLT (Iskakov et al. 2019)", ("algebraic",),
-               uses_confidence=True, needs_prior=False, supports_robust=True, robust_default=False, irls=(6, 0)),
-        Method("ht", "holistic triangulation: AT's data term + the multi-hop KCS/PCA pose prior (Wan et al.)",
-               ("algebraic", "holistic"), uses_confidence=True, needs_prior=True, supports_robust=True,
-               robust_default=True, irls=(1, 4)),
+        Method(
+            "lt",
+            "linear triangulation: per-joint DLT, every view with weight 1",
+            ("algebraic",),
+            uses_confidence=False,
+            needs_prior=False,
+            supports_robust=False,
+            robust_default=False,
+            irls=(0, 0),
+            normalization="metric",
+        ),
+        Method(
+            "at",
+            "algebraic triangulation: confidence-weighted DLT (Iskakov et al. 2019)",
+            ("algebraic",),
+            uses_confidence=True,
+            needs_prior=False,
+            supports_robust=True,
+            robust_default=False,
+            irls=(6, 0),
+        ),
+        Method(
+            "ht",
+            "holistic triangulation: AT's data term + the multi-hop KCS/PCA pose prior (Wan et al.)",
+            ("algebraic", "holistic"),
+            uses_confidence=True,
+            needs_prior=True,
+            supports_robust=True,
+            robust_default=True,
+            irls=(1, 4),
+        ),
     )
 }
 

@@ -81,8 +81,15 @@ class TriangulationResult:
     params: dict = field(default_factory=dict)
 
 
-def triangulate(preds: Predictions, method: str | None = None, prior=None, *, config: TriangulationConfig | None = None,
-                progress=None, **options) -> TriangulationResult:
+def triangulate(
+    preds: Predictions,
+    method: str | None = None,
+    prior=None,
+    *,
+    config: TriangulationConfig | None = None,
+    progress=None,
+    **options,
+) -> TriangulationResult:
     """Triangulate 2D predictions into 3D poses (BLAS limited to one thread during the call).
 
     Args:
@@ -131,7 +138,9 @@ def _resolve_prior_params(prior, skeleton, hops, lambdas, dims):
         raise InputError(f"hops: give each hop once, e.g. 0,1,2; got {hops}")
     for h in hops:
         if h not in prior.pca:
-            raise InputError(f"hops: the prior {prior.path or '<memory>'} has no PCA for hop {h}; available hops: {prior.hops}")
+            raise InputError(
+                f"hops: the prior {prior.path or '<memory>'} has no PCA for hop {h}; available hops: {prior.hops}"
+            )
     if lambdas is None:
         missing = [h for h in hops if h not in prior.lambdas]
         if missing:
@@ -165,7 +174,9 @@ def _check_preds(preds: Predictions):
     if len(preds.rig) != V:
         raise InputError(f"keypoints2d has V = {V} views but the rig has {len(preds.rig)} cameras")
     if preds.skeleton.n_joints != J:
-        raise InputError(f"keypoints2d has J = {J} joints but skeleton '{preds.skeleton.name}' has {preds.skeleton.n_joints}")
+        raise InputError(
+            f"keypoints2d has J = {J} joints but skeleton '{preds.skeleton.name}' has {preds.skeleton.n_joints}"
+        )
     conf = np.asarray(preds.confidence) if preds.confidence is not None else np.ones((F, V, J))
     if conf.shape != (F, V, J):
         raise InputError(f"confidence: expected shape {(F, V, J)}, got {conf.shape}")
@@ -191,9 +202,15 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
     n_views = _view_counts(kp, conf, spec.uses_confidence, cf)
 
     norm_eff = cfg.row_normalization
-    params = {"method": spec.name, "min_views": min_views, "robust": robust,
-              "robust_kernel": kernel if robust else None, "robust_scale": None,
-              "robust_iters": [it_at, it_ht] if robust else None, "normalization": norm_eff}
+    params = {
+        "method": spec.name,
+        "min_views": min_views,
+        "robust": robust,
+        "robust_kernel": kernel if robust else None,
+        "robust_scale": None,
+        "robust_iters": [it_at, it_ht] if robust else None,
+        "normalization": norm_eff,
+    }
 
     # ---- prior / model
     model = mu0 = None
@@ -206,8 +223,16 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
         pcas = {h: prior.hop(h, D) for h, D in zip(hops_, dims_)}
         model = _ht.build_model(sk, pcas, dict(zip(hops_, lams_)), cfg.rooting, beta=cfg.ppca_beta)
         mu0 = _base_mean_pose(prior, sk)
-        params.update({"hops": hops_, "lambdas": lams_, "dims": dims_, "rooting": cfg.rooting, "ppca_beta": cfg.ppca_beta,
-                       "prior": prior.identity()})
+        params.update(
+            {
+                "hops": hops_,
+                "lambdas": lams_,
+                "dims": dims_,
+                "rooting": cfg.rooting,
+                "ppca_beta": cfg.ppca_beta,
+                "prior": prior.identity(),
+            }
+        )
 
     # ---- first pass (robust AT on a sample of every sequence's frames): the robust scale
     # from the data, the world up when the cameras do not give it, the person's shape
@@ -217,8 +242,20 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
     first: dict = {}  # filled when a first pass runs (robust auto scale, or HT)
     scale_info = None
     if (robust and scale_auto) or model is not None:
-        first = _first_pass(kp, conf, preds.rig, seq_id, min_views, norm_eff, robust, scale_auto, scale, kernel,
-                            REGISTRY["at"].irls[0], not spec.uses_confidence)
+        first = _first_pass(
+            kp,
+            conf,
+            preds.rig,
+            seq_id,
+            min_views,
+            norm_eff,
+            robust,
+            scale_auto,
+            scale,
+            kernel,
+            REGISTRY["at"].irls[0],
+            not spec.uses_confidence,
+        )
         if robust and scale_auto:
             scale, scale_info = first["scale"], first["scale_info"]
     if robust:
@@ -245,8 +282,11 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
     calib: dict = {}
     if model is not None:
         calib = _adapted_prior(model, mu0, first, R_up, seq_id, seq_labels, cfg.adapt, cfg.adapt_min_frames)
-        params["adapt"] = {"enabled": cfg.adapt, "min_frames": cfg.adapt_min_frames,
-                           "sequences_adapted": int(calib["adapted"].sum())}
+        params["adapt"] = {
+            "enabled": cfg.adapt,
+            "min_frames": cfg.adapt_min_frames,
+            "sequences_adapted": int(calib["adapted"].sum()),
+        }
     # ---- HT: the data term's confidence scale (λ independent of the detector's score scale)
     conf_gain2 = 1.0
     if model is not None:
@@ -255,11 +295,28 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
             conf_gain2 = cfg.confidence_reference / med
         params["confidence_gain"] = conf_gain2
 
-    plan = Plan(Cams(preds.rig, R_up), spec, min_views, norm_eff, robust, scale, kernel, it_at, it_ht,
-                cfg.irls_cg_steps, cfg.cg_tol, cfg.cg_max_iter, model, calib or None, R_up, conf_gain2, cfg.block_frames)
+    plan = Plan(
+        Cams(preds.rig, R_up),
+        spec,
+        min_views,
+        norm_eff,
+        robust,
+        scale,
+        kernel,
+        it_at,
+        it_ht,
+        cfg.irls_cg_steps,
+        cfg.cg_tol,
+        cfg.cg_max_iter,
+        model,
+        calib or None,
+        R_up,
+        conf_gain2,
+        cfg.block_frames,
+    )
     out = Outputs(np.empty((F, J, 3)), np.empty((F, V, J)), np.zeros((F, J), bool), np.zeros((2, V)))
     yaw = YawCarry(sk)
-    backend = (NumbaBackend(plan, yaw, pool, n_threads) if cfg.backend == "numba" else NumpyBackend(plan, yaw))
+    backend = NumbaBackend(plan, yaw, pool, n_threads) if cfg.backend == "numba" else NumpyBackend(plan, yaw)
     for c0 in range(0, F, cf):
         c1 = min(F, c0 + cf)
         backend.chunk(kp[c0:c1], conf[c0:c1], out, c0)
@@ -270,12 +327,24 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
     summary = _summary(out, preds, spec.name, seconds, backend, cfg.backend, n_threads)
     stats = plan.stats
     if robust:
-        summary["robust_scale"] = {"value": scale, "source": params["robust_scale_source"],
-                                   "px_at_f1150": scale * 1150.0, **(scale_info or {})}
+        summary["robust_scale"] = {
+            "value": scale,
+            "source": params["robust_scale_source"],
+            "px_at_f1150": scale * 1150.0,
+            **(scale_info or {}),
+        }
     if model is not None:
-        summary.update({"up": params["up"], "up_source": params["up_source"], "borrowed_yaw_frames": yaw.borrowed,
-                        "cg_max_iterations": stats.iterations, "dense_fallback_frames": stats.dense_frames,
-                        "max_rel_residual": stats.max_rel_residual, "self_calibration": calib["summary"]})
+        summary.update(
+            {
+                "up": params["up"],
+                "up_source": params["up_source"],
+                "borrowed_yaw_frames": yaw.borrowed,
+                "cg_max_iterations": stats.iterations,
+                "dense_fallback_frames": stats.dense_frames,
+                "max_rel_residual": stats.max_rel_residual,
+                "self_calibration": calib["summary"],
+            }
+        )
     return TriangulationResult(out.poses, out.filled, n_views, out.reproj, summary, params)
 
 
@@ -294,7 +363,9 @@ def _view_counts(kp, conf, uses_confidence: bool, cf: int) -> np.ndarray:
         np.sum(finite, axis=1, out=n_views[c0:c1])
         any_point = any_point or bool(finite.any())
     if not any_point:
-        raise DataError("keypoints2d: no finite 2D point with positive confidence in any frame or view; nothing to triangulate")
+        raise DataError(
+            "keypoints2d: no finite 2D point with positive confidence in any frame or view; nothing to triangulate"
+        )
     return n_views
 
 
@@ -359,8 +430,14 @@ def _first_pass(kp, conf, rig, seq_id, min_views, normalization, robust, scale_a
     X[:, ~usable] = np.nan
     J = kp.shape[2]
     c2_median = float(np.median(c2[valid])) if valid.any() else float("nan")
-    return {"sub": sub, "X": _dlt.planes_to_joints(X, N), "usable": usable.reshape(J, N).T, "scale": scale,
-            "scale_info": info, "c2_median": c2_median}
+    return {
+        "sub": sub,
+        "X": _dlt.planes_to_joints(X, N),
+        "usable": usable.reshape(J, N).T,
+        "scale": scale,
+        "scale_info": info,
+        "c2_median": c2_median,
+    }
 
 
 def _adapted_prior(model, mu0, first, R_up, seq_id, seq_labels, adapt, min_frames):
@@ -381,14 +458,28 @@ def _adapted_prior(model, mu0, first, R_up, seq_id, seq_labels, adapt, min_frame
         means, adapted, from_data = np.broadcast_to(mu0, (S, J, 3)).copy(), np.zeros(S, bool), np.zeros((S, J), bool)
     q = np.where(adapted[:, None], means.reshape(S, -1) @ model.P.T, model.q[None, :])  # q_for(Z̄) = P vec(Z̄)
     qcm = np.ascontiguousarray(q[:, perm])
-    summary = {"enabled": bool(adapt), "min_frames": int(min_frames), "sequences": S,
-               "sequences_adapted": int(adapted.sum()), "frames_sampled": int(len(first["sub"])) if adapt else 0}
+    summary = {
+        "enabled": bool(adapt),
+        "min_frames": int(min_frames),
+        "sequences": S,
+        "sequences_adapted": int(adapted.sum()),
+        "frames_sampled": int(len(first["sub"])) if adapt else 0,
+    }
     if adapt:
-        summary["per_sequence"] = [_shape_summary(lbl, int(counts[i]), bool(adapted[i]), means[i], mu0, from_data[i], sk)
-                                   for i, lbl in enumerate(seq_labels[:SELF_CALIBRATION_LISTED])]
+        summary["per_sequence"] = [
+            _shape_summary(lbl, int(counts[i]), bool(adapted[i]), means[i], mu0, from_data[i], sk)
+            for i, lbl in enumerate(seq_labels[:SELF_CALIBRATION_LISTED])
+        ]
         summary["prior_mean"] = _shape_summary("prior", 0, False, mu0, mu0, np.zeros(J, bool), sk)
-    return {"qcm": qcm, "mu0": means, "qcm_table": qcm, "mu0_table": means, "row": seq_id, "adapted": adapted,
-            "summary": summary}
+    return {
+        "qcm": qcm,
+        "mu0": means,
+        "qcm_table": qcm,
+        "mu0_table": means,
+        "row": seq_id,
+        "adapted": adapted,
+        "summary": summary,
+    }
 
 
 def _shape_summary(label, frames, adapted, mean, base, from_data, sk) -> dict:
@@ -396,10 +487,14 @@ def _shape_summary(label, frames, adapted, mean, base, from_data, sk) -> dict:
     from the base prior)."""
     lh, rh = mean[sk.fid("left_hip")], mean[sk.fid("right_hip")]
     ls, rs = mean[sk.fid("left_shoulder")], mean[sk.fid("right_shoulder")]
-    out = {"sequence": label, "frames": frames, "adapted": adapted,
-           "hip_width_mm": round(float(np.linalg.norm(rh - lh)), 1),
-           "shoulder_width_mm": round(float(np.linalg.norm(rs - ls)), 1),
-           "pelvis_to_shoulders_mm": round(float(np.linalg.norm(0.5 * (ls + rs) - mean[sk.root])), 1)}
+    out = {
+        "sequence": label,
+        "frames": frames,
+        "adapted": adapted,
+        "hip_width_mm": round(float(np.linalg.norm(rh - lh)), 1),
+        "shoulder_width_mm": round(float(np.linalg.norm(rs - ls)), 1),
+        "pelvis_to_shoulders_mm": round(float(np.linalg.norm(0.5 * (ls + rs) - mean[sk.root])), 1),
+    }
     if adapted:
         out["shift_from_prior_mm"] = round(float(np.linalg.norm(mean - base, axis=-1).mean()), 1)
         out["joints_from_prior"] = [sk.joint_names[j] for j in np.nonzero(~from_data)[0]]

@@ -106,7 +106,7 @@ def hampel_flags(X: np.ndarray, window: int = 7, k: float = 3.0) -> np.ndarray:
         return np.zeros(X.shape[:2], bool)
     Xp = np.pad(X, ((h, h), (0, 0), (0, 0)), mode="reflect")
     offs = [o for o in range(-h, h + 1) if o != 0]
-    D = np.stack([np.linalg.norm(X - Xp[h + o:h + o + n], axis=-1) for o in offs])  # (2h, n, J)
+    D = np.stack([np.linalg.norm(X - Xp[h + o : h + o + n], axis=-1) for o in offs])  # (2h, n, J)
     with np.errstate(all="ignore"):
         import warnings
 
@@ -114,7 +114,7 @@ def hampel_flags(X: np.ndarray, window: int = 7, k: float = 3.0) -> np.ndarray:
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN slices of missing joints
             s = np.nanmedian(D, axis=0)  # (n, J)
             sp = np.pad(s, ((h, h), (0, 0)), mode="reflect")
-            ref = np.nanmedian(np.stack([sp[h + o:h + o + n] for o in range(-h, h + 1)]), axis=0)
+            ref = np.nanmedian(np.stack([sp[h + o : h + o + n] for o in range(-h, h + 1)]), axis=0)
         return s > k * ref  # NaN compares False
 
 
@@ -123,9 +123,20 @@ def _padlen(sos: np.ndarray) -> int:
     return 3 * ntaps
 
 
-def smooth_poses(poses: np.ndarray, fps: float, cutoff_hz: float, sequences=None, frame_index=None,
-                 method: str = "butterworth", order: int = 4, robust: bool = True, hampel_window: int = 7,
-                 hampel_k: float = 3.0, max_gap: int = 0, return_info: bool = False):
+def smooth_poses(
+    poses: np.ndarray,
+    fps: float,
+    cutoff_hz: float,
+    sequences=None,
+    frame_index=None,
+    method: str = "butterworth",
+    order: int = 4,
+    robust: bool = True,
+    hampel_window: int = 7,
+    hampel_k: float = 3.0,
+    max_gap: int = 0,
+    return_info: bool = False,
+):
     """Zero-phase low-pass of 3D trajectories, per contiguous sequence (see the module doc).
 
     Parameters
@@ -166,8 +177,13 @@ def smooth_poses(poses: np.ndarray, fps: float, cutoff_hz: float, sequences=None
     pad_default = _padlen(sos)
     out = X.copy()
     seqs = split_sequences(F, sequences, frame_index)
-    info = {"sequences": len(seqs), "unfiltered_sequences": 0, "outliers": 0, "filled": 0,
-            "reduced_padding_sequences": 0}
+    info = {
+        "sequences": len(seqs),
+        "unfiltered_sequences": 0,
+        "outliers": 0,
+        "filled": 0,
+        "reduced_padding_sequences": 0,
+    }
     for a, b in seqs:  # a loop over sequences only
         n = b - a
         if n < 3:
@@ -175,7 +191,11 @@ def smooth_poses(poses: np.ndarray, fps: float, cutoff_hz: float, sequences=None
             continue
         Xs = X[a:b]
         fin = np.isfinite(Xs).all(-1)  # (n, J)
-        flags = hampel_flags(np.where(fin[..., None], Xs, np.nan), hampel_window, hampel_k) if robust else np.zeros_like(fin)
+        flags = (
+            hampel_flags(np.where(fin[..., None], Xs, np.nan), hampel_window, hampel_k)
+            if robust
+            else np.zeros_like(fin)
+        )
         flags &= fin
         info["outliers"] += int(flags.sum())
         use = fin & ~flags

@@ -15,8 +15,22 @@ from ppp_toolkit.errors import CheckFailed, InputError
 runner = CliRunner()
 
 # the commands in `ppp --help` order (Typer lists the sub-apps convert and refine last)
-COMMANDS = ["import-mocap", "fit-prior", "simulate", "triangulate", "export", "plot", "score", "validate",
-            "check", "leaderboard", "bench", "demo", "convert", "refine"]
+COMMANDS = [
+    "import-mocap",
+    "fit-prior",
+    "simulate",
+    "triangulate",
+    "export",
+    "plot",
+    "score",
+    "validate",
+    "check",
+    "leaderboard",
+    "bench",
+    "demo",
+    "convert",
+    "refine",
+]
 
 
 def test_version():
@@ -74,6 +88,7 @@ def _app_raising(exc):
     @a.command()
     def ok():
         pass
+
     return a
 
 

@@ -20,13 +20,20 @@ def report(tmp_path_factory):
     """A report of a noisy synthetic walk against its ground truth (R = 0.2 and 0.3)."""
     d = tmp_path_factory.mktemp("check")
     gt = synthetic_walk(300, seed=0)
-    noisy = Poses(gt.joints3d + np.random.default_rng(0).normal(0, 8, gt.joints3d.shape), gt.skeleton, gt.fps,
-                  gt.subject, gt.action, gt.frame_index)
+    noisy = Poses(
+        gt.joints3d + np.random.default_rng(0).normal(0, 8, gt.joints3d.shape),
+        gt.skeleton,
+        gt.fps,
+        gt.subject,
+        gt.action,
+        gt.frame_index,
+    )
     write_poses(d / "gt.npz", gt)
     write_poses(d / "pred.npz", noisy)
     js = d / "report.json"
-    r = runner.invoke(app, ["score", str(d / "pred.npz"), "--gt", str(d / "gt.npz"), "--R", "0.2", "--R", "0.3",
-                            "--json", str(js)])
+    r = runner.invoke(
+        app, ["score", str(d / "pred.npz"), "--gt", str(d / "gt.npz"), "--R", "0.2", "--R", "0.3", "--json", str(js)]
+    )
     assert r.exit_code == 0, r.output
     return js
 
@@ -41,8 +48,21 @@ def check(*args):
 
 def test_all_hold(report):
     o = overall(report)
-    r = check(report, "--max-mpjpe", o["mpjpe"] + 1, "--max-pa-mpjpe", 100, "--min-pck", 0.9,
-              "--min-ppp", f"0.3={o['ppp@0.3'] - 0.01:.4f}", "--min-pcp", 0.5, "--max-nan-frames", 0)
+    r = check(
+        report,
+        "--max-mpjpe",
+        o["mpjpe"] + 1,
+        "--max-pa-mpjpe",
+        100,
+        "--min-pck",
+        0.9,
+        "--min-ppp",
+        f"0.3={o['ppp@0.3'] - 0.01:.4f}",
+        "--min-pcp",
+        0.5,
+        "--max-nan-frames",
+        0,
+    )
     assert r.exit_code == 0, r.output
     assert "mpjpe <=" in r.output and "ppp@0.3 >=" in r.output and "pass" in r.output
     assert "all 6 threshold(s) hold" in r.output
@@ -63,12 +83,15 @@ def test_generic_field_thresholds(report):
     assert check(report, "--max", f"auc={o['auc'] / 2}").exit_code == 3
 
 
-@pytest.mark.parametrize("args,msg", [
-    (["--min-ppp", "0.25=0.5"], "has no 'ppp@0.25'"),        # R not scored
-    (["--min-jdr", "0.5"], "has no field 'jdr'"),           # no --preds2d
-    (["--min-ppp", "0.2"], "expected R=VALUE"),
-    ([], "no thresholds given"),
-])
+@pytest.mark.parametrize(
+    "args,msg",
+    [
+        (["--min-ppp", "0.25=0.5"], "has no 'ppp@0.25'"),  # R not scored
+        (["--min-jdr", "0.5"], "has no field 'jdr'"),  # no --preds2d
+        (["--min-ppp", "0.2"], "expected R=VALUE"),
+        ([], "no thresholds given"),
+    ],
+)
 def test_bad_thresholds_exit_1(report, args, msg):
     r = check(report, *args)
     assert r.exit_code == 1, r.output

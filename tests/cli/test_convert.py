@@ -81,8 +81,19 @@ def test_convert_bad_options(tmp_path):
 def test_convert_pose2sim_demo(data, tmp_path):
     demo = data / "pose2sim-demo"
     out = tmp_path / "demo.npz"
-    r = run("convert", "openpose", demo / "openpose-body25b", "--rig", demo / "calibration.toml",
-            "--out", out, "--skeleton", "native", "--fps", 60)
+    r = run(
+        "convert",
+        "openpose",
+        demo / "openpose-body25b",
+        "--rig",
+        demo / "calibration.toml",
+        "--out",
+        out,
+        "--skeleton",
+        "native",
+        "--fps",
+        60,
+    )
     assert r.exit_code == 0, r.output
     p = read_predictions(out)
     assert p.keypoints2d.shape == (100, 4, 25, 2) and p.rig.units == "m"

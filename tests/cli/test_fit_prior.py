@@ -29,8 +29,23 @@ def imported(data, tmp_path_factory):
 
 def test_fit_prior_end_to_end(imported, tmp_path):
     out = tmp_path / "prior.h5"
-    r = runner.invoke(app, ["fit-prior", *map(str, imported), "--out", str(out), "--hops", "1,2", "--dims", "12,10",
-                            "--lambdas", "2,3", "--chunk-size", "200"])
+    r = runner.invoke(
+        app,
+        [
+            "fit-prior",
+            *map(str, imported),
+            "--out",
+            str(out),
+            "--hops",
+            "1,2",
+            "--dims",
+            "12,10",
+            "--lambdas",
+            "2,3",
+            "--chunk-size",
+            "200",
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert "explained @ D" in r.output
     b = load_prior(out)
@@ -67,7 +82,9 @@ def test_refit_of_the_shipped_training_data_matches_the_shipped_prior(data, tmp_
     from ppp_toolkit.triangulation import triangulate
 
     tr = tmp_path / "train.h5"
-    r = runner.invoke(app, ["import-mocap", *(str(data / "cmu-asfamc" / s) for s in ("01", "35", "49")), "--out", str(tr)])
+    r = runner.invoke(
+        app, ["import-mocap", *(str(data / "cmu-asfamc" / s) for s in ("01", "35", "49")), "--out", str(tr)]
+    )
     assert r.exit_code == 0, r.output
     out = tmp_path / "prior.h5"
     r = runner.invoke(app, ["fit-prior", str(tr), "--out", str(out)])
@@ -80,8 +97,23 @@ def test_refit_of_the_shipped_training_data_matches_the_shipped_prior(data, tmp_
     s03 = tmp_path / "s03.h5"
     pred = tmp_path / "pred.npz"
     assert runner.invoke(app, ["import-mocap", str(data / "cmu-asfamc" / "03"), "--out", str(s03)]).exit_code == 0
-    r = runner.invoke(app, ["simulate", str(s03), "--rig", str(data / "cameras" / "h36m-camera-parameters.json"),
-                            "--subject", "S9", "--noise", "typical", "--seed", "0", "--out", str(pred)])
+    r = runner.invoke(
+        app,
+        [
+            "simulate",
+            str(s03),
+            "--rig",
+            str(data / "cameras" / "h36m-camera-parameters.json"),
+            "--subject",
+            "S9",
+            "--noise",
+            "typical",
+            "--seed",
+            "0",
+            "--out",
+            str(pred),
+        ],
+    )
     assert r.exit_code == 0, r.output
     p = read_predictions(pred)
     err = [np.nanmean(np.linalg.norm(triangulate(p, prior=b).poses - p.joints3d_gt, axis=-1)) for b in (mine, shipped)]
@@ -116,8 +148,11 @@ def _empty(tmp_path, like):
     ],
 )
 def test_bad_input_exit_1_no_output(imported, tmp_path, args, match):
-    subst = {"TINY": lambda: str(_tiny(tmp_path)), "EMPTY": lambda: str(_empty(tmp_path, imported[0])),
-             "MISSING": lambda: str(tmp_path / "nope.h5")}
+    subst = {
+        "TINY": lambda: str(_tiny(tmp_path)),
+        "EMPTY": lambda: str(_empty(tmp_path, imported[0])),
+        "MISSING": lambda: str(tmp_path / "nope.h5"),
+    }
     args = [subst[a]() if a in subst else a for a in args]
     poses = [a for a in args if a.endswith((".npz", ".h5"))]
     opts = [a for a in args if a not in poses]

@@ -47,10 +47,26 @@ def test_options_fps_no_center_subject(data, tmp_path):
 
 
 def test_user_joint_map_and_units(data, tmp_path):
-    m = {"skeleton": "h36m17", "pelvis": "Hips", "r_hip": "RightHip", "r_knee": "RightKnee", "r_ankle": "RightAnkle",
-         "l_hip": "LeftHip", "l_knee": "LeftKnee", "l_ankle": "LeftAnkle", "spine": "Chest", "thorax": ["Chest2", "lowerneck"],
-         "neck": "Head", "head": {"joint": "Head", "end": True}, "l_shoulder": "LeftShoulder", "l_elbow": "LeftElbow",
-         "l_wrist": "LeftWrist", "r_shoulder": "RightShoulder", "r_elbow": "RightElbow", "r_wrist": "RightWrist"}
+    m = {
+        "skeleton": "h36m17",
+        "pelvis": "Hips",
+        "r_hip": "RightHip",
+        "r_knee": "RightKnee",
+        "r_ankle": "RightAnkle",
+        "l_hip": "LeftHip",
+        "l_knee": "LeftKnee",
+        "l_ankle": "LeftAnkle",
+        "spine": "Chest",
+        "thorax": ["Chest2", "lowerneck"],
+        "neck": "Head",
+        "head": {"joint": "Head", "end": True},
+        "l_shoulder": "LeftShoulder",
+        "l_elbow": "LeftElbow",
+        "l_wrist": "LeftWrist",
+        "r_shoulder": "RightShoulder",
+        "r_elbow": "RightElbow",
+        "r_wrist": "RightWrist",
+    }
     jm = tmp_path / "map.json"
     jm.write_text(json.dumps(m))
     out = tmp_path / "p.h5"
@@ -116,17 +132,41 @@ def test_bvh_wrong_channel_count(data, tmp_path):
     _fails([b], tmp_path / "o.h5", "131_01.bvh", f"line {k + 1} (frame 10): expected 96 channel values, got 95")
 
 
-@pytest.mark.parametrize("edit, needle", [
-    (("r_knee", "r_kneecap"), "target joint 'r_kneecap' is not in skeleton 'h36m17'; valid target joints: pelvis, r_hip"),
-    (("rfemur", "rthigh"), "source 'rthigh' is not a joint of"),
-])
+@pytest.mark.parametrize(
+    "edit, needle",
+    [
+        (
+            ("r_knee", "r_kneecap"),
+            "target joint 'r_kneecap' is not in skeleton 'h36m17'; valid target joints: pelvis, r_hip",
+        ),
+        (("rfemur", "rthigh"), "source 'rthigh' is not a joint of"),
+    ],
+)
 def test_joint_map_unknown_joints(data, tmp_path, edit, needle):
     # the built-in cmu-asf mapping in flat form, with one name broken
-    m = json.loads(json.dumps({"pelvis": "root", "r_hip": "rhipjoint", "r_knee": "rfemur", "r_ankle": "rtibia",
-                               "l_hip": "lhipjoint", "l_knee": "lfemur", "l_ankle": "ltibia", "spine": "lowerback",
-                               "thorax": "thorax", "neck": "upperneck", "head": "head", "l_shoulder": "lclavicle",
-                               "l_elbow": "lhumerus", "l_wrist": "lradius", "r_shoulder": "rclavicle",
-                               "r_elbow": "rhumerus", "r_wrist": "rradius"}).replace(*edit))
+    m = json.loads(
+        json.dumps(
+            {
+                "pelvis": "root",
+                "r_hip": "rhipjoint",
+                "r_knee": "rfemur",
+                "r_ankle": "rtibia",
+                "l_hip": "lhipjoint",
+                "l_knee": "lfemur",
+                "l_ankle": "ltibia",
+                "spine": "lowerback",
+                "thorax": "thorax",
+                "neck": "upperneck",
+                "head": "head",
+                "l_shoulder": "lclavicle",
+                "l_elbow": "lhumerus",
+                "l_wrist": "lradius",
+                "r_shoulder": "rclavicle",
+                "r_elbow": "rhumerus",
+                "r_wrist": "rradius",
+            }
+        ).replace(*edit)
+    )
     jm = tmp_path / "map.json"
     jm.write_text(json.dumps(m))
     _fails([data / "cmu-asfamc" / "35", "--joint-map", jm], tmp_path / "o.h5", str(jm), needle)

@@ -25,8 +25,10 @@ def reports(tmp_path_factory):
     out = {}
     for name, sigma, extra in (("small", 5, []), ("large", 30, []), ("pck100", 5, ["--pck-threshold", "100"])):
         X = gt.joints3d + np.random.default_rng(sigma).normal(0, sigma, gt.joints3d.shape)
-        write_poses(d / f"{name}.npz", Poses(X, gt.skeleton, gt.fps, gt.subject, gt.action, gt.frame_index,
-                                             meta={"method": f"m-{name}"}))
+        write_poses(
+            d / f"{name}.npz",
+            Poses(X, gt.skeleton, gt.fps, gt.subject, gt.action, gt.frame_index, meta={"method": f"m-{name}"}),
+        )
         js = d / f"{name}.json"
         r = runner.invoke(app, ["score", str(d / f"{name}.npz"), "--gt", str(d / "gt.npz"), "--json", str(js), *extra])
         assert r.exit_code == 0, r.output
@@ -43,9 +45,30 @@ def test_csv_columns_and_sort(reports, tmp_path):
     r = board(reports["large"], reports["small"], "--sort", "mpjpe", "--out", out)
     assert r.exit_code == 0, r.output
     rows = list(csv.reader(out.open()))
-    assert rows[0] == ["rank", "report", "method", "n_frames", "n_frames_nan", "mpjpe", "rr_mpjpe", "pa_mpjpe", "n_mpjpe",
-                       "pck", "auc", "ppp@0.2", "ppp_angles", "pcp", "jdr", "bone_reference", "prior_sha256",
-                       "params_sha256", "pred_sha256", "gt_sha256", "version", "time"]
+    assert rows[0] == [
+        "rank",
+        "report",
+        "method",
+        "n_frames",
+        "n_frames_nan",
+        "mpjpe",
+        "rr_mpjpe",
+        "pa_mpjpe",
+        "n_mpjpe",
+        "pck",
+        "auc",
+        "ppp@0.2",
+        "ppp_angles",
+        "pcp",
+        "jdr",
+        "bone_reference",
+        "prior_sha256",
+        "params_sha256",
+        "pred_sha256",
+        "gt_sha256",
+        "version",
+        "time",
+    ]
     assert [x[1] for x in rows[1:]] == ["small", "large"] and [x[0] for x in rows[1:]] == ["1", "2"]
     assert rows[1][2] == "m-small" and rows[1][15] == "gt" and len(rows[1][16]) == 12
     assert float(rows[1][5]) < float(rows[2][5])

@@ -30,8 +30,22 @@ def peer_zup(demo):
 
 def test_at_native_trc_agrees_with_pose2sim(demo, tmp_path):
     out = tmp_path / "at.trc"
-    r = run("triangulate", demo / "openpose-body25b", "--rig", demo / "calibration.toml", "--skeleton", "native",
-            "--method", "at", "--normalization", "metric", "--fps", 60, "--out", out)
+    r = run(
+        "triangulate",
+        demo / "openpose-body25b",
+        "--rig",
+        demo / "calibration.toml",
+        "--skeleton",
+        "native",
+        "--method",
+        "at",
+        "--normalization",
+        "metric",
+        "--fps",
+        60,
+        "--out",
+        out,
+    )
     assert r.exit_code == 0, r.output
     assert "frames needing a person choice" in r.output
     ours = read_trc(out)
@@ -51,8 +65,20 @@ def test_at_native_trc_agrees_with_pose2sim(demo, tmp_path):
 
 def test_h36m17_lt_csv_and_ht(demo, tmp_path):
     csv = tmp_path / "lt.csv"
-    r = run("triangulate", demo / "openpose-body25b", "--rig", demo / "calibration.toml", "--method", "lt",
-            "--fps", 60, "--out", csv, "--units", "m")
+    r = run(
+        "triangulate",
+        demo / "openpose-body25b",
+        "--rig",
+        demo / "calibration.toml",
+        "--method",
+        "lt",
+        "--fps",
+        60,
+        "--out",
+        csv,
+        "--units",
+        "m",
+    )
     assert r.exit_code == 0, r.output
     df = pd.read_csv(csv)
     assert len(df) == 100 * 17 and (df["method"] == "lt").all() and (df["units"] == "m").all()
@@ -60,8 +86,18 @@ def test_h36m17_lt_csv_and_ht(demo, tmp_path):
     z = df.pivot(index="frame", columns="joint", values="z")
     assert (z["head"] - np.minimum(z["l_ankle"], z["r_ankle"]) > 1.2).all()  # metres; one foot is raised at times
     npz = tmp_path / "ht.npz"
-    r = run("triangulate", demo / "openpose-body25b", "--rig", demo / "calibration.toml", "--method", "ht",
-            "--fps", 60, "--out", npz)
+    r = run(
+        "triangulate",
+        demo / "openpose-body25b",
+        "--rig",
+        demo / "calibration.toml",
+        "--method",
+        "ht",
+        "--fps",
+        60,
+        "--out",
+        npz,
+    )
     assert r.exit_code == 0, r.output
     p = read_poses(npz)
     assert p.joints3d.shape == (100, 17, 3) and np.isfinite(p.joints3d).all()
@@ -79,10 +115,30 @@ def test_demo_bad_inputs(demo, tmp_path):
     assert r.exit_code == 1 and "4 cameras" in r.output and "3 JSON folders" in r.output
     r = run("triangulate", demo / "openpose-body25b", "--method", "lt", "--out", out)
     assert r.exit_code == 1 and "--rig" in r.output
-    r = run("triangulate", demo / "openpose-body25b", "--rig", demo / "calibration.toml", "--keypoints", "coco17",
-            "--method", "lt", "--out", out)
+    r = run(
+        "triangulate",
+        demo / "openpose-body25b",
+        "--rig",
+        demo / "calibration.toml",
+        "--keypoints",
+        "coco17",
+        "--method",
+        "lt",
+        "--out",
+        out,
+    )
     assert r.exit_code == 1 and "25 keypoints, but the keypoint layout has 17" in r.output
-    r = run("triangulate", demo / "openpose-body25b", "--rig", demo / "calibration.toml", "--skeleton", "native",
-            "--method", "ht", "--out", out)
+    r = run(
+        "triangulate",
+        demo / "openpose-body25b",
+        "--rig",
+        demo / "calibration.toml",
+        "--skeleton",
+        "native",
+        "--method",
+        "ht",
+        "--out",
+        out,
+    )
     assert r.exit_code == 1  # the HT prior is h36m17
     assert not out.exists()

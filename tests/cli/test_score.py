@@ -29,8 +29,21 @@ def sim(s03, data):
     """Simulated 4-view predictions of 03 (H36M S9 rig, typical noise) and their AT / HT triangulations."""
     d = s03.parent
     pred = d / "sim.npz"
-    r = runner.invoke(app, ["simulate", str(s03), "--rig", str(data / "cameras" / "h36m-camera-parameters.json"),
-                            "--noise", "typical", "--seed", "0", "--out", str(pred)])
+    r = runner.invoke(
+        app,
+        [
+            "simulate",
+            str(s03),
+            "--rig",
+            str(data / "cameras" / "h36m-camera-parameters.json"),
+            "--noise",
+            "typical",
+            "--seed",
+            "0",
+            "--out",
+            str(pred),
+        ],
+    )
     assert r.exit_code == 0, r.output
     out = {"pred": pred}
     for m in ("at", "ht"):
@@ -66,7 +79,9 @@ def test_gt_against_itself(s03, tmp_path):
     assert [g["group"] for g in d["groups"]["rows"]] == ["03_01", "03_02", "03_03", "03_04", "COMBINED"]
     lines = csv.read_text().splitlines()
     assert len(lines) == 2522 + 1
-    assert lines[0].startswith("frame,subject,action,n_joints_nan,mpjpe,rr_mpjpe,pa_mpjpe,n_mpjpe,pck@150,plausible@0.2")
+    assert lines[0].startswith(
+        "frame,subject,action,n_joints_nan,mpjpe,rr_mpjpe,pa_mpjpe,n_mpjpe,pck@150,plausible@0.2"
+    )
 
 
 def test_self_referenced_without_gt(s03, tmp_path):

@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from ppp_toolkit.cli.main import app
-from ppp_toolkit.io.formats import read_predictions, read_poses
+from ppp_toolkit.io.formats import read_poses, read_predictions
 
 runner = CliRunner()
 
@@ -30,8 +30,23 @@ def h36m(data):
 
 def test_simulate_typical_h36m(s35, h36m, tmp_path):
     out = tmp_path / "pred.npz"
-    r = runner.invoke(app, ["simulate", str(s35), "--rig", str(h36m), "--subject", "S9", "--noise", "typical",
-                            "--seed", "3", "--out", str(out)])
+    r = runner.invoke(
+        app,
+        [
+            "simulate",
+            str(s35),
+            "--rig",
+            str(h36m),
+            "--subject",
+            "S9",
+            "--noise",
+            "typical",
+            "--seed",
+            "3",
+            "--out",
+            str(out),
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert "gross outliers" in r.output and "typical / 3" in r.output
     p = read_predictions(out)
@@ -57,8 +72,9 @@ def test_clean_and_determinism(s35, h36m, tmp_path):
     outs = []
     for name in ("a.h5", "b.h5"):
         out = tmp_path / name
-        r = runner.invoke(app, ["simulate", str(s35), "--rig", str(h36m), "--noise", "clean", "--out", str(out),
-                                "--views", "2,0"])
+        r = runner.invoke(
+            app, ["simulate", str(s35), "--rig", str(h36m), "--noise", "clean", "--out", str(out), "--views", "2,0"]
+        )
         assert r.exit_code == 0, r.output
         outs.append(read_predictions(out))
     a, b = outs
@@ -72,7 +88,9 @@ def test_clean_and_determinism(s35, h36m, tmp_path):
 def test_pose2sim_rig_and_stride(s35, data, tmp_path):
     out = tmp_path / "p2s.npz"
     rig = data / "pose2sim-demo" / "calibration.toml"
-    r = runner.invoke(app, ["simulate", str(s35), "--rig", str(rig), "--noise", "hard", "--stride", "3", "--out", str(out)])
+    r = runner.invoke(
+        app, ["simulate", str(s35), "--rig", str(rig), "--noise", "hard", "--stride", "3", "--out", str(out)]
+    )
     assert r.exit_code == 0, r.output
     p = read_predictions(out)
     assert p.keypoints2d.shape[:2] == (30, 4) and p.rig.units == "m"

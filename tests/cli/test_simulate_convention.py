@@ -31,15 +31,35 @@ def h36m(data):
 
 
 def _sim(s35, h36m, out, *extra):
-    return runner.invoke(app, ["simulate", str(s35), "--rig", str(h36m), "--subject", "S9", "--noise", "typical",
-                               "--seed", "0", "--out", str(out), *extra])
+    return runner.invoke(
+        app,
+        [
+            "simulate",
+            str(s35),
+            "--rig",
+            str(h36m),
+            "--subject",
+            "S9",
+            "--noise",
+            "typical",
+            "--seed",
+            "0",
+            "--out",
+            str(out),
+            *extra,
+        ],
+    )
 
 
 @pytest.fixture(scope="module")
 def runs(s35, h36m, tmp_path_factory):
     d = tmp_path_factory.mktemp("conv_runs")
     res = {}
-    for name, extra in (("default", []), ("mocap", ["--convention", "mocap"]), ("openpose", ["--convention", "openpose"])):
+    for name, extra in (
+        ("default", []),
+        ("mocap", ["--convention", "mocap"]),
+        ("openpose", ["--convention", "openpose"]),
+    ):
         r = _sim(s35, h36m, d / f"{name}.npz", *extra)
         assert r.exit_code == 0, r.output
         res[name] = (r.output, read_predictions(d / f"{name}.npz"))
@@ -85,8 +105,11 @@ def test_openpose_end_to_end(runs):
 
 def test_convention_file(s35, h36m, tmp_path):
     f = tmp_path / "lab.json"
-    f.write_text(json.dumps({"skeleton": "h36m17", "description": "head 30 mm forward",
-                             "joints": {"head": {"offset_mm": [0, 30, 0]}}}))
+    f.write_text(
+        json.dumps(
+            {"skeleton": "h36m17", "description": "head 30 mm forward", "joints": {"head": {"offset_mm": [0, 30, 0]}}}
+        )
+    )
     out = tmp_path / "p.npz"
     r = _sim(s35, h36m, out, "--convention", str(f))
     assert r.exit_code == 0, r.output
@@ -108,10 +131,18 @@ def _renamed_skeleton(tmp_path):
 @pytest.mark.parametrize(
     "content, match",
     [
-        ({"skeleton": "h36m17", "joints": {"nose": {"offset_mm": [0, 90, 0]}}}, "key 'joints.nose': unknown joint 'nose'"),
-        ({"skeleton": "h36m17", "joints": {"pelvis": {"from": {"r_hip": 0.5, "l_hip": 0.4}}}},
-         "key 'joints.pelvis.from': weights must sum to 1, got 0.9"),
-        ({"skeleton": "h36m17", "joints": {"r_hip": {"offset_mm": [35, 60]}}}, "key 'joints.r_hip.offset_mm': expected 3 finite numbers"),
+        (
+            {"skeleton": "h36m17", "joints": {"nose": {"offset_mm": [0, 90, 0]}}},
+            "key 'joints.nose': unknown joint 'nose'",
+        ),
+        (
+            {"skeleton": "h36m17", "joints": {"pelvis": {"from": {"r_hip": 0.5, "l_hip": 0.4}}}},
+            "key 'joints.pelvis.from': weights must sum to 1, got 0.9",
+        ),
+        (
+            {"skeleton": "h36m17", "joints": {"r_hip": {"offset_mm": [35, 60]}}},
+            "key 'joints.r_hip.offset_mm': expected 3 finite numbers",
+        ),
         ({"skeleton": "mpii16", "joints": {}}, "key 'skeleton': unknown skeleton 'mpii16'"),
         ("RENAMED", "the convention is for skeleton 'renamed', the poses in"),
         ("NOT JSON", "joint convention is not valid JSON"),

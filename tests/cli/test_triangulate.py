@@ -29,7 +29,10 @@ def setup(data, tmp_path_factory):
     preds = {}
     for noise in ("typical", "clean"):
         preds[noise] = d / f"pred_{noise}.npz"
-        r = runner.invoke(app, ["simulate", str(poses), "--rig", str(rig), "--noise", noise, "--seed", "1", "--out", str(preds[noise])])
+        r = runner.invoke(
+            app,
+            ["simulate", str(poses), "--rig", str(rig), "--noise", noise, "--seed", "1", "--out", str(preds[noise])],
+        )
         assert r.exit_code == 0, r.output
     return {"dir": d, "poses": poses, "prior": prior, "preds": preds}
 
@@ -58,7 +61,11 @@ def test_triangulate_methods(setup, method, tmp_path):
     assert P.meta["method"] == method and "summary" in P.meta and "per_joint" in P.meta
     assert "joints3d_gt" not in P.extra
     if method == "ht":
-        assert P.meta["lambdas"] == [0.3, 0.0, 0.03] and P.meta["hops"] == [0, 1, 2] and P.meta["dims"] == [load_prior(setup["prior"]).dims[h] for h in (0, 1, 2)]
+        assert (
+            P.meta["lambdas"] == [0.3, 0.0, 0.03]
+            and P.meta["hops"] == [0, 1, 2]
+            and P.meta["dims"] == [load_prior(setup["prior"]).dims[h] for h in (0, 1, 2)]
+        )
         assert P.meta["prior"]["sha256"] and P.meta["robust"] is True and P.meta["rooting"] == "self"
         shas = [i["path"] for i in P.provenance["inputs"]]
         assert str(setup["prior"]) in shas
@@ -69,24 +76,67 @@ def test_triangulate_methods(setup, method, tmp_path):
 def test_clean_input_is_exact_for_at_and_close_for_ht(setup, tmp_path):
     pr = read_predictions(setup["preds"]["clean"])
     out = tmp_path / "at.h5"
-    assert runner.invoke(app, ["triangulate", str(setup["preds"]["clean"]), "--out", str(out), "--method", "at"]).exit_code == 0
+    assert (
+        runner.invoke(app, ["triangulate", str(setup["preds"]["clean"]), "--out", str(out), "--method", "at"]).exit_code
+        == 0
+    )
     assert _mpjpe(out, pr.joints3d_gt) < 1e-6
     out = tmp_path / "ht.h5"
-    r = runner.invoke(app, ["triangulate", str(setup["preds"]["clean"]), "--out", str(out), "--prior", str(setup["prior"]),
-                            "--lambdas", "0,0,0", "--units", "m"])
+    r = runner.invoke(
+        app,
+        [
+            "triangulate",
+            str(setup["preds"]["clean"]),
+            "--out",
+            str(out),
+            "--prior",
+            str(setup["prior"]),
+            "--lambdas",
+            "0,0,0",
+            "--units",
+            "m",
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert _mpjpe(out, pr.joints3d_gt) < 1e-6
 
 
 def test_options_and_plain_ht(setup, tmp_path):
     out = tmp_path / "o.npz"
-    r = runner.invoke(app, ["triangulate", str(setup["preds"]["typical"]), "--out", str(out), "--prior", str(setup["prior"]),
-                            "--no-robust", "--rooting", "at", "--hops", "0,2", "--lambdas", "0.1,0.05", "--dims", "20,10",
-                            "--min-views", "3", "--up", "z"])
+    r = runner.invoke(
+        app,
+        [
+            "triangulate",
+            str(setup["preds"]["typical"]),
+            "--out",
+            str(out),
+            "--prior",
+            str(setup["prior"]),
+            "--no-robust",
+            "--rooting",
+            "at",
+            "--hops",
+            "0,2",
+            "--lambdas",
+            "0.1,0.05",
+            "--dims",
+            "20,10",
+            "--min-views",
+            "3",
+            "--up",
+            "z",
+        ],
+    )
     assert r.exit_code == 0, r.output
     m = read_poses(out).meta
     assert m["up"] == [0.0, 0.0, 1.0]
-    assert m["robust"] is False and m["rooting"] == "at" and m["hops"] == [0, 2] and m["dims"] == [20, 10] and m["min_views"] == 3
+    assert (
+        m["robust"] is False
+        and m["rooting"] == "at"
+        and m["hops"] == [0, 2]
+        and m["dims"] == [20, 10]
+        and m["min_views"] == 3
+    )
 
 
 def test_threads_and_numpy_backend(setup, tmp_path):
@@ -94,8 +144,11 @@ def test_threads_and_numpy_backend(setup, tmp_path):
     outs = {}
     for name, extra in (("all", []), ("one", ["--threads", "1"]), ("numpy", ["--backend", "numpy"])):
         outs[name] = tmp_path / f"{name}.npz"
-        r = runner.invoke(app, ["triangulate", str(setup["preds"]["typical"]), "--out", str(outs[name]),
-                                "--prior", str(setup["prior"])] + extra)
+        r = runner.invoke(
+            app,
+            ["triangulate", str(setup["preds"]["typical"]), "--out", str(outs[name]), "--prior", str(setup["prior"])]
+            + extra,
+        )
         assert r.exit_code == 0, r.output
         assert "thread(s)" in r.output
     a, b, c = (read_poses(outs[k]) for k in ("all", "one", "numpy"))
@@ -127,16 +180,25 @@ def test_bad_inputs(setup, tmp_path, data):
     pr = read_predictions(pred)
     # fewer than 2 cameras
     one = tmp_path / "one.npz"
-    write_predictions(one, replace(pr, keypoints2d=pr.keypoints2d[:, :1], confidence=pr.confidence[:, :1], rig=pr.rig.select([0]),
-                                   keypoints2d_gt=None))
+    write_predictions(
+        one,
+        replace(
+            pr,
+            keypoints2d=pr.keypoints2d[:, :1],
+            confidence=pr.confidence[:, :1],
+            rig=pr.rig.select([0]),
+            keypoints2d_gt=None,
+        ),
+    )
     _fails(["triangulate", str(one), "--out", str(out), "--method", "at"], "at least 2 views")
     # all-NaN input
     nan = tmp_path / "nan.npz"
     write_predictions(nan, replace(pr, keypoints2d=np.full_like(pr.keypoints2d, np.nan), keypoints2d_gt=None))
     _fails(["triangulate", str(nan), "--out", str(out), "--method", "at"], "no finite 2D point")
     # a prior for another skeleton
-    from ppp_toolkit.priors.bundle import load_prior
     import json
+
+    from ppp_toolkit.priors.bundle import load_prior
     from ppp_toolkit.skeleton import skeleton_from_dict
 
     bundle = load_prior(setup["prior"])
@@ -176,10 +238,28 @@ def test_bad_inputs_views_and_joints(setup, tmp_path):
     pr = read_predictions(pred)
     sk = pr.skeleton
     names = list(sk.joint_names[:16])
-    small = skeleton_from_dict({"name": "other16", "joints": names,
-                                "parents": {n: (sk.joint_names[q] if q >= 0 else None) for n, q in zip(names, sk.parents[:16])}})
+    small = skeleton_from_dict(
+        {
+            "name": "other16",
+            "joints": names,
+            "parents": {n: (sk.joint_names[q] if q >= 0 else None) for n, q in zip(names, sk.parents[:16])},
+        }
+    )
     p16 = tmp_path / "j16.npz"
-    write_predictions(p16, replace(pr, keypoints2d=pr.keypoints2d[:, :, :16], confidence=pr.confidence[:, :, :16], skeleton=small,
-                                   joints3d_gt=None, keypoints2d_gt=None, extra={}))
-    _fails(["triangulate", str(p16), "--out", str(out), "--prior", str(setup["prior"])], "fitted for skeleton 'h36m17' (17 joints)")
+    write_predictions(
+        p16,
+        replace(
+            pr,
+            keypoints2d=pr.keypoints2d[:, :, :16],
+            confidence=pr.confidence[:, :, :16],
+            skeleton=small,
+            joints3d_gt=None,
+            keypoints2d_gt=None,
+            extra={},
+        ),
+    )
+    _fails(
+        ["triangulate", str(p16), "--out", str(out), "--prior", str(setup["prior"])],
+        "fitted for skeleton 'h36m17' (17 joints)",
+    )
     assert not out.exists()

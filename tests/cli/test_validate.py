@@ -62,8 +62,24 @@ def test_pose2sim_demo(demo, tmp_path):
 
 def test_pose2sim_demo_method_specs(demo, tmp_path):
     js = tmp_path / "specs.json"
-    r = run("validate", *_cams(demo), "--rig", demo / "calibration.toml", "--fps", 60, "--method", "at",
-            "--method", "at:robust", "--method", "lt", "--min-confidence", 0.3, "--json", js)
+    r = run(
+        "validate",
+        *_cams(demo),
+        "--rig",
+        demo / "calibration.toml",
+        "--fps",
+        60,
+        "--method",
+        "at",
+        "--method",
+        "at:robust",
+        "--method",
+        "lt",
+        "--min-confidence",
+        0.3,
+        "--json",
+        js,
+    )
     assert r.exit_code == 0, r.output
     d = json.loads(js.read_text())
     assert d["methods"] == ["at", "at:robust", "lt"] and d["params"]["min_confidence"] == 0.3
@@ -80,8 +96,16 @@ def pred_files(tmp_path_factory):
     p = predictions(place(canon, seed=2), distorted_ring(), sk, seed=3, noise_px=1.0)
     f4, f2 = d / "p4.npz", d / "p2.npz"
     write_predictions(f4, p)
-    write_predictions(f2, replace(p, keypoints2d=p.keypoints2d[:, :2], confidence=p.confidence[:, :2],
-                                  rig=p.rig.select([0, 1]), keypoints2d_gt=None))
+    write_predictions(
+        f2,
+        replace(
+            p,
+            keypoints2d=p.keypoints2d[:, :2],
+            confidence=p.confidence[:, :2],
+            rig=p.rig.select([0, 1]),
+            keypoints2d_gt=None,
+        ),
+    )
     return f4, f2
 
 

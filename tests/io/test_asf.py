@@ -132,8 +132,9 @@ def test_golden_fk(tmp_path):
 def test_dof_order_is_rotation_order(tmp_path):
     # 'dof ry rx' with values (90, 90): ry applied first -> M = Rx(90) Ry(90):
     # (0,-1,0) -Ry-> (0,-1,0) -Rx-> (0,0,-1): thigh end (0,0,-10).
-    asf = TINY_ASF.replace("dof rx ry rz\n    limits (-160.0 20.0)\n           (-70.0 70.0)\n           (-60.0 70.0)",
-                           "dof ry rx")
+    asf = TINY_ASF.replace(
+        "dof rx ry rz\n    limits (-160.0 20.0)\n           (-70.0 70.0)\n           (-60.0 70.0)", "dof ry rx"
+    )
     amc = ":DEGREES\n1\nroot 0 0 0 0 0 0\nthigh 90 90\nshin 0\n"
     a, m = write(tmp_path, asf, amc)
     pos = forward_kinematics(read_asf(a), read_amc(m, read_asf(a)), ["thigh"])
@@ -169,14 +170,20 @@ def test_bone_order_may_vary_between_frames(tmp_path):
     np.testing.assert_allclose(pos["arm"], [[5, 2, 3], [0, 0, -4]], atol=1e-9)
 
 
-@pytest.mark.parametrize("amc, msg", [
-    (TINY_AMC.rstrip("\n").rsplit("\n", 1)[0] + "\n", "frame 4 of 4 (line 16): bone 'shin' is missing (truncated frame?)"),
-    (TINY_AMC.replace("thigh 90 90 0", "thigh 90 90"), "bone 'thigh' expects 3 values (rx ry rz), got 2"),
-    (TINY_AMC.replace("shin 90", "foot 90"), "bone 'foot' is not in the ASF tiny.asf"),
-    (TINY_AMC.replace("shin 90", "shin abc"), "'abc' is not a number"),
-    (TINY_AMC.replace("3\nroot", "3\nshin 0\nroot"), "bone 'shin' appears 2 times"),
-    (":FULLY-SPECIFIED\n", "no frames found"),
-])
+@pytest.mark.parametrize(
+    "amc, msg",
+    [
+        (
+            TINY_AMC.rstrip("\n").rsplit("\n", 1)[0] + "\n",
+            "frame 4 of 4 (line 16): bone 'shin' is missing (truncated frame?)",
+        ),
+        (TINY_AMC.replace("thigh 90 90 0", "thigh 90 90"), "bone 'thigh' expects 3 values (rx ry rz), got 2"),
+        (TINY_AMC.replace("shin 90", "foot 90"), "bone 'foot' is not in the ASF tiny.asf"),
+        (TINY_AMC.replace("shin 90", "shin abc"), "'abc' is not a number"),
+        (TINY_AMC.replace("3\nroot", "3\nshin 0\nroot"), "bone 'shin' appears 2 times"),
+        (":FULLY-SPECIFIED\n", "no frames found"),
+    ],
+)
 def test_amc_errors_name_file_and_line(tmp_path, amc, msg):
     a, m = write(tmp_path, amc=amc)
     with pytest.raises(InputError) as e:
@@ -184,14 +191,17 @@ def test_amc_errors_name_file_and_line(tmp_path, amc, msg):
     assert str(m) in str(e.value) and msg in str(e.value)
 
 
-@pytest.mark.parametrize("edit, msg", [
-    (("dof rx\n", "dof rx l\n"), "dof 'l' is not supported"),
-    (("    thigh shin\n", "    thigh shin knee\n"), "unknown bone 'knee'"),
-    (("     length 5\n", ""), "bone 'shin' has no 'length'"),
-    (("    root thigh arm\n", "    root thigh\n"), "not connected to the root in :hierarchy: arm"),
-    ((":bonedata", ":nobones"), "not an ASF file"),
-    (("axis 0 90 0 XYZ", "axis 0 90 0 XYQ"), "permutation of XYZ"),
-])
+@pytest.mark.parametrize(
+    "edit, msg",
+    [
+        (("dof rx\n", "dof rx l\n"), "dof 'l' is not supported"),
+        (("    thigh shin\n", "    thigh shin knee\n"), "unknown bone 'knee'"),
+        (("     length 5\n", ""), "bone 'shin' has no 'length'"),
+        (("    root thigh arm\n", "    root thigh\n"), "not connected to the root in :hierarchy: arm"),
+        ((":bonedata", ":nobones"), "not an ASF file"),
+        (("axis 0 90 0 XYZ", "axis 0 90 0 XYQ"), "permutation of XYZ"),
+    ],
+)
 def test_asf_errors(tmp_path, edit, msg):
     a, _ = write(tmp_path, asf=TINY_ASF.replace(*edit))
     with pytest.raises(InputError) as e:

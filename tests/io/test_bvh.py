@@ -80,23 +80,31 @@ def test_golden_fk(tmp_path):
 
 def test_position_channels_replace_offset(tmp_path):
     # Knee gets a Yposition channel: its translation is (0, channel, 0) instead of the OFFSET (0,-10,0).
-    text = TINY_BVH.replace("CHANNELS 3 Zrotation Yrotation Xrotation", "CHANNELS 4 Yposition Zrotation Yrotation Xrotation")
+    text = TINY_BVH.replace(
+        "CHANNELS 3 Zrotation Yrotation Xrotation", "CHANNELS 4 Yposition Zrotation Yrotation Xrotation"
+    )
     text = text.split("MOTION")[0] + "MOTION\nFrames: 1\nFrame Time: 0.01\n0 0 0 0 0 0 -7 0 0 0 0 0 0\n"
     pos = forward_kinematics(read_bvh(write(tmp_path, text)), ["Knee", "Knee/End Site"])
     np.testing.assert_allclose(pos["Knee"], [[0, -7, 0]])
     np.testing.assert_allclose(pos["Knee/End Site"], [[0, -12, 0]])
 
 
-@pytest.mark.parametrize("edit, msg", [
-    (("90 0 0 0 0 0 0 0 0\n", "90 0 0 0 0 0 0 0\n"), "line 29 (frame 2): expected 12 channel values, got 11"),
-    (("Frames: 3", "Frames: 4"), "'Frames: 4' but the MOTION section holds 3 frames"),
-    (("1 2 3 0", "1 x 3 0"), "line 28 (frame 1): 'x' is not a number"),
-    (("CHANNELS 3 Xrotation", "CHANNELS 3 Wrotation"), "unknown or repeated channel 'wrotation'"),
-    (("CHANNELS 3 Zrotation Yrotation Xrotation", "CHANNELS 2 Zrotation Yrotation Xrotation"), "declares 2 channels but names 3"),
-    (("HIERARCHY", "HIERARCH"), "not a BVH file"),
-    (("Frame Time: 0.0083333", "Frame Tme: 0.0083333"), "MOTION must be followed by"),
-    (("MOTION", "MOTIONS"), "no MOTION section"),
-])
+@pytest.mark.parametrize(
+    "edit, msg",
+    [
+        (("90 0 0 0 0 0 0 0 0\n", "90 0 0 0 0 0 0 0\n"), "line 29 (frame 2): expected 12 channel values, got 11"),
+        (("Frames: 3", "Frames: 4"), "'Frames: 4' but the MOTION section holds 3 frames"),
+        (("1 2 3 0", "1 x 3 0"), "line 28 (frame 1): 'x' is not a number"),
+        (("CHANNELS 3 Xrotation", "CHANNELS 3 Wrotation"), "unknown or repeated channel 'wrotation'"),
+        (
+            ("CHANNELS 3 Zrotation Yrotation Xrotation", "CHANNELS 2 Zrotation Yrotation Xrotation"),
+            "declares 2 channels but names 3",
+        ),
+        (("HIERARCHY", "HIERARCH"), "not a BVH file"),
+        (("Frame Time: 0.0083333", "Frame Tme: 0.0083333"), "MOTION must be followed by"),
+        (("MOTION", "MOTIONS"), "no MOTION section"),
+    ],
+)
 def test_bvh_errors_name_file(tmp_path, edit, msg):
     p = write(tmp_path, TINY_BVH.replace(*edit, 1))
     with pytest.raises(InputError) as e:

@@ -17,8 +17,8 @@ from ppp_toolkit.io.export import (
     write_trc,
 )
 from ppp_toolkit.io.formats import read_poses
-from ppp_toolkit.types import Poses
 from ppp_toolkit.skeleton import load_skeleton
+from ppp_toolkit.types import Poses
 
 
 def make_poses(F=5, fps=60.0, nan=True, start=0):

@@ -49,9 +49,13 @@ def full_poses(sk) -> Poses:
     X = joints()
     X[2, 5] = np.nan  # a missing joint survives the trip
     return Poses(
-        X, sk, fps=120.0,
-        subject=np.array(["01", "01", "35", "35", "49", "49"]), action=np.array(["walk"] * 3 + ["jump"] * 3),
-        frame_index=np.arange(10, 10 + F), extra={"filled": np.zeros((F, J), bool), "reproj_error": np.ones((F, J))},
+        X,
+        sk,
+        fps=120.0,
+        subject=np.array(["01", "01", "35", "35", "49", "49"]),
+        action=np.array(["walk"] * 3 + ["jump"] * 3),
+        frame_index=np.arange(10, 10 + F),
+        extra={"filled": np.zeros((F, J), bool), "reproj_error": np.ones((F, J))},
         meta={"method": "HT", "lambdas": {"1": 0.3}},
         provenance=provenance(command="ppp test", params={"a": 1}, seed=3),
     )
@@ -65,9 +69,19 @@ def full_predictions(sk, units="mm") -> Predictions:
     conf = rng.uniform(0.2, 1.0, (F, V, J))
     kp[0, 1, 3] = np.nan
     return Predictions(
-        kp + rng.normal(0, 2, kp.shape), conf, rig, sk, joints3d_gt=X, keypoints2d_gt=kp,
-        subject=np.array(["S9"] * F), action=np.array(["walking"] * F), frame_index=np.arange(F) * 2, fps=50.0,
-        extra={"heat": np.ones((F, V, J))}, meta={"preset": "typical"}, provenance=provenance(command="ppp simulate"),
+        kp + rng.normal(0, 2, kp.shape),
+        conf,
+        rig,
+        sk,
+        joints3d_gt=X,
+        keypoints2d_gt=kp,
+        subject=np.array(["S9"] * F),
+        action=np.array(["walking"] * F),
+        frame_index=np.arange(F) * 2,
+        fps=50.0,
+        extra={"heat": np.ones((F, V, J))},
+        meta={"preset": "typical"},
+        provenance=provenance(command="ppp simulate"),
     )
 
 
@@ -128,8 +142,17 @@ def test_minimal_files_and_defaults(tmp_path, sk):
     kp[1, 0, 4, 0] = np.nan  # one coordinate missing is a missing keypoint
     arr = rig.to_arrays()
     p = tmp_path / "min.npz"
-    write_arrays(p, {"keypoints2d": kp, "K": arr["K"], "R": arr["R"], "t": arr["t"], "units": "mm",
-                     "joint_names": np.array(sk.joint_names)})
+    write_arrays(
+        p,
+        {
+            "keypoints2d": kp,
+            "K": arr["K"],
+            "R": arr["R"],
+            "t": arr["t"],
+            "units": "mm",
+            "joint_names": np.array(sk.joint_names),
+        },
+    )
     Q = read_predictions(p)
     assert Q.confidence.shape == (F, V, J) and Q.fps == 30.0
     assert Q.confidence[1, 0, 4] == 0 and np.isnan(Q.keypoints2d[1, 0, 4]).all()
@@ -198,6 +221,7 @@ def test_crash_during_write_leaves_no_file(tmp_path, sk, fmt, monkeypatch):
         with atomic_path(path) as tmp:
             tmp.write_bytes(b"half a file")
             raise OSError("no space left on device")
+
     monkeypatch.setattr(formats, "write_arrays", boom)
     with pytest.raises(OSError):
         write_predictions(tmp_path / f"x.{fmt}", full_predictions(sk))
@@ -208,8 +232,12 @@ def test_crash_during_write_leaves_no_file(tmp_path, sk, fmt, monkeypatch):
 def good_pred_dict(sk):
     rig = ring_rig()
     d = dict(rig.to_arrays())
-    d.update(keypoints2d=rig.project(joints()), confidence=np.full((F, V, J), 0.9),
-             skeleton="h36m17", joint_names=np.array(sk.joint_names))
+    d.update(
+        keypoints2d=rig.project(joints()),
+        confidence=np.full((F, V, J), 0.9),
+        skeleton="h36m17",
+        joint_names=np.array(sk.joint_names),
+    )
     return d
 
 
@@ -223,33 +251,74 @@ def _set(key, value):
 
 
 PRED_CASES = [
-    ("keypoints2d shape", _set("keypoints2d", lambda d: d["keypoints2d"][..., 0]),
-     r"key 'keypoints2d': expected shape \(\*, \*, \*, 2\), got \(6, 3, 17\)"),
-    ("keypoints2d dtype", _set("keypoints2d", np.full((F, V, J, 2), "x")),
-     r"key 'keypoints2d': expected a float array, got dtype <U1"),
-    ("V mismatch K", _set("K", lambda d: d["K"][:2]),
-     r"key 'K': expected shape \(3, 3, 3\) \(one per view\), got \(2, 3, 3\)"),
+    (
+        "keypoints2d shape",
+        _set("keypoints2d", lambda d: d["keypoints2d"][..., 0]),
+        r"key 'keypoints2d': expected shape \(\*, \*, \*, 2\), got \(6, 3, 17\)",
+    ),
+    (
+        "keypoints2d dtype",
+        _set("keypoints2d", np.full((F, V, J, 2), "x")),
+        r"key 'keypoints2d': expected a float array, got dtype <U1",
+    ),
+    (
+        "V mismatch K",
+        _set("K", lambda d: d["K"][:2]),
+        r"key 'K': expected shape \(3, 3, 3\) \(one per view\), got \(2, 3, 3\)",
+    ),
     ("R shape", _set("R", lambda d: d["R"][:2]), r"key 'R': expected shape \(3, 3, 3\), got \(2, 3, 3\)"),
     ("missing units", lambda d: d.pop("units"), r"missing key 'units'"),
     ("bad units", _set("units", "inch"), r"key 'units': expected one of 'mm', 'cm', 'm', got 'inch'"),
-    ("confidence > 1", _set("confidence", np.full((F, V, J), 1.5)),
-     r"key 'confidence': values must lie in \[0, 1\], got min 1.5, max 1.5"),
+    (
+        "confidence > 1",
+        _set("confidence", np.full((F, V, J), 1.5)),
+        r"key 'confidence': values must lie in \[0, 1\], got min 1.5, max 1.5",
+    ),
     ("confidence < 0", _set("confidence", lambda d: d["confidence"] - 1.0), r"key 'confidence'.*min -0.1"),
-    ("confidence shape", _set("confidence", np.ones((F, V))), r"key 'confidence': expected shape \(6, 3, 17\), got \(6, 3\)"),
-    ("inf keypoints", lambda d: d["keypoints2d"].__setitem__((0, 0, 0, 0), np.inf),
-     r"key 'keypoints2d': contains infinite values \(use NaN for missing\)"),
+    (
+        "confidence shape",
+        _set("confidence", np.ones((F, V))),
+        r"key 'confidence': expected shape \(6, 3, 17\), got \(6, 3\)",
+    ),
+    (
+        "inf keypoints",
+        lambda d: d["keypoints2d"].__setitem__((0, 0, 0, 0), np.inf),
+        r"key 'keypoints2d': contains infinite values \(use NaN for missing\)",
+    ),
     ("nan in K", lambda d: d["K"].__setitem__((0, 0, 2), np.nan), r"key 'K': contains NaN or infinite"),
-    ("J mismatch", lambda d: d.update(keypoints2d=d["keypoints2d"][:, :, :15], confidence=d["confidence"][:, :, :15]),
-     r"key 'keypoints2d': skeleton 'h36m17' has 17 joints, got J = 15"),
+    (
+        "J mismatch",
+        lambda d: d.update(keypoints2d=d["keypoints2d"][:, :, :15], confidence=d["confidence"][:, :, :15]),
+        r"key 'keypoints2d': skeleton 'h36m17' has 17 joints, got J = 15",
+    ),
     ("bad R", _bad_R, r"camera 'c1': R is not a rotation"),
-    ("one view", lambda d: d.update(keypoints2d=d["keypoints2d"][:, :1], confidence=d["confidence"][:, :1]),
-     r"need at least 2 views"),
-    ("camera names", _set("camera_names", np.array(["a", "b"])), r"key 'camera_names': expected shape \(3,\), got \(2,\)"),
-    ("frame labels", _set("subject", np.array(["S9"] * 4)), r"key 'subject': expected shape \(6,\) \(one per frame\), got \(4,\)"),
-    ("float frame index", _set("frame_index", np.arange(F) * 1.5), r"key 'frame_index': expected integers, got dtype float64"),
+    (
+        "one view",
+        lambda d: d.update(keypoints2d=d["keypoints2d"][:, :1], confidence=d["confidence"][:, :1]),
+        r"need at least 2 views",
+    ),
+    (
+        "camera names",
+        _set("camera_names", np.array(["a", "b"])),
+        r"key 'camera_names': expected shape \(3,\), got \(2,\)",
+    ),
+    (
+        "frame labels",
+        _set("subject", np.array(["S9"] * 4)),
+        r"key 'subject': expected shape \(6,\) \(one per frame\), got \(4,\)",
+    ),
+    (
+        "float frame index",
+        _set("frame_index", np.arange(F) * 1.5),
+        r"key 'frame_index': expected integers, got dtype float64",
+    ),
     ("bad fps", _set("fps", np.float64(-1)), r"key 'fps': expected a positive number, got -1"),
     ("unknown skeleton", _set("skeleton", "coco99"), r"key 'skeleton'.*coco99"),
-    ("gt shape", _set("joints3d_gt", np.zeros((F, J, 2))), r"key 'joints3d_gt': expected shape \(6, 17, 3\), got \(6, 17, 2\)"),
+    (
+        "gt shape",
+        _set("joints3d_gt", np.zeros((F, J, 2))),
+        r"key 'joints3d_gt': expected shape \(6, 17, 3\), got \(6, 17, 2\)",
+    ),
 ]
 
 
@@ -271,12 +340,23 @@ POSES_CASES = [
     ("missing", lambda d: d.pop("joints3d"), r"missing key 'joints3d' \(expected shape \(\*, \*, 3\)\)"),
     ("missing units", lambda d: d.pop("units"), r"missing key 'units' \(expected 'mm' or 'm'\)"),
     ("bad units", _set("units", "cm"), r"key 'units': expected 'mm' or 'm', got 'cm'"),
-    ("units not a string", _set("units", np.ones(2)), r"key 'units': expected a string, got dtype float64 shape \(2,\)"),
-    ("J mismatch", _set("joints3d", np.zeros((F, 16, 3))), r"key 'joints3d': skeleton 'h36m17' has 17 joints, got J = 16"),
+    (
+        "units not a string",
+        _set("units", np.ones(2)),
+        r"key 'units': expected a string, got dtype float64 shape \(2,\)",
+    ),
+    (
+        "J mismatch",
+        _set("joints3d", np.zeros((F, 16, 3))),
+        r"key 'joints3d': skeleton 'h36m17' has 17 joints, got J = 16",
+    ),
     ("inf", _set("joints3d", np.full((F, J, 3), np.inf)), r"key 'joints3d': contains infinite values"),
     ("no skeleton", lambda d: (d.pop("skeleton"), d.pop("joint_names")), r"neither 'skeleton' nor 'joint_names'"),
-    ("bad embedded skeleton", _set("skeleton", '{"name": "x", "joints": ["a"], "parents": {"a": "b"}}'),
-     r"unknown parent 'b'"),
+    (
+        "bad embedded skeleton",
+        _set("skeleton", '{"name": "x", "joints": ["a"], "parents": {"a": "b"}}'),
+        r"unknown parent 'b'",
+    ),
     ("bad meta", _set("meta", "not json"), r"key 'meta': expected a JSON string"),
 ]
 

@@ -10,8 +10,18 @@ import numpy as np
 import pytest
 
 from ppp_toolkit.errors import InputError
-from ppp_toolkit.io.mocap import (UNITS_TO_MM, builtin_joint_maps, find_trials, import_mocap, joint_map_from_dict,
-                                  limb_lengths, load_joint_map, resample, to_z_up, units_to_mm)
+from ppp_toolkit.io.mocap import (
+    UNITS_TO_MM,
+    builtin_joint_maps,
+    find_trials,
+    import_mocap,
+    joint_map_from_dict,
+    limb_lengths,
+    load_joint_map,
+    resample,
+    to_z_up,
+    units_to_mm,
+)
 
 # The same tiny skeleton as tests/io/test_asf.py (length unit 1 = 1 inch, degrees).
 TINY_ASF = """\
@@ -56,15 +66,22 @@ TINY_ASF = """\
     thigh shin
   end
 """
-TINY_AMC = ("1\nroot 1 2 3 0 0 0\nthigh 0 0 0\nshin 0\n2\nroot 0 0 0 0 90 0\nthigh 0 0 0\nshin 0\n"
-            "3\nroot 0 0 0 0 0 0\nthigh 0 0 0\nshin 90\n4\nroot 0 0 0 0 0 0\nthigh 90 90 0\nshin 0\n")
+TINY_AMC = (
+    "1\nroot 1 2 3 0 0 0\nthigh 0 0 0\nshin 0\n2\nroot 0 0 0 0 90 0\nthigh 0 0 0\nshin 0\n"
+    "3\nroot 0 0 0 0 0 0\nthigh 0 0 0\nshin 90\n4\nroot 0 0 0 0 0 0\nthigh 90 90 0\nshin 0\n"
+)
 # FK of TINY_AMC in ASF units, y-up (worked by hand in tests/io/test_asf.py)
-SRC = {"root": [[1, 2, 3], [0, 0, 0], [0, 0, 0], [0, 0, 0]],
-       "thigh": [[1, -8, 3], [0, -10, 0], [0, -10, 0], [-10, 0, 0]],
-       "shin": [[1, -13, 3], [0, -15, 0], [-5, -10, 0], [-15, 0, 0]],
-       "arm": [[5, 2, 3], [0, 0, -4], [4, 0, 0], [4, 0, 0]]}
-TINY_SKELETON = {"name": "tiny4", "joints": ["pelvis", "knee", "ankle", "hand"],
-                 "parents": {"pelvis": None, "knee": "pelvis", "ankle": "knee", "hand": "pelvis"}}
+SRC = {
+    "root": [[1, 2, 3], [0, 0, 0], [0, 0, 0], [0, 0, 0]],
+    "thigh": [[1, -8, 3], [0, -10, 0], [0, -10, 0], [-10, 0, 0]],
+    "shin": [[1, -13, 3], [0, -15, 0], [-5, -10, 0], [-15, 0, 0]],
+    "arm": [[5, 2, 3], [0, 0, -4], [4, 0, 0], [4, 0, 0]],
+}
+TINY_SKELETON = {
+    "name": "tiny4",
+    "joints": ["pelvis", "knee", "ankle", "hand"],
+    "parents": {"pelvis": None, "knee": "pelvis", "ankle": "knee", "hand": "pelvis"},
+}
 TINY_MAP = {"pelvis": "root", "knee": "thigh", "ankle": "shin", "hand": "arm"}
 
 
@@ -157,8 +174,15 @@ def test_golden_import_no_center_units_override_and_fps(tiny):
 
 def test_joint_map_forms(tiny, tmp_path):
     d, _, sk = tiny
-    m = {"skeleton": str(sk), "joints": {"pelvis": "root", "knee": ["thigh", "shin"],
-                                         "ankle": {"joint": "shin", "end": False}, "hand": {"mean": ["arm", "root"]}}}
+    m = {
+        "skeleton": str(sk),
+        "joints": {
+            "pelvis": "root",
+            "knee": ["thigh", "shin"],
+            "ankle": {"joint": "shin", "end": False},
+            "hand": {"mean": ["arm", "root"]},
+        },
+    }
     p = import_mocap([d], joint_map=str(write_map(tmp_path, m)), fps=120, center=False)
     q = import_mocap([d], joint_map=str(tiny[1]), fps=120, center=False)
     P, Q = p.joints3d, q.joints3d  # Q = pelvis, knee(thigh end), ankle(shin end), hand(arm end)
@@ -177,15 +201,21 @@ def test_builtin_maps():
     assert a.joints["r_knee"][0].name == "rfemur" and b.joints["head"][0].name == "Head" and b.joints["head"][0].end
 
 
-@pytest.mark.parametrize("m, msg", [
-    (dict(TINY_MAP, elbow="arm"), "target joint 'elbow' is not in skeleton 'tiny4'; valid target joints: pelvis, knee, ankle, hand"),
-    (dict(TINY_MAP, hand="hand"), "target 'hand' -> source 'hand' is not a joint of"),
-    ({"pelvis": "root", "knee": "thigh"}, "joints not mapped: ankle, hand"),
-    (dict(TINY_MAP, hand=[]), "an empty list"),
-    (dict(TINY_MAP, hand={"joint": "arm", "side": 1}), "unknown keys ['side']"),
-    (dict(TINY_MAP, floor_joints=["toe"]), "floor joint 'toe' is not in skeleton"),
-    (dict(TINY_MAP, format="bvh"), "joint map is for BVH files"),
-])
+@pytest.mark.parametrize(
+    "m, msg",
+    [
+        (
+            dict(TINY_MAP, elbow="arm"),
+            "target joint 'elbow' is not in skeleton 'tiny4'; valid target joints: pelvis, knee, ankle, hand",
+        ),
+        (dict(TINY_MAP, hand="hand"), "target 'hand' -> source 'hand' is not a joint of"),
+        ({"pelvis": "root", "knee": "thigh"}, "joints not mapped: ankle, hand"),
+        (dict(TINY_MAP, hand=[]), "an empty list"),
+        (dict(TINY_MAP, hand={"joint": "arm", "side": 1}), "unknown keys ['side']"),
+        (dict(TINY_MAP, floor_joints=["toe"]), "floor joint 'toe' is not in skeleton"),
+        (dict(TINY_MAP, format="bvh"), "joint map is for BVH files"),
+    ],
+)
 def test_joint_map_errors(tiny, tmp_path, m, msg):
     d, _, sk = tiny
     p = write_map(tmp_path, dict(m, skeleton=str(sk)))
@@ -233,7 +263,10 @@ def test_find_trials(tiny, tmp_path):
     assert [(x.format, x.action, x.subject) for x in t] == [("asf", "tiny_01", "tiny"), ("asf", "tiny_02", "tiny")]
     # explicit files: an .amc given before its .asf still pairs with it; duplicates are dropped
     t = find_trials([d / "tiny_02.amc", d / "tiny.asf", d / "tiny_01.amc", d / "tiny_02.amc"], subject="X")
-    assert [(x.action, x.subject, x.skeleton_file.name) for x in t] == [("tiny_02", "X", "tiny.asf"), ("tiny_01", "X", "tiny.asf")]
+    assert [(x.action, x.subject, x.skeleton_file.name) for x in t] == [
+        ("tiny_02", "X", "tiny.asf"),
+        ("tiny_01", "X", "tiny.asf"),
+    ]
     # a folder of subject folders
     assert [x.action for x in find_trials([tmp_path])] == ["tiny_01", "tiny_02"]
     b = tmp_path / "131_07.bvh"
@@ -241,21 +274,29 @@ def test_find_trials(tiny, tmp_path):
     assert [(x.format, x.subject, x.action) for x in find_trials([b])] == [("bvh", "131", "131_07")]
 
 
-@pytest.mark.parametrize("case, msg", [
-    ("empty", "folder holds no .asf/.amc or .bvh files"),
-    ("two_asf", "must hold exactly one .asf skeleton, found 2"),
-    ("no_amc", "holds tiny.asf but no .amc trials"),
-    ("amc_only", "needs its .asf skeleton"),
-    ("asf_only", "given without any .amc motion"),
-    ("missing", "no such file or folder"),
-    ("txt", "unknown mocap file type '.txt'"),
-])
+@pytest.mark.parametrize(
+    "case, msg",
+    [
+        ("empty", "folder holds no .asf/.amc or .bvh files"),
+        ("two_asf", "must hold exactly one .asf skeleton, found 2"),
+        ("no_amc", "holds tiny.asf but no .amc trials"),
+        ("amc_only", "needs its .asf skeleton"),
+        ("asf_only", "given without any .amc motion"),
+        ("missing", "no such file or folder"),
+        ("txt", "unknown mocap file type '.txt'"),
+    ],
+)
 def test_find_trials_errors(tiny, tmp_path, case, msg):
     d, _, _ = tiny
     e = tmp_path / "e"
     e.mkdir()
-    src = {"empty": [e], "missing": [tmp_path / "nothing"], "amc_only": [d / "tiny_01.amc"],
-           "asf_only": [d / "tiny.asf"], "txt": [tmp_path / "map.json"]}.get(case)
+    src = {
+        "empty": [e],
+        "missing": [tmp_path / "nothing"],
+        "amc_only": [d / "tiny_01.amc"],
+        "asf_only": [d / "tiny.asf"],
+        "txt": [tmp_path / "map.json"],
+    }.get(case)
     if case == "two_asf":
         (d / "other.asf").write_text(TINY_ASF)
         src = [d]
@@ -271,11 +312,15 @@ def test_find_trials_errors(tiny, tmp_path, case, msg):
 
 def test_bvh_needs_units_without_map_units(tmp_path):
     b = tmp_path / "t_01.bvh"
-    b.write_text("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n"
-                 " JOINT Foot\n {\n  OFFSET 0 -10 0\n  End Site\n  {\n   OFFSET 0 0 5\n  }\n }\n}\n"
-                 "MOTION\nFrames: 2\nFrame Time: 0.5\n0 20 0\n0 30 0\n")
+    b.write_text(
+        "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n"
+        " JOINT Foot\n {\n  OFFSET 0 -10 0\n  End Site\n  {\n   OFFSET 0 0 5\n  }\n }\n}\n"
+        "MOTION\nFrames: 2\nFrame Time: 0.5\n0 20 0\n0 30 0\n"
+    )
     sk = tmp_path / "s.json"
-    sk.write_text(json.dumps({"name": "s2", "joints": ["pelvis", "l_ankle"], "parents": {"pelvis": None, "l_ankle": "pelvis"}}))
+    sk.write_text(
+        json.dumps({"name": "s2", "joints": ["pelvis", "l_ankle"], "parents": {"pelvis": None, "l_ankle": "pelvis"}})
+    )
     m = write_map(tmp_path, {"skeleton": str(sk), "pelvis": "Hips", "l_ankle": "Foot/End Site"})
     with pytest.raises(InputError, match=r"t_01.bvh: BVH files declare no length unit; pass --units"):
         import_mocap([b], joint_map=str(m))
@@ -288,16 +333,31 @@ def test_bvh_needs_units_without_map_units(tmp_path):
 
 # ------------------------------------------------------------------ real CMU data
 REF = {  # femur R/L, tibia R/L (mm), from shared/data/README.md
-    "01": ((419.6, 404.0), (423.8, 422.8)), "03": ((389.9, 404.2), (436.2, 431.2)),
-    "35": ((429.7, 418.3), (451.1, 447.4)), "49": ((384.9, 387.1), (460.1, 452.6)), "131": ((406.9, 411.5), None),
+    "01": ((419.6, 404.0), (423.8, 422.8)),
+    "03": ((389.9, 404.2), (436.2, 431.2)),
+    "35": ((429.7, 418.3), (451.1, 447.4)),
+    "49": ((384.9, 387.1), (460.1, 452.6)),
+    "131": ((406.9, 411.5), None),
 }
 FRAMES_120 = {"35": [358], "49": None, "131": [994]}
 # h36m17 bones that are one rigid segment of the CMU skeleton (spine->thorax and thorax->neck span
 # several CMU bones with joints between them, so their length varies by design)
-RIGID = [("pelvis", "r_hip"), ("r_hip", "r_knee"), ("r_knee", "r_ankle"), ("pelvis", "l_hip"), ("l_hip", "l_knee"),
-         ("l_knee", "l_ankle"), ("pelvis", "spine"), ("neck", "head"), ("thorax", "l_shoulder"),
-         ("l_shoulder", "l_elbow"), ("l_elbow", "l_wrist"), ("thorax", "r_shoulder"), ("r_shoulder", "r_elbow"),
-         ("r_elbow", "r_wrist")]
+RIGID = [
+    ("pelvis", "r_hip"),
+    ("r_hip", "r_knee"),
+    ("r_knee", "r_ankle"),
+    ("pelvis", "l_hip"),
+    ("l_hip", "l_knee"),
+    ("l_knee", "l_ankle"),
+    ("pelvis", "spine"),
+    ("neck", "head"),
+    ("thorax", "l_shoulder"),
+    ("l_shoulder", "l_elbow"),
+    ("l_elbow", "l_wrist"),
+    ("thorax", "r_shoulder"),
+    ("r_shoulder", "r_elbow"),
+    ("r_elbow", "r_wrist"),
+]
 
 
 def check_real(p, subject):
@@ -326,8 +386,11 @@ def check_real(p, subject):
 
 
 def test_real_35_49_131(data):
-    for src, subject in ((data / "cmu-asfamc" / "35", "35"), (data / "cmu-asfamc" / "49", "49"),
-                         (data / "cmu-bvh" / "131_01.bvh", "131")):
+    for src, subject in (
+        (data / "cmu-asfamc" / "35", "35"),
+        (data / "cmu-asfamc" / "49", "49"),
+        (data / "cmu-bvh" / "131_01.bvh", "131"),
+    ):
         p = import_mocap([src])
         assert p.fps == 30 and p.skeleton.name == "h36m17"
         n_in = [t["n_frames_in"] for t in p.meta["trials"]]

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ppp_toolkit.cameras import Camera, Rig
 from ppp_toolkit.association import select_people
-from ppp_toolkit.io.calibration import write_toml
+from ppp_toolkit.cameras import Camera, Rig
 from ppp_toolkit.errors import InputError
+from ppp_toolkit.io.calibration import write_toml
 from ppp_toolkit.io.formats import read_predictions, write_predictions
 from ppp_toolkit.io.openpose import (
     BUILTIN_LAYOUTS,
@@ -38,21 +38,44 @@ def look_at_camera(center, target=(0.0, 0.0, 1000.0), name="cam", f=1500.0):
 
 def ring_rig(n=4, radius=4000.0):
     a = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    return Rig(tuple(look_at_camera((radius * np.cos(t), radius * np.sin(t), 1500.0), name=f"cam_{i + 1:02d}")
-                     for i, t in enumerate(a)), "mm")
+    return Rig(
+        tuple(
+            look_at_camera((radius * np.cos(t), radius * np.sin(t), 1500.0), name=f"cam_{i + 1:02d}")
+            for i, t in enumerate(a)
+        ),
+        "mm",
+    )
 
 
 def body25b_pose(offset=(0.0, 0.0, 0.0), seed=0):
     """A plausible-ish BODY_25B pose (25, 3) mm standing at ``offset``, z-up."""
     lay = load_layout("body25b")
     p = {
-        "Nose": (0, 80, 1650), "LEye": (30, 70, 1680), "REye": (-30, 70, 1680), "LEar": (70, 0, 1660),
-        "REar": (-70, 0, 1660), "LShoulder": (180, 0, 1450), "RShoulder": (-180, 0, 1450),
-        "LElbow": (230, 0, 1180), "RElbow": (-230, 0, 1180), "LWrist": (250, 50, 930), "RWrist": (-250, 50, 930),
-        "LHip": (100, 0, 950), "RHip": (-100, 0, 950), "LKnee": (110, 20, 520), "RKnee": (-110, 20, 520),
-        "LAnkle": (110, 0, 90), "RAnkle": (-110, 0, 90), "Neck": (0, 0, 1560), "Head": (0, 0, 1780),
-        "LBigToe": (120, 150, 20), "LSmallToe": (160, 130, 20), "LHeel": (110, -50, 30),
-        "RBigToe": (-120, 150, 20), "RSmallToe": (-160, 130, 20), "RHeel": (-110, -50, 30),
+        "Nose": (0, 80, 1650),
+        "LEye": (30, 70, 1680),
+        "REye": (-30, 70, 1680),
+        "LEar": (70, 0, 1660),
+        "REar": (-70, 0, 1660),
+        "LShoulder": (180, 0, 1450),
+        "RShoulder": (-180, 0, 1450),
+        "LElbow": (230, 0, 1180),
+        "RElbow": (-230, 0, 1180),
+        "LWrist": (250, 50, 930),
+        "RWrist": (-250, 50, 930),
+        "LHip": (100, 0, 950),
+        "RHip": (-100, 0, 950),
+        "LKnee": (110, 20, 520),
+        "RKnee": (-110, 20, 520),
+        "LAnkle": (110, 0, 90),
+        "RAnkle": (-110, 0, 90),
+        "Neck": (0, 0, 1560),
+        "Head": (0, 0, 1780),
+        "LBigToe": (120, 150, 20),
+        "LSmallToe": (160, 130, 20),
+        "LHeel": (110, -50, 30),
+        "RBigToe": (-120, 150, 20),
+        "RSmallToe": (-160, 130, 20),
+        "RHeel": (-110, -50, 30),
     }
     X = np.array([p[n] for n in lay.keypoints], float)
     return X + np.asarray(offset, float) + np.random.default_rng(seed).normal(0, 5, X.shape)
@@ -114,7 +137,13 @@ def test_builtin_layouts_load_and_cover_h36m17(name, n):
 def test_layout_orders_match_openpose_and_coco():
     # spot checks of the published orders (OpenPose poseParameters, COCO, Halpe-FullBody)
     b25b = load_layout("body25b").keypoints
-    assert b25b[0] == "Nose" and b25b[5] == "LShoulder" and b25b[12] == "RHip" and b25b[17] == "Neck" and b25b[18] == "Head"
+    assert (
+        b25b[0] == "Nose"
+        and b25b[5] == "LShoulder"
+        and b25b[12] == "RHip"
+        and b25b[17] == "Neck"
+        and b25b[18] == "Head"
+    )
     assert b25b[19:] == ("LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel")
     b25 = load_layout("body25").keypoints
     assert b25[1] == "Neck" and b25[8] == "MidHip" and b25[9] == "RHip" and b25[15] == "REye" and b25[18] == "LEar"
@@ -182,8 +211,16 @@ def test_layout_file_errors(tmp_path):
 
 
 # ---------------------------------------------------------------- frames
-@pytest.mark.parametrize("name,n", [("cam01.0042.json", 42), ("vid_000000000042_keypoints.json", 42),
-                                    ("frame7.json", 7), ("cam03_json.json", 3), ("nodigits.json", None)])
+@pytest.mark.parametrize(
+    "name,n",
+    [
+        ("cam01.0042.json", 42),
+        ("vid_000000000042_keypoints.json", 42),
+        ("frame7.json", 7),
+        ("cam03_json.json", 3),
+        ("nodigits.json", None),
+    ],
+)
 def test_frame_number_rule(name, n):
     assert frame_number(Path(name)) == n
 

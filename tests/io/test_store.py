@@ -126,9 +126,11 @@ def test_get_str_and_json_errors(tmp_path):
 def test_failing_write_leaves_nothing(tmp_path, fmt, monkeypatch):
     p = tmp_path / f"out.{fmt}"
     if fmt == "npz":
+
         def boom(f, items):
             f.write(b"partial")
             raise RuntimeError("disk full")
+
         monkeypatch.setattr(store, "_write_npz", boom)
     else:
         real = h5py.Group.create_dataset
@@ -139,6 +141,7 @@ def test_failing_write_leaves_nothing(tmp_path, fmt, monkeypatch):
             if len(calls) == 2:
                 raise RuntimeError("disk full")
             return real(self, name, *a, **k)
+
         monkeypatch.setattr(h5py.Group, "create_dataset", boom)
     with pytest.raises(RuntimeError, match="disk full"):
         write_arrays(p, {"a": np.ones(3), "b": np.zeros(3)})
@@ -152,6 +155,7 @@ def test_failing_rewrite_keeps_old_file(tmp_path, monkeypatch):
 
     def boom(f, items):
         raise KeyboardInterrupt
+
     monkeypatch.setattr(store, "_write_npz", boom)
     with pytest.raises(KeyboardInterrupt):
         write_arrays(p, {"a": np.zeros(3)})

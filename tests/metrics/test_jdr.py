@@ -13,9 +13,9 @@ from ppp_toolkit.skeleton import load_skeleton
 def case():
     gt = np.zeros((1, 2, 3, 2))
     pred = gt.copy()
-    pred[0, 0, :, 0] = [3, 5, 6]          # view 0: errors 3, 5, 6 px
-    pred[0, 1, 0] = np.nan                # view 1: a missing detection ...
-    pred[0, 1, 2, 1] = 4.9                # ... errors -, 0, 4.9
+    pred[0, 0, :, 0] = [3, 5, 6]  # view 0: errors 3, 5, 6 px
+    pred[0, 1, 0] = np.nan  # view 1: a missing detection ...
+    pred[0, 1, 2, 1] = 4.9  # ... errors -, 0, 4.9
     return pred, gt
 
 

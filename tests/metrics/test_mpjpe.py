@@ -10,11 +10,10 @@ from hypothesis import strategies as st
 from ppp_toolkit.errors import InputError
 from ppp_toolkit.metrics import mpjpe as M
 
-GT = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]],
-               [[0, 0, 0], [1, 0, 0], [0, 1, 0]]], float)
+GT = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 0, 0], [1, 0, 0], [0, 1, 0]]], float)
 PRED = GT.copy()
 PRED[0, 0] += (3, 4, 0)  # frame 0: root off by a 3-4-5 triangle
-PRED[1] += (0, 0, 2)     # frame 1: everything shifted by 2
+PRED[1] += (0, 0, 2)  # frame 1: everything shifted by 2
 
 
 def test_mpjpe_golden():
@@ -78,14 +77,21 @@ def test_shape_mismatch():
 
 def _rot(q):
     w, x, y, z = np.asarray(q) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 1000), s=st.floats(0.2, 5.0),
-       q=st.tuples(*[st.floats(-1, 1) for _ in range(4)]).filter(lambda q: np.linalg.norm(q) > 0.1))
+@given(
+    seed=st.integers(0, 1000),
+    s=st.floats(0.2, 5.0),
+    q=st.tuples(*[st.floats(-1, 1) for _ in range(4)]).filter(lambda q: np.linalg.norm(q) > 0.1),
+)
 def test_pa_removes_any_similarity(seed, s, q):
     rng = np.random.default_rng(seed)
     g = rng.normal(0, 300, (5, 17, 3))

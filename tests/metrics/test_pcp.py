@@ -14,9 +14,9 @@ GT = np.array([[[0, 0, 0], [10, 0, 0], [10, 10, 0]]] * 2, float)  # both limbs 1
 
 def test_golden():
     pred = GT.copy()
-    pred[0, 0] += (4, 0, 0)   # joint 0 off by 4 (ok)
-    pred[0, 1] += (0, 6, 0)   # joint 1 off by 6: both limbs touching joint 1 fail
-    pred[1] += (0, 0, 5)      # frame 1: every joint off by exactly 5 (ok, inclusive)
+    pred[0, 0] += (4, 0, 0)  # joint 0 off by 4 (ok)
+    pred[0, 1] += (0, 6, 0)  # joint 1 off by 6: both limbs touching joint 1 fail
+    pred[1] += (0, 0, 5)  # frame 1: every joint off by exactly 5 (ok, inclusive)
     c = C.correct_parts(pred, GT, LIMBS, 0.5)
     assert c.tolist() == [[0, 0], [1, 1]]
     assert C.pcp(c) == pytest.approx(2 / 4)
@@ -24,9 +24,9 @@ def test_golden():
 
 def test_nan():
     pred = GT.copy()
-    pred[0, 2] = np.nan            # NaN prediction: incorrect
+    pred[0, 2] = np.nan  # NaN prediction: incorrect
     gt = GT.copy()
-    gt[1, 0] = np.nan              # NaN ground truth: not counted
+    gt[1, 0] = np.nan  # NaN ground truth: not counted
     c = C.correct_parts(pred, gt, LIMBS)
     assert c[0].tolist() == [1, 0] and np.isnan(c[1, 0]) and c[1, 1] == 1
     assert C.pcp(c) == pytest.approx(2 / 3)

@@ -24,16 +24,63 @@ SK = load_skeleton("h36m17")
 def test_fixed_orders():
     p = Params(R=(0.1, 0.2))
     assert output_fields(p, has_gt=True, has_2d=True, has_ppp=True) == [
-        "n_frames", "n_frames_nan", "n_joints_nan", "mpjpe", "rr_mpjpe", "pa_mpjpe", "n_mpjpe", "pck@150", "auc",
-        "ppp@0.1", "ppp_bones@0.1", "ppp@0.2", "ppp_bones@0.2", "ppp_angles", "n_frames_unevaluable", "pcp", "jdr"]
+        "n_frames",
+        "n_frames_nan",
+        "n_joints_nan",
+        "mpjpe",
+        "rr_mpjpe",
+        "pa_mpjpe",
+        "n_mpjpe",
+        "pck@150",
+        "auc",
+        "ppp@0.1",
+        "ppp_bones@0.1",
+        "ppp@0.2",
+        "ppp_bones@0.2",
+        "ppp_angles",
+        "n_frames_unevaluable",
+        "pcp",
+        "jdr",
+    ]
     assert output_fields(p, has_gt=False, has_2d=False, has_ppp=False) == ["n_frames", "n_frames_nan", "n_joints_nan"]
     assert board_columns([0.2, 0.3]) == [
-        "rank", "report", "method", "n_frames", "n_frames_nan", "mpjpe", "rr_mpjpe", "pa_mpjpe", "n_mpjpe", "pck", "auc",
-        "ppp@0.2", "ppp@0.3", "ppp_angles", "pcp", "jdr", "bone_reference", "prior_sha256", "params_sha256",
-        "pred_sha256", "gt_sha256", "version", "time"]
+        "rank",
+        "report",
+        "method",
+        "n_frames",
+        "n_frames_nan",
+        "mpjpe",
+        "rr_mpjpe",
+        "pa_mpjpe",
+        "n_mpjpe",
+        "pck",
+        "auc",
+        "ppp@0.2",
+        "ppp@0.3",
+        "ppp_angles",
+        "pcp",
+        "jdr",
+        "bone_reference",
+        "prior_sha256",
+        "params_sha256",
+        "pred_sha256",
+        "gt_sha256",
+        "version",
+        "time",
+    ]
     assert [m.flag for m in check_metrics()] == [
-        "--max-mpjpe", "--max-rr-mpjpe", "--max-pa-mpjpe", "--max-n-mpjpe", "--min-pck", "--min-auc",
-        "--min-ppp-angles", "--min-jdr", "--min-pcp", "--max-nan-frames", "--min-ppp"]
+        "--max-mpjpe",
+        "--max-rr-mpjpe",
+        "--max-pa-mpjpe",
+        "--max-n-mpjpe",
+        "--min-pck",
+        "--min-auc",
+        "--min-ppp-angles",
+        "--min-jdr",
+        "--min-pcp",
+        "--max-nan-frames",
+        "--min-ppp",
+    ]
 
 
 def test_rows_are_consistent():
@@ -63,6 +110,7 @@ def test_docs_list_every_metric():
 # ----------------------------------------------------------------------------- adding a metric
 def _max_error_row() -> Metric:
     """A new metric as a contributor writes it: the per-frame computation + one row."""
+
     def per_frame(fm):  # (F,) mm: the worst joint of each frame
         with np.errstate(invalid="ignore"):
             return np.nanmax(np.where(np.isfinite(fm.err), fm.err, np.nan), 1)
@@ -71,10 +119,19 @@ def _max_error_row() -> Metric:
         s, n = fin_sum(per_frame(fm), g)
         return {"maxerr_sum": s, "maxerr_n": n}
 
-    return Metric("max_error", "mean over frames of the largest joint error", "Max joint error", "mm", True,
-                  lambda S, p, j, ri: num(ratio(S["maxerr_sum"], S["maxerr_n"])), needs="gt",
-                  flag="--max-max-error", board=True, accumulate=acc,
-                  frame=lambda fm, r: {"max_error": per_frame(fm)})
+    return Metric(
+        "max_error",
+        "mean over frames of the largest joint error",
+        "Max joint error",
+        "mm",
+        True,
+        lambda S, p, j, ri: num(ratio(S["maxerr_sum"], S["maxerr_n"])),
+        needs="gt",
+        flag="--max-max-error",
+        board=True,
+        accumulate=acc,
+        frame=lambda fm, r: {"max_error": per_frame(fm)},
+    )
 
 
 def test_adding_a_row_reaches_report_csv_check_and_board(monkeypatch):

@@ -6,8 +6,17 @@ import numpy as np
 import pytest
 
 from ppp_toolkit.errors import InputError
-from ppp_toolkit.metrics.report import (COMBINED, Params, accumulate, combine, derive, evaluate, frame_table,
-                                        output_fields, summarize)
+from ppp_toolkit.metrics.report import (
+    COMBINED,
+    Params,
+    accumulate,
+    combine,
+    derive,
+    evaluate,
+    frame_table,
+    output_fields,
+    summarize,
+)
 from ppp_toolkit.simulate import synthetic_walk
 from ppp_toolkit.skeleton import load_skeleton
 from ppp_toolkit.testing import standing_pose
@@ -104,12 +113,36 @@ def test_combine_is_associative_and_matches_one_group(prior):
 def test_fields_in_fixed_order(prior):
     pred, gt, subj, act = _data()
     p = Params(R=(0.3, 0.1))
-    assert output_fields(p) == ["n_frames", "n_frames_nan", "n_joints_nan", "mpjpe", "rr_mpjpe", "pa_mpjpe", "n_mpjpe",
-                                "pck@150", "auc", "ppp@0.3", "ppp_bones@0.3", "ppp@0.1", "ppp_bones@0.1", "ppp_angles",
-                                "n_frames_unevaluable", "pcp"]
+    assert output_fields(p) == [
+        "n_frames",
+        "n_frames_nan",
+        "n_joints_nan",
+        "mpjpe",
+        "rr_mpjpe",
+        "pa_mpjpe",
+        "n_mpjpe",
+        "pck@150",
+        "auc",
+        "ppp@0.3",
+        "ppp_bones@0.3",
+        "ppp@0.1",
+        "ppp_bones@0.1",
+        "ppp_angles",
+        "n_frames_unevaluable",
+        "pcp",
+    ]
     rep = summarize(evaluate(pred, SK, prior=prior, params=p, subject=subj, action=act))  # no GT: self-referenced
-    assert rep.fields == ["n_frames", "n_frames_nan", "n_joints_nan", "ppp@0.3", "ppp_bones@0.3", "ppp@0.1",
-                          "ppp_bones@0.1", "ppp_angles", "n_frames_unevaluable"]
+    assert rep.fields == [
+        "n_frames",
+        "n_frames_nan",
+        "n_joints_nan",
+        "ppp@0.3",
+        "ppp_bones@0.3",
+        "ppp@0.1",
+        "ppp_bones@0.1",
+        "ppp_angles",
+        "n_frames_unevaluable",
+    ]
     assert rep.bone_reference == "self" and rep.to_dict()["ppp_label"] == "self-referenced PPP"
     assert [r["group"] for r in rep.groups] == ["run", "walk", COMBINED]
     assert rep.per_joint["rows"][-1]["joint"] == COMBINED
@@ -150,6 +183,7 @@ def test_bad_inputs(prior):
     with pytest.raises(InputError, match="^by must be one of action, subject, sequence") as e:
         Params(by="camera").validate()  # the library names the parameter; the CLI maps it to --by
     from ppp_toolkit.metrics.params import rename_params
+
     assert str(rename_params(e.value, {"by": "--by"})).startswith("--by must be one of")
     with pytest.raises(InputError, match="no frames"):
         evaluate(pred[:0], SK, prior=prior)

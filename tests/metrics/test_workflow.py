@@ -23,8 +23,14 @@ runner = CliRunner()
 def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("wf")
     gt = synthetic_walk(120, seed=0)
-    noisy = Poses(gt.joints3d + np.random.default_rng(0).normal(0, 8, gt.joints3d.shape), gt.skeleton, gt.fps,
-                  gt.subject, gt.action, gt.frame_index)
+    noisy = Poses(
+        gt.joints3d + np.random.default_rng(0).normal(0, 8, gt.joints3d.shape),
+        gt.skeleton,
+        gt.fps,
+        gt.subject,
+        gt.action,
+        gt.frame_index,
+    )
     write_poses(d / "gt.npz", gt)
     write_poses(d / "pred.npz", noisy)
     return d
@@ -36,16 +42,34 @@ def _strip(d):
 
 def test_python_caller_gets_the_cli_files(files):
     d = files
-    res = score_files(d / "pred.npz", gt=d / "gt.npz", params=Params(R=(0.2, 0.3)),
-                      json_out=d / "py.json", csv_out=d / "py.csv")
-    r = runner.invoke(app, ["score", str(d / "pred.npz"), "--gt", str(d / "gt.npz"), "--R", "0.2", "--R", "0.3",
-                            "--json", str(d / "cli.json"), "--csv", str(d / "cli.csv")])
+    res = score_files(
+        d / "pred.npz", gt=d / "gt.npz", params=Params(R=(0.2, 0.3)), json_out=d / "py.json", csv_out=d / "py.csv"
+    )
+    r = runner.invoke(
+        app,
+        [
+            "score",
+            str(d / "pred.npz"),
+            "--gt",
+            str(d / "gt.npz"),
+            "--R",
+            "0.2",
+            "--R",
+            "0.3",
+            "--json",
+            str(d / "cli.json"),
+            "--csv",
+            str(d / "cli.csv"),
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert _strip(json.loads((d / "py.json").read_text())) == _strip(json.loads((d / "cli.json").read_text()))
     assert (d / "py.csv").read_bytes() == (d / "cli.csv").read_bytes()
     assert res.report["overall"]["ppp@0.3"] >= res.report["overall"]["ppp@0.2"]
     results = check_file(d / "py.json", thresholds({"mpjpe": 100, "ppp": [(0.2, 0.0)]}))
-    assert [x.threshold.describe() for x in results] == ["mpjpe <= 100", "ppp@0.2 >= 0"] and all(x.passed for x in results)
+    assert [x.threshold.describe() for x in results] == ["mpjpe <= 100", "ppp@0.2 >= 0"] and all(
+        x.passed for x in results
+    )
     b = leaderboard_files([d / "py.json", d / "cli.json"], out=d / "b.md", sort="mpjpe")
     assert sorted(row["report"] for row in b.rows) == ["cli", "py"] and [row["rank"] for row in b.rows] == [1, 2]
     assert (d / "b.md").read_text().endswith("ppp, pck, auc, pcp, jdr in %; errors in mm.\n")

@@ -62,8 +62,9 @@ def test_golden_bends():
     assert ang(X, "r_knee") == pytest.approx([90, 0], abs=1e-9)
     # arm abducted 45 deg outward: theta = 45
     s = 280 / np.sqrt(2)
-    assert ang(standing(r_elbow=(180 + s, 0, 1450 - s), r_wrist=(180 + 2 * s, 0, 1450 - 2 * s)), "r_shoulder") == \
-        pytest.approx([45, 0], abs=1e-9)
+    assert ang(
+        standing(r_elbow=(180 + s, 0, 1450 - s), r_wrist=(180 + 2 * s, 0, 1450 - 2 * s)), "r_shoulder"
+    ) == pytest.approx([45, 0], abs=1e-9)
     # spine bent forward 30 deg: phi = 30
     c, sn = np.cos(30 * DEG), np.sin(30 * DEG)
     assert ang(standing(thorax=(0, 250 * sn, 1230 + 250 * c)), "spine") == pytest.approx([90, 30], abs=1e-9)
@@ -102,11 +103,13 @@ def _rotation(q):
     q = np.asarray(q, float)
     q = q / np.linalg.norm(q)
     w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _same_angles(A, B, tol=1e-6):
@@ -120,9 +123,12 @@ quat = st.tuples(*[st.floats(-1, 1, allow_nan=False) for _ in range(4)]).filter(
 
 
 @settings(max_examples=60, deadline=None)
-@given(seed=st.integers(0, 10_000), q=quat,
-       t=st.tuples(*[st.floats(-1e4, 1e4) for _ in range(3)]),
-       scale=st.floats(1e-3, 1e3))
+@given(
+    seed=st.integers(0, 10_000),
+    q=quat,
+    t=st.tuples(*[st.floats(-1e4, 1e4) for _ in range(3)]),
+    scale=st.floats(1e-3, 1e3),
+)
 def test_invariant_to_rotation_translation_scale(seed, q, t, scale):
     X = synthetic_walk(12, seed=seed, jitter_deg=20).joints3d
     A = joint_angles(X, SK)
@@ -150,7 +156,9 @@ def test_real_data_all_finite(data):
     """Angles are defined for every frame of every real mocap file in the data folder."""
     from ppp_toolkit.io.mocap import import_mocap
 
-    sources = sorted(p for p in (data / "cmu-asfamc").iterdir() if p.is_dir()) + sorted((data / "cmu-bvh").glob("*.bvh"))
+    sources = sorted(p for p in (data / "cmu-asfamc").iterdir() if p.is_dir()) + sorted(
+        (data / "cmu-bvh").glob("*.bvh")
+    )
     assert sources
     n = 0
     for src in sources:

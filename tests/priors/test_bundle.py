@@ -100,7 +100,9 @@ def test_refuses_files_that_are_not_priors(tmp_path):
         load_prior(npz)
     h5 = tmp_path / "poses.h5"
     write_arrays(h5, {"joints3d": np.zeros((2, 17, 3)), "units": "mm"})
-    with pytest.raises(InputError, match=r"poses\.h5: not a ppp prior bundle \(attribute 'format' is None, expected 'ppp-prior'\)"):
+    with pytest.raises(
+        InputError, match=r"poses\.h5: not a ppp prior bundle \(attribute 'format' is None, expected 'ppp-prior'\)"
+    ):
         load_prior(h5)
     other = tmp_path / "other.h5"
     with h5py.File(other, "w") as f:
@@ -129,18 +131,23 @@ def _patched(tmp_path, **attrs):
 
 def test_refuses_newer_format_version(tmp_path):
     p = _patched(tmp_path, format_version=FORMAT_VERSION + 1)
-    with pytest.raises(InputError, match=rf"format version {FORMAT_VERSION + 1} is newer than this toolkit understands.*upgrade"):
+    with pytest.raises(
+        InputError, match=rf"format version {FORMAT_VERSION + 1} is newer than this toolkit understands.*upgrade"
+    ):
         load_prior(p)
 
 
-@pytest.mark.parametrize("attrs,msg", [
-    ({"format_version": None}, "no 'format_version'"),
-    ({"format_version": 0}, "version 0 is not valid"),
-    ({"format_version": "abc"}, "expected an integer"),
-    ({"skeleton": "{broken"}, "attribute 'skeleton'.*not valid JSON"),
-    ({"skeleton": None}, "no 'skeleton' attribute"),
-    ({"params": "{broken"}, "attribute 'params' is not valid JSON"),
-])
+@pytest.mark.parametrize(
+    "attrs,msg",
+    [
+        ({"format_version": None}, "no 'format_version'"),
+        ({"format_version": 0}, "version 0 is not valid"),
+        ({"format_version": "abc"}, "expected an integer"),
+        ({"skeleton": "{broken"}, "attribute 'skeleton'.*not valid JSON"),
+        ({"skeleton": None}, "no 'skeleton' attribute"),
+        ({"params": "{broken"}, "attribute 'params' is not valid JSON"),
+    ],
+)
 def test_refuses_damaged_bundles(tmp_path, attrs, msg):
     with pytest.raises(InputError, match=msg):
         load_prior(_patched(tmp_path, **attrs))
@@ -162,13 +169,16 @@ def test_refuses_damaged_pca_group(tmp_path):
 
 
 # ---------------------------------------------------------------------- save validation
-@pytest.mark.parametrize("sections,msg", [
-    ({"pca": {}}, "reserved"),
-    ({"a/b": {}}, "names must be non-empty strings without '/'"),
-    ({"angles": {"x": None}}, "'angles/x': None cannot be stored"),
-    ({"angles": {"x": np.array([{"a": 1}], dtype=object)}}, "'angles/x': cannot store an object array"),
-    ({"angles": [1, 2]}, "section 'angles': expected a dict"),
-])
+@pytest.mark.parametrize(
+    "sections,msg",
+    [
+        ({"pca": {}}, "reserved"),
+        ({"a/b": {}}, "names must be non-empty strings without '/'"),
+        ({"angles": {"x": None}}, "'angles/x': None cannot be stored"),
+        ({"angles": {"x": np.array([{"a": 1}], dtype=object)}}, "'angles/x': cannot store an object array"),
+        ({"angles": [1, 2]}, "section 'angles': expected a dict"),
+    ],
+)
 def test_save_rejects_bad_sections_and_writes_nothing(tmp_path, sections, msg):
     b = make_bundle()
     b.sections = sections
@@ -184,6 +194,7 @@ def test_save_is_atomic(tmp_path, monkeypatch):
 
     def boom(g, d):
         raise RuntimeError("disk full")
+
     monkeypatch.setattr(bundle_mod, "_write_group", boom)
     with pytest.raises(RuntimeError):
         make_bundle().save(p)

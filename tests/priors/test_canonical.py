@@ -17,11 +17,23 @@ SK = load_skeleton("h36m17")
 def standing(F=1, noise=20.0, seed=0):
     """A standing person facing +y in a z-up world (mm); the right side is +x (y x z = x)."""
     base = {
-        "pelvis": (0, 0, 1000), "r_hip": (100, 0, 1000), "r_knee": (110, 20, 550), "r_ankle": (110, 0, 100),
-        "l_hip": (-100, 0, 1000), "l_knee": (-110, 20, 550), "l_ankle": (-110, 0, 100),
-        "spine": (0, 0, 1200), "thorax": (0, 0, 1450), "neck": (0, 10, 1550), "head": (0, 30, 1700),
-        "l_shoulder": (-180, 0, 1450), "l_elbow": (-200, 0, 1150), "l_wrist": (-200, 50, 900),
-        "r_shoulder": (180, 0, 1450), "r_elbow": (200, 0, 1150), "r_wrist": (200, 50, 900),
+        "pelvis": (0, 0, 1000),
+        "r_hip": (100, 0, 1000),
+        "r_knee": (110, 20, 550),
+        "r_ankle": (110, 0, 100),
+        "l_hip": (-100, 0, 1000),
+        "l_knee": (-110, 20, 550),
+        "l_ankle": (-110, 0, 100),
+        "spine": (0, 0, 1200),
+        "thorax": (0, 0, 1450),
+        "neck": (0, 10, 1550),
+        "head": (0, 30, 1700),
+        "l_shoulder": (-180, 0, 1450),
+        "l_elbow": (-200, 0, 1150),
+        "l_wrist": (-200, 50, 900),
+        "r_shoulder": (180, 0, 1450),
+        "r_elbow": (200, 0, 1150),
+        "r_wrist": (200, 50, 900),
     }
     X = np.array([base[n] for n in SK.joint_names], float)
     rng = np.random.default_rng(seed)
@@ -65,8 +77,13 @@ def test_rotations_are_proper():
     assert np.allclose(np.linalg.norm(canon, axis=-1), np.linalg.norm(X - X[:, :1], axis=-1))
 
 
-@given(yaw=st.floats(-np.pi, np.pi), tx=st.floats(-5000, 5000), ty=st.floats(-5000, 5000),
-       tz=st.floats(-2000, 2000), seed=st.integers(0, 1000))
+@given(
+    yaw=st.floats(-np.pi, np.pi),
+    tx=st.floats(-5000, 5000),
+    ty=st.floats(-5000, 5000),
+    tz=st.floats(-2000, 2000),
+    seed=st.integers(0, 1000),
+)
 @settings(max_examples=50, deadline=None)
 def test_invariant_to_yaw_and_translation(yaw, tx, ty, tz, seed):
     X = standing(F=4, noise=60, seed=seed)

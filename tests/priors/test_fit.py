@@ -2,18 +2,16 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
 from ppp_toolkit.errors import DataError, InputError
-from ppp_toolkit.types import Poses
 from ppp_toolkit.priors.bundle import load_prior
 from ppp_toolkit.priors.canonical import to_canonical
 from ppp_toolkit.priors.fit import default_accumulators, fit_prior, mirror_canonical
 from ppp_toolkit.simulate import synthetic_walk
-from ppp_toolkit.skeleton import Skeleton, load_skeleton
+from ppp_toolkit.skeleton import Skeleton
+from ppp_toolkit.types import Poses
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +115,9 @@ def test_extra_accumulators_get_frames_and_sections(walk, tmp_path):
     b.save(tmp_path / "p.h5")
     back = load_prior(tmp_path / "p.h5")
     assert int(back.sections["recorder"]["n"]) == walk.n_frames
-    assert default_accumulators(walk.skeleton, {}) == [] or all(hasattr(a, "finalize") for a in default_accumulators(walk.skeleton, {}))
+    assert default_accumulators(walk.skeleton, {}) == [] or all(
+        hasattr(a, "finalize") for a in default_accumulators(walk.skeleton, {})
+    )
 
 
 def test_bundle_round_trip(walk, tmp_path):
@@ -160,7 +160,6 @@ def test_bad_parameters(walk, kw, match):
 
 
 def test_other_skeleton_and_no_frames(walk):
-    sk = walk.skeleton
     other = Skeleton("tiny", ("a", "b", "c"), (-1, 0, 1), frame={})
     bad = Poses(np.zeros((5, 3, 3)), other)
     with pytest.raises(InputError, match="skeleton 'tiny'"):

@@ -107,8 +107,9 @@ def test_accumulator_sections_and_scoring_view():
     A = pp.angles(walk.joints3d[:100])
     assert pp.inside(A).all()  # training poses lie inside their own occupancy
     assert pp.log_density(A).shape == (100, 9)
-    assert pp.bones.median_ == pytest.approx(np.median(
-        np.linalg.norm(walk.joints3d[:, sk.bones[:, 1]] - walk.joints3d[:, sk.bones[:, 0]], axis=-1), axis=0))
+    assert pp.bones.median_ == pytest.approx(
+        np.median(np.linalg.norm(walk.joints3d[:, sk.bones[:, 1]] - walk.joints3d[:, sk.bones[:, 0]], axis=-1), axis=0)
+    )
     # the same seed gives the same sections
     sec2 = fit_plausibility(walk.joints3d, sk, {"gmm_max_components": 3, "seed": 5}, batch=700)
     assert np.array_equal(sec2["occupancy"]["r_elbow"]["occupied"], sec["occupancy"]["r_elbow"]["occupied"])

@@ -43,7 +43,9 @@ def test_unfitted():
 
 
 def test_raw_counts_without_smoothing():
-    o = OccupancyMatrix(10, 0, 0, 1, join_poles=False).fit(np.array([cell_center(9, 3), cell_center(9, 3), cell_center(4, 30)]))
+    o = OccupancyMatrix(10, 0, 0, 1, join_poles=False).fit(
+        np.array([cell_center(9, 3), cell_center(9, 3), cell_center(4, 30)])
+    )
     assert o.counts_.sum() == 3 and o.counts_[9, 3] == 2 and o.counts_[4, 30] == 1
     assert o.occupied_.sum() == 2
     assert o.contains(cell_center(9, 3)) and not o.contains(cell_center(9, 4))

@@ -33,7 +33,11 @@ def test_two_points_golden():
 
 def test_matches_numpy_on_a_small_set():
     rng = np.random.default_rng(0)
-    X = rng.standard_normal((40, 5)) * np.array([9.0, 5.0, 3.0, 2.0, 1.0]) @ np.linalg.qr(rng.standard_normal((5, 5)))[0]
+    X = (
+        rng.standard_normal((40, 5))
+        * np.array([9.0, 5.0, 3.0, 2.0, 1.0])
+        @ np.linalg.qr(rng.standard_normal((5, 5)))[0]
+    )
     h = fit_pca(X + 500.0)
     cov = np.cov(X.T)
     w, U = np.linalg.eigh(cov)

@@ -74,8 +74,12 @@ def test_run_backbone_feeds_mvf(rig_s9):
     hm, feats = run_backbone(net, np.random.default_rng(0).normal(size=(8, 3, 64, 64)), batch=4)
     assert hm.shape == (8, 17, 16, 16) and feats.shape == (8, 256, 16, 16)
     F, V = 2, 4
-    out = MVF(17, 256)(torch.from_numpy(hm).reshape(F, V, 17, 16, 16), torch.from_numpy(feats).reshape(F, V, 256, 16, 16),
-                       torch.tensor([[[300.0, 300.0, 700.0, 700.0]] * V] * F), TorchRig.from_rig(rig_s9))
+    out = MVF(17, 256)(
+        torch.from_numpy(hm).reshape(F, V, 17, 16, 16),
+        torch.from_numpy(feats).reshape(F, V, 256, 16, 16),
+        torch.tensor([[[300.0, 300.0, 700.0, 700.0]] * V] * F),
+        TorchRig.from_rig(rig_s9),
+    )
     assert out["keypoints"].shape == (F, V, 17, 2)
     with pytest.raises(InputError, match=r"\(N, 3, H, W\)"):
         run_backbone(net, np.zeros((2, 64, 64)))

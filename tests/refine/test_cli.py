@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 
 import numpy as np
@@ -21,7 +20,9 @@ def preds_file(tmp_path_factory, data):
     cams = data / "cameras" / "h36m-camera-parameters.json"
     r = runner.invoke(app, ["import-mocap", str(data / "cmu-asfamc" / "03"), "--fps", "5", "--out", str(d / "s03.npz")])
     assert r.exit_code == 0, r.output
-    r = runner.invoke(app, ["simulate", str(d / "s03.npz"), "--rig", str(cams), "--noise", "hard", "--out", str(d / "p03.npz")])
+    r = runner.invoke(
+        app, ["simulate", str(d / "s03.npz"), "--rig", str(cams), "--noise", "hard", "--out", str(d / "p03.npz")]
+    )
     assert r.exit_code == 0, r.output
     return d, d / "p03.npz"
 
@@ -108,8 +109,14 @@ def test_model_from_another_skeleton(hm_file, tmp_path):
     m = tmp_path / "other.pt"
     _other_skeleton_model(m)
     out = tmp_path / "r.npz"
-    _assert_fails(["refine", "apply", str(hm_file), "--model", str(m), "--out", str(out)], out,
-                  "no_head16", "16 joints", "h36m17", "17 joints")
+    _assert_fails(
+        ["refine", "apply", str(hm_file), "--model", str(m), "--out", str(out)],
+        out,
+        "no_head16",
+        "16 joints",
+        "h36m17",
+        "17 joints",
+    )
 
 
 def test_model_with_other_feature_channels_or_not_a_model(hm_file, tmp_path):
@@ -120,17 +127,22 @@ def test_model_with_other_feature_channels_or_not_a_model(hm_file, tmp_path):
     m = tmp_path / "c8.pt"
     save_model(m, RefineModel(load_skeleton("h36m17"), 8, RefineConfig()))
     out = tmp_path / "r.npz"
-    _assert_fails(["refine", "apply", str(hm_file), "--model", str(m), "--out", str(out)], out, "8 feature channels", "16")
+    _assert_fails(
+        ["refine", "apply", str(hm_file), "--model", str(m), "--out", str(out)], out, "8 feature channels", "16"
+    )
     junk = tmp_path / "junk.pt"
     torch.save({"weights": torch.zeros(3)}, junk)
-    _assert_fails(["refine", "apply", str(hm_file), "--model", str(junk), "--out", str(out)], out, "not a ppp refine model")
+    _assert_fails(
+        ["refine", "apply", str(hm_file), "--model", str(junk), "--out", str(out)], out, "not a ppp refine model"
+    )
 
 
 def test_torch_missing(hm_file, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "torch", None)  # `import torch` now raises ImportError
     out = tmp_path / "m.pt"
-    r = _assert_fails(["refine", "train", str(hm_file), "--out", str(out)], out,
-                      "needs PyTorch", "pip install 'ppp_toolkit[refine]'")
+    r = _assert_fails(
+        ["refine", "train", str(hm_file), "--out", str(out)], out, "needs PyTorch", "pip install 'ppp_toolkit[refine]'"
+    )
     assert "Traceback" not in r.output
     out2 = tmp_path / "r.npz"
     _assert_fails(["refine", "apply", str(hm_file), "--model", str(out), "--out", str(out2)], out2, "refine")

@@ -7,7 +7,11 @@ import pytest
 
 from ppp_toolkit.errors import InputError
 from ppp_toolkit.refine.data import (
-    HeatmapData, image_to_cells, joint_codes, read_heatmaps, validate_crops, write_heatmaps,
+    image_to_cells,
+    joint_codes,
+    read_heatmaps,
+    validate_crops,
+    write_heatmaps,
 )
 
 

@@ -9,8 +9,13 @@ torch = pytest.importorskip("torch")
 
 from ppp_toolkit.refine import data as D  # noqa: E402
 from ppp_toolkit.refine.heatmaps import (  # noqa: E402
-    cell_centers_image, heatmap_to_image, image_to_heatmap, keypoints_from_heatmaps, peak_value,
-    render_gaussians, soft_argmax,
+    cell_centers_image,
+    heatmap_to_image,
+    image_to_heatmap,
+    keypoints_from_heatmaps,
+    peak_value,
+    render_gaussians,
+    soft_argmax,
 )
 
 

@@ -27,12 +27,20 @@ def _layer(prior, sk, lambdas=None, **kw):
 @pytest.mark.parametrize("rooting", ["self", "at"])
 @pytest.mark.parametrize("normalization", ["angle", "metric"])
 def test_matches_numpy_ht_on_real_motion(bench03, prior, robust, rooting, normalization, monkeypatch):
-    import ppp_toolkit.triangulation as T
 
     pred, _ = bench03  # CMU subject 03, hard detector errors (outliers, swaps, misses)
     # irls_cg_steps=0: the intermediate IRLS solves exact as well, as the layer's
-    res = triangulate(pred, "ht", prior=prior, robust=robust, rooting=rooting, normalization=normalization, up=(0, 0, 1),
-                      irls_cg_steps=0, **numpy_equivalent())
+    res = triangulate(
+        pred,
+        "ht",
+        prior=prior,
+        robust=robust,
+        rooting=rooting,
+        normalization=normalization,
+        up=(0, 0, 1),
+        irls_cg_steps=0,
+        **numpy_equivalent(),
+    )
     ht = _layer(prior, pred.skeleton, rooting=rooting, normalization=normalization, robust=robust)
     tr = TorchRig.from_rig(pred.rig.in_units("mm"), torch.float64)
     Y = ht(torch.tensor(pred.keypoints2d), torch.tensor(pred.confidence), tr).detach().numpy()

@@ -12,7 +12,13 @@ from ppp_toolkit.priors.bundle import load_prior  # noqa: E402
 from ppp_toolkit.priors.gmm import AngleGMM  # noqa: E402
 from ppp_toolkit.refine.geometry import TorchRig  # noqa: E402
 from ppp_toolkit.refine.losses import (  # noqa: E402
-    AngleFeatures, LossWeights, TorchGMMs, bone_length_loss, heatmap_loss, joint_angle_loss, reprojection_loss,
+    AngleFeatures,
+    LossWeights,
+    TorchGMMs,
+    bone_length_loss,
+    heatmap_loss,
+    joint_angle_loss,
+    reprojection_loss,
     total_loss,
 )
 
@@ -81,7 +87,9 @@ def test_reprojection_and_bone_losses(bench01):
     cell = torch.full(gt2.shape[:2], 10.0, dtype=torch.float64)
     assert float(reprojection_loss(X, gt2, rig, cell)) < 1e-5
     # shifting every GT pixel by (3, 4) px = 5 px = 0.5 cells
-    assert float(reprojection_loss(X, gt2 + torch.tensor([3.0, 4.0], dtype=torch.float64), rig, cell)) == pytest.approx(0.5, rel=1e-6)
+    assert float(reprojection_loss(X, gt2 + torch.tensor([3.0, 4.0], dtype=torch.float64), rig, cell)) == pytest.approx(
+        0.5, rel=1e-6
+    )
     from ppp_toolkit.refine.losses import bone_lengths
 
     ref = bone_lengths(X, pred.skeleton)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
@@ -71,8 +70,13 @@ def test_most_conf_uses_the_most_confident_source(rig_s9):
     P_best, _, conf = m_best.pseudo_heatmaps(hm, feats, crop, tr)
     P_all, _, _ = m_all.pseudo_heatmaps(hm, feats, crop, tr)
     # for reference view 0, pair index of source 2 is 1 (sources 1, 2, 3)
-    M = m_best.matching(feats, __import__("ppp_toolkit.refine.matching", fromlist=["x"]).sample_features(
-        feats, m_best.source_keypoints(hm, crop)[0]), *view_pairs(4))
+    M = m_best.matching(
+        feats,
+        __import__("ppp_toolkit.refine.matching", fromlist=["x"]).sample_features(
+            feats, m_best.source_keypoints(hm, crop)[0]
+        ),
+        *view_pairs(4),
+    )
     from ppp_toolkit.refine.epipolar import epipolar_field
 
     E = epipolar_field(m_best.source_keypoints(hm, crop)[1], crop, (24, 24), tr, m_best.gamma)

@@ -79,8 +79,15 @@ def test_end_to_end_with_ht_layer(bench01, bench03, tmp_path):
     np.testing.assert_allclose(run(model, dv)["joints3d"], r["joints3d"])
     # the layer with λ learned is still the same solver as triangulate's HT
     p = Predictions(r["keypoints"], r["confidence"] ** float(np.exp(m2.ht.log_conf_power.item())), dv.rig, dv.skeleton)
-    X = triangulate(p, "ht", lambdas=[m2.ht.lambdas[s] for s in m2.ht.hops], hops=m2.ht.hops,
-                    up=m2.ht.up, irls_cg_steps=0, **numpy_equivalent()).poses
+    X = triangulate(
+        p,
+        "ht",
+        lambdas=[m2.ht.lambdas[s] for s in m2.ht.hops],
+        hops=m2.ht.hops,
+        up=m2.ht.up,
+        irls_cg_steps=0,
+        **numpy_equivalent(),
+    ).poses
     assert np.abs(X - r["joints3d"]).max() < 1e-3  # float32 keypoints through float64 solves
 
 
@@ -98,8 +105,9 @@ def test_checkpoint_and_validation_loss(bench01, bench03, tmp_path):
     _, d = bench01
     _, dv = bench03
     ck = tmp_path / "ck.pt"
-    model, hist = train(d.select(np.arange(8)), RefineConfig(epochs=2, batch_size=4), checkpoint=ck,
-                        val=dv.select(np.arange(4)))
+    model, hist = train(
+        d.select(np.arange(8)), RefineConfig(epochs=2, batch_size=4), checkpoint=ck, val=dv.select(np.arange(4))
+    )
     assert ck.is_file()
     m2, info = load_model(ck)
     assert len(info["history"]["epochs"]) == 2 and all("val_loss" in e for e in hist["epochs"])

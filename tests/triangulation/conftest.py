@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from ppp_toolkit.skeleton import load_skeleton
+
 from .tri_synth import distorted_ring, make_prior, place, predictions, subspace_poses
 
 

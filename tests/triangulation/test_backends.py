@@ -13,8 +13,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ppp_toolkit.io.calibration import read_rig
 from ppp_toolkit.errors import InputError
+from ppp_toolkit.io.calibration import read_rig
 from ppp_toolkit.triangulation import kernels, triangulate
 
 from .tri_synth import distorted_ring
@@ -55,16 +55,27 @@ def _compare(a, b, atol_mm):
     assert a.params == b.params
 
 
-CASES = [pytest.param(cfg, views, id=f"{'4' if views is None else '2'} views " + " ".join(f"{k}={v}" for k, v in cfg.items()))
-         for views in (None, [0, 1]) for cfg in CONFIGS if views is None or cfg.get("min_views", 2) <= len(views)]
+CASES = [
+    pytest.param(
+        cfg, views, id=f"{'4' if views is None else '2'} views " + " ".join(f"{k}={v}" for k, v in cfg.items())
+    )
+    for views in (None, [0, 1])
+    for cfg in CONFIGS
+    if views is None or cfg.get("min_views", 2) <= len(views)
+]
 
 
 @pytest.mark.parametrize("cfg, views", CASES)
 def test_backends_agree_on_real_data(real_preds, cfg, views):
     p = real_preds
     if views is not None:
-        p = replace(p, keypoints2d=p.keypoints2d[:, views], confidence=p.confidence[:, views], rig=p.rig.select(views),
-                    keypoints2d_gt=None)
+        p = replace(
+            p,
+            keypoints2d=p.keypoints2d[:, views],
+            confidence=p.confidence[:, views],
+            rig=p.rig.select(views),
+            keypoints2d_gt=None,
+        )
     a = triangulate(p, backend="numpy", **cfg)
     b = triangulate(p, backend="numba", **cfg)
     assert b.summary["backend"] == "numba" and a.summary["backend"] == "numpy"
@@ -155,8 +166,10 @@ def test_points_the_kernel_cannot_undistort_go_to_the_camera(skel):
     np.testing.assert_allclose(b.poses[others], X[others], atol=1e-6)
 
 
-@pytest.mark.parametrize("kw, match", [(dict(backend="cuda"), "backend: expected one of numba, numpy"),
-                                       (dict(threads=-1), "threads: expected >= 0")])
+@pytest.mark.parametrize(
+    "kw, match",
+    [(dict(backend="cuda"), "backend: expected one of numba, numpy"), (dict(threads=-1), "threads: expected >= 0")],
+)
 def test_bad_backend_options(real_preds, kw, match):
     with pytest.raises(InputError, match=match):
         triangulate(real_preds, method="at", **kw)

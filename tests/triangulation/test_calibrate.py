@@ -55,16 +55,16 @@ def test_person_means_median_threshold_and_fallback():
     rng = np.random.default_rng(0)
     Z = np.tile(np.array([[0, 0, 0], [150, 10, -5], [5, 0, 300.0]]), (40, 1, 1)) + rng.normal(0, 1, (40, J, 3))
     Z[:, 0] = 0
-    Z[:3, 1] = 1e6                       # a few gross outliers: the median ignores them
+    Z[:3, 1] = 1e6  # a few gross outliers: the median ignores them
     ok = np.ones((40, J), bool)
-    ok[:, 2] = np.arange(40) < 10        # joint 2 usable in 10 frames only
+    ok[:, 2] = np.arange(40) < 10  # joint 2 usable in 10 frames only
     seq = np.array([0] * 35 + [1] * 5)
     means, adapted, from_data = C.person_means(Z, ok, seq, 3, np.array([35, 5, 0]), base, min_frames=20)
     assert adapted.tolist() == [True, False, False]
     np.testing.assert_allclose(means[0, 1], [150, 10, -5], atol=1.0)
-    np.testing.assert_array_equal(means[0, 2], base[2])      # too few frames: the base prior's joint
+    np.testing.assert_array_equal(means[0, 2], base[2])  # too few frames: the base prior's joint
     assert from_data[0].tolist() == [True, True, False]
-    np.testing.assert_array_equal(means[1], base)             # a short sequence is not adapted
+    np.testing.assert_array_equal(means[1], base)  # a short sequence is not adapted
     np.testing.assert_array_equal(means[2], base)
 
 
@@ -142,8 +142,14 @@ def test_sequences_are_independent(skel, scene):
     p = replace(p, keypoints2d=p.keypoints2d + rng.normal(0, 2.0, p.keypoints2d.shape))
     both = triangulate(p, prior=prior, robust_scale=0.01, up=[0, 0, 1]).poses
     for sl in (slice(0, 40), slice(40, 80)):
-        q = replace(p, keypoints2d=p.keypoints2d[sl], confidence=p.confidence[sl], joints3d_gt=None,
-                    subject=p.subject[sl], action=p.action[sl])
+        q = replace(
+            p,
+            keypoints2d=p.keypoints2d[sl],
+            confidence=p.confidence[sl],
+            joints3d_gt=None,
+            subject=p.subject[sl],
+            action=p.action[sl],
+        )
         alone = triangulate(q, prior=prior, robust_scale=0.01, up=[0, 0, 1]).poses
         # the confidence normalisation is per call: compare with the same gain
         np.testing.assert_allclose(alone, both[sl], atol=0.05)

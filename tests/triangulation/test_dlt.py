@@ -22,8 +22,13 @@ def test_normalize_points_matches_rig_undistort(skel):
     xn = dlt.normalize_points(uv, ca["K"], ca["dist"], rig.cameras)
     ideal = rig.undistort(uv)
     K = ca["K"]
-    back = np.stack([K[None, :, None, 0, 0] * xn[..., 0] + K[None, :, None, 0, 1] * xn[..., 1] + K[None, :, None, 0, 2],
-                     K[None, :, None, 1, 1] * xn[..., 1] + K[None, :, None, 1, 2]], -1)
+    back = np.stack(
+        [
+            K[None, :, None, 0, 0] * xn[..., 0] + K[None, :, None, 0, 1] * xn[..., 1] + K[None, :, None, 0, 2],
+            K[None, :, None, 1, 1] * xn[..., 1] + K[None, :, None, 1, 2],
+        ],
+        -1,
+    )
     ok = np.isfinite(ideal).all(-1)
     assert np.isnan(xn[3, 1, 2]).all()
     assert np.abs(back[ok] - ideal[ok]).max() < 1e-6

@@ -11,10 +11,10 @@ import pytest
 
 from ppp_toolkit.cameras import Camera, Rig
 from ppp_toolkit.errors import DataError, InputError
-from ppp_toolkit.types import Predictions
 from ppp_toolkit.skeleton import skeleton_from_dict
 from ppp_toolkit.triangulation import holistic as H
 from ppp_toolkit.triangulation import triangulate
+from ppp_toolkit.types import Predictions
 
 from .tri_synth import distorted_ring, make_prior, place, predictions, subspace_poses
 
@@ -65,7 +65,7 @@ def test_ht_block_equals_direct_lstsq(skel, rooting):
     for f in range(Fb):
         Af = np.zeros((J * 6, 3 * J))
         for j in range(J):
-            Af[6 * j:6 * j + 6, 3 * j:3 * j + 3] = A[f, j]
+            Af[6 * j : 6 * j + 6, 3 * j : 3 * j + 3] = A[f, j]
         Rf = np.array([[c[f], s[f], 0], [-s[f], c[f], 0], [0, 0, 1]])
         ref = H.ht_direct(Af, b[f].ravel(), Rf, model, Yroot[f])
         np.testing.assert_allclose(Y[f], ref, atol=1e-6, rtol=0)
@@ -178,9 +178,9 @@ def test_min_views_and_filled(scene):
     p, prior, X = scene
     kp = p.keypoints2d.copy()
     conf = p.confidence.copy()
-    kp[:5, 1:, 3] = np.nan          # r_ankle seen by one camera only in frames 0-4
+    kp[:5, 1:, 3] = np.nan  # r_ankle seen by one camera only in frames 0-4
     conf[:5, 1:, 3] = 0
-    kp[7, :, 13] = np.nan           # l_wrist seen by no camera in frame 7
+    kp[7, :, 13] = np.nan  # l_wrist seen by no camera in frame 7
     conf[7, :, 13] = 0
     q = replace(p, keypoints2d=kp, confidence=conf)
     for m in ("lt", "at"):
@@ -228,9 +228,13 @@ def test_bad_inputs(scene, skel):
     with pytest.raises(InputError, match="fitted for skeleton 'h36m17'"):
         triangulate(replace(p, skeleton=renamed), prior=prior)
     names = list(skel.joint_names[:16])
-    small = skeleton_from_dict({"name": "other16", "joints": names,
-                                "parents": {n: (skel.joint_names[q] if q >= 0 else None)
-                                            for n, q in zip(names, skel.parents[:16])}})
+    small = skeleton_from_dict(
+        {
+            "name": "other16",
+            "joints": names,
+            "parents": {n: (skel.joint_names[q] if q >= 0 else None) for n, q in zip(names, skel.parents[:16])},
+        }
+    )
     with pytest.raises(InputError, match="J = 17 joints but skeleton 'other16' has 16"):
         triangulate(replace(p, skeleton=small), method="at")
     with pytest.raises(InputError, match="min_views"):
@@ -276,22 +280,26 @@ def test_triangulate_ht_equals_stacked_lstsq_end_to_end(scene, rooting):
     p = replace(p, keypoints2d=p.keypoints2d[:6], confidence=p.confidence[:6], joints3d_gt=None)
     lam = [0.5, 0.2, 0.1]
     beta = 2.0
-    res = triangulate(p, prior=prior, lambdas=lam, robust=False, rooting=rooting, up=[0, 0, 1], ppca_beta=beta, adapt=False)
+    res = triangulate(
+        p, prior=prior, lambdas=lam, robust=False, rooting=rooting, up=[0, 0, 1], ppca_beta=beta, adapt=False
+    )
     ca = dlt.camera_arrays(p.rig)
     xn = dlt.normalize_points(p.keypoints2d, ca["K"], ca["dist"], p.rig.cameras)
     basis = dlt.camera_basis(ca["R"], ca["t"])
-    X1, _ = dlt.dlt(xn, p.confidence, basis)                    # metric AT: depths
-    _, z = dlt.residuals(X1, xn, ca["R"], ca["t"])             # (F, V, J)
-    w = p.confidence * (z.mean(axis=1, keepdims=True) / z)     # angle rows: conf * z̄_j / z_vj
+    X1, _ = dlt.dlt(xn, p.confidence, basis)  # metric AT: depths
+    _, z = dlt.residuals(X1, xn, ca["R"], ca["t"])  # (F, V, J)
+    w = p.confidence * (z.mean(axis=1, keepdims=True) / z)  # angle rows: conf * z̄_j / z_vj
     Xat, _ = dlt.dlt(xn, w, basis)
     # HT's data term: confidences scaled so that the median c² is the reference (0.81)
     c = p.confidence[p.confidence > 0]
     gain = np.sqrt(0.81 / np.median(c * c))
-    assert res.params["confidence_gain"] == pytest.approx(gain ** 2, rel=1e-12)
+    assert res.params["confidence_gain"] == pytest.approx(gain**2, rel=1e-12)
     w = w * gain
     np.testing.assert_allclose(Xat, triangulate(p, method="at", robust=False).poses, atol=1e-6)
     Rf = canonical_rotations(Xat, p.skeleton, (0, 0, 1))
-    model = H.build_model(p.skeleton, {h: prior.hop(h) for h in (0, 1, 2)}, dict(zip((0, 1, 2), lam)), rooting, beta=beta)
+    model = H.build_model(
+        p.skeleton, {h: prior.hop(h) for h in (0, 1, 2)}, dict(zip((0, 1, 2), lam)), rooting, beta=beta
+    )
     Rt = np.concatenate([ca["R"], ca["t"][:, :, None]], 2)
     J, V = 17, 4
     for f in range(6):
@@ -301,7 +309,7 @@ def test_triangulate_ht_equals_stacked_lstsq_end_to_end(scene, rooting):
             for v in range(V):
                 for r in range(2):
                     row = w[f, v, j] * (xn[f, v, j, r] * Rt[v, 2] - Rt[v, r])
-                    A[(j * V + v) * 2 + r, 3 * j:3 * j + 3] = row[:3]
+                    A[(j * V + v) * 2 + r, 3 * j : 3 * j + 3] = row[:3]
                     B[(j * V + v) * 2 + r] = row[3]
         ref = H.ht_direct(A, B, Rf[f], model, Xat[f, 0])
         np.testing.assert_allclose(res.poses[f], ref, atol=1e-6)

@@ -128,7 +128,9 @@ def test_nan_gaps_stay_nan_and_do_not_spread():
     Xe[:3, 0] = np.nan
     Yg, info = smooth_poses(Xe, FPS, 4.0, max_gap=4, return_info=True)
     assert np.isnan(Yg[:3, 0]).all() and np.isfinite(Yg[3:, 0]).all() and np.isfinite(Yg[:, 1]).all()
-    assert np.abs(Yg[100:104, 0] - ref[100:104, 0]).max() < 10.0  # linear interpolation over a 4-frame gap of a 100 mm, 1 Hz sine
+    assert (
+        np.abs(Yg[100:104, 0] - ref[100:104, 0]).max() < 10.0
+    )  # linear interpolation over a 4-frame gap of a 100 mm, 1 Hz sine
     Yg2 = smooth_poses(Xe, FPS, 4.0, max_gap=3)
     assert np.isnan(Yg2[100:104, 0]).all()
     # a joint missing everywhere, or with one valid frame, is returned as it was
@@ -221,7 +223,9 @@ def test_cli_smooth_option(small_preds, tmp_path):
     raw, sm = tmp_path / "raw.npz", tmp_path / "sm.npz"
     r = runner.invoke(app, ["triangulate", str(path), "--out", str(raw), "--method", "at"])
     assert r.exit_code == 0, r.output
-    r = runner.invoke(app, ["triangulate", str(path), "--out", str(sm), "--method", "at", "--smooth", "4", "--smooth-order", "2"])
+    r = runner.invoke(
+        app, ["triangulate", str(path), "--out", str(sm), "--method", "at", "--smooth", "4", "--smooth-order", "2"]
+    )
     assert r.exit_code == 0, r.output
     assert "smoothing" in r.output
     P0, P1 = read_poses(raw), read_poses(sm)
@@ -234,5 +238,7 @@ def test_cli_smooth_option(small_preds, tmp_path):
     e0 = np.nanmean(np.linalg.norm(P0.joints3d - gt, axis=-1))
     e1 = np.nanmean(np.linalg.norm(P1.joints3d - gt, axis=-1))
     assert e1 < e0
-    r = runner.invoke(app, ["triangulate", str(path), "--out", str(tmp_path / "bad.npz"), "--method", "at", "--smooth", "20"])
+    r = runner.invoke(
+        app, ["triangulate", str(path), "--out", str(tmp_path / "bad.npz"), "--method", "at", "--smooth", "20"]
+    )
     assert r.exit_code == 1 and "cutoff" in r.output and not (tmp_path / "bad.npz").exists()

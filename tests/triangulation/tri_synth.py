@@ -8,16 +8,28 @@ import numpy as np
 
 from ppp_toolkit.cameras import Rig
 from ppp_toolkit.demo import ring_rig
-from ppp_toolkit.types import Predictions
 from ppp_toolkit.priors.bundle import HopPCA, PriorBundle
+from ppp_toolkit.types import Predictions
 
 # a canonical (root at origin, right = +x, forward = +y, z up) standing pose, mm
 BASE = {
-    "pelvis": (0, 0, 0), "r_hip": (120, 0, 0), "r_knee": (125, 10, -440), "r_ankle": (130, -20, -870),
-    "l_hip": (-120, 0, 0), "l_knee": (-125, 10, -440), "l_ankle": (-130, -20, -870),
-    "spine": (0, 10, 230), "thorax": (0, 20, 480), "neck": (0, 25, 580), "head": (0, 40, 700),
-    "l_shoulder": (-170, 15, 500), "l_elbow": (-200, 40, 230), "l_wrist": (-210, 120, 0),
-    "r_shoulder": (170, 15, 500), "r_elbow": (200, 40, 230), "r_wrist": (210, 120, 0),
+    "pelvis": (0, 0, 0),
+    "r_hip": (120, 0, 0),
+    "r_knee": (125, 10, -440),
+    "r_ankle": (130, -20, -870),
+    "l_hip": (-120, 0, 0),
+    "l_knee": (-125, 10, -440),
+    "l_ankle": (-130, -20, -870),
+    "spine": (0, 10, 230),
+    "thorax": (0, 20, 480),
+    "neck": (0, 25, 580),
+    "head": (0, 40, 700),
+    "l_shoulder": (-170, 15, 500),
+    "l_elbow": (-200, 40, 230),
+    "l_wrist": (-210, 120, 0),
+    "r_shoulder": (170, 15, 500),
+    "r_elbow": (200, 40, 230),
+    "r_wrist": (210, 120, 0),
 }
 
 
@@ -31,14 +43,18 @@ def constraint_basis(sk) -> np.ndarray:
     J = sk.n_joints
     rows = []
     for k in range(3):
-        e = np.zeros((J, 3)); e[sk.root, k] = 1; rows.append(e.ravel())
+        e = np.zeros((J, 3))
+        e[sk.root, k] = 1
+        rows.append(e.ravel())
     e = np.zeros((J, 3))
-    e[sk.fid("right_hip"), 1] += 1; e[sk.fid("left_hip"), 1] -= 1
-    e[sk.fid("right_shoulder"), 1] += 1; e[sk.fid("left_shoulder"), 1] -= 1
+    e[sk.fid("right_hip"), 1] += 1
+    e[sk.fid("left_hip"), 1] -= 1
+    e[sk.fid("right_shoulder"), 1] += 1
+    e[sk.fid("left_shoulder"), 1] -= 1
     rows.append(e.ravel())
     A = np.array(rows)
     _, _, vt = np.linalg.svd(A)
-    return vt[len(rows):].T
+    return vt[len(rows) :].T
 
 
 def hop_pca(feats: np.ndarray, hop: int) -> HopPCA:
@@ -83,7 +99,12 @@ def place(canon: np.ndarray, seed: int, spread: float = 400.0) -> np.ndarray:
 
 def distorted_ring(n_views=4) -> Rig:
     rig = ring_rig(n_views)
-    dists = [[-0.2, 0.24, -0.0014, -0.001, -0.003], [0, 0, 0, 0, 0], [-0.19, 0.22, 0.0015, -0.0006, 0.007], [0.05, -0.02, 0, 0, 0]]
+    dists = [
+        [-0.2, 0.24, -0.0014, -0.001, -0.003],
+        [0, 0, 0, 0, 0],
+        [-0.19, 0.22, 0.0015, -0.0006, 0.007],
+        [0.05, -0.02, 0, 0, 0],
+    ]
     cams = tuple(replace(c, dist=np.array(dists[i % 4], float)) for i, c in enumerate(rig.cameras))
     return Rig(cams, "mm")
 
@@ -96,5 +117,3 @@ def predictions(X: np.ndarray, rig: Rig, sk, seed: int = 0, noise_px: float = 0.
     conf = rng.uniform(0.5, 1.0, uv.shape[:3])
     conf[np.isnan(uv).any(-1)] = 0
     return Predictions(uv, conf, rig, sk, joints3d_gt=X)
-
-

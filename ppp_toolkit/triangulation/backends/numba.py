@@ -42,7 +42,9 @@ def kernel_pool(backend: str, threads: int):
     import importlib.util
 
     if importlib.util.find_spec("numba") is None:  # a declared dependency; only a broken install lands here
-        raise MissingDependencyError("backend numba: numba is not installed; reinstall ppp_toolkit or use --backend numpy")
+        raise MissingDependencyError(
+            "backend numba: numba is not installed; reinstall ppp_toolkit or use --backend numpy"
+        )
     n = available_cores() if threads == 0 else threads
     if n == 1:
         yield None, 1
@@ -113,8 +115,21 @@ class NumbaBackend:
         if getattr(self, "_buf", None) is None or self._buf[0].shape[0] < Fc:
             f = lambda *shape: np.empty(shape)  # noqa: E731
             b = lambda *shape: np.empty(shape, np.bool_)  # noqa: E731
-            self._buf = (f(Fc, V, J), f(Fc, V, J), b(Fc, V, J), f(Fc, J, 3), f(Fc, V, J), f(Fc, V, J), b(Fc, V, J),
-                         b(Fc, J), f(Fc, J, 3), b(Fc), np.empty(Fc, np.int64), b(Fc), f(Fc, 2, V))
+            self._buf = (
+                f(Fc, V, J),
+                f(Fc, V, J),
+                b(Fc, V, J),
+                f(Fc, J, 3),
+                f(Fc, V, J),
+                f(Fc, V, J),
+                b(Fc, V, J),
+                b(Fc, J),
+                f(Fc, J, 3),
+                b(Fc),
+                np.empty(Fc, np.int64),
+                b(Fc),
+                f(Fc, 2, V),
+            )
         return tuple(a[:Fc] for a in self._buf)
 
     def _par(self, F, fn):
@@ -138,8 +153,8 @@ class NumbaBackend:
         ``conf (Fc, V, J)``) into ``out``."""
         k = self.k
         ta = time.perf_counter()
-        poses = out.poses[c0:c0 + len(kp)]
-        reproj = out.reproj[c0:c0 + len(kp)]
+        poses = out.poses[c0 : c0 + len(kp)]
+        reproj = out.reproj[c0 : c0 + len(kp)]
         kp = np.ascontiguousarray(kp, dtype=float)
         conf = np.ascontiguousarray(conf, dtype=float)
         if self.conf_gain != 1.0:
@@ -147,12 +162,34 @@ class NumbaBackend:
         Fc, V, J, _ = kp.shape
         x, y, failed, X, w2, base, valid, usable, Y, used, iters, dense, es = self._scratch(Fc, V, J)
         tol_u = k.UNDISTORT_RESIDUAL
-        self._par(Fc, lambda a, b: k.undistort(kp[a:b], self.K, self.dist, self.has_dist, tol_u, x[a:b], y[a:b], failed[a:b]))
+        self._par(
+            Fc, lambda a, b: k.undistort(kp[a:b], self.K, self.dist, self.has_dist, tol_u, x[a:b], y[a:b], failed[a:b])
+        )
         if failed.any():
             self.nfail += _fix_failed_fvj(x, y, failed, kp, self.cams.cameras)
-        self._par(Fc, lambda a, b: k.algebraic(
-            x[a:b], y[a:b], conf[a:b], self.use_conf, self.min_views, self.R, self.t, self.basis, self.angle, self.n_irls,
-            self.scale, self.kernel, _dlt.SINGULAR_RTOL, X[a:b], w2[a:b], base[a:b], valid[a:b], usable[a:b]))
+        self._par(
+            Fc,
+            lambda a, b: k.algebraic(
+                x[a:b],
+                y[a:b],
+                conf[a:b],
+                self.use_conf,
+                self.min_views,
+                self.R,
+                self.t,
+                self.basis,
+                self.angle,
+                self.n_irls,
+                self.scale,
+                self.kernel,
+                _dlt.SINGULAR_RTOL,
+                X[a:b],
+                w2[a:b],
+                base[a:b],
+                valid[a:b],
+                usable[a:b],
+            ),
+        )
         self.t_at += time.perf_counter() - ta
         if self.model is not None:
             th = time.perf_counter()
@@ -161,19 +198,63 @@ class NumbaBackend:
             sn = np.ascontiguousarray(sn, dtype=float)
             at_root = self.model.rooting == "at"
             root = self.model.skeleton.root
-            row = self.row[c0:c0 + Fc]
-            self._par(Fc, lambda a, b: k.holistic(
-                x[a:b], y[a:b], w2[a:b], base[a:b], X[a:b], cs[a:b], sn[a:b], self.P, self.Pblk, self.qtab, self.Proot,
-                at_root, root, self.mu0tab, row[a:b], self.R, self.t, self.basis, self.n_solves, self.cg_steps, self.tol, self.max_iter, self.scale,
-                self.kernel, Y[a:b], used[a:b], iters[a:b], dense[a:b]))
+            row = self.row[c0 : c0 + Fc]
+            self._par(
+                Fc,
+                lambda a, b: k.holistic(
+                    x[a:b],
+                    y[a:b],
+                    w2[a:b],
+                    base[a:b],
+                    X[a:b],
+                    cs[a:b],
+                    sn[a:b],
+                    self.P,
+                    self.Pblk,
+                    self.qtab,
+                    self.Proot,
+                    at_root,
+                    root,
+                    self.mu0tab,
+                    row[a:b],
+                    self.R,
+                    self.t,
+                    self.basis,
+                    self.n_solves,
+                    self.cg_steps,
+                    self.tol,
+                    self.max_iter,
+                    self.scale,
+                    self.kernel,
+                    Y[a:b],
+                    used[a:b],
+                    iters[a:b],
+                    dense[a:b],
+                ),
+            )
             stats = self.p.stats
             stats.iterations = max(stats.iterations, int(iters.max(initial=0)))
             stats.dense_frames += int(dense.sum())
-            out.filled[c0:c0 + Fc] = ~usable & used[:, None]
+            out.filled[c0 : c0 + Fc] = ~usable & used[:, None]
             X = Y
             self.t_ht += time.perf_counter() - th
-        self._par(Fc, lambda a, b: k.finish(X[a:b], x[a:b], y[a:b], valid[a:b], self.R, self.t, self.K, self.R_up, self.rotate,
-                                            poses[a:b], reproj[a:b], es[a:b]))
+        self._par(
+            Fc,
+            lambda a, b: k.finish(
+                X[a:b],
+                x[a:b],
+                y[a:b],
+                valid[a:b],
+                self.R,
+                self.t,
+                self.K,
+                self.R_up,
+                self.rotate,
+                poses[a:b],
+                reproj[a:b],
+                es[a:b],
+            ),
+        )
         out.esum += es.sum(0)
 
 

@@ -93,8 +93,31 @@ def depth_factor(X, cams, valid):
     return np.where(ok & np.isfinite(f), f, 1.0)
 
 
-def holistic_block(X, x, y, coef, m_at, c2, uw, w2, fw, cams, model, cs, sn, mu0, qcm, scale, kernel, it_ht,
-                   irls_cg_steps, tol, max_iter, stats, J):
+def holistic_block(
+    X,
+    x,
+    y,
+    coef,
+    m_at,
+    c2,
+    uw,
+    w2,
+    fw,
+    cams,
+    model,
+    cs,
+    sn,
+    mu0,
+    qcm,
+    scale,
+    kernel,
+    it_ht,
+    irls_cg_steps,
+    tol,
+    max_iter,
+    stats,
+    J,
+):
     """HT for one block; returns ``Y (3, N)`` (up-aligned world) and ``used (Fb,)`` frames solved.
 
     ``mu0 (Fb, J, 3)`` each frame's mean pose and ``qcm (Fb, 3J)`` its prior right-hand side
@@ -133,8 +156,9 @@ def holistic_block(X, x, y, coef, m_at, c2, uw, w2, fw, cams, model, cs, sn, mu0
             m[0][:, ~used] = m[3][:, ~used] = m[5][:, ~used] = 1.0
         # the IRLS steps before the last only set weights: a few CG steps are enough there
         fixed = None if (k == it_ht or not irls_cg_steps) else irls_cg_steps
-        Y3 = _ht.ht_block(m, cs, sn, model, Zroot, x0, tol=tol, stats=stats, fixed_iterations=fixed, q=q3,
-                          max_iter=max_iter)
+        Y3 = _ht.ht_block(
+            m, cs, sn, model, Zroot, x0, tol=tol, stats=stats, fixed_iterations=fixed, q=q3, max_iter=max_iter
+        )
         x0 = Y3
         Y = Y3.reshape(3, N)
     Y = Y.copy()
@@ -191,8 +215,9 @@ class NumpyBackend:
         for b0 in range(c0, c1, bf):
             b1 = min(c1, b0 + bf)
             ta = time.perf_counter()
-            x, y, valid, c2, nf, coef = block_points(kp[b0 - c0:b1 - c0], conf[b0 - c0:b1 - c0], cams,
-                                                     not p.spec.uses_confidence)
+            x, y, valid, c2, nf, coef = block_points(
+                kp[b0 - c0 : b1 - c0], conf[b0 - c0 : b1 - c0], cams, not p.spec.uses_confidence
+            )
             self.nfail += nf
             usable = valid.sum(0) >= p.min_views
             uw = usable[None].astype(float)
@@ -211,9 +236,31 @@ class NumpyBackend:
         for b0, b1, x, y, valid, c2, uw, usable, X, w2, fw, coef, m_at in blocks:
             sl = slice(b0 - c0, b1 - c0)
             rows = p.calib["row"][b0:b1]
-            Y, used = holistic_block(X, x, y, coef, m_at, c2, uw, w2, fw, cams, p.model, cs[sl], sn[sl],
-                                     p.calib["mu0"][rows], p.calib["qcm"][rows], p.scale, p.kernel, p.it_ht,
-                                     p.irls_cg_steps, p.tol, p.max_iter, p.stats, J)
+            Y, used = holistic_block(
+                X,
+                x,
+                y,
+                coef,
+                m_at,
+                c2,
+                uw,
+                w2,
+                fw,
+                cams,
+                p.model,
+                cs[sl],
+                sn[sl],
+                p.calib["mu0"][rows],
+                p.calib["qcm"][rows],
+                p.scale,
+                p.kernel,
+                p.it_ht,
+                p.irls_cg_steps,
+                p.tol,
+                p.max_iter,
+                p.stats,
+                J,
+            )
             finish_block(out.poses, out.reproj, b0, b1, Y, x, y, valid, cams, p.R_up, J, out.esum)
             fb = b1 - b0
             out.filled[b0:b1] = (~usable.reshape(J, fb).T) & used[:, None]
