@@ -71,8 +71,11 @@ def check(report: Path, max_field=None, min_field=None, **limits):
         from rich.table import Table
 
         from ppp_toolkit.errors import CheckFailed
+        from ppp_toolkit.io.paths import check_input_files
         from ppp_toolkit.metrics.board import failure_message, thresholds
         from ppp_toolkit.metrics.workflow import check_file
+
+        check_input_files({"report": report})
 
         given = {}
         for m in check_metrics():

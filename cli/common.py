@@ -25,11 +25,82 @@ def die(message: str, code: int = 1):
     raise typer.Exit(code=code)
 
 
+def _command_params() -> dict:
+    """``{name or flag: (flag, is_path)}`` of the running command's options (from the click
+    context); ``is_path``: the option's value is a path (its errors are about a file)."""
+    from pathlib import Path
+
+    from typer._click.globals import get_current_context
+
+    ctx = get_current_context(silent=True)
+    out: dict = {}
+    if ctx is None:
+        return out
+    for p in ctx.command.params:
+        if not p.name or getattr(p, "param_type_name", "") != "option":
+            continue  # an argument's name is not a flag: its messages name the file
+        longs = [o for o in p.opts if o.startswith("--")]
+        flag = longs[0] if longs else p.opts[0]
+        v = ctx.params.get(p.name)
+        is_path = isinstance(v, Path) or (isinstance(v, (list, tuple)) and any(isinstance(x, Path) for x in v))
+        out[p.name] = (flag, is_path)
+        for o in p.opts:
+            out.setdefault(o, (flag, is_path))
+    return out
+
+
+def _render(msg: str, flags: dict | None, code: int) -> tuple[str, int]:
+    """Show library parameter names as the command's flags; an error about an option's value
+    (``--flag: ...``, a non-path option) is a usage error: exit 2."""
+    import re
+
+    m = re.match(r"([A-Za-z_][\w-]*|--[\w-]+)(:| )", msg)
+    if m is None or code != 1:
+        return msg, code
+    head, sep = m.group(1), m.group(2)
+    params = _command_params()
+    flag = (flags or {}).get(head)
+    is_path = False
+    if head in params:
+        f, is_path = params[head]
+        flag = flag or f
+    elif flag is not None and flag in params:
+        is_path = params[flag][1]
+    if flag is None:
+        return msg, code
+    if sep == " " and not is_path:  # "name value is ..." only for paths (--out x is also an input)
+        return msg, code
+    msg = flag + msg[len(head) :]
+    if sep == ":" and not is_path:
+        code = 2
+    return msg, code
+
+
+def _os_message(e: BaseException) -> str:
+    """One line naming the user's path (a temporary file is shown as its target)."""
+    from ppp_toolkit.io.atomic import user_path
+
+    if isinstance(e, MemoryError):
+        detail = str(e).strip().splitlines()[0] if str(e).strip() else "the input is too large"
+        return f"out of memory: {detail}"
+    fn = getattr(e, "filename", None)
+    strerror = getattr(e, "strerror", None)
+    if isinstance(e, IsADirectoryError):
+        strerror = "is a directory"
+    if fn is not None and strerror:
+        return user_path(f"{fn}: {strerror}")
+    text = user_path(str(e)).strip().splitlines()
+    return text[0] if text else type(e).__name__
+
+
 @contextlib.contextmanager
 def guard(flags: dict | None = None):
     """Map library errors to a one-line message and an exit code.  ``flags`` maps library
     parameter names to the command's flags: a message that starts with ``name:`` is shown
-    with the flag (``min_views: ...`` -> ``--min-views: ...``)."""
+    with the flag (``min_views: ...`` -> ``--min-views: ...``); names of the command's own
+    parameters are mapped without being listed.  An error about an option's value is a usage
+    error (exit 2), one about a file exit 1; every ``OSError`` / ``MemoryError`` is one line
+    naming the user's path, exit 1; Ctrl-C exits 130."""
     try:
         yield
     except typer.Exit:
@@ -37,15 +108,12 @@ def guard(flags: dict | None = None):
     except PPPError as e:
         if STATE["debug"]:
             raise
-        msg = str(e)
-        head, sep, rest = msg.partition(":")
-        if flags and sep and head in flags:
-            msg = flags[head] + sep + rest
-        die(_escape(msg), e.exit_code)
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as e:
+        msg, code = _render(str(e), flags, e.exit_code)
+        die(_escape("; ".join(x.strip() for x in msg.strip().splitlines()) or type(e).__name__), code)
+    except (OSError, MemoryError) as e:
         if STATE["debug"]:
             raise
-        die(_escape(f"{e.filename}: {e.strerror}"), 1)
+        die(_escape(_os_message(e)), 1)
     except KeyboardInterrupt:
         die("interrupted", 130)
 
@@ -55,7 +123,7 @@ def guarded(fn):
 
     @functools.wraps(fn)
     def wrapper(*a, **k):
-        with guard():
+        with guard(getattr(fn, "FLAGS", None)):
             return fn(*a, **k)
 
     return wrapper

@@ -51,9 +51,12 @@ def openpose(
     with guard():
         from ppp_toolkit.io.formats import write_predictions
         from ppp_toolkit.io.openpose import read_openpose
+        from ppp_toolkit.io.paths import check_input_files, check_outputs
         from ppp_toolkit.io.store import check_format
 
         check_format(out)
+        check_input_files({"rig": rig})
+        check_outputs({"out": out}, [*cam_dirs, rig])
         preds, info = read_openpose(cam_dirs, rig, keypoints, skeleton, min_confidence, fps)
         write_predictions(out, preds)
         summary(info, preds, out)

@@ -37,9 +37,12 @@ def export(
     with guard():
         from ppp_toolkit.io.export import format_from_path, write_poses_as
         from ppp_toolkit.io.formats import read_poses
+        from ppp_toolkit.io.paths import check_input_files, check_outputs
         from ppp_toolkit.io.store import provenance
 
         f = format_from_path(out, fmt)
+        check_input_files({"poses3d": poses3d})
+        check_outputs({"out": out}, [poses3d])
         u = units or ("m" if f == "trc" else "mm")
         p = read_poses(poses3d)
         m = method if method is not None else (p.meta or {}).get("method")

@@ -45,6 +45,7 @@ def fit_prior(
 
         from ppp_toolkit.errors import InputError
         from ppp_toolkit.io.formats import read_poses
+        from ppp_toolkit.io.paths import check_input_files, check_outputs
         from ppp_toolkit.io.store import provenance
         from ppp_toolkit.priors.fit import default_accumulators, up_vector, validate_hop_params
         from ppp_toolkit.priors.fit import fit_prior as fit
@@ -52,6 +53,8 @@ def fit_prior(
 
         if out.suffix.lower() not in (".h5", ".hdf5"):
             raise InputError(f"{out}: a prior bundle is an .h5 file; got suffix '{out.suffix}'")
+        check_input_files({"poses": poses})
+        check_outputs({"out": out}, poses)
         for p in poses:
             if not p.is_file():
                 raise InputError(f"{p}: no such poses file")

@@ -70,9 +70,11 @@ def import_mocap(
         from ppp_toolkit.io.formats import write_poses
         from ppp_toolkit.io.mocap import import_mocap as run
         from ppp_toolkit.io.mocap import limb_lengths
+        from ppp_toolkit.io.paths import check_outputs
         from ppp_toolkit.io.store import check_format
 
         check_format(out)
+        check_outputs({"out": out}, sources)
         with Progress(
             TextColumn("importing"),
             BarColumn(),

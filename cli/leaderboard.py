@@ -30,9 +30,12 @@ def leaderboard(
         from rich import box
         from rich.table import Table
 
+        from ppp_toolkit.io.paths import check_input_files
         from ppp_toolkit.metrics.board import cell
         from ppp_toolkit.metrics.registry import find
         from ppp_toolkit.metrics.workflow import leaderboard_files
+
+        check_input_files({"reports": reports})
 
         b = leaderboard_files(reports, out=out, sort=sort, allow_mixed=allow_mixed)
         for n in b.notes:

@@ -54,15 +54,20 @@ def plot(
 ):
     """Draw 3D skeleton views (green plausible / red implausible / blue unknown), reprojections and PPP@R curves."""
     with guard():
-        import numpy as np
-
         from ppp_toolkit import plot as pl
         from ppp_toolkit.errors import InputError
+        from ppp_toolkit.io.atomic import atomic_group
         from ppp_toolkit.io.formats import read_poses, read_predictions
+        from ppp_toolkit.io.paths import check_input_files, check_outputs
 
-        pl.pyplot()  # fail early with the install hint
         if units not in ("mm", "m"):
-            raise InputError(f"--units must be 'mm' or 'm', got '{units}'")
+            raise InputError(f"--units: expected 'mm' or 'm', got '{units}'")
+        if not R > 0:
+            raise InputError(f"--R: expected a tolerance > 0, got {R:g}")
+        ins = [poses3d, gt, preds2d, prior, *(report or [])]
+        check_input_files({"poses3d": poses3d, "gt": gt, "preds2d": preds2d, "prior": prior, "report": report})
+        check_outputs({"out": out}, ins, folders=("out",))
+        pl.pyplot()  # fail early with the install hint
         p = read_poses(poses3d)
         idx = pl.parse_frames(frames, p.n_frames)
         G = _read_gt(gt, p) if gt is not None else None
@@ -74,43 +79,52 @@ def plot(
                     f"{p.n_frames} frames of '{p.skeleton.name}' (give the predictions the poses were triangulated from)"
                 )
         curves = [_curve(r) for r in (report or [])]
-        out.mkdir(parents=True, exist_ok=True)
         plaus, note = _plausibility(p, G, prior, R)
         labels = p.frame_index if p.frame_index is not None else None
-        written = [
-            pl.plot_skeletons_3d(
-                p.joints3d,
-                p.skeleton,
-                idx,
-                out / "skeletons3d.png",
-                gt=G,
-                plausible=plaus,
-                units=units,
-                frame_labels=labels,
-                title=f"{poses3d.name}: {p.skeleton.name}" + (f", PPP@{R:g} colours" if plaus is not None else ""),
-            )
-        ]
-        if preds is not None:
-            rig = preds.rig.in_units("mm")
-            proj = rig.project(p.joints3d)
-            sizes = np.stack([c.image_size for c in rig.cameras])
-            for f in idx[:max_reproj]:
-                fl = int(labels[f]) if labels is not None else int(f)
-                written.append(
-                    pl.plot_reprojection(
-                        preds.keypoints2d,
-                        proj,
-                        p.skeleton,
-                        out / f"reprojection_{fl:05d}.png",
-                        frame=int(f),
-                        camera_names=rig.names,
-                        image_sizes=sizes,
-                        frame_label=fl,
-                    )
-                )
-        if curves:
-            written.append(pl.plot_ppp_curves(curves, out / "ppp_curves.png"))
+        with atomic_group():  # every picture or none (and no empty folder)
+            written = _draw(p, G, preds, curves, plaus, labels, idx, out, poses3d, R, units, max_reproj)
         _summary(written, note, idx)
+
+
+def _draw(p, G, preds, curves, plaus, labels, idx, out, poses3d, R, units, max_reproj):
+    import numpy as np
+
+    from ppp_toolkit import plot as pl
+
+    written = [
+        pl.plot_skeletons_3d(
+            p.joints3d,
+            p.skeleton,
+            idx,
+            out / "skeletons3d.png",
+            gt=G,
+            plausible=plaus,
+            units=units,
+            frame_labels=labels,
+            title=f"{poses3d.name}: {p.skeleton.name}" + (f", PPP@{R:g} colours" if plaus is not None else ""),
+        )
+    ]
+    if preds is not None:
+        rig = preds.rig.in_units("mm")
+        proj = rig.project(p.joints3d)
+        sizes = np.stack([c.image_size for c in rig.cameras])
+        for f in idx[:max_reproj]:
+            fl = int(labels[f]) if labels is not None else int(f)
+            written.append(
+                pl.plot_reprojection(
+                    preds.keypoints2d,
+                    proj,
+                    p.skeleton,
+                    out / f"reprojection_{fl:05d}.png",
+                    frame=int(f),
+                    camera_names=rig.names,
+                    image_sizes=sizes,
+                    frame_label=fl,
+                )
+            )
+    if curves:
+        written.append(pl.plot_ppp_curves(curves, out / "ppp_curves.png"))
+    return written
 
 
 def _read_gt(path, p):

@@ -50,6 +50,17 @@ def _check_out(out: Path, suffixes, what: str):
         raise InputError(f"{out}: the {what} must end in {' or '.join(suffixes)}, got '{out.suffix}'")
 
 
+def _threads(n: int) -> int:
+    """``--threads``: 0 = every core (as in ``ppp triangulate``); negative is refused."""
+    import os
+
+    from ppp_toolkit.errors import InputError
+
+    if n < 0:
+        raise InputError(f"--threads: expected an integer >= 0 (0 = every core), got {n}")
+    return n or (os.cpu_count() or 1)
+
+
 def _err2d(kp, gt, sk):
     from ppp_toolkit.metrics import jdr as _jdr
 
@@ -86,14 +97,19 @@ def make_heatmaps(
     """Render the heatmap benchmark: detection heatmaps + idealised feature maps per view (no torch needed)."""
     from ppp_toolkit.errors import InputError
     from ppp_toolkit.io.formats import read_predictions
+    from ppp_toolkit.io.paths import check_input_files, check_outputs
     from ppp_toolkit.io.store import check_format, provenance
     from ppp_toolkit.refine.data import RenderParams, render_benchmark, write_heatmaps
 
     check_format(out)
+    check_input_files({"preds": preds})
+    check_outputs({"out": out}, [preds])
     if stride < 1:
         raise InputError(f"--stride: must be >= 1, got {stride}")
     if max_frames is not None and max_frames < 1:
         raise InputError(f"--max-frames: must be >= 1, got {max_frames}")
+    if seed < 0:
+        raise InputError(f"--seed: expected an integer >= 0, got {seed}")
     p = read_predictions(preds)
     F = p.keypoints2d.shape[0]
     idx = np.arange(0, F, stride)
@@ -164,7 +180,7 @@ def train_cmd(
     batch_size: Annotated[int, typer.Option(help="Frames per batch.")] = 8,
     lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 0.01,
     seed: Annotated[int, typer.Option(help="Seed (weights, batch order).")] = 0,
-    threads: Annotated[int, typer.Option(help="torch CPU threads (fixed for determinism).")] = 1,
+    threads: Annotated[int, typer.Option(help="torch CPU threads (fixed for determinism; 0 = every core).")] = 1,
     ht: Annotated[
         bool, typer.Option("--ht/--no-ht", help="Append the differentiable HT layer and train end to end.")
     ] = False,
@@ -180,11 +196,15 @@ def train_cmd(
 ):
     """Train MVF (and with --ht the HT layer) on a heatmap file with ground truth."""
     from ppp_toolkit.errors import InputError
+    from ppp_toolkit.io.paths import check_input_files, check_outputs
 
-    _torch()
     _check_out(out, (".pt",), "model file")
     if checkpoint is not None:
         _check_out(checkpoint, (".pt",), "checkpoint")
+    check_input_files({"data": data, "val": val, "prior": prior})
+    check_outputs({"out": out, "checkpoint": checkpoint}, [data, val, prior])
+    threads = _threads(threads)
+    _torch()
     from ppp_toolkit.io.store import provenance
     from ppp_toolkit.refine.data import read_heatmaps
     from ppp_toolkit.refine.losses import LossWeights
@@ -262,19 +282,24 @@ def apply_cmd(
     model: Annotated[Path, typer.Option("--model", "-m", help="Model file from `ppp refine train`.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Predictions file to write (.npz or .h5).")],
     batch_size: Annotated[int, typer.Option(help="Frames per batch.")] = 16,
-    threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 1,
+    threads: Annotated[int, typer.Option(help="torch CPU threads (0 = every core).")] = 1,
 ):
     """Refine the 2D keypoints of a heatmap file; writes a predictions file for `ppp triangulate`."""
-    torch = _torch()
     from ppp_toolkit.errors import InputError
     from ppp_toolkit.io.formats import write_predictions
+    from ppp_toolkit.io.paths import check_input_files, check_outputs
     from ppp_toolkit.io.store import check_format, provenance
+
+    check_format(out)
+    check_input_files({"data": data, "model": model})
+    check_outputs({"out": out}, [data, model])
+    if batch_size < 1:
+        raise InputError(f"--batch-size: expected an integer >= 1, got {batch_size}")
+    threads = _threads(threads)
+    torch = _torch()
     from ppp_toolkit.refine.data import read_heatmaps
     from ppp_toolkit.refine.train import apply, check_compatible, load_model
 
-    check_format(out)
-    if batch_size < 1 or threads < 1:
-        raise InputError("--batch-size and --threads must be >= 1")
     torch.set_num_threads(threads)
     d = read_heatmaps(data)
     m, info = load_model(model)

@@ -90,8 +90,11 @@ def score(
 ):
     """Score 3D poses: MPJPE / PA / N-MPJPE / PCK / AUC, PPP@R (plausibility), PCP, and JDR of 2D predictions."""
     with guard(), flags(FLAGS):
+        from ppp_toolkit.io.paths import check_input_files
         from ppp_toolkit.metrics.params import Params
         from ppp_toolkit.metrics.workflow import score_files
+
+        check_input_files({"pred3d": pred3d, "gt": gt, "preds2d": preds2d, "prior": prior})
 
         params = Params(
             R=tuple(R) if R else (0.2,),

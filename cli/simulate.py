@@ -56,10 +56,18 @@ def simulate(
         from ppp_toolkit.errors import InputError
         from ppp_toolkit.io.calibration import read_rig
         from ppp_toolkit.io.formats import read_poses, write_predictions
+        from ppp_toolkit.io.paths import check_input_files, check_outputs
         from ppp_toolkit.io.store import check_format, provenance
         from ppp_toolkit.simulate import PRESETS, load_noise_model, parse_up, simulate_predictions
 
         check_format(out)
+        extra_in = ([Path(noise)] if noise not in PRESETS else []) + (
+            [Path(convention)] if convention not in builtin_conventions() else []
+        )
+        check_input_files({"poses": poses, "rig": rig})
+        check_outputs({"out": out}, [poses, rig, *extra_in])
+        if seed < 0:
+            raise InputError(f"--seed: expected an integer >= 0, got {seed}")
         v = parse_int_list(views, "--views")
         parse_up(up, "--up")
         model = load_noise_model(noise)

@@ -129,30 +129,24 @@ def validate(
         if json_out is not None or csv_out is not None:
             prov = provenance(inputs=inputs, params=res.params)
             d = res.to_dict(provenance=prov)
-        if json_out is not None:
-            _write_json(json_out, d)
-        if csv_out is not None:
-            _write_csv(csv_out, res.rows())
+        from ppp_toolkit.io.atomic import atomic_group
+
+        with atomic_group():  # both outputs or neither
+            if json_out is not None:
+                _write_json(json_out, d)
+            if csv_out is not None:
+                _write_csv(csv_out, res.rows())
         _print(res, _source(preds), json_out, csv_out)
 
 
 def _check_outputs(outs: dict, inputs, InputError) -> None:
-    """Refuse an output path that is an input, or used twice, or has the wrong suffix."""
-    ins = {Path(x).resolve(): x for x in inputs}
-    seen = {}
+    """The suffix of each output, then the shared rule (not an input, not twice, writable)."""
+    from ppp_toolkit.io.paths import check_outputs
+
     for flag, (path, sfx) in outs.items():
-        if path is None:
-            continue
-        r = path.resolve()
-        if r in ins:
-            raise InputError(f"{flag} {path} is also an input; choose another path")
-        if path.suffix.lower() != sfx:
+        if path is not None and path.suffix.lower() != sfx:
             raise InputError(f"{flag} {path}: expected a {sfx} file")
-        if r in seen:
-            raise InputError(f"{flag} {path} is also the {seen[r]} output; choose another path")
-        if r.is_dir():
-            raise InputError(f"{flag} {path} is a folder; give a file path")
-        seen[r] = flag
+    check_outputs({flag: path for flag, (path, _) in outs.items()}, inputs)
 
 
 def _write_json(path: Path, d: dict) -> None:

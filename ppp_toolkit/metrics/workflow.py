@@ -56,6 +56,9 @@ def score_files(
     for out, sfx in ((json_out, ".json"), (csv_out, ".csv")):
         if out is not None and out.suffix.lower() != sfx:
             raise InputError(f"{out}: expected a {sfx} file")
+    from ..io.paths import check_outputs
+
+    check_outputs({"json_out": json_out, "csv_out": csv_out}, [pred3d, gt, preds2d, prior])
     from ..priors.bundle import load_prior
     from ..priors.plausibility import PlausibilityPrior
 
@@ -74,10 +77,13 @@ def score_files(
         gt2d=inputs["gt2d"],
     )
     rep = summarize(fm, report_meta(inputs, bundle, plaus, params)).to_dict()
-    if json_out is not None:
-        write_report_json(json_out, rep)
-    if csv_out is not None:
-        write_frames_csv(csv_out, frame_table(fm))
+    from ..io.atomic import atomic_group
+
+    with atomic_group():  # both outputs or neither
+        if json_out is not None:
+            write_report_json(json_out, rep)
+        if csv_out is not None:
+            write_frames_csv(csv_out, frame_table(fm))
     return ScoreResult(rep, fm, json_out, csv_out)
 
 
@@ -250,6 +256,9 @@ def leaderboard_files(reports, *, out=None, sort: str | None = None, allow_mixed
     if out is not None and out.suffix.lower() not in (".md", ".csv"):
         raise InputError(f"{out}: expected a .md or .csv file")
     paths = [Path(p) for p in reports]
+    from ..io.paths import check_outputs
+
+    check_outputs({"out": out}, paths)
     loaded = [(p.stem, read_report(p)) for p in paths]
     names = [n for n, _ in loaded]
     if len(set(names)) != len(names):  # same stem in different folders: use the paths
