@@ -88,12 +88,14 @@ class Camera:
             d = np.concatenate([d, np.zeros(5 - d.size)])
         size = arrs["image_size"].reshape(-1)
         object.__setattr__(self, "name", str(self.name))
+        meta = dict(self.meta or {})
+        R = _orthonormalized(R, n, meta)
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "R", R)
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "dist", d)
         object.__setattr__(self, "image_size", size)
-        object.__setattr__(self, "meta", dict(self.meta or {}))
+        object.__setattr__(self, "meta", meta)
         self.validate()
         if self.rvec is not None:
             rv = np.asarray(self.rvec, dtype=float).reshape(-1)
@@ -110,8 +112,9 @@ class Camera:
         Checks: shapes ``K (3,3)``, ``R (3,3)``, ``t (3,)``, ``dist (5,)``,
         ``image_size (2,)``; finite values; ``K`` upper triangular with last row
         ``[0, 0, 1]`` and non-zero focal lengths; ``R`` a proper rotation
-        (``|R^T R - I| <= 1e-6`` and ``det R = 1 +- 1e-6``); image size positive (or NaN
-        = unknown).
+        (``|R^T R - I| <= 1e-6`` and ``det R = 1 +- 1e-6``; a matrix off by up to
+        :data:`ROTATION_TOLERANCE` was already re-orthonormalised when the camera was made);
+        image size positive (or NaN = unknown).
         """
         n = f"camera '{self.name}'"
         for key, a, shape in (("K", self.K, (3, 3)), ("R", self.R, (3, 3)), ("t", self.t, (3,))):
@@ -135,7 +138,10 @@ class Camera:
         err = np.abs(self.R.T @ self.R - np.eye(3)).max()
         det = np.linalg.det(self.R)
         if err > 1e-6 or abs(det - 1) > 1e-6:
-            raise InputError(f"{n}: R is not a rotation (|R^T R - I| = {err:.2e}, det = {det:.6f}; expected 0 and 1)")
+            raise InputError(
+                f"{n}: R is not a rotation (|R^T R - I| = {err:.2e}, det = {det:.6f}; expected 0 and 1, "
+                f"|R^T R - I| <= {ROTATION_TOLERANCE:g} is accepted and re-orthonormalised)"
+            )
         sz = self.image_size
         if np.any(np.isinf(sz)) or np.any(sz[np.isfinite(sz)] <= 0):
             raise InputError(
@@ -266,6 +272,31 @@ class Camera:
         )
 
 
+#: largest ``max|R^T R - I|`` of a camera rotation that is accepted (and re-orthonormalised by the
+#: polar decomposition: real calibration files store rotations to ~6 decimals); beyond it R is refused
+ROTATION_TOLERANCE = 1e-3
+#: rotations closer than this to orthonormal are used exactly as given (bit-identical results)
+ROTATION_EXACT = 1e-6
+
+
+def _orthonormalized(R: np.ndarray, where: str, meta: dict) -> np.ndarray:
+    """``R`` unchanged when it is a rotation to :data:`ROTATION_EXACT`; the nearest rotation
+    (polar decomposition ``U V^T`` of its SVD) when it is off by at most :data:`ROTATION_TOLERANCE`
+    and ``det R > 0`` (recorded in ``meta["orthonormalized"]``); else unchanged (``validate`` refuses it)."""
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        return R
+    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    det = float(np.linalg.det(R))
+    if (err <= ROTATION_EXACT and abs(det - 1) <= ROTATION_EXACT) or err > ROTATION_TOLERANCE or det <= 0:
+        return R
+    U, _, Vt = np.linalg.svd(R)
+    Rn = U @ Vt
+    if np.linalg.det(Rn) < 0:  # cannot happen for det R > 0; kept for safety
+        return R
+    meta["orthonormalized"] = {"max_abs_RtR_minus_I": err, "max_change": float(np.abs(Rn - R).max())}
+    return Rn
+
+
 @dataclass(frozen=True, eq=False)
 class Rig:
     """Ordered cameras sharing one world frame with ``units`` ("mm", "cm" or "m").
@@ -303,6 +334,12 @@ class Rig:
     @property
     def names(self) -> list[str]:
         return [c.name for c in self.cameras]
+
+    @property
+    def orthonormalized(self) -> dict:
+        """``{camera name: {"max_abs_RtR_minus_I", "max_change"}}`` for every camera whose rotation
+        was re-orthonormalised when it was read (empty when all were exact rotations); for provenance."""
+        return {c.name: dict(c.meta["orthonormalized"]) for c in self.cameras if "orthonormalized" in c.meta}
 
     def index(self, name: str) -> int:
         """View index of the camera called ``name``."""

@@ -378,6 +378,21 @@ def _corrupt(uv_gt, rig_mm: Rig, noise: NoiseModel, sigmas, scale, limbs, rng):
     return uv, conf, flags
 
 
+#: largest accepted seed (numpy's generators take any integer >= 0; 2**63 - 1 keeps it an int64)
+SEED_MAX = 2**63 - 1
+
+
+def check_seed(seed, name: str = "seed") -> int:
+    """``seed`` as an int in ``[0, SEED_MAX]``; :class:`InputError` with the range otherwise."""
+    try:
+        ok = int(seed) == seed and 0 <= int(seed) <= SEED_MAX
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise InputError(f"{name}: expected an integer in [0, 2**63 - 1], got {seed!r}")
+    return int(seed)
+
+
 def simulate_predictions(
     poses: Poses,
     rig: Rig,
@@ -416,6 +431,7 @@ def simulate_predictions(
     noise = load_noise_model(noise)
     conv = load_convention(convention)
     sk = poses.skeleton
+    check_seed(seed)
     check_skeleton(conv, sk)
     if views is None:
         views = list(range(len(rig)))
@@ -434,6 +450,8 @@ def simulate_predictions(
         raise InputError(f"poses: expected joints3d (F, {sk.n_joints}, 3), got {X.shape}")
     if X.shape[0] == 0:
         raise InputError("poses: no frames to simulate")
+    if not np.isfinite(X).any():
+        raise InputError(f"poses: all {X.shape[0]} frames are NaN (no joint to project); nothing to simulate")
     if center:
         X, placement = place_poses(poses, rig.in_units("mm"), up)  # all cameras: --views does not move the person
     else:

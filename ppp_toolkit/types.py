@@ -90,14 +90,62 @@ def check_labels(path, obj, F) -> dict:
     return out
 
 
+#: confidences up to this are accepted and clipped to 1 (real OpenPose heatmap peaks exceed 1,
+#: e.g. 1.04); above it a confidence file is refused (data_specs/predictions.md)
+CONFIDENCE_CLIP_MAX = 1.1
+#: largest distance from the world origin of a plausible 3D joint, mm (100 m); beyond it a
+#: coordinate is invalid data, refused with the file, key, frame and joint (data_specs/poses.md)
+WORLD_BOUND_MM = 1e5
+
+
+def confidence_clipped(conf) -> int:
+    """How many confidences lie in (1, :data:`CONFIDENCE_CLIP_MAX`] (clipped to 1 when read)."""
+    with np.errstate(invalid="ignore"):
+        return int(np.count_nonzero(np.asarray(conf) > 1))
+
+
 def check_confidence(path, conf, kp) -> np.ndarray:
-    """Confidence ``(F, V, J)`` in [0, 1]; NaN -> 0; 0 where a keypoint is NaN."""
+    """Confidence ``(F, V, J)`` in [0, 1]; NaN -> 0; 0 where a keypoint is NaN.
+
+    Values in (1, :data:`CONFIDENCE_CLIP_MAX`] are clipped to 1 (count them with
+    :func:`confidence_clipped`); values below 0 or above the bound are refused."""
     finite = conf[~np.isnan(conf)]
-    if finite.size and (finite.min() < 0 or finite.max() > 1):
+    if finite.size and (finite.min() < 0 or finite.max() > CONFIDENCE_CLIP_MAX):
         lo, hi = finite.min(), finite.max()
-        raise InputError(f"{path}: key 'confidence': values must lie in [0, 1], got min {lo:g}, max {hi:g}")
+        raise InputError(
+            f"{path}: key 'confidence': values must lie in [0, 1] (up to {CONFIDENCE_CLIP_MAX:g} is accepted "
+            f"and clipped to 1), got min {lo:g}, max {hi:g}"
+        )
     missing = np.isnan(kp).any(-1)
+    if finite.size and finite.max() > 1:
+        conf = np.minimum(conf, 1.0)
     return np.where(missing | np.isnan(conf), 0.0, conf)
+
+
+def check_world_bound(path, key, X, joint_names=None, bound: float = WORLD_BOUND_MM, units: str = "mm") -> None:
+    """Refuse 3D points ``X (..., J, 3)`` (mm) farther than ``bound`` from the origin (NaN ignored):
+    :class:`InputError` naming the file, the key, the first such frame and joint and the bound."""
+    X = np.asarray(X, dtype=float)
+    if X.size == 0:
+        return
+    with np.errstate(all="ignore"):
+        far = np.abs(X).max(-1) > bound  # cheap test first (|x|_inf <= |x|_2)
+        if not far.any():
+            return
+        far &= np.sqrt((X * X).sum(-1)) > bound
+    if not far.any():
+        return
+    idx = np.argwhere(far)[0]
+    n = int(far.sum())
+    where = ", ".join(f"{ax} {int(i)}" for ax, i in zip(("frame", "view")[: X.ndim - 2], idx[:-1]))
+    j = int(idx[-1])
+    jn = f" ({joint_names[j]})" if joint_names is not None and j < len(joint_names) else ""
+    d = float(np.linalg.norm(X[tuple(idx)]))
+    raise InputError(
+        f"{path}: key '{key}': {where + ', ' if where else ''}joint {j}{jn}: {d:.3g} mm from the origin exceeds "
+        f"the physical bound {bound:g} mm ({n} such point(s)); not a plausible world coordinate "
+        f"(file units {units}; see data_specs/poses.md)"
+    )
 
 
 # ---------------------------------------------------------------------- types

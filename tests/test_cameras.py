@@ -360,7 +360,8 @@ def _base():
     [
         ({"R": 1.01 * np.eye(3)}, r"camera 'camX': R is not a rotation"),
         ({"R": np.diag([1.0, 1.0, -1.0])}, r"camera 'camX': R is not a rotation.*det = -1"),
-        ({"R": np.eye(3) + 1e-5}, r"R is not a rotation"),
+        ({"R": np.eye(3) + 1e-5}, None),  # within the tolerance: accepted (re-orthonormalised)
+        ({"R": np.eye(3) + 2e-3}, r"R is not a rotation.*1e-03|R is not a rotation.*0.001"),
         ({"t": [0.0, np.inf, 0.0]}, r"camera 'camX': t has non-finite"),
         ({"K": [[np.nan, 0, 500], [0, 1000.0, 500], [0, 0, 1]]}, r"camera 'camX': K has non-finite"),
         ({"K": [[0.0, 0, 500], [0, 1000.0, 500], [0, 0, 1]]}, r"camera 'camX': K has zero focal length"),
@@ -375,8 +376,60 @@ def _base():
 def test_camera_validation(change, msg):
     kw = _base()
     kw.update(change)
+    if msg is None:
+        assert "orthonormalized" in Camera(**kw).meta
+        return
     with pytest.raises(InputError, match=msg):
         Camera(**kw)
+
+
+def _rounded_rotation(rv, decimals=6):
+    return np.round(rodrigues_to_matrix(rv), decimals)
+
+
+def test_six_decimal_rotation_accepted_and_reorthonormalised():
+    """Real calibration files (e.g. the Shelf/Campus calibration of 4D association) store R to 6 decimals."""
+    from ppp_toolkit.cameras import ROTATION_TOLERANCE
+
+    R6 = _rounded_rotation([0.54, 0.21, 0.36])  # |R^T R - I| = 1.12e-06, as the Shelf file
+    err = np.abs(R6.T @ R6 - np.eye(3)).max()
+    assert 1e-6 < err < ROTATION_TOLERANCE  # refused before issue 13
+    kw = _base()
+    kw.update(R=R6)
+    cam = Camera(**kw)
+    assert np.abs(cam.R.T @ cam.R - np.eye(3)).max() < 1e-12 and np.linalg.det(cam.R) > 0
+    assert np.abs(cam.R - R6).max() < 1e-5
+    info = cam.meta["orthonormalized"]
+    assert info["max_abs_RtR_minus_I"] == pytest.approx(err)
+    rig = Rig((cam, Camera(**_base())), "mm")
+    assert list(rig.orthonormalized) == ["camX"]
+    # an exact rotation is used exactly as given (bit-identical) and not flagged
+    R = rodrigues_to_matrix([0.3, -0.1, 2.0])
+    kw = _base()
+    kw.update(R=R)
+    c = Camera(**kw)
+    assert np.array_equal(c.R, R) and "orthonormalized" not in c.meta
+    # beyond the tolerance: refused, with the tolerance in the message
+    kw = _base()
+    kw.update(R=np.round(R, 2))
+    with pytest.raises(InputError, match=r"R is not a rotation.*0\.001 is accepted"):
+        Camera(**kw)
+
+
+def test_shelf_style_json_calibration(h36m_json, tmp_path):
+    """A hand-made calibration JSON whose rotations are written to 6 decimals is read, re-orthonormalised
+    and the fix is recorded per camera."""
+    d = json.loads(h36m_json.read_text())
+    for cam in d["extrinsics"]["S9"].values():
+        cam["R"] = np.round(np.asarray(cam["R"], float), 6).tolist()
+    d["extrinsics"]["S9"]["55011271"]["R"] = _rounded_rotation([0.54, 0.21, 0.36]).tolist()  # 1.12e-06 off
+    p = tmp_path / "shelf_like.json"
+    p.write_text(json.dumps(d))
+    rig = read_h36m_json(p, "S9")
+    assert "55011271" in rig.orthonormalized
+    for c in rig.cameras:
+        tol = 1e-12 if c.name in rig.orthonormalized else 1e-6
+        assert np.abs(c.R.T @ c.R - np.eye(3)).max() < tol
 
 
 def test_camera_accepts_nearly_orthonormal_and_unknown_size():

@@ -23,6 +23,8 @@ from ..types import (  # noqa: F401  (Poses ... validate_predictions re-exported
     Predictions,
     check_confidence,
     check_fps,
+    check_world_bound,
+    confidence_clipped,
     float_array,
     per_frame_labels,
     validate_poses,
@@ -96,6 +98,8 @@ def read_poses(path, skeleton: Skeleton | None = None) -> Poses:
     if skeleton is not None and not skeleton.same_as(sk):
         raise InputError(f"{path}: skeleton '{sk.name}' differs from the expected '{skeleton.name}'")
     fps = check_fps(d, path)
+    j = _to_mm(j, units)
+    check_world_bound(path, "joints3d", j, sk.joint_names, units=units)
     standard = {
         "joints3d",
         "units",
@@ -110,7 +114,7 @@ def read_poses(path, skeleton: Skeleton | None = None) -> Poses:
     }
     extra = {k: v for k, v in d.items() if k not in standard}
     return Poses(
-        _to_mm(j, units),
+        j,
         sk,
         fps,
         per_frame_labels(d, "subject", F, path, "str"),
@@ -161,6 +165,7 @@ def read_predictions(path) -> Predictions:
     if V < 2:
         raise InputError(f"{path}: key 'keypoints2d': need at least 2 views (cameras), got V = {V}")
     conf = float_array(d, "confidence", (F, V, J), path) if "confidence" in d else np.ones((F, V, J))
+    n_clipped = confidence_clipped(conf)
     conf = check_confidence(path, conf, kp)
     kp = np.where(np.isnan(kp).any(-1)[..., None], np.nan, kp)
     K = float_array(d, "K", (None, 3, 3), path, allow_nan=False)
@@ -191,6 +196,11 @@ def read_predictions(path) -> Predictions:
     if sk.n_joints != J:
         raise InputError(f"{path}: key 'keypoints2d': skeleton '{sk.name}' has {sk.n_joints} joints, got J = {J}")
     gt3 = _to_mm(float_array(d, "joints3d_gt", (F, J, 3), path), units) if "joints3d_gt" in d else None
+    if gt3 is not None:
+        check_world_bound(path, "joints3d_gt", gt3, sk.joint_names, units=units)
+    meta = get_json(d, "meta", path, {})
+    if n_clipped:
+        meta = {**meta, "confidence_clipped": n_clipped}
     gt2 = float_array(d, "keypoints2d_gt", (F, V, J, 2), path) if "keypoints2d_gt" in d else None
     standard = {
         "keypoints2d",
@@ -226,6 +236,6 @@ def read_predictions(path) -> Predictions:
         per_frame_labels(d, "frame_index", F, path, "int"),
         check_fps(d, path),
         extra,
-        get_json(d, "meta", path, {}),
+        meta,
         get_json(d, "provenance", path, {}),
     )

@@ -288,6 +288,19 @@ def boxes_from_keypoints(kp, image_size=None, margin: float = 0.25, aspect: floa
     return box
 
 
+#: heatmap size bounds (cells; square crops) and other ranges of :class:`RenderParams`
+HEATMAP_SIZE_MIN = 8
+HEATMAP_SIZE_MAX = 1024
+CHANNELS_MAX = 4096
+MARGIN_MAX = 10.0
+#: the most memory :func:`render_benchmark` may allocate for heatmaps + features
+RENDER_MAX_BYTES = 32 * 2**30
+
+
+def _gib(b: float) -> float:
+    return b / 2**30
+
+
 @dataclass
 class RenderParams:
     """How ``make-heatmaps`` turns a predictions file into heatmaps and features.
@@ -314,6 +327,46 @@ class RenderParams:
     occluded_gain: float = 0.5
     margin: float = 0.2
     code_seed: int = 0
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        """Every range checked before any work (InputError naming the option and its range)."""
+        fin = lambda x: isinstance(x, (int, float, np.integer, np.floating)) and bool(np.isfinite(x))  # noqa: E731
+        is_int = lambda x: isinstance(x, (int, np.integer)) and not isinstance(x, bool)  # noqa: E731
+        if not is_int(self.size) or not (HEATMAP_SIZE_MIN <= self.size <= HEATMAP_SIZE_MAX):
+            per = _gib(4.0 * 17 * float(self.size) ** 2) if fin(self.size) else float("nan")
+            raise InputError(
+                f"size: expected an integer in [{HEATMAP_SIZE_MIN}, {HEATMAP_SIZE_MAX}] cells, got {self.size!r}"
+                + (f" (that would need {per:.3g} GiB per frame and view for 17 heatmaps alone)" if fin(per) else "")
+            )
+        for name, lo, strict in (
+            ("sigma", 0.0, True),
+            ("feature_sigma", 0.0, True),
+            ("heatmap_noise", 0.0, False),
+            ("feature_noise", 0.0, False),
+            ("occluded_gain", 0.0, False),
+            ("margin", 0.0, False),
+        ):
+            v = getattr(self, name)
+            if not fin(v) or (v <= lo if strict else v < lo):
+                rng = "> 0" if strict else ">= 0"
+                raise InputError(f"{name}: expected a finite value {rng}, got {v!r}")
+        if self.margin > MARGIN_MAX:
+            raise InputError(
+                f"margin: expected a value in [0, {MARGIN_MAX:g}] (fraction of the box side), got {self.margin!r}"
+            )
+        if not is_int(self.channels) or not (0 <= self.channels <= CHANNELS_MAX):
+            raise InputError(
+                f"channels: expected an integer in [0, {CHANNELS_MAX}] (0 = no features), got {self.channels!r}"
+            )
+        if not is_int(self.code_seed) or self.code_seed < 0:
+            raise InputError(f"code_seed: expected an integer >= 0, got {self.code_seed!r}")
+
+    def bytes_needed(self, F: int, V: int, J: int) -> float:
+        """Bytes of the heatmaps and features :func:`render_benchmark` allocates (float32)."""
+        return 4.0 * F * V * (J + self.channels) * float(self.size) ** 2
 
     def to_dict(self) -> dict:
         from dataclasses import asdict
@@ -373,9 +426,18 @@ def render_benchmark(pred: Predictions, params: RenderParams | None = None, seed
             "make-heatmaps: the predictions file has no 'keypoints2d_gt' (true 2D keypoints); the "
             "benchmark renders features at the true locations (use `ppp simulate` output)"
         )
-    if p.size < 8:
-        raise InputError(f"make-heatmaps: --size must be at least 8 cells, got {p.size}")
+    p.validate()
+    from ..simulate import check_seed
+
+    check_seed(seed)
     F, V, J, _ = pred.keypoints2d.shape
+    need = p.bytes_needed(F, V, J)
+    if need > RENDER_MAX_BYTES:
+        raise InputError(
+            f"size: {p.size} x {p.size} cells for {F} frames x {V} views x ({J} joints + {p.channels} channels) "
+            f"would need {_gib(need):.3g} GiB (limit {_gib(RENDER_MAX_BYTES):g} GiB); use a smaller size, fewer "
+            f"channels or fewer frames (stride / max_frames)"
+        )
     H = W = int(p.size)
     rng = np.random.default_rng(seed)
     gt = pred.keypoints2d_gt

@@ -27,6 +27,19 @@ ROOTINGS = ("self", "at")
 KERNELS = ("cauchy", "huber")
 #: option names of older releases accepted by :meth:`TriangulationConfig.from_options`
 ALIASES = {"tol": "cg_tol"}
+#: largest accepted prior weight λ_s (the tuned values are 0.03 .. 0.3; beyond ~1e2 the prior
+#: alone decides the pose, beyond 1e4 the solve is numerically meaningless)
+LAMBDA_MAX = 1e4
+#: largest accepted robust scale (normalised image units = rad; the measured scales are ~0.01)
+ROBUST_SCALE_MAX = 1.0
+
+
+def check_lambdas(lambdas, hops=None) -> None:
+    """Each λ finite and in ``[0, LAMBDA_MAX]`` (InputError naming the hop and the range)."""
+    for i, lam in enumerate(lambdas):
+        hop = f"hop {hops[i]}" if hops is not None else f"value {i + 1}"
+        if not (np.isfinite(lam) and 0 <= lam <= LAMBDA_MAX):
+            raise InputError(f"lambdas: {hop}: expected a finite value in [0, {LAMBDA_MAX:g}], got {lam:g}")
 
 
 def _default_backend() -> str:
@@ -106,6 +119,22 @@ class TriangulationConfig:
         set_("lambdas", _tuple(self.lambdas, float, "lambdas"))
         set_("hops", _tuple(self.hops, int, "hops"))
         set_("dims", _tuple(self.dims, int, "dims"))
+        if self.lambdas is not None:
+            check_lambdas(self.lambdas)
+        if self.hops is not None and any(h < 0 for h in self.hops):
+            raise InputError(f"hops: expected integers >= 0 (0 = joints, 1 = bones, ...), got {list(self.hops)}")
+        if self.dims is not None and any(d < 1 for d in self.dims):
+            raise InputError(
+                f"dims: expected positive integers (D >= 1 principal components per hop, as fit-prior), "
+                f"got {list(self.dims)}"
+            )
+        if not spec.needs_prior:
+            given = [k for k in ("lambdas", "hops", "dims") if getattr(self, k) is not None]
+            if given:
+                raise InputError(
+                    f"{', '.join(given)}: method '{spec.name}' uses no prior; "
+                    f"{'they apply' if len(given) > 1 else 'it applies'} only to a method with a prior (ht)"
+                )
         if self.robust_iters is not None:
             it = _tuple(self.robust_iters, int, "robust_iters")
             if len(it) != 2 or min(it) < 0:
@@ -133,9 +162,10 @@ class TriangulationConfig:
                 raise InputError(f"robust_scale: expected a number > 0 or 'auto', got '{self.robust_scale}'")
         else:
             s = float(self.robust_scale)
-            if not (np.isfinite(s) and s > 0):
+            if not (np.isfinite(s) and 0 < s <= ROBUST_SCALE_MAX):
                 raise InputError(
-                    f"robust_scale: expected a finite number > 0 (normalised image units) or 'auto', got {s}"
+                    f"robust_scale: expected a number in (0, {ROBUST_SCALE_MAX:g}] (normalised image units, rad; "
+                    f"typical 0.01) or 'auto', got {s:g}"
                 )
             set_("robust_scale", s)
         if int(self.irls_cg_steps) < 0:

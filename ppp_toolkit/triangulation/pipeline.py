@@ -51,11 +51,19 @@ from . import holistic as _ht
 from .backends.common import Cams, Outputs, Plan, YawCarry, one_blas_thread
 from .backends.numba import NumbaBackend, kernel_pool
 from .backends.numpy import NumpyBackend, algebraic, block_points
-from .config import TriangulationConfig
+from .config import TriangulationConfig, check_lambdas
 from .methods import REGISTRY
 
 #: sequences listed one by one in ``summary["self_calibration"]["per_sequence"]``
 SELF_CALIBRATION_LISTED = 200
+#: a detection farther outside its image than this many image sizes is treated as missing
+#: (counted in ``summary["far_outside_image_points"]``); with an unknown image size, beyond
+#: :data:`FAR_PIXELS_UNKNOWN_SIZE` px from the origin
+FAR_OUTSIDE_IMAGE_SIZES = 10.0
+FAR_PIXELS_UNKNOWN_SIZE = 1e6
+#: median reprojection error (px, rescaled to a focal length of 1150 px) above which the summary
+#: warns that the rig does not seem to match the detections
+RIG_MISMATCH_PX_AT_F1150 = 50.0
 
 
 @dataclass
@@ -149,9 +157,7 @@ def _resolve_prior_params(prior, skeleton, hops, lambdas, dims):
     lambdas = [float(x) for x in lambdas]
     if len(lambdas) != len(hops):
         raise InputError(f"lambdas: {len(lambdas)} value(s) for {len(hops)} hop(s) {hops}; give one λ per hop")
-    for h, l in zip(hops, lambdas):
-        if not np.isfinite(l) or l < 0:
-            raise InputError(f"lambdas: hop {h}: expected a finite value >= 0, got {l}")
+    check_lambdas(lambdas, hops)
     if dims is None:
         dims = [prior.dims.get(h, prior.pca[h].dim) for h in hops]
     dims = [int(d) for d in dims]
@@ -159,8 +165,8 @@ def _resolve_prior_params(prior, skeleton, hops, lambdas, dims):
         raise InputError(f"dims: {len(dims)} value(s) for {len(hops)} hop(s) {hops}; give one D per hop")
     for h, d in zip(hops, dims):
         stored = prior.pca[h].components.shape[0]
-        if d < 0 or d > stored:
-            raise InputError(f"dims: hop {h}: D = {d} outside [0, {stored}] (components stored in the prior)")
+        if d < 1 or d > stored:
+            raise InputError(f"dims: hop {h}: D = {d} outside [1, {stored}] (D >= 1; components stored in the prior)")
     return hops, lambdas, dims
 
 
@@ -189,6 +195,7 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
     spec = cfg.spec
     kp, conf = _check_preds(preds)
     F, V, J, _ = kp.shape
+    kp, conf, n_far = _drop_far_outside(kp, conf, preds.rig)
     sk = preds.skeleton
     min_views = cfg.min_views
     if min_views > V:
@@ -325,6 +332,28 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
 
     seconds = time.perf_counter() - t_start
     summary = _summary(out, preds, spec.name, seconds, backend, cfg.backend, n_threads)
+    warnings = []
+    if n_far:
+        summary["far_outside_image_points"] = n_far
+        warnings.append(
+            f"{n_far} detection(s) lie more than {FAR_OUTSIDE_IMAGE_SIZES:g} image sizes outside their image "
+            f"(or beyond {FAR_PIXELS_UNKNOWN_SIZE:g} px with an unknown size): treated as missing"
+        )
+    clipped = int((preds.meta or {}).get("confidence_clipped", 0) or 0)
+    if clipped:
+        summary["confidence_clipped"] = clipped
+    ortho = preds.rig.orthonormalized
+    if ortho:
+        summary["rig_orthonormalized"] = ortho
+        params["rig_orthonormalized"] = ortho
+    med = _median_reproj_at_f1150(out.reproj, preds.rig)
+    summary["median_reproj_px_at_f1150"] = med
+    if np.isfinite(med) and med > RIG_MISMATCH_PX_AT_F1150:
+        warnings.append(
+            f"median reprojection error {med:.0f} px (at f = 1150 px): the rig does not seem to match these "
+            f"detections (expected a few px; check the calibration file and the camera order)"
+        )
+    summary["warnings"] = warnings
     stats = plan.stats
     if robust:
         summary["robust_scale"] = {
@@ -346,6 +375,46 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
             }
         )
     return TriangulationResult(out.poses, out.filled, n_views, out.reproj, summary, params)
+
+
+def _drop_far_outside(kp, conf, rig):
+    """Detections far outside their image (:data:`FAR_OUTSIDE_IMAGE_SIZES` image sizes beyond an
+    edge, or :data:`FAR_PIXELS_UNKNOWN_SIZE` px with an unknown size) become missing (NaN,
+    confidence 0).  Returns ``(kp, conf, count)``; the inputs themselves when there are none."""
+    far = None
+    with np.errstate(invalid="ignore"):
+        for v, cam in enumerate(rig.cameras):
+            u, w = kp[:, v, :, 0], kp[:, v, :, 1]
+            W, H = cam.image_size
+            if np.isfinite(W) and np.isfinite(H):
+                m = FAR_OUTSIDE_IMAGE_SIZES
+                bad = (u < -m * W) | (u > (m + 1) * W) | (w < -m * H) | (w > (m + 1) * H)
+            else:
+                bad = (np.abs(u) > FAR_PIXELS_UNKNOWN_SIZE) | (np.abs(w) > FAR_PIXELS_UNKNOWN_SIZE)
+            if bad.any():
+                if far is None:
+                    far = np.zeros(kp.shape[:3], bool)
+                far[:, v] = bad
+    if far is None:
+        return kp, conf, 0
+    kp = kp.copy()
+    kp[far] = np.nan
+    conf = np.where(far, 0.0, conf)
+    return kp, conf, int(far.sum())
+
+
+def _median_reproj_at_f1150(reproj, rig, max_samples: int = 1_000_000) -> float:
+    """Median of the finite reprojection errors ``(F, V, J)`` px, each rescaled to a focal length
+    of 1150 px (at most ``max_samples`` evenly spaced frames' worth); NaN when there are none."""
+    F = reproj.shape[0]
+    if F == 0:
+        return float("nan")
+    per_frame = max(1, reproj[0].size)
+    step = max(1, -(-F * per_frame // max_samples))
+    f = np.array([0.5 * (abs(c.K[0, 0]) + abs(c.K[1, 1])) for c in rig.cameras])
+    e = reproj[::step] * (1150.0 / f)[None, :, None]
+    e = e[np.isfinite(e)]
+    return float(np.median(e)) if e.size else float("nan")
 
 
 def _view_counts(kp, conf, uses_confidence: bool, cf: int) -> np.ndarray:

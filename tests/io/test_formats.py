@@ -272,7 +272,7 @@ PRED_CASES = [
     (
         "confidence > 1",
         _set("confidence", np.full((F, V, J), 1.5)),
-        r"key 'confidence': values must lie in \[0, 1\], got min 1.5, max 1.5",
+        r"key 'confidence': values must lie in \[0, 1\] \(up to 1.1 is accepted and clipped to 1\), got min 1.5, max 1.5",
     ),
     ("confidence < 0", _set("confidence", lambda d: d["confidence"] - 1.0), r"key 'confidence'.*min -0.1"),
     (
