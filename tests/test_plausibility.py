@@ -144,3 +144,58 @@ def test_config_ranges(opts, msg):
 def test_config_valid_values_accepted():
     TriangulationConfig(lambdas=[0.3, 0, 1e4], dims=[1, 2, 3], hops=[0, 1, 2])
     TriangulationConfig(method="at")
+
+
+# ---------------------------------------------------------------------- fit-prior input
+def test_fit_prior_refuses_far_joint(sk):
+    from ppp_toolkit.priors.fit import fit_prior
+
+    X = _walk(sk, 40)
+    X[17, 3] = [0, 0, 1e30]
+    with pytest.raises(InputError, match=r"poses #1: key 'joints3d': frame 17, joint 3 .*100000 mm"):
+        fit_prior([X], sk, extra_accumulators=[])
+
+
+# ---------------------------------------------------------------------- simulate
+def test_simulate_refuses_negative_seed_and_all_nan(sk):
+    from ppp_toolkit.simulate import simulate_predictions
+
+    P = Poses(_walk(sk), sk)
+    with pytest.raises(InputError, match=r"seed: expected an integer in \[0, 2\*\*63 - 1\], got -1"):
+        simulate_predictions(P, ring_rig(4), seed=-1)
+    N = Poses(np.full((5, sk.n_joints, 3), np.nan), sk)
+    with pytest.raises(InputError, match=r"all 5 frames are NaN"):
+        simulate_predictions(N, ring_rig(4))
+
+
+# ---------------------------------------------------------------------- make-heatmaps
+@pytest.mark.parametrize(
+    "kw,msg",
+    [
+        (dict(sigma=0), r"sigma: expected a finite value > 0, got 0"),
+        (dict(sigma=-1.0), r"sigma: expected a finite value > 0"),
+        (dict(margin=-1.0), r"margin: expected a finite value >= 0"),
+        (dict(feature_noise=-1.0), r"feature_noise: expected a finite value >= 0"),
+        (dict(channels=-1), r"channels: expected an integer in \[0, 4096\]"),
+        (dict(size=20000), r"size: expected an integer in \[8, 1024\].*GiB per frame and view"),
+        (dict(size=4), r"size: expected an integer in \[8, 1024\]"),
+    ],
+)
+def test_render_params_ranges(kw, msg):
+    from ppp_toolkit.refine.data import RenderParams
+
+    with pytest.raises(InputError, match=msg):
+        RenderParams(**kw)
+
+
+def test_render_memory_and_seed(sk):
+    from ppp_toolkit.refine.data import RenderParams, render_benchmark
+
+    p = _preds(sk)
+    p.keypoints2d_gt = p.keypoints2d.copy()
+    with pytest.raises(InputError, match=r"seed: expected an integer"):
+        render_benchmark(p, RenderParams(size=8, channels=0), seed=-1)
+    big = Predictions(np.zeros((4000, 4, 17, 2)), np.ones((4000, 4, 17)), p.rig, sk)
+    big.keypoints2d_gt = big.keypoints2d
+    with pytest.raises(InputError, match=r"would need .* GiB \(limit 32 GiB\)"):
+        render_benchmark(big, RenderParams(size=1024), seed=0)

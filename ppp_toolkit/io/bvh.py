@@ -242,7 +242,38 @@ def read_bvh(path) -> Bvh:
         raise InputError(
             f"{path}: line {int(line_no[i]) + body_line0} (frame {i + 1}): '{hit[1] if hit else '?'}' is not a number"
         )
-    return Bvh(str(path), joints, vals.reshape(n_frames, n_ch), frame_time)
+    motion = vals.reshape(n_frames, n_ch)
+    _check_channel_values(path, joints, motion)
+    return Bvh(str(path), joints, motion, frame_time)
+
+
+#: largest plausible |angle| of a BVH rotation channel, degrees (a corrupt value such as 1e30
+#: would give a meaningless rotation); translation channels are checked as world positions
+#: (``WORLD_BOUND_MM``) after the unit is known, by :func:`ppp_toolkit.io.mocap.import_mocap`
+ANGLE_BOUND_DEG = 1e5
+
+
+def _check_channel_values(path, joints, motion) -> None:
+    """Refuse non-finite channel values and rotation angles beyond :data:`ANGLE_BOUND_DEG`,
+    naming the file, the frame, the joint and the channel."""
+    if motion.size == 0:
+        return
+    rot = np.zeros(motion.shape[1], bool)
+    owner = [("", "")] * motion.shape[1]
+    for jt in joints:
+        for n, c in enumerate(jt.channels):
+            rot[jt.first_channel + n] = c.endswith("rotation")
+            owner[jt.first_channel + n] = (jt.name, c)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(motion) | (rot[None, :] & (np.abs(motion) > ANGLE_BOUND_DEG))
+    if bad.any():
+        f, k = (int(x) for x in np.argwhere(bad)[0])
+        name, ch = owner[k]
+        raise InputError(
+            f"{path}: MOTION frame {f + 1}, joint '{name}', channel {ch}: value {motion[f, k]:g} is not plausible "
+            f"(rotations within +-{ANGLE_BOUND_DEG:g} degrees, finite values; {int(bad.sum())} such value(s); "
+            f"see data_specs/mocap.md)"
+        )
 
 
 def forward_kinematics(bvh: Bvh, points=None) -> dict[str, np.ndarray]:

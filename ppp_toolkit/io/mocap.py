@@ -34,7 +34,7 @@ import numpy as np
 from ..datafiles import builtin_json, builtin_names, read_user_json
 from ..errors import InputError
 from ..skeleton import BUILTIN_SKELETONS, Skeleton, load_skeleton
-from ..types import Poses
+from ..types import WORLD_BOUND_MM, Poses, check_world_bound  # noqa: F401  (WORLD_BOUND_MM: documented bound)
 from . import asf as _asf
 from . import bvh as _bvh
 from .store import provenance as make_provenance
@@ -46,6 +46,10 @@ UNITS_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "inch": 25.4, "cmu": 25.4 / 0
 FORMATS = ("auto", "asf", "bvh")
 CMU_FPS = 120.0
 """AMC files do not store their frame rate; CMU records at 120 fps (override: ``source_fps``)."""
+#: highest accepted output / source frame rate (mocap systems record at most a few hundred fps)
+FPS_MAX = 1000.0
+#: the most memory one trial's resampled joints may take
+RESAMPLE_MAX_BYTES = 8 * 2**30
 END_SITE = "End Site"
 DEFAULT_MAPS = {"asf": "cmu-asf", "bvh": "cmu-bvh"}
 PLAUSIBLE_FEMUR_MM = (250.0, 650.0)
@@ -273,8 +277,18 @@ def floor_offset(joints: np.ndarray, floor_idx) -> float:
 
 
 def center_offset(joints: np.ndarray, root: int) -> np.ndarray:
-    """Mean horizontal (x, y) position of the root joint over all frames -> ``(2,)``."""
-    return np.nanmean(joints[:, root, :2], axis=0)
+    """Median horizontal (x, y) position of the root joint over all frames -> ``(2,)``
+    (a median: one bad frame does not move the others)."""
+    return np.nanmedian(joints[:, root, :2], axis=0)
+
+
+def check_plausible(joints: np.ndarray, where, names, source_frames=None) -> None:
+    """Refuse source joint positions ``(F, J, 3)`` mm farther than :data:`WORLD_BOUND_MM` from the
+    mocap origin (a corrupt channel), naming the file, the frame and the joint."""
+    try:
+        check_world_bound(where, "motion", joints, names)
+    except InputError as e:
+        raise InputError(str(e).replace("see data_specs/poses.md", "see data_specs/mocap.md")) from None
 
 
 def resample(joints: np.ndarray, source_fps: float, fps: float):
@@ -546,8 +560,14 @@ def import_mocap(
     )
     if not fps > 0:
         raise InputError(f"--fps must be > 0, got {fps}")
-    if source_fps is not None and not source_fps > 0:
-        raise InputError(f"--source-fps must be > 0, got {source_fps}")
+    if not fps <= FPS_MAX:
+        per_s = fps * 17 * 3 * 8 / 2**30
+        raise InputError(
+            f"--fps: expected a value in (0, {FPS_MAX:g}] frames per second, got {fps:g} "
+            f"(that would need {per_s:.3g} GiB per second of motion for 17 joints)"
+        )
+    if source_fps is not None and not (0 < source_fps <= FPS_MAX):
+        raise InputError(f"--source-fps: expected a value in (0, {FPS_MAX:g}] frames per second, got {source_fps:g}")
     if units is not None:
         units_to_mm(units)
     if source_up not in ("y", "z"):
@@ -606,6 +626,13 @@ def import_mocap(
         for j, ps in enumerate(pts):
             J[:, j] = pos[ps[0]] if len(ps) == 1 else np.mean([pos[p] for p in ps], axis=0)
         J = to_z_up(J * scale, source_up)
+        check_plausible(J, t.motion, sk.joint_names)
+        n_out = int(F * fps / sfps) + 1
+        if n_out * sk.n_joints * 3 * 8 > RESAMPLE_MAX_BYTES:
+            raise InputError(
+                f"{t.motion}: resampling {F} frames at {sfps:g} fps to {fps:g} fps gives {n_out} frames, "
+                f"{n_out * sk.n_joints * 24 / 2**30:.3g} GiB (limit {RESAMPLE_MAX_BYTES / 2**30:g} GiB); use a lower --fps"
+            )
         fl = floor_offset(J, _floor_joints(sk, jmap))
         J[..., 2] -= fl
         c = center_offset(J, root) if center else np.zeros(2)

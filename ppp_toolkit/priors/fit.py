@@ -29,7 +29,7 @@ import numpy as np
 
 from ..errors import DataError, InputError
 from ..skeleton import Skeleton, load_skeleton
-from ..types import Poses
+from ..types import Poses, check_world_bound
 from .bundle import FORMAT_VERSION, PriorBundle
 from .canonical import to_canonical
 from .pca import MomentAccumulator, feature_size, hop_features, pca_from_moments
@@ -96,6 +96,8 @@ def iter_chunks(sources: Iterable, skeleton: Skeleton, chunk_size: int = DEFAULT
             X = np.asarray(src, dtype=float)
         if X.ndim != 3 or X.shape[1:] != (skeleton.n_joints, 3):
             raise InputError(f"poses #{i + 1}: expected joints3d (F, {skeleton.n_joints}, 3) mm, got {X.shape}")
+        # a 1e30 joint would swamp every moment ("explained 100 %"): invalid data, refused
+        check_world_bound(f"poses #{i + 1}", "joints3d", X, skeleton.joint_names)
         for a in range(0, len(X), chunk_size):
             yield np.asarray(X[a : a + chunk_size], dtype=np.float64)
 

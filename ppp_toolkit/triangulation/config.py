@@ -120,7 +120,8 @@ class TriangulationConfig:
         set_("hops", _tuple(self.hops, int, "hops"))
         set_("dims", _tuple(self.dims, int, "dims"))
         if self.lambdas is not None:
-            check_lambdas(self.lambdas)
+            hops_given = self.hops if self.hops is not None and len(self.hops) == len(self.lambdas) else None
+            check_lambdas(self.lambdas, hops_given)
         if self.hops is not None and any(h < 0 for h in self.hops):
             raise InputError(f"hops: expected integers >= 0 (0 = joints, 1 = bones, ...), got {list(self.hops)}")
         if self.dims is not None and any(d < 1 for d in self.dims):

@@ -152,16 +152,17 @@ def test_golden_import(tiny):
     assert p.skeleton.joint_names == ("pelvis", "knee", "ankle", "hand") and p.fps == 120
     s = 25.4  # ':units length 1.0' -> 1 inch per unit
     # z-up: (x, y, z) -> (x, -z, y); floor: min ankle height = -15 in -> +15 in;
-    # centre: mean pelvis (x, -z) = ((1+0+0+0)/4, (-3+0+0+0)/4) = (0.25, -0.75) in.
-    exp = {k: (np.array(v, float)[:, [0, 2, 1]] * [1, -1, 1] + [-0.25, 0.75, 15]) * s for k, v in SRC.items()}
-    np.testing.assert_allclose(p.joints3d[0, 2], np.array([0.75, -2.25, 2]) * s)  # frame 1 ankle, by hand
+    # centre: median pelvis (x, -z) = median(1, 0, 0, 0), median(-3, 0, 0, 0) = (0, 0) in
+    # (a median: the one displaced frame does not move the others).
+    exp = {k: (np.array(v, float)[:, [0, 2, 1]] * [1, -1, 1] + [0, 0, 15]) * s for k, v in SRC.items()}
+    np.testing.assert_allclose(p.joints3d[0, 2], np.array([1.0, -3.0, 2]) * s)  # frame 1 ankle, by hand
     for j, src in enumerate(("root", "thigh", "shin", "arm")):
         np.testing.assert_allclose(p.joints3d[:, j], exp[src], atol=1e-9, err_msg=src)
     assert p.subject.tolist() == ["tiny"] * 4 and p.action.tolist() == ["tiny_01"] * 4
     assert p.frame_index.tolist() == [0, 1, 2, 3]
     tr = p.meta["trials"][0]
     assert tr["n_frames_in"] == 4 and tr["n_frames_out"] == 4 and np.isclose(tr["floor_offset_mm"], -15 * s)
-    np.testing.assert_allclose(tr["center_offset_mm"], [0.25 * s, -0.75 * s])
+    np.testing.assert_allclose(tr["center_offset_mm"], [0.0, 0.0], atol=1e-12)
 
 
 def test_golden_import_no_center_units_override_and_fps(tiny):
@@ -381,7 +382,7 @@ def check_real(p, subject):
     for act in np.unique(p.action):
         m = p.action == act
         assert abs(ank[m].min()) < 20.0  # feet on the floor in every trial
-        assert np.all(np.abs(J[m, 0, :2].mean(0)) < 30.0)  # centred (mean over the kept frames)
+        assert np.all(np.abs(np.median(J[m, 0, :2], 0)) < 30.0)  # centred (median over the kept frames)
     assert np.median(J[:, sk.index("head"), 2] - J[:, 0, 2]) > 300  # z is up
 
 
@@ -420,3 +421,44 @@ def test_real_deterministic_and_center_option(data):
     off = a.meta["trials"][0]["center_offset_mm"]
     np.testing.assert_allclose(c.joints3d[..., :2] - off, a.joints3d[..., :2], atol=1e-9)
     np.testing.assert_allclose(c.joints3d[..., 2], a.joints3d[..., 2])
+
+
+def test_one_corrupt_frame_does_not_move_the_others(tmp_path):
+    """Issue 13: centring by the median pelvis; a translation beyond 1e5 mm refused naming the frame."""
+    from tests.io.test_bvh import TINY_BVH
+
+    def bvh(rows, name):
+        head = TINY_BVH.split("MOTION")[0]
+        body = "MOTION\nFrames: %d\nFrame Time: 0.0083333\n" % len(rows) + "\n".join(rows) + "\n"
+        p = tmp_path / name
+        p.write_text(head + body)
+        return p
+
+    ok = ["%d 0 0 0 0 0 0 0 0 0 0 0" % (i % 3) for i in range(9)]
+    glitch = list(ok)
+    glitch[4] = "500 0 0 0 0 0 0 0 0 0 0 0"  # one displaced (but plausible) frame
+    m = write_map(
+        tmp_path, {"skeleton": str(_two_joint_skeleton(tmp_path)), "pelvis": "Hips", "l_ankle": "Knee/End Site"}
+    )
+    a = import_mocap([bvh(ok, "a_01.bvh")], joint_map=str(m), units="cm", fps=120)
+    b = import_mocap([bvh(glitch, "b_01.bvh")], joint_map=str(m), units="cm", fps=120)
+    keep = np.arange(9) != 4
+    np.testing.assert_array_equal(a.joints3d[keep], b.joints3d[keep])
+    bad = list(ok)
+    bad[6] = "1e30 0 0 0 0 0 0 0 0 0 0 0"
+    with pytest.raises(InputError, match=r"c_01\.bvh: key 'motion': frame 6, joint 0 \(pelvis\).*100000 mm"):
+        import_mocap([bvh(bad, "c_01.bvh")], joint_map=str(m), units="cm", fps=120)
+    bad = list(ok)
+    bad[2] = "0 0 0 1e30 0 0 0 0 0 0 0 0"
+    with pytest.raises(InputError, match=r"d_01\.bvh: MOTION frame 3, joint 'Hips', channel zrotation"):
+        import_mocap([bvh(bad, "d_01.bvh")], joint_map=str(m), units="cm", fps=120)
+    with pytest.raises(InputError, match=r"--fps: expected a value in \(0, 1000\].*GiB per second"):
+        import_mocap([bvh(ok, "a_01.bvh")], joint_map=str(m), units="cm", fps=1e9)
+
+
+def _two_joint_skeleton(tmp_path):
+    sk = tmp_path / "s2.json"
+    sk.write_text(
+        json.dumps({"name": "s2", "joints": ["pelvis", "l_ankle"], "parents": {"pelvis": None, "l_ankle": "pelvis"}})
+    )
+    return sk

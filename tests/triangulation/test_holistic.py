@@ -241,7 +241,7 @@ def test_bad_inputs(scene, skel):
         triangulate(p, method="at", min_views=5)
     with pytest.raises(InputError, match="method"):
         triangulate(p, method="xx")
-    with pytest.raises(InputError, match="lambdas: hop 0"):
+    with pytest.raises(InputError, match=r"lambdas: value 1: expected a finite value in \[0, 10000\]"):
         triangulate(p, prior=prior, lambdas=[-1, 0, 0])
 
 
