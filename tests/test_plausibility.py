@@ -199,3 +199,41 @@ def test_render_memory_and_seed(sk):
     big.keypoints2d_gt = big.keypoints2d
     with pytest.raises(InputError, match=r"would need .* GiB \(limit 32 GiB\)"):
         render_benchmark(big, RenderParams(size=1024), seed=0)
+
+
+# ---------------------------------------------------------------------- score / reports
+def test_score_refuses_all_nan_ground_truth(sk):
+    from ppp_toolkit.errors import DataError
+    from ppp_toolkit.metrics.scoring import evaluate
+
+    X = _walk(sk, 90)
+    with pytest.raises(DataError, match=r"0 of 90 frames have ground truth.*nothing scored"):
+        evaluate(X, sk, gt=np.full_like(X, np.nan))
+    G = np.full_like(X, np.nan)
+    G[3] = X[3]
+    evaluate(X, sk, gt=G)  # one frame is enough
+
+
+def test_report_fields_type_checked(tmp_path):
+    import json
+
+    from ppp_toolkit.metrics.schema import read_report
+
+    good = {"format": "ppp-report", "format_version": 1, "params": {}, "fields": ["mpjpe"], "overall": {"mpjpe": 19.0}}
+    p = tmp_path / "r.json"
+    p.write_text(json.dumps(good))
+    assert read_report(p)["overall"]["mpjpe"] == 19.0
+    bad = dict(good, overall={"mpjpe": "abc", "auc": None})
+    p.write_text(json.dumps(bad))
+    with pytest.raises(
+        InputError, match=r"r\.json: key 'overall\.mpjpe': expected a number or null, got a string 'abc'"
+    ):
+        read_report(p)
+    bad = dict(good, overall={"mpjpe": True})
+    p.write_text(json.dumps(bad))
+    with pytest.raises(InputError, match=r"key 'overall\.mpjpe'.*a boolean"):
+        read_report(p)
+    bad = dict(good, groups={"by": "action", "rows": [{"group": "a", "mpjpe": [1]}]})
+    p.write_text(json.dumps(bad))
+    with pytest.raises(InputError, match=r"key 'groups\.rows\[0\]\.mpjpe'.*a list"):
+        read_report(p)

@@ -270,6 +270,42 @@ def expand_camera_dirs(paths) -> list[Path]:
     return dirs
 
 
+def check_distinct_dirs(dirs: list[Path]) -> None:
+    """Refuse the same folder given for two cameras (by resolved path, or identical file contents)."""
+    seen: dict = {}
+    for v, d in enumerate(dirs):
+        key = Path(d).resolve()
+        if key in seen:
+            raise InputError(
+                f"{d}: the same OpenPose folder is given for camera {seen[key] + 1} and camera {v + 1}; "
+                "give one folder per camera"
+            )
+        seen[key] = v
+    # copies of one folder under other names: same file names and the same bytes
+    sig = {}
+    for v, d in enumerate(dirs):
+        fs = sorted(Path(d).glob("*.json"))
+        try:
+            key = tuple((f.name, f.stat().st_size, f.read_bytes()) for f in fs[:3]) + (len(fs),)
+        except OSError:
+            continue
+        if key in sig and len(fs) > 0:
+            w = sig[key]
+            if _same_files(Path(dirs[w]), Path(d)):
+                raise InputError(
+                    f"{d}: holds the same OpenPose files as {dirs[w]} (camera {w + 1}); the cameras must see the "
+                    "scene from different views: give one folder per camera"
+                )
+        sig.setdefault(key, v)
+
+
+def _same_files(a: Path, b: Path) -> bool:
+    fa, fb = sorted(a.glob("*.json")), sorted(b.glob("*.json"))
+    if [f.name for f in fa] != [f.name for f in fb]:
+        return False
+    return all(x.read_bytes() == y.read_bytes() for x, y in zip(fa, fb))
+
+
 def _frame_table(dirs: list[Path]):
     """Per camera the list of files and their frame indices; the rule used."""
     files = [sorted(d.glob("*.json")) for d in dirs]
@@ -381,6 +417,7 @@ def read_openpose(
     layout = load_layout(keypoints)
     sk = layout.skeleton(skeleton)
     cam_dirs = expand_camera_dirs(dirs)
+    check_distinct_dirs(cam_dirs)
     if len(cam_dirs) != len(rig):
         raise InputError(
             f"{rig_path or 'rig'}: the calibration has {len(rig)} cameras ({', '.join(rig.names)}) but "
@@ -390,6 +427,11 @@ def read_openpose(
     people, scores, n_people, frames, rule, n_files, cam_dirs = read_openpose_people(
         cam_dirs, layout.n_keypoints, min_confidence
     )
+    if not n_people.any():
+        raise InputError(
+            f"{', '.join(str(d) for d in cam_dirs)}: no person in any of the {n_files} OpenPose JSON files "
+            "(every 'people' list is empty); nothing to read"
+        )
     choice, sel = select_people(people, scores, n_people, rig, params)
     F, V, P, K, _ = people.shape
     fi = np.arange(F)[:, None]

@@ -77,7 +77,35 @@ def validate_report(d, source: str = "<report>") -> dict:
             raise InputError(f"{source}: report lacks key '{k}'")
     if not isinstance(d["overall"], dict):
         raise InputError(f"{source}: key 'overall' must be an object of metric values")
+    if not isinstance(d["params"], dict):
+        raise InputError(f"{source}: key 'params' must be an object, got {_json_type(d['params'])}")
+    if not isinstance(d["fields"], list) or not all(isinstance(f, str) for f in d["fields"]):
+        raise InputError(f"{source}: key 'fields' must be a list of field names (strings)")
+    _check_values(d["overall"], source, "overall")
+    groups = d.get("groups")
+    if groups is not None:
+        if not isinstance(groups, dict) or not isinstance(groups.get("rows", []), list):
+            raise InputError(f"{source}: key 'groups' must be an object with a list 'rows'")
+        for i, row in enumerate(groups.get("rows", [])):
+            if not isinstance(row, dict):
+                raise InputError(f"{source}: key 'groups.rows[{i}]' must be an object, got {_json_type(row)}")
+            _check_values({k: v for k, v in row.items() if k != "group"}, source, f"groups.rows[{i}]")
     return d
+
+
+def _json_type(v) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
+        type(v), "a number" if isinstance(v, (int, float)) else type(v).__name__
+    )
+
+
+def _check_values(values: dict, source: str, where: str) -> None:
+    """Every metric value a number (int / float, not a boolean) or null (= not available)."""
+    for k, v in values.items():
+        if v is None:
+            continue
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise InputError(f"{source}: key '{where}.{k}': expected a number or null, got {_json_type(v)} {v!r}")
 
 
 def read_report(path) -> dict:

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import DataError, InputError
 from ..sequences import ALL, sequence_ids, sequence_labels
 from ..skeleton import Skeleton
 from . import jdr as _jdr
@@ -135,6 +135,10 @@ def evaluate(
             raise InputError(
                 f"ground truth has shape {G.shape} but the prediction has {X.shape} (frames F and joints J must match)"
             )
+        with np.errstate(invalid="ignore"):
+            has_gt = np.isfinite(G).all(-1).any(-1)
+        if not has_gt.any():
+            raise DataError(f"ground truth: 0 of {F} frames have ground truth (every joint is NaN): nothing scored")
     else:
         G = None
     fm = FrameMetrics(

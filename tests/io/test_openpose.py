@@ -451,3 +451,25 @@ def test_empty_or_partial_person_does_not_win(tmp_path):
     p, info = read_openpose(dirs, rig, skeleton="native")
     np.testing.assert_array_equal(p.extra["person_index"][:, 1], [1, 1, 0])
     np.testing.assert_allclose(p.keypoints2d, uv, atol=1e-3)
+
+
+# ---------------------------------------------------------------- useless input (issue 13)
+def test_no_person_in_any_file_refused(tmp_path):
+    rig, X, uv, dirs, toml = scene(tmp_path, n_frames=2)
+    for d in dirs:
+        for f in d.glob("*.json"):
+            f.write_text(json.dumps({"version": 1.3, "people": []}))
+    with pytest.raises(InputError, match=r"no person in any of the 8 OpenPose JSON files"):
+        read_openpose(dirs, toml)
+
+
+def test_same_folder_for_every_camera_refused(tmp_path):
+    import shutil
+
+    rig, X, uv, dirs, toml = scene(tmp_path, n_frames=2)
+    with pytest.raises(InputError, match=r"the same OpenPose folder is given for camera 1 and camera 2"):
+        read_openpose([dirs[0]] * 4, toml)
+    copy = tmp_path / "copy_json"
+    shutil.copytree(dirs[0], copy)
+    with pytest.raises(InputError, match=r"copy_json: holds the same OpenPose files as .*cam01_json \(camera 1\)"):
+        read_openpose([dirs[0], dirs[1], dirs[2], copy], toml)
