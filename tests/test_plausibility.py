@@ -237,3 +237,13 @@ def test_report_fields_type_checked(tmp_path):
     p.write_text(json.dumps(bad))
     with pytest.raises(InputError, match=r"key 'groups\.rows\[0\]\.mpjpe'.*a list"):
         read_report(p)
+
+
+def test_empty_model_file_is_one_line_error(tmp_path):
+    pytest.importorskip("torch")
+    from ppp_toolkit.refine.train import load_model
+
+    p = tmp_path / "empty.pt"
+    p.write_bytes(b"")
+    with pytest.raises(InputError, match=r"empty\.pt: not a ppp refine model file"):
+        load_model(p)

@@ -454,6 +454,12 @@ def save_model(path, model: RefineModel, history: dict | None = None, provenance
         torch.save(obj, str(tmp))
 
 
+def _first_line(e: BaseException, n: int) -> str:
+    """The first line of an exception's message, at most ``n`` characters ('' -> its type)."""
+    lines = str(e).splitlines()
+    return (lines[0] if lines else "empty or unreadable file")[:n]
+
+
 def load_model(path, skeleton: Skeleton | None = None) -> tuple[RefineModel, dict]:
     """Read a model file; returns ``(model, info)``.  ``skeleton``: raise if the model's differs."""
     p = Path(path)
@@ -462,9 +468,7 @@ def load_model(path, skeleton: Skeleton | None = None) -> tuple[RefineModel, dic
     try:
         obj = torch.load(str(p), map_location="cpu", weights_only=True)
     except Exception as e:
-        raise InputError(
-            f"{p}: not a ppp refine model file ({type(e).__name__}: {str(e).splitlines()[0][:120]})"
-        ) from None
+        raise InputError(f"{p}: not a ppp refine model file ({type(e).__name__}: {_first_line(e, 120)})") from None
     if not isinstance(obj, dict) or obj.get("format") != MODEL_FORMAT:
         raise InputError(
             f"{p}: not a ppp refine model file (key 'format' is {obj.get('format') if isinstance(obj, dict) else None!r}, "
@@ -472,6 +476,9 @@ def load_model(path, skeleton: Skeleton | None = None) -> tuple[RefineModel, dic
         )
     if int(obj.get("format_version", -1)) > MODEL_VERSION:
         raise InputError(f"{p}: model format version {obj['format_version']} is newer than this toolkit understands")
+    missing = [k for k in ("skeleton", "config", "state_dict", "channels") if k not in obj]
+    if missing:
+        raise InputError(f"{p}: not a complete ppp refine model file (missing key(s) {', '.join(missing)})")
     sk = skeleton_from_json(obj["skeleton"], source=f"{p}: key 'skeleton'")
     if skeleton is not None and not skeleton.same_as(sk):
         raise InputError(
@@ -487,9 +494,7 @@ def load_model(path, skeleton: Skeleton | None = None) -> tuple[RefineModel, dic
     try:
         model.load_state_dict(sd, strict=True)
     except RuntimeError as e:
-        raise InputError(
-            f"{p}: the weights do not fit the model they declare ({str(e).splitlines()[0][:160]})"
-        ) from None
+        raise InputError(f"{p}: the weights do not fit the model they declare ({_first_line(e, 160)})") from None
     info = {
         "history": json.loads(obj.get("history", "{}")),
         "provenance": json.loads(obj.get("provenance", "{}")),
