@@ -54,10 +54,17 @@ def _render(msg: str, flags: dict | None, code: int) -> tuple[str, int]:
     (``--flag: ...``, a non-path option) is a usage error: exit 2."""
     import re
 
-    m = re.match(r"([A-Za-z_][\w-]*|--[\w-]+)(:| )", msg)
-    if m is None or code != 1:
+    if code != 1:
         return msg, code
-    head, sep = m.group(1), m.group(2)
+    # a head of several words listed in ``flags`` ("PCK threshold must be ...") or one word
+    multi = [k for k in (flags or {}) if " " in k and msg.startswith(k + " ")]
+    m = re.match(r"([A-Za-z_][\w-]*|--[\w-]+)(:| )", msg)
+    if multi:
+        head = max(multi, key=len)
+    elif m is not None:
+        head = m.group(1)
+    else:
+        return msg, code
     params = _command_params()
     flag = (flags or {}).get(head)
     is_path = False
@@ -68,10 +75,8 @@ def _render(msg: str, flags: dict | None, code: int) -> tuple[str, int]:
         is_path = params[flag][1]
     if flag is None:
         return msg, code
-    if sep == " " and not is_path:  # "name value is ..." only for paths (--out x is also an input)
-        return msg, code
     msg = flag + msg[len(head) :]
-    if sep == ":" and not is_path:
+    if not is_path:  # about an option's value (--fps: ..., --fps must be > 0): a usage error
         code = 2
     return msg, code
 

@@ -48,7 +48,7 @@ def openpose(
     ] = 30.0,
 ):
     """Read OpenPose/AlphaPose-style JSON (one file per frame, `people[i].pose_keypoints_2d`)."""
-    with guard():
+    with guard(flags={"keypoint layout": "--keypoints"}):
         from ppp_toolkit.io.formats import write_predictions
         from ppp_toolkit.io.openpose import read_openpose
         from ppp_toolkit.io.paths import check_input_files, check_outputs

@@ -180,6 +180,10 @@ def _curve(path):
         d = json.loads(Path(path).read_text())
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a directory, expected a report file") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file (a report is JSON, from `ppp score --json`)") from None
     except json.JSONDecodeError as e:
         raise InputError(f"{path}: not valid JSON ({e})") from None
     from ppp_toolkit.metrics.report import fmt_r, validate_report

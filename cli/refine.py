@@ -296,6 +296,8 @@ def apply_cmd(
     if batch_size < 1:
         raise InputError(f"--batch-size: expected an integer >= 1, got {batch_size}")
     threads = _threads(threads)
+    if model.is_file() and model.stat().st_size == 0:
+        raise InputError(f"{model}: an empty file, not a model written by `ppp refine train`")
     torch = _torch()
     from ppp_toolkit.refine.data import read_heatmaps
     from ppp_toolkit.refine.train import apply, check_compatible, load_model

@@ -23,6 +23,11 @@ FLAGS = {
     "pck_frame": "--pck-frame",
     "jdr_factor": "--jdr-factor",
     "pcp_alpha": "--pcp-alpha",
+    # the library's messages that name a threshold in words
+    "PCK threshold": "--pck-threshold",
+    "JDR factor": "--jdr-factor",
+    "PCP alpha": "--pcp-alpha",
+    "bone reference": "--bone-ref",
 }
 
 
@@ -89,7 +94,7 @@ def score(
     ] = 0.5,
 ):
     """Score 3D poses: MPJPE / PA / N-MPJPE / PCK / AUC, PPP@R (plausibility), PCP, and JDR of 2D predictions."""
-    with guard(), flags(FLAGS):
+    with guard(FLAGS), flags(FLAGS):
         from ppp_toolkit.io.paths import check_input_files
         from ppp_toolkit.metrics.params import Params
         from ppp_toolkit.metrics.workflow import score_files

@@ -90,6 +90,8 @@ def triangulate_file(
     if units not in ("mm", "m"):
         raise InputError(f"units: expected mm or m, got '{units}'")
     p = load_predictions_any(paths, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps)
+    if int(smooth_order) != smooth_order or smooth_order < 1:
+        raise InputError(f"smooth_order: expected an integer >= 1, got {smooth_order}")
     if smooth != 0 and not 0 < smooth < p.fps / 2:
         raise InputError(f"smooth: expected a cutoff 0 < HZ < fps/2 = {p.fps / 2:g} Hz (or 0 = off), got {smooth:g}")
     bundle = None
