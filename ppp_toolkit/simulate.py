@@ -60,7 +60,7 @@ from .conventions import DEFAULT_CONVENTION, Convention, check_skeleton, load_co
 from .datafiles import builtin_json, read_user_json
 from .errors import InputError
 from .skeleton import Skeleton, load_skeleton
-from .types import Poses, Predictions
+from .types import Poses, Predictions, check_world_bound
 from .up import estimate_rig_up, parse_up  # noqa: F401  (re-exported: the up rules live in ppp_toolkit.up)
 
 PRESETS = ("clean", "typical", "hard")
@@ -450,6 +450,7 @@ def simulate_predictions(
         raise InputError(f"poses: expected joints3d (F, {sk.n_joints}, 3), got {X.shape}")
     if X.shape[0] == 0:
         raise InputError("poses: no frames to simulate")
+    check_world_bound("poses", "joints3d", X, sk.joint_names)
     if not np.isfinite(X).any():
         raise InputError(f"poses: all {X.shape[0]} frames are NaN (no joint to project); nothing to simulate")
     if center:

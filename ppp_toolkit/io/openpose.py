@@ -354,7 +354,7 @@ def _read_people(path: Path, n_keypoints: int, key: str = "pose_keypoints_2d") -
     return out
 
 
-def read_openpose_people(dirs, n_keypoints: int, min_confidence: float = 0.0):
+def read_openpose_people(dirs, n_keypoints: int, min_confidence: float = 0.0, stats: dict | None = None):
     """Read camera folders into padded arrays.
 
     Returns ``(people (F, V, P, K, 2) px NaN = missing, scores (F, V, P, K), n_people (F, V) int,
@@ -383,6 +383,8 @@ def read_openpose_people(dirs, n_keypoints: int, min_confidence: float = 0.0):
     bad = (scores <= 0) | (scores < min_confidence) | ~np.isfinite(people).all(-1)
     bad |= (people[..., 0] == 0) & (people[..., 1] == 0)
     people[bad] = np.nan
+    if stats is not None:  # heatmap peaks slightly above 1 (1.04 seen) are clipped to 1: counted
+        stats["confidence_clipped"] = int(np.count_nonzero(~bad & (scores > 1)))
     scores = np.where(bad, 0.0, np.clip(scores, 0.0, 1.0))
     return people, scores, n_people, frames, rule, sum(len(fs) for fs in files), dirs
 
@@ -424,8 +426,9 @@ def read_openpose(
             f"{len(cam_dirs)} JSON folders were given ({', '.join(d.name for d in cam_dirs)}); "
             "give one folder per camera, in the calibration's order"
         )
+    stats: dict = {}
     people, scores, n_people, frames, rule, n_files, cam_dirs = read_openpose_people(
-        cam_dirs, layout.n_keypoints, min_confidence
+        cam_dirs, layout.n_keypoints, min_confidence, stats
     )
     if not n_people.any():
         raise InputError(
@@ -457,6 +460,8 @@ def read_openpose(
         "person_selection": sel,
         "detected_fraction": float((conf > 0).mean()) if conf.size else 0.0,
     }
+    if stats.get("confidence_clipped"):
+        info["confidence_clipped"] = stats["confidence_clipped"]
     prov = make_provenance(
         inputs=[*cam_dirs, *([rig_path] if rig_path else [])],
         params={
@@ -475,7 +480,11 @@ def read_openpose(
         frame_index=frames,
         fps=float(fps),
         extra={"n_people": n_people, "person_index": choice},
-        meta={"source": "openpose-json", "openpose": {k: v for k, v in info.items() if k != "cameras"}},
+        meta={
+            "source": "openpose-json",
+            "openpose": {k: v for k, v in info.items() if k != "cameras"},
+            **({"confidence_clipped": info["confidence_clipped"]} if "confidence_clipped" in info else {}),
+        },
         provenance=prov,
     )
     return preds, info

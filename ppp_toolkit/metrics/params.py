@@ -17,6 +17,11 @@ BY_CHOICES = ("action", "subject", "sequence")
 BONE_REFERENCES = ("auto", "gt", "self", "prior")
 PCK_FRAMES = ("absolute", "root_relative")
 SELF_REFERENCE_BY = ("subject", "sequence", "all")
+#: upper bounds of the scoring thresholds (beyond them every frame passes: nothing is measured)
+R_MAX = 10.0  # relative bone-length tolerance
+MM_MAX = 1e5  # PCK / AUC thresholds, mm (the world bound of poses files)
+PX_MAX = 1e6  # head size, px
+FACTOR_MAX = 100.0  # JDR factor, PCP alpha
 
 
 def param_error(template: str, names: dict[str, str] | None = None, **kwargs) -> InputError:
@@ -74,26 +79,33 @@ class Params:
         if not R:
             raise param_error("give at least one R (e.g. {p:R} 0.2)")
         R = tuple(_ppp.check_R(r) for r in R)
+        for r in R:
+            if r > R_MAX:
+                raise param_error(
+                    "{p:R} must lie in (0, {m:g}] (a relative bone-length tolerance such as 0.2), got {v:g}",
+                    m=R_MAX,
+                    v=r,
+                )
         if len(set(R)) != len(R):
             raise InputError(f"each R at most once, got {list(R)}")
         self.R = R
-        if not (self.pck_threshold_mm > 0):
-            raise InputError(f"PCK threshold must be > 0 mm, got {self.pck_threshold_mm}")
+        if not (0 < self.pck_threshold_mm <= MM_MAX):
+            raise InputError(f"PCK threshold must lie in (0, {MM_MAX:g}] mm, got {self.pck_threshold_mm}")
         self.auc_thresholds_mm = tuple(float(t) for t in self.auc_thresholds_mm)
         if (
             not self.auc_thresholds_mm
-            or any(t < 0 for t in self.auc_thresholds_mm)
+            or any(not (0 <= t <= MM_MAX) for t in self.auc_thresholds_mm)
             or list(self.auc_thresholds_mm) != sorted(self.auc_thresholds_mm)
         ):
-            raise InputError("AUC thresholds must be a non-empty increasing list of values >= 0 mm")
+            raise InputError(f"AUC thresholds must be a non-empty increasing list of values in [0, {MM_MAX:g}] mm")
         if self.pck_frame not in PCK_FRAMES:
             raise InputError(f"pck_frame must be 'absolute' or 'root_relative', got '{self.pck_frame}'")
-        if not self.jdr_factor > 0:
-            raise InputError(f"JDR factor must be > 0, got {self.jdr_factor}")
-        if self.head_size_px is not None and not (self.head_size_px > 0):
-            raise param_error("{p:head_size_px} must be > 0 pixels, got {v}", v=self.head_size_px)
-        if not self.pcp_alpha > 0:
-            raise InputError(f"PCP alpha must be > 0, got {self.pcp_alpha}")
+        if not 0 < self.jdr_factor <= FACTOR_MAX:
+            raise InputError(f"JDR factor must lie in (0, {FACTOR_MAX:g}], got {self.jdr_factor}")
+        if self.head_size_px is not None and not (0 < self.head_size_px <= PX_MAX):
+            raise param_error("{p:head_size_px} must lie in (0, {m:g}] pixels, got {v}", m=PX_MAX, v=self.head_size_px)
+        if not 0 < self.pcp_alpha <= FACTOR_MAX:
+            raise InputError(f"PCP alpha must lie in (0, {FACTOR_MAX:g}], got {self.pcp_alpha}")
         if self.by not in BY_CHOICES:
             raise param_error("{p:by} must be one of {c}, got '{v}'", c=", ".join(BY_CHOICES), v=self.by)
         if self.bone_reference not in BONE_REFERENCES:

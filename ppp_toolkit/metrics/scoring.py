@@ -33,6 +33,7 @@ import numpy as np
 from ..errors import DataError, InputError
 from ..sequences import ALL, sequence_ids, sequence_labels
 from ..skeleton import Skeleton
+from ..types import check_world_bound
 from . import jdr as _jdr
 from . import mpjpe as _mp
 from . import pcp as _pcp
@@ -129,12 +130,14 @@ def evaluate(
     F = len(X)
     if F == 0:
         raise InputError("prediction: no frames to score")
+    check_world_bound("prediction", "joints3d", X, skeleton.joint_names)
     if gt is not None:
         G = np.asarray(gt, dtype=float)
         if G.shape != X.shape:
             raise InputError(
                 f"ground truth has shape {G.shape} but the prediction has {X.shape} (frames F and joints J must match)"
             )
+        check_world_bound("ground truth", "joints3d", G, skeleton.joint_names)
         with np.errstate(invalid="ignore"):
             has_gt = np.isfinite(G).all(-1).any(-1)
         if not has_gt.any():

@@ -339,7 +339,11 @@ class RenderParams:
             per = _gib(4.0 * 17 * float(self.size) ** 2) if fin(self.size) else float("nan")
             raise InputError(
                 f"size: expected an integer in [{HEATMAP_SIZE_MIN}, {HEATMAP_SIZE_MAX}] cells, got {self.size!r}"
-                + (f" (that would need {per:.3g} GiB per frame and view for 17 heatmaps alone)" if fin(per) else "")
+                + (
+                    f" (that would need {per:.3g} GiB per frame and view for 17 heatmaps alone)"
+                    if fin(per) and self.size > HEATMAP_SIZE_MAX
+                    else ""
+                )
             )
         for name, lo, strict in (
             ("sigma", 0.0, True),

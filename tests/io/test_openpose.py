@@ -473,3 +473,15 @@ def test_same_folder_for_every_camera_refused(tmp_path):
     shutil.copytree(dirs[0], copy)
     with pytest.raises(InputError, match=r"copy_json: holds the same OpenPose files as .*cam01_json \(camera 1\)"):
         read_openpose([dirs[0], dirs[1], dirs[2], copy], toml)
+
+
+def test_scores_slightly_above_one_clipped_and_counted(tmp_path):
+    rig = ring_rig()
+    X = np.stack([body25b_pose((10.0 * f, 0, 0), seed=f) for f in range(2)])
+    uv = rig.project(X)
+    dirs = write_cam_dirs(tmp_path / "json", [[[uv[f, v]] for f in range(2)] for v in range(4)], score=1.04)
+    toml = tmp_path / "calib.toml"
+    write_toml(rig, toml)
+    p, info = read_openpose(dirs, toml, skeleton="native")
+    assert p.confidence.max() == 1.0
+    assert info["confidence_clipped"] == p.meta["confidence_clipped"] == 2 * 4 * 25

@@ -88,6 +88,6 @@ def test_library_messages_name_parameters(files):
         check_file(d / "self.json", thresholds({"mpjpe": 10}))
     # the CLI says the same with its flags
     r = runner.invoke(app, ["score", str(d / "pred.npz"), "--bone-ref", "gt"])
-    assert r.exit_code == 1 and "needs a ground truth (--gt)" in r.output
+    assert r.exit_code == 2 and "needs a ground truth (--gt)" in r.output
     r = runner.invoke(app, ["check", str(d / "self.json"), "--max-mpjpe", "10"])
     assert r.exit_code == 1 and "has no field 'mpjpe' (score with --gt)" in r.output

@@ -158,6 +158,8 @@ def test_make_heatmaps_bad_input(preds_file, tmp_path):
     write_arrays(nogt, a)
     out = tmp_path / "hm.npz"
     _assert_fails(["refine", "make-heatmaps", str(nogt), "--out", str(out)], out, "keypoints2d_gt")
-    _assert_fails(["refine", "make-heatmaps", str(p), "--out", str(out), "--size", "4"], out, "--size")
+    r = runner.invoke(app, ["refine", "make-heatmaps", str(p), "--out", str(out), "--size", "4"])
+    assert r.exit_code in (1, 2) and "--size" in r.output and "[8, 1024]" in r.output, r.output  # a usage error
+    assert not out.exists()
     bad = tmp_path / "hm.txt"
     _assert_fails(["refine", "make-heatmaps", str(p), "--out", str(bad)], bad, ".npz")
