@@ -391,7 +391,31 @@ def read_amc(path, asf: AsfSkeleton) -> AmcMotion:
         arr = np.empty((F, n))
         arr[frame_of[sel]] = vals[off[sel][:, None] + np.arange(n)]
         values[o] = arr
+        _check_amc_values(path, o, chans[o], arr, angle_unit, frame_numbers)
     return AmcMotion(str(path), frame_numbers, values, angle_unit)
+
+
+#: largest plausible |angle| of an AMC rotation channel, degrees (radians files: the same angle);
+#: translations are checked as world positions (``WORLD_BOUND_MM``) by ``import_mocap``
+ANGLE_BOUND_DEG = 1e5
+
+
+def _check_amc_values(path, bone, chans, arr, angle_unit, frame_numbers) -> None:
+    """Refuse non-finite values and rotations beyond :data:`ANGLE_BOUND_DEG`, naming the file,
+    the frame (as numbered in the file), the bone and the channel."""
+    if arr.size == 0:
+        return
+    bound = ANGLE_BOUND_DEG if angle_unit == "deg" else np.deg2rad(ANGLE_BOUND_DEG)
+    rot = np.array([c.startswith("r") for c in chans])
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(arr) | (rot[None, :] & (np.abs(arr) > bound))
+    if bad.any():
+        f, k = (int(x) for x in np.argwhere(bad)[0])
+        raise InputError(
+            f"{path}: frame {int(frame_numbers[f])}, bone '{bone}', channel {chans[k]}: value {arr[f, k]:g} is not "
+            f"plausible (rotations within +-{ANGLE_BOUND_DEG:g} degrees, finite values; {int(bad.sum())} such "
+            f"value(s); see data_specs/mocap.md)"
+        )
 
 
 # --------------------------------------------------------------------------- FK

@@ -462,3 +462,13 @@ def _two_joint_skeleton(tmp_path):
         json.dumps({"name": "s2", "joints": ["pelvis", "l_ankle"], "parents": {"pelvis": None, "l_ankle": "pelvis"}})
     )
     return sk
+
+
+def test_amc_corrupt_values_refused(tiny):
+    d, jm, _ = tiny
+    (d / "tiny_01.amc").write_text(TINY_AMC.replace("shin 90", "shin 1e30"))
+    with pytest.raises(InputError, match=r"tiny_01\.amc: frame 3, bone 'shin', channel rx: value 1e\+30"):
+        import_mocap([d], joint_map=str(jm), fps=120)
+    (d / "tiny_01.amc").write_text(TINY_AMC.replace("root 1 2 3", "root 1e30 2 3"))
+    with pytest.raises(InputError, match=r"key 'motion': frame 0, joint 0 \(pelvis\).*100000 mm"):
+        import_mocap([d], joint_map=str(jm), fps=120)
