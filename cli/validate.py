@@ -140,9 +140,11 @@ def validate(
 
 
 def _check_outputs(outs: dict, inputs, InputError) -> None:
-    """The suffix of each output, then the shared rule (not an input, not twice, writable)."""
+    """The shared rule (not an input, not twice, writable) and the suffix of each output."""
     from ppp_toolkit.io.paths import check_outputs
 
+    for flag, (path, _) in outs.items():  # an input is never overwritten, whatever its suffix
+        check_outputs({flag: path}, inputs)
     for flag, (path, sfx) in outs.items():
         if path is not None and path.suffix.lower() != sfx:
             raise InputError(f"{flag} {path}: expected a {sfx} file")

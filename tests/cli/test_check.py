@@ -94,7 +94,7 @@ def test_generic_field_thresholds(report):
 )
 def test_bad_thresholds_exit_1(report, args, msg):
     r = check(report, *args)
-    assert r.exit_code == 1, r.output
+    assert r.exit_code == (2 if msg == "expected R=VALUE" else 1), r.output  # a malformed value: usage error
     assert msg in r.output
 
 

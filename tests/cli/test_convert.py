@@ -71,9 +71,9 @@ def test_convert_bad_options(tmp_path):
     r = run("convert", "openpose", *dirs, "--rig", toml, "--out", tmp_path / "p.txt")
     assert r.exit_code == 1 and "unknown file format" in r.output
     r = run("convert", "openpose", *dirs, "--rig", toml, "--out", tmp_path / "p.npz", "--skeleton", "smpl24")
-    assert r.exit_code == 1 and "no mapping onto skeleton 'smpl24'" in r.output
+    assert r.exit_code == 2 and "no mapping onto skeleton 'smpl24'" in r.output
     r = run("convert", "openpose", *dirs, "--rig", toml, "--out", tmp_path / "p.npz", "--min-confidence", "2")
-    assert r.exit_code == 1 and "--min-confidence" in r.output
+    assert r.exit_code == 2 and "--min-confidence" in r.output
     r = run("convert", "openpose", *dirs, "--rig", tmp_path / "none.toml", "--out", tmp_path / "p.npz")
     assert r.exit_code == 1 and "no such file" in r.output
 

@@ -25,11 +25,11 @@ def test_demo_ht_beats_at_and_is_deterministic():
     assert [r["mpjpe_mm"] for r in a["rows"]] == [r["mpjpe_mm"] for r in b["rows"]]
 
 
-def test_demo_bad_arguments_exit_1():
+def test_demo_bad_arguments_exit_2():
     r = runner.invoke(app, ["demo", "--frames", "0"])
-    assert r.exit_code == 1 and "--frames" in r.output
+    assert r.exit_code == 2 and "--frames" in r.output
     r = runner.invoke(app, ["demo", "--views", "1"])
-    assert r.exit_code == 1 and "--views" in r.output
+    assert r.exit_code == 2 and "--views" in r.output
 
 
 def test_ring_rig_sees_the_synthetic_poses():

@@ -48,7 +48,7 @@ def test_export_errors(tmp_path):
     r = run("export", tmp_path / "p.npz", "--out", tmp_path / "p.xlsx")
     assert r.exit_code == 1 and "unknown output format" in r.output
     r = run("export", tmp_path / "p.npz", "--out", tmp_path / "p.trc", "--units", "inch")
-    assert r.exit_code == 1 and "--units" in r.output and not (tmp_path / "p.trc").exists()
+    assert r.exit_code == 2 and "--units" in r.output and not (tmp_path / "p.trc").exists()
     r = run("export", tmp_path / "missing.npz", "--out", tmp_path / "p.trc")
     assert r.exit_code == 1 and "no such file" in r.output
     (tmp_path / "bad.npz").write_bytes(b"junk")

@@ -158,7 +158,7 @@ def test_bad_input_exit_1_no_output(imported, tmp_path, args, match):
     opts = [a for a in args if a not in poses]
     out = tmp_path / "prior.h5"
     r = runner.invoke(app, ["fit-prior", *(poses or [str(imported[0])]), "--out", str(out), *opts])
-    assert r.exit_code == 1, r.output
+    assert r.exit_code == (2 if opts else 1), r.output  # an option's value: usage error; a file: exit 1
     assert match in r.output.replace("\n", " ")
     assert "Traceback" not in r.output
     assert not out.exists() and not list(tmp_path.glob(".prior*"))

@@ -93,9 +93,9 @@ def copy35(data, tmp_path):
     return d
 
 
-def _fails(args, out, *needles):
+def _fails(args, out, *needles, code=1):
     r = run(*args, "--out", out)
-    assert r.exit_code == 1, r.output
+    assert r.exit_code == code, r.output
     for n in needles:
         assert n in r.output, (n, r.output)
     assert "Traceback" not in r.output
@@ -184,7 +184,7 @@ def test_empty_folder(tmp_path):
 def test_bad_options(data, tmp_path):
     d = data / "cmu-asfamc" / "35"
     _fails([d], tmp_path / "o.csv", "unknown file format '.csv'")
-    _fails([d, "--units", "feet"], tmp_path / "o.h5", "unknown unit 'feet'")
-    _fails([d, "--fps", 0], tmp_path / "o.h5", "--fps must be > 0")
-    _fails([d, "--format", "c3d"], tmp_path / "o.h5", "format must be one of auto, asf, bvh")
+    _fails([d, "--units", "feet"], tmp_path / "o.h5", "unknown unit 'feet'", code=2)
+    _fails([d, "--fps", 0], tmp_path / "o.h5", "--fps must be > 0", code=2)
+    _fails([d, "--format", "c3d"], tmp_path / "o.h5", "format must be one of auto, asf, bvh", code=2)
     _fails([d, "--joint-map", "nope"], tmp_path / "o.h5", "not a built-in map (cmu-asf, cmu-bvh)")

@@ -114,7 +114,7 @@ def test_bad_input(reports, tmp_path):
     r = board(reports["small"], bad)
     assert r.exit_code == 1 and "not a ppp score report" in r.output
     r = board(reports["small"], "--sort", "speed")
-    assert r.exit_code == 1 and "unknown column 'speed'" in r.output
+    assert r.exit_code == 2 and "unknown column 'speed'" in r.output
     r = board(reports["small"], "--out", tmp_path / "b.txt")
     assert r.exit_code == 1 and ".md or .csv" in r.output
 

@@ -140,5 +140,5 @@ def test_demo_bad_inputs(demo, tmp_path):
         "--out",
         out,
     )
-    assert r.exit_code == 1  # the HT prior is h36m17
+    assert r.exit_code == 2  # the HT prior is h36m17: --skeleton native cannot go with --method ht
     assert not out.exists()

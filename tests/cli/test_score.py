@@ -129,10 +129,10 @@ def test_nan_frames_are_counted(s03, tmp_path):
 
 
 # --------------------------------------------------------------------------- bad input: exit 1, one line, no output
-def _bad(args, match, tmp_path):
+def _bad(args, match, tmp_path, code=1):
     js = tmp_path / "out.json"
     r = score(*args, "--json", js)
-    assert r.exit_code == 1, r.output
+    assert r.exit_code == code, r.output
     assert match in r.output, r.output
     assert "Traceback" not in r.output
     assert not js.exists()
@@ -181,7 +181,7 @@ def test_prior_without_occupancy(s03, tmp_path):
 
 @pytest.mark.parametrize("R", ["0", "-0.1"])
 def test_bad_R(s03, tmp_path, R):
-    _bad([s03, "--R", R], "R must be a number > 0", tmp_path)
+    _bad([s03, "--R", R], "R must be a number > 0", tmp_path, code=2)
 
 
 def test_gt_that_is_neither(s03, tmp_path):

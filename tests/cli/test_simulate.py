@@ -115,7 +115,8 @@ def test_bad_input_exit_1_no_output(s35, h36m, tmp_path, extra, match):
     extra = [str(bad) if x == "BAD" else x for x in extra]
     out = tmp_path / "pred.npz"
     r = runner.invoke(app, ["simulate", str(s35), "--rig", str(h36m), "--out", str(out)] + extra)
-    assert r.exit_code == 1, r.output
+    usage = extra[0] in ("--up",) or extra[1] in ("nonexistent-preset", "1")  # option values: exit 2
+    assert r.exit_code == (2 if usage else 1), r.output
     assert match in r.output
     assert "Traceback" not in r.output
     assert not out.exists() and not list(tmp_path.glob(".pred*"))

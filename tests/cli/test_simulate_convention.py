@@ -161,7 +161,7 @@ def test_bad_convention_exit_1_one_line_no_output(s35, h36m, tmp_path, content, 
     before = {p: p.read_bytes() for p in (s35, f) if p.exists()}
     out = tmp_path / "pred.npz"
     r = _sim(s35, h36m, out, "--convention", arg)
-    assert r.exit_code == 1, r.output
+    assert r.exit_code == (2 if content == "NAME" else 1), r.output  # an unknown name is a usage error
     assert match in r.output, r.output
     assert "Traceback" not in r.output
     assert len(r.output.strip().splitlines()) == 1, r.output

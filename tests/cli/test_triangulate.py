@@ -158,9 +158,9 @@ def test_threads_and_numpy_backend(setup, tmp_path):
     np.testing.assert_allclose(a.joints3d, c.joints3d, atol=1e-6)
 
 
-def _fails(args, match):
+def _fails(args, match, code=1):
     r = runner.invoke(app, args)
-    assert r.exit_code == 1, r.output
+    assert r.exit_code == code, r.output
     assert match in r.output, r.output
 
 
@@ -168,15 +168,15 @@ def test_bad_inputs(setup, tmp_path, data):
     pred = str(setup["preds"]["typical"])
     out = tmp_path / "bad.npz"
     base = ["triangulate", pred, "--out", str(out), "--prior", str(setup["prior"])]
-    _fails(base + ["--lambdas", "1,2"], "one λ per hop")
-    _fails(base + ["--hops", "0,1", "--lambdas", "1,2,3"], "one λ per hop")
+    _fails(base + ["--lambdas", "1,2"], "one λ per hop", code=2)
+    _fails(base + ["--hops", "0,1", "--lambdas", "1,2,3"], "one λ per hop", code=2)
     r = runner.invoke(app, base + ["--method", "xyz"])  # a usage error (exit 2) listing the registry's methods
     assert r.exit_code == 2 and all(f"'{m}'" in r.output for m in ("lt", "at", "ht"))
-    _fails(base + ["--min-views", "9"], "--min-views: 9 exceeds")  # the library's parameter shown as its flag
-    _fails(base + ["--up", "sideways"], "--up")
+    _fails(base + ["--min-views", "9"], "--min-views: 9 exceeds", code=2)  # the library's parameter shown as its flag
+    _fails(base + ["--up", "sideways"], "--up", code=2)
     r = runner.invoke(app, base + ["--backend", "gpu"])  # a usage error listing the choices
     assert r.exit_code == 2 and "'numba'" in r.output and "'numpy'" in r.output
-    _fails(base + ["--threads", "-2"], "--threads: expected >= 0")
+    _fails(base + ["--threads", "-2"], "--threads: expected >= 0", code=2)
     pr = read_predictions(pred)
     # fewer than 2 cameras
     one = tmp_path / "one.npz"

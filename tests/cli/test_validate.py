@@ -170,11 +170,11 @@ def test_bad_method_spec(pred_files, tmp_path):
 
 
 def test_bad_min_confidence(pred_files, tmp_path):
-    _bad([pred_files[0], "--min-confidence", 2], "--min-confidence: expected a value in [0, 1]", tmp_path)
+    _bad([pred_files[0], "--min-confidence", 2], "--min-confidence: expected a value in [0, 1]", tmp_path, code=2)
 
 
 def test_min_views_too_large(pred_files, tmp_path, monkeypatch):
     from ppp_toolkit.triangulation import kernels
 
     monkeypatch.setattr(kernels, "cache_ready", lambda: False)  # a first run: the error still comes alone
-    _bad([pred_files[0], "--min-views", 4], "--min-views: 4 exceeds the V - 1 = 3", tmp_path)
+    _bad([pred_files[0], "--min-views", 4], "--min-views: 4 exceeds the V - 1 = 3", tmp_path, code=2)
