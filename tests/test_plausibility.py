@@ -247,3 +247,21 @@ def test_empty_model_file_is_one_line_error(tmp_path):
     p.write_bytes(b"")
     with pytest.raises(InputError, match=r"empty\.pt: not a ppp refine model file"):
         load_model(p)
+
+
+def test_prior_hop_with_corrupt_mean_refused():
+    from ppp_toolkit.priors.bundle import HopPCA
+
+    d = {
+        "mean": np.zeros(6),
+        "components": np.eye(6)[:2],
+        "explained_variance": np.ones(2),
+        "explained_variance_ratio": np.full(2, 0.5),
+        "total_variance": 2.0,
+        "n_samples": 10,
+    }
+    HopPCA.from_arrays(0, d)
+    with pytest.raises(InputError, match=r"hop 0: mean has a value of 1e\+30 mm, beyond the physical bound"):
+        HopPCA.from_arrays(0, dict(d, mean=np.array([0, 0, 1e30, 0, 0, 0.0])))
+    with pytest.raises(InputError, match=r"hop 0: components has NaN"):
+        HopPCA.from_arrays(0, dict(d, components=np.full((2, 6), np.nan)))

@@ -111,6 +111,19 @@ class HopPCA:
         for key in ("explained_variance", "explained_variance_ratio"):
             if getattr(h, key).shape != (D,):
                 raise InputError(f"hop {hop}: expected {key} of shape ({D},), got {getattr(h, key).shape}")
+        for key in ("mean", "components", "explained_variance", "explained_variance_ratio"):
+            if not np.all(np.isfinite(getattr(h, key))):
+                raise InputError(f"hop {hop}: {key} has NaN or infinite values")
+        if not np.isfinite(h.total_variance) or h.total_variance < 0:
+            raise InputError(f"hop {hop}: total_variance must be a finite value >= 0, got {h.total_variance}")
+        from ..types import WORLD_BOUND_MM
+
+        big = float(np.abs(h.mean).max()) if h.mean.size else 0.0
+        if big > WORLD_BOUND_MM:  # features are mm (joints / bones): a fit on corrupt poses
+            raise InputError(
+                f"hop {hop}: mean has a value of {big:.3g} mm, beyond the physical bound {WORLD_BOUND_MM:g} mm "
+                "(was the prior fitted on corrupt poses?)"
+            )
         return h
 
 
