@@ -121,6 +121,17 @@ def guard(flags: dict | None = None):
         die(_escape(_os_message(e)), 1)
     except KeyboardInterrupt:
         die("interrupted", 130)
+    except Exception as e:  # noqa: BLE001 (last resort: a bug, shown as one line; --debug shows the traceback)
+        if STATE["debug"]:
+            raise
+        text = "; ".join(x.strip() for x in user_path_text(e).splitlines() if x.strip())
+        die(_escape(f"unexpected error ({type(e).__name__}: {text}); rerun with --debug for the traceback"), 1)
+
+
+def user_path_text(e: BaseException) -> str:
+    from ppp_toolkit.io.atomic import user_path
+
+    return user_path(str(e))
 
 
 def guarded(fn):

@@ -20,6 +20,10 @@ def demo(
 ):
     """Run LT / AT / HT on synthetic poses from the shipped prior and print MPJPE, PA-MPJPE, PPP@0.2, f/s."""
     with guard():
+        if seed < 0:
+            from ppp_toolkit.errors import InputError
+
+            raise InputError(f"--seed: expected an integer >= 0, got {seed}")
         from ppp_toolkit.demo import run_demo
         from ppp_toolkit.triangulation.kernels import cache_ready
 

@@ -198,6 +198,9 @@ def train_cmd(
     from ppp_toolkit.errors import InputError
     from ppp_toolkit.io.paths import check_input_files, check_outputs
 
+    for flag, v in (("--seed", seed), ("--beta-pj", beta_pj), ("--beta-bl", beta_bl), ("--beta-ja", beta_ja)):
+        if v < 0:
+            raise InputError(f"{flag}: expected a value >= 0, got {v:g}")
     _check_out(out, (".pt",), "model file")
     if checkpoint is not None:
         _check_out(checkpoint, (".pt",), "checkpoint")

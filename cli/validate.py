@@ -105,6 +105,8 @@ def validate(
         from ppp_toolkit.io.store import provenance
         from ppp_toolkit.validate import DEFAULT_METHODS, check_inputs, held_out_reprojection, parse_method_specs
 
+        if not fps > 0:
+            raise InputError(f"--fps: expected a frame rate > 0, got {fps:g}")
         specs = parse_method_specs(method or list(DEFAULT_METHODS))
         lam = parse_float_list(lambdas, "--lambdas")
         inputs = [*preds, *([rig] if rig is not None else []), *([prior] if prior is not None else [])]

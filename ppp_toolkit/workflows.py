@@ -89,6 +89,8 @@ def triangulate_file(
     units = units or ("m" if fmt == "trc" else "mm")
     if units not in ("mm", "m"):
         raise InputError(f"units: expected mm or m, got '{units}'")
+    if not (np.isfinite(fps) and fps > 0):
+        raise InputError(f"fps: expected a frame rate > 0, got {fps:g}")
     p = load_predictions_any(paths, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps)
     if int(smooth_order) != smooth_order or smooth_order < 1:
         raise InputError(f"smooth_order: expected an integer >= 1, got {smooth_order}")

@@ -463,3 +463,56 @@ def test_readme_exit_codes_table():
     text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     table = text[text.index("## Exit codes") :].split("\n\n")[1]
     assert "| 130 |" in table and "| 2 |" in table
+
+
+# ---------------------------------------------------------------- every numeric option of every command: -1 is a usage error
+#: a valid command line per command (the option under test is appended)
+VALID = {
+    ("import-mocap",): "import-mocap m.bvh --out o.h5",
+    ("fit-prior",): "fit-prior poses.h5 --out o.h5",
+    ("simulate",): f"simulate poses.h5 {SIM}",
+    ("triangulate",): "triangulate pred.npz --out t.npz --method at --backend numpy",
+    ("convert", "openpose"): f"convert openpose op/cam01_json op/cam02_json {CONV}",
+    ("export",): "export p3.npz --out o.trc",
+    ("plot",): "plot p3.npz --out pics",
+    ("score",): f"score p3.npz {SC}",
+    ("validate",): "validate pred.npz --method at --backend numpy",
+    ("refine", "make-heatmaps"): "refine make-heatmaps pred.npz --out h.npz",
+    ("refine", "train"): "refine train heat.npz --out m.pt",
+    ("refine", "apply"): "refine apply heat.npz --model random.pt --out r.npz",
+    ("demo",): "demo",
+}
+#: options where a negative number is meaningful
+NEGATIVE_OK: set = set()
+
+
+def _numeric_options():
+    import typer.main
+
+    group = typer.main.get_command(app)
+    out = []
+    for path, argv in VALID.items():
+        cmd = group
+        for name in path:
+            cmd = cmd.commands[name]
+        for p in cmd.params:
+            if getattr(p, "param_type_name", "") != "option" or not p.opts[0].startswith("--"):
+                continue
+            if p.opts[0] in NEGATIVE_OK or p.name in ("help",):
+                continue
+            ann = getattr(getattr(p, "type_descriptor", None), "annotation", None)
+            args = getattr(ann, "__args__", ()) or (ann,)
+            if int in args or float in args:
+                out.append(pytest.param(f"{argv} {p.opts[0]} -1".split(), id=f"{' '.join(path)} {p.opts[0]} -1"))
+    return out
+
+
+@pytest.mark.parametrize("argv", _numeric_options())
+def test_every_numeric_option_refuses_minus_one(work, argv, monkeypatch):
+    before = _snapshot(work)
+    monkeypatch.chdir(work)
+    r = runner.invoke(app, argv)
+    lines = _message_lines(r.output)
+    assert r.exit_code == 2, f"exit {r.exit_code}: {lines[:3]}"
+    assert len(lines) == 1 and "Traceback" not in r.output, r.output
+    assert _snapshot(work) == before
