@@ -516,3 +516,54 @@ def test_every_numeric_option_refuses_minus_one(work, argv, monkeypatch):
     assert r.exit_code == 2, f"exit {r.exit_code}: {lines[:3]}"
     assert len(lines) == 1 and "Traceback" not in r.output, r.output
     assert _snapshot(work) == before
+
+
+# ---------------------------------------------------------------- the shared mechanisms, directly
+def test_oserror_names_the_users_path_not_the_temp_file(work, monkeypatch):
+    """A writer's error that names the hidden temporary file (h5py's style) shows the target."""
+    from ppp_toolkit.io import formats
+
+    def fail(path, *a, **k):
+        from ppp_toolkit.io.atomic import atomic_path
+
+        with atomic_path(path) as tmp:
+            raise OSError(f"Unable to create file (unable to open file: name = '{tmp}', errno = 13)")
+
+    monkeypatch.setattr(formats, "write_predictions", fail)
+    monkeypatch.chdir(work)
+    before = _snapshot(work)
+    r = runner.invoke(app, ["simulate", "poses.h5", "--rig", "rig.json", "--out", "sub/im.h5"])
+    assert r.exit_code == 1, r.output
+    (line,) = _message_lines(r.output)
+    assert "sub/im.h5" in line and ".im.h5." not in line, line
+    assert _snapshot(work) == before  # no temp file, no 'sub' folder
+
+
+def test_check_outputs_hard_link_and_twice(tmp_path):
+    from ppp_toolkit.errors import InputError
+    from ppp_toolkit.io.paths import check_outputs
+
+    a = tmp_path / "a.npz"
+    a.write_bytes(b"x")
+    os.link(a, tmp_path / "hard.npz")
+    with pytest.raises(InputError, match=r"^out .*hard.npz is also an input; choose another path$"):
+        check_outputs({"out": tmp_path / "hard.npz"}, [a])
+    with pytest.raises(InputError, match="is also the json_out output"):
+        check_outputs({"json_out": tmp_path / "r.json", "csv_out": tmp_path / "." / "r.json"}, [a])
+    check_outputs({"out": tmp_path / "new" / "deeper" / "b.npz", "none": None}, [a])  # fine: folders are created
+
+
+def test_atomic_group_all_or_none(tmp_path):
+    from ppp_toolkit.io.atomic import atomic_group, atomic_write_text
+
+    (tmp_path / "old.txt").write_text("old")
+    with pytest.raises(RuntimeError), atomic_group():
+        atomic_write_text(tmp_path / "old.txt", "new")
+        atomic_write_text(tmp_path / "d" / "b.txt", "b")
+        raise RuntimeError
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.txt"] and (tmp_path / "old.txt").read_text() == "old"
+    with atomic_group():
+        atomic_write_text(tmp_path / "old.txt", "new")
+        atomic_write_text(tmp_path / "d" / "b.txt", "b")
+        assert (tmp_path / "old.txt").read_text() == "old"  # committed only at the end
+    assert (tmp_path / "old.txt").read_text() == "new" and (tmp_path / "d" / "b.txt").read_text() == "b"
