@@ -110,6 +110,9 @@ def validate(
         specs = parse_method_specs(method or list(DEFAULT_METHODS))
         lam = parse_float_list(lambdas, "--lambdas")
         inputs = [*preds, *([rig] if rig is not None else []), *([prior] if prior is not None else [])]
+        from ppp_toolkit.io.paths import check_input_files
+
+        check_input_files({"rig": rig, "prior": prior})
         _check_outputs({"--json": (json_out, ".json"), "--csv": (csv_out, ".csv")}, inputs, InputError)
         p = load_predictions_any(preds, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps)
         kw = dict(prior=prior, lambdas=lam, min_views=min_views, threads=threads, backend=backend)

@@ -78,13 +78,15 @@ def triangulate_file(
     """
     from .io.export import format_from_path, write_poses_as
     from .io.openpose import load_predictions_any
-    from .io.paths import check_outputs
+    from .io.paths import check_input_files, check_outputs
     from .io.store import provenance
 
     cfg = config if config is not None else TriangulationConfig()
     paths = [Path(p) for p in (inputs if isinstance(inputs, (list, tuple)) else [inputs])]
     out = Path(out)
-    check_outputs({"out": out}, [*paths, rig, prior if isinstance(prior, (str, Path)) else None])
+    prior_path = prior if isinstance(prior, (str, Path)) else None
+    check_input_files({"rig": rig, "prior": prior_path})
+    check_outputs({"out": out}, [*paths, rig, prior_path])
     fmt = format_from_path(out, fmt)
     units = units or ("m" if fmt == "trc" else "mm")
     if units not in ("mm", "m"):
