@@ -53,6 +53,18 @@ def _named(values, what):
     return out
 
 
+def _share(flag: str, v: float) -> None:
+    """A share threshold above 1 is a percentage typed by mistake (the report stores shares)."""
+    from ppp_toolkit.errors import InputError
+
+    if v > 1:
+        raise InputError(
+            f"{flag}: {v:g} is not a share in 0..1 (the report stores shares); did you mean {v / 100:.2f}?"
+        )
+    if v < 0:
+        raise InputError(f"{flag}: a share in 0..1, got {v:g}")
+
+
 def _param(m) -> str:
     return m.flag.lstrip("-").replace("-", "_")
 
@@ -82,6 +94,15 @@ def check(report: Path, max_field=None, min_field=None, **limits):
             v = limits.get(_param(m))
             if v is not None:
                 given[m.key] = _pairs(v, m.flag) if m.per_r else v
+                if m.percent:
+                    for x in [b for _, b in given[m.key]] if m.per_r else [v]:
+                        _share(m.flag, x)
+        from ppp_toolkit.metrics.registry import percent_field
+
+        for flag, pairs in (("--max", _named(max_field, "--max")), ("--min", _named(min_field, "--min"))):
+            for field, x in pairs:
+                if percent_field(field):
+                    _share(f"{flag} {field}", x)
         th = thresholds(given, _named(max_field, "--max"), _named(min_field, "--min"))
         results = check_file(report, th)
         t = Table(title=f"ppp check — {report}")
