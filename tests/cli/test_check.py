@@ -70,7 +70,7 @@ def test_all_hold(report):
 
 def test_one_fails_exit_3(report):
     o = overall(report)
-    r = check(report, "--max-mpjpe", 25, "--min-ppp", "0.2=1.01")
+    r = check(report, "--max-mpjpe", 25, "--min-ppp", "0.2=1")
     assert r.exit_code == 3, r.output
     assert "FAIL" in r.output and "1 of 2 threshold(s) failed" in r.output
     assert f"got {o['ppp@0.2']:.4g}" in r.output
