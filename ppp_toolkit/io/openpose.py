@@ -505,6 +505,11 @@ def load_predictions_any(
     options are ignored); one or more folders need ``rig`` (the calibration) and are read
     with :func:`read_openpose`.
     """
+    # option ranges first (before any file is read), whatever the input kind
+    if not (0.0 <= float(min_confidence) <= 1.0):
+        raise InputError(f"--min-confidence must lie in [0, 1], got {min_confidence}")
+    if not (np.isfinite(float(fps)) and float(fps) > 0):
+        raise InputError(f"--fps must be > 0, got {fps}")
     ps = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
     if not ps:
         raise InputError("no predictions given (a predictions file or one JSON folder per camera)")
