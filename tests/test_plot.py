@@ -158,7 +158,7 @@ def test_cli_plot_errors(tmp_path):
     r = runner.invoke(app, ["plot", str(tmp_path / "p.npz"), "--frames", "0:99:50", "--out", str(out)])
     assert r.exit_code == 0  # a slice is clipped to the frames there are (here: frame 0)
     r = runner.invoke(app, ["plot", str(tmp_path / "p.npz"), "--frames", "7", "--out", str(out)])
-    assert r.exit_code == 1 and "out of range" in r.output
+    assert r.exit_code == 2 and "out of range" in r.output  # an option value out of range: a usage error
     (tmp_path / "bad.json").write_text(json.dumps({"format": "other"}))
     r = runner.invoke(app, ["plot", str(tmp_path / "p.npz"), "--report", str(tmp_path / "bad.json"), "--out", str(out)])
     assert r.exit_code == 1 and "not a ppp score report" in r.output
