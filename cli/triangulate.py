@@ -10,7 +10,7 @@ import typer
 from ppp_toolkit.triangulation.config import BACKENDS
 from ppp_toolkit.triangulation.methods import REGISTRY
 
-from .common import choices, console, guard, parse_float_list, parse_int_list
+from .common import choices, console, err_console, guard, parse_float_list, parse_int_list
 
 PROGRESS_MIN_FRAMES = 20000
 #: --method / --backend choices, from the method registry and the config (a wrong value is a usage error, exit 2)
@@ -200,6 +200,8 @@ def triangulate(
         finally:
             bar.stop()
         _summary(run.result, run.predictions, out)
+        for w in run.result.summary.get("warnings", []):
+            err_console.print(f"[bold yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
         sm = run.smooth
         if sm:
             console.print(

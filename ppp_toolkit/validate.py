@@ -364,6 +364,17 @@ def check_inputs(preds: Predictions, methods=DEFAULT_METHODS, min_confidence: fl
     return specs, kp, conf, mc
 
 
+#: triangulate() options that only a method with a prior takes (given to another they are refused)
+PRIOR_OPTIONS = ("lambdas", "hops", "dims")
+
+
+def _method_kwargs(name: str, kw: dict) -> dict:
+    """``kw`` for method ``name``: the prior's options only for a method that needs a prior."""
+    if _get_method(name).needs_prior:
+        return kw
+    return {k: v for k, v in kw.items() if k not in PRIOR_OPTIONS}
+
+
 def held_out_reprojection(
     preds: Predictions, methods=DEFAULT_METHODS, min_confidence: float = 0.0, **triangulate_kwargs
 ) -> HeldOutResult:
@@ -431,7 +442,7 @@ def held_out_reprojection(
             if not _usable(sub.keypoints2d, sub.confidence, s.name == "lt").any():
                 continue  # nothing left to triangulate without v: every point of v stays unevaluated
             t0 = time.perf_counter()
-            res = triangulate(sub, method=s.name, robust=s.robust, **kw)
+            res = triangulate(sub, method=s.name, robust=s.robust, **_method_kwargs(s.name, kw))
             seconds[s.label] += time.perf_counter() - t0
             if run_params[s.label] is None:
                 run_params[s.label] = _jsonable(res.params)
