@@ -122,6 +122,16 @@ def check_confidence(path, conf, kp) -> np.ndarray:
     return np.where(missing | np.isnan(conf), 0.0, conf)
 
 
+def beyond_world_bound(X, bound: float = WORLD_BOUND_MM) -> np.ndarray:
+    """``(..., J)`` bool: points of ``X (..., J, 3)`` (mm) farther than ``bound`` from the origin."""
+    X = np.asarray(X, dtype=float)
+    with np.errstate(all="ignore"):
+        far = np.abs(X).max(-1) > bound  # cheap test first (|x|_inf <= |x|_2)
+        if far.any():
+            far &= np.sqrt((X * X).sum(-1)) > bound
+    return far
+
+
 def check_world_bound(path, key, X, joint_names=None, bound: float = WORLD_BOUND_MM, units: str = "mm") -> None:
     """Refuse 3D points ``X (..., J, 3)`` (mm) farther than ``bound`` from the origin (NaN ignored):
     :class:`InputError` naming the file, the key, the first such frame and joint and the bound."""

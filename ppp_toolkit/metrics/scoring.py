@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import DataError, InputError
 from ..sequences import ALL, sequence_ids, sequence_labels
 from ..skeleton import Skeleton
-from ..types import check_world_bound
+from ..types import beyond_world_bound, check_world_bound
 from . import jdr as _jdr
 from . import mpjpe as _mp
 from . import pcp as _pcp
@@ -130,7 +130,11 @@ def evaluate(
     F = len(X)
     if F == 0:
         raise InputError("prediction: no frames to score")
-    check_world_bound("prediction", "joints3d", X, skeleton.joint_names)
+    # an estimated joint beyond the physical bound is a failed estimate, not data: scored as
+    # missing (a NaN joint, counted) so that it cannot poison the means; files are refused on read
+    far = beyond_world_bound(X)
+    if far.any():
+        X = np.where(far[..., None], np.nan, X)
     if gt is not None:
         G = np.asarray(gt, dtype=float)
         if G.shape != X.shape:

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DataError, InputError
-from ..types import Predictions
+from ..types import WORLD_BOUND_MM, Predictions, beyond_world_bound
 from ..up import rig_up
 from . import calibrate as _cal
 from . import dlt as _dlt
@@ -330,9 +330,21 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
         if progress is not None:
             progress(c1, F)
 
+    # a joint triangulated beyond the physical world bound (degenerate rays) is not a result:
+    # NaN, counted (every file we write must be readable by read_poses)
+    beyond = beyond_world_bound(out.poses)
+    n_beyond = int(beyond.sum())
+    if n_beyond:
+        out.poses[beyond] = np.nan
+        out.filled[beyond] = False
     seconds = time.perf_counter() - t_start
     summary = _summary(out, preds, spec.name, seconds, backend, cfg.backend, n_threads)
+    summary["beyond_world_bound_joints"] = n_beyond
     warnings = []
+    if n_beyond:
+        warnings.append(
+            f"{n_beyond} joint(s) triangulated beyond {WORLD_BOUND_MM:g} mm from the origin (degenerate rays): left NaN"
+        )
     if n_far:
         summary["far_outside_image_points"] = n_far
         warnings.append(

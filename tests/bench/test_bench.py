@@ -252,7 +252,7 @@ def test_aniposelib_optim_points_runs(ctx):
 # ----------------------------------------------------------------------------- CLI
 def test_cli_rejects_unknown_part(tmp_path):
     r = CliRunner().invoke(app, ["bench", "--only", "tables,bogus", "--out", str(tmp_path)])
-    assert r.exit_code == 1
+    assert r.exit_code == 2  # an option value out of range: a usage error
     assert "--only" in r.output
     assert not any(tmp_path.iterdir())
 

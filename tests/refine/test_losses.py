@@ -30,7 +30,9 @@ def test_angle_features_match_numpy_on_real_motion(bench01):
     for Xi in (X, X + rng.normal(0, 30, X.shape)):  # real poses and noisy ones
         ref = angle_features(joint_angles(Xi, pred.skeleton))
         got = AngleFeatures(pred.skeleton)(torch.tensor(Xi)).numpy()
-        np.testing.assert_allclose(got, ref, atol=1e-9)
+        # 1e-7: at a degenerate angle (a bone along the polar axis) sin θ = sqrt(tiny) turns
+        # 1e-16 of rounding into ~1.5e-8 (seen on one of 1296 features)
+        np.testing.assert_allclose(got, ref, atol=1e-7)
 
 
 def test_angle_features_gradcheck(bench01):
