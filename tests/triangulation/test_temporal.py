@@ -241,4 +241,6 @@ def test_cli_smooth_option(small_preds, tmp_path):
     r = runner.invoke(
         app, ["triangulate", str(path), "--out", str(tmp_path / "bad.npz"), "--method", "at", "--smooth", "20"]
     )
-    assert r.exit_code == 2 and "cutoff" in r.output  # --smooth out of range: a usage error and not (tmp_path / "bad.npz").exists()
+    assert (
+        r.exit_code == 2 and "cutoff" in r.output
+    )  # --smooth out of range: a usage error and not (tmp_path / "bad.npz").exists()
