@@ -263,23 +263,6 @@ class SolveStats:
     check: bool = False
 
 
-def _block_mv(A6, p):
-    """Block-diagonal product: ``A6 (6, J, Fb)``, ``p (3, J, Fb)`` -> ``(3, J, Fb)``."""
-    a, b, c, d, e, f = A6
-    p0, p1, p2 = p
-    out = np.empty_like(p)
-    np.multiply(a, p0, out=out[0])
-    out[0] += b * p1
-    out[0] += c * p2
-    np.multiply(b, p0, out=out[1])
-    out[1] += d * p1
-    out[1] += e * p2
-    np.multiply(c, p0, out=out[2])
-    out[2] += e * p1
-    out[2] += f * p2
-    return out
-
-
 _SYM = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 _FULL = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])  # 6 unique entries -> full 3×3
 
