@@ -153,11 +153,6 @@ def triangulate_file(
     return TriangulateRun(res, p, poses, out, fmt, units, sm_meta)
 
 
-def smooth_summary(run: TriangulateRun) -> dict:
-    """The numbers a caller reports about ``--smooth`` (empty when off)."""
-    return dict(run.smooth)
-
-
 def triangulate_points(
     points: np.ndarray,
     cameras,

@@ -86,12 +86,13 @@ class HolisticModel:
     beta: float = 0.0
 
     def q_for(self, mean_pose: np.ndarray) -> np.ndarray:
-        """``q (n,)`` (joint-major) of the same model with every hop's mean replaced by the
-        features of ``mean_pose (J, 3)`` (canonical frame, root-relative, mm): ``P vec(Z̄)``
+        """``q (..., n)`` (joint-major) of the same model with every hop's mean replaced by the
+        features of ``mean_pose (..., J, 3)`` (canonical frame, root-relative, mm): ``P vec(Z̄)``
         (each hop's target ``c_s = H_s vec(Z̄)``, and ``H_s`` is translation-free for
-        ``rooting="self"``; for ``"at"`` ``Z̄`` must have its root at 0)."""
-        Z = np.asarray(mean_pose, float).reshape(-1)
-        return self.P @ Z
+        ``rooting="self"``; for ``"at"`` ``Z̄`` must have its root at 0).  One row per pose
+        of a batch (e.g. one per sequence)."""
+        Z = np.asarray(mean_pose, float)
+        return Z.reshape(Z.shape[:-2] + (-1,)) @ self.P.T
 
     @property
     def n(self) -> int:

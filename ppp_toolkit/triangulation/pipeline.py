@@ -523,8 +523,7 @@ def _first_pass(kp, conf, rig, seq_id, min_views, normalization, robust, scale_a
 
 def _adapted_prior(model, mu0, first, R_up, seq_id, seq_labels, adapt, min_frames):
     """The prior's right-hand side per sequence: ``{"qcm": (S, 3J) coordinate-major, "mu0":
-    (S, J, 3), "row": (F,) each frame's sequence, "adapted": (S,), "summary"}`` (also under the
-    names the compiled backend uses, ``qcm_table`` / ``mu0_table``)."""
+    (S, J, 3), "row": (F,) each frame's sequence, "adapted": (S,), "summary"}``."""
     sk = model.skeleton
     J = sk.n_joints
     S = len(seq_labels)
@@ -537,7 +536,7 @@ def _adapted_prior(model, mu0, first, R_up, seq_id, seq_labels, adapt, min_frame
         means, adapted, from_data = _cal.person_means(Z, ok, seq_id[first["sub"]], S, counts, mu0, min_frames)
     else:
         means, adapted, from_data = np.broadcast_to(mu0, (S, J, 3)).copy(), np.zeros(S, bool), np.zeros((S, J), bool)
-    q = np.where(adapted[:, None], means.reshape(S, -1) @ model.P.T, model.q[None, :])  # q_for(Z̄) = P vec(Z̄)
+    q = np.where(adapted[:, None], model.q_for(means), model.q[None, :])
     qcm = np.ascontiguousarray(q[:, perm])
     summary = {
         "enabled": bool(adapt),
@@ -555,8 +554,6 @@ def _adapted_prior(model, mu0, first, R_up, seq_id, seq_labels, adapt, min_frame
     return {
         "qcm": qcm,
         "mu0": means,
-        "qcm_table": qcm,
-        "mu0_table": means,
         "row": seq_id,
         "adapted": adapted,
         "summary": summary,

@@ -98,9 +98,9 @@ class NumbaBackend:
             J = model.skeleton.n_joints
             self.P = np.ascontiguousarray(cm["P"])
             self.Pblk = np.ascontiguousarray(_ht._pblocks(cm["P"], J))
-            self.qtab = np.ascontiguousarray(calib["qcm_table"], dtype=float)  # (S, 3J)
+            self.qtab = np.ascontiguousarray(calib["qcm"], dtype=float)  # (S, 3J)
             self.Proot = np.ascontiguousarray(cm["Proot"].reshape(3 * J, 3))
-            self.mu0tab = np.ascontiguousarray(calib["mu0_table"], dtype=float)  # (S, J, 3)
+            self.mu0tab = np.ascontiguousarray(calib["mu0"], dtype=float)  # (S, J, 3)
             self.row = np.ascontiguousarray(calib["row"], dtype=np.int64)  # (F,)
         self.yaw = yaw
         self.conf_gain = float(np.sqrt(p.conf_gain2))  # confidences are multiplied by this (HT's data-term scale)
