@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import contextlib
 import functools
+from pathlib import Path
+from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
@@ -143,6 +145,34 @@ def guarded(fn):
             return fn(*a, **k)
 
     return wrapper
+
+
+# options shared by the commands that read predictions (triangulate, validate): one definition each
+PriorOption = Annotated[
+    Optional[Path],
+    typer.Option("--prior", help="Prior bundle (.h5) for HT (default: the prior shipped with the package)."),
+]
+RigOption = Annotated[
+    Optional[Path],
+    typer.Option("--rig", help="JSON folders only: calibration TOML (anipose/Pose2Sim), cameras in folder order."),
+]
+KeypointsOption = Annotated[
+    str,
+    typer.Option(
+        "--keypoints", help="JSON folders only: detector layout body25b, body25, coco17, halpe26 or a layout JSON."
+    ),
+]
+SkeletonOption = Annotated[
+    str,
+    typer.Option("--skeleton", help="JSON folders only: h36m17 (needed by HT) or native (the detector's joints)."),
+]
+FpsOption = Annotated[float, typer.Option("--fps", help="JSON folders only: frame rate of the recording.")]
+ThreadsOption = Annotated[
+    int,
+    typer.Option(
+        "--threads", help="CPU threads of the compiled kernels (0 = every core); the result does not depend on it."
+    ),
+]
 
 
 def choices(name: str, values) -> type:

@@ -10,7 +10,20 @@ import typer
 from ppp_toolkit.triangulation.config import BACKENDS
 from ppp_toolkit.triangulation.methods import REGISTRY
 
-from .common import choices, console, err_console, guard, parse_float_list, parse_int_list
+from .common import (
+    FpsOption,
+    KeypointsOption,
+    PriorOption,
+    RigOption,
+    SkeletonOption,
+    ThreadsOption,
+    choices,
+    console,
+    err_console,
+    guard,
+    parse_float_list,
+    parse_int_list,
+)
 
 PROGRESS_MIN_FRAMES = 20000
 #: --method / --backend choices, from the method registry and the config (a wrong value is a usage error, exit 2)
@@ -30,10 +43,7 @@ def triangulate(
         Path, typer.Option("--out", "-o", help="Output poses file: .npz or .h5 (or .trc / .csv, see --format).")
     ],
     method: Annotated[MethodChoice, typer.Option("--method", help=METHOD_HELP + ".")] = "ht",
-    prior: Annotated[
-        Optional[Path],
-        typer.Option("--prior", help="Prior bundle (.h5) for HT (default: the prior shipped with the package)."),
-    ] = None,
+    prior: PriorOption = None,
     lambdas: Annotated[
         Optional[str],
         typer.Option(
@@ -111,21 +121,10 @@ def triangulate(
             "--format", help="Output format: npz, h5, trc (OpenSim) or csv (tidy); default from the suffix of --out."
         ),
     ] = None,
-    rig: Annotated[
-        Optional[Path],
-        typer.Option("--rig", help="JSON folders only: calibration TOML (anipose/Pose2Sim), cameras in folder order."),
-    ] = None,
-    keypoints: Annotated[
-        str,
-        typer.Option(
-            "--keypoints", help="JSON folders only: detector layout body25b, body25, coco17, halpe26 or a layout JSON."
-        ),
-    ] = "body25b",
-    skeleton: Annotated[
-        str,
-        typer.Option("--skeleton", help="JSON folders only: h36m17 (needed by HT) or native (the detector's joints)."),
-    ] = "h36m17",
-    fps: Annotated[float, typer.Option("--fps", help="JSON folders only: frame rate of the recording.")] = 30.0,
+    rig: RigOption = None,
+    keypoints: KeypointsOption = "body25b",
+    skeleton: SkeletonOption = "h36m17",
+    fps: FpsOption = 30.0,
     smooth: Annotated[
         float,
         typer.Option(
@@ -134,12 +133,7 @@ def triangulate(
         ),
     ] = 0.0,
     smooth_order: Annotated[int, typer.Option("--smooth-order", help="Order of the --smooth Butterworth filter.")] = 4,
-    threads: Annotated[
-        int,
-        typer.Option(
-            "--threads", help="CPU threads of the compiled kernels (0 = every core); the result does not depend on it."
-        ),
-    ] = 0,
+    threads: ThreadsOption = 0,
     backend: Annotated[
         BackendChoice,
         typer.Option(

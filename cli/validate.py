@@ -7,7 +7,17 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import console, guard, parse_float_list
+from .common import (
+    FpsOption,
+    KeypointsOption,
+    PriorOption,
+    RigOption,
+    SkeletonOption,
+    ThreadsOption,
+    console,
+    guard,
+    parse_float_list,
+)
 
 CSV_FIELDS = ("method", "camera", "joint", "n", "mean_px", "median_px", "filled")
 #: library parameter names -> the flags that set them (for error messages)
@@ -42,10 +52,7 @@ def validate(
             help="Method spec, repeatable: lt, at, at:robust, ht, ht:plain (NAME[:robust|:plain]; no variant = triangulate's default: AT plain, HT robust). Default: at and ht.",
         ),
     ] = None,
-    prior: Annotated[
-        Optional[Path],
-        typer.Option("--prior", help="Prior bundle (.h5) for HT (default: the prior shipped with the package)."),
-    ] = None,
+    prior: PriorOption = None,
     lambdas: Annotated[
         Optional[str],
         typer.Option(
@@ -73,27 +80,11 @@ def validate(
         Optional[Path],
         typer.Option("--csv", help="Write one row per (method, camera, joint), plus COMBINED rows (CSV)."),
     ] = None,
-    rig: Annotated[
-        Optional[Path],
-        typer.Option("--rig", help="JSON folders only: calibration TOML (anipose/Pose2Sim), cameras in folder order."),
-    ] = None,
-    keypoints: Annotated[
-        str,
-        typer.Option(
-            "--keypoints", help="JSON folders only: detector layout body25b, body25, coco17, halpe26 or a layout JSON."
-        ),
-    ] = "body25b",
-    skeleton: Annotated[
-        str,
-        typer.Option("--skeleton", help="JSON folders only: h36m17 (needed by HT) or native (the detector's joints)."),
-    ] = "h36m17",
-    fps: Annotated[float, typer.Option("--fps", help="JSON folders only: frame rate of the recording.")] = 30.0,
-    threads: Annotated[
-        int,
-        typer.Option(
-            "--threads", help="CPU threads of the compiled kernels (0 = every core); the result does not depend on it."
-        ),
-    ] = 0,
+    rig: RigOption = None,
+    keypoints: KeypointsOption = "body25b",
+    skeleton: SkeletonOption = "h36m17",
+    fps: FpsOption = 30.0,
+    threads: ThreadsOption = 0,
     backend: Annotated[
         str, typer.Option("--backend", help="numba (compiled kernels, default) or numpy (the vectorised reference).")
     ] = "numba",
