@@ -100,6 +100,16 @@ def _os_message(e: BaseException) -> str:
     return text[0] if text else type(e).__name__
 
 
+def announce_compile(backend: str = "numba") -> None:
+    """Before a run whose compiled kernels are not in numba's disk cache yet, say so (one line,
+    printed, not a spinner: it must show in a log too)."""
+    if backend == "numba":
+        from ppp_toolkit.triangulation.kernels import cache_ready
+
+        if cache_ready() is False:
+            console.print("compiling the triangulation kernels (first run only, ~15 s) ...")
+
+
 @contextlib.contextmanager
 def guard(flags: dict | None = None):
     """Map library errors to a one-line message and an exit code.  ``flags`` maps library

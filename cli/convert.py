@@ -47,7 +47,7 @@ def openpose(
         float, typer.Option("--fps", help="Frame rate of the recording (OpenPose JSON does not store it).")
     ] = 30.0,
 ):
-    """Read OpenPose/AlphaPose-style JSON (one file per frame, `people[i].pose_keypoints_2d`)."""
+    """Read OpenPose/AlphaPose-style JSON (one file per frame, `people\\[i].pose_keypoints_2d`)."""
     with guard(flags={"keypoint layout": "--keypoints"}):
         from ppp_toolkit.io.formats import write_predictions
         from ppp_toolkit.io.openpose import read_openpose

@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from .common import console, guard
+from .common import announce_compile, console, guard
 
 
 def demo(
@@ -25,12 +25,9 @@ def demo(
 
             raise InputError(f"--seed: expected an integer >= 0, got {seed}")
         from ppp_toolkit.demo import run_demo
-        from ppp_toolkit.triangulation.kernels import cache_ready
 
-        msg = "simulating, triangulating and scoring ..."
-        if cache_ready() is False:
-            msg = "compiling the triangulation kernels (first run only, ~15 s), then " + msg
-        with console.status(msg):
+        announce_compile()
+        with console.status("simulating, triangulating and scoring ..."):
             out = run_demo(frames, seed, noise, views)
     t = Table(
         title=f"ppp demo: {out['frames']} synthetic frames (random walk in the default prior's PCA space), "

@@ -27,7 +27,7 @@ def fit_prior(
         Optional[str],
         typer.Option(
             "--lambdas",
-            help="Default holistic-triangulation weights per hop (default 0.3,0,0.03: tuned for the shipped prior, dimensionless).",
+            help="Default weights per hop of holistic triangulation (default 0.3,0,0.03: tuned for the shipped prior, dimensionless).",
         ),
     ] = None,
     skeleton: Annotated[

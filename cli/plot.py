@@ -36,7 +36,7 @@ def plot(
         Optional[str],
         typer.Option(
             "--frames",
-            help="Frames to draw: start:stop:step (e.g. 0:100:10) or a list 0,10,20 (default: 6 evenly spaced).",
+            help="Frames to draw: start:stop:step (e.g. 0:300:30) or a list 0,10,20 (default: 6 evenly spaced).",
         ),
     ] = None,
     prior: Annotated[
@@ -109,17 +109,16 @@ def _draw(p, G, preds, curves, plaus, labels, idx, out, poses3d, R, units, max_r
         proj = rig.project(p.joints3d)
         sizes = np.stack([c.image_size for c in rig.cameras])
         for f in idx[:max_reproj]:
-            fl = int(labels[f]) if labels is not None else int(f)
             written.append(
                 pl.plot_reprojection(
                     preds.keypoints2d,
                     proj,
                     p.skeleton,
-                    out / f"reprojection_{fl:05d}.png",
+                    out / f"reprojection_{int(f):05d}.png",
                     frame=int(f),
                     camera_names=rig.names,
                     image_sizes=sizes,
-                    frame_label=fl,
+                    frame_labels=labels,
                 )
             )
     if curves:

@@ -19,7 +19,8 @@ def simulate(
     noise: Annotated[
         str,
         typer.Option(
-            "--noise", help="Detector-error model: clean, typical, hard or a JSON file (data_specs/noise-models.md)."
+            "--noise",
+            help="Detector-error model: clean, typical, hard or a JSON file (see noise-models.md in data_specs).",
         ),
     ] = "typical",
     subject: Annotated[
@@ -46,7 +47,7 @@ def simulate(
         str,
         typer.Option(
             "--convention",
-            help="Joint convention applied to the ground truth before projection: mocap (identity), openpose or a JSON file (data_specs/conventions.md).",
+            help="Joint convention applied to the ground truth before projection: mocap (identity), openpose or a JSON file (see conventions.md in data_specs).",
         ),
     ] = "mocap",
 ):

@@ -17,6 +17,7 @@ from .common import (
     RigOption,
     SkeletonOption,
     ThreadsOption,
+    announce_compile,
     choices,
     console,
     err_console,
@@ -226,11 +227,7 @@ FLAGS = {
 
 def _announce(preds, cfg):
     """Before a run whose kernels are not compiled yet, say so (one line)."""
-    if cfg.backend == "numba":
-        from ppp_toolkit.triangulation.kernels import cache_ready
-
-        if cache_ready() is False:
-            console.print("compiling the triangulation kernels (first run only, ~15 s) ...")
+    announce_compile(cfg.backend)
 
 
 class _Bar:

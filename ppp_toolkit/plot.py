@@ -100,6 +100,14 @@ def _display_rotation(X: np.ndarray, skeleton, up=None) -> np.ndarray:
     return np.eye(3) + vx + vx @ vx * ((1 - c) / s**2)
 
 
+def _frame_name(f: int, frame_labels) -> str:
+    """Row ``f`` of the file (what ``--frames`` selects), with the file's own ``frame_index``
+    in brackets when that differs (e.g. a mocap source frame at a lower rate)."""
+    if frame_labels is None or int(frame_labels[f]) == int(f):
+        return str(int(f))
+    return f"{int(f)} (frame_index {int(frame_labels[f])})"
+
+
 def plot_skeletons_3d(
     joints3d,
     skeleton,
@@ -166,8 +174,7 @@ def plot_skeletons_3d(
         ax.tick_params(labelsize=6, pad=0)
         for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
             axis.set_major_locator(MaxNLocator(4))
-        fl = frame_labels[f] if frame_labels is not None else f
-        ax.set_title(f"frame {fl}: {lab}", fontsize=9, color=col)
+        ax.set_title(f"frame {_frame_name(f, frame_labels)}: {lab}", fontsize=9, color=col)
         ax.view_init(elev=12, azim=-60)
     if title:
         fig.suptitle(title, fontsize=11)
@@ -184,13 +191,14 @@ def plot_reprojection(
     camera_names=None,
     image_sizes=None,
     title: str | None = None,
-    frame_label=None,
+    frame_labels=None,
 ) -> Path:
     """Per camera: the 2D detections ``(F, V, J, 2)`` px (dots + thin skeleton) and the
     reprojection ``(F, V, J, 2)`` px of the 3D poses (thick lines) at ``frame``.
 
     The image is drawn with y down (as in the camera); ``image_sizes (V, 2)`` (w, h) sets
     the frame when finite.  The median per-joint reprojection error is in each title.
+    ``frame_labels (F,)``: the file's ``frame_index`` (shown next to the row number).
     """
     plt = pyplot()
     kp = np.asarray(keypoints2d, float)[frame]
@@ -226,7 +234,7 @@ def plot_reprojection(
         ax.tick_params(labelsize=7)
         if v == 0:
             ax.legend(fontsize=7, loc="lower left")
-    fl = frame_label if frame_label is not None else frame
+    fl = _frame_name(frame, frame_labels)
     fig.suptitle(title or f"frame {fl}: 2D detections and reprojected 3D poses", fontsize=11)
     fig.tight_layout()
     return save_figure(fig, path)

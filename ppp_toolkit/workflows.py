@@ -117,6 +117,12 @@ def triangulate_file(
             res.poses, p.fps, smooth, sequences=seq, frame_index=p.frame_index, order=smooth_order, return_info=True
         )
         res.poses = sm
+        # the errors printed and stored are those of the poses written: recompute them at the
+        # points the triangulation used
+        from .triangulation.pipeline import reprojection_errors
+
+        res.reproj_error, fields = reprojection_errors(sm, p, np.isfinite(res.reproj_error))
+        res.summary.update(fields)
         sm_meta = {
             "method": "butterworth",
             "cutoff_hz": float(smooth),

@@ -164,3 +164,31 @@ def test_cli_plot_errors(tmp_path):
     assert r.exit_code == 1 and "not a ppp score report" in r.output
     r = runner.invoke(app, ["plot", str(tmp_path / "missing.npz"), "--out", str(out)])
     assert r.exit_code == 1 and "no such file" in r.output
+
+
+def test_panel_titles_name_the_selected_rows(tmp_path, monkeypatch):
+    """--frames selects rows of the file; each panel is titled with that row (and the file's
+    frame_index when it differs), the same numbers `ppp plot` prints."""
+    titles: list[str] = []
+
+    def capture(fig, path):
+        titles.extend(ax.get_title() for ax in fig.axes if ax.get_title())
+        if fig._suptitle is not None:
+            titles.append(fig._suptitle.get_text())
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
+        return path
+
+    monkeypatch.setattr(pl, "save_figure", capture)
+    X, sk = standing(F=8)
+    labels = np.arange(8) * 4  # e.g. 120 fps mocap rows kept at 30 fps
+    pl.plot_skeletons_3d(X, sk, pl.parse_frames("0:8:3", 8), tmp_path / "s.png", frame_labels=labels)
+    assert titles == [
+        "frame 0: plausibility unknown",
+        "frame 3 (frame_index 12): plausibility unknown",
+        "frame 6 (frame_index 24): plausibility unknown",
+    ]
+    titles.clear()
+    pl.plot_skeletons_3d(X, sk, [2], tmp_path / "s.png", frame_labels=np.arange(8))
+    assert titles == ["frame 2: plausibility unknown"]

@@ -9,8 +9,10 @@
 3. rotates the source's up axis (``+y`` for CMU and BVH) onto ``+z``: ``(x, y, z) ->
    (x, -z, y)``, a right-handed rotation of +90 degrees about x;
 4. puts the feet on the floor: subtracts from z the minimum height of the floor joints
-   (the ankles) over all source frames of the trial, so that minimum becomes 0;
-5. centres horizontally (unless ``center=False``): subtracts the mean root (pelvis) x, y
+   (the ankles) over all source frames of the trial, so that minimum becomes 0 (frames whose
+   lowest floor joint lies more than 10 robust standard deviations below the median of those
+   per-frame minima are outliers and ignored: :func:`floor_offset`);
+5. centres horizontally (unless ``center=False``): subtracts the median root (pelvis) x, y
    over all source frames of the trial;
 6. resamples to ``fps``: when ``source_fps / fps`` is an integer ``s``, keeps every ``s``-th
    frame starting at frame 0 (``ceil(F / s)`` frames; exact source poses, bone lengths kept
@@ -271,9 +273,30 @@ def to_z_up(x: np.ndarray, up: str = "y") -> np.ndarray:
     return np.stack([x[..., 0], -x[..., 2], x[..., 1]], axis=-1)
 
 
+#: a frame whose lowest floor joint is more than this many robust standard deviations
+#: (1.4826 x MAD of the per-frame lowest heights) below their median is an outlier for the floor
+FLOOR_OUTLIER_SIGMAS = 10.0
+
+
 def floor_offset(joints: np.ndarray, floor_idx) -> float:
-    """Minimum z of the floor joints over all frames: ``joints (F, J, 3)`` -> scalar (same unit)."""
-    return float(np.nanmin(joints[:, list(floor_idx), 2]))
+    """Floor height: the minimum z of the floor joints over all frames, ignoring frames whose
+    lowest floor joint is an outlier (more than :data:`FLOOR_OUTLIER_SIGMAS` robust standard
+    deviations below the median of the per-frame lowest heights), so that one bad frame does
+    not lift or sink every other.  ``joints (F, J, 3)`` -> scalar (same unit)."""
+    z = joints[:, list(floor_idx), 2]
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # frames without a finite floor joint
+            low = np.nanmin(z, axis=1)  # (F,)
+    low = low[np.isfinite(low)]
+    if low.size == 0:
+        return float(np.nanmin(z))  # raises the caller's error path as before (all NaN)
+    med = float(np.median(low))
+    sigma = 1.4826 * float(np.median(np.abs(low - med)))
+    keep = low >= med - FLOOR_OUTLIER_SIGMAS * sigma
+    return float(low[keep].min())
 
 
 def center_offset(joints: np.ndarray, root: int) -> np.ndarray:

@@ -27,7 +27,7 @@ from ..io.formats import skeleton_entry
 from ..io.store import get_json, get_str, read_arrays, write_arrays
 from ..io.store import provenance as make_provenance
 from ..skeleton import Skeleton, resolve_skeleton
-from ..types import Predictions, float_array, per_frame_labels
+from ..types import Predictions, check_world_bound, float_array, per_frame_labels
 
 FORMAT = "ppp-heatmaps"
 ASPECT_RTOL = 0.02
@@ -206,6 +206,8 @@ def read_heatmaps(path) -> HeatmapData:
         raise InputError(f"{where}key 'heatmaps': skeleton '{sk.name}' has {sk.n_joints} joints, got J = {J}")
     gt2 = float_array(d, "keypoints2d_gt", (F, V, J, 2), path) if "keypoints2d_gt" in d else None
     gt3 = float_array(d, "joints3d_gt", (F, J, 3), path) * unit_scale(units, "mm") if "joints3d_gt" in d else None
+    if gt3 is not None:
+        check_world_bound(path, "joints3d_gt", gt3, sk.joint_names, units=units)
     kp = float_array(d, "keypoints2d", (F, V, J, 2), path) if "keypoints2d" in d else None
     standard = {
         "format",

@@ -578,3 +578,42 @@ def _shape_summary(label, frames, adapted, mean, base, from_data, sk) -> dict:
         out["joints_from_prior"] = [sk.joint_names[j] for j in np.nonzero(~from_data)[0]]
         out["mean_pose_mm"] = np.round(mean, 1).tolist()
     return out
+
+
+def reprojection_errors(poses, preds, where, chunk: int = 8192) -> tuple[np.ndarray, dict]:
+    """Reprojection errors of ``poses (F, J, 3)`` mm (the rig's world) against the detections of
+    ``preds``, in ideal (undistorted) pixels as :func:`triangulate` reports them, at the points
+    ``where (F, V, J)`` bool (NaN elsewhere and where a joint is NaN or behind a camera).
+
+    Used to report the errors of poses changed after triangulation (e.g. smoothed), at the
+    points the triangulation used (``where = isfinite(result.reproj_error)``).  Returns
+    ``reproj (F, V, J)`` px and the summary fields ``mean_reproj_px`` and
+    ``mean_reproj_px_per_camera``.
+    """
+    from .backends.common import Cams
+    from .backends.numpy import block_points, pixel_errors
+
+    poses = np.asarray(poses, float)
+    F, J = poses.shape[:2]
+    cams = Cams(preds.rig, np.eye(3))
+    V = cams.V
+    reproj = np.full((F, V, J), np.nan, np.float64)
+    esum = np.zeros((2, V))
+    for c0 in range(0, F, chunk):
+        c1 = min(F, c0 + chunk)
+        kp = np.asarray(preds.keypoints2d[c0:c1], float)
+        x, y, _, _, _, _ = block_points(kp, None, cams, lt=True)
+        X = np.ascontiguousarray(poses[c0:c1].transpose(2, 1, 0)).reshape(3, -1)
+        e = pixel_errors(X, x, y, cams).reshape(V, J, c1 - c0).transpose(2, 0, 1)
+        e = np.where(where[c0:c1], e, np.nan)
+        ok = np.isfinite(e)
+        esum[0] += np.where(ok, e, 0.0).sum(axis=(0, 2))
+        esum[1] += ok.sum(axis=(0, 2))
+        reproj[c0:c1] = e
+    with np.errstate(all="ignore"):
+        per_cam = esum[0] / esum[1]
+    fields = {
+        "mean_reproj_px": float(esum[0].sum() / esum[1].sum()) if esum[1].sum() > 0 else float("nan"),
+        "mean_reproj_px_per_camera": {cams.cameras[v].name: float(per_cam[v]) for v in range(V)},
+    }
+    return reproj, fields

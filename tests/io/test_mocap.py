@@ -444,6 +444,12 @@ def test_one_corrupt_frame_does_not_move_the_others(tmp_path):
     b = import_mocap([bvh(glitch, "b_01.bvh")], joint_map=str(m), units="cm", fps=120)
     keep = np.arange(9) != 4
     np.testing.assert_array_equal(a.joints3d[keep], b.joints3d[keep])
+    sunk = list(ok)
+    sunk[5] = "0 -500 0 0 0 0 0 0 0 0 0 0"  # one frame 5 m below the floor (within the world bound)
+    c = import_mocap([bvh(sunk, "s_01.bvh")], joint_map=str(m), units="cm", fps=120)
+    keep = np.arange(9) != 5
+    np.testing.assert_array_equal(a.joints3d[keep], c.joints3d[keep])  # the floor is not moved
+    assert c.joints3d[5, :, 2].max() == pytest.approx(a.joints3d[5, :, 2].max() - 5000.0)
     bad = list(ok)
     bad[6] = "1e30 0 0 0 0 0 0 0 0 0 0 0"
     with pytest.raises(InputError, match=r"c_01\.bvh: key 'motion': frame 6, joint 0 \(pelvis\).*100000 mm"):

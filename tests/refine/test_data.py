@@ -80,3 +80,19 @@ def test_benchmark_peaks_and_features(bench03):
     x, y = gt[f, v, j]
     sim = codes @ d.features[f, v, :, y, x]
     assert int(np.argmax(sim)) == j or sim[j] > 0.5
+
+
+def test_joints3d_gt_beyond_the_world_bound_refused(tmp_path, bench03):
+    """Issue 13: the same physical bound as every other reader of world coordinates."""
+    from ppp_toolkit.io.store import read_arrays, write_arrays
+
+    d = _small(bench03)
+    p = tmp_path / "hm.npz"
+    write_heatmaps(p, d)
+    a = read_arrays(p)
+    g = np.array(a["joints3d_gt"], float)
+    g[2, 5] = 1e30
+    a["joints3d_gt"] = g
+    write_arrays(tmp_path / "far.npz", a)
+    with pytest.raises(InputError, match=r"far\.npz: key 'joints3d_gt': frame 2, joint 5 .*exceeds the physical bound"):
+        read_heatmaps(tmp_path / "far.npz")

@@ -217,3 +217,17 @@ def test_warm_up_uses_the_signatures_of_triangulate(real_preds):
     triangulate(real_preds, method="lt", backend="numba", threads=1)
     for fn in (kernels.undistort, kernels.algebraic, kernels.holistic, kernels.finish):
         assert len(fn.signatures) == 1, fn.__name__
+
+
+def test_reprojection_errors_reproduce_the_pipelines(scene):
+    """pipeline.reprojection_errors (used after smoothing) equals the errors triangulate reports."""
+    from ppp_toolkit.triangulation.pipeline import reprojection_errors
+
+    preds, prior, _ = scene
+    for method in ("lt", "at", "ht"):
+        res = triangulate(preds, prior=prior, method=method)
+        e, fields = reprojection_errors(res.poses, preds, np.isfinite(res.reproj_error))
+        np.testing.assert_allclose(e, res.reproj_error, rtol=1e-7, atol=1e-7)
+        assert fields["mean_reproj_px"] == pytest.approx(res.summary["mean_reproj_px"], rel=1e-6, abs=1e-8)
+        for k, v in res.summary["mean_reproj_px_per_camera"].items():
+            assert fields["mean_reproj_px_per_camera"][k] == pytest.approx(v, rel=1e-6, abs=1e-8)

@@ -234,6 +234,17 @@ def test_cli_smooth_option(small_preds, tmp_path):
     assert "smooth" not in P0.meta or not P0.meta["smooth"]
     expect = smooth_poses(P0.joints3d, pred.fps, 4.0, sequences=pred.action, frame_index=pred.frame_index, order=2)
     np.testing.assert_allclose(P1.joints3d, expect, atol=1e-3)
+    # the stored and printed reprojection errors are those of the smoothed poses
+    from ppp_toolkit.triangulation.pipeline import reprojection_errors
+
+    used = np.isfinite(P0.extra["reproj_error"])
+    np.testing.assert_array_equal(np.isfinite(P1.extra["reproj_error"]), used)
+    e_sm, fields = reprojection_errors(P1.joints3d, pred, used)
+    np.testing.assert_allclose(P1.extra["reproj_error"], e_sm, rtol=1e-6, atol=1e-4)  # float32 in the file
+    assert P1.meta["summary"]["mean_reproj_px"] == pytest.approx(fields["mean_reproj_px"])
+    assert P1.meta["summary"]["mean_reproj_px"] > P0.meta["summary"]["mean_reproj_px"]  # smoothing moves off the rays
+    for v in fields["mean_reproj_px_per_camera"].values():
+        assert f"{v:.2f} px" in r.output
     gt = pred.joints3d_gt
     e0 = np.nanmean(np.linalg.norm(P0.joints3d - gt, axis=-1))
     e1 = np.nanmean(np.linalg.norm(P1.joints3d - gt, axis=-1))

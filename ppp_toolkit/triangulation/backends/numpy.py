@@ -166,9 +166,9 @@ def holistic_block(
     return Y, used
 
 
-def finish_block(poses, reproj, b0, b1, X, x, y, valid, cams, R_up, J, esum):
-    """Write a block's poses (world frame) and reprojection errors (px); accumulate per-camera sums."""
-    fb = b1 - b0
+def pixel_errors(X, x, y, cams):
+    """Reprojection errors ``(V, N)`` in ideal (undistorted) pixels of joint planes ``X (3, N)``
+    mm against the normalised planes ``x, y (V, N)`` (NaN where ``X`` is NaN or behind a camera)."""
     rx, ry, _ = _dlt.residual_planes(X, x, y, cams.R, cams.t)
     K = cams.K
     du = K[:, 0, 0, None] * rx
@@ -178,13 +178,17 @@ def finish_block(poses, reproj, b0, b1, X, x, y, valid, cams, R_up, J, esum):
     du *= du
     dv *= dv
     du += dv
-    e = np.sqrt(du, out=du)
+    return np.sqrt(du, out=du)
+
+
+def finish_block(poses, reproj, b0, b1, X, x, y, valid, cams, R_up, J, esum):
+    """Write a block's poses (world frame) and reprojection errors (px); accumulate per-camera sums."""
+    fb = b1 - b0
+    e = pixel_errors(X, x, y, cams)
     np.copyto(e, np.nan, where=~valid)
     ok = np.isfinite(e)
     esum[1] += ok.sum(1)
-    np.copyto(dv, e)
-    np.copyto(dv, 0.0, where=~ok)
-    esum[0] += dv.sum(1)
+    esum[0] += np.where(ok, e, 0.0).sum(1)
     V = e.shape[0]
     reproj[b0:b1] = e.reshape(V, J, fb).transpose(2, 0, 1)
     if np.array_equal(R_up, np.eye(3)):
