@@ -1,4 +1,4 @@
-"""``ppp export``: a 3D poses file -> TRC (OpenSim / Pose2Sim) or tidy CSV (or npz / h5)."""
+"""``ppp export``: a 3D poses file -> TRC (OpenSim / Pose2Sim), C3D, tidy CSV (or npz / h5)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from .common import console, guard
 
 def export(
     poses3d: Annotated[Path, typer.Argument(help="3D poses file (.npz/.h5), e.g. from `ppp triangulate`.")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Output file: .trc, .csv, .npz or .h5.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output file: .trc, .c3d, .csv, .npz or .h5.")],
     units: Annotated[
         Optional[str],
         typer.Option(
@@ -20,7 +20,7 @@ def export(
         ),
     ] = None,
     fmt: Annotated[
-        Optional[str], typer.Option("--format", help="npz, h5, trc or csv (default: from the suffix of --out).")
+        Optional[str], typer.Option("--format", help="npz, h5, trc, c3d or csv (default: from the suffix of --out).")
     ] = None,
     method: Annotated[
         Optional[str],
@@ -33,20 +33,20 @@ def export(
         ),
     ] = False,
 ):
-    """Write 3D poses for other tools (data_specs/trc-csv.md)."""
+    """Write 3D poses for other tools (data_specs/trc-csv.md; C3D needs ezc3d, the c3d extra)."""
     with guard():
-        from ppp_toolkit.io.export import format_from_path, write_poses_as
+        from ppp_toolkit.io.c3d import poses_format, write_poses_any
         from ppp_toolkit.io.formats import read_poses
         from ppp_toolkit.io.paths import check_input_files, check_outputs
         from ppp_toolkit.io.store import provenance
 
-        f = format_from_path(out, fmt)
+        f = poses_format(out, fmt)
         check_input_files({"poses3d": poses3d})
         check_outputs({"out": out}, [poses3d])
         u = units or ("m" if f == "trc" else "mm")
         p = read_poses(poses3d)
         m = method if method is not None else (p.meta or {}).get("method")
-        write_poses_as(out, p, f, u, m, prov=provenance(inputs=[poses3d], params={"format": f, "units": u}), y_up=y_up)
+        write_poses_any(out, p, f, u, m, prov=provenance(inputs=[poses3d], params={"format": f, "units": u}), y_up=y_up)
         _summary(p, out, f, u, m)
 
 

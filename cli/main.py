@@ -16,13 +16,16 @@ from . import (
     bench,
     check,
     convert,
+    convert_formats,
     demo,
     export,
     fit_prior,
     import_mocap,
+    layouts,
     leaderboard,
     plot,
     refine,
+    rig,
     score,
     simulate,
     triangulate,
@@ -62,6 +65,9 @@ app.command("import-mocap")(import_mocap.import_mocap)
 app.command("fit-prior")(fit_prior.fit_prior)
 app.command("simulate")(simulate.simulate)
 app.command("triangulate")(triangulate.triangulate)
+convert.convert_app.command("mmpose")(convert_formats.mmpose)
+convert.convert_app.command("dlc")(convert_formats.dlc)
+convert.convert_app.command("sleap")(convert_formats.sleap)
 app.add_typer(convert.convert_app, name="convert")
 app.command("export")(export.export)
 app.command("plot")(plot.plot)
@@ -72,6 +78,8 @@ app.command("leaderboard")(leaderboard.leaderboard)
 app.add_typer(refine.refine_app, name="refine")
 app.command("bench")(bench.bench)
 app.command("demo")(demo.demo)
+app.command("layouts")(layouts.layouts)
+app.add_typer(rig.rig_app, name="rig")
 
 
 def main():  # console-script entry point

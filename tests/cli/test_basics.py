@@ -14,7 +14,7 @@ from ppp_toolkit.errors import CheckFailed, InputError
 
 runner = CliRunner()
 
-# the commands in `ppp --help` order (Typer lists the sub-apps convert and refine last)
+# the commands in `ppp --help` order (Typer lists the sub-apps convert, refine and rig last)
 COMMANDS = [
     "import-mocap",
     "fit-prior",
@@ -28,8 +28,10 @@ COMMANDS = [
     "leaderboard",
     "bench",
     "demo",
+    "layouts",
     "convert",
     "refine",
+    "rig",
 ]
 
 
