@@ -22,6 +22,15 @@ from ..errors import InputError
 from .methods import get_method
 
 BACKENDS = ("numba", "numpy")
+#: the spatio-temporal method's own fields (None = its defaults; refused for other methods)
+TEMPORAL_FIELDS = (
+    "temporal_cutoff",
+    "temporal_order",
+    "bone_weight",
+    "temporal_rounds",
+    "temporal_window",
+    "temporal_overlap",
+)
 NORMALIZATIONS = ("angle", "metric")
 ROOTINGS = ("self", "at")
 KERNELS = ("cauchy", "huber")
@@ -80,6 +89,12 @@ class TriangulationConfig:
         adapt, adapt_min_frames: self-calibrate the prior's mean per sequence (>= that many frames).
         ppca_beta: probabilistic-PCA weight inside the prior's subspaces (0 = the paper's prior).
         confidence_reference: median squared confidence HT's data term is scaled to (0 = raw).
+    Spatio-temporal HT (``sht``; None = :data:`.spatiotemporal.DEFAULTS`)
+        temporal_cutoff: the temporal term's equivalent cut-off in Hz (dimensionless weight
+            that means the same at any frame rate and unit); temporal_order: 1 or 2 (the
+            finite difference); bone_weight: β, dimensionless (0 = no bone term);
+        temporal_rounds: re-linearisations (IRLS weights, yaw, bone directions and lengths);
+        temporal_window, temporal_overlap: frames per solve window and context on each side.
     Solver and execution
         cg_tol (mm), cg_max_iter: conjugate-gradient tolerance and step limit (then dense).
         block_frames, chunk_frames: frames per numpy block / per chunk (chunk: a multiple of
@@ -105,6 +120,12 @@ class TriangulationConfig:
     adapt_min_frames: int = 20
     ppca_beta: float = 1.0
     confidence_reference: float = 0.81
+    temporal_cutoff: float | None = None
+    temporal_order: int | None = None
+    bone_weight: float | None = None
+    temporal_rounds: int | None = None
+    temporal_window: int | None = None
+    temporal_overlap: int | None = None
     cg_tol: float = 1e-7
     cg_max_iter: int = 40
     block_frames: int = 1024
@@ -136,6 +157,13 @@ class TriangulationConfig:
                     f"{', '.join(given)}: method '{spec.name}' uses no prior; "
                     f"{'they apply' if len(given) > 1 else 'it applies'} only to a method with a prior (ht)"
                 )
+        temporal_given = [k for k in TEMPORAL_FIELDS if getattr(self, k) is not None]
+        if temporal_given and "temporal" not in spec.stages:
+            raise InputError(
+                f"{', '.join(temporal_given)}: method '{spec.name}' has no temporal term; "
+                f"{'they apply' if len(temporal_given) > 1 else 'it applies'} only to a spatio-temporal method (sht)"
+            )
+        self._check_temporal()
         if self.robust_iters is not None:
             it = _tuple(self.robust_iters, int, "robust_iters")
             if len(it) != 2 or min(it) < 0:
@@ -200,6 +228,51 @@ class TriangulationConfig:
         if int(self.threads) < 0:
             raise InputError(f"threads: expected >= 0 (0 = all cores), got {self.threads}")
         set_("threads", int(self.threads))
+
+    def _check_temporal(self) -> None:
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        if self.temporal_cutoff is not None:
+            c = float(self.temporal_cutoff)
+            if not (np.isfinite(c) and c > 0):
+                raise InputError(f"temporal_cutoff: expected an equivalent cut-off > 0 Hz (< fps/2), got {c:g}")
+            set_("temporal_cutoff", c)
+        if self.temporal_order is not None:
+            if int(self.temporal_order) not in (1, 2) or int(self.temporal_order) != self.temporal_order:
+                raise InputError(f"temporal_order: expected 1 or 2 (the finite difference), got {self.temporal_order}")
+            set_("temporal_order", int(self.temporal_order))
+        if self.bone_weight is not None:
+            b = float(self.bone_weight)
+            if not (np.isfinite(b) and 0 <= b <= LAMBDA_MAX):
+                raise InputError(f"bone_weight: expected a value in [0, {LAMBDA_MAX:g}] (dimensionless), got {b:g}")
+            set_("bone_weight", b)
+        if self.temporal_rounds is not None:
+            if not 1 <= int(self.temporal_rounds) <= 50:
+                raise InputError(f"temporal_rounds: expected 1 .. 50, got {self.temporal_rounds}")
+            set_("temporal_rounds", int(self.temporal_rounds))
+        if self.temporal_window is not None and int(self.temporal_window) < 16:
+            raise InputError(f"temporal_window: expected >= 16 frames, got {self.temporal_window}")
+        if self.temporal_overlap is not None and int(self.temporal_overlap) < 0:
+            raise InputError(f"temporal_overlap: expected >= 0 frames, got {self.temporal_overlap}")
+
+    def temporal(self) -> dict:
+        """The spatio-temporal settings with their defaults (:data:`.spatiotemporal.DEFAULTS`)."""
+        from .spatiotemporal import DEFAULTS
+
+        given = {
+            "cutoff_hz": self.temporal_cutoff,
+            "order": self.temporal_order,
+            "bone_weight": self.bone_weight,
+            "rounds": self.temporal_rounds,
+            "window": self.temporal_window,
+            "overlap": self.temporal_overlap,
+        }
+        out = dict(DEFAULTS)
+        out.update({k: v for k, v in given.items() if v is not None})
+        if not 0 <= int(out["overlap"]) < int(out["window"]) // 2:
+            raise InputError(
+                f"temporal_overlap: expected 0 <= overlap < window/2 = {int(out['window']) // 2}, got {out['overlap']}"
+            )
+        return out
 
     # ------------------------------------------------------------------ construction
     @classmethod

@@ -11,7 +11,9 @@ A method is a list of **stages** run by both backends (the numpy reference in
 - ``"algebraic"``: undistortion + per-joint DLT (weights: 1 or the squared confidence,
   depth-normalised rows, optional IRLS) -- LT and AT;
 - ``"holistic"``: the HT solve with the prior (:mod:`.holistic`), started from the
-  algebraic stage's pose.
+  algebraic stage's pose;
+- ``"temporal"``: the spatio-temporal solve over whole sequences (:mod:`.spatiotemporal`,
+  numpy/BLAS), started from the holistic stage's poses; run by the pipeline after the backend.
 
 Adding a method: its registry entry here, its numpy stage in ``backends/numpy.py`` and its
 kernel in ``kernels.py`` (called from ``backends/numba.py``); see CONTRIBUTING.md.
@@ -87,6 +89,16 @@ REGISTRY: dict[str, Method] = {
             "ht",
             "holistic triangulation: AT's data term + the multi-hop KCS/PCA pose prior (Wan et al.)",
             ("algebraic", "holistic"),
+            uses_confidence=True,
+            needs_prior=True,
+            supports_robust=True,
+            robust_default=True,
+            irls=(1, 4),
+        ),
+        Method(
+            "sht",
+            "spatio-temporal HT: HT over whole sequences with a temporal term and the person's own bone lengths",
+            ("algebraic", "holistic", "temporal"),
             uses_confidence=True,
             needs_prior=True,
             supports_robust=True,

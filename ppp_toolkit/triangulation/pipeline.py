@@ -330,6 +330,11 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
         if progress is not None:
             progress(c1, F)
 
+    temporal_info = None
+    if "temporal" in spec.stages:
+        temporal_info = _temporal_stage(preds, kp, conf, cfg, plan, out, seq_id, min_views, robust, scale, kernel)
+        params["temporal"] = {k: v for k, v in temporal_info.items() if k in ("cutoff_hz", "order", "bone_weight",
+                              "rounds", "window", "overlap", "tol")}  # fmt: skip
     # a joint triangulated beyond the physical world bound (degenerate rays) is not a result:
     # NaN, counted (every file we write must be readable by read_poses)
     beyond = beyond_world_bound(out.poses)
@@ -386,7 +391,44 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
                 "self_calibration": calib["summary"],
             }
         )
+    if temporal_info is not None:
+        summary["temporal"] = temporal_info
     return TriangulationResult(out.poses, out.filled, n_views, out.reproj, summary, params)
+
+
+def _temporal_stage(preds, kp, conf, cfg, plan, out, seq_id, min_views, robust, scale, kernel) -> dict:
+    """The spatio-temporal solve (:mod:`.spatiotemporal`) over the per-frame HT poses in ``out``;
+    updates ``out`` (poses, filled, reprojection errors and their per-camera sums)."""
+    from . import spatiotemporal as _st
+
+    t0 = time.perf_counter()
+    opts = cfg.temporal()
+    R_up = plan.R_up
+    Yu = out.poses @ R_up.T  # the up-aligned world the prior and the backends use
+    setup = _st._Setup(plan, min_views, plan.spec.uses_confidence, plan.conf_gain2)
+    Y, bridged, info = _st.refine(
+        Yu,
+        kp,
+        conf,
+        setup,
+        float(preds.fps),
+        seq_id,
+        preds.frame_index,
+        robust=robust,
+        scale=scale,
+        kernel=kernel,
+        **opts,
+    )
+    out.poses[:] = Y @ R_up
+    out.filled |= bridged[:, None]
+    where = np.isfinite(kp[..., 0] + kp[..., 1])
+    if plan.spec.uses_confidence:
+        where &= conf > 0
+    out.reproj[:], _ = reprojection_errors(out.poses, preds, where, keypoints2d=kp)
+    ok = np.isfinite(out.reproj)
+    out.esum[0] = np.where(ok, out.reproj, 0.0).sum(axis=(0, 2))
+    out.esum[1] = ok.sum(axis=(0, 2))
+    return {**opts, **info, "seconds": time.perf_counter() - t0}
 
 
 def _drop_far_outside(kp, conf, rig):
@@ -580,7 +622,7 @@ def _shape_summary(label, frames, adapted, mean, base, from_data, sk) -> dict:
     return out
 
 
-def reprojection_errors(poses, preds, where, chunk: int = 8192) -> tuple[np.ndarray, dict]:
+def reprojection_errors(poses, preds, where, chunk: int = 8192, keypoints2d=None) -> tuple[np.ndarray, dict]:
     """Reprojection errors of ``poses (F, J, 3)`` mm (the rig's world) against the detections of
     ``preds``, in ideal (undistorted) pixels as :func:`triangulate` reports them, at the points
     ``where (F, V, J)`` bool (NaN elsewhere and where a joint is NaN or behind a camera).
@@ -588,7 +630,8 @@ def reprojection_errors(poses, preds, where, chunk: int = 8192) -> tuple[np.ndar
     Used to report the errors of poses changed after triangulation (e.g. smoothed), at the
     points the triangulation used (``where = isfinite(result.reproj_error)``).  Returns
     ``reproj (F, V, J)`` px and the summary fields ``mean_reproj_px`` and
-    ``mean_reproj_px_per_camera``.
+    ``mean_reproj_px_per_camera``.  ``keypoints2d (F, V, J, 2)``: the detections to use
+    instead of ``preds.keypoints2d`` (e.g. the pipeline's, with far-away points dropped).
     """
     from .backends.common import Cams
     from .backends.numpy import block_points, pixel_errors
@@ -601,7 +644,7 @@ def reprojection_errors(poses, preds, where, chunk: int = 8192) -> tuple[np.ndar
     esum = np.zeros((2, V))
     for c0 in range(0, F, chunk):
         c1 = min(F, c0 + chunk)
-        kp = np.asarray(preds.keypoints2d[c0:c1], float)
+        kp = np.asarray((preds.keypoints2d if keypoints2d is None else keypoints2d)[c0:c1], float)
         x, y, _, _, _, _ = block_points(kp, None, cams, lt=True)
         X = np.ascontiguousarray(poses[c0:c1].transpose(2, 1, 0)).reshape(3, -1)
         e = pixel_errors(X, x, y, cams).reshape(V, J, c1 - c0).transpose(2, 0, 1)

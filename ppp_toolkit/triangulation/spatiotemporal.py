@@ -1,0 +1,391 @@
+"""Spatio-temporal holistic triangulation (``method="sht"``): one robust solve per sequence.
+
+Per-frame HT (:mod:`.holistic`) solves every frame alone.  STHT solves all the frames of a
+sequence together, minimising
+
+    Σ_t [ |A_t Y_t + B_t|² + Σ_s λ_s |H_s R_t (Y_t - Y_t,root) - c_s,t|² ]
+      + μ Σ_t |Δ^k Y_t|²  +  β Σ_t Σ_b |(Y_c - Y_p)_t - ℓ_b u_b,t|²
+
+over ``Y (F, J, 3)`` (an up-aligned world, mm): the per-frame HT objective exactly as the HT
+method builds it (confidence-weighted, depth-normalised DLT rows with robust IRLS weights; the
+rotated, self-calibrated prior), a temporal term on the ``k``-th finite difference along the
+frames of the sequence, and a bone term holding every bone ``b`` at the sequence's own length
+``ℓ_b`` (the median over the sequence of the current solution's length) along its current
+direction ``u_b,t``.  ``u``, ``ℓ``, the IRLS weights and the yaw ``R_t`` of the prior are
+re-linearised at every round (:data:`DEFAULTS` ``rounds``), so each solve is one linear system.
+
+Weights that transfer
+---------------------
+``μ`` and ``β`` are given dimensionless: both are multiplied by ``d̄``, the median curvature of
+the data term per joint coordinate (``tr(A_j)/3`` over the sequence's weighted joints), so
+they mean the same in mm and m and for any number of views or confidence scale (like λ).
+``μ`` is set from an equivalent cut-off ``f_c`` in Hz: for a joint whose data curvature is
+``d̄``, minimising ``d̄|y - x|² + μ|Δ^k y|²`` is a zero-phase low-pass with gain
+``1 / (1 + κ (2 sin(π f / fps))^{2k})`` (``μ = κ d̄``), and ``κ = (2 sin(π f_c / fps))^{-2k}``
+puts its half-gain point at ``f_c`` at any frame rate.  The prior and the views add to the
+data curvature, so the effective smoothing is weaker where the data are strong and stronger
+where they are weak (a missed joint is carried by its neighbours in time).
+
+Solver
+------
+The system is block-banded in time (blocks of ``3J`` unknowns, band ``k`` blocks).  It is
+solved in the canonical (yaw-normalised) frame of every frame by preconditioned conjugate
+gradients over the whole window at once (frames on the last axis: every step is a few
+``(3J × 3J) @ (3J × n)`` GEMMs and vectorised shifts along time, O(n) per step).  The
+preconditioner is exact for the time-invariant part of the system: the mean per-frame matrix
+``M̄ = mean_t D_t + P + β CᵀC`` is diagonalised once (``M̄ = Q Λ Qᵀ``) and the temporal operator
+with free ends is diagonalised by the DCT-II (eigenvalues ``(2 sin(π m / 2n))^{2k}``; exact for
+``k = 1``), so ``(I ⊗ M̄ + μ LᵀL ⊗ I)⁻¹`` costs two GEMMs and two DCTs.  Steps are counted in the
+summary; the residual tolerance is in mm (:data:`DEFAULTS` ``tol``).
+
+Sequences, gaps, windows
+------------------------
+A sequence is the toolkit's one rule (:func:`ppp_toolkit.sequences.split_runs`: the
+(subject, action) label changes or ``frame_index`` jumps); nothing couples two sequences.
+Inside a sequence, frames without any usable joint are bridged by the temporal term (filled,
+``filled`` True); frames without data before the first or after the last frame with data stay
+NaN.  Long sequences are solved in overlapping windows (``window`` frames, of which
+``overlap`` on each side are context and discarded); the result equals the whole-sequence
+solve to well below 0.1 mm (tested) and memory does not grow with the sequence length.
+
+This module is the numpy reference; its heavy steps are BLAS GEMMs and FFTs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+from ..sequences import split_runs
+from . import dlt as _dlt
+from . import holistic as _ht
+from .robust import irls_weights
+
+#: defaults of the STHT-specific settings (the HT ones come from the config as for ``ht``);
+#: ``cutoff_hz``, ``order`` and ``bone_weight`` tuned on CMU subject 03 (reports/sht.md)
+DEFAULTS = {
+    "cutoff_hz": 6.0,
+    "order": 2,
+    "bone_weight": 1.0,
+    "rounds": 3,
+    "window": 2048,
+    "overlap": 96,
+    "tol": 1e-3,
+    "max_iter": 200,
+}
+
+
+def kappa(cutoff_hz: float, fps: float, order: int) -> float:
+    """The dimensionless temporal weight whose low-pass has half gain at ``cutoff_hz``."""
+    if not (np.isfinite(fps) and fps > 0):
+        raise InputError(f"fps: the temporal term needs the frame rate (> 0), got {fps}")
+    if not (np.isfinite(cutoff_hz) and 0 < cutoff_hz < fps / 2):
+        raise InputError(
+            f"temporal_cutoff: expected an equivalent cut-off 0 < HZ < fps/2 = {fps / 2:g} Hz, got {cutoff_hz:g}"
+        )
+    return float((2.0 * np.sin(np.pi * cutoff_hz / fps)) ** (-2 * int(order)))
+
+
+def lowpass_gain(freq_hz, fps: float, cutoff_hz: float, order: int):
+    """Gain of the temporal term alone on a joint of data curvature ``d̄`` (module doc)."""
+    k = kappa(cutoff_hz, fps, order)
+    return 1.0 / (1.0 + k * (2.0 * np.sin(np.pi * np.asarray(freq_hz, float) / fps)) ** (2 * order))
+
+
+# ---------------------------------------------------------------------- temporal operator
+def _diff_t(d: np.ndarray) -> np.ndarray:
+    """Adjoint of the forward difference along the last axis (``np.diff``)."""
+    pad = [(0, 0)] * (d.ndim - 1) + [(1, 1)]
+    return -np.diff(np.pad(d, pad), axis=-1)
+
+
+def temporal_op(Y: np.ndarray, order: int) -> np.ndarray:
+    """``(Δ^k)ᵀ Δ^k Y`` along the last axis (free ends)."""
+    if Y.shape[-1] <= order:
+        return np.zeros_like(Y)
+    d = np.diff(Y, n=order, axis=-1)
+    for _ in range(order):
+        d = _diff_t(d)
+    return d
+
+
+def _ltl_diagonal(n: int, order: int) -> np.ndarray:
+    """The diagonal of ``(Δ^k)ᵀ Δ^k`` (free ends) for ``n`` frames, ``(n,)``."""
+    w = np.array([1.0, -1.0]) if order == 1 else np.array([1.0, -2.0, 1.0])
+    d = np.zeros(n)
+    if n < len(w):
+        return d
+    for i in range(len(w)):  # each row of Δ^k touches len(w) consecutive frames
+        d[i : n - len(w) + 1 + i] += w[i] ** 2
+    return d
+
+
+def _dct_eigs(n: int, order: int) -> np.ndarray:
+    m = np.arange(n)
+    return (2.0 * np.sin(np.pi * m / (2.0 * n))) ** (2 * order)
+
+
+def _rot(Z, c, s, inverse=False):
+    """Per-frame yaw of planes ``(3, J, n)``: world -> canonical (``inverse``: back)."""
+    out = np.empty_like(Z)
+    if inverse:
+        out[0] = c * Z[0] - s * Z[1]
+        out[1] = s * Z[0] + c * Z[1]
+    else:
+        out[0] = c * Z[0] + s * Z[1]
+        out[1] = c * Z[1] - s * Z[0]
+    out[2] = Z[2]
+    return out
+
+
+def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200):
+    """Solve one window's system in the canonical frames, frames on the last axis.
+
+    ``A6 (6, J, n)`` the data term's 3×3 blocks (canonical), ``rhs (3, J, n)``, ``Pp (3J, 3J)``
+    the fixed per-frame matrix (prior + bones, coordinate-major), ``mu`` the temporal weight,
+    ``order`` k, ``c, s (n,)`` each frame's yaw, ``Z0 (3, J, n)`` the start.  Returns
+    ``(Z (3, J, n), steps)``; stops when every frame's residual is below ``tol`` mm-equivalents.
+    """
+    from scipy.fft import dct, idct
+
+    _, J, n = rhs.shape
+    N = 3 * J
+    A33 = A6[_ht._FULL]
+    Abar = A6.mean(axis=2, keepdims=True)
+    M0 = _ht.dense_matrix(Abar, Pp)[0]
+    lam, Q = np.linalg.eigh(0.5 * (M0 + M0.T))
+    denom = lam[:, None] + mu * _dct_eigs(n, order)[None, :]
+    denom = np.where(denom > 1e-12 * max(1.0, float(lam.max())), denom, np.inf)
+    QT = np.ascontiguousarray(Q.T)
+    # per (coordinate, joint, frame) diagonal scaling: the mean matrix's diagonal over the
+    # actual one (joints missing in some frames, confidences that vary)
+    ltl = _ltl_diagonal(n, order)
+    d_ref = np.diag(M0).reshape(3, J)[:, :, None] + mu * ltl
+    d_act = A6[[0, 3, 5]] + np.diag(Pp).reshape(3, J)[:, :, None] + mu * ltl
+    with np.errstate(all="ignore"):
+        sc = np.sqrt(d_ref / d_act)
+    sc = np.where(np.isfinite(sc) & (sc > 0), sc, 1.0)
+
+    def apply_m(r):
+        u = dct(QT @ (sc * r).reshape(N, n), type=2, norm="ortho", axis=1)
+        u /= denom
+        return sc * (Q @ idct(u, type=2, norm="ortho", axis=1)).reshape(3, J, n)
+
+    def matvec(p):
+        out = np.einsum("abjf,bjf->ajf", A33, p)
+        out += (Pp @ p.reshape(N, n)).reshape(3, J, n)
+        if mu > 0:
+            out += mu * _rot(temporal_op(_rot(p, c, s, inverse=True), order), c, s)
+        return out
+
+    dbar = max(float(np.trace(M0)) / N, 1e-300)
+    x = Z0.copy()
+    r = rhs - matvec(x)
+    z = apply_m(r)
+    p = z.copy()
+    rz = float(np.vdot(r, z))
+    steps = 0
+    for steps in range(1, max_iter + 1):
+        if np.sqrt((r * r).sum() / n) <= tol * dbar:  # RMS over the frames, mm-equivalents
+            steps -= 1
+            break
+        q = matvec(p)
+        pq = float(np.vdot(p, q))
+        if not pq > 0:
+            break
+        alpha = rz / pq
+        x += alpha * p
+        r -= alpha * q
+        z = apply_m(r)
+        rz_new = float(np.vdot(r, z))
+        p = z + (rz_new / rz) * p if rz > 0 else z
+        rz = rz_new
+    return x, steps
+
+
+# ---------------------------------------------------------------------- the method
+class _Setup:
+    """What the refinement needs from the pipeline's plan (see :func:`refine`)."""
+
+    def __init__(self, plan, min_views, uses_confidence, conf_gain2):
+        self.plan = plan
+        self.cams = plan.cams
+        self.model = plan.model
+        self.calib = plan.calib
+        self.min_views = min_views
+        self.lt = not uses_confidence
+        self.gain2 = conf_gain2
+
+
+def _planes(kp, conf, st: _Setup):
+    """Normalised planes of frames ``kp (n, V, J, 2)``: x, y, valid, base weights, coef."""
+    from .backends.numpy import block_points
+
+    x, y, valid, c2, _, coef = block_points(kp, conf, st.cams, st.lt)
+    usable = valid.sum(0) >= st.min_views
+    c2 = c2 * st.gain2 * usable[None]
+    return x, y, valid & usable[None], c2, coef
+
+
+def _smooth_yaw(c, s, fps: float, cutoff_hz: float):
+    """The prior's canonical frames follow a low-passed yaw (zero-phase Butterworth, order 2,
+    at the temporal term's cut-off): the per-frame yaw of a noisy pose jitters, and the temporal
+    term couples the frames in the world, so jittery frames would only slow the solve."""
+    n = len(c)
+    if n < 10:
+        return c, s
+    from scipy.signal import butter, sosfiltfilt
+
+    th = np.unwrap(np.arctan2(s, c))
+    sos = butter(2, min(cutoff_hz, 0.45 * fps) / (fps / 2), output="sos")
+    th = sosfiltfilt(sos, th, padlen=min(n - 1, 9))
+    return np.cos(th), np.sin(th)
+
+
+def _to_planes(Y):
+    """``(n, J, 3)`` -> joint planes ``(3, J*n)`` (joint-major, as the DLT planes)."""
+    n, J, _ = Y.shape
+    return np.ascontiguousarray(Y.transpose(2, 1, 0)).reshape(3, J * n)
+
+
+def _bone_matrix(skeleton):
+    B = skeleton.bones
+    C = np.zeros((len(B), skeleton.n_joints))
+    C[np.arange(len(B)), B[:, 1]] = 1.0
+    C[np.arange(len(B)), B[:, 0]] = -1.0
+    return C
+
+
+def _depth_weights(Y, x, y, valid, st: _Setup):
+    """The angle normalisation's ``(z̄/z)²`` of every row at the current joints (as AT's)."""
+    from .backends.numpy import depth_factor
+
+    if st.plan.normalization != "angle":
+        return 1.0
+    return depth_factor(_to_planes(Y), st.cams, valid)
+
+
+def refine(
+    Y0: np.ndarray,
+    kp: np.ndarray,
+    conf: np.ndarray,
+    st: _Setup,
+    fps: float,
+    sequences,
+    frame_index,
+    *,
+    cutoff_hz: float,
+    order: int,
+    bone_weight: float,
+    rounds: int,
+    window: int,
+    overlap: int,
+    tol: float,
+    max_iter: int,
+    robust: bool,
+    scale: float,
+    kernel: str,
+):
+    """STHT from the per-frame HT poses.
+
+    ``Y0 (F, J, 3)`` mm, the per-frame HT poses in the up-aligned world (NaN for frames with
+    no usable joint), ``kp (F, V, J, 2)`` px and ``conf (F, V, J)`` as the pipeline prepared
+    them, ``st`` the pipeline's plan, ``fps``, the sequence labels and ``frame_index``.
+    Returns ``(Y (F, J, 3), bridged (F,) bool, info)``: the poses (up-aligned world), the
+    frames filled by the temporal term, and solver/sequence statistics.
+    """
+    if order not in (1, 2):
+        raise InputError(f"temporal_order: expected 1 or 2 (the finite difference), got {order}")
+    if not (np.isfinite(bone_weight) and bone_weight >= 0):
+        raise InputError(f"bone_weight: expected a finite value >= 0 (dimensionless), got {bone_weight}")
+    if window < 16 or not 0 <= overlap < window // 2:
+        raise InputError(
+            f"temporal_window, temporal_overlap: expected window >= 16 and 0 <= overlap < window/2, got {window}, {overlap}"
+        )
+    st.fps, st.cutoff_hz = float(fps), float(cutoff_hz)
+    model = st.model
+    if model.rooting != "self":
+        raise InputError("rooting: the spatio-temporal method needs rooting 'self' (the per-frame 'at' root is AT's)")
+    F, J, _ = Y0.shape
+    kap = kappa(cutoff_hz, fps, order)
+    sk = model.skeleton
+    C = _bone_matrix(sk)
+    CtC = C.T @ C
+    cm = model._cm()
+    Y = Y0.copy()
+    bridged = np.zeros(F, bool)
+    has = np.isfinite(Y0).all(-1).any(-1)  # frames the per-frame solve could place
+    info = {"sequences": 0, "windows": 0, "cg_steps_max": 0, "cg_steps_total": 0, "bridged_frames": 0}
+    runs = split_runs(F, sequences, frame_index, what="sht: sequences")
+    for a, b in runs:
+        idx = np.flatnonzero(has[a:b])
+        if len(idx) == 0:
+            continue
+        a, b = a + int(idx[0]), a + int(idx[-1]) + 1  # NaN ends stay NaN
+        info["sequences"] += 1
+        seg = Y[a:b]
+        gap = ~has[a:b]
+        if gap.any():  # start the bridged frames on the line between their neighbours
+            from .temporal import _fill_linear
+
+            flat = seg.reshape(b - a, -1)
+            seg[:] = _fill_linear(flat, np.isfinite(flat)).reshape(seg.shape)
+            bridged[a:b] = gap
+        # the data curvature d̄ of this sequence (base weights; a subsample of its frames)
+        step = max(1, (b - a) // 4096)
+        sub = np.arange(a, b, step)
+        x, y, valid, c2, coef = _planes(kp[sub], conf[sub], st)
+        m = _dlt.normal_planes_from_coef(coef, c2, st.cams.basis)
+        tr = (m[0] + m[3] + m[5]) / 3.0
+        dbar = float(np.median(tr[tr > 0])) if np.any(tr > 0) else 1.0
+        mu = kap * dbar
+        beta = float(bone_weight) * dbar
+        Pp = cm["P"] + beta * np.kron(np.eye(3), CtC)
+        core = window - 2 * overlap
+        for _ in range(int(rounds)):
+            L = np.nanmedian(np.linalg.norm(seg[:, sk.bones[:, 1]] - seg[:, sk.bones[:, 0]], axis=-1), axis=0)  # (B,)
+            new = seg.copy()
+            for c0 in range(0, b - a, core):
+                c1 = min(b - a, c0 + core)
+                w0, w1 = max(0, c0 - overlap), min(b - a, c1 + overlap)
+                Zw, steps = _solve_span(seg[w0:w1], kp[a + w0 : a + w1], conf[a + w0 : a + w1], st, a + w0, L, C,
+                                        Pp, mu, beta, order, robust, scale, kernel, tol, max_iter)  # fmt: skip
+                new[c0:c1] = Zw[c0 - w0 : c1 - w0]
+                info["windows"] += 1
+                info["cg_steps_max"] = max(info["cg_steps_max"], steps)
+                info["cg_steps_total"] += steps
+            seg = new
+        Y[a:b] = seg
+    info["bridged_frames"] = int(bridged.sum())
+    return Y, bridged, info
+
+
+def _solve_span(Yw, kp, conf, st, f0, L, C, Pp, mu, beta, order, robust, scale, kernel, tol, max_iter):
+    """One window: IRLS weights and linearisations at ``Yw (n, J, 3)``, then the solve.
+    Returns the new poses ``(n, J, 3)`` (up-aligned world) and the CG steps."""
+    n, J, _ = Yw.shape
+    cams = st.cams
+    x, y, valid, c2, coef = _planes(kp, conf, st)
+    X = _to_planes(Yw)
+    base = c2 * _depth_weights(Yw, x, y, valid, st)
+    if robust:
+        rx, ry, _ = _dlt.residual_planes(X, x, y, cams.R, cams.t)
+        om = irls_weights(rx, ry, scale, kernel)
+        np.copyto(om, 1.0, where=~np.isfinite(om))
+        w2 = om * base
+    else:
+        w2 = base
+    m = _dlt.normal_planes_from_coef(coef, w2, cams.basis).reshape(9, J, n)
+    cs, sn = _smooth_yaw(*_ht.yaw_rotations(Yw, st.model.skeleton)[:2], fps=st.fps, cutoff_hz=st.cutoff_hz)
+    mz = _ht.rotate_sym_planes(m, cs, sn)
+    rows = st.calib["row"][f0 : f0 + n]
+    q3 = st.calib["qcm"][rows].reshape(n, 3, J).transpose(1, 2, 0)
+    bones = Yw[:, st.model.skeleton.bones[:, 1]] - Yw[:, st.model.skeleton.bones[:, 0]]  # (n, B, 3)
+    with np.errstate(all="ignore"):
+        u = bones / np.linalg.norm(bones, axis=-1, keepdims=True)
+    u = np.where(np.isfinite(u), u, 0.0)
+    target = _rot(np.ascontiguousarray((u * L[None, :, None]).transpose(2, 1, 0)), cs, sn)  # (3, B, n) canonical
+    rhs = q3 - mz[6:9] + beta * np.einsum("bj,abn->ajn", C, target)
+    Z0 = _rot(np.ascontiguousarray(Yw.transpose(2, 1, 0)), cs, sn)
+    Z, steps = solve_window(mz[:6], rhs, Pp, mu, order, cs, sn, Z0, tol=tol, max_iter=max_iter)
+    return _rot(Z, cs, sn, inverse=True).transpose(2, 1, 0), steps
