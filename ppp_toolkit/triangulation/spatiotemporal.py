@@ -64,9 +64,9 @@ from .robust import irls_weights
 #: defaults of the STHT-specific settings (the HT ones come from the config as for ``ht``);
 #: ``cutoff_hz``, ``order`` and ``bone_weight`` tuned on CMU subject 03 (reports/sht.md)
 DEFAULTS = {
-    "cutoff_hz": 6.0,
+    "cutoff_hz": 4.0,
     "order": 2,
-    "bone_weight": 1.0,
+    "bone_weight": 0.3,
     "rounds": 3,
     "window": 2048,
     "overlap": 96,
