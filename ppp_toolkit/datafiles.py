@@ -36,7 +36,7 @@ def read_user_json(path, what: str = "", missing: str = "no such file"):
         raise InputError(f"{p}: {missing}")
     try:
         return json.loads(p.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
         raise InputError(f"{p}: {what + ' is ' if what else ''}not valid JSON ({e})") from None
     except OSError as e:
         raise InputError(f"{p}: cannot read ({e.strerror or e})") from None

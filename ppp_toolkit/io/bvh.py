@@ -100,7 +100,12 @@ def count_bvh_frames(path) -> int:
     for line in data[k : k + 400].splitlines()[1:3]:
         t = line.decode("latin-1").split()
         if t and t[0].lower() == "frames:":
-            return int(t[1])
+            try:
+                return int(t[1])
+            except (IndexError, ValueError):
+                raise InputError(
+                    f"{path}: line 'Frames:': expected a whole number of frames, got {' '.join(t[1:])!r}"
+                ) from None
     raise InputError(f"{path}: MOTION section has no 'Frames:' line")
 
 

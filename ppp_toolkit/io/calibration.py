@@ -43,21 +43,29 @@ def read_h36m_json(path, subject: str = "S9") -> Rig:
     path = Path(path)
     try:
         d = json.loads(_load_text(path, "Human3.6M camera JSON"))
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, RecursionError) as e:
         raise InputError(f"{path}: not valid JSON ({e})") from None
     if not isinstance(d, dict) or "intrinsics" not in d or "extrinsics" not in d:
         raise InputError(f"{path}: expected keys 'intrinsics' and 'extrinsics' (Human3.6M camera JSON)")
+    for key in ("intrinsics", "extrinsics"):
+        if not isinstance(d[key], dict):
+            raise InputError(f"{path}: key '{key}': expected an object {{id: ...}}, got {type(d[key]).__name__}")
     subject = str(subject)
     if subject not in d["extrinsics"]:
         raise InputError(
             f"{path}: key 'extrinsics': no subject '{subject}'; available: {', '.join(sorted(d['extrinsics']))}"
         )
+    if not isinstance(d["extrinsics"][subject], dict):
+        raise InputError(f"{path}: key 'extrinsics.{subject}': expected an object {{camera id: {{R, t}}}}")
     cams = []
     for cam_id in sorted(d["intrinsics"]):
         intr = d["intrinsics"][cam_id]
         ext = d["extrinsics"][subject].get(cam_id)
         if ext is None:
             raise InputError(f"{path}: key 'extrinsics.{subject}': camera '{cam_id}' missing")
+        for what, v in ((f"intrinsics.{cam_id}", intr), (f"extrinsics.{subject}.{cam_id}", ext)):
+            if not isinstance(v, dict):
+                raise InputError(f"{path}: key '{what}': expected an object, got {type(v).__name__}")
         size = intr.get("image_size", H36M_IMAGE_SIZES.get(cam_id, (1000, 1000)))
         try:
             t = np.asarray(ext["t"], float)
@@ -75,7 +83,7 @@ def read_h36m_json(path, subject: str = "S9") -> Rig:
             )
         except KeyError as e:
             raise InputError(f"{path}: camera '{cam_id}' (subject {subject}): missing key {e}") from None
-        except (TypeError, ValueError) as e:
+        except (TypeError, ValueError, OverflowError) as e:
             if isinstance(e, InputError):
                 raise InputError(f"{path}: subject {subject}: {e}") from None
             raise InputError(f"{path}: camera '{cam_id}' (subject {subject}): bad value ({e})") from None
@@ -119,7 +127,7 @@ def read_toml(path, units: str = "m") -> Rig:
             t = np.asarray(sec["translation"], float)
             dist = np.asarray(sec.get("distortions", [0.0] * 5), float).reshape(-1)
             size = np.asarray(sec.get("size", [np.nan, np.nan]), float)
-        except (TypeError, ValueError) as e:
+        except (TypeError, ValueError, OverflowError) as e:
             raise InputError(f"{where_}: values must be numbers ({e})") from None
         if rvec.shape != (3,):
             raise InputError(

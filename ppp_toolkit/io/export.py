@@ -245,17 +245,43 @@ def read_csv_poses(path):
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such file")
-    df = pd.read_csv(path)
+    try:
+        df = pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError, OverflowError) as e:
+        msg = " ".join(str(e).split())
+        raise InputError(f"{path}: not a poses CSV ({type(e).__name__}: {msg})") from None
     need = ["frame", "joint", "x", "y", "z", "units"]
     miss = [c for c in need if c not in df.columns]
     if miss:
         raise InputError(f"{path}: missing columns {miss} (expected frame,time,joint,x,y,z,method,units)")
+    fr = pd.to_numeric(df["frame"], errors="coerce").to_numpy(float)
+    bad = ~np.isfinite(fr) | (fr != np.round(fr)) | (np.abs(fr) > 2**62)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{path}: line {i + 2}: column 'frame': expected a whole number, got {df['frame'].iloc[i]!r}")
+    for c in ("x", "y", "z"):
+        v = pd.to_numeric(df[c], errors="coerce")
+        bad = (v.isna() & df[c].notna()).to_numpy()
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise InputError(f"{path}: line {i + 2}: column '{c}': expected a number or empty, got {df[c].iloc[i]!r}")
+    for c in ("joint", "units"):
+        empty = df[c].isna().to_numpy()
+        if empty.any():
+            raise InputError(f"{path}: line {int(np.flatnonzero(empty)[0]) + 2}: column '{c}' is empty")
+    unit_set = sorted(set(df["units"].astype(str)))
+    if len(unit_set) > 1:
+        raise InputError(f"{path}: column 'units': expected one unit for the whole file, got {unit_set}")
+    fvals = df["frame"].to_numpy() if df["frame"].dtype.kind in "iu" else fr.astype(np.int64)
     joints = list(dict.fromkeys(df["joint"].astype(str)))
-    frames = np.array(sorted(df["frame"].unique()), dtype=np.int64)
+    frames = np.array(sorted(np.unique(fvals)), dtype=np.int64)
     X = np.full((len(frames), len(joints), 3), np.nan)
-    fi = np.searchsorted(frames, df["frame"].to_numpy())
-    ji = np.array([joints.index(j) for j in df["joint"].astype(str)])
-    X[fi, ji] = df[["x", "y", "z"]].to_numpy(float)
+    fi = np.searchsorted(frames, fvals)
+    jindex = {j: k for k, j in enumerate(joints)}
+    ji = np.array([jindex[j] for j in df["joint"].astype(str)], dtype=np.int64)
+    if len(np.unique(fi * len(joints) + ji)) != len(df):
+        raise InputError(f"{path}: a (frame, joint) pair appears on more than one line")
+    X[fi, ji] = df[["x", "y", "z"]].apply(pd.to_numeric, errors="coerce").to_numpy(float)
     units = str(df["units"].iloc[0]) if len(df) else "mm"
     return X, frames, joints, units
 

@@ -172,6 +172,19 @@ class KeypointLayout:
 
 
 def _layout_from_dict(d: dict, source: str) -> KeypointLayout:
+    try:
+        return _parse_layout(d, source)
+    except InputError:
+        raise
+    except (TypeError, ValueError, AttributeError, KeyError, OverflowError) as e:
+        # a value of the wrong JSON type (a list where an object is expected, ...)
+        raise InputError(
+            f"{source}: not a keypoint layout ({type(e).__name__}: {e}); expected name, keypoints (a list of "
+            "names), native (an object), targets ({skeleton: {joint: keypoint | {keypoint: weight}}})"
+        ) from None
+
+
+def _parse_layout(d: dict, source: str) -> KeypointLayout:
     def fail(msg):
         raise InputError(f"{source}: {msg}")
 
@@ -319,9 +332,11 @@ def _frame_table(dirs: list[Path]):
 def _read_people(path: Path, n_keypoints: int, key: str = "pose_keypoints_2d") -> np.ndarray:
     """One OpenPose JSON -> ``(P, K, 3)`` array ``[x, y, score]`` (P may be 0)."""
     try:
-        d = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
         raise InputError(f"{path}: not valid JSON ({e})") from None
+    except OSError as e:
+        raise InputError(f"{path}: cannot read ({e.strerror or e})") from None
     if not isinstance(d, dict) or "people" not in d:
         raise InputError(
             f'{path}: missing key \'people\' (expected an OpenPose JSON: {{"people": [{{"{key}": [...]}}]}})'
@@ -347,7 +362,7 @@ def _read_people(path: Path, n_keypoints: int, key: str = "pose_keypoints_2d") -
             )
         try:
             out[i] = np.asarray(v, dtype=float).reshape(n_keypoints, 3)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise InputError(f"{path}: people[{i}].{key}: values must be numbers") from None
     if not np.all(np.isfinite(out)):
         raise InputError(f"{path}: non-finite keypoint values")

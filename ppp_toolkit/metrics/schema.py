@@ -115,6 +115,6 @@ def read_report(path) -> dict:
         raise InputError(f"{path}: no such report file")
     try:
         d = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
         raise InputError(f"{path}: not a JSON report ({type(e).__name__}: {e})") from None
     return validate_report(d, str(path))

@@ -284,6 +284,14 @@ def _read_group(g) -> dict:
     return out
 
 
+def _attr_int(f, key, path) -> int:
+    raw = f.attrs.get(key, 0)
+    try:
+        return int(raw)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{path}: attribute '{key}' is {raw!r}, expected an integer") from None
+
+
 def _attr_json(f, key, default, path):
     raw = f.attrs.get(key)
     if raw is None:
@@ -315,59 +323,73 @@ def load_prior(path=None) -> PriorBundle:
     except OSError as e:
         raise InputError(f"{path}: not a ppp prior bundle (cannot open it as HDF5: {e})") from None
     with f:
-        fmt = f.attrs.get("format")
-        if isinstance(fmt, bytes):
-            fmt = fmt.decode("utf-8", "replace")
-        if fmt != FORMAT:
-            raise InputError(
-                f"{path}: not a ppp prior bundle (attribute 'format' is {fmt!r}, expected '{FORMAT}'); "
-                "make one with `ppp fit-prior`"
-            )
-        if "format_version" not in f.attrs:
-            raise InputError(f"{path}: prior bundle has no 'format_version' attribute")
         try:
-            ver = int(f.attrs["format_version"])
-        except (TypeError, ValueError):
-            raise InputError(
-                f"{path}: attribute 'format_version' is {f.attrs['format_version']!r}, expected an integer"
-            ) from None
-        if ver > FORMAT_VERSION:
-            raise InputError(
-                f"{path}: prior format version {ver} is newer than this toolkit understands "
-                f"(up to {FORMAT_VERSION}); upgrade ppp_toolkit"
-            )
-        if ver < 1:
-            raise InputError(f"{path}: prior format version {ver} is not valid (expected 1..{FORMAT_VERSION})")
-        if "skeleton" not in f.attrs:
-            raise InputError(f"{path}: prior bundle has no 'skeleton' attribute")
-        sk_json = f.attrs["skeleton"]
-        if isinstance(sk_json, bytes):
-            sk_json = sk_json.decode("utf-8")
-        sk = skeleton_from_json(str(sk_json), source=f"{path}: attribute 'skeleton'")
-        pca = {}
-        if "pca" in f:
-            for name, g in f["pca"].items():
-                try:
-                    s = int(name.removeprefix("hop"))
-                    pca[s] = HopPCA.from_arrays(s, _read_group(g))
-                except InputError as e:
-                    raise InputError(f"{path}: group 'pca/{name}': {e}") from None
-                except (KeyError, ValueError, TypeError) as e:
-                    raise InputError(f"{path}: group 'pca/{name}': not a hop PCA ({type(e).__name__}: {e})") from None
-        sections = {k: _read_group(v) for k, v in f.items() if k != "pca" and isinstance(v, h5py.Group)}
-        try:
-            dims = {int(k): int(v) for k, v in _attr_json(f, "dims", {}, path).items()}
-            lambdas = {int(k): float(v) for k, v in _attr_json(f, "lambdas", {}, path).items()}
-        except (ValueError, TypeError, AttributeError) as e:
-            raise InputError(f"{path}: attributes 'dims' / 'lambdas': expected {{hop: value}} ({e})") from None
-        return PriorBundle(
-            skeleton=sk,
-            pca=pca,
-            dims=dims,
-            lambdas=lambdas,
-            params=_attr_json(f, "params", {}, path),
-            sections=sections,
-            n_train_frames=int(f.attrs.get("n_train_frames", 0)),
-            provenance=_attr_json(f, "provenance", {}, path),
-            path=str(path),
+            return _read_bundle(f, path)
+        except InputError:
+            raise
+        except (OSError, RuntimeError, KeyError, ValueError, TypeError, AttributeError) as e:
+            # a corrupt file h5py opened: a damaged dataset, group or attribute deeper in it
+            msg = " ".join(str(e).split())
+            raise InputError(f"{path}: not a readable ppp prior bundle ({type(e).__name__}: {msg})") from None
+
+
+def _read_bundle(f, path: Path) -> PriorBundle:
+    """The body of :func:`load_prior` on an open h5py file (errors become InputError there)."""
+    import h5py
+
+    fmt = f.attrs.get("format")
+    if isinstance(fmt, bytes):
+        fmt = fmt.decode("utf-8", "replace")
+    if fmt != FORMAT:
+        raise InputError(
+            f"{path}: not a ppp prior bundle (attribute 'format' is {fmt!r}, expected '{FORMAT}'); "
+            "make one with `ppp fit-prior`"
         )
+    if "format_version" not in f.attrs:
+        raise InputError(f"{path}: prior bundle has no 'format_version' attribute")
+    try:
+        ver = int(f.attrs["format_version"])
+    except (TypeError, ValueError):
+        raise InputError(
+            f"{path}: attribute 'format_version' is {f.attrs['format_version']!r}, expected an integer"
+        ) from None
+    if ver > FORMAT_VERSION:
+        raise InputError(
+            f"{path}: prior format version {ver} is newer than this toolkit understands "
+            f"(up to {FORMAT_VERSION}); upgrade ppp_toolkit"
+        )
+    if ver < 1:
+        raise InputError(f"{path}: prior format version {ver} is not valid (expected 1..{FORMAT_VERSION})")
+    if "skeleton" not in f.attrs:
+        raise InputError(f"{path}: prior bundle has no 'skeleton' attribute")
+    sk_json = f.attrs["skeleton"]
+    if isinstance(sk_json, bytes):
+        sk_json = sk_json.decode("utf-8")
+    sk = skeleton_from_json(str(sk_json), source=f"{path}: attribute 'skeleton'")
+    pca = {}
+    if "pca" in f:
+        for name, g in f["pca"].items():
+            try:
+                s = int(name.removeprefix("hop"))
+                pca[s] = HopPCA.from_arrays(s, _read_group(g))
+            except InputError as e:
+                raise InputError(f"{path}: group 'pca/{name}': {e}") from None
+            except (KeyError, ValueError, TypeError) as e:
+                raise InputError(f"{path}: group 'pca/{name}': not a hop PCA ({type(e).__name__}: {e})") from None
+    sections = {k: _read_group(v) for k, v in f.items() if k != "pca" and isinstance(v, h5py.Group)}
+    try:
+        dims = {int(k): int(v) for k, v in _attr_json(f, "dims", {}, path).items()}
+        lambdas = {int(k): float(v) for k, v in _attr_json(f, "lambdas", {}, path).items()}
+    except (ValueError, TypeError, AttributeError) as e:
+        raise InputError(f"{path}: attributes 'dims' / 'lambdas': expected {{hop: value}} ({e})") from None
+    return PriorBundle(
+        skeleton=sk,
+        pca=pca,
+        dims=dims,
+        lambdas=lambdas,
+        params=_attr_json(f, "params", {}, path),
+        sections=sections,
+        n_train_frames=_attr_int(f, "n_train_frames", path),
+        provenance=_attr_json(f, "provenance", {}, path),
+        path=str(path),
+    )
