@@ -164,7 +164,7 @@ PriorOption = Annotated[
 ]
 RigOption = Annotated[
     Optional[Path],
-    typer.Option("--rig", help="JSON folders only: calibration TOML (anipose/Pose2Sim), cameras in folder order."),
+    typer.Option("--rig", help="JSON folders only: calibration TOML (anipose, Pose2Sim), cameras in folder order."),
 ]
 KeypointsOption = Annotated[
     str,

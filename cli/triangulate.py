@@ -134,6 +134,24 @@ def triangulate(
         ),
     ] = 0.0,
     smooth_order: Annotated[int, typer.Option("--smooth-order", help="Order of the --smooth Butterworth filter.")] = 4,
+    temporal_cutoff: Annotated[
+        Optional[float],
+        typer.Option(
+            "--temporal-cutoff",
+            help="sht: weight of the temporal term as an equivalent cut-off in Hz (the same at any frame rate; default 4).",
+        ),
+    ] = None,
+    temporal_order: Annotated[
+        Optional[int],
+        typer.Option("--temporal-order", help="sht: finite difference of the temporal term, 1 or 2 (default 2)."),
+    ] = None,
+    bone_weight: Annotated[
+        Optional[float],
+        typer.Option(
+            "--bone-weight",
+            help="sht: weight of the term holding each bone at the sequence's own length (dimensionless; 0 = off; default 0.3).",
+        ),
+    ] = None,
     threads: ThreadsOption = 0,
     backend: Annotated[
         BackendChoice,
@@ -173,6 +191,9 @@ def triangulate(
             adapt=adapt,
             adapt_min_frames=adapt_min_frames,
             ppca_beta=ppca_beta,
+            temporal_cutoff=temporal_cutoff,
+            temporal_order=temporal_order,
+            bone_weight=bone_weight,
         )
         bar = _Bar()
         try:
@@ -218,6 +239,9 @@ FLAGS = {
     "backend": "--backend",
     "adapt_min_frames": "--adapt-min-frames",
     "ppca_beta": "--ppca-beta",
+    "temporal_cutoff": "--temporal-cutoff",
+    "temporal_order": "--temporal-order",
+    "bone_weight": "--bone-weight",
     "up": "--up",
     "units": "--units",
     "smooth": "--smooth",
@@ -285,11 +309,19 @@ def _summary(res, p, out):
     F, V, J = res.reproj_error.shape
     par = res.params
     desc = par["method"].upper() + (" robust" if par.get("robust") else " plain")
-    if par["method"] == "ht":
+    if "hops" in par:  # a method with the prior
         desc += f", rooting {par['rooting']}, hops {par['hops']}, λ {par['lambdas']}, D {par['dims']}"
     t.add_row("method", desc)
-    if par["method"] == "ht":
+    if "up" in par:
         t.add_row("world up (source)", f"[{', '.join(f'{a:+.3g}' for a in par['up'])}] ({par['up_source']})")
+    tp = s.get("temporal")
+    if tp:
+        t.add_row(
+            "temporal term (sht)",
+            f"cut-off {tp['cutoff_hz']:g} Hz, order {tp['order']}, bone weight {tp['bone_weight']:g}, "
+            f"{tp['rounds']} round(s); {tp['sequences']} sequence(s), {tp['windows']} window solve(s), "
+            f"<= {tp['cg_steps_max']} CG steps, {tp['bridged_frames']} frame(s) bridged",
+        )
     t.add_row("frames x views x joints", f"{F} x {V} x {J}")
     rs = s.get("robust_scale")
     if rs:

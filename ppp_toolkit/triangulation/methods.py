@@ -77,7 +77,7 @@ REGISTRY: dict[str, Method] = {
         ),
         Method(
             "at",
-            "algebraic triangulation: confidence-weighted DLT (Iskakov et al. 2019)",
+            "algebraic triangulation: DLT weighted by confidence (Iskakov et al. 2019)",
             ("algebraic",),
             uses_confidence=True,
             needs_prior=False,

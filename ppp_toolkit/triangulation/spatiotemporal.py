@@ -302,7 +302,6 @@ def refine(
         raise InputError(
             f"temporal_window, temporal_overlap: expected window >= 16 and 0 <= overlap < window/2, got {window}, {overlap}"
         )
-    st.fps, st.cutoff_hz = float(fps), float(cutoff_hz)
     model = st.model
     if model.rooting != "self":
         raise InputError("rooting: the spatio-temporal method needs rooting 'self' (the per-frame 'at' root is AT's)")
@@ -344,12 +343,15 @@ def refine(
         core = window - 2 * overlap
         for _ in range(int(rounds)):
             L = np.nanmedian(np.linalg.norm(seg[:, sk.bones[:, 1]] - seg[:, sk.bones[:, 0]], axis=-1), axis=0)  # (B,)
+            # the canonical frames of the whole sequence (filtered once, not per window)
+            yaw = _smooth_yaw(*_ht.yaw_rotations(seg, sk)[:2], fps=float(fps), cutoff_hz=float(cutoff_hz))
             new = seg.copy()
             for c0 in range(0, b - a, core):
                 c1 = min(b - a, c0 + core)
                 w0, w1 = max(0, c0 - overlap), min(b - a, c1 + overlap)
                 Zw, steps = _solve_span(seg[w0:w1], kp[a + w0 : a + w1], conf[a + w0 : a + w1], st, a + w0, L, C,
-                                        Pp, mu, beta, order, robust, scale, kernel, tol, max_iter)  # fmt: skip
+                                        Pp, mu, beta, order, robust, scale, kernel, tol, max_iter,
+                                        yaw[0][w0:w1], yaw[1][w0:w1])  # fmt: skip
                 new[c0:c1] = Zw[c0 - w0 : c1 - w0]
                 info["windows"] += 1
                 info["cg_steps_max"] = max(info["cg_steps_max"], steps)
@@ -360,9 +362,10 @@ def refine(
     return Y, bridged, info
 
 
-def _solve_span(Yw, kp, conf, st, f0, L, C, Pp, mu, beta, order, robust, scale, kernel, tol, max_iter):
-    """One window: IRLS weights and linearisations at ``Yw (n, J, 3)``, then the solve.
-    Returns the new poses ``(n, J, 3)`` (up-aligned world) and the CG steps."""
+def _solve_span(Yw, kp, conf, st, f0, L, C, Pp, mu, beta, order, robust, scale, kernel, tol, max_iter, cs, sn):
+    """One window: IRLS weights and linearisations at ``Yw (n, J, 3)``, the canonical yaw
+    ``cs, sn (n,)``, then the solve.  Returns the new poses ``(n, J, 3)`` (up-aligned world)
+    and the CG steps."""
     n, J, _ = Yw.shape
     cams = st.cams
     x, y, valid, c2, coef = _planes(kp, conf, st)
@@ -376,7 +379,6 @@ def _solve_span(Yw, kp, conf, st, f0, L, C, Pp, mu, beta, order, robust, scale, 
     else:
         w2 = base
     m = _dlt.normal_planes_from_coef(coef, w2, cams.basis).reshape(9, J, n)
-    cs, sn = _smooth_yaw(*_ht.yaw_rotations(Yw, st.model.skeleton)[:2], fps=st.fps, cutoff_hz=st.cutoff_hz)
     mz = _ht.rotate_sym_planes(m, cs, sn)
     rows = st.calib["row"][f0 : f0 + n]
     q3 = st.calib["qcm"][rows].reshape(n, 3, J).transpose(1, 2, 0)

@@ -1,0 +1,230 @@
+"""Spatio-temporal HT (``method="sht"``): the solver against a dense direct solve, the temporal
+weight's meaning at any frame rate, windows equal to the whole-sequence solve, gaps, rigid-motion
+equivariance and unit invariance, accuracy on real motion, the config and the CLI."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ppp_toolkit.errors import InputError
+from ppp_toolkit.triangulation import spatiotemporal as st
+from ppp_toolkit.triangulation import triangulate
+from ppp_toolkit.triangulation.holistic import _FULL, dense_matrix
+
+from .test_holistic import _moved, _rand_rot
+
+
+# ----------------------------------------------------------------------------- pieces
+@pytest.mark.parametrize("order", [1, 2])
+def test_temporal_operator_is_the_normal_matrix_of_the_differences(order):
+    n = 9
+    D = np.diff(np.eye(n), n=order, axis=0)  # (n - k, n): the k-th differences
+    Y = np.random.default_rng(0).normal(size=(2, 3, n))
+    np.testing.assert_allclose(st.temporal_op(Y, order), Y @ (D.T @ D), atol=1e-12)
+    np.testing.assert_allclose(st._ltl_diagonal(n, order), np.diag(D.T @ D), atol=0)
+    # DCT-II diagonalises the first-difference operator with free ends exactly
+    if order == 1:
+        from scipy.fft import dct
+
+        C = dct(np.eye(n), type=2, norm="ortho", axis=0)
+        np.testing.assert_allclose(C @ (D.T @ D) @ C.T, np.diag(st._dct_eigs(n, 1)), atol=1e-12)
+
+
+@pytest.mark.parametrize("fps", [30.0, 60.0, 120.0])
+@pytest.mark.parametrize("order", [1, 2])
+def test_cutoff_means_half_gain_at_any_frame_rate(fps, order):
+    assert st.lowpass_gain(4.0, fps, 4.0, order) == pytest.approx(0.5, abs=1e-12)
+    assert st.lowpass_gain(0.0, fps, 4.0, order) == 1.0
+    assert st.lowpass_gain(12.0, fps, 4.0, order) < 0.5 < st.lowpass_gain(2.0, fps, 4.0, order)
+    with pytest.raises(InputError, match="fps/2"):
+        st.kappa(fps / 2, fps, order)
+
+
+def _dense_system(A6, Pp, mu, order, c, s):
+    """The whole window's matrix in the canonical frames (frame-major blocks of 3J)."""
+    _, J, n = A6.shape
+    N = 3 * J
+    M = np.zeros((n * N, n * N))
+    blocks = dense_matrix(A6, Pp)
+    for t in range(n):
+        M[t * N : (t + 1) * N, t * N : (t + 1) * N] = blocks[t]
+    # temporal term: R_t (LᵀL ⊗ I) R_uᵀ with the per-frame yaw, per joint (coordinate-major)
+    D = np.diff(np.eye(n), n=order, axis=0)
+    L = D.T @ D
+    R = np.stack([np.array([[ci, si, 0], [-si, ci, 0], [0, 0, 1]]) for ci, si in zip(c, s)])
+    for t in range(n):
+        for u in range(n):
+            if L[t, u] == 0:
+                continue
+            B = mu * L[t, u] * (R[t] @ R[u].T)  # (3, 3) on the coordinates
+            for j in range(J):
+                idx_t = t * N + np.arange(3) * J + j
+                idx_u = u * N + np.arange(3) * J + j
+                M[np.ix_(idx_t, idx_u)] += B
+    return M
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_window_solver_agrees_with_a_dense_solve(order):
+    rng = np.random.default_rng(3)
+    J, n = 4, 12
+    N = 3 * J
+    G = rng.normal(size=(6, J, n, 3, 3))
+    A = np.einsum("...ij,...kj->...ik", G[0], G[0]) * 0.1  # SPD 3x3 per joint and frame
+    A6 = np.stack([A[..., r, c] for r, c in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))])
+    A6[:, 1, 5] = 0.0  # a joint with no data in one frame
+    Q = rng.normal(size=(N, N))
+    Pp = Q @ Q.T / N
+    th = np.cumsum(rng.normal(0, 0.05, n))
+    c, s = np.cos(th), np.sin(th)
+    rhs = rng.normal(size=(3, J, n))
+    mu = 3.7
+    Z, steps = st.solve_window(A6, rhs, Pp, mu, order, c, s, np.zeros_like(rhs), tol=1e-12, max_iter=500)
+    M = _dense_system(A6, Pp, mu, order, c, s)
+    ref = np.linalg.solve(M, rhs.transpose(2, 0, 1).reshape(-1)).reshape(n, 3, J).transpose(1, 2, 0)
+    np.testing.assert_allclose(Z, ref, atol=1e-8)
+    assert 0 < steps < 100
+    assert A6[_FULL].shape == (3, 3, J, n)
+
+
+# ----------------------------------------------------------------------------- real motion
+@pytest.fixture(scope="module")
+def real(data):
+    from ppp_toolkit.io.calibration import read_h36m_json
+    from ppp_toolkit.io.mocap import import_mocap
+    from ppp_toolkit.simulate import simulate_predictions
+
+    poses = import_mocap([data / "cmu-asfamc" / "35"], fps=30.0)  # one trial, 90 frames
+    rig = read_h36m_json(data / "cameras" / "h36m-camera-parameters.json", "S9")
+    return simulate_predictions(poses, rig, "typical", seed=0)
+
+
+def _mpjpe(X, gt):
+    return float(np.nanmean(np.linalg.norm(X - gt, axis=-1)))
+
+
+def test_beats_per_frame_ht_and_smoothing_on_real_motion(real):
+    from ppp_toolkit.triangulation.temporal import smooth_poses
+
+    ht = triangulate(real, method="ht")
+    sht = triangulate(real, method="sht")
+    sm = smooth_poses(ht.poses, real.fps, 3.0, frame_index=real.frame_index)
+    e_ht, e_sht, e_sm = (_mpjpe(X, real.joints3d_gt) for X in (ht.poses, sht.poses, sm))
+    assert e_sht < 0.75 * e_ht and e_sht < e_sm, (e_ht, e_sm, e_sht)
+    T = sht.summary["temporal"]
+    assert T["sequences"] == 1 and T["windows"] == T["rounds"] == 3 and 0 < T["cg_steps_max"] < 200
+    assert sht.params["temporal"]["cutoff_hz"] == st.DEFAULTS["cutoff_hz"]
+    # bones: the sequence's own lengths are held much more tightly than per frame
+    sk = real.skeleton
+    bl = lambda X: np.linalg.norm(X[:, sk.bones[:, 1]] - X[:, sk.bones[:, 0]], axis=-1)  # noqa: E731
+    assert np.median(bl(sht.poses).std(0)) < 0.5 * np.median(bl(ht.poses).std(0))
+    # reprojection errors are those of the poses returned
+    from ppp_toolkit.triangulation.pipeline import reprojection_errors
+
+    e, fields = reprojection_errors(sht.poses, real, np.isfinite(sht.reproj_error))
+    np.testing.assert_allclose(e, sht.reproj_error, atol=1e-9)
+    assert sht.summary["mean_reproj_px"] == pytest.approx(fields["mean_reproj_px"])
+
+
+def test_windows_equal_the_whole_sequence(real):
+    whole = triangulate(real, method="sht")
+    win = triangulate(real, method="sht", temporal_window=64, temporal_overlap=20)  # 4 windows per round
+    assert win.summary["temporal"]["windows"] > whole.summary["temporal"]["windows"]
+    assert np.abs(win.poses - whole.poses).max() <= 0.1
+
+
+def test_gaps_are_bridged_and_ends_stay_nan(real):
+    kp = real.keypoints2d.copy()
+    conf = real.confidence.copy()
+    kp[40:44] = np.nan  # four frames nobody sees
+    conf[40:44] = 0
+    kp[:3] = np.nan  # the first three frames too
+    conf[:3] = 0
+    p = replace(real, keypoints2d=kp, confidence=conf)
+    ht = triangulate(p, method="ht")
+    assert np.isnan(ht.poses[40:44]).all()
+    r = triangulate(p, method="sht")
+    assert np.isnan(r.poses[:3]).all() and not r.filled[:3].any()  # before the first seen frame
+    assert np.isfinite(r.poses[3:]).all()
+    assert r.filled[40:44].all() and r.summary["temporal"]["bridged_frames"] == 4
+    assert _mpjpe(r.poses[40:44], real.joints3d_gt[40:44]) < 40.0  # bridged by the neighbours in time
+    assert np.isnan(r.reproj_error[40:44]).all()  # no detection there to compare with
+
+
+def test_rigid_motion_equivariance_and_unit_invariance(real):
+    rng = np.random.default_rng(11)
+    R, t = _rand_rot(rng), rng.normal(0, 2000, 3)
+    base = triangulate(real, method="sht", up=[0, 0, 1])
+    moved = triangulate(_moved(real, R, t), method="sht", up=R @ [0, 0, 1])
+    np.testing.assert_allclose(moved.poses, base.poses @ R.T + t, atol=1e-4)
+    metres = triangulate(replace(real, rig=real.rig.in_units("m")), method="sht", up=[0, 0, 1])
+    np.testing.assert_allclose(metres.poses, base.poses, atol=1e-4)
+
+
+def test_sequences_are_solved_apart(real):
+    F = real.keypoints2d.shape[0]
+    two = replace(real, action=np.array(["a"] * 45 + ["b"] * (F - 45)))
+    kw = dict(method="sht", robust_scale=0.01, adapt=False)  # nothing measured across sequences
+    r = triangulate(two, **kw)
+    assert r.summary["temporal"]["sequences"] == 2
+    first = triangulate(_head(real, 45), **kw)
+    # equal up to the call-wide confidence scale (measured over all frames): <= 0.03 mm here,
+    # while a temporal coupling across the boundary would move the frames next to it by mm
+    np.testing.assert_allclose(r.poses[:45], first.poses, atol=0.05)
+
+
+def _head(p, n):
+    sl = slice(0, n)
+    return replace(
+        p,
+        keypoints2d=p.keypoints2d[sl],
+        confidence=p.confidence[sl],
+        joints3d_gt=p.joints3d_gt[sl],
+        frame_index=None if p.frame_index is None else p.frame_index[sl],
+        subject=None if p.subject is None else np.asarray(p.subject)[sl],
+        action=None if p.action is None else np.asarray(p.action)[sl],
+    )
+
+
+def test_config_ranges_and_other_methods():
+    from ppp_toolkit.triangulation import TriangulationConfig
+
+    with pytest.raises(InputError, match="bone_weight: method 'ht' has no temporal term"):
+        TriangulationConfig(method="ht", bone_weight=1.0)
+    with pytest.raises(InputError, match="temporal_order: expected 1 or 2"):
+        TriangulationConfig(method="sht", temporal_order=3)
+    with pytest.raises(InputError, match="temporal_cutoff"):
+        TriangulationConfig(method="sht", temporal_cutoff=-1)
+    with pytest.raises(InputError, match="overlap < window/2"):
+        TriangulationConfig(method="sht", temporal_window=32, temporal_overlap=16).temporal()
+    assert TriangulationConfig(method="sht").temporal()["order"] == st.DEFAULTS["order"]
+
+
+def test_cli_sht(real, tmp_path):
+    from typer.testing import CliRunner
+
+    from ppp_toolkit.cli.main import app
+    from ppp_toolkit.io.formats import read_poses, write_predictions
+
+    src = tmp_path / "pred.npz"
+    write_predictions(src, real)
+    runner = CliRunner()
+    out = tmp_path / "sht.npz"
+    r = runner.invoke(app, ["triangulate", str(src), "--method", "sht", "--temporal-cutoff", "5", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "temporal term (sht)" in r.output and "cut-off 5 Hz" in r.output
+    P = read_poses(out)
+    assert P.meta["temporal"]["cutoff_hz"] == 5.0 and P.meta["method"] == "sht"
+    assert _mpjpe(P.joints3d, real.joints3d_gt) < _mpjpe(triangulate(real, method="ht").poses, real.joints3d_gt)
+    r = runner.invoke(
+        app, ["triangulate", str(src), "--method", "sht", "--temporal-order", "3", "--out", str(tmp_path / "x.npz")]
+    )
+    assert r.exit_code == 2 and "--temporal-order: expected 1 or 2" in r.output
+    assert not (tmp_path / "x.npz").exists()
+    r = runner.invoke(
+        app, ["triangulate", str(src), "--temporal-cutoff", "99", "--method", "sht", "--out", str(tmp_path / "y.npz")]
+    )
+    assert r.exit_code == 2 and "fps/2" in r.output
