@@ -161,6 +161,26 @@ def write_arrays(path, data: dict) -> None:
                         f.create_dataset(k, data=a, compression="gzip" if a.ndim and a.size > 1024 else None)
 
 
+# An h5 dataset may declare far more data than the file stores (unwritten chunks read as the
+# fill value): a few kB could ask for gigabytes.  Deflate expands at most ~1032:1, so a
+# dataset that would expand more than this (beyond a small allowance) is refused unread.
+H5_MAX_EXPANSION = 4096
+H5_SMALL_BYTES = 64 << 20
+
+
+def read_h5_dataset(ds, path, key: str):
+    """``ds[()]`` after checking that the size it declares is backed by the file's storage."""
+    declared = int(ds.size) * int(ds.dtype.itemsize)
+    if declared > H5_SMALL_BYTES:
+        stored = int(ds.id.get_storage_size())
+        if declared > H5_MAX_EXPANSION * stored + H5_SMALL_BYTES:
+            raise InputError(
+                f"{where(path, key)}declares shape {ds.shape} ({declared} bytes) but the file stores only "
+                f"{stored} bytes of it; the file is truncated or corrupt"
+            )
+    return ds[()]
+
+
 def read_arrays(path) -> dict:
     """Read every key of an ``.npz`` / ``.h5`` file into numpy (strings as ``str`` arrays)."""
     path = Path(path)
@@ -192,7 +212,7 @@ def read_arrays(path) -> dict:
                 for k, ds in f.items():
                     if not isinstance(ds, h5py.Dataset):
                         continue
-                    a = ds[()]
+                    a = read_h5_dataset(ds, path, k)
                     if isinstance(a, bytes):
                         a = np.array(a.decode("utf-8"))
                     elif isinstance(a, np.ndarray) and a.dtype.kind in ("O", "S"):

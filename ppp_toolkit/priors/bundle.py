@@ -268,12 +268,14 @@ def _read_group(g) -> dict:
     ``str`` arrays, numeric datasets -> numpy arrays (0-d ones as numpy scalars)."""
     import h5py
 
+    from ..io.store import read_h5_dataset
+
     out = {}
     for k, v in g.items():
         if isinstance(v, h5py.Group):
             out[k] = _read_group(v)
         else:
-            a = v[()]
+            a = read_h5_dataset(v, v.file.filename, v.name.lstrip("/"))
             if isinstance(a, bytes):
                 a = a.decode("utf-8")
             elif isinstance(a, np.ndarray) and a.dtype.kind in ("O", "S"):

@@ -416,3 +416,49 @@ def test_joint_map(work, data):
     how = data.draw(st.sampled_from((text_mutations, json_mutations, json_mutations)))
     p = _put(work, "map.json", data.draw(how(raw)))
     must_not_crash(mocap.load_joint_map, p)
+
+
+# ============================================================================ giant declared sizes
+GIANT_SHAPES = [(10**12, 17, 3), (2 * 10**7, 17, 3), (2**40,), (6, 17, 3, 10**7), (0, 17, 3)]
+
+
+@pytest.mark.parametrize("shape", GIANT_SHAPES, ids=str)
+def test_h5_declared_size(base, work, shape):
+    """A tiny h5 whose 'joints3d' declares gigabytes (unwritten chunks) is refused, fast."""
+    import time
+
+    import h5py
+
+    p = work / "giant.h5"
+    shutil.copy(base / "poses.h5", p)
+    with h5py.File(p, "a") as f:
+        del f["joints3d"]
+        chunks = tuple(min(s, 64) for s in shape) if all(shape) else None
+        f.create_dataset("joints3d", shape=shape, dtype="f8", chunks=chunks, compression="gzip" if chunks else None)
+    t = time.perf_counter()
+    must_not_crash(formats.read_poses, p)
+    assert time.perf_counter() - t < 5
+
+
+@pytest.mark.parametrize("shape", GIANT_SHAPES, ids=str)
+@pytest.mark.parametrize("stored", [True, False], ids=["stored", "deflated"])
+def test_npz_declared_size(base, work, shape, stored):
+    """An npz member whose .npy header declares a giant shape over the real data."""
+    import time
+    import zipfile
+
+    d = read_arrays(base / "poses.npz")
+    p = work / "giant.npz"
+    mode = zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED
+    with zipfile.ZipFile(p, "w", compression=mode) as zf:
+        for k, a in d.items():
+            with zf.open(k + ".npy", "w", force_zip64=True) as fh:
+                if k == "joints3d":
+                    hdr = {"descr": np.lib.format.dtype_to_descr(a.dtype), "fortran_order": False, "shape": shape}
+                    np.lib.format.write_array_header_1_0(fh, hdr)
+                    fh.write(np.ascontiguousarray(a).tobytes())
+                else:
+                    np.lib.format.write_array(fh, np.asanyarray(a), allow_pickle=False)
+    t = time.perf_counter()
+    must_not_crash(formats.read_poses, p)
+    assert time.perf_counter() - t < 5
