@@ -462,3 +462,46 @@ def test_npz_declared_size(base, work, shape, stored):
     t = time.perf_counter()
     must_not_crash(formats.read_poses, p)
     assert time.perf_counter() - t < 5
+
+
+@FUZZ
+@given(data=st.data())
+def test_skeleton_json(work, data):
+    from importlib import resources
+
+    from ppp_toolkit.skeleton import load_skeleton
+
+    raw = resources.files("ppp_toolkit").joinpath("data/skeletons/h36m17.json").read_bytes()
+    how = data.draw(st.sampled_from((text_mutations, json_mutations, json_mutations)))
+    must_not_crash(load_skeleton, _put(work, "skeleton.json", data.draw(how(raw))))
+
+
+@FUZZ
+@given(data=st.data())
+def test_noise_model_json(work, data):
+    from importlib import resources
+
+    from ppp_toolkit.simulate import load_noise_model
+
+    raw = resources.files("ppp_toolkit").joinpath("data/noise/typical.json").read_bytes()
+    how = data.draw(st.sampled_from((text_mutations, json_mutations, json_mutations)))
+    must_not_crash(load_noise_model, _put(work, "noise.json", data.draw(how(raw))))
+
+
+@pytest.mark.parametrize("reader", ["layout", "joint_map", "skeleton", "openpose"])
+def test_json_deep_nesting(work, reader):
+    """json raises RecursionError on deep nesting: every JSON reader turns it into InputError."""
+    from ppp_toolkit.skeleton import load_skeleton
+
+    p = _put(work, f"deep_{reader}.json", deep_json())
+    if reader == "openpose":
+        d = work / "deep_op" / "cam01_json"
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "cam01.0000_keypoints.json").write_bytes(deep_json())
+        d2 = work / "deep_op" / "cam02_json"
+        d2.mkdir(exist_ok=True)
+        (d2 / "cam02.0000_keypoints.json").write_bytes(deep_json())
+        must_not_crash(openpose.read_openpose, [d, d2], ring_rig(2), "body25b")
+        return
+    fn = {"layout": openpose.load_layout, "joint_map": mocap.load_joint_map, "skeleton": load_skeleton}[reader]
+    must_not_crash(fn, p)
