@@ -152,6 +152,13 @@ def triangulate(
             help="sht: weight of the term holding each bone at the sequence's own length (dimensionless; 0 = off; default 0.3).",
         ),
     ] = None,
+    lag: Annotated[
+        Optional[int],
+        typer.Option(
+            "--lag",
+            help="sht online mode: causal, frame t uses frames up to t + LAG only (live capture); default: offline.",
+        ),
+    ] = None,
     threads: ThreadsOption = 0,
     backend: Annotated[
         BackendChoice,
@@ -194,6 +201,7 @@ def triangulate(
             temporal_cutoff=temporal_cutoff,
             temporal_order=temporal_order,
             bone_weight=bone_weight,
+            temporal_lag=lag,
         )
         bar = _Bar()
         try:
@@ -242,6 +250,7 @@ FLAGS = {
     "temporal_cutoff": "--temporal-cutoff",
     "temporal_order": "--temporal-order",
     "bone_weight": "--bone-weight",
+    "temporal_lag": "--lag",
     "up": "--up",
     "units": "--units",
     "smooth": "--smooth",
@@ -322,6 +331,13 @@ def _summary(res, p, out):
             f"{tp['rounds']} round(s); {tp['sequences']} sequence(s), {tp['windows']} window solve(s), "
             f"<= {tp['cg_steps_max']} CG steps, {tp['bridged_frames']} frame(s) bridged",
         )
+        if tp.get("lag") is not None:
+            la = tp.get("latency_ms") or {}
+            t.add_row(
+                "online (causal)",
+                f"lag {tp['lag']} frame(s) = {1e3 * tp['lag'] / p.fps:.0f} ms; update {la.get('median', float('nan')):.1f} ms "
+                f"per frame (p95 {la.get('p95', float('nan')):.1f})",
+            )
     t.add_row("frames x views x joints", f"{F} x {V} x {J}")
     rs = s.get("robust_scale")
     if rs:

@@ -30,6 +30,7 @@ TEMPORAL_FIELDS = (
     "temporal_rounds",
     "temporal_window",
     "temporal_overlap",
+    "temporal_lag",
 )
 NORMALIZATIONS = ("angle", "metric")
 ROOTINGS = ("self", "at")
@@ -95,6 +96,8 @@ class TriangulationConfig:
             finite difference); bone_weight: β, dimensionless (0 = no bone term);
         temporal_rounds: re-linearisations (IRLS weights, yaw, bone directions and lengths);
         temporal_window, temporal_overlap: frames per solve window and context on each side.
+        temporal_lag: None = offline (whole sequences); N = online, causal fixed-lag: frame
+            t uses frames up to t + N only (and temporal_overlap frames of the past).
     Solver and execution
         cg_tol (mm), cg_max_iter: conjugate-gradient tolerance and step limit (then dense).
         block_frames, chunk_frames: frames per numpy block / per chunk (chunk: a multiple of
@@ -126,6 +129,7 @@ class TriangulationConfig:
     temporal_rounds: int | None = None
     temporal_window: int | None = None
     temporal_overlap: int | None = None
+    temporal_lag: int | None = None
     cg_tol: float = 1e-7
     cg_max_iter: int = 40
     block_frames: int = 1024
@@ -253,6 +257,8 @@ class TriangulationConfig:
             raise InputError(f"temporal_window: expected >= 16 frames, got {self.temporal_window}")
         if self.temporal_overlap is not None and int(self.temporal_overlap) < 0:
             raise InputError(f"temporal_overlap: expected >= 0 frames, got {self.temporal_overlap}")
+        if self.temporal_lag is not None and not 0 <= int(self.temporal_lag) <= 10000:
+            raise InputError(f"temporal_lag: expected 0 .. 10000 frames of look-ahead, got {self.temporal_lag}")
 
     def temporal(self) -> dict:
         """The spatio-temporal settings with their defaults (:data:`.spatiotemporal.DEFAULTS`)."""
@@ -266,12 +272,14 @@ class TriangulationConfig:
             "window": self.temporal_window,
             "overlap": self.temporal_overlap,
         }
-        out = dict(DEFAULTS)
+        lag = None if self.temporal_lag is None else int(self.temporal_lag)
+        out: dict = dict(DEFAULTS)
         out.update({k: v for k, v in given.items() if v is not None})
         if not 0 <= int(out["overlap"]) < int(out["window"]) // 2:
             raise InputError(
                 f"temporal_overlap: expected 0 <= overlap < window/2 = {int(out['window']) // 2}, got {out['overlap']}"
             )
+        out["lag"] = lag
         return out
 
     # ------------------------------------------------------------------ construction

@@ -334,7 +334,7 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
     if "temporal" in spec.stages:
         temporal_info = _temporal_stage(preds, kp, conf, cfg, plan, out, seq_id, min_views, robust, scale, kernel)
         params["temporal"] = {k: v for k, v in temporal_info.items() if k in ("cutoff_hz", "order", "bone_weight",
-                              "rounds", "window", "overlap", "tol")}  # fmt: skip
+                              "rounds", "window", "overlap", "tol", "lag")}  # fmt: skip
     # a joint triangulated beyond the physical world bound (degenerate rays) is not a result:
     # NaN, counted (every file we write must be readable by read_poses)
     beyond = beyond_world_bound(out.poses)

@@ -53,6 +53,8 @@ This module is the numpy reference; its heavy steps are BLAS GEMMs and FFTs.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ..errors import InputError
@@ -94,9 +96,11 @@ def lowpass_gain(freq_hz, fps: float, cutoff_hz: float, order: int):
 
 # ---------------------------------------------------------------------- temporal operator
 def _diff_t(d: np.ndarray) -> np.ndarray:
-    """Adjoint of the forward difference along the last axis (``np.diff``)."""
-    pad = [(0, 0)] * (d.ndim - 1) + [(1, 1)]
-    return -np.diff(np.pad(d, pad), axis=-1)
+    """Adjoint of the forward difference along the last axis (``np.diff``): ``(..., m) -> (..., m + 1)``."""
+    out = np.zeros(d.shape[:-1] + (d.shape[-1] + 1,), d.dtype)
+    out[..., :-1] -= d
+    out[..., 1:] += d
+    return out
 
 
 def temporal_op(Y: np.ndarray, order: int) -> np.ndarray:
@@ -227,6 +231,13 @@ def _planes(kp, conf, st: _Setup):
     return x, y, valid & usable[None], c2, coef
 
 
+@functools.lru_cache(maxsize=16)
+def _yaw_filter(cutoff_hz: float, fps: float):
+    from scipy.signal import butter
+
+    return butter(2, min(cutoff_hz, 0.45 * fps) / (fps / 2), output="sos")
+
+
 def _smooth_yaw(c, s, fps: float, cutoff_hz: float):
     """The prior's canonical frames follow a low-passed yaw (zero-phase Butterworth, order 2,
     at the temporal term's cut-off): the per-frame yaw of a noisy pose jitters, and the temporal
@@ -234,11 +245,10 @@ def _smooth_yaw(c, s, fps: float, cutoff_hz: float):
     n = len(c)
     if n < 10:
         return c, s
-    from scipy.signal import butter, sosfiltfilt
+    from scipy.signal import sosfiltfilt
 
     th = np.unwrap(np.arctan2(s, c))
-    sos = butter(2, min(cutoff_hz, 0.45 * fps) / (fps / 2), output="sos")
-    th = sosfiltfilt(sos, th, padlen=min(n - 1, 9))
+    th = sosfiltfilt(_yaw_filter(float(cutoff_hz), float(fps)), th, padlen=min(n - 1, 9))
     return np.cos(th), np.sin(th)
 
 
@@ -285,6 +295,7 @@ def refine(
     robust: bool,
     scale: float,
     kernel: str,
+    lag: int | None = None,
 ):
     """STHT from the per-frame HT poses.
 
@@ -293,6 +304,11 @@ def refine(
     them, ``st`` the pipeline's plan, ``fps``, the sequence labels and ``frame_index``.
     Returns ``(Y (F, J, 3), bridged (F,) bool, info)``: the poses (up-aligned world), the
     frames filled by the temporal term, and solver/sequence statistics.
+
+    ``lag``: the online (causal, fixed-lag) variant: frame ``t`` is solved from frames
+    ``t - overlap .. t + lag`` only (one window solve per frame, warm-started from the previous
+    frame's solve; bone lengths, d̄ and the yaw filter from that window; bridged frames start
+    from the last frame seen).  Its per-frame latency is ``info["latency_ms"]``.
     """
     if order not in (1, 2):
         raise InputError(f"temporal_order: expected 1 or 2 (the finite difference), got {order}")
@@ -328,8 +344,16 @@ def refine(
             from .temporal import _fill_linear
 
             flat = seg.reshape(b - a, -1)
-            seg[:] = _fill_linear(flat, np.isfinite(flat)).reshape(seg.shape)
+            if lag is None:
+                seg[:] = _fill_linear(flat, np.isfinite(flat)).reshape(seg.shape)
+            else:  # causal: hold the last frame seen
+                last = np.maximum.accumulate(np.where(~gap, np.arange(b - a), 0))
+                seg[:] = seg[last]
             bridged[a:b] = gap
+        if lag is not None:
+            Y[a:b] = _online(seg, kp[a:b], conf[a:b], st, a, int(lag), int(overlap), kap, bone_weight, C, CtC, cm,
+                             order, robust, scale, kernel, tol, max_iter, float(fps), float(cutoff_hz), info)  # fmt: skip
+            continue
         # the data curvature d̄ of this sequence (base weights; a subsample of its frames)
         step = max(1, (b - a) // 4096)
         sub = np.arange(a, b, step)
@@ -359,16 +383,73 @@ def refine(
             seg = new
         Y[a:b] = seg
     info["bridged_frames"] = int(bridged.sum())
+    if "latency_ms" in info:  # online: the per-frame cost of a live update
+        la = np.asarray(info.pop("latency_ms"))
+        info["latency_ms"] = {
+            "median": float(np.median(la)),
+            "p95": float(np.percentile(la, 95)),
+            "max": float(la.max()),
+        }
     return Y, bridged, info
 
 
-def _solve_span(Yw, kp, conf, st, f0, L, C, Pp, mu, beta, order, robust, scale, kernel, tol, max_iter, cs, sn):
+def _online(seg, kp, conf, st, f0, lag, past, kap, bone_weight, C, CtC, cm, order, robust, scale, kernel, tol,
+            max_iter, fps, cutoff_hz, info):  # fmt: skip
+    """The causal fixed-lag variant of one sequence (see :func:`refine`): one window solve per
+    frame, frame ``t`` from frames ``t - past .. t + lag``.  A loop over frames by nature (live
+    capture delivers one frame at a time); each step is the vectorised window solve."""
+    import time
+
+    sk = st.model.skeleton
+    n, J, _ = seg.shape
+    planes = _planes(kp, conf, st)  # each frame's rows once (live: when the frame arrives)
+    tr = _dlt.normal_planes_from_coef(planes[4], planes[3], st.cams.basis)
+    tr = ((tr[0] + tr[3] + tr[5]) / 3.0).reshape(J, n)
+    cur = seg.copy()  # the running estimates (the fixed-lag smoother's iterate)
+    out = seg.copy()
+    lat = []
+    for t in range(n):
+        t0 = time.perf_counter()
+        w0, w1 = max(0, t - past), min(n, t + lag + 1)
+        Yw = cur[w0:w1]
+        tw = tr[:, w0:w1]
+        dbar = float(np.median(tw[tw > 0])) if np.any(tw > 0) else 1.0
+        beta = float(bone_weight) * dbar
+        Pp = cm["P"] + beta * np.kron(np.eye(3), CtC)
+        L = np.nanmedian(np.linalg.norm(Yw[:, sk.bones[:, 1]] - Yw[:, sk.bones[:, 0]], axis=-1), axis=0)
+        cs, sn = _smooth_yaw(*_ht.yaw_rotations(Yw, sk)[:2], fps=fps, cutoff_hz=cutoff_hz)
+        Zw, steps = _solve_span(Yw, None, None, st, f0 + w0, L, C, Pp, kap * dbar, beta, order, robust, scale,
+                                kernel, tol, max_iter, cs, sn, _slice_planes(planes, J, w0, w1))  # fmt: skip
+        cur[w0:w1] = Zw
+        out[t] = Zw[t - w0]
+        lat.append(time.perf_counter() - t0)
+        info["windows"] += 1
+        info["cg_steps_max"] = max(info["cg_steps_max"], steps)
+        info["cg_steps_total"] += steps
+    info["lag_frames"] = lag
+    info.setdefault("latency_ms", [])
+    info["latency_ms"].extend(1e3 * np.asarray(lat))
+    return out
+
+
+def _slice_planes(planes, J, w0, w1):
+    """Frames ``w0:w1`` of planes computed for a whole sequence (joint-major ``(..., J*n)``)."""
+    out = []
+    for a in planes:
+        n = a.shape[-1] // J
+        out.append(np.ascontiguousarray(a.reshape(a.shape[:-1] + (J, n))[..., w0:w1]).reshape(a.shape[:-1] + (-1,)))
+    return tuple(out)
+
+
+def _solve_span(
+    Yw, kp, conf, st, f0, L, C, Pp, mu, beta, order, robust, scale, kernel, tol, max_iter, cs, sn, planes=None
+):
     """One window: IRLS weights and linearisations at ``Yw (n, J, 3)``, the canonical yaw
-    ``cs, sn (n,)``, then the solve.  Returns the new poses ``(n, J, 3)`` (up-aligned world)
-    and the CG steps."""
+    ``cs, sn (n,)``, then the solve (``planes``: the window's :func:`_planes`, if at hand).
+    Returns the new poses ``(n, J, 3)`` (up-aligned world) and the CG steps."""
     n, J, _ = Yw.shape
     cams = st.cams
-    x, y, valid, c2, coef = _planes(kp, conf, st)
+    x, y, valid, c2, coef = _planes(kp, conf, st) if planes is None else planes
     X = _to_planes(Yw)
     base = c2 * _depth_weights(Yw, x, y, valid, st)
     if robust:

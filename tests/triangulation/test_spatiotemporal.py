@@ -228,3 +228,41 @@ def test_cli_sht(real, tmp_path):
         app, ["triangulate", str(src), "--temporal-cutoff", "99", "--method", "sht", "--out", str(tmp_path / "y.npz")]
     )
     assert r.exit_code == 2 and "fps/2" in r.output
+
+
+def test_online_is_causal_and_close_to_offline(real):
+    lag = 3
+    on = triangulate(real, method="sht", temporal_lag=lag)
+    off = triangulate(real, method="sht")
+    ht = triangulate(real, method="ht")
+    gt = real.joints3d_gt
+    assert _mpjpe(on.poses, gt) < 0.8 * _mpjpe(ht.poses, gt)
+    assert _mpjpe(on.poses, gt) < _mpjpe(off.poses, gt) + 3.0
+    T = on.summary["temporal"]
+    assert T["lag"] == lag and T["windows"] == real.keypoints2d.shape[0] and T["latency_ms"]["median"] > 0
+    # causality: detections after t + lag do not change the output at t (fixed calibration:
+    # the per-frame stage's scale and self-calibrated mean are measured over the whole input)
+    kw = dict(method="sht", temporal_lag=lag, robust_scale=0.01, adapt=False, confidence_reference=0)
+    a = triangulate(real, **kw)
+    kp = real.keypoints2d.copy()
+    kp[50:] += np.random.default_rng(0).normal(0, 20, kp[50:].shape)
+    b = triangulate(replace(real, keypoints2d=kp), **kw)
+    np.testing.assert_array_equal(a.poses[: 50 - lag], b.poses[: 50 - lag])
+    assert np.abs(a.poses[50:] - b.poses[50:]).max() > 1.0
+
+
+def test_cli_online(real, tmp_path):
+    from typer.testing import CliRunner
+
+    from ppp_toolkit.cli.main import app
+    from ppp_toolkit.io.formats import read_poses, write_predictions
+
+    src = tmp_path / "pred.npz"
+    write_predictions(src, real)
+    out = tmp_path / "on.npz"
+    r = CliRunner().invoke(app, ["triangulate", str(src), "--method", "sht", "--lag", "2", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "online (causal)" in r.output and "lag 2 frame(s) = 67 ms" in r.output
+    assert read_poses(out).meta["temporal"]["lag"] == 2
+    r = CliRunner().invoke(app, ["triangulate", str(src), "--lag", "2", "--out", str(tmp_path / "x.npz")])
+    assert r.exit_code == 2 and "--lag: method 'ht' has no temporal term" in r.output
