@@ -411,7 +411,7 @@ def held_out_reprojection(
     F, V, J, _ = kp.shape
 
     kw = dict(triangulate_kwargs)
-    if any(s.name == "ht" for s in specs) and not _is_bundle(kw.get("prior")):
+    if any(_get_method(s.name).needs_prior for s in specs) and not _is_bundle(kw.get("prior")):
         from .priors.bundle import load_prior
 
         kw["prior"] = load_prior(kw.get("prior"))  # once, not once per held-out camera
