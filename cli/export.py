@@ -35,18 +35,18 @@ def export(
 ):
     """Write 3D poses for other tools (data_specs/trc-csv.md; C3D needs ezc3d, the c3d extra)."""
     with guard():
-        from ppp_toolkit.io.c3d import poses_format, write_poses_any
+        from ppp_toolkit.io.export import format_from_path, write_poses_as
         from ppp_toolkit.io.formats import read_poses
         from ppp_toolkit.io.paths import check_input_files, check_outputs
         from ppp_toolkit.io.store import provenance
 
-        f = poses_format(out, fmt)
+        f = format_from_path(out, fmt)
         check_input_files({"poses3d": poses3d})
         check_outputs({"out": out}, [poses3d])
         u = units or ("m" if f == "trc" else "mm")
         p = read_poses(poses3d)
         m = method if method is not None else (p.meta or {}).get("method")
-        write_poses_any(out, p, f, u, m, prov=provenance(inputs=[poses3d], params={"format": f, "units": u}), y_up=y_up)
+        write_poses_as(out, p, f, u, m, prov=provenance(inputs=[poses3d], params={"format": f, "units": u}), y_up=y_up)
         _summary(p, out, f, u, m)
 
 

@@ -41,7 +41,7 @@ def triangulate(
         ),
     ],
     out: Annotated[
-        Path, typer.Option("--out", "-o", help="Output poses file: .npz or .h5 (or .trc / .csv, see --format).")
+        Path, typer.Option("--out", "-o", help="Output poses file: .npz or .h5 (or .trc / .c3d / .csv, see --format).")
     ],
     method: Annotated[MethodChoice, typer.Option("--method", help=METHOD_HELP + ".")] = "ht",
     prior: PriorOption = None,
@@ -119,7 +119,8 @@ def triangulate(
     fmt: Annotated[
         Optional[str],
         typer.Option(
-            "--format", help="Output format: npz, h5, trc (OpenSim) or csv (tidy); default from the suffix of --out."
+            "--format",
+            help="Output format: npz, h5, trc (OpenSim), c3d (biomechanics; the c3d extra) or csv (tidy); default from the suffix of --out.",
         ),
     ] = None,
     rig: RigOption = None,

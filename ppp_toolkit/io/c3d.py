@@ -122,34 +122,3 @@ def read_c3d(path) -> C3DData:
     if "TRIAL" in c["parameters"] and "ACTUAL_START_FIELD" in c["parameters"]["TRIAL"]:
         start = int(np.asarray(c["parameters"]["TRIAL"]["ACTUAL_START_FIELD"]["value"]).reshape(-1)[0])
     return C3DData(labels, pts[:3].transpose(2, 1, 0), units, rate, start - 1)
-
-
-# ============================================================================ dispatch
-def poses_format(path, fmt: str | None = None) -> str:
-    """``"c3d"`` when ``path`` ends in ``.c3d`` or ``fmt == "c3d"``, else the format of
-    :func:`ppp_toolkit.io.export.format_from_path`."""
-    from .export import format_from_path
-
-    suf = Path(path).suffix.lower()
-    if fmt is not None and fmt.lower() == "c3d" or (fmt is None and suf == ".c3d"):
-        if suf != ".c3d":
-            raise InputError(f"{path}: expected the suffix .c3d for --format c3d, got '{suf or '(none)'}'")
-        return "c3d"
-    if suf == ".c3d":
-        raise InputError(f"{path}: suffix '.c3d' does not match --format {fmt}")
-    return format_from_path(path, fmt)
-
-
-def write_poses_any(
-    path, poses: Poses, format: str | None = None, units: str = "mm", method=None, prov=None, y_up: bool = False
-) -> str:
-    """:func:`ppp_toolkit.io.export.write_poses_as` plus C3D (``.c3d``).  Returns the format used."""
-    from .export import write_poses_as
-
-    f = poses_format(path, format)
-    if f != "c3d":
-        return write_poses_as(path, poses, f, units, method, prov=prov, y_up=y_up)
-    if y_up:
-        raise InputError(f"{path}: --y-up applies to TRC files only (got format c3d)")
-    write_c3d(path, poses, units)
-    return f

@@ -26,9 +26,9 @@ from ..types import Poses
 from .atomic import atomic_write_text
 from .formats import write_poses
 
-EXPORT_FORMATS = ("npz", "h5", "trc", "csv")
+EXPORT_FORMATS = ("npz", "h5", "trc", "csv", "c3d")
 EXPORT_UNITS = ("mm", "m")
-_SUFFIX = {".npz": "npz", ".h5": "h5", ".hdf5": "h5", ".trc": "trc", ".csv": "csv"}
+_SUFFIX = {".npz": "npz", ".h5": "h5", ".hdf5": "h5", ".trc": "trc", ".csv": "csv", ".c3d": "c3d"}
 #: Pose2Sim's ``zup2yup`` for OpenSim (y-up): TRC (X, Y, Z) = world (Y, Z, X); a proper rotation
 ZUP_TO_YUP = np.array([1, 2, 0])
 #: its inverse: world (X, Y, Z) = TRC (Z, X, Y)
@@ -58,7 +58,9 @@ def format_from_path(path, fmt: str | None = None) -> str:
             raise InputError(f"{path}: expected the suffix .{fmt} for --format {fmt}, got '{suf or '(none)'}'")
         return fmt
     if suf not in _SUFFIX:
-        raise InputError(f"{path}: unknown output format '{suf or '(no suffix)'}'; expected .npz, .h5, .trc or .csv")
+        raise InputError(
+            f"{path}: unknown output format '{suf or '(no suffix)'}'; expected .npz, .h5, .trc, .csv or .c3d"
+        )
     return _SUFFIX[suf]
 
 
@@ -296,7 +298,8 @@ def write_poses_as(
     prov: dict | None = None,
     y_up: bool = False,
 ) -> str:
-    """Write ``poses`` (mm) to ``path`` as npz / h5 / trc / csv (from ``format`` or the suffix).
+    """Write ``poses`` (mm) to ``path`` as npz / h5 / trc / csv / c3d (from ``format`` or the suffix;
+    C3D through ezc3d, the ``c3d`` extra: :func:`ppp_toolkit.io.c3d.write_c3d`).
 
     ``units``: 'mm' or 'm' (what the file holds).  ``method`` goes into the CSV ``method``
     column and the npz/h5 ``meta``.  ``y_up`` (TRC only): rotate a z-up world to OpenSim's
@@ -322,6 +325,10 @@ def write_poses_as(
         write_poses(path, poses, units=units, prov=prov)
     elif fmt == "trc":
         write_trc(path, poses, units=units, y_up=y_up)
+    elif fmt == "c3d":
+        from .c3d import write_c3d
+
+        write_c3d(path, poses, units)
     else:
         write_csv(path, poses, units=units, method=method)
     return fmt
