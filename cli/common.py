@@ -164,19 +164,35 @@ PriorOption = Annotated[
 ]
 RigOption = Annotated[
     Optional[Path],
-    typer.Option("--rig", help="JSON folders only: calibration TOML (anipose, Pose2Sim), cameras in folder order."),
+    typer.Option(
+        "--rig", help="Detector input only: the calibration (TOML, EasyMocap, OpenCV, H36M), cameras in input order."
+    ),
 ]
 KeypointsOption = Annotated[
+    Optional[str],
+    typer.Option(
+        "--keypoints",
+        help="Detector input only: its layout (`ppp layouts`) or a layout JSON; default body25b for OpenPose, auto for MMPose.",
+    ),
+]
+SourceOption = Annotated[
     str,
     typer.Option(
-        "--keypoints", help="JSON folders only: detector layout body25b, body25, coco17, halpe26 or a layout JSON."
+        "--from",
+        help="Detector input: openpose, mmpose, dlc (DeepLabCut), sleap, or auto (from the files; default).",
+    ),
+]
+JointMapOption = Annotated[
+    Optional[str],
+    typer.Option(
+        "--joint-map", help="DeepLabCut/SLEAP input: body-part names -> joints (a joint map JSON or a layout)."
     ),
 ]
 SkeletonOption = Annotated[
     str,
-    typer.Option("--skeleton", help="JSON folders only: h36m17 (needed by HT) or native (the detector's joints)."),
+    typer.Option("--skeleton", help="Detector input only: h36m17 (needed by HT) or native (the detector's joints)."),
 ]
-FpsOption = Annotated[float, typer.Option("--fps", help="JSON folders only: frame rate of the recording.")]
+FpsOption = Annotated[float, typer.Option("--fps", help="Detector input only: frame rate of the recording.")]
 ThreadsOption = Annotated[
     int,
     typer.Option(

@@ -12,10 +12,12 @@ from ppp_toolkit.triangulation.methods import REGISTRY
 
 from .common import (
     FpsOption,
+    JointMapOption,
     KeypointsOption,
     PriorOption,
     RigOption,
     SkeletonOption,
+    SourceOption,
     ThreadsOption,
     announce_compile,
     choices,
@@ -37,7 +39,7 @@ def triangulate(
     preds: Annotated[
         list[Path],
         typer.Argument(
-            help="Predictions file (.npz/.h5): keypoints2d, confidence and cameras (e.g. from `ppp simulate`), or one OpenPose JSON folder per camera (with --rig)."
+            help="Predictions file (.npz/.h5): keypoints2d, confidence and cameras (e.g. from `ppp simulate`), or one detector output per camera with --rig: OpenPose JSON folders, MMPose JSON, DeepLabCut .h5/.csv, SLEAP .slp."
         ),
     ],
     out: Annotated[
@@ -124,7 +126,9 @@ def triangulate(
         ),
     ] = None,
     rig: RigOption = None,
-    keypoints: KeypointsOption = "body25b",
+    keypoints: KeypointsOption = None,
+    source: SourceOption = "auto",
+    joint_map: JointMapOption = None,
     skeleton: SkeletonOption = "h36m17",
     fps: FpsOption = 30.0,
     smooth: Annotated[
@@ -215,6 +219,8 @@ def triangulate(
                 keypoints=keypoints,
                 skeleton=skeleton,
                 fps=fps,
+                source=source,
+                joint_map=joint_map,
                 smooth=smooth,
                 smooth_order=smooth_order,
                 units=units,

@@ -9,10 +9,12 @@ import typer
 
 from .common import (
     FpsOption,
+    JointMapOption,
     KeypointsOption,
     PriorOption,
     RigOption,
     SkeletonOption,
+    SourceOption,
     ThreadsOption,
     console,
     guard,
@@ -81,7 +83,9 @@ def validate(
         typer.Option("--csv", help="Write one row per (method, camera, joint), plus COMBINED rows (CSV)."),
     ] = None,
     rig: RigOption = None,
-    keypoints: KeypointsOption = "body25b",
+    keypoints: KeypointsOption = None,
+    source: SourceOption = "auto",
+    joint_map: JointMapOption = None,
     skeleton: SkeletonOption = "h36m17",
     fps: FpsOption = 30.0,
     threads: ThreadsOption = 0,
@@ -105,7 +109,9 @@ def validate(
 
         check_input_files({"rig": rig, "prior": prior})
         _check_outputs({"--json": (json_out, ".json"), "--csv": (csv_out, ".csv")}, inputs, InputError)
-        p = load_predictions_any(preds, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps)
+        p = load_predictions_any(
+            preds, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps, source=source, joint_map=joint_map
+        )
         kw = dict(prior=prior, lambdas=lam, min_views=min_views, threads=threads, backend=backend)
         try:  # a bad input fails before the message below; library names -> flags
             check_inputs(p, specs, min_confidence, **kw)

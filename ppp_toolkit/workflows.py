@@ -47,9 +47,11 @@ def triangulate_file(
     *,
     prior=None,
     rig=None,
-    keypoints="body25b",
+    keypoints=None,
     skeleton="h36m17",
     fps: float = 30.0,
+    source: str = "auto",
+    joint_map=None,
     smooth: float = 0.0,
     smooth_order: int = 4,
     units: str | None = None,
@@ -57,16 +59,18 @@ def triangulate_file(
     progress=None,
     before_run=None,
 ) -> TriangulateRun:
-    """Triangulate a predictions file (or one OpenPose JSON folder per camera) into a poses file.
+    """Triangulate a predictions file (or one detector output per camera) into a poses file.
 
     Args:
-        inputs: a predictions file (``.npz``/``.h5``) or a list of OpenPose JSON folders.
+        inputs: a predictions file (``.npz``/``.h5``) or one detector output per camera
+            (OpenPose JSON folders, MMPose JSON, DeepLabCut ``.h5``/``.csv``, SLEAP ``.slp``).
         out: output path; the format comes from its suffix unless ``fmt`` is given (``npz``,
             ``h5``, ``trc``, ``csv``).
         config: the :class:`~ppp_toolkit.triangulation.TriangulationConfig` (None = defaults).
         prior: HT's prior bundle or path (None = the shipped prior).
-        rig, keypoints, skeleton, fps: JSON folders only (the calibration, the detector layout,
-            the target skeleton, the frame rate).
+        rig, keypoints, skeleton, fps, source, joint_map: detector input only (the
+            calibration, the detector layout, the target skeleton, the frame rate, the source
+            and the body-part map; see :func:`ppp_toolkit.io.openpose.load_predictions_any`).
         smooth: zero-phase Butterworth cut-off in Hz (0 = off), per sequence; smooth_order.
         units: of the written joints (``mm`` or ``m``; default ``m`` for TRC, else ``mm``).
         progress: ``progress(frames_done, frames_total)`` after each chunk.
@@ -93,7 +97,9 @@ def triangulate_file(
         raise InputError(f"units: expected mm or m, got '{units}'")
     if not (np.isfinite(fps) and fps > 0):
         raise InputError(f"fps: expected a frame rate > 0, got {fps:g}")
-    p = load_predictions_any(paths, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps)
+    p = load_predictions_any(
+        paths, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps, source=source, joint_map=joint_map
+    )
     if int(smooth_order) != smooth_order or smooth_order < 1:
         raise InputError(f"smooth_order: expected an integer >= 1, got {smooth_order}")
     if smooth != 0 and not 0 < smooth < p.fps / 2:

@@ -206,27 +206,16 @@ def frames_from_names(names: list, what: str) -> tuple[list[int], str]:
 
 def builtin_layouts() -> tuple[str, ...]:
     """Names of the keypoint layouts shipped in ``ppp_toolkit/data/keypoint_layouts``."""
-    from ..datafiles import builtin_names
+    from .openpose import BUILTIN_LAYOUTS
 
-    return builtin_names("keypoint_layouts")
+    return BUILTIN_LAYOUTS
 
 
 def load_any_layout(name_or_path):
     """A keypoint layout: any built-in one (incl. ``cocowholebody133``) or a layout JSON file."""
-    from ..datafiles import builtin_json
-    from .openpose import KeypointLayout, _layout_from_dict, load_layout
+    from .openpose import load_layout
 
-    if isinstance(name_or_path, KeypointLayout):
-        return name_or_path
-    s = str(name_or_path)
-    if s.lower() in builtin_layouts():
-        s = s.lower()
-        return _layout_from_dict(builtin_json("keypoint_layouts", s), f"built-in keypoint layout '{s}'")
-    if not Path(s).is_file():
-        raise InputError(
-            f"keypoint layout '{s}': not a built-in layout ({', '.join(builtin_layouts())}) and no such file"
-        )
-    return load_layout(s)
+    return load_layout(name_or_path)
 
 
 # ============================================================================ joint maps (named keypoints)

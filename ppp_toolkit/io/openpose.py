@@ -32,15 +32,15 @@ import numpy as np
 
 from ..association import PersonSelectionParams, select_people
 from ..cameras import Rig
-from ..datafiles import builtin_json, read_user_json
+from ..datafiles import builtin_json, builtin_names, read_user_json
 from ..errors import InputError
 from ..skeleton import Skeleton, load_skeleton, skeleton_from_dict
 from ..types import Predictions
-from .calibration import read_rig
 from .formats import read_predictions
 from .store import provenance as make_provenance
 
-BUILTIN_LAYOUTS = ("body25b", "body25", "coco17", "halpe26")
+#: the keypoint layouts shipped as data (``ppp_toolkit/data/keypoint_layouts/*.json``)
+BUILTIN_LAYOUTS = builtin_names("keypoint_layouts")
 NATIVE = "native"
 _DIGITS = re.compile(r"(\d+)")
 
@@ -240,7 +240,8 @@ def _parse_layout(d: dict, source: str) -> KeypointLayout:
 
 
 def load_layout(name_or_path: str | Path = "body25b") -> KeypointLayout:
-    """Load a built-in keypoint layout (``body25b``, ``body25``, ``coco17``, ``halpe26``) or a JSON file."""
+    """Load a built-in keypoint layout (:data:`BUILTIN_LAYOUTS`: ``body25b``, ``body25``, ``coco17``,
+    ``halpe26``, ``cocowholebody133``, ...) or a layout JSON file."""
     if isinstance(name_or_path, KeypointLayout):
         return name_or_path
     s = str(name_or_path)
@@ -429,8 +430,10 @@ def read_openpose(
         raise InputError(f"--fps must be > 0, got {fps}")
     rig_path = None
     if not isinstance(rig, Rig):
+        from .rigfiles import read_any_rig
+
         rig_path = Path(rig)
-        rig = read_rig(rig_path)
+        rig = read_any_rig(rig_path)[0]  # any supported calibration format
     layout = load_layout(keypoints)
     sk = layout.skeleton(skeleton)
     cam_dirs = expand_camera_dirs(dirs)
@@ -505,41 +508,115 @@ def read_openpose(
     return preds, info
 
 
+#: 2D sources ``load_predictions_any`` reads (``auto``: from the paths)
+SOURCES = ("auto", "predictions", "openpose", "mmpose", "dlc", "sleap")
+
+
+def detect_source(paths: list[Path]) -> str:
+    """The 2D source of ``paths`` (one entry per camera, or one predictions file):
+    ``predictions`` (one ``.npz``/``.h5``), ``dlc`` (``.csv``, or several ``.h5``), ``sleap``
+    (``.slp``), ``mmpose`` (``.json`` files, or folders whose JSON have no ``people`` key),
+    ``openpose`` (folders of JSON with ``people``)."""
+    sufs = {p.suffix.lower() for p in paths if p.is_file()}
+    if len(paths) == 1 and paths[0].is_file() and sufs <= {".npz", ".h5", ".hdf5"}:
+        return "predictions"
+    if sufs and any(p.is_dir() for p in paths):
+        return "mixed"
+    if sufs == {".slp"}:
+        return "sleap"
+    if sufs and sufs <= {".csv", ".h5", ".hdf5"}:
+        return "dlc"
+    if sufs == {".json"}:
+        return "mmpose"
+    if not sufs:
+        first = next((p for p in paths if p.is_dir()), None)
+        js = sorted(first.glob("*.json"))[:1] if first is not None else []
+        if js:
+            try:
+                d = json.loads(js[0].read_text())
+            except (OSError, ValueError, RecursionError):
+                return "openpose"  # its reader names the file and the problem
+            if isinstance(d, dict) and "people" not in d and ("instance_info" in d or "keypoints" in str(d)[:2000]):
+                return "mmpose"
+            if isinstance(d, list):
+                return "mmpose"
+        return "openpose"
+    return "unknown"
+
+
 def load_predictions_any(
     paths,
     rig: Rig | str | Path | None = None,
-    keypoints: str | Path | KeypointLayout = "body25b",
+    keypoints: str | Path | KeypointLayout | None = None,
     skeleton: str = "h36m17",
     min_confidence: float = 0.0,
     fps: float = 30.0,
+    source: str = "auto",
+    joint_map=None,
 ) -> Predictions:
-    """Predictions from a predictions file (``.npz``/``.h5``) or from OpenPose JSON folders.
+    """Predictions from a predictions file (``.npz``/``.h5``) or from one detector output per
+    camera: OpenPose JSON folders, MMPose/RTMPose JSON (files or folders), DeepLabCut
+    ``.h5``/``.csv`` or SLEAP ``.slp`` (``source``: one of :data:`SOURCES`; ``auto`` tells them
+    apart by :func:`detect_source`).
 
-    ``paths``: one path or a list.  A single file is read with
+    ``paths``: one path or a list.  A single predictions file is read with
     :func:`~ppp_toolkit.io.formats.read_predictions` (``rig`` must then be None; the layout
-    options are ignored); one or more folders need ``rig`` (the calibration) and are read
-    with :func:`read_openpose`.
+    options are ignored); detector outputs need ``rig`` (the calibration, cameras in the order
+    of ``paths``).  ``keypoints``: the detector's layout (None: ``body25b`` for OpenPose,
+    ``auto`` for MMPose); ``joint_map``: DeepLabCut/SLEAP body-part names -> the skeleton's
+    joints (a joint map JSON or a layout name).
     """
     # option ranges first (before any file is read), whatever the input kind
     if not (0.0 <= float(min_confidence) <= 1.0):
         raise InputError(f"--min-confidence must lie in [0, 1], got {min_confidence}")
     if not (np.isfinite(float(fps)) and float(fps) > 0):
         raise InputError(f"--fps must be > 0, got {fps}")
+    if source not in SOURCES:
+        raise InputError(f"source: expected one of {', '.join(SOURCES)}, got '{source}'")
     ps = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
     if not ps:
-        raise InputError("no predictions given (a predictions file or one JSON folder per camera)")
-    if len(ps) == 1 and ps[0].is_file():
+        raise InputError("no predictions given (a predictions file or one detector output per camera)")
+    missing = [p for p in ps if not p.exists()]
+    if missing:
+        raise InputError(f"{missing[0]}: no such file" + (" or folder" if len(ps) > 1 else ""))
+    kind = detect_source(ps) if source == "auto" else source
+    if kind == "mixed":
+        f = next(p for p in ps if p.is_file())
+        raise InputError(f"{f}: give either one predictions file or one detector output per camera, not a mix")
+    if kind in ("predictions", "unknown") and len(ps) == 1 and ps[0].is_file():
         if rig is not None:
-            raise InputError(f"{ps[0]}: --rig is for OpenPose JSON folders; a predictions file carries its own cameras")
+            raise InputError(f"{ps[0]}: --rig is for detector outputs; a predictions file carries its own cameras")
         return read_predictions(ps[0])
-    files = [p for p in ps if p.is_file()]
-    if files:
-        raise InputError(f"{files[0]}: give either one predictions file or JSON folders, not a mix")
+    if kind == "unknown":
+        raise InputError(
+            f"{ps[0]}: cannot tell the 2D source of these files ({', '.join(sorted({p.suffix or '(none)' for p in ps}))}); "
+            f"pass --from openpose|mmpose|dlc|sleap"
+        )
+    if kind == "predictions":
+        raise InputError(f"{ps[1]}: give one predictions file, or one detector output per camera with --rig")
     if rig is None:
         raise InputError(
-            f"{ps[0]}: a folder of OpenPose JSON needs the calibration: pass --rig calibration.toml"
-            if ps[0].is_dir()
-            else f"{ps[0]}: no such file or folder"
+            f"{ps[0]}: {kind} detections need the calibration: pass --rig (one camera per input, in order)"
         )
-    preds, _ = read_openpose(ps, rig, keypoints, skeleton, min_confidence, fps)
+    if kind == "openpose":
+        files = [p for p in ps if p.is_file()]
+        if files:
+            raise InputError(f"{files[0]}: OpenPose input is one JSON folder per camera, not a file")
+        preds, _ = read_openpose(ps, rig, keypoints or "body25b", skeleton, min_confidence, fps)
+        return preds
+    if kind == "mmpose":
+        from .mmpose import read_mmpose
+
+        preds, _ = read_mmpose(ps, rig, keypoints or "auto", skeleton, min_confidence, fps)
+        return preds
+    if joint_map is None:
+        raise InputError(f"{ps[0]}: {kind} body parts need --joint-map (a joint map JSON or a layout name)")
+    if kind == "dlc":
+        from .dlc import read_dlc
+
+        preds, _ = read_dlc(ps, rig, joint_map, skeleton, min_confidence, fps)
+        return preds
+    from .sleap import read_sleap
+
+    preds, _ = read_sleap(ps, rig, joint_map, skeleton, min_confidence, fps)
     return preds

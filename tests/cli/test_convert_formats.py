@@ -122,6 +122,31 @@ def test_rewritten_demo_triangulates_like_openpose(demo, rewritten, reference, t
     assert np.nanmax(np.abs(X - reference)) <= 1e-9
 
 
+@pytest.mark.parametrize("kind", ["mmpose", "csv", "h5"])
+def test_triangulate_reads_detector_files_directly(demo, rewritten, reference, tmp_path, kind):
+    """`ppp triangulate` takes MMPose JSON / DeepLabCut files as they are (source told from the
+    files, or --from), with the same poses as the OpenPose folders."""
+    if kind == "h5" and not rewritten["h5"]:
+        pytest.skip("PyTables (the dlc extra) is not installed")
+    rig = demo / "calibration.toml"
+    extra = ["--keypoints", "body25b"] if kind == "mmpose" else ["--joint-map", "body25b"]
+    out = tmp_path / "x.npz"
+    r = run("triangulate", *rewritten[kind], "--rig", rig, *extra, "--fps", 60, "--method", "lt", "--out", out)
+    assert r.exit_code == 0, r.output
+    X = read_poses(out).joints3d
+    np.testing.assert_array_equal(np.isnan(X), np.isnan(reference))
+    assert np.nanmax(np.abs(X - reference)) <= 1e-9
+    src = "mmpose" if kind == "mmpose" else "dlc"
+    r = run("triangulate", *rewritten[kind], "--rig", rig, *extra, "--from", src, "--fps", 60, "--method", "lt",
+            "--out", tmp_path / "y.npz")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    if kind != "mmpose":  # DeepLabCut body parts need a joint map
+        r = run("triangulate", *rewritten[kind], "--rig", rig, "--out", tmp_path / "z.npz")
+        assert r.exit_code == 1 and "need --joint-map" in r.output and not (tmp_path / "z.npz").exists()
+    r = run("triangulate", *rewritten[kind], "--out", tmp_path / "z.npz")
+    assert r.exit_code == 1 and "pass --rig" in r.output
+
+
 def test_convert_bad_inputs_one_line(demo, rewritten, tmp_path):
     rig = demo / "calibration.toml"
     (tmp_path / "bad.json").write_text("{")

@@ -391,7 +391,9 @@ def test_load_predictions_any(tmp_path):
 
 
 def test_all_builtin_layouts_listed():
-    assert set(BUILTIN_LAYOUTS) == {"body25b", "body25", "coco17", "halpe26"}
+    assert {"body25b", "body25", "coco17", "halpe26", "cocowholebody133"} <= set(BUILTIN_LAYOUTS)
+    for name in BUILTIN_LAYOUTS:  # every shipped layout loads
+        assert load_layout(name).name
 
 
 def test_map_uses_one_definition_per_frame_across_views():
