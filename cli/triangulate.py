@@ -172,6 +172,13 @@ def triangulate(
             help="numba (compiled kernels, default) or numpy (the vectorised reference; same results to 1e-6 mm, several times slower).",
         ),
     ] = "numba",
+    people: Annotated[
+        bool,
+        typer.Option(
+            "--people",
+            help="Several people: associate the 2D people across views, track them, one HT per person (automatic for a people file).",
+        ),
+    ] = False,
 ):
     """Triangulate multi-view 2D keypoints into 3D poses."""
     with guard(flags=FLAGS):
@@ -208,6 +215,26 @@ def triangulate(
             bone_weight=bone_weight,
             temporal_lag=lag,
         )
+        from ppp_toolkit.io.people import is_people_file
+
+        if people or (len(preds) == 1 and is_people_file(preds[0])):
+            from ppp_toolkit.workflows import triangulate_people_file
+
+            announce_compile(cfg.backend)
+            pr = triangulate_people_file(
+                preds,
+                out,
+                cfg,
+                prior=prior,
+                rig=rig,
+                keypoints=keypoints,
+                skeleton=skeleton,
+                fps=fps,
+                units=units,
+                fmt=fmt,
+            )
+            _people_summary(pr)
+            return
         bar = _Bar()
         try:
             run = triangulate_file(
@@ -298,6 +325,37 @@ class _Bar:
     def stop(self):
         if self.bar is not None:
             self.bar.stop()
+
+
+def _people_summary(pr):
+    from rich.table import Table
+
+    info = pr.info
+    t = Table(title=f"ppp triangulate --people -> {pr.out}")
+    for c in ("person", "frames", "first", "last", "mean views", "mean reprojection px"):
+        t.add_column(c, justify="right")
+    for tr in info["tracks"]:
+        t.add_row(
+            str(tr["person"]),
+            str(tr["frames"]),
+            str(tr["first_frame"]),
+            str(tr["last_frame"]),
+            f"{tr['mean_views']:.2f}",
+            f"{tr['mean_reproj_px']:.2f}",
+        )
+    console.print(t)
+    ppf = info["people_per_frame"]
+    sec = info["seconds"]
+    console.print(
+        f"{info['people']} person track(s) over {info['frames']} frames (people per frame: mean {ppf['mean']:.2f}, "
+        f"max {ppf['max']}); {info['rejected_groups']} candidate group(s) rejected, "
+        f"{info['unassigned_detections']} detection(s) matched nobody; method {pr.result.params['method']}; "
+        f"{info['fps']:,.0f} frames/s (association {sec['association']:.2f} s, tracking {sec['tracking']:.2f} s, "
+        f"triangulation {sec['triangulation']:.2f} s)",
+        highlight=False,
+    )
+    for w in pr.result.summary.get("warnings", []):
+        err_console.print(f"[bold yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
 
 
 def _scale(text: str):

@@ -15,6 +15,7 @@ Used by :func:`ppp_toolkit.io.openpose.read_openpose` (a reader only: it calls
 
 from __future__ import annotations
 
+import functools
 import itertools
 import warnings
 from dataclasses import asdict, dataclass
@@ -206,3 +207,295 @@ def select_people(people, scores, n_people, rig: Rig, params: PersonSelectionPar
     info["views_choice_not_first"] = int(differs.sum())
     info["per_view_not_first"] = [int(x) for x in differs.sum(0)]
     return choice, info
+
+
+# ============================================================================ several people
+@dataclass
+class AssociationParams:
+    """Hyper-parameters of :func:`associate` (pixels are rescaled to a focal length of 1150 px,
+    so they mean the same for any camera).
+
+    ``epipolar_px``: two detections of different views may be one person when the mean
+    symmetric epipolar distance of their common joints is below this; ``min_common_joints``
+    joints with confidence > 0 in both are needed.  ``reproj_px``: a member of a group whose
+    median reprojection error to the group's triangulation exceeds this is dropped (then the
+    group is triangulated again).  ``min_views``: a group needs this many views.  Anatomy
+    (what only a prior gives): a group is rejected when fewer than ``min_plausible_bones`` of
+    its bones have a length within ``bone_ratio`` of the reference (the prior's median bone
+    lengths) -- e.g. two different people's halves triangulated together.
+    """
+
+    epipolar_px: float = 40.0
+    min_common_joints: int = 4
+    reproj_px: float = 40.0
+    min_views: int = 2
+    bone_ratio: float = 0.5
+    min_plausible_bones: float = 0.6
+    reference_bones_mm: tuple | None = None  # None: the shipped prior's median bone lengths
+
+
+def prior_bones(prior) -> tuple | None:
+    """The median bone lengths (mm) of a prior bundle (None = the shipped prior), or None."""
+    if prior is None:
+        return _shipped_bones()
+    b = getattr(prior, "sections", {}).get("bones")
+    return None if b is None else tuple(float(x) for x in np.asarray(b["median"], float))
+
+
+@functools.lru_cache(maxsize=1)
+def _shipped_bones() -> tuple | None:
+    from .priors.bundle import load_prior
+
+    return prior_bones(load_prior(None))
+
+
+def _reference_bones(skeleton, params: AssociationParams) -> np.ndarray:
+    ref = params.reference_bones_mm if params.reference_bones_mm is not None else _shipped_bones()
+    ref = np.asarray(ref if ref is not None else [], float)
+    if ref.shape != (skeleton.n_bones,):
+        return np.full(skeleton.n_bones, np.nan)  # another skeleton: no anatomy test
+    return ref
+
+
+def _essentials(rig_mm: Rig):
+    """``E[a, b] (V, V, 3, 3)`` with ``x_bᵀ E x_a = 0`` for normalised points of one 3D point."""
+    R = np.stack([c.R for c in rig_mm.cameras]).astype(float)
+    t = np.stack([c.t for c in rig_mm.cameras]).astype(float)
+    V = len(R)
+    E = np.zeros((V, V, 3, 3))
+    for a in range(V):
+        for b in range(V):
+            if a == b:
+                continue
+            Rab = R[b] @ R[a].T
+            tab = t[b] - Rab @ t[a]
+            tx = np.array([[0, -tab[2], tab[1]], [tab[2], 0, -tab[0]], [-tab[1], tab[0], 0]])
+            E[a, b] = tx @ Rab
+    return E
+
+
+def epipolar_distances(xn: np.ndarray, ok: np.ndarray, E: np.ndarray, min_common: int) -> np.ndarray:
+    """Mean symmetric epipolar distance (normalised units) between every pair of detections of
+    every pair of views: ``xn (F, V, P, J, 2)``, ``ok (F, V, P, J)`` -> ``D (F, V, P, V, P)``
+    (inf where fewer than ``min_common`` joints are seen in both, or within one view)."""
+    F, V, P, J, _ = xn.shape
+    h = np.concatenate([np.where(ok[..., None], xn, 0.0), np.ones((F, V, P, J, 1))], -1)  # (F, V, P, J, 3)
+    D = np.full((F, V, P, V, P), np.inf)
+    for a in range(V):
+        for b in range(a + 1, V):
+            la = np.einsum("ij,fpkj->fpki", E[a, b], h[:, a])  # lines in b of a's points (F, P, J, 3)
+            lb = np.einsum("ji,fqkj->fqki", E[a, b], h[:, b])  # lines in a of b's points
+            num = np.abs(np.einsum("fqkj,fpkj->fpqk", h[:, b], la))  # (F, P, Q, J)
+            da = num / np.maximum(np.hypot(la[..., 0], la[..., 1]), 1e-12)[:, :, None, :]
+            db = num / np.maximum(np.hypot(lb[..., 0], lb[..., 1]), 1e-12)[:, None, :, :]
+            both = ok[:, a][:, :, None, :] & ok[:, b][:, None, :, :]  # (F, P, Q, J)
+            n = both.sum(-1)
+            with np.errstate(all="ignore"):
+                d = np.where(both, 0.5 * (da + db), 0.0).sum(-1) / n
+            d = np.where(n >= min_common, d, np.inf)
+            D[:, a, :, b, :] = d
+            D[:, b, :, a, :] = d.transpose(0, 2, 1)
+    return D
+
+
+def cluster_detections(D: np.ndarray, thr: float) -> list[tuple[int, list[tuple[int, int]]]]:
+    """Greedy complete-linkage clustering of every frame's detections at once: ``D (F, V, P, V, P)``
+    pairwise distances; edges below ``thr`` are taken in increasing order within each frame; a
+    cluster holds at most one detection per view and every pair of its members is below
+    ``thr`` (cycle consistency across views: no chaining).  Returns ``[(frame, [(view, slot),
+    ...]), ...]`` for the clusters of two or more detections.
+
+    The candidate edges of all frames are found and sorted in one vectorised pass; the merge
+    is one loop over those edges (a handful per person and frame)."""
+    F, V, P = D.shape[:3]
+    upper = np.triu(np.ones((V, V), bool), 1)[None, :, None, :, None]
+    f, a, p, b, q = np.nonzero(upper & (D < thr))
+    order = np.lexsort((D[f, a, p, b, q], f))
+    out: list[tuple[int, list[tuple[int, int]]]] = []
+    cur = -1
+    cid: dict[tuple[int, int], int] = {}
+    members: dict[int, list[tuple[int, int]]] = {}
+    nxt = 0
+    for i in order.tolist():
+        fi = int(f[i])
+        if fi != cur:
+            out.extend((cur, m) for m in members.values())
+            cur, cid, members = fi, {}, {}
+        u, v = (int(a[i]), int(p[i])), (int(b[i]), int(q[i]))
+        cu, cv = cid.get(u, -1), cid.get(v, -1)
+        if cu >= 0 and cu == cv:
+            continue
+        mu = members[cu] if cu >= 0 else [u]
+        mv = members[cv] if cv >= 0 else [v]
+        if len(mu) > 1 or len(mv) > 1:
+            views_u = {m[0] for m in mu}
+            if any(m[0] in views_u for m in mv):
+                continue  # two detections of one view cannot be one person
+            Df = D[fi]
+            if not all(Df[x[0], x[1], y[0], y[1]] < thr for x in mu for y in mv):
+                continue  # not consistent with every member (no chaining across views)
+        for c in (cu, cv):
+            if c >= 0:
+                members.pop(c)
+        new = mu + mv
+        members[nxt] = new
+        for m in new:
+            cid[m] = nxt
+        nxt += 1
+    out.extend((cur, m) for m in members.values())
+    return [(fr, m) for fr, m in out if fr >= 0]
+
+
+def associate(people, params: AssociationParams | None = None) -> dict:
+    """Group the 2D people of all views into 3D people, frame by frame.
+
+    ``people``: :class:`ppp_toolkit.people.PeoplePredictions`.  Affinity: the mean symmetric
+    epipolar distance of the common joints (undistorted, in px at f = 1150);
+    clusters: greedy complete linkage (one detection per view; every pair consistent); then
+    every group is triangulated (confidence-weighted DLT), members with a median reprojection
+    error above ``reproj_px`` are dropped, and a group with fewer than ``min_views`` views
+    or implausible bone lengths (see :class:`AssociationParams`) is rejected.
+
+    Returns ``{"frame": (N,), "slot": (N, V) person slot per view or -1, "pose": (N, J, 3)
+    mm, "views": (N,), "rejected": int, "unassigned": int}``.
+    """
+    prm = params or AssociationParams()
+    kp = np.asarray(people.keypoints2d, float)
+    conf = np.asarray(people.confidence, float)
+    F, V, P, J, _ = kp.shape
+    rig_mm = people.rig.in_units("mm")
+    ca = _dlt.camera_arrays(rig_mm)
+    scale = 1150.0 / np.mean([0.5 * (c.K[0, 0] + c.K[1, 1]) for c in rig_mm.cameras])
+    xn = _normalised_points(rig_mm, kp)
+    ok = np.isfinite(xn).all(-1) & (conf > 0)
+    E = _essentials(rig_mm)
+    D = epipolar_distances(xn, ok, E, prm.min_common_joints) * 1150.0  # px at f = 1150
+    present = ok.any(-1)  # (F, V, P)
+    clusters = [c for c in cluster_detections(D, prm.epipolar_px) if len(c[1]) >= prm.min_views]
+    clusters.sort(key=lambda c: c[0])
+    fr = np.array([c[0] for c in clusters], np.int64)
+    sl = -np.ones((len(clusters), V), np.int64)
+    for i, (_, cl) in enumerate(clusters):
+        for v, pp in cl:
+            sl[i, v] = pp
+    n_det = int(present.sum())
+    if len(fr) == 0:
+        return {"frame": fr, "slot": sl, "pose": np.zeros((0, J, 3)), "views": fr, "rejected": 0, "unassigned": n_det}
+    # verify every group at once: triangulate, drop members that do not fit, anatomy
+    basis = _dlt.camera_basis(ca["R"], ca["t"])
+    vi = np.arange(V)[None, :]
+
+    def tri(sl):
+        s0 = np.maximum(sl, 0)
+        x = np.where((sl >= 0)[..., None, None], xn[fr[:, None], vi, s0], np.nan)  # (N, V, J, 2)
+        w = np.where((sl >= 0)[..., None], conf[fr[:, None], vi, s0], 0.0)
+        w = np.where(np.isfinite(x).all(-1), w, 0.0)
+        X, _ = _dlt.dlt(x, np.sqrt(w), basis, min_views=2)
+        res, _ = _dlt.residuals(X, x, ca["R"], ca["t"])
+        err = _dlt.reprojection_error_px(res, ca["K"]) * scale  # (N, V, J)
+        return X, err
+
+    X, err = tri(sl)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(err, axis=-1)  # (N, V)
+    drop = (sl >= 0) & ~(med <= prm.reproj_px)
+    if drop.any():
+        sl = np.where(drop, -1, sl)
+        X, err = tri(sl)
+    nv = (sl >= 0).sum(1)
+    keep = nv >= prm.min_views
+    ref = _reference_bones(people.skeleton, prm)
+    if np.isfinite(ref).all():
+        bones = people.skeleton.bones
+        L = np.linalg.norm(X[:, bones[:, 1]] - X[:, bones[:, 0]], axis=-1)  # (N, B)
+        with np.errstate(all="ignore"):
+            r = L / ref[None]
+        good = np.abs(r - 1) <= prm.bone_ratio
+        known = np.isfinite(L)
+        frac = good.sum(1) / np.maximum(known.sum(1), 1)
+        keep &= (frac >= prm.min_plausible_bones) & (known.sum(1) >= 3)
+    rejected = int((~keep).sum())
+    fr, sl, X, nv = fr[keep], sl[keep], X[keep], nv[keep]
+    used = int((sl >= 0).sum())
+    return {"frame": fr, "slot": sl, "pose": X, "views": nv, "rejected": rejected, "unassigned": n_det - used}
+
+
+@dataclass
+class TrackingParams:
+    """Hyper-parameters of :func:`track`.
+
+    ``max_distance_mm``: a group may continue a track when the mean distance of their common
+    joints is below this plus ``speed_mm_per_s`` x the time since the track was last seen;
+    ``max_gap_s``: a track unseen for longer is closed (a short occlusion keeps the id);
+    ``reid_bone_tolerance``: a new group whose median bone lengths match a closed track's
+    within this relative tolerance (mean over bones) takes that track's id again (a person
+    leaving and re-entering), unless another group claims it first.
+    """
+
+    max_distance_mm: float = 400.0
+    speed_mm_per_s: float = 3000.0
+    max_gap_s: float = 1.0
+    reid_bone_tolerance: float = 0.06
+    min_track_frames: int = 1
+
+
+def track(groups: dict, people, params: TrackingParams | None = None) -> np.ndarray:
+    """Track ids ``(N,)`` for the groups of :func:`associate` (frames in order; Hungarian
+    assignment on the mean 3D joint distance per frame, gated; see :class:`TrackingParams`)."""
+    from scipy.optimize import linear_sum_assignment
+
+    prm = params or TrackingParams()
+    fr, X = groups["frame"], groups["pose"]
+    N = len(fr)
+    ids = -np.ones(N, np.int64)
+    if N == 0:
+        return ids
+    fps = float(people.fps)
+    bones = people.skeleton.bones
+    with np.errstate(all="ignore"):
+        L = np.linalg.norm(X[:, bones[:, 1]] - X[:, bones[:, 0]], axis=-1)  # (N, B)
+    active: dict[int, dict] = {}  # id -> {"pose", "frame", "bones": list}
+    closed: dict[int, np.ndarray] = {}
+    nxt = 0
+    bounds = np.flatnonzero(np.diff(fr)) + 1
+    for idx in np.split(np.arange(N), bounds):  # one frame at a time
+        f = int(fr[idx[0]])
+        for k in [k for k, tr in active.items() if (f - tr["frame"]) / fps > prm.max_gap_s]:
+            tr = active.pop(k)
+            closed[k] = np.nanmedian(np.stack(tr["bones"]), axis=0)
+        keys = list(active)
+        if keys:
+            T = np.stack([active[k]["pose"] for k in keys])  # (K, J, 3)
+            e = np.sqrt(((X[idx][:, None] - T[None]) ** 2).sum(-1))  # (n, K, J)
+            fin = np.isfinite(e)
+            with np.errstate(all="ignore"):
+                d = np.where(fin, e, 0.0).sum(-1) / fin.sum(-1)  # mean over the common joints (n, K)
+            gap = np.array([(f - active[k]["frame"]) / fps for k in keys])
+            gate = prm.max_distance_mm + prm.speed_mm_per_s * gap
+            cost = np.where(np.isfinite(d) & (d < gate[None]), d, 1e12)
+            r, c = linear_sum_assignment(cost)
+            for i, j in zip(r, c):
+                if cost[i, j] < 1e12:
+                    ids[idx[i]] = keys[j]
+        for i in idx[ids[idx] < 0]:  # new person, or someone seen before (body shape)
+            k = None
+            if closed:
+                ck = list(closed)
+                with np.errstate(all="ignore"), warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    rel = np.array([np.nanmean(np.abs(L[i] / closed[c] - 1)) for c in ck])
+                if np.isfinite(rel).any() and np.nanmin(rel) <= prm.reid_bone_tolerance:
+                    k = ck[int(np.nanargmin(rel))]
+                    closed.pop(k)
+            if k is None:
+                k, nxt = nxt, nxt + 1
+            ids[i] = k
+        for i in idx:
+            k = int(ids[i])
+            tr = active.setdefault(k, {"bones": []})
+            prev = tr.get("pose")
+            tr["pose"] = np.where(np.isfinite(X[i]), X[i], prev if prev is not None else X[i])
+            tr["frame"] = f
+            tr["bones"].append(L[i])
+    return ids

@@ -165,6 +165,87 @@ def triangulate_file(
     return TriangulateRun(res, p, poses, out, fmt, units, sm_meta)
 
 
+@dataclass
+class PeopleRun:
+    """What :func:`triangulate_people_file` did: the tracks' ``poses`` (rows = (person, frame)),
+    the stacked ``result``, the association/tracking ``info``, the ``people`` read, the output."""
+
+    poses: object
+    result: object
+    info: dict
+    people: object
+    out: Path
+    format: str
+
+
+def triangulate_people_file(
+    inputs,
+    out,
+    config: TriangulationConfig | None = None,
+    *,
+    prior=None,
+    rig=None,
+    keypoints=None,
+    skeleton="h36m17",
+    fps: float = 30.0,
+    units: str | None = None,
+    fmt: str | None = None,
+    association=None,
+    tracking=None,
+) -> PeopleRun:
+    """Several people: a people file (``data_specs/people.md``) or OpenPose JSON folders with any
+    number of people per file -> cross-view association, tracking and one HT (or STHT) per
+    person (:func:`ppp_toolkit.people.reconstruct_people`) -> a poses file with one row per
+    (person, frame) and a ``person`` column.  Atomic; ``out`` may not be an input."""
+    from .io.export import format_from_path, write_poses_as
+    from .io.paths import check_input_files, check_outputs
+    from .io.people import is_people_file, read_openpose_multi, read_people
+    from .io.store import provenance
+    from .people import reconstruct_people
+
+    cfg = config if config is not None else TriangulationConfig()
+    paths = [Path(p) for p in (inputs if isinstance(inputs, (list, tuple)) else [inputs])]
+    out = Path(out)
+    prior_path = prior if isinstance(prior, (str, Path)) else None
+    check_input_files({"rig": rig, "prior": prior_path})
+    check_outputs({"out": out}, [*paths, rig, prior_path])
+    fmt = format_from_path(out, fmt)
+    units = units or ("m" if fmt == "trc" else "mm")
+    if units not in ("mm", "m"):
+        raise InputError(f"units: expected mm or m, got '{units}'")
+    missing = [p for p in paths if not p.exists()]
+    if missing:
+        raise InputError(f"{missing[0]}: no such file or folder")
+    if len(paths) == 1 and paths[0].is_file():
+        if not is_people_file(paths[0]):
+            raise InputError(
+                f"{paths[0]}: not a multi-person detections file (key 'people': 'multi'; data_specs/people.md)"
+            )
+        if rig is not None:
+            raise InputError(f"{paths[0]}: --rig is for detector outputs; a people file carries its own cameras")
+        people = read_people(paths[0])
+    else:
+        if rig is None:
+            raise InputError(f"{paths[0]}: OpenPose folders need the calibration: pass --rig")
+        people = read_openpose_multi(paths, rig, keypoints or "body25b", skeleton, fps=fps)
+    bundle = None
+    if cfg.spec.needs_prior:
+        from .priors.bundle import load_prior
+
+        bundle = load_prior(prior)
+    poses, res, info = reconstruct_people(people, bundle, config=cfg, association=association, tracking=tracking)
+    used = [*paths, *([Path(rig)] if rig is not None else [])] + (
+        [Path(bundle.path)] if bundle is not None and bundle.path else []
+    )
+    from dataclasses import asdict
+
+    params = {**res.params, "config": cfg.to_dict()}
+    params["association"] = asdict(association) if association is not None else "defaults"
+    params["tracking"] = asdict(tracking) if tracking is not None else "defaults"
+    write_poses_as(out, poses, fmt, units, res.params["method"], prov=provenance(inputs=used, params=params))
+    return PeopleRun(poses, res, info, people, out, fmt)
+
+
 def triangulate_points(
     points: np.ndarray,
     cameras,

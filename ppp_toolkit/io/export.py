@@ -209,7 +209,8 @@ def read_trc(path) -> TRCData:
 
 # ============================================================================ CSV
 def csv_text(poses: Poses, units: str = "mm", method: str | None = None, precision: int = 10) -> str:
-    """Tidy CSV: one row per (frame, joint): ``frame,time,joint,x,y,z,method,units``."""
+    """Tidy CSV: one row per (frame, joint): ``frame,time,joint,x,y,z,method,units`` (multi-person
+    poses, with ``extra["person"]``: a ``person`` column after ``frame``)."""
     import pandas as pd
 
     _check_units(units)
@@ -230,6 +231,9 @@ def csv_text(poses: Poses, units: str = "mm", method: str | None = None, precisi
             "units": units,
         }
     )
+    person = (poses.extra or {}).get("person")
+    if person is not None:
+        df.insert(1, "person", np.repeat(np.asarray(person, np.int64), J))
     buf = io.StringIO()
     df.to_csv(buf, index=False, float_format=f"%.{precision}g", lineterminator="\n")
     return buf.getvalue()
@@ -289,6 +293,12 @@ def read_csv_poses(path):
 
 
 # ============================================================================ dispatch
+def person_path(path, person: int) -> Path:
+    """The file of one person of a multi-person export: ``x.trc`` -> ``x_person<k>.trc``."""
+    p = Path(path)
+    return p.with_name(f"{p.stem}_person{person}{p.suffix}")
+
+
 def write_poses_as(
     path,
     poses: Poses,
@@ -299,6 +309,7 @@ def write_poses_as(
     y_up: bool = False,
 ) -> str:
     """Write ``poses`` (mm) to ``path`` as npz / h5 / trc / csv / c3d (from ``format`` or the suffix;
+    multi-person poses (``extra["person"]``): one TRC / C3D per person, :func:`person_path`;
     C3D through ezc3d, the ``c3d`` extra: :func:`ppp_toolkit.io.c3d.write_c3d`).
 
     ``units``: 'mm' or 'm' (what the file holds).  ``method`` goes into the CSV ``method``
@@ -321,6 +332,16 @@ def write_poses_as(
             {**(poses.meta or {}), "method": method},
             dict(poses.provenance),
         )
+    person = (poses.extra or {}).get("person")
+    if person is not None and fmt in ("trc", "c3d"):  # one file per person (TRC/C3D hold one subject)
+        from .atomic import atomic_group
+
+        with atomic_group():
+            for k in np.unique(person):
+                one = poses.select(np.asarray(person) == k)
+                one.extra.pop("person", None)
+                write_poses_as(person_path(path, int(k)), one, fmt, units, method, prov, y_up)
+        return fmt
     if fmt in ("npz", "h5"):
         write_poses(path, poses, units=units, prov=prov)
     elif fmt == "trc":
