@@ -108,6 +108,34 @@ def must_not_crash(fn, *args, **kwargs):
         return None
 
 
+def _child(conn, fn, args, kwargs):
+    try:
+        must_not_crash(fn, *args, **kwargs)
+        conn.send(None)
+    except BaseException as e:  # noqa: BLE001 (reported to the parent)
+        conn.send(f"{type(e).__name__}: {e}")
+
+
+def must_not_crash_forked(fn, *args, **kwargs):
+    """:func:`must_not_crash` in a forked child, for readers that may hang inside C code
+    (libhdf5 on some corrupt files) where SIGALRM cannot interrupt them."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(child, fn, args, kwargs))
+    proc.start()
+    child.close()
+    ready = parent.poll(HANG_S)
+    if not ready:
+        proc.kill()
+        proc.join()
+        raise Hang(f"{getattr(fn, '__name__', fn)} did not return within {HANG_S} s (stuck in C code?)")
+    err = parent.recv() if ready else None
+    proc.join()
+    assert err is None, err
+
+
 # ----------------------------------------------------------------------------- bytes
 @st.composite
 def byte_mutations(draw, base: bytes, max_ops: int = 3) -> bytes:

@@ -33,6 +33,7 @@ from .mutate import (
     deep_json,
     json_mutations,
     must_not_crash,
+    must_not_crash_forked,
     text_mutations,
 )
 
@@ -161,8 +162,10 @@ def test_arrays_bytes(base, work, name, data):
     """Byte mutations of npz / h5 files (also read as plain key -> array stores)."""
     raw = (base / name).read_bytes()
     p = _put(work, name, data.draw(byte_mutations(raw)))
-    must_not_crash(read_arrays, p)
-    must_not_crash(ARRAY_READERS[name], p)
+    # libhdf5 can hang in C on a corrupt file (see must_not_crash_forked): h5 runs in a child
+    run = must_not_crash_forked if name.endswith(".h5") else must_not_crash
+    run(read_arrays, p)
+    run(ARRAY_READERS[name], p)
 
 
 def _value_mutation(draw, a: np.ndarray):
@@ -219,7 +222,7 @@ def test_arrays_values(base, work, name, data):
 @given(data=st.data())
 def test_prior_bytes(base, work, data):
     p = _put(work, "prior.h5", data.draw(byte_mutations((base / "prior.h5").read_bytes())))
-    must_not_crash(load_prior, p)
+    must_not_crash_forked(load_prior, p)
 
 
 @FUZZ
