@@ -428,16 +428,16 @@ class TrackingParams:
     ``max_distance_mm``: a group may continue a track when the mean distance of their common
     joints is below this plus ``speed_mm_per_s`` x the time since the track was last seen;
     ``max_gap_s``: a track unseen for longer is closed (a short occlusion keeps the id);
-    ``reid_bone_tolerance``: a new group whose median bone lengths match a closed track's
-    within this relative tolerance (mean over bones) takes that track's id again (a person
-    leaving and re-entering), unless another group claims it first.
+    ``reid_bone_tolerance``, ``max_reid_gap_s``: a tracklet starting at most that long after
+    another ended, whose median bone lengths match within this relative tolerance (mean over
+    bones), continues it (a person leaving and re-entering keeps the id; 0 = off).
     """
 
     max_distance_mm: float = 400.0
     speed_mm_per_s: float = 3000.0
     max_gap_s: float = 1.0
-    reid_bone_tolerance: float = 0.06
-    min_track_frames: int = 1
+    reid_bone_tolerance: float = 0.05
+    max_reid_gap_s: float = 30.0
 
 
 def track(groups: dict, people, params: TrackingParams | None = None) -> np.ndarray:
@@ -455,15 +455,13 @@ def track(groups: dict, people, params: TrackingParams | None = None) -> np.ndar
     bones = people.skeleton.bones
     with np.errstate(all="ignore"):
         L = np.linalg.norm(X[:, bones[:, 1]] - X[:, bones[:, 0]], axis=-1)  # (N, B)
-    active: dict[int, dict] = {}  # id -> {"pose", "frame", "bones": list}
-    closed: dict[int, np.ndarray] = {}
+    active: dict[int, dict] = {}  # id -> {"pose", "frame"}
     nxt = 0
     bounds = np.flatnonzero(np.diff(fr)) + 1
     for idx in np.split(np.arange(N), bounds):  # one frame at a time
         f = int(fr[idx[0]])
         for k in [k for k, tr in active.items() if (f - tr["frame"]) / fps > prm.max_gap_s]:
-            tr = active.pop(k)
-            closed[k] = np.nanmedian(np.stack(tr["bones"]), axis=0)
+            active.pop(k)  # closed: only re-identification can continue it (_stitch)
         keys = list(active)
         if keys:
             T = np.stack([active[k]["pose"] for k in keys])  # (K, J, 3)
@@ -478,24 +476,55 @@ def track(groups: dict, people, params: TrackingParams | None = None) -> np.ndar
             for i, j in zip(r, c):
                 if cost[i, j] < 1e12:
                     ids[idx[i]] = keys[j]
-        for i in idx[ids[idx] < 0]:  # new person, or someone seen before (body shape)
-            k = None
-            if closed:
-                ck = list(closed)
-                with np.errstate(all="ignore"), warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    rel = np.array([np.nanmean(np.abs(L[i] / closed[c] - 1)) for c in ck])
-                if np.isfinite(rel).any() and np.nanmin(rel) <= prm.reid_bone_tolerance:
-                    k = ck[int(np.nanargmin(rel))]
-                    closed.pop(k)
-            if k is None:
-                k, nxt = nxt, nxt + 1
-            ids[i] = k
+        for i in idx[ids[idx] < 0]:  # a new tracklet (maybe someone seen before: stitched below)
+            ids[i], nxt = nxt, nxt + 1
         for i in idx:
             k = int(ids[i])
-            tr = active.setdefault(k, {"bones": []})
+            tr = active.setdefault(k, {})
             prev = tr.get("pose")
             tr["pose"] = np.where(np.isfinite(X[i]), X[i], prev if prev is not None else X[i])
             tr["frame"] = f
-            tr["bones"].append(L[i])
-    return ids
+    return _stitch(ids, fr, L, fps, prm)
+
+
+def _stitch(ids: np.ndarray, fr: np.ndarray, L: np.ndarray, fps: float, prm: TrackingParams) -> np.ndarray:
+    """Re-identification: a tracklet that starts after another ended (no overlap in time, a gap
+    of at most ``max_reid_gap_s``) continues it when their median bone lengths agree within
+    ``reid_bone_tolerance`` (mean relative difference over bones); best matches first, each
+    tracklet continued at most once.  Ids are then renumbered 0.. in order of appearance."""
+    u = np.unique(ids)
+    if len(u) > 1 and prm.reid_bone_tolerance > 0:
+        first = {k: fr[ids == k].min() for k in u}
+        last = {k: fr[ids == k].max() for k in u}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = {k: np.nanmedian(L[ids == k], axis=0) for k in u}
+        cand = []
+        for a in u:
+            for b in u:
+                gap = (first[b] - last[a]) / fps
+                if a == b or not 0 < gap <= prm.max_reid_gap_s:
+                    continue
+                with np.errstate(all="ignore"):
+                    rel = np.nanmean(np.abs(med[b] / med[a] - 1))
+                if np.isfinite(rel) and rel <= prm.reid_bone_tolerance:
+                    cand.append((rel, int(a), int(b)))
+        root = {int(k): int(k) for k in u}
+        taken_from, taken_to = set(), set()
+        for _, a, b in sorted(cand):
+            if a in taken_from or b in taken_to or root[a] == root[b]:
+                continue
+            ca = [k for k in root if root[k] == root[a]]
+            cb = [k for k in root if root[k] == root[b]]
+            if any(first[x] <= last[y] and first[y] <= last[x] for x in ca for y in cb):
+                continue  # the two chains overlap in time: two people
+            taken_from.add(a)
+            taken_to.add(b)
+            for k in cb:
+                root[k] = root[a]
+        ids = np.array([root[int(k)] for k in ids], np.int64)
+    # renumber in order of first appearance
+    _, first_idx = np.unique(ids, return_index=True)
+    order = ids[np.sort(first_idx)]
+    remap = {int(k): i for i, k in enumerate(order)}
+    return np.array([remap[int(k)] for k in ids], np.int64)
