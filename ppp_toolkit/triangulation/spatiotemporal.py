@@ -73,7 +73,7 @@ DEFAULTS = {
     "window": 2048,
     "overlap": 96,
     "tol": 1e-3,
-    "max_iter": 200,
+    "max_iter": 500,
 }
 
 
@@ -330,7 +330,14 @@ def refine(
     Y = Y0.copy()
     bridged = np.zeros(F, bool)
     has = np.isfinite(Y0).all(-1).any(-1)  # frames the per-frame solve could place
-    info = {"sequences": 0, "windows": 0, "cg_steps_max": 0, "cg_steps_total": 0, "bridged_frames": 0}
+    info = {
+        "sequences": 0,
+        "windows": 0,
+        "cg_steps_max": 0,
+        "cg_steps_total": 0,
+        "cg_unconverged": 0,  # window solves stopped by max_iter before the tolerance
+        "bridged_frames": 0,
+    }
     runs = split_runs(F, sequences, frame_index, what="sht: sequences")
     for a, b in runs:
         idx = np.flatnonzero(has[a:b])
@@ -380,6 +387,7 @@ def refine(
                 info["windows"] += 1
                 info["cg_steps_max"] = max(info["cg_steps_max"], steps)
                 info["cg_steps_total"] += steps
+                info["cg_unconverged"] += int(steps >= max_iter)
             seg = new
         Y[a:b] = seg
     info["bridged_frames"] = int(bridged.sum())
@@ -426,6 +434,7 @@ def _online(seg, kp, conf, st, f0, lag, past, kap, bone_weight, C, CtC, cm, orde
         info["windows"] += 1
         info["cg_steps_max"] = max(info["cg_steps_max"], steps)
         info["cg_steps_total"] += steps
+        info["cg_unconverged"] += int(steps >= max_iter)
     info["lag_frames"] = lag
     info.setdefault("latency_ms", [])
     info["latency_ms"].extend(1e3 * np.asarray(lat))

@@ -116,6 +116,7 @@ def test_beats_per_frame_ht_and_smoothing_on_real_motion(real):
     assert e_sht < 0.75 * e_ht and e_sht < e_sm, (e_ht, e_sm, e_sht)
     T = sht.summary["temporal"]
     assert T["sequences"] == 1 and T["windows"] == T["rounds"] == 3 and 0 < T["cg_steps_max"] < 200
+    assert T["cg_unconverged"] == 0
     assert sht.params["temporal"]["cutoff_hz"] == st.DEFAULTS["cutoff_hz"]
     # bones: the sequence's own lengths are held much more tightly than per frame
     sk = real.skeleton
