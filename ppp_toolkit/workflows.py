@@ -40,6 +40,24 @@ class TriangulateRun:
     smooth: dict = field(default_factory=dict)
 
 
+def _triangulation_io(inputs, out, rig, prior, fmt, units):
+    """The checks every triangulating workflow makes before reading: inputs exist, ``out`` is
+    not one of them, the output format and units.  Returns ``(paths, out, fmt, units)``."""
+    from .io.export import format_from_path
+    from .io.paths import check_input_files, check_outputs
+
+    paths = [Path(p) for p in (inputs if isinstance(inputs, (list, tuple)) else [inputs])]
+    out = Path(out)
+    prior_path = prior if isinstance(prior, (str, Path)) else None
+    check_input_files({"rig": rig, "prior": prior_path})
+    check_outputs({"out": out}, [*paths, rig, prior_path])
+    fmt = format_from_path(out, fmt)
+    units = units or ("m" if fmt == "trc" else "mm")
+    if units not in ("mm", "m"):
+        raise InputError(f"units: expected mm or m, got '{units}'")
+    return paths, out, fmt, units
+
+
 def triangulate_file(
     inputs,
     out,
@@ -80,21 +98,12 @@ def triangulate_file(
     Returns:
         :class:`TriangulateRun`.  The file is written atomically (nothing on error).
     """
-    from .io.export import format_from_path, write_poses_as
+    from .io.export import write_poses_as
     from .io.openpose import load_predictions_any
-    from .io.paths import check_input_files, check_outputs
     from .io.store import provenance
 
     cfg = config if config is not None else TriangulationConfig()
-    paths = [Path(p) for p in (inputs if isinstance(inputs, (list, tuple)) else [inputs])]
-    out = Path(out)
-    prior_path = prior if isinstance(prior, (str, Path)) else None
-    check_input_files({"rig": rig, "prior": prior_path})
-    check_outputs({"out": out}, [*paths, rig, prior_path])
-    fmt = format_from_path(out, fmt)
-    units = units or ("m" if fmt == "trc" else "mm")
-    if units not in ("mm", "m"):
-        raise InputError(f"units: expected mm or m, got '{units}'")
+    paths, out, fmt, units = _triangulation_io(inputs, out, rig, prior, fmt, units)
     if not (np.isfinite(fps) and fps > 0):
         raise InputError(f"fps: expected a frame rate > 0, got {fps:g}")
     p = load_predictions_any(
@@ -197,22 +206,13 @@ def triangulate_people_file(
     number of people per file -> cross-view association, tracking and one HT (or STHT) per
     person (:func:`ppp_toolkit.people.reconstruct_people`) -> a poses file with one row per
     (person, frame) and a ``person`` column.  Atomic; ``out`` may not be an input."""
-    from .io.export import format_from_path, write_poses_as
-    from .io.paths import check_input_files, check_outputs
+    from .io.export import write_poses_as
     from .io.people import is_people_file, read_openpose_multi, read_people
     from .io.store import provenance
     from .people import reconstruct_people
 
     cfg = config if config is not None else TriangulationConfig()
-    paths = [Path(p) for p in (inputs if isinstance(inputs, (list, tuple)) else [inputs])]
-    out = Path(out)
-    prior_path = prior if isinstance(prior, (str, Path)) else None
-    check_input_files({"rig": rig, "prior": prior_path})
-    check_outputs({"out": out}, [*paths, rig, prior_path])
-    fmt = format_from_path(out, fmt)
-    units = units or ("m" if fmt == "trc" else "mm")
-    if units not in ("mm", "m"):
-        raise InputError(f"units: expected mm or m, got '{units}'")
+    paths, out, fmt, units = _triangulation_io(inputs, out, rig, prior, fmt, units)
     missing = [p for p in paths if not p.exists()]
     if missing:
         raise InputError(f"{missing[0]}: no such file or folder")
