@@ -23,6 +23,7 @@ FLAGS = {
     "pck_frame": "--pck-frame",
     "jdr_factor": "--jdr-factor",
     "pcp_alpha": "--pcp-alpha",
+    "max_distance_mm": "--match-distance",
     # the library's messages that name a threshold in words
     "PCK threshold": "--pck-threshold",
     "JDR factor": "--jdr-factor",
@@ -92,6 +93,10 @@ def score(
     pcp_alpha: Annotated[
         float, typer.Option("--pcp-alpha", help="PCP: both endpoints within alpha x limb length.")
     ] = 0.5,
+    match_distance: Annotated[
+        float,
+        typer.Option("--match-distance", help="Several people: no match beyond this MPJPE in mm (people file --gt)."),
+    ] = 500.0,
 ):
     """Score 3D poses: MPJPE / PA / N-MPJPE / PCK / AUC, PPP@R (plausibility), PCP, and JDR of 2D predictions."""
     with guard(FLAGS), flags(FLAGS):
@@ -111,10 +116,22 @@ def score(
             by=by,
             bone_reference=bone_ref,
         )
+        from ppp_toolkit.metrics.people import PeopleParams
+
         res = score_files(
-            pred3d, gt=gt, preds2d=preds2d, prior=prior, params=params, json_out=json_out, csv_out=csv_out
+            pred3d,
+            gt=gt,
+            preds2d=preds2d,
+            prior=prior,
+            params=params,
+            json_out=json_out,
+            csv_out=csv_out,
+            people_params=PeopleParams(max_distance_mm=match_distance, pcp_alpha=pcp_alpha),
         )
-        print_report(res.report, json_out, csv_out)
+        if res.report.get("kind") == "multi-person":
+            print_people_report(res.report, json_out, csv_out)
+        else:
+            print_report(res.report, json_out, csv_out)
 
 
 # ----------------------------------------------------------------------------- printing
@@ -195,3 +212,41 @@ def print_report(d: dict, json_out=None, csv_out=None) -> None:
     for p, what in ((json_out, "report"), (csv_out, "per-frame table")):
         if p is not None:
             console.print(f"wrote {what}: {p}", highlight=False)
+
+
+def print_people_report(d: dict, json_out=None, csv_out=None) -> None:
+    """A multi-person report: the overall values, then one row per ground-truth person + COMBINED."""
+    from functools import partial
+
+    from rich import box
+    from rich.table import Table
+
+    Table = partial(Table, box=box.SIMPLE_HEAD, padding=(0, 1), pad_edge=False)  # noqa: N806 (fits 80 columns)
+    ov = d["overall"]
+    share = ("recall", "pcp", "ap@", "recall@")
+    fmt = lambda f, v: _fmt(v) if v is None or not f.startswith(share) else f"{100 * v:.1f}%"
+    t = Table(title=f"ppp score (several people) — {d['inputs']['pred']['path']} ({ov['n_frames']} frames)")
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    for f in d["fields"]:
+        t.add_row(f + (" (mm)" if f == "mpjpe" else ""), fmt(f, ov[f]))
+    console.print(t)
+    short = {"n_frames": "frames", "n_matched": "found", "pcp_strict": "strict", "id_switches": "idsw"}
+    short.update({"n_tracks": "trk", "mpjpe": "mpjpe"})
+    p = Table(title="per person (mpjpe mm; pcp: mean rule, strict: both ends; idsw: id switches)")
+    cols = list(d["people"]["fields"])
+    for f in cols:
+        p.add_column(short.get(f, f), justify="left" if f == "person" else "right", no_wrap=True)
+    for r in d["people"]["rows"]:
+        p.add_row(
+            *[str(r[f]) if f == "person" else fmt(f, r[f]) for f in cols],
+            style="bold" if r["person"] == "COMBINED" else None,
+        )
+    console.print(p)
+    console.print(
+        f"ap@T / recall@T: predictions ranked by {d.get('score_source', '?')}, correct when MPJPE <= T mm",
+        highlight=False,
+    )
+    for path, what in ((json_out, "report"), (csv_out, "per-frame table")):
+        if path is not None:
+            console.print(f"wrote {what}: {path}", highlight=False)

@@ -1,4 +1,8 @@
-"""``ppp simulate``: ground-truth 3D poses + a camera rig -> simulated 2D predictions."""
+"""``ppp simulate``: ground-truth 3D poses + a camera rig -> simulated 2D predictions.
+
+One poses file: a predictions file (one person).  Several poses files, or ``--people N``: one
+multi-person scene (:func:`ppp_toolkit.simulate_people.simulate_people`) written as a people
+file (``data_specs/people.md``)."""
 
 from __future__ import annotations
 
@@ -7,11 +11,16 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import console, guard, parse_int_list
+from .common import CompressOption, console, guard, parse_int_list
 
 
 def simulate(
-    poses: Annotated[Path, typer.Argument(help="Poses file (.npz/.h5, mm, z-up), e.g. from `ppp import-mocap`.")],
+    poses: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Poses file(s) (.npz/.h5, mm, z-up), e.g. from `ppp import-mocap`; several: one person each."
+        ),
+    ],
     rig: Annotated[
         Path, typer.Option("--rig", help="Camera rig: Human3.6M JSON (with --subject) or anipose/Pose2Sim TOML.")
     ],
@@ -50,8 +59,59 @@ def simulate(
             help="Joint convention applied to the ground truth before projection: mocap (identity), openpose or a JSON file (see conventions.md in data_specs).",
         ),
     ] = "mocap",
+    people: Annotated[
+        Optional[int],
+        typer.Option("--people", min=2, help="Scene of N people from one poses file (its sequences or N segments)."),
+    ] = None,
+    layout: Annotated[str, typer.Option("--layout", help="Scene: start positions on a circle or a grid.")] = "circle",
+    radius: Annotated[
+        Optional[float], typer.Option("--radius", help="Scene: circle radius / grid spacing in mm (default: auto).")
+    ] = None,
+    crossing: Annotated[
+        bool, typer.Option("--crossing/--no-crossing", help="Scene: people walk through the centre, crossing.")
+    ] = False,
+    close_pairs: Annotated[
+        int, typer.Option("--close-pairs", min=0, help="Scene: number of pairs standing close together.")
+    ] = 0,
+    close_distance: Annotated[
+        float, typer.Option("--close-distance", help="Scene: distance of a close pair in mm.")
+    ] = 700.0,
+    miss_person_rate: Annotated[
+        float, typer.Option("--drop-rate", help="Scene: chance a person is not detected in a view.")
+    ] = 0.02,
+    ghost_rate: Annotated[
+        float, typer.Option("--ghost-rate", help="Scene: chance of a ghost person per frame and view.")
+    ] = 0.02,
+    partial_rate: Annotated[
+        float, typer.Option("--partial-rate", help="Scene: chance of a partial false person per frame and view.")
+    ] = 0.02,
+    occlusion_radius: Annotated[
+        float, typer.Option("--occlusion-px", help="Scene: occlusion band around a nearer skeleton, px (0: off).")
+    ] = 12.0,
+    compress: CompressOption = None,
 ):
     """Project ground-truth poses through a real rig and add realistic detector errors."""
+    if len(poses) > 1 or people is not None:
+        scene = dict(
+            layout=layout,
+            radius_mm=radius,
+            paths="cross" if crossing else "own",
+            close_pairs=close_pairs,
+            close_distance_mm=close_distance,
+            miss_person_rate=miss_person_rate,
+            ghost_rate=ghost_rate,
+            partial_rate=partial_rate,
+            occlusion=occlusion_radius > 0,
+            occlusion_radius_px=occlusion_radius,
+        )
+        return _simulate_scene(
+            poses, rig, out, noise, subject, views, seed, center, up, stride, convention, people, scene
+        )
+    poses_file = poses[0]
+    _simulate_one(poses_file, rig, out, noise, subject, views, seed, center, up, stride, convention)
+
+
+def _simulate_one(poses, rig, out, noise, subject, views, seed, center, up, stride, convention):
     with guard():
         from ppp_toolkit.conventions import builtin_conventions, check_skeleton, load_convention
         from ppp_toolkit.errors import InputError
@@ -99,6 +159,109 @@ def simulate(
         write_predictions(out, pred, prov=provenance(inputs=inputs, params=params, seed=seed))
 
         _summary(pred, out, model.name)
+
+
+#: scene parameter -> this command's flag
+SCENE_FLAGS = {
+    "layout": "--layout",
+    "radius_mm": "--radius",
+    "paths": "--crossing",
+    "close_pairs": "--close-pairs",
+    "close_distance_mm": "--close-distance",
+    "miss_person_rate": "--drop-rate",
+    "ghost_rate": "--ghost-rate",
+    "partial_rate": "--partial-rate",
+    "occlusion_radius_px": "--occlusion-px",
+    "people": "--people",
+    "poses_list": "POSES",
+    "views": "--views",
+}
+
+
+def _simulate_scene(poses, rig, out, noise, subject, views, seed, center, up, stride, convention, people, scene):
+    with guard(SCENE_FLAGS):
+        from ppp_toolkit.conventions import builtin_conventions, check_skeleton, load_convention
+        from ppp_toolkit.errors import InputError
+        from ppp_toolkit.io.calibration import read_rig
+        from ppp_toolkit.io.formats import read_poses
+        from ppp_toolkit.io.paths import check_input_files, check_outputs
+        from ppp_toolkit.io.people import write_people
+        from ppp_toolkit.io.store import check_format, provenance
+        from ppp_toolkit.simulate import PRESETS, load_noise_model, parse_up
+        from ppp_toolkit.simulate_people import SceneParams, simulate_people, split_people
+
+        check_format(out)
+        extra_in = ([Path(noise)] if noise not in PRESETS else []) + (
+            [Path(convention)] if convention not in builtin_conventions() else []
+        )
+        if people is not None and len(poses) > 1:
+            raise InputError("--people: takes one poses file (several files are one person each)")
+        if not center:
+            raise InputError("--no-center: a multi-person scene is always placed about the rig's look-at point")
+        check_input_files({"rig": rig, **{f"poses {i + 1}": p for i, p in enumerate(poses)}})
+        check_outputs({"out": out}, [*poses, rig, *extra_in])
+        if seed < 0:
+            raise InputError(f"--seed: expected an integer >= 0, got {seed}")
+        v = parse_int_list(views, "--views")
+        parse_up(up, "--up")
+        model = load_noise_model(noise)
+        conv = load_convention(convention)
+        cams = read_rig(rig, subject)
+        plist = []
+        for path in poses:
+            p = read_poses(path)
+            check_skeleton(conv, p.skeleton, what=f"poses in {path}")
+            if stride > 1:
+                p = p.select(slice(None, None, stride))
+                p.fps = p.fps / stride
+            if p.n_frames == 0:
+                raise InputError(f"{path}: no frames")
+            plist.append(p)
+        if people is not None:
+            plist = split_people(plist[0], people)
+        sp = SceneParams(**scene)
+        scene_out = simulate_people(plist, cams, model, seed=seed, params=sp, views=v, up=up, convention=conv)
+        params = {
+            "noise": model.to_dict(),
+            "views": scene_out.meta["views"],
+            "subject": subject if rig.suffix.lower() == ".json" else None,
+            "up": up,
+            "stride": stride,
+            "convention": conv.name,
+            "people": people,
+            "scene": sp.to_dict(),
+        }
+        write_people(out, scene_out, prov=provenance(inputs=[*poses, rig, *extra_in], params=params, seed=seed))
+        _scene_summary(scene_out, out, model.name)
+
+
+def _scene_summary(sc, out, noise_name):
+    from rich.table import Table
+
+    F, V, P, J, _ = sc.keypoints2d.shape
+    c = sc.meta["sim_counts"]
+    pl = sc.meta["placement"]
+    t = Table(title=f"ppp simulate (scene) -> {out}", show_header=True)
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    t.add_row("frames x views x slots x joints", f"{F} x {V} x {P} x {J}")
+    t.add_row("people (ground truth)", str(len(sc.gt_ids)))
+    t.add_row("cameras", ", ".join(sc.rig.names))
+    t.add_row("noise model / seed", f"{noise_name} / {sc.meta['seed']}")
+    t.add_row(
+        "placement",
+        f"{pl['layout']} r = {pl['radius_mm']:.0f} mm about ("
+        + ", ".join(f"{x:.0f}" for x in pl["centre_mm"])
+        + ") mm"
+        + ("" if pl["slots_in_view"] else " (some slots outside an image)"),
+    )
+    seen = max(c["visible_person_views"], 1)
+    t.add_row("detections (true / all)", f"{c['true_detections']} / {c['detections']}")
+    t.add_row("missed people (person-views)", f"{c['missed_people']} ({100 * c['missed_people'] / seen:.1f} %)")
+    t.add_row("too few joints to report", str(c["too_few_joints"]))
+    t.add_row("occluded joints", str(c["occluded_joints"]))
+    t.add_row("ghosts / partial people", f"{c['ghosts']} / {c['partial_people']}")
+    console.print(t)
 
 
 def _summary(pred, out, noise_name):

@@ -20,6 +20,7 @@ import numpy as np
 from ..errors import InputError
 from .board import CheckResult, Threshold, board_csv, board_markdown, check_thresholds, leaderboard
 from .params import Params
+from .people import PeopleScore
 from .schema import read_report
 from .scoring import FrameMetrics, evaluate, frame_table, summarize
 
@@ -30,16 +31,27 @@ class ScoreResult:
     and the paths written (None where not asked)."""
 
     report: dict
-    frames: FrameMetrics
+    frames: FrameMetrics | PeopleScore  # PeopleScore: a multi-person score
     json_path: Path | None = None
     csv_path: Path | None = None
 
 
 # ----------------------------------------------------------------------------- score
 def score_files(
-    pred3d, *, gt=None, preds2d=None, prior=None, params: Params | None = None, json_out=None, csv_out=None
+    pred3d,
+    *,
+    gt=None,
+    preds2d=None,
+    prior=None,
+    params: Params | None = None,
+    json_out=None,
+    csv_out=None,
+    people_params=None,
 ) -> ScoreResult:
     """Score a 3D poses file.
+
+    When ``gt`` is a people file (``data_specs/people.md``) and the prediction has tracks
+    (extra array ``person``), the score is multi-person (:func:`score_people_files`).
 
     Args:
         pred3d: predicted 3D poses file (.npz/.h5), joints ``(F, J, 3)``.
@@ -59,6 +71,12 @@ def score_files(
     from ..io.paths import check_outputs
 
     check_outputs({"json_out": json_out, "csv_out": csv_out}, [pred3d, gt, preds2d, prior])
+    from ..io.people import is_people_file
+
+    if gt is not None and is_people_file(gt):
+        return score_people_files(
+            pred3d, gt, params=people_params, pcp_alpha=params.pcp_alpha, json_out=json_out, csv_out=csv_out
+        )
     from ..priors.bundle import load_prior
     from ..priors.plausibility import PlausibilityPrior
 
@@ -85,6 +103,127 @@ def score_files(
         if csv_out is not None:
             write_frames_csv(csv_out, frame_table(fm))
     return ScoreResult(rep, fm, json_out, csv_out)
+
+
+def score_people_files(pred3d, gt, *, params=None, pcp_alpha=None, json_out=None, csv_out=None) -> ScoreResult:
+    """Multi-person score (:mod:`.people`): a tracks poses file (one row per (person, frame),
+    ``frame_index``, extra ``person``) against a people file with ``joints3d_gt``.
+
+    ``params``: :class:`~.people.PeopleParams` (None: defaults; ``pcp_alpha`` overrides its
+    alpha when given).  Writes the report (``data_specs/report.md``, multi-person section)
+    and the per-(frame, person) CSV when asked.
+    """
+    from dataclasses import replace
+
+    from ..io.formats import read_poses
+    from ..io.people import read_people
+    from ..io.store import provenance
+    from .people import PeopleParams, people_fields, people_frame_table, row_scores, score_people
+
+    pp = params or PeopleParams()
+    if pcp_alpha is not None:
+        pp = replace(pp, pcp_alpha=float(pcp_alpha))
+    pp = pp.validate()
+    json_out = None if json_out is None else Path(json_out)
+    csv_out = None if csv_out is None else Path(csv_out)
+    pred3d, gt = Path(pred3d), Path(gt)
+    pred = read_poses(pred3d)
+    scene = read_people(gt)
+    if "person" not in pred.extra:
+        raise InputError(
+            f"{pred3d}: no key 'person' (a track id per row): a multi-person ground truth ({gt}) is scored "
+            "against tracks, e.g. from `ppp triangulate` on a people file"
+        )
+    if scene.joints3d_gt is None:
+        raise InputError(f"{gt}: a people file without key 'joints3d_gt' (no ground truth to score against)")
+    if not pred.skeleton.same_as(scene.skeleton):
+        raise InputError(
+            f"{gt}: skeleton '{scene.skeleton.name}' differs from the prediction's skeleton '{pred.skeleton.name}'"
+        )
+    R = pred.n_frames
+    person = np.asarray(pred.extra["person"])
+    if person.shape != (R,) or not np.issubdtype(person.dtype, np.integer):
+        raise InputError(
+            f"{pred3d}: key 'person': expected integers of shape ({R},), got {person.dtype} {person.shape}"
+        )
+    if pred.frame_index is None:
+        raise InputError(f"{pred3d}: no key 'frame_index': the rows cannot be matched to the ground truth's frames")
+    F = scene.n_frames
+    gframe = scene.frame_index if scene.frame_index is not None else np.arange(F)
+    score, source = row_scores(pred.extra, R)
+    res = score_people(
+        pred.joints3d,
+        pred.frame_index,
+        person,
+        scene.joints3d_gt,
+        scene.skeleton,
+        gt_frame=gframe,
+        pred_score=score,
+        gt_ids=None if scene.gt_ids is None else list(scene.gt_ids),
+        params=pp,
+    )
+    prov = provenance(inputs=[str(pred3d), str(gt)], params=pp.to_dict())
+    sha = {x["path"]: x["sha256"] for x in prov["inputs"]}
+    fields = people_fields(pp)
+    rows = [dict(r) for r in res.persons]
+    for r in rows:
+        r.pop("tracks")
+    combined = {
+        "person": "COMBINED",
+        "n_frames": res.overall["n_gt"],
+        "n_matched": res.overall["n_matched"],
+        "recall": res.overall["recall"],
+        "mpjpe": res.overall["mpjpe"],
+        "pcp": res.overall["pcp"],
+        "pcp_strict": res.overall["pcp_strict"],
+        "id_switches": res.overall["id_switches"],
+        "n_tracks": res.overall["n_tracks"],
+    }
+    from .people import PERSON_FIELDS
+
+    rep = {
+        "format": "ppp-report",
+        "format_version": 1,
+        "kind": "multi-person",
+        "toolkit": {"name": "ppp_toolkit", "version": prov["version"]},
+        "time": prov["time"],
+        "command": prov["command"],
+        "inputs": {k: {"path": str(p), "sha256": sha.get(str(p))} for k, p in (("pred", pred3d), ("gt", gt))},
+        "pred_meta": _jsonable(pred.meta),
+        "params": pp.to_dict(),
+        "skeleton": pred.skeleton.name,
+        "score_source": source,
+        "fields": fields,
+        "overall": {f: _num(res.overall[f]) for f in fields},
+        "people": {
+            "fields": list(PERSON_FIELDS),
+            "rows": [{k: _num(v) for k, v in r.items()} for r in rows] + [combined],
+            "tracks": {r["person"]: r["tracks"] for r in res.persons},
+        },
+        "ap": {
+            "thresholds_mm": res.ap["thresholds_mm"],
+            "ap": [_num(x) for x in res.ap["ap"]],
+            "recall": [_num(x) for x in res.ap["recall"]],
+        },
+    }
+    from ..io.atomic import atomic_group
+
+    with atomic_group():
+        if json_out is not None:
+            write_report_json(json_out, rep)
+        if csv_out is not None:
+            write_frames_csv(csv_out, people_frame_table(res, gframe))
+    return ScoreResult(rep, res, json_out, csv_out)
+
+
+def _num(v):
+    """A JSON value: NaN / inf -> None; numpy scalars -> Python numbers."""
+    if isinstance(v, (str, type(None), bool)):
+        return v
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    f = float(v)
+    return f if np.isfinite(f) else None
 
 
 def load_inputs(pred3d, gt=None, preds2d=None) -> dict:
