@@ -18,6 +18,7 @@ from . import (
     convert,
     convert_formats,
     demo,
+    detect,
     export,
     fit_prior,
     import_mocap,
@@ -64,6 +65,7 @@ def root(
 app.command("import-mocap")(import_mocap.import_mocap)
 app.command("fit-prior")(fit_prior.fit_prior)
 app.command("simulate")(simulate.simulate)
+app.command("detect")(detect.detect)
 app.command("triangulate")(triangulate.triangulate)
 convert.convert_app.command("mmpose")(convert_formats.mmpose)
 convert.convert_app.command("dlc")(convert_formats.dlc)

@@ -11,6 +11,7 @@ from ppp_toolkit.triangulation.config import BACKENDS
 from ppp_toolkit.triangulation.methods import REGISTRY
 
 from .common import (
+    CompressOption,
     FpsOption,
     JointMapOption,
     KeypointsOption,
@@ -179,6 +180,14 @@ def triangulate(
             help="Several people: associate the 2D people across views, track them, one HT per person (automatic for a people file).",
         ),
     ] = False,
+    videos: Annotated[
+        bool,
+        typer.Option(
+            "--videos",
+            help="The inputs are videos (one per camera, with --rig): detect with BlazePose first (the detect extra), keep the JSON in <out>_detections/, frame rate from the videos.",
+        ),
+    ] = False,
+    compress: CompressOption = None,
 ):
     """Triangulate multi-view 2D keypoints into 3D poses."""
     with guard(flags=FLAGS):
@@ -215,6 +224,10 @@ def triangulate(
             bone_weight=bone_weight,
             temporal_lag=lag,
         )
+        if videos:  # detect first (cli/detect.py), then triangulate the JSON folders it wrote
+            from .detect import detect_for_triangulate
+
+            preds, keypoints, fps = detect_for_triangulate(preds, out, rig, keypoints)
         from ppp_toolkit.io.people import is_people_file
 
         if people or (len(preds) == 1 and is_people_file(preds[0])):
