@@ -135,7 +135,14 @@ def read_mmpose_file(path, n_keypoints: int | None = None) -> tuple[dict, str, i
             if not isinstance(fr, dict) or "instances" not in fr:
                 raise InputError(f"{path}: {w}: missing key 'instances' (expected {{'frame_id', 'instances'}})")
             fid = fr.get("frame_id", i)
-            if isinstance(fid, bool) or not isinstance(fid, (int, float)) or float(fid) != int(fid) or fid < 0:
+            if (
+                isinstance(fid, bool)
+                or not isinstance(fid, (int, float))
+                or not np.isfinite(fid)
+                or abs(fid) > 2**53
+                or float(fid) != int(fid)
+                or fid < 0
+            ):
                 raise InputError(f"{path}: {w}.frame_id: expected an integer >= 0, got {fid!r}")
             fid = int(fid)
             if fid in frames:

@@ -15,12 +15,20 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cameras import UNIT_SCALE_TO_MM, Rig, unit_scale
+from ..cameras import Rig, unit_scale
 from ..errors import InputError
 from ..people import PeoplePredictions
 from ..skeleton import resolve_skeleton
-from ..types import check_confidence, check_world_bound, confidence_clipped, float_array, per_frame_labels
+from ..types import (
+    check_confidence,
+    check_fps,
+    check_world_bound,
+    confidence_clipped,
+    float_array,
+    per_frame_labels,
+)
 from .formats import skeleton_entry
+from .rigarrays import rig_from_arrays
 from .store import get_json, get_str, read_arrays, write_arrays
 from .store import provenance as make_provenance
 
@@ -78,19 +86,8 @@ def read_people(path) -> PeoplePredictions:
     n_clipped = confidence_clipped(conf)
     conf = check_confidence(path, conf, kp)
     kp = np.where(np.isnan(kp).any(-1)[..., None], np.nan, kp)
-    K = float_array(d, "K", (V, 3, 3), path, allow_nan=False)
-    R = float_array(d, "R", (V, 3, 3), path, allow_nan=False)
-    t = float_array(d, "t", (V, 3), path, allow_nan=False)
-    dist = float_array(d, "dist", (V, 5), path, allow_nan=False) if "dist" in d else None
-    size = float_array(d, "image_size", (V, 2), path) if "image_size" in d else None
-    names = d.get("camera_names")
-    units = get_str(d, "units", path)
-    if units not in UNIT_SCALE_TO_MM:
-        raise InputError(f"{path}: key 'units': expected 'mm' or 'm', got {units!r}")
-    try:
-        rig = Rig.from_arrays(K, R, t, dist, size, names, units)
-    except InputError as e:
-        raise InputError(f"{path}: {e}") from None
+    rig = rig_from_arrays(d, path, V)
+    units = rig.units
     sk = resolve_skeleton(get_str(d, "skeleton", path), d.get("joint_names"), source=str(path))
     if sk.n_joints != J:
         raise InputError(f"{path}: key 'keypoints2d': skeleton '{sk.name}' has {sk.n_joints} joints, got J = {J}")
@@ -122,7 +119,7 @@ def read_people(path) -> PeoplePredictions:
         conf,
         rig,
         sk,
-        fps=float(np.asarray(d["fps"]).reshape(-1)[0]) if "fps" in d else 30.0,
+        fps=check_fps(d, path),
         frame_index=per_frame_labels(d, "frame_index", F, path, "int"),
         subject=per_frame_labels(d, "subject", F, path, "str"),
         action=per_frame_labels(d, "action", F, path, "str"),
