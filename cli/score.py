@@ -95,7 +95,9 @@ def score(
     ] = 0.5,
     match_distance: Annotated[
         float,
-        typer.Option("--match-distance", help="Several people: no match beyond this MPJPE in mm (people file --gt)."),
+        typer.Option(
+            "--match-distance", min=1e-9, help="Several people: no match beyond this MPJPE in mm (people file --gt)."
+        ),
     ] = 500.0,
 ):
     """Score 3D poses: MPJPE / PA / N-MPJPE / PCK / AUC, PPP@R (plausibility), PCP, and JDR of 2D predictions."""

@@ -65,7 +65,8 @@ def simulate(
     ] = None,
     layout: Annotated[str, typer.Option("--layout", help="Scene: start positions on a circle or a grid.")] = "circle",
     radius: Annotated[
-        Optional[float], typer.Option("--radius", help="Scene: circle radius / grid spacing in mm (default: auto).")
+        Optional[float],
+        typer.Option("--radius", min=1e-9, help="Scene: circle radius / grid spacing in mm (default: auto)."),
     ] = None,
     crossing: Annotated[
         bool, typer.Option("--crossing/--no-crossing", help="Scene: people walk through the centre, crossing.")
@@ -74,39 +75,54 @@ def simulate(
         int, typer.Option("--close-pairs", min=0, help="Scene: number of pairs standing close together.")
     ] = 0,
     close_distance: Annotated[
-        float, typer.Option("--close-distance", help="Scene: distance of a close pair in mm.")
+        float, typer.Option("--close-distance", min=1e-9, help="Scene: distance of a close pair in mm.")
     ] = 700.0,
     miss_person_rate: Annotated[
-        float, typer.Option("--drop-rate", help="Scene: chance a person is not detected in a view.")
+        float, typer.Option("--drop-rate", min=0.0, max=1.0, help="Scene: chance a person is not detected in a view.")
     ] = 0.02,
     ghost_rate: Annotated[
-        float, typer.Option("--ghost-rate", help="Scene: chance of a ghost person per frame and view.")
+        float,
+        typer.Option("--ghost-rate", min=0.0, max=1.0, help="Scene: chance of a ghost person per frame and view."),
     ] = 0.02,
     partial_rate: Annotated[
-        float, typer.Option("--partial-rate", help="Scene: chance of a partial false person per frame and view.")
+        float,
+        typer.Option(
+            "--partial-rate", min=0.0, max=1.0, help="Scene: chance of a partial false person per frame and view."
+        ),
     ] = 0.02,
     occlusion_radius: Annotated[
-        float, typer.Option("--occlusion-px", help="Scene: occlusion band around a nearer skeleton, px (0: off).")
+        float,
+        typer.Option("--occlusion-px", min=0.0, help="Scene: occlusion band around a nearer skeleton, px (0: off)."),
     ] = 12.0,
     compress: CompressOption = None,
 ):
     """Project ground-truth poses through a real rig and add realistic detector errors."""
+    scene = dict(
+        layout=layout,
+        radius_mm=radius,
+        paths="cross" if crossing else "own",
+        close_pairs=close_pairs,
+        close_distance_mm=close_distance,
+        miss_person_rate=miss_person_rate,
+        ghost_rate=ghost_rate,
+        partial_rate=partial_rate,
+        occlusion=occlusion_radius > 0,
+        occlusion_radius_px=occlusion_radius,
+    )
     if len(poses) > 1 or people is not None:
-        scene = dict(
-            layout=layout,
-            radius_mm=radius,
-            paths="cross" if crossing else "own",
-            close_pairs=close_pairs,
-            close_distance_mm=close_distance,
-            miss_person_rate=miss_person_rate,
-            ghost_rate=ghost_rate,
-            partial_rate=partial_rate,
-            occlusion=occlusion_radius > 0,
-            occlusion_radius_px=occlusion_radius,
-        )
         return _simulate_scene(
             poses, rig, out, noise, subject, views, seed, center, up, stride, convention, people, scene
         )
+    defaults = dict(
+        layout="circle", radius_mm=None, paths="own", close_pairs=0, close_distance_mm=700.0,
+        miss_person_rate=0.02, ghost_rate=0.02, partial_rate=0.02, occlusion=True, occlusion_radius_px=12.0,
+    )  # fmt: skip
+    changed = [k for k, v in scene.items() if v != defaults[k]]
+    if changed:
+        with guard():
+            from ppp_toolkit.errors import InputError
+
+            raise InputError(f"{SCENE_FLAGS[changed[0]]}: a scene option; it needs several poses files or --people N")
     poses_file = poses[0]
     _simulate_one(poses_file, rig, out, noise, subject, views, seed, center, up, stride, convention)
 
@@ -166,6 +182,7 @@ SCENE_FLAGS = {
     "layout": "--layout",
     "radius_mm": "--radius",
     "paths": "--crossing",
+    "occlusion": "--occlusion-px",
     "close_pairs": "--close-pairs",
     "close_distance_mm": "--close-distance",
     "miss_person_rate": "--drop-rate",

@@ -63,6 +63,9 @@ def test_one_file_keeps_the_single_person_output(walk_files, data, tmp_path):
     assert r.exit_code == 0, r.output
     assert not is_people_file(out)
     assert read_predictions(out).keypoints2d.shape == (30, 4, 17, 2)
+    # a scene option with one poses file is refused, not ignored
+    r = runner.invoke(app, ["simulate", str(walk_files[0]), "--rig", str(rig), "--out", str(out), "--crossing"])
+    assert r.exit_code == 2 and "--crossing: a scene option" in r.output
 
 
 def _scene(tmp_path):
