@@ -97,6 +97,10 @@ def base(data, tmp_path_factory) -> Path:
     (d / "outdir.h5").mkdir()
     (d / "outdir.trc").mkdir()
     (d / "outdir.pt").mkdir()
+    for name in ("random2.json", "empty2.json", "trunc2.json"):  # the second camera of an MMPose pair
+        shutil.copy(d / name.replace("2", ""), d / name)
+    (d / "a.csv").write_text("scorer,DLC\nbodyparts,nose\ncoords,x\n0,1.0\n")
+    (d / "b.csv").write_text("scorer,DLC\nbodyparts,nose\ncoords,x\n0,1.0\n")
     (d / "link.npz").symlink_to("pred.npz")
     (d / "link.h5").symlink_to("poses.h5")
     return d
@@ -367,6 +371,28 @@ case("apply-out-parent-file", "refine apply heat.npz --model random.pt --out afi
 case("apply-out-dir", "refine apply heat.npz --model random.pt --out outdir.npz", 1)
 for v in ("--batch-size 0", "--threads -1"):
     case(f"apply-opt{v}", f"refine apply heat.npz {AP} {v}", 2)
+
+# ---------------------------------------------------------------- this session's inputs and commands
+# triangulate --people (multi-person OpenPose folders, people files), sht options
+file_classes("people", "triangulate {} --people", "--out o.npz", wrong="pred.npz")
+case("people-no-rig", "triangulate op/cam01_json op/cam02_json --people --out o.npz", 1)
+case("people-wrong-rig", "triangulate op/cam01_json op/cam02_json --people --rig rig.json --out o.npz", 1)
+case("people-out-is-input", "triangulate pred.npz --people --out pred.npz", 1)
+for v in ("--temporal-cutoff 0", "--temporal-cutoff 99", "--temporal-order 3", "--bone-weight -1", "--lag -1"):
+    case(f"sht-opt{v}", f"triangulate pred.npz --method sht --out o.npz {v}", 2)
+case("sht-opt-with-ht", "triangulate pred.npz --bone-weight 1 --out o.npz", 2)
+# detector files given to triangulate directly
+for f in ("random.json", "empty.json", "trunc.json"):
+    case(f"triangulate-mmpose-{f}", f"triangulate {f} {f.replace('.json', '2.json')} --rig rig.toml --out o.npz", 1)
+case("triangulate-dlc-no-map", "triangulate a.csv b.csv --rig rig.toml --out o.npz", 1)
+case("triangulate-from-bad", "triangulate op/cam01_json op/cam02_json --rig rig.toml --from nope --out o.npz", 2)
+# rig convert
+file_classes("rig-convert", "rig convert {}", "--out o.toml", sfx="toml")
+case("rig-convert-out-is-input", "rig convert rig.toml --out rig.toml", 1)
+case("rig-convert-out-suffix", "rig convert rig.toml --out o.txt", 1)
+# export to C3D
+case("export-c3d-parent-file", "export p3.npz --out afile/x.c3d", 1)
+case("export-c3d-format-mismatch", "export p3.npz --out x.trc --format c3d", 1)
 
 
 @pytest.fixture
