@@ -71,6 +71,7 @@ from .conventions import DEFAULT_CONVENTION, Convention, check_skeleton, load_co
 from .errors import InputError
 from .people import PeoplePredictions
 from .simulate import (
+    SIM_CHUNK,
     NoiseModel,
     _corrupt,
     _pixel_scale,
@@ -314,27 +315,37 @@ def occlusion_mask(uv_gt, depth, bones, radius_px) -> np.ndarray:
     segment of a nearer person's clean projected skeleton.
 
     ``uv_gt (G, F, V, J, 2)`` clean pixels (NaN where not visible), ``depth (G, F, V)`` camera
-    depth of each person's pelvis (NaN: absent), ``bones (B, 2)`` joint pairs.
+    depth of each person's pelvis (NaN: absent), ``bones (B, 2)`` joint pairs.  Only the
+    (frame, view) pairs where a joint falls in the occluder's bounding box (grown by the radius)
+    are measured, in blocks of :data:`OCCLUSION_BLOCK`.
     """
-    G = uv_gt.shape[0]
-    occ = np.zeros(uv_gt.shape[:-1], bool)
+    G, F, V, J, _ = uv_gt.shape
+    occ = np.zeros((G, F, V, J), bool)
     a, b = bones[:, 0], bones[:, 1]
-    r = np.asarray(radius_px, float)[None, :, None]  # (1, V, 1)
+    r_fv = np.broadcast_to(np.asarray(radius_px, float)[None, :], (F, V))
+    with np.errstate(invalid="ignore"):
+        lo = np.fmin.reduce(uv_gt, axis=3) - r_fv[None, ..., None]  # (G, F, V, 2) NaN when nothing visible
+        hi = np.fmax.reduce(uv_gt, axis=3) + r_fv[None, ..., None]
     for h in range(G):  # the occluder
-        A = uv_gt[h][:, :, None, a]  # (F, V, 1, B, 2)
-        Bp = uv_gt[h][:, :, None, b]
         for g in range(G):
             if g == h:
                 continue
             with np.errstate(invalid="ignore"):
                 nearer = depth[h] < depth[g]  # (F, V); False where either is NaN
-            if not nearer.any():
-                continue
-            dist = _segment_distance(uv_gt[g][:, :, :, None, :], A, Bp)  # (F, V, J, B)
-            with np.errstate(invalid="ignore"):
-                hit = np.nanmin(np.where(np.isfinite(dist), dist, np.inf), axis=-1) <= r
-            occ[g] |= hit & nearer[..., None]
+                inbox = ((uv_gt[g] >= lo[h][:, :, None]) & (uv_gt[g] <= hi[h][:, :, None])).all(-1)  # (F, V, J)
+            cand = np.flatnonzero((nearer[..., None] & inbox).any(-1))
+            for k0 in range(0, len(cand), OCCLUSION_BLOCK):
+                idx = np.unravel_index(cand[k0 : k0 + OCCLUSION_BLOCK], (F, V))
+                p = uv_gt[g][idx]  # (n, J, 2)
+                q = uv_gt[h][idx]  # (n, J, 2)
+                d = _segment_distance(p[:, :, None, :], q[:, None, a, :], q[:, None, b, :])  # (n, J, B)
+                d = np.where(np.isfinite(d), d, np.inf).min(-1)
+                occ[g][idx] |= (d <= r_fv[idx][:, None]) & inbox[idx]
     return occ
+
+
+#: (frame, view) pairs per block of :func:`occlusion_mask` (bounded memory)
+OCCLUSION_BLOCK = 8192
 
 
 # ---------------------------------------------------------------------- the scene
@@ -423,7 +434,11 @@ def simulate_people(
     conf = np.empty(uv_gt.shape[:-1])
     flags = np.empty(uv_gt.shape[:-1], np.uint8)
     for g in range(G):
-        uv[g], conf[g], flags[g] = _corrupt(uv_gt[g], rig_mm, noise, sigmas, scale, limbs, noise_rngs[g])
+        for f0 in range(0, F, SIM_CHUNK):  # the single-person model's fixed chunks (bounded memory)
+            sl = slice(f0, min(f0 + SIM_CHUNK, F))
+            uv[g, sl], conf[g, sl], flags[g, sl] = _corrupt(
+                uv_gt[g, sl], rig_mm, noise, sigmas, scale, limbs, noise_rngs[g]
+            )
     clean_vis = np.isfinite(uv_gt).all(-1)
     for v, c in enumerate(rig_mm.cameras):
         clean_vis[:, :, v] &= c.in_image(uv_gt[:, :, v])

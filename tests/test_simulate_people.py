@@ -180,3 +180,33 @@ def test_split_people(walkers):
     np.testing.assert_array_equal(parts[1].joints3d, one.joints3d[13:26])
     with pytest.raises(InputError, match="people"):
         split_people(one, 50)
+
+
+def test_occlusion_mask_equals_brute_force():
+    """The bounding-box-pruned mask equals every point against every segment of every nearer person."""
+    rng = np.random.default_rng(0)
+    G, F, V, J = 3, 7, 2, 5
+    uv = rng.uniform(0, 200, (G, F, V, J, 2))
+    uv[rng.random((G, F, V, J)) < 0.2] = np.nan
+    depth = rng.uniform(1000, 5000, (G, F, V))
+    depth[0, 3] = np.nan
+    bones = np.array([[0, 1], [1, 2], [2, 3], [1, 4]])
+    r = np.array([15.0, 30.0])
+    got = occlusion_mask(uv, depth, bones, r)
+    want = np.zeros_like(got)
+    for g in range(G):
+        for h in range(G):
+            for f in range(F):
+                for v in range(V):
+                    if g == h or not depth[h, f, v] < depth[g, f, v]:
+                        continue
+                    for j in range(J):
+                        for a, b in bones:
+                            p, A, B = uv[g, f, v, j], uv[h, f, v, a], uv[h, f, v, b]
+                            if not (np.isfinite(p).all() and np.isfinite(A).all() and np.isfinite(B).all()):
+                                continue
+                            s = np.clip((p - A) @ (B - A) / max((B - A) @ (B - A), 1e-300), 0, 1)
+                            if np.linalg.norm(p - (A + s * (B - A))) <= r[v]:
+                                want[g, f, v, j] = True
+    np.testing.assert_array_equal(got, want)
+    assert want.sum() > 10
