@@ -330,3 +330,106 @@ def apply_cmd(
             "-" if j is None else f"{100 * j:.1f}%",
         )
     console.print(t)
+
+
+# ---------------------------------------------------------------------- heatmaps (from videos)
+@refine_app.command("heatmaps")
+@guarded
+def heatmaps_cmd(
+    videos: Annotated[list[Path], typer.Argument(help="One video per camera, in the calibration's order.")],
+    rig: Annotated[Path, typer.Option("--rig", help="Calibration of the cameras (TOML, EasyMocap, OpenCV, H36M).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Heatmap file to write (.npz or .h5).")],
+    weights: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--weights", help="SimpleBaseline weights: a state dict (.pth, e.g. pose_resnet_50) or TorchScript."
+        ),
+    ] = None,
+    from_videos: Annotated[
+        bool, typer.Option("--videos", help="The inputs are videos (the only kind for now; BlazePose person boxes).")
+    ] = True,
+    depth: Annotated[
+        Optional[int], typer.Option("--depth", help="ResNet depth 18/34/50/101/152 (default: from the weights).")
+    ] = None,
+    joints: Annotated[
+        str, typer.Option("--joints", help="Order of the 17 heatmaps: coco17 (published COCO weights) or h36m17.")
+    ] = "coco17",
+    input_size: Annotated[
+        str, typer.Option("--input-size", help="Network input W x H in pixels (COCO SimpleBaseline: 192x256).")
+    ] = "192x256",
+    margin: Annotated[float, typer.Option("--margin", help="Box growth per side around the landmarks.")] = 0.25,
+    features: Annotated[
+        bool, typer.Option("--features/--no-features", help="Also store the 256-channel features (large).")
+    ] = False,
+    max_frames: Annotated[Optional[int], typer.Option("--max-frames", help="Only the first N frames.")] = None,
+    batch_size: Annotated[int, typer.Option("--batch-size", help="Crops per forward pass.")] = 16,
+    threads: Annotated[int, typer.Option(help="torch CPU threads (0 = every core).")] = 0,
+):
+    """Run the SimpleBaseline backbone on person crops of videos; writes the heatmap file of `refine apply`."""
+    from ppp_toolkit.errors import InputError
+    from ppp_toolkit.io.paths import check_input_files, check_outputs
+    from ppp_toolkit.io.store import check_format, provenance
+
+    if weights is None:
+        raise InputError(
+            "--weights: the SimpleBaseline backbone needs trained weights (a published checkpoint such as "
+            "pose_resnet_50 COCO 256x192, or your own .pth / TorchScript); it does not run with random weights"
+        )
+    if not from_videos:
+        raise InputError("--videos: videos are the only input kind of `ppp refine heatmaps`")
+    check_format(out)
+    check_input_files({"rig": rig, "weights": weights, "videos": list(videos)})
+    check_outputs({"out": out}, [*videos, rig, weights])
+    try:
+        w_in, h_in = (int(x) for x in input_size.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--input-size: expected W x H like 192x256, got '{input_size}'") from None
+    threads = _threads(threads)
+    torch = _torch()
+    from ppp_toolkit.detect import require_detector
+    from ppp_toolkit.refine.data import write_heatmaps
+    from ppp_toolkit.refine.video import VideoHeatmapParams, video_heatmaps
+
+    from .detect import quiet_native_logs
+
+    require_detector()
+    torch.set_num_threads(threads)
+    params = VideoHeatmapParams(
+        input_size=(w_in, h_in),
+        margin=margin,
+        joints=joints,
+        depth=depth,
+        features=features,
+        batch=batch_size,
+        max_frames=max_frames,
+    )
+    with _progress() as prog:
+        tasks: dict = {}
+
+        def cb(v, k, n):
+            if v not in tasks:
+                tasks[v] = prog.add_task(Path(videos[v]).name, total=n, info="")
+            prog.update(tasks[v], completed=k)
+
+        with quiet_native_logs():
+            d, info = video_heatmaps(videos, rig, weights, params, progress=cb)
+    from dataclasses import asdict
+
+    prov = provenance(inputs=[*videos, rig, weights], params=asdict(params))
+    write_heatmaps(out, d, prov)
+    for w in info["warnings"]:
+        console.print(f"[bold yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
+    t = Table(title=f"heatmaps -> {out}")
+    for c in ("frames", "views", "joints", "heatmap", "features", "person found", "crops/s"):
+        t.add_column(c)
+    H, W = d.hw
+    t.add_row(
+        str(d.n_frames),
+        str(d.heatmaps.shape[1]),
+        f"{d.heatmaps.shape[2]} ({params.joints})",
+        f"{W} x {H}",
+        "none" if d.features is None else f"{d.features.shape[2]} ch",
+        ", ".join(str(x) for x in info["frames_with_person"]),
+        f"{info['crops_per_second']:.1f}",
+    )
+    console.print(t)

@@ -150,18 +150,50 @@ class ScriptedBackbone(nn.Module):
         return hm, feats
 
 
+#: key prefixes of other releases of the same network: DataParallel's ``module.``, MMPose's
+#: ``backbone.`` + ``keypoint_head.`` (0.x) / ``head.`` (1.x) around the same names
+_PREFIXES = ("module.", "backbone.", "keypoint_head.", "head.")
+
+
 def _strip(sd: dict) -> dict:
     if "state_dict" in sd and isinstance(sd["state_dict"], dict):
         sd = sd["state_dict"]
-    return {k.removeprefix("module."): v for k, v in sd.items()}
+    out = {}
+    for k, v in sd.items():
+        changed = True
+        while changed:
+            changed = False
+            for pre in _PREFIXES:
+                if k.startswith(pre):
+                    k, changed = k[len(pre) :], True
+        out[k] = v
+    return out
 
 
-def load_backbone(path, depth: int = 50, n_joints: int = 17) -> nn.Module:
+def infer_depth(sd: dict) -> int | None:
+    """The ResNet depth of a SimpleBaseline state dict (from its block count and kind), or None."""
+    blocks = {int(k.split(".")[1]) for k in sd if k.startswith("layer3.") and k.split(".")[1].isdigit()}
+    layer2 = {int(k.split(".")[1]) for k in sd if k.startswith("layer2.") and k.split(".")[1].isdigit()}
+    if not blocks:
+        return None
+    bottleneck = any(k.startswith("layer1.0.conv3.") for k in sd)
+    n3, n2 = max(blocks) + 1, max(layer2, default=-1) + 1
+    for depth, (kind, layers) in DEPTHS.items():
+        if (kind == "bottleneck") == bottleneck and layers[2] == n3 and layers[1] == n2:
+            return depth
+    return None
+
+
+def load_backbone(path, depth: int | None = 50, n_joints: int = 17) -> nn.Module:
     """A backbone from a TorchScript file or a state dict (``.pt``/``.pth``) of :class:`SimpleBaseline`.
 
+    The state-dict keys are those of the published SimpleBaseline checkpoints (Xiao et al.'s
+    ``pose_resnet_{50,101,152}``: ``conv1.weight``, ``layer1.0.conv1.weight``, ...,
+    ``deconv_layers.0.weight``, ``final_layer.weight``; ``tests/refine/test_backbone_checkpoint.py``).
     A state dict may be nested under ``'state_dict'`` and carry DataParallel's ``module.``
-    prefix.  Raises :class:`InputError` for a missing file, an unreadable one, or weights
-    for another depth / joint count (naming the expected and the found shapes).
+    or MMPose's ``backbone.`` / ``keypoint_head.`` / ``head.`` prefixes; ``depth=None`` reads
+    the depth from the keys.  Raises :class:`InputError` for a missing file, an unreadable
+    one, or weights for another depth / joint count (naming the expected and the found shapes).
     """
     p = Path(path)
     if not p.is_file():
@@ -191,6 +223,10 @@ def load_backbone(path, depth: int = 50, n_joints: int = 17) -> nn.Module:
         raise InputError(
             f"{p}: key 'final_layer.weight': the network predicts {fw.shape[0]} joints, expected {n_joints}"
         )
+    if depth is None:
+        depth = infer_depth(sd)
+        if depth is None:
+            raise InputError(f"{p}: cannot tell the ResNet depth from the keys (layer1..layer4); give --depth")
     net = SimpleBaseline(depth, n_joints, deconv_channels=fw.shape[1])
     try:
         missing, unexpected = net.load_state_dict(sd, strict=False)
