@@ -117,27 +117,29 @@ def guard(flags: dict | None = None):
     with the flag (``min_views: ...`` -> ``--min-views: ...``); names of the command's own
     parameters are mapped without being listed.  An error about an option's value is a usage
     error (exit 2), one about a file exit 1; every ``OSError`` / ``MemoryError`` is one line
-    naming the user's path, exit 1; Ctrl-C exits 130."""
-    try:
-        yield
-    except typer.Exit:
-        raise
-    except PPPError as e:
-        if STATE["debug"]:
+    naming the user's path, exit 1; Ctrl-C exits 130.  A command with ``--compress`` (see
+    :data:`CompressOption`) writes its npz / h5 outputs compressed inside the block."""
+    with _compress_from_options():
+        try:
+            yield
+        except typer.Exit:
             raise
-        msg, code = _render(str(e), flags, e.exit_code)
-        die(_escape("; ".join(x.strip() for x in msg.strip().splitlines()) or type(e).__name__), code)
-    except (OSError, MemoryError) as e:
-        if STATE["debug"]:
-            raise
-        die(_escape(_os_message(e)), 1)
-    except KeyboardInterrupt:
-        die("interrupted", 130)
-    except Exception as e:  # noqa: BLE001 (last resort: a bug, shown as one line; --debug shows the traceback)
-        if STATE["debug"]:
-            raise
-        text = "; ".join(x.strip() for x in user_path_text(e).splitlines() if x.strip())
-        die(_escape(f"unexpected error ({type(e).__name__}: {text}); rerun with --debug for the traceback"), 1)
+        except PPPError as e:
+            if STATE["debug"]:
+                raise
+            msg, code = _render(str(e), flags, e.exit_code)
+            die(_escape("; ".join(x.strip() for x in msg.strip().splitlines()) or type(e).__name__), code)
+        except (OSError, MemoryError) as e:
+            if STATE["debug"]:
+                raise
+            die(_escape(_os_message(e)), 1)
+        except KeyboardInterrupt:
+            die("interrupted", 130)
+        except Exception as e:  # noqa: BLE001 (last resort: a bug, shown as one line; --debug shows the traceback)
+            if STATE["debug"]:
+                raise
+            text = "; ".join(x.strip() for x in user_path_text(e).splitlines() if x.strip())
+            die(_escape(f"unexpected error ({type(e).__name__}: {text}); rerun with --debug for the traceback"), 1)
 
 
 def user_path_text(e: BaseException) -> str:
@@ -155,6 +157,35 @@ def guarded(fn):
             return fn(*a, **k)
 
     return wrapper
+
+
+@contextlib.contextmanager
+def _compress_from_options():
+    """The running command's ``--compress`` (when it has the option and it was given) as the
+    default of every npz / h5 writer, for the command's body only."""
+    from typer._click.globals import get_current_context
+
+    from ppp_toolkit.io import store
+
+    ctx = get_current_context(silent=True)
+    if ctx is None or ctx.params.get("compress") is not True:
+        yield
+        return
+    store.set_default_compress(True)
+    try:
+        yield
+    finally:
+        store.set_default_compress(None)
+
+
+#: ``--compress`` of the commands that write npz / h5 files (triangulate, simulate,
+#: import-mocap): :func:`guard` applies it to every writer of the command
+CompressOption = Annotated[
+    bool,
+    typer.Option(
+        "--compress", help="Compress the npz/h5 output (smaller, slower to write; default: $PPP_COMPRESS or off)."
+    ),
+]
 
 
 # options shared by the commands that read predictions (triangulate, validate): one definition each

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import console, err_console, guard
+from .common import CompressOption, console, err_console, guard
 
 
 def import_mocap(
@@ -62,6 +62,7 @@ def import_mocap(
         ),
     ] = True,
     source_up: Annotated[str, typer.Option("--source-up", help="Up axis of the source: y (CMU, BVH) or z.")] = "y",
+    compress: CompressOption = False,
 ):
     """Import real motion capture (CMU ASF/AMC, BVH) into one poses file: mm, z-up, feet on the floor, resampled."""
     with guard():

@@ -94,7 +94,7 @@ def simulate(
         float,
         typer.Option("--occlusion-px", min=0.0, help="Scene: occlusion band around a nearer skeleton, px (0: off)."),
     ] = 12.0,
-    compress: CompressOption = None,
+    compress: CompressOption = False,
 ):
     """Project ground-truth poses through a real rig and add realistic detector errors."""
     scene = dict(

@@ -187,7 +187,7 @@ def triangulate(
             help="The inputs are videos (one per camera, with --rig): detect with BlazePose first (the detect extra), keep the JSON in <out>_detections/, frame rate from the videos.",
         ),
     ] = False,
-    compress: CompressOption = None,
+    compress: CompressOption = False,
 ):
     """Triangulate multi-view 2D keypoints into 3D poses."""
     with guard(flags=FLAGS):

@@ -47,9 +47,35 @@ def float_array(d, key, shape, path, allow_nan=True):
     a = a.astype(np.float64, copy=False)  # the array was just read: no need to copy it again
     if not allow_nan and not np.all(np.isfinite(a)):
         raise InputError(f"{path}: key '{key}': contains NaN or infinite values")
-    if allow_nan and np.any(np.isinf(a)):
+    if allow_nan and has_inf(a):
         raise InputError(f"{path}: key '{key}': contains infinite values (use NaN for missing)")
     return a
+
+
+def nan_min_max(a: np.ndarray) -> tuple[float, float]:
+    """``(min, max)`` of a float array ignoring NaN (NaN, NaN if empty or all NaN): two
+    vectorised reductions over the array, no temporary copy."""
+    if a.size == 0:
+        return float("nan"), float("nan")
+    with np.errstate(invalid="ignore"):
+        return float(np.fmin.reduce(a, axis=None)), float(np.fmax.reduce(a, axis=None))
+
+
+def has_inf(a: np.ndarray) -> bool:
+    """Whether a float array holds +-inf (NaN ignored), without a temporary array."""
+    lo, hi = nan_min_max(a)
+    return lo == -np.inf or hi == np.inf
+
+
+def missing_keypoints(kp: np.ndarray) -> np.ndarray:
+    """``(...)`` bool: keypoints of ``kp (..., C)`` with any coordinate NaN."""
+    kp = np.asarray(kp)
+    if kp.shape[-1] == 0:
+        return np.zeros(kp.shape[:-1], bool)
+    m = np.isnan(kp[..., 0])
+    for i in range(1, kp.shape[-1]):
+        m |= np.isnan(kp[..., i])
+    return m
 
 
 def fmt_shape(shape):
@@ -104,27 +130,34 @@ def confidence_clipped(conf) -> int:
         return int(np.count_nonzero(np.asarray(conf) > 1))
 
 
-def check_confidence(path, conf, kp) -> np.ndarray:
+def check_confidence(path, conf, kp, *, missing=None, inplace: bool = False) -> np.ndarray:
     """Confidence ``(F, V, J)`` in [0, 1]; NaN -> 0; 0 where a keypoint is NaN.
 
     Values in (1, :data:`CONFIDENCE_CLIP_MAX`] are clipped to 1 (count them with
-    :func:`confidence_clipped`); values below 0 or above the bound are refused."""
-    finite = conf[~np.isnan(conf)]
-    if finite.size and (finite.min() < 0 or finite.max() > CONFIDENCE_CLIP_MAX):
-        lo, hi = finite.min(), finite.max()
+    :func:`confidence_clipped`); values below 0 or above the bound are refused.
+    ``missing``: :func:`missing_keypoints` of ``kp`` when the caller has it already;
+    ``inplace``: ``conf`` is a fresh float64 array the result may overwrite (a reader's)."""
+    lo, hi = nan_min_max(conf)
+    if lo == lo and (lo < 0 or hi > CONFIDENCE_CLIP_MAX):
         raise InputError(
             f"{path}: key 'confidence': values must lie in [0, 1] (up to {CONFIDENCE_CLIP_MAX:g} is accepted "
             f"and clipped to 1), got min {lo:g}, max {hi:g}"
         )
-    missing = np.isnan(kp).any(-1)
-    if finite.size and finite.max() > 1:
-        conf = np.minimum(conf, 1.0)
-    return np.where(missing | np.isnan(conf), 0.0, conf)
+    missing = missing_keypoints(kp) if missing is None else missing
+    out = conf if inplace and isinstance(conf, np.ndarray) and conf.dtype == np.float64 else np.array(conf, float)
+    if hi > 1:
+        np.minimum(out, 1.0, out=out)
+    zero = np.isnan(out)
+    zero |= missing
+    np.copyto(out, 0.0, where=zero)
+    return out
 
 
 def beyond_world_bound(X, bound: float = WORLD_BOUND_MM) -> np.ndarray:
     """``(..., J)`` bool: points of ``X (..., J, 3)`` (mm) farther than ``bound`` from the origin."""
     X = np.asarray(X, dtype=float)
+    if not _may_exceed(X, bound):
+        return np.zeros(X.shape[:-1], bool)
     with np.errstate(all="ignore"):
         far = np.abs(X).max(-1) > bound  # cheap test first (|x|_inf <= |x|_2)
         if far.any():
@@ -132,11 +165,18 @@ def beyond_world_bound(X, bound: float = WORLD_BOUND_MM) -> np.ndarray:
     return far
 
 
+def _may_exceed(X: np.ndarray, bound: float) -> bool:
+    """False when no coordinate of ``X`` exceeds ``bound`` in absolute value (NaN ignored):
+    then no point is farther than ``bound`` (two reductions, no temporary array)."""
+    lo, hi = nan_min_max(X)
+    return bool(hi > bound or lo < -bound)
+
+
 def check_world_bound(path, key, X, joint_names=None, bound: float = WORLD_BOUND_MM, units: str = "mm") -> None:
     """Refuse 3D points ``X (..., J, 3)`` (mm) farther than ``bound`` from the origin (NaN ignored):
     :class:`InputError` naming the file, the key, the first such frame and joint and the bound."""
     X = np.asarray(X, dtype=float)
-    if X.size == 0:
+    if X.size == 0 or not _may_exceed(X, bound):
         return
     with np.errstate(all="ignore"):
         far = np.abs(X).max(-1) > bound  # cheap test first (|x|_inf <= |x|_2)

@@ -26,6 +26,8 @@ from ..types import (  # noqa: F401  (Poses ... validate_predictions re-exported
     check_world_bound,
     confidence_clipped,
     float_array,
+    missing_keypoints,
+    nan_min_max,
     per_frame_labels,
     validate_poses,
     validate_predictions,
@@ -165,9 +167,13 @@ def read_predictions(path) -> Predictions:
     if V < 2:
         raise InputError(f"{path}: key 'keypoints2d': need at least 2 views (cameras), got V = {V}")
     conf = float_array(d, "confidence", (F, V, J), path) if "confidence" in d else np.ones((F, V, J))
-    n_clipped = confidence_clipped(conf)
-    conf = check_confidence(path, conf, kp)
-    kp = np.where(np.isnan(kp).any(-1)[..., None], np.nan, kp)
+    missing = missing_keypoints(kp)
+    n_clipped = confidence_clipped(conf) if nan_min_max(conf)[1] > 1 else 0
+    # kp and conf are fresh arrays of this read (or float64 copies of them): fixed in place
+    kp = kp if kp.flags.writeable else kp.copy()
+    conf = check_confidence(path, conf, kp, missing=missing, inplace=conf.flags.writeable)
+    if missing.any():
+        kp[missing] = np.nan  # a keypoint with one NaN coordinate is missing: both NaN
     K = float_array(d, "K", (None, 3, 3), path, allow_nan=False)
     if K.shape[0] != V:
         raise InputError(

@@ -1,20 +1,33 @@
 """Generic key -> array storage in ``.npz`` or ``.h5`` with the same keys.
 
-- npz: ``np.savez_compressed``; strings are numpy unicode arrays; never pickled.
+- npz: a zip of ``.npy`` members; strings are numpy unicode arrays; never pickled.
 - h5: one dataset per key at the root; strings stored as UTF-8 (``h5py.string_dtype``);
   scalars as 0-d datasets.
+- Compression (one rule for every writer, :func:`write_arrays`): off by default (npz members
+  stored, h5 datasets contiguous: writing runs at the speed of the disk); ``compress=True``
+  (``--compress`` on the writing commands, or ``PPP_COMPRESS=1`` in the environment) gives
+  the archival form: deflate in npz, gzip + shuffle in h5.  Readers read both.
+- Reading a big file starts hashing it in a background thread (:func:`read_arrays`), from
+  the same pages as the read, while it is parsed and validated: the provenance of an output
+  made from it (:func:`provenance`) does not read it again.  Hashes are cached per process
+  by (path, size, mtime, inode).
 - ``provenance`` (a dict) is stored as a JSON string under the key ``provenance``;
   other dict-valued entries are stored as JSON strings too (``meta`` etc.).
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import hashlib
 import json
+import os
 import shlex
+import struct
 import sys
+import threading
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -27,12 +40,77 @@ FORMATS = (".npz", ".h5", ".hdf5")
 JSON_KEYS_SUFFIX = "_json"
 
 
+#: environment variable giving the default of ``compress`` for every writer (1/0, true/false, yes/no, on/off)
+COMPRESS_ENV = "PPP_COMPRESS"
+_COMPRESS_OVERRIDE: list = [None]
+
+
+def set_default_compress(flag: bool | None) -> None:
+    """Set the process-wide default of ``compress`` (None: back to ``$PPP_COMPRESS``, else off).
+
+    The CLI's ``--compress/--no-compress`` sets it for one command."""
+    _COMPRESS_OVERRIDE[0] = None if flag is None else bool(flag)
+
+
+def default_compress() -> bool:
+    """Whether writers compress when not told: :func:`set_default_compress`, else ``$PPP_COMPRESS``, else no."""
+    if _COMPRESS_OVERRIDE[0] is not None:
+        return bool(_COMPRESS_OVERRIDE[0])
+    v = os.environ.get(COMPRESS_ENV, "").strip().lower()
+    if v in ("", "0", "false", "no", "off"):
+        return False
+    if v in ("1", "true", "yes", "on"):
+        return True
+    raise InputError(f"{COMPRESS_ENV}: expected 1 or 0 (true/false, yes/no, on/off), got {v!r}")
+
+
+# SHA-256 of files read or hashed by this process: (real path, size, mtime_ns, inode) -> hex digest
+_HASHES: dict = {}
+_HASHES_LOCK = threading.Lock()
+
+
+def _hash_key(path, st=None):
+    st = st if st is not None else os.stat(path)
+    return (os.path.realpath(path), st.st_size, st.st_mtime_ns, st.st_ino)
+
+
+def _remember_hash(key, digest: str) -> None:
+    with _HASHES_LOCK:
+        if len(_HASHES) > 4096:
+            _HASHES.clear()
+        _HASHES[key] = digest
+
+
+def clear_hash_cache() -> None:
+    """Forget the hashes this process has computed (the next :func:`file_sha256` reads the file)."""
+    with _HASHES_LOCK:
+        _HASHES.clear()
+
+
 def file_sha256(path) -> str:
+    """SHA-256 (hex) of a file's bytes; a file this process has read (or hashed) since it last
+    changed (same path, size, mtime and inode) is not read again."""
+    try:
+        key = _hash_key(path)
+    except OSError:
+        key = None
+    if key is not None:
+        with _HASHES_LOCK:
+            hit = _HASHES.get(key)
+        if isinstance(hit, _PendingHash):
+            hit = hit.result()
+            if hit is not None:
+                _remember_hash(key, hit)
+        if hit is not None:
+            return hit
     h = hashlib.sha256()
     with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
+        for chunk in iter(lambda: f.read(1 << 24), b""):
             h.update(chunk)
-    return h.hexdigest()
+    digest = h.hexdigest()
+    if key is not None:
+        _remember_hash(key, digest)
+    return digest
 
 
 def provenance(inputs=(), command: str | None = None, params: dict | None = None, seed=None) -> dict:
@@ -125,27 +203,34 @@ def _check_key(k, path) -> str:
     return k
 
 
-def _write_npz(f, items: dict) -> None:
-    """Like ``np.savez_compressed`` but any key name is allowed (``file``...) and nothing is pickled."""
-    with zipfile.ZipFile(f, mode="w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
+def _write_npz(f, items: dict, compress: bool = False) -> None:
+    """Like ``np.savez`` (``compress``: ``np.savez_compressed``) but any key name is allowed
+    (``file``...) and nothing is pickled."""
+    mode = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    with zipfile.ZipFile(f, mode="w", compression=mode, allowZip64=True) as zf:
         for k, a in items.items():
             with zf.open(k + ".npy", "w", force_zip64=True) as fh:
                 np.lib.format.write_array(fh, np.asanyarray(a), allow_pickle=False)
 
 
-def write_arrays(path, data: dict) -> None:
+def write_arrays(path, data: dict, compress: bool | None = None) -> None:
     """Write ``{key: array|str|dict}`` atomically to ``.npz`` or ``.h5``.
 
     Arrays keep their dtype (numbers, bools, strings); ``str`` -> 0-d string; ``dict`` ->
     0-d JSON string; ``None`` values are skipped.  Bad keys or values raise
-    :class:`InputError` before anything is written.
+    :class:`InputError` before anything is written.  ``compress`` (None =
+    :func:`default_compress`: off unless ``$PPP_COMPRESS`` or ``--compress``): deflate the
+    npz members / gzip + shuffle the h5 datasets of more than 1024 values (smaller, several
+    times slower to write); off, the bytes are stored as they are.  The values read back are
+    the same either way.
     """
     suf = check_format(path)
     items = {_check_key(k, path): _to_storable(v, k, path) for k, v in data.items() if v is not None}
+    compress = default_compress() if compress is None else bool(compress)
     with atomic_path(path) as tmp:
         if suf == ".npz":
             with open(tmp, "wb") as f:
-                _write_npz(f, items)
+                _write_npz(f, items, compress)
         else:
             import h5py
 
@@ -157,8 +242,10 @@ def write_arrays(path, data: dict) -> None:
                             data=np.char.encode(a, "utf-8") if a.ndim else a.item().encode("utf-8"),
                             dtype=h5py.string_dtype("utf-8"),
                         )
+                    elif compress and a.ndim and a.size > 1024:
+                        f.create_dataset(k, data=a, compression="gzip", shuffle=True)
                     else:
-                        f.create_dataset(k, data=a, compression="gzip" if a.ndim and a.size > 1024 else None)
+                        f.create_dataset(k, data=a)
 
 
 # An h5 dataset may declare far more data than the file stores (unwritten chunks read as the
@@ -198,9 +285,15 @@ def read_arrays(path) -> dict:
 
         if not h5py.is_hdf5(path):
             raise InputError(f"{path}: not an HDF5 (.h5) file")
-    out = {}
+    st = path.stat()
+    if st.st_size >= BACKGROUND_HASH_BYTES:
+        _hash_in_background(path, st)  # for provenance(), while the file is parsed and validated
+    out: dict = {}
     try:
         if suf == ".npz":
+            fast = _read_npz_fast(path)
+            if fast is not None:
+                return fast
             with np.load(path, allow_pickle=False) as z:
                 for k in z.files:
                     a = z[k]
@@ -224,6 +317,198 @@ def read_arrays(path) -> dict:
         raise
     except Exception as e:  # corrupt / not an npz / not an h5
         raise InputError(f"{path}: cannot read as {suf} ({type(e).__name__}: {e})") from None
+    return out
+
+
+# ---------------------------------------------------------------------- hashing alongside reading
+#: inputs of at least this size are hashed by a background thread from the moment they are read
+BACKGROUND_HASH_BYTES = 4 << 20
+_CHUNK = 1 << 26  # 64 MiB: hashed / copied pieces, dropped from the mapping once done
+
+
+class _PendingHash:
+    """The SHA-256 of a file being computed by a background thread (hashlib releases the GIL):
+    started when the file is opened for reading, so that hashing runs while it is parsed and
+    validated; :func:`file_sha256` waits for it."""
+
+    def __init__(self, path, st):
+        import mmap
+
+        self.key = _hash_key(path, st)
+        self._done = threading.Event()
+        self.digest: str | None = None
+        with open(path, "rb") as f:
+            self._mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        t = threading.Thread(target=self._run, daemon=True, name="ppp-sha256")
+        t.start()
+
+    def _run(self):
+        import mmap
+
+        mm = self._mm
+        try:
+            h = hashlib.sha256()
+            mv = memoryview(mm)
+            for i in range(0, len(mm), _CHUNK):
+                n = min(_CHUNK, len(mm) - i)
+                h.update(mv[i : i + n])
+                if hasattr(mmap, "MADV_DONTNEED"):
+                    with contextlib.suppress(OSError, ValueError):
+                        mm.madvise(mmap.MADV_DONTNEED, i, n)  # keep the resident set small
+            mv.release()
+            self.digest = h.hexdigest()
+        except Exception:  # noqa: BLE001 (file_sha256 then hashes the file itself)
+            self.digest = None
+        finally:
+            with contextlib.suppress(Exception):
+                mm.close()
+            self._done.set()
+
+    def result(self) -> str | None:
+        self._done.wait()
+        return self.digest
+
+
+def _hash_in_background(path, st) -> None:
+    """Start hashing ``path`` (stat ``st``) unless its hash is known or being computed."""
+    if st.st_size == 0:
+        return
+    key = _hash_key(path, st)
+    with _HASHES_LOCK:
+        if key in _HASHES:
+            return
+    try:
+        pending = _PendingHash(path, st)
+    except (OSError, ValueError):
+        return
+    with _HASHES_LOCK:
+        if len(_HASHES) > 4096:
+            _HASHES.clear()
+        _HASHES.setdefault(key, pending)
+
+
+# ---------------------------------------------------------------------- npz: one pass over a mapping
+class _Unusual(Exception):
+    """The fast npz reader met something it leaves to ``np.load`` (and its messages)."""
+
+
+_LOCAL_HEADER = struct.Struct("<4s2B4HL2L2H")
+
+
+def _npy_header(prefix):
+    """``(shape, fortran_order, dtype, header_length)`` of a ``.npy`` starting with ``prefix``."""
+    import io
+
+    fp = io.BytesIO(bytes(prefix))
+    version = np.lib.format.read_magic(fp)
+    if version == (1, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_1_0(fp)
+    elif version == (2, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_2_0(fp)
+    else:
+        raise _Unusual("npy version")
+    if dtype.hasobject or dtype.itemsize == 0:
+        raise _Unusual("dtype")
+    return shape, fortran, dtype, fp.tell()
+
+
+def _npy_prefix_length(first) -> int:
+    """Bytes of the magic + header of a ``.npy`` from its first 12 bytes."""
+    first = bytes(first)
+    if len(first) < 12 or first[:6] != b"\x93NUMPY":
+        raise _Unusual("magic")
+    if first[6] == 1:
+        return 10 + struct.unpack("<H", first[8:10])[0]
+    return 12 + struct.unpack("<I", first[8:12])[0]
+
+
+def _nbytes(shape, dtype) -> int:
+    import math
+
+    return math.prod(shape) * dtype.itemsize
+
+
+def _empty_for(shape, fortran, dtype, nbytes):
+    """A fresh byte buffer of ``nbytes`` and the array of ``shape`` / ``dtype`` over it."""
+    raw = np.empty(nbytes, np.uint8)
+    arr = raw.view(dtype).reshape(shape[::-1] if fortran else shape)
+    return raw, (arr.T if fortran else arr)
+
+
+def _stored_member(mm, start: int, size: int):
+    """The array of a stored ``.npy`` member at ``mm[start:start + size]`` (copied out) and its CRC-32."""
+    import mmap
+
+    if size < 12:
+        raise _Unusual("size")
+    plen = _npy_prefix_length(mm[start : start + 12])
+    if plen < 12 or plen > size:
+        raise _Unusual("header")
+    prefix = mm[start : start + plen]
+    shape, fortran, dtype, hlen = _npy_header(prefix)
+    nbytes = _nbytes(shape, dtype)
+    if hlen != plen or plen + nbytes != size:
+        raise _Unusual("size")
+    raw, arr = _empty_for(shape, fortran, dtype, nbytes)
+    crc = zlib.crc32(prefix)
+    src = np.frombuffer(mm, np.uint8, count=nbytes, offset=start + plen) if nbytes else raw
+    for i in range(0, nbytes, _CHUNK):
+        j = min(i + _CHUNK, nbytes)
+        raw[i:j] = src[i:j]
+        crc = zlib.crc32(raw[i:j], crc)
+        if hasattr(mmap, "MADV_DONTNEED"):
+            lo = (start + plen + i) // mmap.PAGESIZE * mmap.PAGESIZE
+            with contextlib.suppress(OSError, ValueError):
+                mm.madvise(mmap.MADV_DONTNEED, lo, start + plen + j - lo)
+    del src
+    return arr, crc
+
+
+def _read_npz_fast(path: Path):
+    """Every member of an npz of stored ``.npy`` members (what :func:`write_arrays` writes by
+    default), copied from a memory mapping of the file into fresh arrays (no read buffers),
+    each member's CRC-32 checked; None for anything else (compressed members included: left to
+    ``np.load``, whose messages the caller reports)."""
+    import mmap
+
+    out: dict = {}
+    try:
+        with open(path, "rb") as f:
+            if os.fstat(f.fileno()).st_size < 22:
+                return None
+            mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+            with zipfile.ZipFile(f) as zf:
+                infos = sorted(zf.infolist(), key=lambda i: i.header_offset)
+    except (zipfile.BadZipFile, ValueError, OSError, OverflowError, struct.error, EOFError):
+        return None
+    try:
+        names = [i.filename for i in infos]
+        if len(set(names)) != len(names):
+            raise _Unusual("duplicate")
+        for info in infos:
+            if (
+                not info.filename.endswith(".npy")
+                or info.flag_bits & 0x1
+                or info.compress_type != zipfile.ZIP_STORED
+                or info.compress_size != info.file_size
+            ):
+                raise _Unusual("member")
+            off = info.header_offset
+            fields = _LOCAL_HEADER.unpack(mm[off : off + _LOCAL_HEADER.size])
+            if fields[0] != b"PK\x03\x04":
+                raise _Unusual("local header")
+            start = off + _LOCAL_HEADER.size + fields[-2] + fields[-1]
+            if start + info.compress_size > len(mm):
+                raise _Unusual("truncated")
+            arr, crc = _stored_member(mm, start, info.file_size)
+            if crc != info.CRC:
+                raise _Unusual("crc")
+            out[info.filename[:-4]] = np.char.decode(arr, "utf-8") if arr.dtype.kind == "S" else arr
+    except (_Unusual, ValueError, OSError, OverflowError, struct.error, zlib.error, MemoryError):
+        return None
+    finally:
+        with contextlib.suppress(BufferError):
+            mm.close()
     return out
 
 

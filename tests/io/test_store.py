@@ -127,7 +127,7 @@ def test_failing_write_leaves_nothing(tmp_path, fmt, monkeypatch):
     p = tmp_path / f"out.{fmt}"
     if fmt == "npz":
 
-        def boom(f, items):
+        def boom(f, items, *a):
             f.write(b"partial")
             raise RuntimeError("disk full")
 
@@ -153,7 +153,7 @@ def test_failing_rewrite_keeps_old_file(tmp_path, monkeypatch):
     write_arrays(p, {"a": np.ones(3)})
     before = p.read_bytes()
 
-    def boom(f, items):
+    def boom(f, items, *a):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(store, "_write_npz", boom)

@@ -1,0 +1,183 @@
+"""The fast I/O of the store (issue 16 item 0): uncompressed by default, ``compress`` as an
+option (argument, ``$PPP_COMPRESS``, ``--compress``), the one-pass npz reader (== ``np.load``
+bit for bit, old compressed files included), the hash computed alongside reading."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import zipfile
+
+import h5py
+import numpy as np
+import pytest
+
+from ppp_toolkit.errors import InputError
+from ppp_toolkit.io import store
+from ppp_toolkit.io.store import file_sha256, read_arrays, write_arrays
+
+
+@pytest.fixture(autouse=True)
+def _no_env(monkeypatch):
+    monkeypatch.delenv(store.COMPRESS_ENV, raising=False)
+    store.set_default_compress(None)
+    yield
+    store.set_default_compress(None)
+
+
+def data():
+    rng = np.random.default_rng(3)
+    return {
+        "joints3d": rng.normal(size=(300, 17, 3)) * 1000,
+        "conf": rng.uniform(size=(300, 4, 17)).astype(np.float32),
+        "fortran": np.asfortranarray(rng.normal(size=(40, 30))),
+        "big_endian": np.arange(2000, dtype=">f8"),
+        "n_views": rng.integers(0, 5, size=(300, 17)).astype(np.int16),
+        "filled": rng.uniform(size=(300, 17)) > 0.5,
+        "names": np.array(["pelvis", "Zoë", "测试"]),
+        "title": "ünïcode",
+        "scalar": np.float64(2.5),
+        "empty": np.zeros((0, 17, 3)),
+        "meta": {"a": 1},
+    }
+
+
+def same(a: dict, b: dict) -> None:
+    assert sorted(a) == sorted(b)
+    for k in a:
+        x, y = np.asarray(a[k]), np.asarray(b[k])
+        assert x.dtype == y.dtype and x.shape == y.shape, k
+        assert x.tobytes() == y.tobytes(), k  # bit for bit (NaN payloads, -0.0)
+
+
+def _members(p):
+    with zipfile.ZipFile(p) as zf:
+        return {i.filename: i.compress_type for i in zf.infolist()}
+
+
+@pytest.mark.parametrize("fmt", ["npz", "h5"])
+def test_compressed_and_uncompressed_read_back_identical(tmp_path, fmt):
+    d = data()
+    d["joints3d"][5, 3] = np.nan
+    d["joints3d"][6, 2, 1] = -0.0
+    plain, packed = tmp_path / f"plain.{fmt}", tmp_path / f"packed.{fmt}"
+    write_arrays(plain, d)
+    write_arrays(packed, d, compress=True)
+    a, b = read_arrays(plain), read_arrays(packed)
+    same(a, b)
+    np.testing.assert_array_equal(a["joints3d"], d["joints3d"])
+    assert packed.stat().st_size < plain.stat().st_size
+    if fmt == "npz":
+        assert set(_members(plain).values()) == {zipfile.ZIP_STORED}
+        assert set(_members(packed).values()) == {zipfile.ZIP_DEFLATED}
+    else:
+        with h5py.File(plain) as f:
+            assert f["joints3d"].compression is None
+        with h5py.File(packed) as f:
+            assert f["joints3d"].compression == "gzip" and f["joints3d"].shuffle
+
+
+def test_default_from_env_and_override(tmp_path, monkeypatch):
+    d = {"a": np.arange(5000.0)}
+    write_arrays(tmp_path / "0.npz", d)
+    assert _members(tmp_path / "0.npz") == {"a.npy": zipfile.ZIP_STORED}
+    monkeypatch.setenv(store.COMPRESS_ENV, "1")
+    assert store.default_compress()
+    write_arrays(tmp_path / "1.npz", d)
+    assert _members(tmp_path / "1.npz") == {"a.npy": zipfile.ZIP_DEFLATED}
+    write_arrays(tmp_path / "2.npz", d, compress=False)  # the argument wins
+    assert _members(tmp_path / "2.npz") == {"a.npy": zipfile.ZIP_STORED}
+    store.set_default_compress(False)
+    write_arrays(tmp_path / "3.npz", d)
+    assert _members(tmp_path / "3.npz") == {"a.npy": zipfile.ZIP_STORED}
+    store.set_default_compress(None)
+    monkeypatch.setenv(store.COMPRESS_ENV, "maybe")
+    with pytest.raises(InputError, match="PPP_COMPRESS: expected 1 or 0"):
+        write_arrays(tmp_path / "4.npz", d)
+    assert not (tmp_path / "4.npz").exists()
+
+
+@pytest.mark.parametrize("saver", [np.savez, np.savez_compressed], ids=["savez", "savez_compressed"])
+def test_files_of_numpy_and_old_toolkit_files_read_as_np_load(tmp_path, saver):
+    d = {k: v for k, v in data().items() if isinstance(v, np.ndarray)}
+    p = tmp_path / "np.npz"
+    saver(p, **d)
+    got = read_arrays(p)
+    with np.load(p) as z:
+        ref = {k: z[k] for k in z.files}
+    same(got, ref)
+    # the toolkit's own old (compressed) files
+    old, new = tmp_path / "old.npz", tmp_path / "new.npz"
+    write_arrays(old, data(), compress=True)
+    write_arrays(new, data())
+    same(read_arrays(old), read_arrays(new))
+
+
+def test_fast_reader_equals_np_load_and_arrays_are_writable(tmp_path):
+    p = tmp_path / "a.npz"
+    write_arrays(p, data())
+    got = read_arrays(p)
+    with np.load(p) as z:
+        ref = {k: z[k] for k in z.files}
+    same(got, ref)
+    assert got["fortran"].flags.f_contiguous
+    for v in got.values():
+        assert v.flags.writeable and v.flags.owndata or v.base is not None
+    got["joints3d"] *= 2  # a fresh array, not a view of the file
+    same(read_arrays(p), ref)
+
+
+def test_corrupt_stored_member_is_refused_like_before(tmp_path):
+    p = tmp_path / "a.npz"
+    write_arrays(p, {"a": np.arange(10000.0)})
+    b = bytearray(p.read_bytes())
+    b[5000] ^= 0xFF  # inside the array data
+    p.write_bytes(bytes(b))
+    with pytest.raises(InputError, match=r"cannot read as \.npz \(BadZipFile: Bad CRC-32"):
+        read_arrays(p)
+
+
+def test_truncated_stored_npz_refused(tmp_path):
+    p = tmp_path / "a.npz"
+    write_arrays(p, {"a": np.arange(10000.0), "b": np.ones(3)})
+    raw = p.read_bytes()
+    p.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(InputError):
+        read_arrays(p)
+
+
+@pytest.mark.parametrize("fmt", ["npz", "h5"])
+def test_hash_of_a_big_input_computed_once_and_right(tmp_path, fmt, monkeypatch):
+    p = tmp_path / f"big.{fmt}"
+    write_arrays(p, {"a": np.random.default_rng(0).normal(size=(store.BACKGROUND_HASH_BYTES // 8 + 10,))})
+    store.clear_hash_cache()
+    read_arrays(p)
+    calls = []
+    real_open = open
+
+    def spy(path, *a, **k):
+        calls.append(str(path))
+        return real_open(path, *a, **k)
+
+    monkeypatch.setattr("builtins.open", spy)
+    h = file_sha256(p)
+    monkeypatch.undo()
+    assert str(p) not in calls  # not read a second time
+    assert h == hashlib.sha256(p.read_bytes()).hexdigest()
+    assert store.provenance([p], command="x")["inputs"] == [{"path": str(p), "sha256": h}]
+
+
+def test_hash_cache_follows_changes(tmp_path):
+    p = tmp_path / "a.npz"
+    write_arrays(p, {"a": np.arange(10.0)})
+    h1 = file_sha256(p)
+    write_arrays(p, {"a": np.arange(11.0)})  # a new file (atomic rename): new inode, mtime, size
+    h2 = file_sha256(p)
+    assert h1 != h2 == hashlib.sha256(p.read_bytes()).hexdigest()
+    # rewritten in place with the same size: a new mtime
+    st = os.stat(p)
+    raw = bytearray(p.read_bytes())
+    raw[-30] ^= 1
+    p.write_bytes(bytes(raw))
+    os.utime(p, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    assert file_sha256(p) == hashlib.sha256(p.read_bytes()).hexdigest() != h2
