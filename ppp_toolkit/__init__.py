@@ -19,6 +19,8 @@ The public API (imported on first use, so ``import ppp_toolkit`` stays light)::
 ``fit_prior``              poses -> :class:`PriorBundle` (PCA per hop, occupancy, GMMs, bones)
 ``load_prior``             a prior bundle (None = the one shipped with the package)
 ``simulate``               poses + rig + detector-error model -> :class:`Predictions`
+``simulate_people``        several poses + rig -> multi-person detections (a people scene)
+``score_people``           tracks (rows per person, frame) + multi-person GT -> the metrics
 ``read_poses``, ``read_predictions``, ``write_poses``, ``write_predictions``: files
 ``load_predictions``       a predictions file or OpenPose JSON folders (+ calibration)
 ``read_rig``               a calibration (anipose / Pose2Sim TOML, Human3.6M JSON)
@@ -41,6 +43,8 @@ _API = {
     "load_prior": ("ppp_toolkit.priors.bundle", "load_prior"),
     "PriorBundle": ("ppp_toolkit.priors.bundle", "PriorBundle"),
     "simulate": ("ppp_toolkit.simulate", "simulate_predictions"),
+    "simulate_people": ("ppp_toolkit.simulate_people", "simulate_people"),
+    "score_people": ("ppp_toolkit.metrics.people", "score_people"),
     "read_poses": ("ppp_toolkit.io.formats", "read_poses"),
     "read_predictions": ("ppp_toolkit.io.formats", "read_predictions"),
     "write_poses": ("ppp_toolkit.io.formats", "write_poses"),

@@ -74,6 +74,9 @@ def score_files(
     from ..io.people import is_people_file
 
     if gt is not None and is_people_file(gt):
+        for name, v in (("preds2d", preds2d), ("prior", prior)):
+            if v is not None:
+                raise InputError(f"{name}: not used when scoring several people (gt {gt} is a people file)")
         return score_people_files(
             pred3d, gt, params=people_params, pcp_alpha=params.pcp_alpha, json_out=json_out, csv_out=csv_out
         )

@@ -138,3 +138,9 @@ def test_score_people_file_needs_tracks(tmp_path):
     write_poses(plain, Poses(np.stack([standing_pose(sk)[0]] * 2), sk, frame_index=np.array([10, 11])))
     r = runner.invoke(app, ["score", str(plain), "--gt", str(scene)])
     assert r.exit_code == 1 and "no key 'person'" in r.output and "Traceback" not in r.output
+
+
+def test_score_people_refuses_single_person_options(tmp_path):
+    tracks, scene = _scene(tmp_path)
+    r = runner.invoke(app, ["score", str(tracks), "--gt", str(scene), "--preds2d", str(scene)])
+    assert r.exit_code != 0 and "--preds2d: not used when scoring several people" in r.output
