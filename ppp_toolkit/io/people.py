@@ -41,7 +41,7 @@ def is_people_file(path) -> bool:
     if not p.is_file() or p.suffix.lower() not in (".npz", ".h5", ".hdf5"):
         return False
     try:
-        d = read_arrays(p)
+        d = read_arrays(p, keys=("people",))  # one small key: the rest of the file is not read
     except InputError:
         return False
     return get_str(d, "people", p) == MARKER if "people" in d else False

@@ -268,8 +268,11 @@ def read_h5_dataset(ds, path, key: str):
     return ds[()]
 
 
-def read_arrays(path) -> dict:
-    """Read every key of an ``.npz`` / ``.h5`` file into numpy (strings as ``str`` arrays)."""
+def read_arrays(path, keys=None) -> dict:
+    """Read every key of an ``.npz`` / ``.h5`` file into numpy (strings as ``str`` arrays).
+
+    ``keys``: read only these (those present; the other members are not read), e.g. to look
+    at one small key of a big file."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file")
@@ -285,17 +288,20 @@ def read_arrays(path) -> dict:
 
         if not h5py.is_hdf5(path):
             raise InputError(f"{path}: not an HDF5 (.h5) file")
+    want = None if keys is None else {str(k) for k in keys}
     st = path.stat()
-    if st.st_size >= BACKGROUND_HASH_BYTES:
+    if st.st_size >= BACKGROUND_HASH_BYTES and want is None:
         _hash_in_background(path, st)  # for provenance(), while the file is parsed and validated
     out: dict = {}
     try:
         if suf == ".npz":
-            fast = _read_npz_fast(path)
+            fast = _read_npz_fast(path, want)
             if fast is not None:
                 return fast
             with np.load(path, allow_pickle=False) as z:
                 for k in z.files:
+                    if want is not None and k not in want:
+                        continue
                     a = z[k]
                     out[k] = np.char.decode(a, "utf-8") if a.dtype.kind == "S" else a
         else:
@@ -303,7 +309,7 @@ def read_arrays(path) -> dict:
 
             with h5py.File(path, "r") as f:
                 for k, ds in f.items():
-                    if not isinstance(ds, h5py.Dataset):
+                    if not isinstance(ds, h5py.Dataset) or (want is not None and k not in want):
                         continue
                     a = read_h5_dataset(ds, path, k)
                     if isinstance(a, bytes):
@@ -464,7 +470,7 @@ def _stored_member(mm, start: int, size: int):
     return arr, crc
 
 
-def _read_npz_fast(path: Path):
+def _read_npz_fast(path: Path, want: set | None = None):
     """Every member of an npz of stored ``.npy`` members (what :func:`write_arrays` writes by
     default), copied from a memory mapping of the file into fresh arrays (no read buffers),
     each member's CRC-32 checked; None for anything else (compressed members included: left to
@@ -486,6 +492,8 @@ def _read_npz_fast(path: Path):
         if len(set(names)) != len(names):
             raise _Unusual("duplicate")
         for info in infos:
+            if want is not None and info.filename[:-4] not in want:
+                continue
             if (
                 not info.filename.endswith(".npy")
                 or info.flag_bits & 0x1

@@ -181,3 +181,13 @@ def test_hash_cache_follows_changes(tmp_path):
     p.write_bytes(bytes(raw))
     os.utime(p, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     assert file_sha256(p) == hashlib.sha256(p.read_bytes()).hexdigest() != h2
+
+
+@pytest.mark.parametrize("fmt", ["npz", "h5"])
+@pytest.mark.parametrize("compress", [False, True])
+def test_read_only_some_keys(tmp_path, fmt, compress):
+    p = tmp_path / f"a.{fmt}"
+    write_arrays(p, data(), compress=compress)
+    got = read_arrays(p, keys=("title", "n_views", "absent"))
+    assert sorted(got) == ["n_views", "title"]
+    same(got, {k: v for k, v in read_arrays(p).items() if k in got})
