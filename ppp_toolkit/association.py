@@ -215,14 +215,18 @@ class AssociationParams:
     """Hyper-parameters of :func:`associate` (pixels are rescaled to a focal length of 1150 px,
     so they mean the same for any camera).
 
-    ``epipolar_px``: two detections of different views may be one person when the mean
-    symmetric epipolar distance of their common joints is below this; ``min_common_joints``
+    ``epipolar_px``: two detections of different views may be one person when the trimmed
+    mean (best 75 %) of the symmetric epipolar distances of their common joints is below this
+    (robust to a few wild joints); ``min_common_joints``
     joints with confidence > 0 in both are needed.  ``reproj_px``: a member of a group whose
     median reprojection error to the group's triangulation exceeds this is dropped (then the
     group is triangulated again).  ``min_views``: a group needs this many views.  Anatomy
     (what only a prior gives): a group is rejected when fewer than ``min_plausible_bones`` of
     its bones have a length within ``bone_ratio`` of the reference (the prior's median bone
-    lengths) -- e.g. two different people's halves triangulated together.
+    lengths) -- e.g. two different people's halves triangulated together.  ``merge_mm``: two
+    groups of one frame whose triangulated poses are within this (median over joints) are one
+    person (split by the threshold, or detected twice in a view) and are merged (where both
+    have a detection in a view, the one with more joints is kept).
     """
 
     epipolar_px: float = 40.0
@@ -232,6 +236,7 @@ class AssociationParams:
     bone_ratio: float = 0.5
     min_plausible_bones: float = 0.6
     reference_bones_mm: tuple | None = None  # None: the shipped prior's median bone lengths
+    merge_mm: float = 150.0  # groups of one frame whose poses are this close are one person
 
 
 def prior_bones(prior) -> tuple | None:
@@ -257,6 +262,27 @@ def _reference_bones(skeleton, params: AssociationParams) -> np.ndarray:
     return ref
 
 
+def masked_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Median over the last axis of the entries where ``mask`` (the lower middle value for an
+    even count; NaN where none): a sort, no NaN-aware reductions."""
+    s = np.sort(np.where(mask, values, np.inf), axis=-1)
+    n = mask.sum(-1)
+    k = np.maximum(n - 1, 0) // 2
+    m = np.take_along_axis(s, k[..., None], axis=-1)[..., 0]
+    return np.where(n > 0, m, np.nan)
+
+
+def masked_trimmed_mean(values: np.ndarray, mask: np.ndarray, keep: float = 0.75) -> np.ndarray:
+    """Mean over the last axis of the smallest ``ceil(keep x n)`` entries where ``mask`` (NaN
+    where none): robust to a few wild values, stricter than the median."""
+    s = np.sort(np.where(mask, values, np.inf), axis=-1)
+    n = mask.sum(-1)
+    m = np.maximum(np.ceil(keep * n).astype(np.int64), 1)
+    c = np.cumsum(np.where(np.isfinite(s), s, 0.0), axis=-1)
+    tot = np.take_along_axis(c, (m - 1)[..., None], axis=-1)[..., 0]
+    return np.where(n > 0, tot / m, np.nan)
+
+
 def _essentials(rig_mm: Rig):
     """``E[a, b] (V, V, 3, 3)`` with ``x_bᵀ E x_a = 0`` for normalised points of one 3D point."""
     R = np.stack([c.R for c in rig_mm.cameras]).astype(float)
@@ -275,7 +301,8 @@ def _essentials(rig_mm: Rig):
 
 
 def epipolar_distances(xn: np.ndarray, ok: np.ndarray, E: np.ndarray, min_common: int) -> np.ndarray:
-    """Mean symmetric epipolar distance (normalised units) between every pair of detections of
+    """Trimmed-mean symmetric epipolar distance (normalised units; the best 75 % of the common
+    joints) between every pair of detections of
     every pair of views: ``xn (F, V, P, J, 2)``, ``ok (F, V, P, J)`` -> ``D (F, V, P, V, P)``
     (inf where fewer than ``min_common`` joints are seen in both, or within one view)."""
     F, V, P, J, _ = xn.shape
@@ -283,15 +310,14 @@ def epipolar_distances(xn: np.ndarray, ok: np.ndarray, E: np.ndarray, min_common
     D = np.full((F, V, P, V, P), np.inf)
     for a in range(V):
         for b in range(a + 1, V):
-            la = np.einsum("ij,fpkj->fpki", E[a, b], h[:, a])  # lines in b of a's points (F, P, J, 3)
-            lb = np.einsum("ji,fqkj->fqki", E[a, b], h[:, b])  # lines in a of b's points
-            num = np.abs(np.einsum("fqkj,fpkj->fpqk", h[:, b], la))  # (F, P, Q, J)
+            la = h[:, a] @ E[a, b].T  # lines in b of a's points (F, P, J, 3)
+            lb = h[:, b] @ E[a, b]  # lines in a of b's points (F, Q, J, 3)
+            num = np.abs((h[:, b][:, None] * la[:, :, None]).sum(-1))  # x_bᵀ E x_a (F, P, Q, J)
             da = num / np.maximum(np.hypot(la[..., 0], la[..., 1]), 1e-12)[:, :, None, :]
             db = num / np.maximum(np.hypot(lb[..., 0], lb[..., 1]), 1e-12)[:, None, :, :]
             both = ok[:, a][:, :, None, :] & ok[:, b][:, None, :, :]  # (F, P, Q, J)
             n = both.sum(-1)
-            with np.errstate(all="ignore"):
-                d = np.where(both, 0.5 * (da + db), 0.0).sum(-1) / n
+            d = masked_trimmed_mean(0.5 * (da + db), both)  # robust to a few wild joints
             d = np.where(n >= min_common, d, np.inf)
             D[:, a, :, b, :] = d
             D[:, b, :, a, :] = d.transpose(0, 2, 1)
@@ -346,11 +372,52 @@ def cluster_detections(D: np.ndarray, thr: float) -> list[tuple[int, list[tuple[
     return [(fr, m) for fr, m in out if fr >= 0]
 
 
+def _merge_coincident(fr, sl, X, merge_mm: float):
+    """For groups of one frame whose poses are within ``merge_mm`` (median over joints):
+    ``target (N,)`` = the group each merges into (itself if none); None when nothing merges.
+    The candidate pairs of all frames are tested at once (groups sorted by frame)."""
+    N = len(fr)
+    if merge_mm <= 0 or N < 2:
+        return None
+    n_max = int(np.max(np.bincount(fr - fr.min()))) if N else 1
+    pi, pj = [], []
+    for k in range(1, n_max):  # pairs (i, i + k) of one frame: k < the most groups in a frame
+        i = np.flatnonzero(fr[: N - k] == fr[k:])
+        pi.append(i)
+        pj.append(i + k)
+    if not pi:
+        return None
+    pi, pj = np.concatenate(pi), np.concatenate(pj)
+    e = np.linalg.norm(X[pi] - X[pj], axis=-1)  # (pairs, J)
+    close = masked_median(e, np.isfinite(e)) < merge_mm
+    if not close.any():
+        return None
+    target = np.arange(N)
+    for a, b in sorted(zip(pi[close].tolist(), pj[close].tolist())):
+        ra = target[a]
+        if target[b] == b:  # (a view in both: one person detected twice there, e.g. split in two)
+            target[b] = ra
+    return target
+
+
+def _merged_slots(sl, target, fr, n_joints):
+    """The slots of every group with those of the groups merged into it; where both have a
+    detection in a view, the one with more joints (``n_joints (F, V, P)``) is kept."""
+    out = sl.copy()
+    V = sl.shape[1]
+    for j in np.flatnonzero(target != np.arange(len(target))):
+        i = target[j]
+        nj = np.where(sl[j] >= 0, n_joints[fr[j], np.arange(V), np.maximum(sl[j], 0)], -1)
+        ni = np.where(out[i] >= 0, n_joints[fr[i], np.arange(V), np.maximum(out[i], 0)], -1)
+        out[i] = np.where(nj > ni, sl[j], out[i])
+    return out
+
+
 def associate(people, params: AssociationParams | None = None) -> dict:
     """Group the 2D people of all views into 3D people, frame by frame.
 
-    ``people``: :class:`ppp_toolkit.people.PeoplePredictions`.  Affinity: the mean symmetric
-    epipolar distance of the common joints (undistorted, in px at f = 1150);
+    ``people``: :class:`ppp_toolkit.people.PeoplePredictions`.  Affinity: the trimmed mean
+    (best 75 %) of the symmetric epipolar distances of the common joints (undistorted, in px at f = 1150);
     clusters: greedy complete linkage (one detection per view; every pair consistent); then
     every group is triangulated (confidence-weighted DLT), members with a median reprojection
     error above ``reproj_px`` are dropped, and a group with fewer than ``min_views`` views
@@ -403,6 +470,13 @@ def associate(people, params: AssociationParams | None = None) -> dict:
     if drop.any():
         sl = np.where(drop, -1, sl)
         X, err = tri(sl)
+    # one person split into groups of disjoint views (a pair just above the epipolar threshold):
+    # groups of one frame whose 3D poses coincide are one person
+    target = _merge_coincident(fr, sl, X, prm.merge_mm)
+    if target is not None:
+        keep0 = target == np.arange(len(fr))
+        fr, sl = fr[keep0], _merged_slots(sl, target, fr, ok.sum(-1))[keep0]
+        X, err = tri(sl)
     nv = (sl >= 0).sum(1)
     keep = nv >= prm.min_views
     ref = _reference_bones(people.skeleton, prm)
@@ -425,12 +499,14 @@ def associate(people, params: AssociationParams | None = None) -> dict:
 class TrackingParams:
     """Hyper-parameters of :func:`track`.
 
-    ``max_distance_mm``: a group may continue a track when the mean distance of their common
+    ``max_distance_mm``: a group may continue a track when the median distance of their
     joints is below this plus ``speed_mm_per_s`` x the time since the track was last seen;
     ``max_gap_s``: a track unseen for longer is closed (a short occlusion keeps the id);
     ``reid_bone_tolerance``, ``max_reid_gap_s``: a tracklet starting at most that long after
     another ended, whose median bone lengths match within this relative tolerance (mean over
-    bones), continues it (a person leaving and re-entering keeps the id; 0 = off).
+    bones), continues it (a person leaving and re-entering keeps the id; 0 = off);
+    ``min_track_frames``: a track of fewer groups is spurious (an association error or a
+    ghost seen consistently for an instant): its groups get id -1 and are not reconstructed.
     """
 
     max_distance_mm: float = 400.0
@@ -438,11 +514,12 @@ class TrackingParams:
     max_gap_s: float = 1.0
     reid_bone_tolerance: float = 0.05
     max_reid_gap_s: float = 30.0
+    min_track_frames: int = 3
 
 
 def track(groups: dict, people, params: TrackingParams | None = None) -> np.ndarray:
-    """Track ids ``(N,)`` for the groups of :func:`associate` (frames in order; Hungarian
-    assignment on the mean 3D joint distance per frame, gated; see :class:`TrackingParams`)."""
+    """Track ids ``(N,)`` (-1: a spurious short track) for the groups of :func:`associate` (frames in order; Hungarian
+    assignment on the median 3D joint distance per frame, gated; see :class:`TrackingParams`)."""
     from scipy.optimize import linear_sum_assignment
 
     prm = params or TrackingParams()
@@ -466,9 +543,7 @@ def track(groups: dict, people, params: TrackingParams | None = None) -> np.ndar
         if keys:
             T = np.stack([active[k]["pose"] for k in keys])  # (K, J, 3)
             e = np.sqrt(((X[idx][:, None] - T[None]) ** 2).sum(-1))  # (n, K, J)
-            fin = np.isfinite(e)
-            with np.errstate(all="ignore"):
-                d = np.where(fin, e, 0.0).sum(-1) / fin.sum(-1)  # mean over the common joints (n, K)
+            d = masked_median(e, np.isfinite(e))  # over the joints both have: robust to wild joints
             gap = np.array([(f - active[k]["frame"]) / fps for k in keys])
             gate = prm.max_distance_mm + prm.speed_mm_per_s * gap
             cost = np.where(np.isfinite(d) & (d < gate[None]), d, 1e12)
@@ -484,7 +559,18 @@ def track(groups: dict, people, params: TrackingParams | None = None) -> np.ndar
             prev = tr.get("pose")
             tr["pose"] = np.where(np.isfinite(X[i]), X[i], prev if prev is not None else X[i])
             tr["frame"] = f
-    return _stitch(ids, fr, L, fps, prm)
+    ids = _stitch(ids, fr, L, fps, prm)
+    if prm.min_track_frames > 1:
+        u, cnt = np.unique(ids, return_counts=True)
+        short = u[cnt < prm.min_track_frames]
+        if len(short):
+            ids = np.where(np.isin(ids, short), -1, ids)
+            ok = ids >= 0
+            _, first_idx = np.unique(ids[ok], return_index=True)  # renumber the rest 0..
+            order = ids[ok][np.sort(first_idx)]
+            remap = {int(k): i for i, k in enumerate(order)}
+            ids = np.array([remap.get(int(k), -1) for k in ids], np.int64)
+    return ids
 
 
 def _stitch(ids: np.ndarray, fr: np.ndarray, L: np.ndarray, fps: float, prm: TrackingParams) -> np.ndarray:
@@ -506,7 +592,8 @@ def _stitch(ids: np.ndarray, fr: np.ndarray, L: np.ndarray, fps: float, prm: Tra
                 if a == b or not 0 < gap <= prm.max_reid_gap_s:
                     continue
                 with np.errstate(all="ignore"):
-                    rel = np.nanmean(np.abs(med[b] / med[a] - 1))
+                    r = np.abs(med[b] / med[a] - 1)
+                    rel = r[np.isfinite(r)].mean() if np.isfinite(r).any() else np.nan
                 if np.isfinite(rel) and rel <= prm.reid_bone_tolerance:
                     cand.append((rel, int(a), int(b)))
         root = {int(k): int(k) for k in u}

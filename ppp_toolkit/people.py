@@ -112,7 +112,9 @@ def reconstruct_people(
     tracks = track(groups, people, tp)  # track id of every group
     t2 = time.perf_counter()
     F, V, P, J, _ = people.keypoints2d.shape
-    gf, gsl = groups["frame"], groups["slot"]  # (N,), (N, V) slot or -1
+    real = tracks >= 0  # groups of spurious short tracks are dropped (counted)
+    short = int((~real).sum())
+    gf, gsl, tracks = groups["frame"][real], groups["slot"][real], tracks[real]  # (N,), (N, V) slot or -1
     order = np.lexsort((gf, tracks))  # rows sorted by person, then frame
     gf, gsl, tid = gf[order], gsl[order], tracks[order]
     N = len(gf)
@@ -131,6 +133,7 @@ def reconstruct_people(
     res = triangulate(preds, prior=prior, config=config, **options)
     t3 = time.perf_counter()
     info = _summary(people, gf, tid, res, groups, tracks, (t1 - t0, t2 - t1, t3 - t2))
+    info["short_track_groups"] = short
     extra = {
         "person": tid.astype(np.int32),
         "n_views": res.n_views.astype("int16"),
