@@ -222,8 +222,9 @@ class AssociationParams:
     median reprojection error to the group's triangulation exceeds this is dropped (then the
     group is triangulated again).  ``min_views``: a group needs this many views.  Anatomy
     (what only a prior gives): a group is rejected when fewer than ``min_plausible_bones`` of
-    its bones have a length within ``bone_ratio`` of the reference (the prior's median bone
-    lengths) -- e.g. two different people's halves triangulated together.  ``merge_mm``: two
+    its bones (those whose joints reproject within ``reproj_px``) have a length within
+    ``bone_ratio`` of the reference (the prior's median bone lengths) -- e.g. two different
+    people's halves triangulated together.  ``merge_mm``: two
     groups of one frame whose triangulated poses are within this (median over joints) are one
     person (split by the threshold, or detected twice in a view) and are merged (where both
     have a detection in a view, the one with more joints is kept).
@@ -483,10 +484,13 @@ def associate(people, params: AssociationParams | None = None) -> dict:
     if np.isfinite(ref).all():
         bones = people.skeleton.bones
         L = np.linalg.norm(X[:, bones[:, 1]] - X[:, bones[:, 0]], axis=-1)  # (N, B)
+        # only the joints the views agree on (a wild 2D joint makes a wild bone, not a wrong group)
+        jerr = masked_median(np.moveaxis(err, 1, -1), np.isfinite(np.moveaxis(err, 1, -1)))  # (N, J)
+        jok = jerr <= prm.reproj_px
         with np.errstate(all="ignore"):
             r = L / ref[None]
-        good = np.abs(r - 1) <= prm.bone_ratio
-        known = np.isfinite(L)
+        known = np.isfinite(L) & jok[:, bones[:, 0]] & jok[:, bones[:, 1]]
+        good = known & (np.abs(r - 1) <= prm.bone_ratio)
         frac = good.sum(1) / np.maximum(known.sum(1), 1)
         keep &= (frac >= prm.min_plausible_bones) & (known.sum(1) >= 3)
     rejected = int((~keep).sum())

@@ -57,7 +57,12 @@ def association_quality(people, groups) -> dict:
         if len(pos):
             major = np.bincount(pos).argmax()
             right += int((vals == major).sum())
-    true_det = int((gp >= 0).sum())
+    # true detections of a person seen in at least 2 views of that frame (one view alone cannot
+    # be triangulated, so no method could group it)
+    G = int(gp.max(initial=-1)) + 1
+    views_of = np.stack([(gp == g).any(-1).sum(-1) for g in range(G)], -1) if G else np.zeros(gp.shape[:1] + (0,))
+    seen2 = np.take_along_axis(views_of[:, None, :].repeat(gp.shape[1], 1), np.maximum(gp, 0), axis=-1) >= 2
+    true_det = int(((gp >= 0) & seen2).sum())
     return {
         "precision": right / members if members else float("nan"),
         "recall": right / true_det if true_det else float("nan"),
@@ -219,7 +224,8 @@ def main():
         "people, 2 % ghosts, 2 % partial people, shuffled lists); seed 0; every association/tracking parameter at its "
         "default (chosen a priori, not tuned on these scenes)",
         "- association precision / recall: of the detections grouped, the share that belong to their group's person; of "
-        "the true detections, the share grouped with their own person (the simulator's `gt_person`)",
+        "the true detections of people seen in at least 2 views of the frame, the share grouped with their own person "
+        "(the simulator's `gt_person`)",
         "- PCP: average over people of the share of correct limbs (mean rule: mean endpoint error <= 0.5 x limb length; "
         "strict: both endpoints); AP / recall at 50 / 100 mm MPJPE; MPJPE per person over the matched frames",
         "- `alone`: the same person's detections (the simulator's labels: no association needed) through single-person HT; "
