@@ -18,8 +18,8 @@ Rules (``data_specs/detect.md``)
   (``u = x_norm * width``, ``v = y_norm * height``, MediaPipe's normalised coordinates);
   nothing is rescaled to the calibration's ``size``.  With a rig, a video whose
   ``width x height`` differs from the calibration's gives a warning (the Pose2Sim demo's
-  cam01/cam02 are 1080 wide, the calibration says 1088: their principal points are the
-  calibration's, so the few pixels are a crop, not a scale).
+  cam01/cam02 are 1080 wide, the calibration says 1088; rescaling x by 1088/1080 fits
+  neither camera clearly better, ``reports/detect.md``).
 - **One person per view**: BlazePose (``mp.solutions.pose``, video mode) finds one person,
   then tracks it from frame to frame; it re-detects only when the track is lost.  With
   several people it follows the first one it locked onto, per view independently.
