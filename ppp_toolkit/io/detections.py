@@ -75,6 +75,26 @@ def check_camera_files(paths, what: str) -> list[Path]:
     return ps
 
 
+def camera_inputs_and_rig(inputs, rig, what: str, noun: str, rig_units: str | None = None):
+    """The per-camera input paths (:func:`check_camera_files`) and the :class:`Rig` (a Rig, or a
+    calibration in any format of :func:`~ppp_toolkit.io.rigfiles.read_any_rig`), one camera per
+    input, in order (``what``: one input, ``noun``: several, for the messages).  Returns
+    ``(paths, rig, rig_path or None)``."""
+    from .rigfiles import read_any_rig
+
+    ps = check_camera_files(inputs, what)
+    rig_path = None
+    if not isinstance(rig, Rig):
+        rig_path = Path(rig)
+        rig, _ = read_any_rig(rig_path, units=rig_units)
+    if len(ps) != len(rig):
+        raise InputError(
+            f"{rig_path or 'rig'}: the calibration has {len(rig)} cameras ({', '.join(rig.names)}) but "
+            f"{len(ps)} {noun} were given; give one per camera, in the calibration's order"
+        )
+    return ps, rig, rig_path
+
+
 def stack_people(per_camera: list[dict], n_keypoints: int, min_confidence: float = 0.0):
     """Per-camera ``{frame: (P, K, 3)}`` -> padded arrays over the union of frames.
 

@@ -32,7 +32,7 @@ from ..errors import InputError, MissingDependencyError
 from ..types import Predictions
 from .detections import (
     build_predictions,
-    check_camera_files,
+    camera_inputs_and_rig,
     check_native,
     check_options,
     frame_number_of,
@@ -198,19 +198,8 @@ def read_dlc(
     skeleton's joints) or a built-in keypoint layout name whose keypoint names the body parts
     carry.  Every camera's file must give the same body parts.  Likelihood -> confidence.
     """
-    from .rigfiles import read_any_rig
-
     check_options(min_confidence, fps)
-    ps = check_camera_files(files, "DeepLabCut file")
-    rig_path = None
-    if not isinstance(rig, Rig):
-        rig_path = Path(rig)
-        rig, _ = read_any_rig(rig_path, units=rig_units)
-    if len(ps) != len(rig):
-        raise InputError(
-            f"{rig_path or 'rig'}: the calibration has {len(rig)} cameras ({', '.join(rig.names)}) but "
-            f"{len(ps)} DeepLabCut files were given; give one per camera, in the calibration's order"
-        )
+    ps, rig, rig_path = camera_inputs_and_rig(files, rig, "DeepLabCut file", "DeepLabCut files", rig_units)
     per_camera, rules = [], []
     layout = None
     for p in ps:

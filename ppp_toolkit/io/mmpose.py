@@ -26,7 +26,13 @@ from ..association import PersonSelectionParams
 from ..cameras import Rig
 from ..errors import InputError
 from ..types import Predictions
-from .detections import build_predictions, check_camera_files, check_options, frames_from_names, load_any_layout
+from .detections import (
+    build_predictions,
+    camera_inputs_and_rig,
+    check_options,
+    frames_from_names,
+    load_any_layout,
+)
 
 #: keypoint counts -> the built-in layout picked by ``keypoints="auto"``
 AUTO_LAYOUTS = {17: "coco17", 26: "halpe26", 133: "cocowholebody133"}
@@ -213,19 +219,8 @@ def read_mmpose(
     ``meta_info.num_keypoints`` or the first instance), a built-in layout or a layout JSON.
     Returns the predictions (``(F, V, J, 2)`` px) and an info dict.
     """
-    from .rigfiles import read_any_rig
-
     check_options(min_confidence, fps)
-    ps = check_camera_files(inputs, "MMPose JSON file or folder")
-    rig_path = None
-    if not isinstance(rig, Rig):
-        rig_path = Path(rig)
-        rig, _ = read_any_rig(rig_path, units=rig_units)
-    if len(ps) != len(rig):
-        raise InputError(
-            f"{rig_path or 'rig'}: the calibration has {len(rig)} cameras ({', '.join(rig.names)}) but "
-            f"{len(ps)} MMPose inputs were given; give one per camera, in the calibration's order"
-        )
+    ps, rig, rig_path = camera_inputs_and_rig(inputs, rig, "MMPose JSON file or folder", "MMPose inputs", rig_units)
     files = [_camera_files(p) for p in ps]
     layout = resolve_layout(keypoints, files[0][0])
     K = layout.n_keypoints

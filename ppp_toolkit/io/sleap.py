@@ -23,7 +23,13 @@ from ..association import PersonSelectionParams
 from ..cameras import Rig
 from ..errors import InputError, MissingDependencyError
 from ..types import Predictions
-from .detections import build_predictions, check_camera_files, check_native, check_options, layout_for_names
+from .detections import (
+    build_predictions,
+    camera_inputs_and_rig,
+    check_native,
+    check_options,
+    layout_for_names,
+)
 
 
 def _sio():
@@ -111,19 +117,8 @@ def read_sleap(
     rig_units: str | None = None,
 ) -> tuple[Predictions, dict]:
     """Read one SLEAP file per camera into :class:`Predictions` (see the module docstring)."""
-    from .rigfiles import read_any_rig
-
     check_options(min_confidence, fps)
-    ps = check_camera_files(files, "SLEAP file")
-    rig_path = None
-    if not isinstance(rig, Rig):
-        rig_path = Path(rig)
-        rig, _ = read_any_rig(rig_path, units=rig_units)
-    if len(ps) != len(rig):
-        raise InputError(
-            f"{rig_path or 'rig'}: the calibration has {len(rig)} cameras ({', '.join(rig.names)}) but "
-            f"{len(ps)} SLEAP files were given; give one per camera, in the calibration's order"
-        )
+    ps, rig, rig_path = camera_inputs_and_rig(files, rig, "SLEAP file", "SLEAP files", rig_units)
     per_camera = []
     layout = None
     for p in ps:
