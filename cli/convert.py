@@ -62,12 +62,13 @@ def openpose(
         summary(info, preds, out)
 
 
-def summary(info: dict, preds, out) -> None:
+def summary(info: dict, preds, out, source: str = "openpose") -> None:
+    """The table every ``ppp convert`` source prints."""
     from rich.table import Table
 
     F, V, J, _ = preds.keypoints2d.shape
     sel = info["person_selection"]
-    t = Table(title=f"ppp convert openpose -> {out}")
+    t = Table(title=f"ppp convert {source} -> {out}")
     t.add_column("quantity")
     t.add_column("value", justify="right")
     t.add_row("frames x views x joints", f"{F} x {V} x {J}")
@@ -75,7 +76,10 @@ def summary(info: dict, preds, out) -> None:
     for cam, d in zip(info["camera_names"], info["cameras"]):
         t.add_row(f"  {cam}", Path(d).name)
     t.add_row("layout -> skeleton", f"{info['layout']} -> {info['skeleton']}")
-    t.add_row("files read / missing", f"{info['files_read']} / {info['missing_files']}")
+    if "missing_frames" in info:
+        t.add_row("files read / camera-frames missing", f"{info['files_read']} / {info['missing_frames']}")
+    else:
+        t.add_row("files read / missing", f"{info['files_read']} / {info['missing_files']}")
     t.add_row(
         "frames needing a person choice",
         f"{sel['frames_needing_choice']} of {F} (max {sel['max_people_in_a_view']} people in a view)",
@@ -86,4 +90,6 @@ def summary(info: dict, preds, out) -> None:
     )
     t.add_row("views with no person", str(info["views_without_person"]))
     t.add_row("joints detected", f"{100 * info['detected_fraction']:.1f} %")
+    if info.get("confidence_clipped"):
+        t.add_row("scores above 1 (clipped)", str(info["confidence_clipped"]))
     console.print(t)

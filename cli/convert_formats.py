@@ -10,7 +10,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import console, guard
+from .common import guard
+from .convert import summary
 
 RigOpt = Annotated[
     Path,
@@ -94,7 +95,7 @@ def mmpose(
             rig,
             lambda: read_mmpose(inputs, rig, keypoints, skeleton, min_confidence, fps, rig_units=rig_units),
         )
-        summary("mmpose", info, preds, out)
+        summary(info, preds, out, "mmpose")
 
 
 def dlc(
@@ -120,7 +121,7 @@ def dlc(
             rig,
             lambda: read_dlc(files, rig, joint_map, skeleton, min_confidence, fps, rig_units=rig_units),
         )
-        summary("dlc", info, preds, out)
+        summary(info, preds, out, "dlc")
 
 
 def sleap(
@@ -149,33 +150,4 @@ def sleap(
             rig,
             lambda: read_sleap(files, rig, joint_map, skeleton, min_confidence, fps, video, rig_units=rig_units),
         )
-        summary("sleap", info, preds, out)
-
-
-def summary(source: str, info: dict, preds, out) -> None:
-    from rich.table import Table
-
-    F, V, J, _ = preds.keypoints2d.shape
-    sel = info["person_selection"]
-    t = Table(title=f"ppp convert {source} -> {out}")
-    t.add_column("quantity")
-    t.add_column("value", justify="right")
-    t.add_row("frames x views x joints", f"{F} x {V} x {J}")
-    t.add_row("frame indices", f"{info['frame_first']} .. {info['frame_last']} ({info['frame_rule']})")
-    for cam, d in zip(info["camera_names"], info["cameras"]):
-        t.add_row(f"  {cam}", Path(d).name)
-    t.add_row("layout -> skeleton", f"{info['layout']} -> {info['skeleton']}")
-    t.add_row("files read / camera-frames missing", f"{info['files_read']} / {info['missing_frames']}")
-    t.add_row(
-        "frames needing a person choice",
-        f"{sel['frames_needing_choice']} of {F} (max {sel['max_people_in_a_view']} people in a view)",
-    )
-    t.add_row(
-        "frames where the choice was not the first listed",
-        f"{sel['frames_choice_not_first']} ({sel['views_choice_not_first']} views)",
-    )
-    t.add_row("views with no person", str(info["views_without_person"]))
-    t.add_row("joints detected", f"{100 * info['detected_fraction']:.1f} %")
-    if info.get("confidence_clipped"):
-        t.add_row("scores above 1 (clipped)", str(info["confidence_clipped"]))
-    console.print(t)
+        summary(info, preds, out, "sleap")
