@@ -400,7 +400,7 @@ def heatmaps_cmd(
         joints=joints,
         depth=depth,
         features=features,
-        batch=batch_size,
+        batch_size=batch_size,
         max_frames=max_frames,
     )
     with _progress() as prog:

@@ -34,14 +34,14 @@ class VideoHeatmapParams:
     ``margin``: box growth per side (fraction of the landmarks' extent); ``joints``: the
     order of the network's heatmaps; ``depth``: ResNet depth (None = from the weights);
     ``features``: also store the last deconvolution's features (256 channels: large);
-    ``batch``: crops per forward pass; ``max_frames``: the first N frames only."""
+    ``batch_size``: crops per forward pass; ``max_frames``: the first N frames only."""
 
     input_size: tuple[int, int] = (192, 256)
     margin: float = 0.25
     joints: str = "coco17"
     depth: int | None = None
     features: bool = False
-    batch: int = 16
+    batch_size: int = 16
     max_frames: int | None = None
 
     def validate(self) -> None:
@@ -54,8 +54,14 @@ class VideoHeatmapParams:
             raise InputError(f"margin: expected a value in [0, 2], got {self.margin}")
         if self.joints not in JOINT_ORDERS:
             raise InputError(f"joints: expected one of {', '.join(JOINT_ORDERS)}, got '{self.joints}'")
-        if int(self.batch) != self.batch or self.batch < 1:
-            raise InputError(f"batch: expected an integer >= 1, got {self.batch}")
+        from .backbone import DEPTHS
+
+        if self.depth is not None and self.depth not in DEPTHS:
+            raise InputError(
+                f"depth: expected one of {', '.join(map(str, DEPTHS))} (or none: from the weights), got {self.depth}"
+            )
+        if int(self.batch_size) != self.batch_size or self.batch_size < 1:
+            raise InputError(f"batch_size: expected an integer >= 1, got {self.batch_size}")
         if self.max_frames is not None and (int(self.max_frames) != self.max_frames or self.max_frames < 1):
             raise InputError(f"max_frames: expected an integer >= 1, got {self.max_frames}")
 
@@ -151,8 +157,8 @@ def video_heatmaps(videos, rig, weights, params: VideoHeatmapParams | None = Non
                 kp_v.append(kp)
                 sc_v.append(sc)
                 imgs.append(crop_image(frame, last, (W_in, H_in)))
-                if len(imgs) >= params.batch:
-                    h, f = run_backbone(net, np.stack(imgs), params.batch)
+                if len(imgs) >= params.batch_size:
+                    h, f = run_backbone(net, np.stack(imgs), params.batch_size)
                     hms.append((v, h))
                     if params.features:
                         feats.append((v, f.astype(np.float16)))
@@ -160,7 +166,7 @@ def video_heatmaps(videos, rig, weights, params: VideoHeatmapParams | None = Non
                 if progress is not None:
                     progress(v, k + 1, n)
         if imgs:
-            h, f = run_backbone(net, np.stack(imgs), params.batch)
+            h, f = run_backbone(net, np.stack(imgs), params.batch_size)
             hms.append((v, h))
             if params.features:
                 feats.append((v, f.astype(np.float16)))

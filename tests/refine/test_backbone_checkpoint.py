@@ -79,26 +79,24 @@ def test_published_checkpoint_layout_loads_strictly(depth, tmp_path):
     # in the file: BatchNorm fills it in, as for a torch-0.4 checkpoint)
     net.load_state_dict(sd, strict=True, assign=device == "meta")
     assert infer_depth(sd) == depth
-    if depth == 50:  # through the file loader, as saved by the reference code and by MMPose
-        torch.save(sd, tmp_path / "pose_resnet_50_256x192.pth")
-        m = load_backbone(tmp_path / "pose_resnet_50_256x192.pth", depth=None)
-        assert m.depth == 50 and torch.equal(m.final_layer.weight, sd["final_layer.weight"])
+    if depth == 50:  # through the file loader, as MMPose saves it (prefixed keys nested under 'state_dict')
         mm = {
             ("backbone." + k if not k.startswith(("deconv", "final")) else "keypoint_head." + k): v
             for k, v in sd.items()
         }
         torch.save({"state_dict": mm}, tmp_path / "mmpose.pth")
-        m2 = load_backbone(tmp_path / "mmpose.pth", depth=None)
-        assert torch.equal(m2.layer4[2].conv3.weight, sd["layer4.2.conv3.weight"])
+        m = load_backbone(tmp_path / "mmpose.pth", depth=None)  # the depth read from the keys
+        assert m.depth == 50 and torch.equal(m.layer4[2].conv3.weight, sd["layer4.2.conv3.weight"])
         with torch.no_grad():
             hm, feats = m.eval()(torch.zeros(1, 3, 256, 192))
         assert hm.shape == (1, 17, 64, 48) and feats.shape == (1, 256, 64, 48)
 
 
 def test_wrong_depth_is_named(tmp_path):
-    torch.save(_random(published_shapes(50)), tmp_path / "r50.pth")
-    with pytest.raises(InputError, match="ResNet-101"):
-        load_backbone(tmp_path / "r50.pth", depth=101)
+    torch.save(SimpleBaseline(18, 17).state_dict(), tmp_path / "r18.pth")
+    with pytest.raises(InputError, match="ResNet-34"):
+        load_backbone(tmp_path / "r18.pth", depth=34)
+    assert load_backbone(tmp_path / "r18.pth", depth=None).depth == 18
 
 
 def test_refine_heatmaps_refuses_without_weights(tmp_path):
@@ -155,3 +153,13 @@ def test_refine_heatmaps_on_a_written_clip(data, tmp_path):
     inside = (kp[..., 0] >= d.crop[..., None, 0]) & (kp[..., 0] <= d.crop[..., None, 2])
     inside &= (kp[..., 1] >= d.crop[..., None, 1]) & (kp[..., 1] <= d.crop[..., None, 3])
     assert inside[np.isfinite(kp[..., 0])].mean() > 0.95
+
+
+@pytest.mark.parametrize("flag", ["--depth", "--margin", "--max-frames", "--batch-size", "--threads"])
+def test_refine_heatmaps_numeric_options_refuse_minus_one(tmp_path, flag):
+    pytest.importorskip("mediapipe")  # the checks run after the extra is found
+    argv = ["refine", "heatmaps", "a.mp4", "b.mp4", "--rig", "c.toml", "--weights", "w.pth", "--out"]
+    r = CliRunner().invoke(app, [*argv, str(tmp_path / "h.npz"), flag, "-1"])
+    assert r.exit_code == 2, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"error: {flag}"), r.output
