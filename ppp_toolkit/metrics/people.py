@@ -361,3 +361,62 @@ def people_frame_table(res: PeopleScore, frame_index) -> dict:
         "pcp_strict": pcps,
         "id_switch": res.switch[f, g].astype(int),
     }
+
+
+def association_scores(gt_person, frame, slot) -> dict:
+    """Precision / recall of a cross-view association against the simulation's ``gt_person``.
+
+    ``gt_person (F, V, P)`` the true person of each detection (-1: false positive / empty);
+    groups as :func:`ppp_toolkit.association.associate` returns them: ``frame (N,)`` and
+    ``slot (N, V)`` (the detection slot of each view, -1 = none).  A group's label is the most
+    common true person among its members (ties: the smaller index; -1 when it has no true
+    member); when several groups of a frame get one person, the one with most of its
+    detections keeps it and the others get -1 (a split person costs precision and recall).
+    ``precision`` = members whose true person is their group's label / all members;
+    ``recall`` = true detections in a group labelled with their own person / all true
+    detections in views where that person is detected in at least 2 views of the frame (a
+    person seen by one camera cannot be associated); ``pure_groups`` = share of groups whose
+    members all share one true person; ``people_found`` = share of (frame, person) seen in at
+    least 2 views that some group is labelled with.
+    """
+    gp = np.asarray(gt_person)
+    F, V, P = gp.shape
+    fr = np.asarray(frame, np.int64).reshape(-1)
+    sl = np.asarray(slot, np.int64).reshape(len(fr), V)
+    G = int(gp.max(initial=-1)) + 1
+    seen = np.zeros((F, max(G, 1)), np.int64)  # views in which each person is detected
+    for g in range(G):
+        seen[:, g] = (gp == g).any(-1).sum(-1)
+    member = np.where(sl >= 0, gp[fr[:, None], np.arange(V)[None], np.maximum(sl, 0)], -2)  # (N, V); -2 = no member
+    n_members = int((member > -2).sum())
+    label = np.full(len(fr), -1, np.int64)
+    for n in range(len(fr)):
+        m = member[n][member[n] >= 0]
+        if len(m):
+            label[n] = np.bincount(m).argmax()
+    # one group per (frame, person): the one with most of its detections keeps the label, a
+    # split-off remainder counts as wrong (precision and recall both pay for a split)
+    count = ((member == label[:, None]) & (label[:, None] >= 0)).sum(1)
+    best: dict = {}
+    for n in np.argsort(-count, kind="stable"):
+        if label[n] >= 0:
+            key = (int(fr[n]), int(label[n]))
+            if key in best:
+                label[n] = -1
+            else:
+                best[key] = n
+    agree = (member == label[:, None]) & (label[:, None] >= 0)
+    eligible = (gp >= 0) & (seen[np.arange(F)[:, None, None], np.maximum(gp, 0)] >= 2)  # (F, V, P)
+    n_true = int(eligible.sum())
+    pure = [len(set(member[n][member[n] > -2].tolist())) == 1 and label[n] >= 0 for n in range(len(fr))]
+    present2 = seen[:, :G] >= 2
+    found = np.zeros_like(present2)
+    ok = label >= 0
+    found[fr[ok], label[ok]] = True
+    return {
+        "groups": int(len(fr)),
+        "precision": float(agree.sum() / n_members) if n_members else None,
+        "recall": float(agree.sum() / n_true) if n_true else None,
+        "pure_groups": float(np.mean(pure)) if len(pure) else None,
+        "people_found": float((found & present2).sum() / present2.sum()) if present2.any() else None,
+    }

@@ -114,3 +114,27 @@ def test_row_scores_and_errors():
         score_people(pred, [0, 0, 0, 5], track, gt, SK)
     with pytest.raises(InputError, match="max_distance_mm"):
         score_people(pred, frame, track, gt, SK, params=PeopleParams(max_distance_mm=-1))
+
+
+def test_association_scores_golden():
+    """1 frame, 3 views, 2 people + false positives.  gt_person per view (slots 0, 1, 2):
+    view 0: [0, 1, -1], view 1: [1, 0, -1], view 2: [0, -1, -1].  Groups: {v0 s0, v1 s1, v2 s0}
+    = person 0 three times (pure); {v0 s1, v1 s0, v2 s1} = person 1 twice + a false positive
+    (a wrong member); {v0 s2} a false positive alone."""
+    from ppp_toolkit.metrics.people import association_scores
+
+    gp = np.array([[[0, 1, -1], [1, 0, -1], [0, -1, -1]]])
+    frame = np.array([0, 0, 0])
+    slot = np.array([[0, 1, 0], [1, 0, 1], [2, -1, -1]])
+    s = association_scores(gp, frame, slot)
+    # members: 3 (group 0) + 3 (group 1) + 1 (ghost) = 7; agreeing: 3 + 2 = 5
+    assert s["precision"] == pytest.approx(5 / 7)
+    # true detections of people seen in >= 2 views: person 0 in 3 views, person 1 in 2 -> 5; all 5 agree
+    assert s["recall"] == pytest.approx(5 / 5)
+    assert s["pure_groups"] == pytest.approx(1 / 3)  # group 1 has an empty-slot member, the ghost no true one
+    assert s["people_found"] == 1.0
+    # a split person: person 0's view-2 detection in a group of its own; the larger part keeps
+    # the label, the remainder is wrong: precision 2 / 3, recall 2 / 5 (person 1 not grouped)
+    s2 = association_scores(gp, [0, 0], np.array([[0, 1, -1], [-1, -1, 0]]))
+    assert s2["precision"] == pytest.approx(2 / 3) and s2["recall"] == pytest.approx(2 / 5)
+    assert s2["pure_groups"] == pytest.approx(1 / 2) and s2["people_found"] == pytest.approx(1 / 2)
