@@ -81,9 +81,12 @@ def require_detector():
             f"`ppp detect` needs OpenCV and MediaPipe, which are not installed; install the `detect` extra: {INSTALL_HINT}"
         ) from None
     os.environ.setdefault("GLOG_minloglevel", "2")  # MediaPipe's C++ start-up log lines
-    try:
-        import warnings
+    import warnings
 
+    # MediaPipe 0.10.14 calls a protobuf API that protobuf 4.25 deprecates, on every first process();
+    # this one message only (catch_warnings is not thread-safe, the cameras run in threads)
+    warnings.filterwarnings("ignore", message=r"SymbolDatabase\.GetPrototype\(\) is deprecated", category=UserWarning)
+    try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             import mediapipe as mp
