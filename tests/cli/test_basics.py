@@ -19,6 +19,7 @@ COMMANDS = [
     "import-mocap",
     "fit-prior",
     "simulate",
+    "detect",
     "triangulate",
     "export",
     "plot",
