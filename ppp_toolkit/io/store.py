@@ -81,6 +81,18 @@ def _remember_hash(key, digest: str) -> None:
         _HASHES[key] = digest
 
 
+def _after_fork_in_child() -> None:
+    # a hash being computed by a thread of the parent would never finish in the child
+    global _HASHES_LOCK
+    _HASHES_LOCK = threading.Lock()
+    for k in [k for k, v in _HASHES.items() if not isinstance(v, str)]:
+        del _HASHES[k]
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
 def clear_hash_cache() -> None:
     """Forget the hashes this process has computed (the next :func:`file_sha256` reads the file)."""
     with _HASHES_LOCK:

@@ -191,3 +191,17 @@ def test_read_only_some_keys(tmp_path, fmt, compress):
     got = read_arrays(p, keys=("title", "n_views", "absent"))
     assert sorted(got) == ["n_views", "title"]
     same(got, {k: v for k, v in read_arrays(p).items() if k in got})
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
+def test_a_forked_child_does_not_wait_for_the_parents_hash(tmp_path):
+    p = tmp_path / "big.npz"
+    write_arrays(p, {"a": np.zeros(store.BACKGROUND_HASH_BYTES // 8 + 10)})
+    store.clear_hash_cache()
+    read_arrays(p)  # hashing starts in a thread of this process
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover (the child)
+        ok = file_sha256(p) == hashlib.sha256(p.read_bytes()).hexdigest()
+        os._exit(0 if ok else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
