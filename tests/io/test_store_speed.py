@@ -193,15 +193,17 @@ def test_read_only_some_keys(tmp_path, fmt, compress):
     same(got, {k: v for k, v in read_arrays(p).items() if k in got})
 
 
-@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
-def test_a_forked_child_does_not_wait_for_the_parents_hash(tmp_path):
+def test_after_fork_the_child_drops_the_parents_pending_hashes(tmp_path):
+    """What ``os.register_at_fork`` runs in a child: a hash being computed by a thread of the
+    parent would never finish there, so it is forgotten and computed afresh (no real fork here:
+    forking a process with threads is what the test would warn about)."""
     p = tmp_path / "big.npz"
     write_arrays(p, {"a": np.zeros(store.BACKGROUND_HASH_BYTES // 8 + 10)})
     store.clear_hash_cache()
-    read_arrays(p)  # hashing starts in a thread of this process
-    pid = os.fork()
-    if pid == 0:  # pragma: no cover (the child)
-        ok = file_sha256(p) == hashlib.sha256(p.read_bytes()).hexdigest()
-        os._exit(0 if ok else 1)
-    _, status = os.waitpid(pid, 0)
-    assert os.waitstatus_to_exitcode(status) == 0
+    read_arrays(p)
+    pending = [v for v in store._HASHES.values() if not isinstance(v, str)]
+    store._after_fork_in_child()
+    assert not [v for v in store._HASHES.values() if not isinstance(v, str)]
+    assert file_sha256(p) == hashlib.sha256(p.read_bytes()).hexdigest()
+    for v in pending:
+        v.result()  # the parent's thread itself finishes
