@@ -280,6 +280,26 @@ def read_h5_dataset(ds, path, key: str):
     return ds[()]
 
 
+def array_names(path) -> set:
+    """The keys of an ``.npz`` / ``.h5`` file without reading their data (a file that cannot be
+    listed this way goes through :func:`read_arrays`, whose messages name the problem)."""
+    path = Path(path)
+    try:
+        if path.is_file() and path.suffix.lower() == ".npz":
+            import zipfile
+
+            with zipfile.ZipFile(path) as z:
+                return {n[:-4] if n.endswith(".npy") else n for n in z.namelist()}
+        if path.is_file() and path.suffix.lower() in (".h5", ".hdf5"):
+            import h5py
+
+            with h5py.File(path, "r") as f:
+                return set(f.keys())
+    except Exception:  # noqa: BLE001 (corrupt files: read_arrays below gives the one-line error)
+        pass
+    return set(read_arrays(path))
+
+
 def read_arrays(path, keys=None) -> dict:
     """Read every key of an ``.npz`` / ``.h5`` file into numpy (strings as ``str`` arrays).
 

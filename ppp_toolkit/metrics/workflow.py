@@ -237,7 +237,7 @@ def load_inputs(pred3d, gt=None, preds2d=None) -> dict:
     labels missing from the prediction come from the ground truth.
     """
     from ..io.formats import read_poses, read_predictions
-    from ..io.store import read_arrays
+    from ..io.store import array_names
 
     pred3d = Path(pred3d)
     pred = read_poses(pred3d)
@@ -281,7 +281,7 @@ def load_inputs(pred3d, gt=None, preds2d=None) -> dict:
 
     if gt is not None:
         gt = Path(gt)
-        keys = read_arrays(gt)
+        keys = array_names(gt)  # which kind of file, without reading it twice
         if "joints3d" in keys:
             g = read_poses(gt)
             same_skeleton(g.skeleton, gt)
