@@ -313,7 +313,12 @@ def epipolar_distances(xn: np.ndarray, ok: np.ndarray, E: np.ndarray, min_common
         for b in range(a + 1, V):
             la = h[:, a] @ E[a, b].T  # lines in b of a's points (F, P, J, 3)
             lb = h[:, b] @ E[a, b]  # lines in a of b's points (F, Q, J, 3)
-            num = np.abs((h[:, b][:, None] * la[:, :, None]).sum(-1))  # x_bᵀ E x_a (F, P, Q, J)
+            hb = h[:, b][:, None]
+            la_ = la[:, :, None]
+            num = hb[..., 0] * la_[..., 0]  # x_bᵀ E x_a (F, P, Q, J), three terms (no 5-D temporary)
+            num += hb[..., 1] * la_[..., 1]
+            num += hb[..., 2] * la_[..., 2]
+            np.abs(num, out=num)
             da = num / np.maximum(np.hypot(la[..., 0], la[..., 1]), 1e-12)[:, :, None, :]
             db = num / np.maximum(np.hypot(lb[..., 0], lb[..., 1]), 1e-12)[:, None, :, :]
             both = ok[:, a][:, :, None, :] & ok[:, b][:, None, :, :]  # (F, P, Q, J)
