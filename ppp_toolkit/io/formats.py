@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..cameras import UNIT_SCALE_TO_MM, Rig, unit_scale
+from ..cameras import unit_scale
 from ..errors import InputError
 from ..skeleton import Skeleton, load_skeleton, resolve_skeleton
 
@@ -32,6 +32,7 @@ from ..types import (  # noqa: F401  (Poses ... validate_predictions re-exported
     validate_poses,
     validate_predictions,
 )
+from .rigarrays import rig_from_arrays
 from .store import get_json, get_str, read_arrays, write_arrays
 from .store import provenance as make_provenance
 
@@ -174,30 +175,8 @@ def read_predictions(path) -> Predictions:
     conf = check_confidence(path, conf, kp, missing=missing, inplace=conf.flags.writeable)
     if missing.any():
         kp[missing] = np.nan  # a keypoint with one NaN coordinate is missing: both NaN
-    K = float_array(d, "K", (None, 3, 3), path, allow_nan=False)
-    if K.shape[0] != V:
-        raise InputError(
-            f"{path}: key 'K': expected shape ({V}, 3, 3) (one per view), got {K.shape}: "
-            f"{K.shape[0]} cameras but keypoints2d has V = {V} views"
-        )
-    R = float_array(d, "R", (V, 3, 3), path, allow_nan=False)
-    t = float_array(d, "t", (V, 3), path, allow_nan=False)
-    dist = float_array(d, "dist", (V, 5), path, allow_nan=False) if "dist" in d else None
-    size = float_array(d, "image_size", (V, 2), path) if "image_size" in d else None
-    names = d.get("camera_names")
-    if names is not None and names.shape != (V,):
-        raise InputError(f"{path}: key 'camera_names': expected shape ({V},), got {names.shape}")
-    units = get_str(d, "units", path)
-    if units is None:
-        raise InputError(f"{path}: missing key 'units' (unit of t and joints3d_gt: 'mm' or 'm')")
-    if units not in UNIT_SCALE_TO_MM:
-        raise InputError(
-            f"{path}: key 'units': expected one of {', '.join(map(repr, UNIT_SCALE_TO_MM))}, got '{units}'"
-        )
-    try:
-        rig = Rig.from_arrays(K, R, t, dist, size, names, units)
-    except InputError as e:
-        raise InputError(f"{path}: {e}") from None
+    rig = rig_from_arrays(d, path, V)
+    units = rig.units
     sk = resolve_skeleton(get_str(d, "skeleton", path), d.get("joint_names"), source=str(path))
     if sk.n_joints != J:
         raise InputError(f"{path}: key 'keypoints2d': skeleton '{sk.name}' has {sk.n_joints} joints, got J = {J}")

@@ -21,9 +21,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..cameras import UNIT_SCALE_TO_MM, Rig, unit_scale
+from ..cameras import Rig, unit_scale
 from ..errors import InputError
 from ..io.formats import skeleton_entry
+from ..io.rigarrays import rig_from_arrays
 from ..io.store import get_json, get_str, read_arrays, write_arrays
 from ..io.store import provenance as make_provenance
 from ..skeleton import Skeleton, resolve_skeleton
@@ -186,21 +187,8 @@ def read_heatmaps(path) -> HeatmapData:
         feats = fe.astype(np.float32)
         if not np.all(np.isfinite(feats)):
             raise InputError(f"{where}key 'features': contains NaN or infinite values")
-    K = float_array(d, "K", (None, 3, 3), path, allow_nan=False)
-    if K.shape[0] != V:
-        raise InputError(f"{where}key 'K': {K.shape[0]} cameras but heatmaps have V = {V} views")
-    R = float_array(d, "R", (V, 3, 3), path, allow_nan=False)
-    t = float_array(d, "t", (V, 3), path, allow_nan=False)
-    dist = float_array(d, "dist", (V, 5), path, allow_nan=False) if "dist" in d else None
-    size = float_array(d, "image_size", (V, 2), path) if "image_size" in d else None
-    names = d.get("camera_names")
-    units = get_str(d, "units", path)
-    if units is None or units not in UNIT_SCALE_TO_MM:
-        raise InputError(f"{where}key 'units': expected 'mm' or 'm', got {units!r}")
-    try:
-        rig = Rig.from_arrays(K, R, t, dist, size, names, units)
-    except InputError as e:
-        raise InputError(f"{where}{e}") from None
+    rig = rig_from_arrays(d, path, V, what="heatmaps")
+    units = rig.units
     sk = resolve_skeleton(get_str(d, "skeleton", path), d.get("joint_names"), source=str(path))
     if sk.n_joints != J:
         raise InputError(f"{where}key 'heatmaps': skeleton '{sk.name}' has {sk.n_joints} joints, got J = {J}")
