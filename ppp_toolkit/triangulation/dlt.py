@@ -135,6 +135,11 @@ def values_to_planes(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.transpose(a, (1, 2, 0))).reshape(V, J * F)
 
 
+def joints_to_planes(X: np.ndarray) -> np.ndarray:
+    """Joints ``(F, J, 3)`` -> joint planes ``(3, J*F)`` (joint-major, as :func:`pixels_to_planes`)."""
+    return np.ascontiguousarray(np.asarray(X).transpose(2, 1, 0)).reshape(3, -1)
+
+
 def planes_to_joints(X: np.ndarray, F: int) -> np.ndarray:
     """Joint planes ``(3, N)`` (or ``(3, J, F)``) -> ``(F, J, 3)``."""
     return np.ascontiguousarray(X.reshape(3, -1, F).transpose(2, 1, 0))

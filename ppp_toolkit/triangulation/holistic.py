@@ -224,6 +224,20 @@ def yaw_rotations(X: np.ndarray, skeleton: Skeleton) -> tuple[np.ndarray, np.nda
     return c, s, own
 
 
+def yaw_rotate(Z: np.ndarray, c: np.ndarray, s: np.ndarray, inverse: bool = False) -> np.ndarray:
+    """Each frame's yaw ``R_f`` applied to planes ``(3, ..., Fb)`` (frames on the last axis):
+    world -> canonical ``R_f Y`` (``inverse``: canonical -> world ``R_fᵀ Z``)."""
+    out = np.empty_like(Z)
+    if inverse:
+        out[0] = c * Z[0] - s * Z[1]
+        out[1] = s * Z[0] + c * Z[1]
+    else:
+        out[0] = c * Z[0] + s * Z[1]
+        out[1] = c * Z[1] - s * Z[0]
+    out[2] = Z[2]
+    return out
+
+
 def up_alignment(up) -> np.ndarray:
     """A rotation ``R_up (3, 3)`` whose third row is ``up`` (identity for ``up = +z``)."""
     u = np.asarray(up, float)
@@ -444,20 +458,11 @@ def ht_block(
     rhs = (cm["q"][:, :, None] if q is None else q) - mz[6:9]
     if model.rooting == "at" and Zroot is not None:
         rhs = rhs + np.einsum("kja,af->kjf", cm["Proot"], Zroot)
-    z0 = None
-    if x0 is not None:
-        z0 = np.empty_like(x0)
-        z0[0] = c * x0[0] + s * x0[1]
-        z0[1] = c * x0[1] - s * x0[0]
-        z0[2] = x0[2]
+    z0 = None if x0 is None else yaw_rotate(x0, c, s)
     Z = solve_system(
         mz[:6], rhs, cm["P"], z0, tol=tol, max_iter=max_iter, stats=stats, fixed_iterations=fixed_iterations
     )
-    Y = np.empty_like(Z)
-    Y[0] = c * Z[0] - s * Z[1]
-    Y[1] = s * Z[0] + c * Z[1]
-    Y[2] = Z[2]
-    return Y
+    return yaw_rotate(Z, c, s, inverse=True)
 
 
 # ---------------------------------------------------------------------- reference

@@ -646,7 +646,7 @@ def reprojection_errors(poses, preds, where, chunk: int = 8192, keypoints2d=None
         c1 = min(F, c0 + chunk)
         kp = np.asarray((preds.keypoints2d if keypoints2d is None else keypoints2d)[c0:c1], float)
         x, y, _, _, _, _ = block_points(kp, None, cams, lt=True)
-        X = np.ascontiguousarray(poses[c0:c1].transpose(2, 1, 0)).reshape(3, -1)
+        X = _dlt.joints_to_planes(poses[c0:c1])
         e = pixel_errors(X, x, y, cams).reshape(V, J, c1 - c0).transpose(2, 0, 1)
         e = np.where(where[c0:c1], e, np.nan)
         ok = np.isfinite(e)

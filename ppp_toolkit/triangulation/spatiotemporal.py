@@ -129,19 +129,6 @@ def _dct_eigs(n: int, order: int) -> np.ndarray:
     return (2.0 * np.sin(np.pi * m / (2.0 * n))) ** (2 * order)
 
 
-def _rot(Z, c, s, inverse=False):
-    """Per-frame yaw of planes ``(3, J, n)``: world -> canonical (``inverse``: back)."""
-    out = np.empty_like(Z)
-    if inverse:
-        out[0] = c * Z[0] - s * Z[1]
-        out[1] = s * Z[0] + c * Z[1]
-    else:
-        out[0] = c * Z[0] + s * Z[1]
-        out[1] = c * Z[1] - s * Z[0]
-    out[2] = Z[2]
-    return out
-
-
 def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200):
     """Solve one window's system in the canonical frames, frames on the last axis.
 
@@ -179,7 +166,7 @@ def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200):
         out = np.einsum("abjf,bjf->ajf", A33, p)
         out += (Pp @ p.reshape(N, n)).reshape(3, J, n)
         if mu > 0:
-            out += mu * _rot(temporal_op(_rot(p, c, s, inverse=True), order), c, s)
+            out += mu * _ht.yaw_rotate(temporal_op(_ht.yaw_rotate(p, c, s, inverse=True), order), c, s)
         return out
 
     dbar = max(float(np.trace(M0)) / N, 1e-300)
@@ -231,6 +218,25 @@ def _planes(kp, conf, st: _Setup):
     return x, y, valid & usable[None], c2, coef
 
 
+def _fixed_matrix(cm: dict, beta: float, CtC: np.ndarray) -> np.ndarray:
+    """The per-frame fixed matrix: the prior's ``P`` plus the bone term ``β kron(I3, CᵀC)``
+    (coordinate-major)."""
+    return cm["P"] + beta * np.kron(np.eye(3), CtC)
+
+
+def _curvature(c2, coef, st: _Setup) -> np.ndarray:
+    """The data term's curvature per joint coordinate, ``tr(A_j) / 3`` of every (joint, frame)
+    plane ``(J*n,)``, at the base weights ``c2``."""
+    m = _dlt.normal_planes_from_coef(coef, c2, st.cams.basis)
+    return (m[0] + m[3] + m[5]) / 3.0
+
+
+def _median_curvature(tr: np.ndarray) -> float:
+    """``d̄``: the median curvature of the weighted joints (1 when none)."""
+    pos = tr[tr > 0]
+    return float(np.median(pos)) if pos.size else 1.0
+
+
 @functools.lru_cache(maxsize=16)
 def _yaw_filter(cutoff_hz: float, fps: float):
     from scipy.signal import butter
@@ -252,27 +258,13 @@ def _smooth_yaw(c, s, fps: float, cutoff_hz: float):
     return np.cos(th), np.sin(th)
 
 
-def _to_planes(Y):
-    """``(n, J, 3)`` -> joint planes ``(3, J*n)`` (joint-major, as the DLT planes)."""
-    n, J, _ = Y.shape
-    return np.ascontiguousarray(Y.transpose(2, 1, 0)).reshape(3, J * n)
-
-
-def _bone_matrix(skeleton):
-    B = skeleton.bones
-    C = np.zeros((len(B), skeleton.n_joints))
-    C[np.arange(len(B)), B[:, 1]] = 1.0
-    C[np.arange(len(B)), B[:, 0]] = -1.0
-    return C
-
-
-def _depth_weights(Y, x, y, valid, st: _Setup):
+def _depth_weights(Y, valid, st: _Setup):
     """The angle normalisation's ``(z̄/z)²`` of every row at the current joints (as AT's)."""
     from .backends.numpy import depth_factor
 
     if st.plan.normalization != "angle":
         return 1.0
-    return depth_factor(_to_planes(Y), st.cams, valid)
+    return depth_factor(_dlt.joints_to_planes(Y), st.cams, valid)
 
 
 def refine(
@@ -324,7 +316,7 @@ def refine(
     F, J, _ = Y0.shape
     kap = kappa(cutoff_hz, fps, order)
     sk = model.skeleton
-    C = _bone_matrix(sk)
+    C = sk.C(1)  # bones x joints: +1 child, -1 parent (the hop-1 KCS matrix)
     CtC = C.T @ C
     cm = model._cm()
     Y = Y0.copy()
@@ -364,13 +356,11 @@ def refine(
         # the data curvature d̄ of this sequence (base weights; a subsample of its frames)
         step = max(1, (b - a) // 4096)
         sub = np.arange(a, b, step)
-        x, y, valid, c2, coef = _planes(kp[sub], conf[sub], st)
-        m = _dlt.normal_planes_from_coef(coef, c2, st.cams.basis)
-        tr = (m[0] + m[3] + m[5]) / 3.0
-        dbar = float(np.median(tr[tr > 0])) if np.any(tr > 0) else 1.0
+        _, _, _, c2, coef = _planes(kp[sub], conf[sub], st)
+        dbar = _median_curvature(_curvature(c2, coef, st))
         mu = kap * dbar
         beta = float(bone_weight) * dbar
-        Pp = cm["P"] + beta * np.kron(np.eye(3), CtC)
+        Pp = _fixed_matrix(cm, beta, CtC)
         core = window - 2 * overlap
         for _ in range(int(rounds)):
             L = np.nanmedian(np.linalg.norm(seg[:, sk.bones[:, 1]] - seg[:, sk.bones[:, 0]], axis=-1), axis=0)  # (B,)
@@ -411,8 +401,7 @@ def _online(seg, kp, conf, st, f0, lag, past, kap, bone_weight, C, CtC, cm, orde
     sk = st.model.skeleton
     n, J, _ = seg.shape
     planes = _planes(kp, conf, st)  # each frame's rows once (live: when the frame arrives)
-    tr = _dlt.normal_planes_from_coef(planes[4], planes[3], st.cams.basis)
-    tr = ((tr[0] + tr[3] + tr[5]) / 3.0).reshape(J, n)
+    tr = _curvature(planes[3], planes[4], st).reshape(J, n)
     cur = seg.copy()  # the running estimates (the fixed-lag smoother's iterate)
     out = seg.copy()
     lat = []
@@ -420,10 +409,9 @@ def _online(seg, kp, conf, st, f0, lag, past, kap, bone_weight, C, CtC, cm, orde
         t0 = time.perf_counter()
         w0, w1 = max(0, t - past), min(n, t + lag + 1)
         Yw = cur[w0:w1]
-        tw = tr[:, w0:w1]
-        dbar = float(np.median(tw[tw > 0])) if np.any(tw > 0) else 1.0
+        dbar = _median_curvature(tr[:, w0:w1])
         beta = float(bone_weight) * dbar
-        Pp = cm["P"] + beta * np.kron(np.eye(3), CtC)
+        Pp = _fixed_matrix(cm, beta, CtC)
         L = np.nanmedian(np.linalg.norm(Yw[:, sk.bones[:, 1]] - Yw[:, sk.bones[:, 0]], axis=-1), axis=0)
         cs, sn = _smooth_yaw(*_ht.yaw_rotations(Yw, sk)[:2], fps=fps, cutoff_hz=cutoff_hz)
         Zw, steps = _solve_span(Yw, None, None, st, f0 + w0, L, C, Pp, kap * dbar, beta, order, robust, scale,
@@ -459,8 +447,8 @@ def _solve_span(
     n, J, _ = Yw.shape
     cams = st.cams
     x, y, valid, c2, coef = _planes(kp, conf, st) if planes is None else planes
-    X = _to_planes(Yw)
-    base = c2 * _depth_weights(Yw, x, y, valid, st)
+    X = _dlt.joints_to_planes(Yw)
+    base = c2 * _depth_weights(Yw, valid, st)
     if robust:
         rx, ry, _ = _dlt.residual_planes(X, x, y, cams.R, cams.t)
         om = irls_weights(rx, ry, scale, kernel)
@@ -476,8 +464,10 @@ def _solve_span(
     with np.errstate(all="ignore"):
         u = bones / np.linalg.norm(bones, axis=-1, keepdims=True)
     u = np.where(np.isfinite(u), u, 0.0)
-    target = _rot(np.ascontiguousarray((u * L[None, :, None]).transpose(2, 1, 0)), cs, sn)  # (3, B, n) canonical
+    target = _ht.yaw_rotate(
+        np.ascontiguousarray((u * L[None, :, None]).transpose(2, 1, 0)), cs, sn
+    )  # (3, B, n) canonical
     rhs = q3 - mz[6:9] + beta * np.einsum("bj,abn->ajn", C, target)
-    Z0 = _rot(np.ascontiguousarray(Yw.transpose(2, 1, 0)), cs, sn)
+    Z0 = _ht.yaw_rotate(np.ascontiguousarray(Yw.transpose(2, 1, 0)), cs, sn)
     Z, steps = solve_window(mz[:6], rhs, Pp, mu, order, cs, sn, Z0, tol=tol, max_iter=max_iter)
-    return _rot(Z, cs, sn, inverse=True).transpose(2, 1, 0), steps
+    return _ht.yaw_rotate(Z, cs, sn, inverse=True).transpose(2, 1, 0), steps
