@@ -424,10 +424,7 @@ def _temporal_stage(preds, kp, conf, cfg, plan, out, seq_id, min_views, robust, 
     where = np.isfinite(kp[..., 0] + kp[..., 1])
     if plan.spec.uses_confidence:
         where &= conf > 0
-    out.reproj[:], _ = reprojection_errors(out.poses, preds, where, keypoints2d=kp)
-    ok = np.isfinite(out.reproj)
-    out.esum[0] = np.where(ok, out.reproj, 0.0).sum(axis=(0, 2))
-    out.esum[1] = ok.sum(axis=(0, 2))
+    out.reproj[:], _ = reprojection_errors(out.poses, preds, where, keypoints2d=kp, esum_out=out.esum)
     return {**opts, **info, "seconds": time.perf_counter() - t0}
 
 
@@ -498,8 +495,6 @@ def _summary(out: Outputs, preds, method, seconds, backend, backend_name, n_thre
     V = esum.shape[1]
     sk = preds.skeleton
     nan_joint = np.isnan(poses[..., 0])  # a joint's coordinates are NaN together
-    with np.errstate(all="ignore"):
-        per_cam = esum[0] / esum[1]
     return {
         "method": method,
         "frames": F,
@@ -508,8 +503,7 @@ def _summary(out: Outputs, preds, method, seconds, backend, backend_name, n_thre
         "filled_joints": int(filled.sum()),
         "filled_per_joint": {sk.joint_names[j]: int(filled[:, j].sum()) for j in range(J)},
         "nan_joints": int(nan_joint.sum()),
-        "mean_reproj_px": float(esum[0].sum() / esum[1].sum()) if esum[1].sum() > 0 else float("nan"),
-        "mean_reproj_px_per_camera": {preds.rig.cameras[v].name: float(per_cam[v]) for v in range(V)},
+        **reprojection_fields(esum, preds.rig.names),
         "seconds": seconds,
         "fps": F / seconds if seconds > 0 else float("inf"),
         "seconds_at": backend.t_at,
@@ -622,7 +616,20 @@ def _shape_summary(label, frames, adapted, mean, base, from_data, sk) -> dict:
     return out
 
 
-def reprojection_errors(poses, preds, where, chunk: int = 8192, keypoints2d=None) -> tuple[np.ndarray, dict]:
+def reprojection_fields(esum: np.ndarray, camera_names) -> dict:
+    """The summary's ``mean_reproj_px`` and ``mean_reproj_px_per_camera`` from the per-camera
+    sums and counts ``esum (2, V)`` of the finite reprojection errors."""
+    with np.errstate(all="ignore"):
+        per_cam = esum[0] / esum[1]
+    return {
+        "mean_reproj_px": float(esum[0].sum() / esum[1].sum()) if esum[1].sum() > 0 else float("nan"),
+        "mean_reproj_px_per_camera": {name: float(per_cam[v]) for v, name in enumerate(camera_names)},
+    }
+
+
+def reprojection_errors(
+    poses, preds, where, chunk: int = 8192, keypoints2d=None, esum_out=None
+) -> tuple[np.ndarray, dict]:
     """Reprojection errors of ``poses (F, J, 3)`` mm (the rig's world) against the detections of
     ``preds``, in ideal (undistorted) pixels as :func:`triangulate` reports them, at the points
     ``where (F, V, J)`` bool (NaN elsewhere and where a joint is NaN or behind a camera).
@@ -631,7 +638,8 @@ def reprojection_errors(poses, preds, where, chunk: int = 8192, keypoints2d=None
     points the triangulation used (``where = isfinite(result.reproj_error)``).  Returns
     ``reproj (F, V, J)`` px and the summary fields ``mean_reproj_px`` and
     ``mean_reproj_px_per_camera``.  ``keypoints2d (F, V, J, 2)``: the detections to use
-    instead of ``preds.keypoints2d`` (e.g. the pipeline's, with far-away points dropped).
+    instead of ``preds.keypoints2d`` (e.g. the pipeline's, with far-away points dropped);
+    ``esum_out (2, V)``: receives the per-camera sums and counts the fields come from.
     """
     from .backends.common import Cams
     from .backends.numpy import block_points, pixel_errors
@@ -641,7 +649,8 @@ def reprojection_errors(poses, preds, where, chunk: int = 8192, keypoints2d=None
     cams = Cams(preds.rig, np.eye(3))
     V = cams.V
     reproj = np.full((F, V, J), np.nan, np.float64)
-    esum = np.zeros((2, V))
+    esum = np.zeros((2, V)) if esum_out is None else esum_out
+    esum[:] = 0.0
     for c0 in range(0, F, chunk):
         c1 = min(F, c0 + chunk)
         kp = np.asarray((preds.keypoints2d if keypoints2d is None else keypoints2d)[c0:c1], float)
@@ -653,10 +662,4 @@ def reprojection_errors(poses, preds, where, chunk: int = 8192, keypoints2d=None
         esum[0] += np.where(ok, e, 0.0).sum(axis=(0, 2))
         esum[1] += ok.sum(axis=(0, 2))
         reproj[c0:c1] = e
-    with np.errstate(all="ignore"):
-        per_cam = esum[0] / esum[1]
-    fields = {
-        "mean_reproj_px": float(esum[0].sum() / esum[1].sum()) if esum[1].sum() > 0 else float("nan"),
-        "mean_reproj_px_per_camera": {cams.cameras[v].name: float(per_cam[v]) for v in range(V)},
-    }
-    return reproj, fields
+    return reproj, reprojection_fields(esum, [c.name for c in cams.cameras])
