@@ -406,24 +406,30 @@ def read_openpose_people(dirs, n_keypoints: int, min_confidence: float = 0.0, st
 
 
 # ============================================================================ top level
-def read_openpose(
-    dirs,
-    rig: Rig | str | Path,
-    keypoints: str | Path | KeypointLayout = "body25b",
-    skeleton: str = "h36m17",
-    min_confidence: float = 0.0,
-    fps: float = 30.0,
-    params: PersonSelectionParams | None = None,
-) -> tuple[Predictions, dict]:
-    """Read one OpenPose JSON folder per camera into :class:`Predictions`.
+@dataclass
+class PeopleFolders:
+    """What :func:`read_people_folders` read: the rig (and its file), the layout and target
+    skeleton, ``people (F, V, P, K, 2)`` px, ``scores (F, V, P, K)``, ``n_people (F, V)``,
+    ``frames (F,)``, the frame rule, files read, the camera folders and reading stats."""
 
-    ``rig``: a :class:`Rig` or a calibration file (``.toml`` anipose/Pose2Sim, ``.json``
-    Human3.6M); its cameras are matched to ``dirs`` in order.  ``keypoints``: the detector
-    layout (built-in name or JSON file).  ``skeleton``: a target of the layout (``h36m17``)
-    or ``native`` (the detector's own joints).  ``min_confidence``: scores below become NaN
-    with confidence 0.  Returns the predictions ``(F, V, J, 2)`` px and an info dict (frames,
-    rule, people selection counts).
-    """
+    rig: Rig
+    rig_path: Path | None
+    layout: "KeypointLayout"
+    skeleton: Skeleton
+    people: np.ndarray
+    scores: np.ndarray
+    n_people: np.ndarray
+    frames: np.ndarray
+    rule: str
+    n_files: int
+    cam_dirs: list
+    stats: dict
+
+
+def read_people_folders(dirs, rig, keypoints, skeleton, min_confidence, fps) -> PeopleFolders:
+    """The steps every reader of OpenPose folders shares: options checked, the calibration
+    (any supported format) with one camera per folder, the layout, every person of every
+    file (:func:`read_openpose_people`); at least one person somewhere."""
     if not (0.0 <= float(min_confidence) <= 1.0):
         raise InputError(f"--min-confidence must lie in [0, 1], got {min_confidence}")
     if not (float(fps) > 0):
@@ -453,6 +459,32 @@ def read_openpose(
             f"{', '.join(str(d) for d in cam_dirs)}: no person in any of the {n_files} OpenPose JSON files "
             "(every 'people' list is empty); nothing to read"
         )
+    return PeopleFolders(rig, rig_path, layout, sk, people, scores, n_people, frames, rule, n_files, cam_dirs, stats)
+
+
+def read_openpose(
+    dirs,
+    rig: Rig | str | Path,
+    keypoints: str | Path | KeypointLayout = "body25b",
+    skeleton: str = "h36m17",
+    min_confidence: float = 0.0,
+    fps: float = 30.0,
+    params: PersonSelectionParams | None = None,
+) -> tuple[Predictions, dict]:
+    """Read one OpenPose JSON folder per camera into :class:`Predictions`.
+
+    ``rig``: a :class:`Rig` or a calibration file (``.toml`` anipose/Pose2Sim, ``.json``
+    Human3.6M); its cameras are matched to ``dirs`` in order.  ``keypoints``: the detector
+    layout (built-in name or JSON file).  ``skeleton``: a target of the layout (``h36m17``)
+    or ``native`` (the detector's own joints).  ``min_confidence``: scores below become NaN
+    with confidence 0.  Returns the predictions ``(F, V, J, 2)`` px and an info dict (frames,
+    rule, people selection counts).
+    """
+    r = read_people_folders(dirs, rig, keypoints, skeleton, min_confidence, fps)
+    rig, rig_path, layout, sk, stats = r.rig, r.rig_path, r.layout, r.skeleton, r.stats
+    people, scores, n_people, frames, rule, n_files, cam_dirs = (
+        r.people, r.scores, r.n_people, r.frames, r.rule, r.n_files, r.cam_dirs
+    )  # fmt: skip
     choice, sel = select_people(people, scores, n_people, rig, params)
     F, V, P, K, _ = people.shape
     fi = np.arange(F)[:, None]

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cameras import Rig, unit_scale
+from ..cameras import unit_scale
 from ..errors import InputError
 from ..people import PeoplePredictions
 from ..skeleton import resolve_skeleton
@@ -134,33 +134,22 @@ def read_people(path) -> PeoplePredictions:
 def read_openpose_multi(dirs, rig, keypoints="body25b", skeleton="h36m17", min_confidence=0.0, fps=30.0):
     """OpenPose JSON folders (one per camera, any number of people per file) -> :class:`PeoplePredictions`
     (every person of every view kept, mapped onto ``skeleton`` point by point)."""
-    from .openpose import check_distinct_dirs, expand_camera_dirs, load_layout, read_openpose_people
-    from .rigfiles import read_any_rig
+    from .openpose import read_people_folders
 
-    rig_path = None
-    if not isinstance(rig, Rig):
-        rig_path = Path(rig)
-        rig = read_any_rig(rig_path)[0]
-    layout = load_layout(keypoints)
-    cam_dirs = expand_camera_dirs(dirs)
-    check_distinct_dirs(cam_dirs)
-    if len(cam_dirs) != len(rig):
-        raise InputError(
-            f"{rig_path or 'rig'}: the calibration has {len(rig)} cameras but {len(cam_dirs)} JSON folders were given"
-        )
-    stats: dict = {}
-    people, scores, n_people, frames, rule, n_files, cam_dirs = read_openpose_people(
-        cam_dirs, layout.n_keypoints, min_confidence, stats
-    )
-    if not n_people.any():
-        raise InputError(f"{', '.join(str(x) for x in cam_dirs)}: no person in any OpenPose JSON file; nothing to read")
-    kp, conf = layout.map(people, scores, skeleton)
-    sk = layout.skeleton(skeleton)
-    meta = {"source": "openpose-json", "layout": layout.name, "frame_rule": rule, "files_read": int(n_files)}
-    if stats.get("confidence_clipped"):
-        meta["confidence_clipped"] = stats["confidence_clipped"]
+    r = read_people_folders(dirs, rig, keypoints, skeleton, min_confidence, fps)
+    kp, conf = r.layout.map(r.people, r.scores, skeleton)
+    meta = {"source": "openpose-json", "layout": r.layout.name, "frame_rule": r.rule, "files_read": int(r.n_files)}
+    if r.stats.get("confidence_clipped"):
+        meta["confidence_clipped"] = r.stats["confidence_clipped"]
     prov = make_provenance(
-        inputs=[*cam_dirs, *([rig_path] if rig_path else [])],
-        params={"keypoints": layout.name, "skeleton": sk.name, "min_confidence": float(min_confidence), "fps": fps},
+        inputs=[*r.cam_dirs, *([r.rig_path] if r.rig_path else [])],
+        params={
+            "keypoints": r.layout.name,
+            "skeleton": r.skeleton.name,
+            "min_confidence": float(min_confidence),
+            "fps": fps,
+        },
     )
-    return PeoplePredictions(kp, conf, rig, sk, fps=float(fps), frame_index=frames, meta=meta, provenance=prov)
+    return PeoplePredictions(
+        kp, conf, r.rig, r.skeleton, fps=float(fps), frame_index=r.frames, meta=meta, provenance=prov
+    )
