@@ -132,7 +132,7 @@ def reconstruct_people(
     )
     res = triangulate(preds, prior=prior, config=config, **options)
     t3 = time.perf_counter()
-    info = _summary(people, gf, tid, res, groups, tracks, (t1 - t0, t2 - t1, t3 - t2))
+    info = _summary(people, gf, fi, tid, res, groups, (t1 - t0, t2 - t1, t3 - t2))
     info["short_track_groups"] = short
     extra = {
         "person": tid.astype(np.int32),
@@ -145,7 +145,8 @@ def reconstruct_people(
     return poses, res, info
 
 
-def _summary(people, gf, tid, res, groups, tracks, seconds) -> dict:
+def _summary(people, gf, fi, tid, res, groups, seconds) -> dict:
+    """``gf (R,)`` the rows' frames (positions), ``fi (R,)`` their frame_index, ``tid (R,)`` track ids."""
     F = people.n_frames
     per_frame = np.bincount(gf, minlength=F)
     per_track = []
@@ -156,8 +157,8 @@ def _summary(people, gf, tid, res, groups, tracks, seconds) -> dict:
             {
                 "person": int(k),
                 "frames": int(m.sum()),
-                "first_frame": int(np.min(res_frame(people, gf[m]))),
-                "last_frame": int(np.max(res_frame(people, gf[m]))),
+                "first_frame": int(fi[m].min()),
+                "last_frame": int(fi[m].max()),
                 "mean_views": float(np.mean(res.n_views[m])),
                 "mean_reproj_px": float(np.nanmean(e)) if np.isfinite(e).any() else float("nan"),
             }
@@ -175,7 +176,3 @@ def _summary(people, gf, tid, res, groups, tracks, seconds) -> dict:
         "seconds": {"association": seconds[0], "tracking": seconds[1], "triangulation": seconds[2]},
         "fps": F / total if total > 0 else float("inf"),
     }
-
-
-def res_frame(people, frames):
-    return people.frame_index[frames] if people.frame_index is not None else frames
