@@ -48,5 +48,6 @@ def demo(
     console.print(
         "PPP is GT-referenced (bones within R of the true length and every joint angle inside the "
         "prior's occupancy). Synthetic data: a smoke test of the pipeline, not a benchmark; "
-        "see reports/ for real-data numbers."
+        "see reports/ for real-data numbers (the spatio-temporal method sht is measured on real motion "
+        "in reports/sht.md: these synthetic frames are not physical motion)."
     )

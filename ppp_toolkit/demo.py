@@ -89,12 +89,18 @@ def sample_poses(
 
 #: the method rows of the demo comparison: (label, method, robust)
 def demo_methods() -> tuple:
-    """``(label, method, robust)`` rows of the demo, from the method registry: every method
-    with its defaults, plus the robust variant of a method whose default is not robust."""
+    """``(label, method, robust)`` rows of the demo, from the method registry: every per-frame
+    method with its defaults, plus the robust variant of a method whose default is not robust.
+    Methods with a temporal stage (``sht``) are left out: :func:`sample_poses` is not physical
+    motion (its bone lengths change from frame to frame and its shape moves at every frame),
+    so a method that assumes constant bones and smooth trajectories would be measured on
+    what it is not for (reports/sht.md has its numbers on real motion)."""
     from .triangulation.methods import REGISTRY
 
     rows = []
     for m in REGISTRY.values():
+        if "temporal" in m.stages:
+            continue
         if m.robust_default:
             rows.append((f"{m.name.upper()} (default)", m.name, None))
             continue
