@@ -262,3 +262,43 @@ def parse_float_list(s: str | None, what: str) -> list[float] | None:
         return [float(x) for x in s.split(",") if x.strip() != ""]
     except ValueError:
         die(f"{what}: expected comma-separated numbers like 1,2.5, got '{s}'", 2)
+
+
+# --engine / --scheduler / --workers: where the tasks of a long command run (ppp_toolkit/engine.py); one
+# definition each, so every command that has them says the same.  A command passes the three values to
+# :func:`engine_from_options` (or the library's engine= / scheduler= / workers= arguments).
+EngineOption = Annotated[
+    choices("Engine", ("local", "dask")),
+    typer.Option(
+        "--engine",
+        help="Where the chunk / file tasks run: local (this process, default) or dask (a Dask cluster: --scheduler, "
+        "else a LocalCluster of --workers processes; needs the [dask] extra). The output is the same.",
+    ),
+]
+SchedulerOption = Annotated[
+    Optional[str],
+    typer.Option(
+        "--scheduler",
+        help="--engine dask: address of a running Dask scheduler (e.g. tcp://host:8786; workers must see the same "
+        "files). Default: a LocalCluster on this machine.",
+    ),
+]
+WorkersOption = Annotated[
+    Optional[int],
+    typer.Option(
+        "--workers",
+        min=1,
+        help="--engine dask: worker processes of the LocalCluster (default: one per core); with --scheduler, "
+        "wait until this many workers are connected.",
+    ),
+]
+#: the library's parameter names -> the flags (for guard(flags=...)); engine messages start with these names
+ENGINE_FLAGS = {"engine": "--engine", "scheduler": "--scheduler", "workers": "--workers"}
+
+
+def engine_from_options(engine, scheduler: str | None = None, workers: int | None = None):
+    """The :class:`ppp_toolkit.engine.Engine` of a command's ``--engine/--scheduler/--workers``
+    (use it as a context manager so that a LocalCluster started for the run is closed)."""
+    from ppp_toolkit.engine import get_engine
+
+    return get_engine(getattr(engine, "value", engine) or "local", scheduler=scheduler, workers=workers)
