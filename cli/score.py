@@ -47,7 +47,12 @@ def flags(names: dict[str, str]):
 
 
 def score(
-    pred3d: Annotated[Path, typer.Argument(help="Predicted 3D poses file (.npz/.h5), e.g. from `ppp triangulate`.")],
+    pred3d: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Predicted 3D poses file (.npz/.h5), e.g. from `ppp triangulate`; with --out-dir several (files, folders, glob patterns), each scored against the same --gt."
+        ),
+    ],
     gt: Annotated[
         Optional[Path],
         typer.Option(
@@ -99,6 +104,17 @@ def score(
             "--match-distance", min=1e-9, help="Several people: no match beyond this MPJPE in mm (people file --gt)."
         ),
     ] = 500.0,
+    out_dir: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--out-dir",
+            help="Many predictions at once (the leaderboard case): DIR/<name>.json per input and the combined report DIR/combined.json / .csv (data_specs/combined-report.md); a failing input does not stop the others.",
+        ),
+    ] = None,
+    frames_csv: Annotated[
+        bool,
+        typer.Option("--frames-csv", help="With --out-dir: also write each input's per-frame table DIR/<name>.csv."),
+    ] = False,
 ):
     """Score 3D poses: MPJPE / PA / N-MPJPE / PCK / AUC, PPP@R (plausibility), PCP, and JDR of 2D predictions."""
     with guard(FLAGS), flags(FLAGS):
@@ -106,7 +122,9 @@ def score(
         from ppp_toolkit.metrics.params import Params
         from ppp_toolkit.metrics.workflow import score_files
 
-        check_input_files({"pred3d": pred3d, "gt": gt, "preds2d": preds2d, "prior": prior})
+        _check_mode(pred3d, out_dir, json_out, csv_out, frames_csv)
+        if out_dir is None:
+            check_input_files({"pred3d": pred3d[0], "gt": gt, "preds2d": preds2d, "prior": prior})
 
         params = Params(
             R=tuple(R) if R else (0.2,),
@@ -120,8 +138,20 @@ def score(
         )
         from ppp_toolkit.metrics.people import PeopleParams
 
+        if out_dir is not None:  # many inputs, one report each + the combined report (ppp_toolkit/batch.py)
+            _batch(
+                pred3d,
+                out_dir,
+                gt=gt,
+                preds2d=preds2d,
+                prior=prior,
+                params=params,
+                people_params=PeopleParams(max_distance_mm=match_distance, pcp_alpha=pcp_alpha),
+                frames_csv=frames_csv,
+            )
+            return
         res = score_files(
-            pred3d,
+            pred3d[0],
             gt=gt,
             preds2d=preds2d,
             prior=prior,
@@ -134,6 +164,82 @@ def score(
             print_people_report(res.report, json_out, csv_out)
         else:
             print_report(res.report, json_out, csv_out)
+
+
+def _check_mode(pred3d, out_dir, json_out, csv_out, frames_csv) -> None:
+    """One input (its report with --json / --csv) or many (``--out-dir``): the usage errors (exit 2)."""
+    from .common import die
+
+    if out_dir is not None:
+        for flag, v in (("--json", json_out), ("--csv", csv_out)):
+            if v is not None:
+                die(
+                    f"{flag} names one file: with --out-dir every input's report is DIR/<name>.json "
+                    "(--frames-csv adds DIR/<name>.csv)",
+                    2,
+                )
+        return
+    if frames_csv:
+        die("--frames-csv is for --out-dir; with one input write its per-frame table with --csv FILE", 2)
+    pattern = next((p for p in pred3d if any(c in str(p) for c in "*?[") and not p.exists()), None)
+    if pattern is not None:
+        die(f"{pattern}: a glob pattern stands for several inputs: give --out-dir DIR", 2)
+    if len(pred3d) > 1:
+        die(f"{len(pred3d)} poses files: give --out-dir DIR (one report per input and the combined report)", 2)
+
+
+def _batch(pred3d, out_dir, **kwargs) -> None:
+    """``--out-dir``: :func:`ppp_toolkit.batch.score_many`, a line per input, the combined table,
+    then exit 1 naming the failed inputs."""
+    from rich.markup import escape
+
+    from ppp_toolkit.batch import score_many
+
+    from .common import STATE, _render, die, err_console
+
+    def done(i, n, r):
+        if r.ok:
+            console.print(f"[{i + 1}/{n}] {r.input} -> {r.output} ({r.seconds:.1f} s)", highlight=False, markup=False)
+        else:
+            msg = _render(r.error or "", FLAGS, 1)[0]
+            msg = msg if msg.startswith(r.input) else f"{r.input}: {msg}"
+            err_console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
+
+    res = score_many(pred3d, out_dir, on_done=done, reraise=STATE["debug"], **kwargs)
+    print_combined(res)
+    if res.failed:
+        names = ", ".join(r.input for r in res.failed)
+        die(escape(f"{len(res.failed)} of {len(res.results)} input(s) failed, no report for them: {names}"), 1)
+
+
+def print_combined(res) -> None:
+    """One row per input with the headline fields (the combined report's order)."""
+    from functools import partial
+
+    from rich import box
+    from rich.markup import escape
+    from rich.table import Table
+
+    from ppp_toolkit.metrics.registry import find
+
+    Table = partial(Table, box=box.SIMPLE_HEAD, padding=(0, 1), pad_edge=False)  # noqa: N806
+
+    def short(f):
+        m = find(f)
+        return (m.short if m is not None and m.short and "@" not in f else None) or f
+
+    t = Table(title=f"ppp score -> {escape(str(res.out_dir))}/ ({len(res.succeeded)} of {len(res.results)} scored)")
+    t.add_column("input", no_wrap=True)
+    for f in res.headline:
+        t.add_column(short(f), justify="right", no_wrap=True)
+    for r in res.results:
+        if not r.ok:
+            t.add_row(escape(r.name), *(["failed"] if res.headline else []), style="red")
+            continue
+        ov = r.info["overall"]
+        t.add_row(escape(r.name), *[_fmt(ov.get(f), f) for f in res.headline])
+    console.print(t)
+    console.print(f"wrote combined report: {res.combined_json}, {res.combined_csv}", highlight=False, markup=False)
 
 
 # ----------------------------------------------------------------------------- printing

@@ -23,6 +23,7 @@ from .common import (
     announce_compile,
     choices,
     console,
+    die,
     err_console,
     guard,
     parse_float_list,
@@ -44,8 +45,16 @@ def triangulate(
         ),
     ],
     out: Annotated[
-        Path, typer.Option("--out", "-o", help="Output poses file: .npz or .h5 (or .trc / .c3d / .csv, see --format).")
-    ],
+        Optional[Path],
+        typer.Option("--out", "-o", help="Output poses file: .npz or .h5 (or .trc / .c3d / .csv, see --format)."),
+    ] = None,
+    out_dir: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--out-dir",
+            help="Many inputs at once (files, folders, glob patterns; README 'Many files at once'): one DIR/<name>.<format> per input (default format npz); a failing input does not stop the others.",
+        ),
+    ] = None,
     method: Annotated[MethodChoice, typer.Option("--method", help=METHOD_HELP + ".")] = "ht",
     prior: PriorOption = None,
     lambdas: Annotated[
@@ -191,6 +200,7 @@ def triangulate(
 ):
     """Triangulate multi-view 2D keypoints into 3D poses."""
     with guard(flags=FLAGS):
+        _check_mode(preds, out, out_dir, rig, videos)
         from ppp_toolkit.errors import InputError
         from ppp_toolkit.triangulation import TriangulationConfig
         from ppp_toolkit.up import parse_up
@@ -224,6 +234,26 @@ def triangulate(
             bone_weight=bone_weight,
             temporal_lag=lag,
         )
+        if out_dir is not None:  # many inputs, one output each (ppp_toolkit/batch.py)
+            _batch(
+                preds,
+                out_dir,
+                cfg,
+                people=people,
+                prior=prior,
+                rig=rig,
+                keypoints=keypoints,
+                skeleton=skeleton,
+                fps=fps,
+                source=source,
+                joint_map=joint_map,
+                smooth=smooth,
+                smooth_order=smooth_order,
+                units=units,
+                fmt=fmt,
+            )
+            return
+        assert out is not None  # _check_mode
         if videos:  # detect first (cli/detect.py), then triangulate the JSON folders it wrote
             from .detect import detect_for_triangulate
 
@@ -303,6 +333,103 @@ FLAGS = {
     "smooth": "--smooth",
     "method": "--method",
 }
+
+
+def _check_mode(preds, out, out_dir, rig, videos) -> None:
+    """One output file (``--out``) or one per input (``--out-dir``): the usage errors (exit 2)."""
+    from ppp_toolkit.batch import FILE_SUFFIXES
+
+    if out is not None and out_dir is not None:
+        die("--out and --out-dir exclude each other: --out writes one file, --out-dir one file per input", 2)
+    if out_dir is not None:
+        if videos:
+            die("--videos runs one recording: use --out, not --out-dir", 2)
+        return
+    if out is None:
+        die("missing option '--out' (one output file), or '--out-dir' (one file per input)", 2)
+    pattern = next((p for p in preds if any(c in str(p) for c in "*?[") and not p.exists()), None)
+    if pattern is not None:
+        die(f"{pattern}: a glob pattern stands for several inputs: give --out-dir DIR, not --out", 2)
+    if len(preds) > 1 and rig is None and all(p.is_file() and p.suffix.lower() in FILE_SUFFIXES for p in preds):
+        die(
+            f"{len(preds)} predictions files: give --out-dir DIR (one output per input), not --out "
+            "(several inputs with --out are one detector output per camera, with --rig)",
+            2,
+        )
+
+
+def _batch(preds, out_dir, cfg, **kwargs) -> None:
+    """``--out-dir``: run :func:`ppp_toolkit.batch.triangulate_many`, a line per input as it
+    finishes, the table, then exit 1 naming the failed inputs."""
+    from rich.markup import escape
+
+    from ppp_toolkit.batch import triangulate_many
+
+    from .common import STATE, _render
+
+    announce_compile(cfg.backend)
+
+    def done(i, n, r):
+        if r.ok:
+            x = r.info
+            px = x.get("mean_reproj_px")
+            what = (
+                f"{x['people']} person track(s)"
+                if x.get("kind") == "people"
+                else f"mean reprojection {'n/a' if px is None else f'{px:.2f} px'}"
+            )
+            console.print(
+                f"[{i + 1}/{n}] {r.input} -> {r.output}: {x['frames']} frames, {x['method']}, {what} ({r.seconds:.1f} s)",
+                highlight=False,
+                markup=False,
+            )
+        else:
+            msg = _render(r.error or "", FLAGS, 1)[0]
+            msg = msg if msg.startswith(r.input) else f"{r.input}: {msg}"
+            err_console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
+
+    res = triangulate_many(preds, out_dir, cfg, on_done=done, reraise=STATE["debug"], **kwargs)
+    _batch_summary(res)
+    for r in res.succeeded:
+        for w in r.info.get("warnings", []):
+            err_console.print(
+                f"[bold yellow]warning:[/] {escape(r.input)}: {escape(w)}", highlight=False, soft_wrap=True
+            )
+    if res.failed:
+        names = ", ".join(r.input for r in res.failed)
+        die(escape(f"{len(res.failed)} of {len(res.results)} input(s) failed, nothing written for them: {names}"), 1)
+
+
+def _batch_summary(res) -> None:
+    from functools import partial
+
+    from rich import box
+    from rich.markup import escape
+    from rich.table import Table
+
+    Table = partial(Table, box=box.SIMPLE_HEAD, padding=(0, 1), pad_edge=False)  # noqa: N806 (fits 80 columns)
+    t = Table(
+        title=f"ppp triangulate -> {escape(str(res.out_dir))}/ ({len(res.succeeded)} of {len(res.results)} written)"
+    )
+    t.add_column("input", no_wrap=True)
+    for c in ("frames", "views", "NaN frames", "filled", "reproj. px", "frames/s"):
+        t.add_column(c, justify="right", no_wrap=True)
+    for r in res.results:
+        x = r.info
+        if not r.ok:
+            t.add_row(escape(r.input), "failed", style="red")
+            continue
+        px = x.get("mean_reproj_px")
+        t.add_row(
+            escape(r.input),
+            str(x["frames"]),
+            str(x.get("views", "")),
+            str(x.get("nan_frames", "")),
+            str(x.get("filled_joints", "")),
+            "" if px is None else f"{px:.2f}",
+            f"{x['fps']:,.0f}" if "fps" in x else "",
+        )
+    console.print(t)
 
 
 def _announce(preds, cfg):
