@@ -248,8 +248,10 @@ def plan_outputs(
             q = seen[key]
             if same_file(p, q):
                 raise InputError(f"{p}: given twice (also as {q}); give each input once")
+            qname = q.name if q.is_dir() else q.stem
+            case = "" if qname == name else ", ignoring case"
             raise InputError(
-                f"{q} and {p}: both would write {out_dir / (name + suffix)} (same name '{name}'); "
+                f"{q} and {p}: both would write {out_dir / (qname + suffix)} (same name '{qname}'{case}); "
                 "rename one or run them into separate folders"
             )
         if key in reserved:
