@@ -76,6 +76,8 @@ def triangulate_file(
     fmt: str | None = None,
     progress=None,
     before_run=None,
+    chunk_frames: int | None = None,
+    engine=None,
 ) -> TriangulateRun:
     """Triangulate a predictions file (or one detector output per camera) into a poses file.
 
@@ -94,6 +96,15 @@ def triangulate_file(
         progress: ``progress(frames_done, frames_total)`` after each chunk.
         before_run: ``before_run(predictions, config)`` called once the inputs are read and
             checked, just before triangulating (the CLI announces a kernel compilation there).
+        chunk_frames: an ``.h5`` predictions file written to ``.h5`` / ``.trc`` / ``.csv`` with a
+            per-frame method and no ``smooth`` is **streamed** (:func:`stream_eligible`): read,
+            triangulated and written this many frames at a time (None =
+            :data:`ppp_toolkit.stream.DEFAULT_CHUNK_FRAMES`, rounded up to a multiple of the
+            config's ``chunk_frames``; 0 = read it whole), memory independent of its length,
+            results identical to the in-memory path; ``result``'s arrays are then None (they
+            are in the file) and ``result.stream`` says how it ran.
+        engine: where the chunks run (:func:`ppp_toolkit.engine.get_engine`: a name or an
+            engine; None = ``"local"``).
 
     Returns:
         :class:`TriangulateRun`.  The file is written atomically (nothing on error).
@@ -106,6 +117,18 @@ def triangulate_file(
     paths, out, fmt, units = _triangulation_io(inputs, out, rig, prior, fmt, units)
     if not (np.isfinite(fps) and fps > 0):
         raise InputError(f"fps: expected a frame rate > 0, got {fps:g}")
+    if int(smooth_order) != smooth_order or smooth_order < 1:
+        raise InputError(f"smooth_order: expected an integer >= 1, got {smooth_order}")
+    if stream_eligible(paths, fmt, cfg, smooth, chunk_frames, rig, source):
+        bundle = None
+        if cfg.spec.needs_prior:
+            from .priors.bundle import load_prior
+
+            bundle = load_prior(prior)
+        used = [*paths] + ([Path(bundle.path)] if bundle is not None and bundle.path else [])
+        return _triangulate_stream(
+            paths[0], out, cfg, bundle, fmt, units, chunk_frames, engine, progress, before_run, used
+        )
     p = load_predictions_any(
         paths, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps, source=source, joint_map=joint_map
     )
@@ -294,3 +317,232 @@ def triangulate_points(
             raise InputError(f"confidence: expected shape {(F, V, J)}, got {np.shape(confidence)}")
     preds = Predictions(keypoints2d=kp, confidence=conf, rig=rig, skeleton=sk, fps=fps)
     return triangulate(preds, method=method, prior=prior, config=config, **options)
+
+
+# ---------------------------------------------------------------------- streamed triangulation
+#: contexts of the streamed runs of this process (token -> StreamPlan), so that the local
+#: engine does not read the context file back; a worker process loads it from the file
+_STREAM_CONTEXTS: dict = {}
+
+
+def _stream_context(task: dict):
+    sp = _STREAM_CONTEXTS.get(task["token"])
+    if sp is None:
+        import pickle
+
+        with open(task["context"], "rb") as f:
+            sp = pickle.load(f)
+        _STREAM_CONTEXTS.clear()  # one run at a time per worker
+        _STREAM_CONTEXTS[task["token"]] = sp
+    return sp
+
+
+def triangulate_chunk(task: dict) -> dict:
+    """One task of a streamed ``ppp triangulate`` (a top-level, picklable function for
+    :func:`ppp_toolkit.engine.get_engine`'s ``map``): reads frames ``task["c0"]:task["c1"]``
+    of ``task["path"]`` (validated as :func:`~ppp_toolkit.io.formats.read_predictions` does),
+    triangulates them with the run's plan (``task["context"]``, written by
+    :func:`triangulate_file`) and returns the output rows and the chunk's counts
+    (:func:`ppp_toolkit.triangulation.pipeline.stream_chunk`)."""
+    from .stream import FrameSource, read_predictions_frames
+    from .triangulation.backends.common import one_blas_thread
+    from .triangulation.backends.numba import kernel_pool
+    from .triangulation.pipeline import stream_chunk
+
+    sp = _stream_context(task)
+    src = FrameSource(task["path"], "predictions")
+    c0, c1 = int(task["c0"]), int(task["c1"])
+    p = read_predictions_frames(src, slice(c0, c1))
+    with one_blas_thread(), kernel_pool(sp.cfg.backend, sp.cfg.threads) as (pool, n_threads):
+        r = stream_chunk(sp, p, c0, task.get("carry"), pool, n_threads)
+    r["threads"] = n_threads
+    r["labels"] = {"subject": p.subject, "action": p.action, "frame_index": p.frame_index}
+    return r
+
+
+def _sequence_counts(src, chunk: int):
+    """Two passes over the labels of a predictions / poses h5 file: the sorted sequence labels,
+    their frame counts, and the frames :func:`~ppp_toolkit.triangulation.calibrate.sample_frames`
+    takes (with their sequences), never holding more than one chunk of labels."""
+    from .sequences import ALL, sequence_labels
+    from .stream import label_chunks
+    from .triangulation.calibrate import SAMPLE_FRAMES
+
+    F = src.n_frames
+    if "subject" not in src.frame_keys and "action" not in src.frame_keys:
+        take = min(F, SAMPLE_FRAMES)
+        sub = (np.arange(take, dtype=np.int64) * F) // take
+        return [ALL], np.array([F], np.int64), sub, np.zeros(len(sub), np.int64)
+    tally: dict = {}
+    for a, b, subj, act in label_chunks(src, chunk):
+        lab = sequence_labels(subj, act, b - a)
+        assert lab is not None  # the file has a label key
+        names, cnt = np.unique(lab, return_counts=True)
+        for n_, c_ in zip(names.tolist(), cnt.tolist()):
+            tally[n_] = tally.get(n_, 0) + c_
+    labels = sorted(tally)
+    counts = np.array([tally[n_] for n_ in labels], np.int64)
+    take = np.minimum(counts, SAMPLE_FRAMES)
+    wanted = [np.zeros(c + 1, bool) for c in counts]  # occurrence ranks sampled, per sequence
+    for s, (c, t) in enumerate(zip(counts, take)):
+        wanted[s][(np.arange(t) * c) // t] = True
+    seen = np.zeros(len(labels), np.int64)
+    picks, pick_ids = [], []
+    lab_arr = np.asarray(labels)
+    for a, b, subj, act in label_chunks(src, chunk):
+        lab = sequence_labels(subj, act, b - a)
+        assert lab is not None
+        codes = np.searchsorted(lab_arr, lab)
+        for s in np.unique(codes):
+            idx = np.flatnonzero(codes == s)
+            rank = seen[s] + np.arange(len(idx))
+            keep = wanted[s][rank]
+            picks.append(a + idx[keep])
+            pick_ids.append(np.full(int(keep.sum()), s, np.int64))
+            seen[s] += len(idx)
+    sub = np.concatenate(picks) if picks else np.zeros(0, np.int64)
+    ids = np.concatenate(pick_ids) if pick_ids else np.zeros(0, np.int64)
+    order = np.argsort(sub, kind="stable")
+    return labels, counts, sub[order], ids[order]
+
+
+def _any_point(src, chunk: int, uses_confidence: bool) -> bool:
+    from .stream import read_predictions_frames
+
+    for a, b in _ranges(src.n_frames, chunk):
+        p = read_predictions_frames(src, slice(a, b))
+        with np.errstate(all="ignore"):
+            fin = np.isfinite(p.keypoints2d[..., 0] + p.keypoints2d[..., 1])
+        if uses_confidence:
+            fin &= p.confidence > 0
+        if fin.any():
+            return True
+    return False
+
+
+def _ranges(n, chunk, multiple=1):
+    from .stream import frame_ranges
+
+    return frame_ranges(n, chunk, multiple)
+
+
+def stream_eligible(
+    inputs, fmt: str, cfg: TriangulationConfig, smooth: float, chunk_frames, rig=None, source: str = "auto"
+) -> bool:
+    """Whether :func:`triangulate_file` streams: one ``.h5`` predictions file (no ``rig``), an
+    h5 / TRC / CSV output, a per-frame method (not ``sht``), no ``smooth`` and ``chunk_frames != 0``."""
+    from .stream import is_h5
+    from .triangulation.pipeline import streamable
+
+    paths = [Path(p) for p in (inputs if isinstance(inputs, (list, tuple)) else [inputs])]
+    if not (chunk_frames != 0 and len(paths) == 1 and rig is None and source in ("auto", "predictions")):
+        return False
+    if not (fmt in ("h5", "trc", "csv") and streamable(cfg) and not smooth and is_h5(paths[0])):
+        return False
+    from .io.store import array_names
+
+    return "keypoints2d" in array_names(paths[0])
+
+
+def _triangulate_stream(path, out, cfg, bundle, fmt, units, chunk_frames, engine, progress, before_run, used):
+    """The streamed :func:`triangulate_file` (see :func:`stream_eligible`)."""
+    import pickle
+    import shutil
+    import tempfile
+    import time
+    import uuid
+
+    from .io.export import PosesStreamWriter
+    from .io.store import _hash_in_background, provenance
+    from .stream import DEFAULT_CHUNK_FRAMES, FrameSource, check_chunk_frames, engine_for, read_predictions_frames
+    from .triangulation.pipeline import StreamTotals, prepare_stream
+
+    t0 = time.perf_counter()
+    path = Path(path)
+    chunk = check_chunk_frames(DEFAULT_CHUNK_FRAMES if chunk_frames is None else chunk_frames)
+    src = FrameSource(path, "predictions")
+    _hash_in_background(path, path.stat())
+    F = src.n_frames
+    head = read_predictions_frames(src, slice(0, 1))
+    rig, sk = head.rig, head.skeleton
+    V, J = head.keypoints2d.shape[1:3]
+    labels, counts, sub, sub_ids = _sequence_counts(src, chunk)
+    spec = cfg.spec
+    robust_auto = cfg.robust_on and isinstance(cfg.robust_scale, str)
+    if robust_auto or spec.needs_prior:
+        ps = read_predictions_frames(src, sub)
+        kps, confs = ps.keypoints2d, ps.confidence
+        with np.errstate(all="ignore"):
+            fin = np.isfinite(kps[..., 0] + kps[..., 1])
+        if spec.uses_confidence:
+            fin &= confs > 0
+        if not fin.any() and not _any_point(src, chunk, spec.uses_confidence):
+            from .errors import DataError
+
+            raise DataError(
+                "keypoints2d: no finite 2D point with positive confidence in any frame or view; nothing to triangulate"
+            )
+    else:
+        kps, confs = np.zeros((0, V, J, 2)), np.zeros((0, V, J))
+    if before_run is not None:
+        before_run(head, cfg)
+    sp = prepare_stream(rig, sk, F, labels, counts, sub, sub_ids, kps, confs, cfg, bundle)
+    del kps, confs
+    totals = StreamTotals(sp)
+    ranges = _ranges(F, chunk, cfg.chunk_frames)
+    token = uuid.uuid4().hex
+    tmpdir = Path(tempfile.mkdtemp(prefix=".ppp-stream-", dir=out.parent if out.parent.exists() else None))
+    n_threads = 1
+    try:
+        ctx = tmpdir / "context.pkl"
+        with open(ctx, "wb") as f:
+            pickle.dump(sp, f, protocol=pickle.HIGHEST_PROTOCOL)
+        _STREAM_CONTEXTS[token] = sp
+        tasks = [{"token": token, "context": str(ctx), "path": str(path), "c0": a, "c1": b} for a, b in ranges]
+        eng = engine_for(engine)
+        with PosesStreamWriter(out, fmt, F, sk, head.fps, units, spec.name, labels_from=src.frame_keys) as w:
+            for r in eng.map(triangulate_chunk, tasks):
+                if r["needs_carry"] and totals.last_yaw is not None:
+                    r = triangulate_chunk({**tasks[r["c0"] // ranges[0][1]], "carry": totals.last_yaw})
+                totals.add(r)
+                n_threads = r["threads"]
+                n = len(r["poses"])
+                w.rows(
+                    r["c0"],
+                    r["poses"],
+                    r["labels"],
+                    {
+                        "filled": r["filled"],
+                        "n_views": r["n_views"].astype("int16"),
+                        "reproj_error": r["reproj"].astype("float32"),
+                    },
+                )
+                if progress is not None:
+                    progress(r["c0"] + n, F)
+            seconds = time.perf_counter() - t0
+            summary = totals.summary(rig, sk, seconds, n_threads)
+            params = totals.params(rig)
+            meta = dict(params)
+            meta["smooth"] = {}
+            meta["summary"] = {k: v for k, v in summary.items() if k not in ("seconds_at", "seconds_ht")}
+            meta["per_joint"] = {
+                "filled": summary["filled_per_joint"],
+                "nan": {n_: int(c) for n_, c in zip(sk.joint_names, totals.nan_any_per_joint)},
+            }
+            meta["source"] = str(path)
+            stream_info = {
+                "engine": eng.describe(),
+                "chunk_frames": int(ranges[0][1] - ranges[0][0]),
+                "tasks": len(ranges),
+            }
+            prov = provenance(
+                inputs=used, params={**params, "smooth": {}, "config": cfg.to_dict(), "stream": stream_info}
+            )
+            w.finish(meta, prov)
+    finally:
+        _STREAM_CONTEXTS.pop(token, None)
+        shutil.rmtree(tmpdir, ignore_errors=True)
+    stream_info["gt_mpjpe_mm"] = totals.gt_sum / totals.gt_n if totals.gt_n else None
+    res = TriangulationResult(None, None, None, None, summary, params, stream_info)  # type: ignore[arg-type]
+    poses = Poses(np.zeros((0, J, 3)), sk, head.fps, meta=meta)
+    return TriangulateRun(res, head, poses, out, fmt, units, {})

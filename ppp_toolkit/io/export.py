@@ -104,20 +104,32 @@ def trc_text(
     if not fps > 0:
         raise InputError(f"poses fps must be > 0 for a TRC file, got {fps}")
     fi = _frame_index(poses)
-    rate = f"{fps:g}"
     start = int(fi[0]) if F else 0
-    lines = [
+    lines = _trc_header(name, fps, F, names, units, start)
+    rows = _trc_rows(X, fi, fps, precision)
+    return "\n".join(lines + rows) + "\n"
+
+
+def _trc_header(name, fps: float, F: int, names, units: str, start: int) -> list:
+    """The five header lines of a TRC file."""
+    rate = f"{fps:g}"
+    J = len(names)
+    return [
         f"PathFileType\t4\t(X/Y/Z)\t{name}",
         "\t".join(TRC_HEADER_KEYS),
         "\t".join([rate, rate, str(F), str(J), units, rate, str(start), str(F)]),
         "\t".join(["Frame#", "Time"] + [f"{n}\t\t" for n in names]),
         "\t".join(["", ""] + [f"{a}{j + 1}" for j in range(J) for a in "XYZ"]),
     ]
-    body = _fmt(X.reshape(F, 3 * J), precision)
+
+
+def _trc_rows(X: np.ndarray, fi: np.ndarray, fps: float, precision: int = 10) -> list:
+    """The data lines of frames ``X (n, J, 3)`` (file units, axes as written) with frame indices ``fi (n,)``."""
+    n, J, _ = X.shape
+    body = _fmt(X.reshape(n, 3 * J), precision)
     frames = (fi + 1).astype(str)
     times = np.char.mod("%.10g", fi / fps)
-    rows = ["\t".join([frames[i], times[i], *body[i]]) for i in range(F)]
-    return "\n".join(lines + rows) + "\n"
+    return ["\t".join([frames[i], times[i], *body[i]]) for i in range(n)]
 
 
 def write_trc(path, poses: Poses, units: str = "m", marker_names=None, precision: int = 10, y_up: bool = False) -> None:
@@ -211,19 +223,25 @@ def read_trc(path) -> TRCData:
 def csv_text(poses: Poses, units: str = "mm", method: str | None = None, precision: int = 10) -> str:
     """Tidy CSV: one row per (frame, joint): ``frame,time,joint,x,y,z,method,units`` (multi-person
     poses, with ``extra["person"]``: a ``person`` column after ``frame``)."""
-    import pandas as pd
-
     _check_units(units)
     X = np.asarray(poses.joints3d, dtype=float) * unit_scale("mm", units)
-    F, J, _ = X.shape
     fi = _frame_index(poses)
     fps = float(poses.fps)
     meth = method if method is not None else str(poses.meta.get("method", "")) if poses.meta else ""
+    person = (poses.extra or {}).get("person")
+    return _csv_rows(X, fi, fps, poses.skeleton.joint_names, meth, units, person, precision, header=True)
+
+
+def _csv_rows(X, fi, fps, joint_names, meth, units, person=None, precision: int = 10, header: bool = True) -> str:
+    """CSV lines of frames ``X (n, J, 3)`` (file units) with frame indices ``fi (n,)`` (and the header)."""
+    import pandas as pd
+
+    F, J, _ = X.shape
     df = pd.DataFrame(
         {
             "frame": np.repeat(fi, J),
             "time": np.repeat(fi / fps, J) if fps > 0 else np.nan,
-            "joint": np.tile(np.array(poses.skeleton.joint_names), F),
+            "joint": np.tile(np.array(joint_names), F),
             "x": X[..., 0].ravel(),
             "y": X[..., 1].ravel(),
             "z": X[..., 2].ravel(),
@@ -231,11 +249,10 @@ def csv_text(poses: Poses, units: str = "mm", method: str | None = None, precisi
             "units": units,
         }
     )
-    person = (poses.extra or {}).get("person")
     if person is not None:
         df.insert(1, "person", np.repeat(np.asarray(person, np.int64), J))
     buf = io.StringIO()
-    df.to_csv(buf, index=False, float_format=f"%.{precision}g", lineterminator="\n")
+    df.to_csv(buf, index=False, header=header, float_format=f"%.{precision}g", lineterminator="\n")
     return buf.getvalue()
 
 
@@ -353,3 +370,137 @@ def write_poses_as(
     else:
         write_csv(path, poses, units=units, method=method)
     return fmt
+
+
+# ============================================================================ streamed
+class PosesStreamWriter:
+    """A poses output written a frame range at a time, atomically (``with`` block: renamed into
+    place at the end, nothing on an error or ``Ctrl-C``): ``h5`` (a chunked poses file with the
+    keys of :func:`~ppp_toolkit.io.formats.write_poses`), ``trc`` or ``csv`` (the text
+    :func:`trc_text` / :func:`csv_text` would write, byte for byte).
+
+    ``rows(start, joints3d_mm, labels, extra)`` in frame order (``labels``: ``subject``,
+    ``action``, ``frame_index`` of the rows or None; ``extra``: per-frame arrays, h5 only),
+    then ``finish(meta, provenance)`` (h5: the ``meta`` / ``provenance`` keys).
+    """
+
+    def __init__(self, path, fmt: str, n_frames: int, skeleton, fps: float, units: str, method=None,
+                 labels_from=(), y_up: bool = False, marker_names=None):  # fmt: skip
+        from ..types import check_fps
+
+        _check_units(units)
+        if fmt not in ("h5", "trc", "csv"):
+            raise InputError(f"{path}: a streamed output is .h5, .trc or .csv, got format {fmt}")
+        if y_up and fmt != "trc":
+            raise InputError(f"{path}: --y-up applies to TRC files only (got format {fmt})")
+        check_fps({"fps": np.float64(fps)}, path)
+        self.path = Path(path)
+        self.fmt = fmt
+        self.F = int(n_frames)
+        self.sk = skeleton
+        self.fps = float(fps)
+        self.units = units
+        self.method = method
+        self.labels = [k for k in ("subject", "action", "frame_index") if k in labels_from]
+        self.y_up = y_up
+        self.names = list(marker_names) if marker_names is not None else list(skeleton.joint_names)
+        self.scale = unit_scale("mm", units)
+        self.done = 0
+        self._ctx = None
+        self._h5 = None
+        self._fh = None
+
+    def __enter__(self):
+        if self.fmt == "h5":
+            from ..stream import ChunkedH5Writer
+
+            self._h5 = ChunkedH5Writer(self.path)
+            self._h5.__enter__()
+            self._h5.create("joints3d", (self.F, self.sk.n_joints, 3), np.float64)
+            return self
+        if self.fmt == "trc" and not self.fps > 0:
+            raise InputError(f"poses fps must be > 0 for a TRC file, got {self.fps}")
+        from .atomic import atomic_path
+
+        self._ctx = atomic_path(self.path)
+        tmp = self._ctx.__enter__()
+        try:
+            self._fh = open(tmp, "w", newline="")
+        except BaseException as e:
+            self._ctx.__exit__(type(e), e, e.__traceback__)
+            raise
+        return self
+
+    def __exit__(self, et, ev, tb):
+        if self._h5 is not None:
+            return self._h5.__exit__(et, ev, tb)
+        try:
+            if self._fh is not None:
+                self._fh.close()
+        finally:
+            if self._ctx is not None:
+                self._ctx.__exit__(et, ev, tb)
+        return False
+
+    def rows(self, start: int, joints3d, labels=None, extra=None) -> None:
+        labels = labels or {}
+        X = np.asarray(joints3d, dtype=np.float64) * self.scale
+        n = len(X)
+        if start != self.done:
+            raise InputError(f"{self.path}: rows {start}-{start + n - 1} written out of order (next is {self.done})")
+        fi = labels.get("frame_index")
+        fi = np.arange(start, start + n, dtype=np.int64) if fi is None else np.asarray(fi, np.int64)
+        if self.fmt == "h5":
+            h = self._h5
+            from ..types import check_array
+
+            check_array(self.path, "joints3d", X, (None, self.sk.n_joints, 3))
+            h.write("joints3d", start, X)
+            for k in self.labels:
+                v = labels.get(k)
+                if v is None:
+                    continue
+                if k not in h.f:
+                    h.create(k, (self.F,), np.asarray(v).dtype)
+                h.write(k, start, v)
+            for k, v in (extra or {}).items():
+                v = np.asarray(v)
+                if k not in h.f:
+                    h.create(k, (self.F,) + v.shape[1:], v.dtype)
+                h.write(k, start, v)
+        elif self.fmt == "trc":
+            if start == 0:
+                lines = _trc_header(self.path.name, self.fps, self.F, self.names, self.units, int(fi[0]) if n else 0)
+                self._fh.write("\n".join(lines) + "\n")
+            Xw = X[..., ZUP_TO_YUP] if self.y_up else X
+            rows = _trc_rows(Xw, fi, self.fps)
+            if rows:
+                self._fh.write("\n".join(rows) + "\n")
+        else:
+            meth = self.method if self.method is not None else ""
+            self._fh.write(_csv_rows(X, fi, self.fps, self.names, meth, self.units, None, header=start == 0))
+        self.done = start + n
+
+    def finish(self, meta: dict | None = None, prov: dict | None = None) -> None:
+        if self.done != self.F:
+            raise InputError(f"{self.path}: {self.done} of {self.F} frames written")
+        if self.fmt == "trc" and self.F == 0:
+            self._fh.write("\n".join(_trc_header(self.path.name, self.fps, 0, self.names, self.units, 0)) + "\n")
+        if self.fmt == "csv" and self.F == 0:
+            self._fh.write(_csv_rows(np.zeros((0, len(self.names), 3)), np.zeros(0, np.int64), self.fps, self.names,
+                                     self.method or "", self.units))  # fmt: skip
+        if self.fmt != "h5":
+            return
+        from .formats import skeleton_entry
+        from .store import provenance as make_provenance
+
+        h = self._h5
+        meta = dict(meta or {})
+        if self.method is not None:
+            meta["method"] = self.method
+        h.put("units", self.units)
+        h.put("skeleton", skeleton_entry(self.sk))
+        h.put("joint_names", np.array(self.sk.joint_names))
+        h.put("fps", np.float64(self.fps))
+        h.put("meta", meta)
+        h.put("provenance", prov if prov is not None else make_provenance())

@@ -87,7 +87,12 @@ def write_poses(path, poses: Poses, units: str = "mm", prov: dict | None = None)
 
 def read_poses(path, skeleton: Skeleton | None = None) -> Poses:
     """Read and validate a poses file; returns millimetres."""
-    d = read_arrays(path)
+    return poses_from_arrays(read_arrays(path), path, skeleton)
+
+
+def poses_from_arrays(d: dict, path, skeleton: Skeleton | None = None) -> Poses:
+    """:func:`read_poses` on arrays already read (``d``: key -> array; e.g. a frame range of an
+    h5 file, :mod:`ppp_toolkit.stream`); ``path`` names them in messages."""
     j = float_array(d, "joints3d", (None, None, 3), path)
     F, J, _ = j.shape
     units = get_str(d, "units", path)
@@ -162,7 +167,12 @@ def write_predictions(path, p: Predictions, prov: dict | None = None) -> None:
 
 def read_predictions(path) -> Predictions:
     """Read and validate a predictions file (see ``data_specs/predictions.md``)."""
-    d = read_arrays(path)
+    return predictions_from_arrays(read_arrays(path), path)
+
+
+def predictions_from_arrays(d: dict, path) -> Predictions:
+    """:func:`read_predictions` on arrays already read (``d``: key -> array; e.g. a frame range
+    of an h5 file, :mod:`ppp_toolkit.stream`); ``path`` names them in messages."""
     kp = float_array(d, "keypoints2d", (None, None, None, 2), path)
     F, V, J, _ = kp.shape
     if V < 2:

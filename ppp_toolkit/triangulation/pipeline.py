@@ -87,6 +87,9 @@ class TriangulationResult:
     reproj_error: np.ndarray
     summary: dict = field(default_factory=dict)
     params: dict = field(default_factory=dict)
+    #: a streamed run (:func:`prepare_stream`; the arrays above are then None, they are in the
+    #: file written): ``{"engine", "chunk_frames", "tasks", "gt_mpjpe_mm"}``
+    stream: dict = field(default_factory=dict)
 
 
 def triangulate(
@@ -460,10 +463,20 @@ def _median_reproj_at_f1150(reproj, rig, max_samples: int = 1_000_000) -> float:
     F = reproj.shape[0]
     if F == 0:
         return float("nan")
-    per_frame = max(1, reproj[0].size)
-    step = max(1, -(-F * per_frame // max_samples))
+    return _median_of_sampled(reproj[:: _median_step(reproj.shape, max_samples)], rig)
+
+
+def _median_step(shape, max_samples: int = 1_000_000) -> int:
+    """The frame step of :func:`_median_reproj_at_f1150` for reprojection errors of ``shape (F, V, J)``."""
+    F = int(shape[0])
+    per_frame = max(1, int(np.prod(shape[1:])))
+    return max(1, -(-F * per_frame // max_samples))
+
+
+def _median_of_sampled(rows, rig) -> float:
+    """:func:`_median_reproj_at_f1150` of the sampled frames' errors ``rows (N, V, J)``."""
     f = np.array([0.5 * (abs(c.K[0, 0]) + abs(c.K[1, 1])) for c in rig.cameras])
-    e = reproj[::step] * (1150.0 / f)[None, :, None]
+    e = rows * (1150.0 / f)[None, :, None]
     e = e[np.isfinite(e)]
     return float(np.median(e)) if e.size else float("nan")
 
@@ -531,9 +544,17 @@ def _first_pass(kp, conf, rig, seq_id, min_views, normalization, robust, scale_a
     "scale", "scale_info"}``; with ``scale_auto`` the scale is measured on a plain AT fit
     of the same frames first (:func:`.calibrate.residual_scale`)."""
     sub = _cal.sample_frames(seq_id)
+    return _first_pass_sample(
+        kp[sub], conf[sub], sub, rig, min_views, normalization, robust, scale_auto, scale, kernel, iters, lt
+    )
+
+
+def _first_pass_sample(kps, confs, sub, rig, min_views, normalization, robust, scale_auto, scale, kernel, iters, lt):
+    """:func:`_first_pass` on the sampled frames ``sub (N,)`` already taken: ``kps (N, V, J, 2)``,
+    ``confs (N, V, J)`` (the streamed path reads only these from the file)."""
     N = len(sub)
     cams0 = Cams(rig, np.eye(3))
-    x, y, valid, c2, _, coef = block_points(kp[sub], conf[sub], cams0, lt)
+    x, y, valid, c2, _, coef = block_points(kps, confs, cams0, lt)
     nv = valid.sum(0)
     usable = nv >= min_views
     uw = usable[None].astype(float)
@@ -545,7 +566,7 @@ def _first_pass(kp, conf, rig, seq_id, min_views, normalization, robust, scale_a
         scale, info = _cal.residual_scale(rx, ry, nv, valid & usable[None])
     X, _, _, _ = algebraic(x, y, c2, uw, cams0, normalization, robust, scale, kernel, iters if robust else 0, coef)
     X[:, ~usable] = np.nan
-    J = kp.shape[2]
+    J = kps.shape[2]
     c2_median = float(np.median(c2[valid])) if valid.any() else float("nan")
     return {
         "sub": sub,
@@ -557,19 +578,23 @@ def _first_pass(kp, conf, rig, seq_id, min_views, normalization, robust, scale_a
     }
 
 
-def _adapted_prior(model, mu0, first, R_up, seq_id, seq_labels, adapt, min_frames):
+def _adapted_prior(model, mu0, first, R_up, seq_id, seq_labels, adapt, min_frames, counts=None, sub_ids=None):
     """The prior's right-hand side per sequence: ``{"qcm": (S, 3J) coordinate-major, "mu0":
-    (S, J, 3), "row": (F,) each frame's sequence, "adapted": (S,), "summary"}``."""
+    (S, J, 3), "row": (F,) each frame's sequence, "adapted": (S,), "summary"}``.  The streamed
+    path gives ``seq_id = None``, the frame ``counts (S,)`` of every sequence and the sampled
+    frames' sequences ``sub_ids (N,)`` instead (``row`` is then None: each chunk has its own)."""
     sk = model.skeleton
     J = sk.n_joints
     S = len(seq_labels)
     perm = model.coordinate_major()["perm"]
-    counts = np.bincount(seq_id, minlength=S)
+    if seq_id is not None:
+        counts = np.bincount(seq_id, minlength=S)
+        sub_ids = seq_id[first["sub"]]
     if adapt:
         X = first["X"] @ R_up.T  # up-aligned world, as HT sees it
         Z, own = _cal.canonical_poses(X, sk, _ht.yaw_rotations)
         ok = first["usable"] & np.isfinite(Z).all(-1) & own[:, None] & first["usable"][:, [sk.root]]
-        means, adapted, from_data = _cal.person_means(Z, ok, seq_id[first["sub"]], S, counts, mu0, min_frames)
+        means, adapted, from_data = _cal.person_means(Z, ok, sub_ids, S, counts, mu0, min_frames)
     else:
         means, adapted, from_data = np.broadcast_to(mu0, (S, J, 3)).copy(), np.zeros(S, bool), np.zeros((S, J), bool)
     q = np.where(adapted[:, None], model.q_for(means), model.q[None, :])
@@ -663,3 +688,431 @@ def reprojection_errors(
         esum[1] += ok.sum(axis=(0, 2))
         reproj[c0:c1] = e
     return reproj, reprojection_fields(esum, [c.name for c in cams.cameras])
+
+
+# ---------------------------------------------------------------------- the streamed path
+#: methods whose stages need a whole sequence at once (not streamed: the in-memory path runs them)
+WHOLE_SEQUENCE_STAGES = ("temporal",)
+
+
+@dataclass
+class StreamPlan:
+    """Everything a chunk of a streamed triangulation needs (picklable; :func:`prepare_stream`).
+
+    The streamed path runs :func:`run`'s steps with the whole-input ones made two-pass: the
+    sequence labels and frame counts are gathered first (``labels``, ``counts``), the first pass
+    runs on the sampled frames only (:func:`.calibrate.sample_frames`, read from the file), and
+    each chunk (:func:`stream_chunk`) then triangulates its frames with the resolved ``plan``
+    (its per-sequence prior rows looked up from the chunk's own labels); :class:`StreamTotals`
+    adds the chunks' counts and sums in frame order into :func:`run`'s summary."""
+
+    cfg: TriangulationConfig
+    plan: Plan
+    params: dict
+    labels: list
+    n_frames: int
+    V: int
+    J: int
+    median_step: int
+    scale_info: dict | None
+    calib_summary: dict | None
+
+
+def streamable(cfg: TriangulationConfig) -> bool:
+    """Whether the method can be streamed chunk by chunk (every stage per frame)."""
+    return not any(st in cfg.spec.stages for st in WHOLE_SEQUENCE_STAGES)
+
+
+def chunk_codes(labels: list, subject, action, n: int) -> np.ndarray:
+    """The sequence id ``(n,)`` in ``[0, S)`` of a chunk's frames, by the file's sorted ``labels``."""
+    from ..sequences import sequence_labels
+
+    lab = sequence_labels(subject, action, n)
+    if lab is None:
+        return np.zeros(n, np.int64)
+    return np.searchsorted(np.asarray(labels), lab).astype(np.int64)
+
+
+def prepare_stream(rig, skeleton, n_frames, labels, counts, sub, sub_ids, kps, confs, cfg, prior=None) -> StreamPlan:
+    """:func:`run` up to its chunk loop, from the sampled frames only.
+
+    Args:
+        rig, skeleton: the file's cameras and skeleton.
+        n_frames: F; ``labels (S,)`` the sorted sequence labels and ``counts (S,)`` their frames.
+        sub: ``(N,)`` the frames of :func:`.calibrate.sample_frames` over the file's sequences,
+            ``sub_ids (N,)`` their sequences, ``kps (N, V, J, 2)``, ``confs (N, V, J)`` their
+            detections as read (far-outside points not yet dropped).
+        cfg: the resolved config (a method without a whole-sequence stage); prior: HT's.
+    """
+    spec = cfg.spec
+    if not streamable(cfg):
+        raise InputError(f"method: {spec.name} needs whole sequences and is not streamed")
+    V, J = kps.shape[1], kps.shape[2]
+    kps, confs, _ = _drop_far_outside(kps, confs, rig)
+    min_views = cfg.min_views
+    if min_views > V:
+        raise InputError(f"min_views: {min_views} exceeds the number of views V = {V}")
+    robust = cfg.robust_on
+    scale_auto = isinstance(cfg.robust_scale, str)
+    scale = float("nan") if scale_auto else float(cfg.robust_scale)
+    kernel = cfg.robust_kernel
+    it_at, it_ht = cfg.irls
+    params = {
+        "method": spec.name,
+        "min_views": min_views,
+        "robust": robust,
+        "robust_kernel": kernel if robust else None,
+        "robust_scale": None,
+        "robust_iters": [it_at, it_ht] if robust else None,
+        "normalization": cfg.row_normalization,
+    }
+    model = mu0 = None
+    if spec.needs_prior:
+        from ..priors.bundle import PriorBundle, load_prior
+
+        if not isinstance(prior, PriorBundle):
+            prior = load_prior(prior)
+        hops_, lams_, dims_ = _resolve_prior_params(prior, skeleton, cfg.hops, cfg.lambdas, cfg.dims)
+        pcas = {h: prior.hop(h, D) for h, D in zip(hops_, dims_)}
+        model = _ht.build_model(skeleton, pcas, dict(zip(hops_, lams_)), cfg.rooting, beta=cfg.ppca_beta)
+        mu0 = _base_mean_pose(prior, skeleton)
+        params.update(
+            {
+                "hops": hops_,
+                "lambdas": lams_,
+                "dims": dims_,
+                "rooting": cfg.rooting,
+                "ppca_beta": cfg.ppca_beta,
+                "prior": prior.identity(),
+            }
+        )
+    first: dict = {}
+    scale_info = None
+    if (robust and scale_auto) or model is not None:
+        first = _first_pass_sample(
+            kps,
+            confs,
+            sub,
+            rig,
+            min_views,
+            cfg.row_normalization,
+            robust,
+            scale_auto,
+            scale,
+            kernel,
+            REGISTRY["at"].irls[0],
+            not spec.uses_confidence,
+        )
+        if robust and scale_auto:
+            scale, scale_info = first["scale"], first["scale_info"]
+    if robust:
+        params["robust_scale"] = scale
+        params["robust_scale_source"] = "data" if scale_auto else "given"
+    R_up = np.eye(3)
+    if model is not None:
+        if cfg.up is None:
+            up_v = rig_up(rig)
+            up_source = "rig"
+            if up_v is None:
+                from ..up import estimate_up
+
+                up_v = estimate_up(first["X"], skeleton)
+                up_source = "poses"
+        else:
+            up_v = np.asarray(cfg.up, float)
+            up_source = "given"
+        R_up = _ht.up_alignment(up_v)
+        params["up"] = [float(a) for a in up_v]
+        params["up_source"] = up_source
+    calib: dict = {}
+    if model is not None:
+        calib = _adapted_prior(
+            model, mu0, first, R_up, None, labels, cfg.adapt, cfg.adapt_min_frames, np.asarray(counts), sub_ids
+        )
+        params["adapt"] = {
+            "enabled": cfg.adapt,
+            "min_frames": cfg.adapt_min_frames,
+            "sequences_adapted": int(calib["adapted"].sum()),
+        }
+    conf_gain2 = 1.0
+    if model is not None:
+        med = first["c2_median"]
+        if cfg.confidence_reference > 0 and spec.uses_confidence and np.isfinite(med) and med > 0:
+            conf_gain2 = cfg.confidence_reference / med
+        params["confidence_gain"] = conf_gain2
+    plan = Plan(
+        Cams(rig, R_up),
+        spec,
+        min_views,
+        cfg.row_normalization,
+        robust,
+        scale,
+        kernel,
+        it_at,
+        it_ht,
+        cfg.irls_cg_steps,
+        cfg.cg_tol,
+        cfg.cg_max_iter,
+        model,
+        calib or None,
+        R_up,
+        conf_gain2,
+        cfg.block_frames,
+    )
+    return StreamPlan(
+        cfg,
+        plan,
+        params,
+        list(labels),
+        int(n_frames),
+        int(V),
+        int(J),
+        _median_step((n_frames, V, J)),
+        scale_info,
+        calib.get("summary") if calib else None,
+    )
+
+
+class _SumLog:
+    """Stands in for ``Outputs.esum`` in a chunk: records every increment the backend adds (in
+    order), so that :class:`StreamTotals` adds them to the file's sums exactly as :func:`run`
+    does (the same floating-point additions in the same order)."""
+
+    def __init__(self, V: int):
+        self.V = V
+        self.log: list = []
+
+    def __getitem__(self, i):
+        return np.zeros(self.V)
+
+    def __setitem__(self, i, v):
+        self.log.append((int(i), np.array(v, float)))
+
+    def __iadd__(self, v):
+        self.log.append((None, np.array(v, float)))
+        return self
+
+
+class _ChunkYaw(YawCarry):
+    """:class:`.backends.common.YawCarry` for one chunk of a streamed run: starts from the yaw
+    carried in (``carry``), and records whether its first call found no yaw of its own while
+    nothing was carried in (``needs_carry``: the chunk must be run again with the last yaw of
+    the chunks before it, as :func:`run` would have used)."""
+
+    def __init__(self, skeleton, carry=None):
+        super().__init__(skeleton)
+        self.last = carry
+        self.calls = 0
+        self.needs_carry = False
+
+    def __call__(self, X):
+        if self.calls == 0 and self.last is None:
+            _, _, own = _ht.yaw_rotations(X, self.skeleton)
+            self.needs_carry = not own.any()
+        self.calls += 1
+        return super().__call__(X)
+
+
+def stream_chunk(sp: StreamPlan, preds: Predictions, c0: int, carry=None, pool=None, n_threads: int = 1) -> dict:
+    """Triangulate the frames ``c0 : c0 + len(preds)`` of a streamed run (``preds``: those
+    frames, read and validated).  Returns the output rows (``poses (n, J, 3)`` mm, ``filled
+    (n, J)``, ``n_views (n, J)``, ``reproj (n, V, J)`` px) and the chunk's counts and sums
+    for :class:`StreamTotals` (small)."""
+    cfg, plan = sp.cfg, sp.plan
+    kp, conf = _check_preds(preds)
+    n, V, J, _ = kp.shape
+    if (V, J) != (sp.V, sp.J):
+        raise InputError(f"keypoints2d: frames {c0}-{c0 + n - 1} have V = {V}, J = {J}; expected {sp.V}, {sp.J}")
+    kp, conf, n_far = _drop_far_outside(kp, conf, preds.rig)
+    with np.errstate(all="ignore"):
+        finite = np.isfinite(kp[..., 0] + kp[..., 1])
+    if cfg.spec.uses_confidence:
+        finite &= conf > 0
+    n_views = finite.sum(axis=1).astype(np.int64)
+    any_point = bool(finite.any())
+    del finite
+    from dataclasses import replace
+
+    calib = plan.calib
+    if calib is not None:
+        calib = {**calib, "row": chunk_codes(sp.labels, preds.subject, preds.action, n)}
+    stats = _ht.SolveStats(check=plan.stats.check)
+    p = replace(plan, calib=calib, stats=stats)
+    yaw = _ChunkYaw(preds.skeleton, carry)
+    backend = NumbaBackend(p, yaw, pool, n_threads) if cfg.backend == "numba" else NumpyBackend(p, yaw)
+    log = _SumLog(V)
+    out = Outputs(np.empty((n, J, 3)), np.empty((n, V, J)), np.zeros((n, J), bool), log)  # type: ignore[arg-type]
+    cf = cfg.chunk_frames
+    for a in range(0, n, cf):
+        b = min(n, a + cf)
+        backend.chunk(kp[a:b], conf[a:b], out, a)
+    beyond = beyond_world_bound(out.poses)
+    n_beyond = int(beyond.sum())
+    if n_beyond:
+        out.poses[beyond] = np.nan
+        out.filled[beyond] = False
+    nan_joint = np.isnan(out.poses[..., 0])
+    g = c0 + np.arange(n)
+    gt_sum = gt_n = 0.0
+    if preds.joints3d_gt is not None:
+        d = np.linalg.norm(out.poses - preds.joints3d_gt, axis=-1)
+        ok = np.isfinite(d)
+        gt_sum, gt_n = float(d[ok].sum()), float(ok.sum())
+    return {
+        "c0": int(c0),
+        "poses": out.poses,
+        "filled": out.filled,
+        "n_views": n_views,
+        "reproj": out.reproj,
+        "any_point": any_point,
+        "n_far": int(n_far),
+        "n_beyond": n_beyond,
+        "clipped": int((preds.meta or {}).get("confidence_clipped", 0) or 0),
+        "esum_log": log.log,
+        "nan_frames": int(nan_joint.all(axis=1).sum()),
+        "nan_per_joint": nan_joint.sum(0).astype(np.int64),
+        "nan_any_per_joint": np.isnan(out.poses).any(-1).sum(0).astype(np.int64),
+        "filled_per_joint": out.filled.sum(0).astype(np.int64),
+        "median_rows": out.reproj[g % sp.median_step == 0],
+        "nfail": int(backend.nfail),
+        "t_at": float(backend.t_at),
+        "t_ht": float(backend.t_ht),
+        "iterations": int(stats.iterations),
+        "dense_frames": int(stats.dense_frames),
+        "max_rel_residual": float(stats.max_rel_residual),
+        "borrowed": int(yaw.borrowed),
+        "last_yaw": yaw.last,
+        "needs_carry": bool(yaw.needs_carry),
+        "gt_err": (gt_sum, gt_n),
+    }
+
+
+class StreamTotals:
+    """The chunks' counts and sums added in frame order, and :func:`run`'s summary from them."""
+
+    def __init__(self, sp: StreamPlan):
+        self.sp = sp
+        V, J = sp.V, sp.J
+        self.esum = np.zeros((2, V))
+        self.any_point = False
+        self.n_far = self.n_beyond = self.clipped = self.nan_frames = 0
+        self.nan_per_joint = np.zeros(J, np.int64)
+        self.nan_any_per_joint = np.zeros(J, np.int64)
+        self.filled_per_joint = np.zeros(J, np.int64)
+        self.median_rows: list = []
+        self.nfail = 0
+        self.t_at = self.t_ht = 0.0
+        self.iterations = self.dense_frames = self.borrowed = 0
+        self.max_rel_residual = 0.0
+        self.gt_sum = self.gt_n = 0.0
+        self.last_yaw = None
+
+    def add(self, r: dict) -> None:
+        for i, v in r["esum_log"]:
+            if i is None:
+                self.esum += v
+            else:
+                self.esum[i] += v
+        self.any_point = self.any_point or r["any_point"]
+        self.n_far += r["n_far"]
+        self.n_beyond += r["n_beyond"]
+        self.clipped += r["clipped"]
+        self.nan_frames += r["nan_frames"]
+        self.nan_per_joint += r["nan_per_joint"]
+        self.nan_any_per_joint += r["nan_any_per_joint"]
+        self.filled_per_joint += r["filled_per_joint"]
+        self.median_rows.append(r["median_rows"])
+        self.nfail += r["nfail"]
+        self.t_at += r["t_at"]
+        self.t_ht += r["t_ht"]
+        self.iterations = max(self.iterations, r["iterations"])
+        self.dense_frames += r["dense_frames"]
+        self.max_rel_residual = max(self.max_rel_residual, r["max_rel_residual"])
+        self.borrowed += r["borrowed"]
+        self.gt_sum += r["gt_err"][0]
+        self.gt_n += r["gt_err"][1]
+        if r["last_yaw"] is not None:
+            self.last_yaw = r["last_yaw"]
+
+    def summary(self, rig, skeleton, seconds: float, n_threads: int, meta_clipped: int | None = None) -> dict:
+        """:func:`run`'s ``summary`` (same keys, same values but the timings)."""
+        sp = self.sp
+        if not self.any_point:
+            raise DataError(
+                "keypoints2d: no finite 2D point with positive confidence in any frame or view; nothing to triangulate"
+            )
+        F, V = sp.n_frames, sp.V
+        names = skeleton.joint_names
+        summary = {
+            "method": sp.cfg.spec.name,
+            "frames": F,
+            "views": V,
+            "nan_frames": self.nan_frames,
+            "filled_joints": int(self.filled_per_joint.sum()),
+            "filled_per_joint": {names[j]: int(self.filled_per_joint[j]) for j in range(sp.J)},
+            "nan_joints": int(self.nan_per_joint.sum()),
+            **reprojection_fields(self.esum, rig.names),
+            "seconds": seconds,
+            "fps": F / seconds if seconds > 0 else float("inf"),
+            "seconds_at": self.t_at,
+            "seconds_ht": self.t_ht,
+            "undistort_fallbacks": self.nfail,
+            "backend": sp.cfg.backend,
+            "threads": n_threads,
+            "beyond_world_bound_joints": self.n_beyond,
+        }
+        warnings = []
+        if self.n_beyond:
+            warnings.append(
+                f"{self.n_beyond} joint(s) triangulated beyond {WORLD_BOUND_MM:g} mm from the origin (degenerate rays): "
+                "left NaN"
+            )
+        if self.n_far:
+            summary["far_outside_image_points"] = self.n_far
+            warnings.append(
+                f"{self.n_far} detection(s) lie more than {FAR_OUTSIDE_IMAGE_SIZES:g} image sizes outside their image "
+                f"(or beyond {FAR_PIXELS_UNKNOWN_SIZE:g} px with an unknown size): treated as missing"
+            )
+        clipped = self.clipped if meta_clipped is None else meta_clipped
+        if clipped:
+            summary["confidence_clipped"] = clipped
+        ortho = rig.orthonormalized
+        if ortho:
+            summary["rig_orthonormalized"] = ortho
+        rows = np.concatenate(self.median_rows) if self.median_rows else np.zeros((0, V, sp.J))
+        med = _median_of_sampled(rows, rig) if F else float("nan")
+        summary["median_reproj_px_at_f1150"] = med
+        if np.isfinite(med) and med > RIG_MISMATCH_PX_AT_F1150:
+            warnings.append(
+                f"median reprojection error {med:.0f} px (at f = 1150 px): the rig does not seem to match these "
+                f"detections (expected a few px; check the calibration file and the camera order)"
+            )
+        summary["warnings"] = warnings
+        par = sp.params
+        if par["robust"]:
+            scale = par["robust_scale"]
+            summary["robust_scale"] = {
+                "value": scale,
+                "source": par["robust_scale_source"],
+                "px_at_f1150": scale * 1150.0,
+                **(sp.scale_info or {}),
+            }
+        if sp.plan.model is not None:
+            summary.update(
+                {
+                    "up": par["up"],
+                    "up_source": par["up_source"],
+                    "borrowed_yaw_frames": self.borrowed,
+                    "cg_max_iterations": self.iterations,
+                    "dense_fallback_frames": self.dense_frames,
+                    "max_rel_residual": self.max_rel_residual,
+                    "self_calibration": sp.calib_summary,
+                }
+            )
+        return summary
+
+    def params(self, rig) -> dict:
+        par = dict(self.sp.params)
+        if rig.orthonormalized:
+            par["rig_orthonormalized"] = rig.orthonormalized
+        return par

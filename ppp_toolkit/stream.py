@@ -1,0 +1,352 @@
+"""Streaming over frames: chunked h5 readers and an atomic chunked h5 writer.
+
+Chunked h5 is the scalable format of the toolkit (npz stays for small files): a command
+whose input is an ``.h5`` predictions or poses file reads it a frame range at a time,
+processes the range (a *task*: the path, the range, the parameters, run by
+:func:`ppp_toolkit.engine.get_engine`'s ``map`` in task order) and writes the output range by
+range into a temporary h5 file that is renamed into place at the end (atomic: nothing
+partial on an error or ``Ctrl-C``).  Working memory depends on the chunk size, not on the
+number of frames.
+
+- :func:`is_h5` / :func:`frame_count`: whether a path is an h5 file, its ``F``;
+- :func:`read_predictions_frames` / :func:`read_poses_frames`: a frame range (a slice, or
+  sorted frame indices) of a predictions / poses h5 file, validated by exactly the rules of
+  :func:`~ppp_toolkit.io.formats.read_predictions` / ``read_poses`` (messages name the file
+  and the frame range);
+- :func:`read_frames` / :func:`read_small`: raw arrays of a frame range / the keys that are
+  not per frame;
+- :func:`frame_ranges`: the ``(start, stop)`` ranges of a chunk size;
+- :class:`ChunkedH5Writer`: an atomic h5 file written a frame range at a time (datasets
+  chunked along frames; the writers' ``compress`` rule);
+- :class:`Progress`: frames/s and ETA for a progress callback.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+#: frames per task of a streamed command (``--chunk-frames``)
+DEFAULT_CHUNK_FRAMES = 65536
+#: bytes per h5 chunk of a streamed output dataset (rows of frames)
+H5_CHUNK_BYTES = 1 << 20
+_H5_SUFFIXES = (".h5", ".hdf5")
+
+
+def is_h5(path) -> bool:
+    """Whether ``path`` is an existing h5 file (by suffix and signature)."""
+    p = Path(path)
+    if p.suffix.lower() not in _H5_SUFFIXES or not p.is_file():
+        return False
+    import h5py
+
+    return bool(h5py.is_hdf5(p))
+
+
+def check_chunk_frames(n) -> int:
+    """``chunk_frames`` as an int >= 1 (InputError naming the parameter otherwise)."""
+    try:
+        v = int(n)
+    except (TypeError, ValueError):
+        raise InputError(f"chunk_frames: expected an integer >= 1, got {n!r}") from None
+    if v != n or v < 1:
+        raise InputError(f"chunk_frames: expected an integer >= 1, got {n!r}")
+    return v
+
+
+def frame_ranges(n_frames: int, chunk: int, multiple: int = 1) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]`` covering ``n_frames`` in pieces of ``chunk`` frames rounded up
+    to a multiple of ``multiple`` (the last piece shorter)."""
+    c = max(int(multiple), -(-int(chunk) // int(multiple)) * int(multiple))
+    return [(a, min(int(n_frames), a + c)) for a in range(0, int(n_frames), c)]
+
+
+def _decode(a):
+    if isinstance(a, bytes):
+        return np.array(a.decode("utf-8"))
+    a = np.asarray(a)
+    if a.dtype.kind in ("O", "S"):
+        return np.array([x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in a.ravel()], dtype=str).reshape(
+            a.shape
+        )
+    return a
+
+
+def _open(path):
+    import h5py
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: no such file")
+    try:
+        return h5py.File(p, "r")
+    except OSError as e:
+        raise InputError(f"{p}: cannot read as .h5 ({type(e).__name__}: {e})") from None
+
+
+def frame_count(path, key: str) -> int:
+    """``F``: the first dimension of dataset ``key`` of an h5 file."""
+    with _open(path) as f:
+        if key not in f:
+            raise InputError(f"{path}: missing key '{key}'")
+        return int(f[key].shape[0]) if f[key].ndim else 0
+
+
+def read_small(path, frame_keys=()) -> dict:
+    """Every dataset of an h5 file except those in ``frame_keys`` (read whole, decoded as
+    :func:`~ppp_toolkit.io.store.read_arrays` does)."""
+    from .io.store import read_h5_dataset
+
+    out = {}
+    with _open(path) as f:
+        for k, ds in f.items():
+            if k in frame_keys or not hasattr(ds, "shape"):
+                continue
+            out[k] = _decode(read_h5_dataset(ds, path, k))
+    return out
+
+
+def _rows(ds, sel):
+    """Rows ``sel`` (a slice, or sorted unique indices) of an h5 dataset."""
+    if isinstance(sel, slice):
+        return ds[sel]
+    idx = np.asarray(sel, np.int64)
+    if idx.size == 0:
+        return ds[0:0]
+    lo, hi = int(idx[0]), int(idx[-1]) + 1
+    if hi - lo <= 8 * idx.size:  # dense: one slab, then the rows
+        return ds[lo:hi][idx - lo]
+    return ds[idx]
+
+
+def read_frames(path, keys, sel, n_frames: int) -> dict:
+    """Rows ``sel`` of the per-frame datasets ``keys`` (those present whose first dimension
+    is ``n_frames``), decoded as :func:`~ppp_toolkit.io.store.read_arrays` does."""
+    out = {}
+    with _open(path) as f:
+        for k in keys:
+            if k in f and f[k].ndim and f[k].shape[0] == n_frames:
+                try:
+                    out[k] = _decode(_rows(f[k], sel))
+                except (OSError, ValueError, RuntimeError) as e:
+                    raise InputError(
+                        f"{path}: key '{k}': cannot read frames {_sel_text(sel)} ({type(e).__name__}: {e}); "
+                        "the file is truncated or corrupt"
+                    ) from None
+    return out
+
+
+def _sel_text(sel) -> str:
+    if isinstance(sel, slice):
+        return f"{sel.start}-{sel.stop - 1}"
+    idx = np.asarray(sel)
+    return f"{int(idx[0])}-{int(idx[-1])} ({idx.size} sampled)" if idx.size else "(none)"
+
+
+#: the per-frame keys of a predictions file / a poses file (data_specs/predictions.md, poses.md)
+PREDICTION_FRAME_KEYS = (
+    "keypoints2d",
+    "confidence",
+    "joints3d_gt",
+    "keypoints2d_gt",
+    "subject",
+    "action",
+    "frame_index",
+)
+POSES_FRAME_KEYS = ("joints3d", "subject", "action", "frame_index")
+_RIG_KEYS = ("K", "R", "t", "dist", "image_size", "camera_names", "units", "skeleton", "joint_names")
+
+
+class FrameSource:
+    """A predictions or poses h5 file read a frame range at a time: the keys that are not per
+    frame are read once (``small``), the per-frame keys per range (``kind``: ``"predictions"``
+    or ``"poses"``; extra per-frame arrays of a poses file are read too)."""
+
+    def __init__(self, path, kind: str = "predictions"):
+        self.path = Path(path)
+        self.kind = kind
+        main = "keypoints2d" if kind == "predictions" else "joints3d"
+        with _open(self.path) as f:
+            if main not in f:
+                raise InputError(f"{self.path}: missing key '{main}'")
+            self.n_frames = int(f[main].shape[0]) if f[main].ndim else 0
+            self.frame_keys = tuple(
+                k for k in f if hasattr(f[k], "shape") and f[k].ndim and f[k].shape[0] == self.n_frames
+            )
+        skip: tuple = ()
+        if kind == "predictions":
+            # only these are per frame in a predictions file (a rig of F cameras is not); other
+            # per-frame arrays (e.g. sim_errors) are extras no streamed command uses: not read
+            skip = tuple(k for k in self.frame_keys if k not in PREDICTION_FRAME_KEYS and k not in _RIG_KEYS)
+            self.frame_keys = tuple(k for k in self.frame_keys if k in PREDICTION_FRAME_KEYS)
+        else:
+            self.frame_keys = tuple(
+                k for k in self.frame_keys if k not in ("joint_names", "meta", "provenance", "skeleton", "units", "fps")
+            )
+        self.small = read_small(self.path, self.frame_keys + skip)
+
+    def arrays(self, sel) -> dict:
+        """Every key for the frames ``sel``: the small keys and the rows of the per-frame ones."""
+        return {**self.small, **read_frames(self.path, self.frame_keys, sel, self.n_frames)}
+
+    def where(self, sel) -> str:
+        return f"{self.path} (frames {_sel_text(sel)})"
+
+
+def read_predictions_frames(source: FrameSource, sel):
+    """:class:`~ppp_toolkit.types.Predictions` of the frames ``sel`` (validated as
+    :func:`~ppp_toolkit.io.formats.read_predictions` does; messages name the range)."""
+    from .io.formats import predictions_from_arrays
+
+    return predictions_from_arrays(source.arrays(sel), source.where(sel))
+
+
+def read_poses_frames(source: FrameSource, sel, skeleton=None):
+    """:class:`~ppp_toolkit.types.Poses` of the frames ``sel`` (validated as
+    :func:`~ppp_toolkit.io.formats.read_poses` does; messages name the range)."""
+    from .io.formats import poses_from_arrays
+
+    return poses_from_arrays(source.arrays(sel), source.where(sel), skeleton)
+
+
+def label_chunks(source: FrameSource, chunk: int):
+    """``(start, stop, subject, action)`` per range of ``chunk`` frames (None where absent)."""
+    keys = [k for k in ("subject", "action") if k in source.frame_keys]
+    for a, b in frame_ranges(source.n_frames, chunk):
+        d = read_frames(source.path, keys, slice(a, b), source.n_frames) if keys else {}
+        yield a, b, d.get("subject"), d.get("action")
+
+
+# ---------------------------------------------------------------------- writer
+class ChunkedH5Writer:
+    """An h5 file written a frame range at a time, atomically (a temporary file in the same
+    folder, renamed onto ``path`` when the ``with`` block ends without an error; removed
+    otherwise, a ``KeyboardInterrupt`` included).
+
+    ``create(key, shape, dtype)`` declares a dataset (chunked along its first axis; gzip +
+    shuffle when ``compress``, the rule of :func:`~ppp_toolkit.io.store.write_arrays`),
+    ``write(key, start, rows)`` fills rows, ``put(key, value)`` writes a whole value
+    (strings, JSON dicts, small arrays) as :func:`~ppp_toolkit.io.store.write_arrays` does.
+    Values read back by :func:`~ppp_toolkit.io.store.read_arrays` are those written.
+    """
+
+    def __init__(self, path, compress: bool | None = None):
+        from .io.store import check_format, default_compress
+
+        self.path = Path(path)
+        if check_format(self.path) == ".npz":
+            raise InputError(f"{self.path}: a streamed output is an .h5 file")
+        self.compress = default_compress() if compress is None else bool(compress)
+        self._ctx = None
+        self.f = None
+
+    def __enter__(self):
+        import h5py
+
+        from .io.atomic import atomic_path
+
+        self._ctx = atomic_path(self.path)
+        tmp = self._ctx.__enter__()
+        try:
+            self.f = h5py.File(tmp, "w")
+        except BaseException as e:
+            self._ctx.__exit__(type(e), e, e.__traceback__)
+            raise
+        return self
+
+    def __exit__(self, et, ev, tb):
+        try:
+            if self.f is not None:
+                self.f.close()
+        finally:
+            ctx, self._ctx = self._ctx, None
+            if ctx is not None:
+                if et is None:
+                    ctx.__exit__(None, None, None)
+                else:
+                    ctx.__exit__(et, ev, tb)
+        return False
+
+    def create(self, key: str, shape, dtype) -> None:
+        import h5py
+
+        shape = tuple(int(s) for s in shape)
+        dt = np.dtype(dtype)
+        if dt.kind == "U":
+            dt = h5py.string_dtype("utf-8")
+            row = 64
+        else:
+            row = max(1, int(np.prod(shape[1:], dtype=np.int64)) * dt.itemsize)
+        kw = {}
+        if shape and shape[0] > 0:
+            kw["chunks"] = (max(1, min(shape[0], H5_CHUNK_BYTES // row)),) + shape[1:]
+            if self.compress and int(np.prod(shape)) > 1024 and np.dtype(dtype).kind != "U":
+                kw.update(compression="gzip", shuffle=True)
+        self.f.create_dataset(key, shape=shape, dtype=dt, **kw)
+
+    def write(self, key: str, start: int, rows) -> None:
+        a = np.asarray(rows)
+        if a.dtype.kind == "U":
+            a = np.char.encode(a, "utf-8")
+        self.f[key][start : start + len(a)] = a
+
+    def put(self, key: str, value) -> None:
+        import h5py
+
+        from .io.store import _check_key, _to_storable
+
+        if value is None:
+            return
+        a = _to_storable(value, key, self.path)
+        _check_key(key, self.path)
+        if a.dtype.kind == "U":
+            self.f.create_dataset(
+                key,
+                data=np.char.encode(a, "utf-8") if a.ndim else a.item().encode("utf-8"),
+                dtype=h5py.string_dtype("utf-8"),
+            )
+        elif self.compress and a.ndim and a.size > 1024:
+            self.f.create_dataset(key, data=a, compression="gzip", shuffle=True)
+        else:
+            self.f.create_dataset(key, data=a)
+
+
+# ---------------------------------------------------------------------- progress
+class Progress:
+    """Wraps a ``progress(done, total)`` callback (or None) and keeps the rate: ``fps`` (frames
+    per second since the start) and ``eta_s`` (seconds left at that rate)."""
+
+    def __init__(self, callback=None):
+        self.callback = callback
+        self.t0 = time.perf_counter()
+        self.done = 0
+        self.total = 0
+
+    def __call__(self, done: int, total: int) -> None:
+        self.done, self.total = int(done), int(total)
+        if self.callback is not None:
+            self.callback(done, total)
+
+    @property
+    def fps(self) -> float:
+        dt = time.perf_counter() - self.t0
+        return self.done / dt if dt > 0 else float("nan")
+
+    @property
+    def eta_s(self) -> float:
+        r = self.fps
+        return (self.total - self.done) / r if r and r == r and r > 0 else float("nan")
+
+
+def engine_for(engine=None, scheduler=None, workers=None):
+    """An engine (:func:`ppp_toolkit.engine.get_engine`): ``engine`` may already be one, or a
+    name (None = ``"local"``)."""
+    from .engine import Engine, get_engine
+
+    if isinstance(engine, Engine):
+        return engine
+    return get_engine(engine or "local", scheduler=scheduler, workers=workers)
