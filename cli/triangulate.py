@@ -197,6 +197,13 @@ def triangulate(
         ),
     ] = False,
     compress: CompressOption = False,
+    chunk_frames: Annotated[
+        Optional[int],
+        typer.Option(
+            "--chunk-frames",
+            help="An .h5 predictions file is streamed this many frames at a time (bounded memory, same results; default 65536; 0 = read it whole).",
+        ),
+    ] = None,
 ):
     """Triangulate multi-view 2D keypoints into 3D poses."""
     with guard(flags=FLAGS):
@@ -297,6 +304,7 @@ def triangulate(
                 fmt=fmt,
                 progress=bar,
                 before_run=_announce,
+                chunk_frames=chunk_frames,
             )
         finally:
             bar.stop()
@@ -332,6 +340,7 @@ FLAGS = {
     "units": "--units",
     "smooth": "--smooth",
     "method": "--method",
+    "chunk_frames": "--chunk-frames",
 }
 
 
@@ -520,7 +529,7 @@ def _summary(res, p, out):
     t = Table(title=f"ppp triangulate -> {out}", show_header=True)
     t.add_column("quantity")
     t.add_column("value", justify="right")
-    F, V, J = res.reproj_error.shape
+    F, V, J = s["frames"], s["views"], len(s["filled_per_joint"])
     par = res.params
     desc = par["method"].upper() + (" robust" if par.get("robust") else " plain")
     if "hops" in par:  # a method with the prior
@@ -580,7 +589,10 @@ def _summary(res, p, out):
     t.add_row("filled joints (from the prior)", str(s["filled_joints"]))
     for name, e in s["mean_reproj_px_per_camera"].items():
         t.add_row(f"mean reprojection error, {name}", "n/a" if not np.isfinite(e) else f"{e:.2f} px")
-    if p.joints3d_gt is not None:
+    if res.poses is None:  # streamed (the poses are in the file)
+        if res.stream.get("gt_mpjpe_mm") is not None:
+            t.add_row("MPJPE vs joints3d_gt (info)", f"{res.stream['gt_mpjpe_mm']:.1f} mm")
+    elif p.joints3d_gt is not None:
         d = np.linalg.norm(res.poses - p.joints3d_gt, axis=-1)
         if np.isfinite(d).any():
             t.add_row("MPJPE vs joints3d_gt (info)", f"{np.nanmean(d):.1f} mm")
