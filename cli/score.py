@@ -108,7 +108,7 @@ def score(
         Optional[Path],
         typer.Option(
             "--out-dir",
-            help="Many predictions at once (the leaderboard case): DIR/<name>.json per input and the combined report DIR/combined.json / .csv (data_specs/combined-report.md); a failing input does not stop the others.",
+            help="Many predictions at once (the leaderboard case): DIR/<name>.json per input and the combined report DIR/combined.json and .csv (see combined-report.md in data_specs); a failing input does not stop the others.",
         ),
     ] = None,
     frames_csv: Annotated[
@@ -199,7 +199,12 @@ def _batch(pred3d, out_dir, **kwargs) -> None:
 
     def done(i, n, r):
         if r.ok:
-            console.print(f"[{i + 1}/{n}] {r.input} -> {r.output} ({r.seconds:.1f} s)", highlight=False, markup=False)
+            console.print(
+                f"[{i + 1}/{n}] {r.input} -> {r.output} ({r.seconds:.1f} s)",
+                highlight=False,
+                markup=False,
+                soft_wrap=True,
+            )
         else:
             msg = _render(r.error or "", FLAGS, 1)[0]
             msg = msg if msg.startswith(r.input) else f"{r.input}: {msg}"
@@ -239,7 +244,9 @@ def print_combined(res) -> None:
         ov = r.info["overall"]
         t.add_row(escape(r.name), *[_fmt(ov.get(f), f) for f in res.headline])
     console.print(t)
-    console.print(f"wrote combined report: {res.combined_json}, {res.combined_csv}", highlight=False, markup=False)
+    console.print(
+        f"wrote combined report: {res.combined_json}, {res.combined_csv}", highlight=False, markup=False, soft_wrap=True
+    )
 
 
 # ----------------------------------------------------------------------------- printing

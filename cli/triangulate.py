@@ -391,6 +391,7 @@ def _batch(preds, out_dir, cfg, **kwargs) -> None:
                 f"[{i + 1}/{n}] {r.input} -> {r.output}: {x['frames']} frames, {x['method']}, {what} ({r.seconds:.1f} s)",
                 highlight=False,
                 markup=False,
+                soft_wrap=True,
             )
         else:
             msg = _render(r.error or "", FLAGS, 1)[0]
