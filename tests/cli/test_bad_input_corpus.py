@@ -393,6 +393,30 @@ case("rig-convert-out-suffix", "rig convert rig.toml --out o.txt", 1)
 # export to C3D
 case("export-c3d-parent-file", "export p3.npz --out afile/x.c3d", 1)
 case("export-c3d-format-mismatch", "export p3.npz --out x.trc --format c3d", 1)
+# many inputs at once (--out-dir; ppp_toolkit/batch.py): the checks made before any input is run
+OD = "--method at --backend numpy --out-dir od"
+case("batch-out-and-out-dir", f"triangulate pred.npz --out {T} {OD}", 2)
+case("batch-several-files-out", f"triangulate pred.npz p3.npz --out {T}", 2)
+case("batch-pattern-out", f"triangulate *.npz --out {T}", 2)
+case("batch-no-out", "triangulate pred.npz --method at", 2)
+case("batch-videos", f"triangulate pred.npz --videos {OD}", 2)
+case("batch-fps0", f"triangulate pred.npz {OD} --fps 0", 2)
+case("batch-format", f"triangulate pred.npz {OD} --format xyz", 2)
+case("batch-emptydir", f"triangulate emptydir {OD}", 1)
+case("batch-nomatch", f"triangulate nothing*.npz {OD}", 1)
+case("batch-missing", f"triangulate {M} {OD}", 1)
+case("batch-out-dir-is-file", "triangulate pred.npz --out-dir afile", 1)
+case("batch-out-dir-in-input", "triangulate op --rig rig.toml --out-dir op/x", 1)
+case("batch-camera-folder", "triangulate op/cam01_json --rig rig.toml --out-dir od", 1)
+case("batch-twice", "triangulate pred.npz ./pred.npz --out-dir od", 1)
+case("batch-out-is-input", "triangulate pred.npz --out-dir .", 1)
+case("batch-score-several", f"score p3.npz pred.npz {SC}", 2)
+case("batch-score-json", f"score p3.npz {SC} --out-dir od --json r.json", 2)
+case("batch-score-frames-csv", f"score p3.npz {SC} --frames-csv", 2)
+case("batch-score-R", f"score p3.npz {SC} --out-dir od --R -1", 2)
+case("batch-score-gt-missing", "score p3.npz --gt missing.npz --out-dir od", 1)
+case("batch-score-out-dir-is-gt", "score p3.npz --gt pred.npz --out-dir pred.npz", 1)
+case("batch-score-emptydir", f"score emptydir {SC} --out-dir od", 1)
 
 
 @pytest.fixture
