@@ -493,6 +493,7 @@ def _triangulate_stream(path, out, cfg, bundle, fmt, units, chunk_frames, engine
     token = uuid.uuid4().hex
     tmpdir = Path(tempfile.mkdtemp(prefix=".ppp-stream-", dir=out.parent if out.parent.exists() else None))
     n_threads = 1
+    reruns = 0
     try:
         ctx = tmpdir / "context.pkl"
         with open(ctx, "wb") as f:
@@ -502,8 +503,9 @@ def _triangulate_stream(path, out, cfg, bundle, fmt, units, chunk_frames, engine
         eng = engine_for(engine)
         with PosesStreamWriter(out, fmt, F, sk, head.fps, units, spec.name, labels_from=src.frame_keys) as w:
             for r in eng.map(triangulate_chunk, tasks):
-                if r["needs_carry"] and totals.last_yaw is not None:
+                if r["needs_carry"] and totals.last_yaw is not None:  # as run() would: the yaw before
                     r = triangulate_chunk({**tasks[r["c0"] // ranges[0][1]], "carry": totals.last_yaw})
+                    reruns += 1
                 totals.add(r)
                 n_threads = r["threads"]
                 n = len(r["poses"])
@@ -543,6 +545,7 @@ def _triangulate_stream(path, out, cfg, bundle, fmt, units, chunk_frames, engine
         _STREAM_CONTEXTS.pop(token, None)
         shutil.rmtree(tmpdir, ignore_errors=True)
     stream_info["gt_mpjpe_mm"] = totals.gt_sum / totals.gt_n if totals.gt_n else None
+    stream_info["reruns"] = reruns
     res = TriangulationResult(None, None, None, None, summary, params, stream_info)  # type: ignore[arg-type]
     poses = Poses(np.zeros((0, J, 3)), sk, head.fps, meta=meta)
     return TriangulateRun(res, head, poses, out, fmt, units, {})

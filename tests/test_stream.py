@@ -1,0 +1,171 @@
+"""Streaming (issue 16 item 1): an .h5 input read, processed and written a frame range at a
+time gives exactly (bit for bit) what the in-memory path gives, atomically."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ppp_toolkit.errors import InputError
+from ppp_toolkit.io.formats import read_predictions, write_predictions
+from ppp_toolkit.io.store import read_arrays
+from ppp_toolkit.stream import ChunkedH5Writer, frame_ranges
+from ppp_toolkit.triangulation import TriangulationConfig
+from ppp_toolkit.workflows import triangulate_file
+
+
+@pytest.fixture(scope="module")
+def preds_h5(data, tmp_path_factory):
+    """CMU 03 (4 trials = 4 sequences, 2,522 frames at 30 fps) through the H36M S9 rig, typical noise."""
+    from typer.testing import CliRunner
+
+    from ppp_toolkit.cli.main import app
+
+    d = tmp_path_factory.mktemp("stream")
+    runner = CliRunner()
+    poses = d / "s03.h5"
+    r = runner.invoke(app, ["import-mocap", str(data / "cmu-asfamc" / "03"), "--out", str(poses)])
+    assert r.exit_code == 0, r.output
+    preds = d / "p03.h5"
+    rig = data / "cameras" / "h36m-camera-parameters.json"
+    r = runner.invoke(app, ["simulate", str(poses), "--rig", str(rig), "--seed", "1", "--out", str(preds)])
+    assert r.exit_code == 0, r.output
+    return preds
+
+
+def _same(a_path, b_path):
+    """Every array equal (dtype and bits, NaN where NaN), the meta equal but for the timings."""
+    A, B = read_arrays(a_path), read_arrays(b_path)
+    assert set(A) == set(B)
+    for k in A:
+        if k in ("meta", "provenance"):
+            continue
+        assert A[k].dtype == B[k].dtype, k
+        assert np.array_equal(A[k], B[k], equal_nan=A[k].dtype.kind == "f"), k
+    ma, mb = json.loads(str(A["meta"])), json.loads(str(B["meta"]))
+    for m in (ma, mb):
+        for k in ("seconds", "fps"):
+            m["summary"].pop(k)
+    assert ma == mb
+    return json.loads(str(B["provenance"]))
+
+
+CASES = [
+    ("lt", "numba", {}),
+    ("at", "numba", {}),
+    ("at", "numba", {"robust": True}),
+    ("ht", "numba", {}),
+    ("ht", "numpy", {}),
+    ("ht", "numba", {"adapt": False, "robust": False}),
+]
+
+
+@pytest.mark.parametrize("method,backend,opts", CASES)
+def test_streamed_triangulation_is_bit_identical(preds_h5, tmp_path, method, backend, opts):
+    cfg = TriangulationConfig.from_options(method=method, backend=backend, chunk_frames=512, block_frames=128, **opts)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a = triangulate_file(preds_h5, tmp_path / "a" / "p.h5", cfg, chunk_frames=0)
+    seen = []
+    b = triangulate_file(preds_h5, tmp_path / "b" / "p.h5", cfg, chunk_frames=600, progress=lambda d, t: seen.append(d))
+    assert a.result.stream == {} and a.result.poses is not None
+    assert b.result.poses is None and b.result.stream["tasks"] == 3  # 600 -> 1024 frames (a multiple of 512)
+    assert b.result.stream["chunk_frames"] == 1024 and seen == [1024, 2048, 2522]
+    prov = _same(tmp_path / "a" / "p.h5", tmp_path / "b" / "p.h5")
+    assert prov["params"]["stream"]["chunk_frames"] == 1024 and prov["params"]["stream"]["engine"]["engine"] == "local"
+    sa, sb = dict(a.result.summary), dict(b.result.summary)
+    for k in ("seconds", "fps", "seconds_at", "seconds_ht", "threads"):
+        sa.pop(k), sb.pop(k)
+    assert sa == sb
+    assert b.result.stream["gt_mpjpe_mm"] == pytest.approx(
+        float(np.nanmean(np.linalg.norm(a.result.poses - a.predictions.joints3d_gt, axis=-1))), rel=1e-9
+    )
+
+
+@pytest.mark.parametrize("suffix,units", [("trc", "m"), ("csv", "mm"), ("csv", "m")])
+def test_streamed_text_outputs_are_byte_identical(preds_h5, tmp_path, suffix, units):
+    cfg = TriangulationConfig.from_options(method="ht", chunk_frames=512)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    triangulate_file(preds_h5, tmp_path / "a" / f"p.{suffix}", cfg, chunk_frames=0, units=units)
+    triangulate_file(preds_h5, tmp_path / "b" / f"p.{suffix}", cfg, chunk_frames=512, units=units)
+    assert (tmp_path / "a" / f"p.{suffix}").read_bytes() == (tmp_path / "b" / f"p.{suffix}").read_bytes()
+
+
+def test_yaw_carried_into_a_chunk_without_hips_or_shoulders(preds_h5, tmp_path):
+    """A whole chunk with no hip or shoulder takes the last yaw of the chunk before (as in memory)."""
+    p = read_predictions(preds_h5)
+    sk = p.skeleton
+    kp, conf = p.keypoints2d.copy(), p.confidence.copy()
+    torso = [sk.fid(n) for n in ("left_hip", "right_hip", "left_shoulder", "right_shoulder")]
+    kp[512:1024, :, torso] = np.nan
+    conf[512:1024, :, torso] = 0.0
+    p.keypoints2d, p.confidence = kp, conf
+    src = tmp_path / "holes.h5"
+    write_predictions(src, p)
+    cfg = TriangulationConfig.from_options(method="ht", chunk_frames=512, block_frames=128)
+    a = triangulate_file(src, tmp_path / "a.h5", cfg, chunk_frames=0)
+    b = triangulate_file(src, tmp_path / "b.h5", cfg, chunk_frames=512)
+    assert a.result.summary["borrowed_yaw_frames"] >= 512 and b.result.stream["reruns"] == 1
+    _same(tmp_path / "a.h5", tmp_path / "b.h5")
+
+
+def test_bad_chunk_names_the_frames_and_writes_nothing(preds_h5, tmp_path):
+    src = tmp_path / "bad.h5"
+    import h5py
+
+    write_predictions(src, read_predictions(preds_h5))
+    with h5py.File(src, "r+") as f:  # an inf in the last chunk only
+        f["keypoints2d"][2100, 0, 3, 0] = np.inf
+    out = tmp_path / "out.h5"
+    with pytest.raises(InputError, match=r"bad\.h5 \(frames 2048-2521\): key 'keypoints2d': contains infinite"):
+        triangulate_file(src, out, TriangulationConfig(method="at", chunk_frames=1024), chunk_frames=1024)
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["bad.h5"]
+
+
+def test_interrupt_leaves_nothing(preds_h5, tmp_path):
+    out = tmp_path / "out.h5"
+
+    def stop(done, total):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        triangulate_file(
+            preds_h5, out, TriangulationConfig(method="at", chunk_frames=1024), chunk_frames=1024, progress=stop
+        )
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_whole_sequence_methods_and_npz_outputs_use_the_in_memory_path(preds_h5, tmp_path):
+    r = triangulate_file(preds_h5, tmp_path / "p.npz", TriangulationConfig(method="at"), chunk_frames=512)
+    assert r.result.stream == {} and r.result.poses is not None
+    r = triangulate_file(preds_h5, tmp_path / "s.h5", TriangulationConfig(method="at"), chunk_frames=512, smooth=6.0)
+    assert r.result.stream == {}
+
+
+def test_chunked_writer_is_atomic(tmp_path):
+    out = tmp_path / "x.h5"
+    with pytest.raises(RuntimeError):
+        with ChunkedH5Writer(out) as w:
+            w.create("a", (10, 3), np.float64)
+            w.write("a", 0, np.ones((5, 3)))
+            raise RuntimeError("boom")
+    assert list(tmp_path.iterdir()) == []
+    with ChunkedH5Writer(out) as w:
+        w.create("a", (10, 3), np.float64)
+        w.create("s", (10,), np.dtype("<U4"))
+        for a, b in frame_ranges(10, 4):
+            w.write("a", a, np.arange(a, b)[:, None] * np.ones(3))
+            w.write("s", a, np.array([f"f{i}" for i in range(a, b)]))
+        w.put("meta", {"k": 1})
+    d = read_arrays(out)
+    np.testing.assert_array_equal(d["a"][:, 0], np.arange(10.0))
+    assert d["s"].tolist() == [f"f{i}" for i in range(10)] and json.loads(str(d["meta"])) == {"k": 1}
+
+
+def test_frame_ranges():
+    assert frame_ranges(10, 4) == [(0, 4), (4, 8), (8, 10)]
+    assert frame_ranges(10, 3, multiple=4) == [(0, 4), (4, 8), (8, 10)]
+    assert frame_ranges(0, 4) == []
