@@ -986,3 +986,64 @@ def warm_up() -> None:
         np.empty(F, np.bool_),
     )
     finish(X, x, y, valid, R, t, K, np.eye(3), False, np.empty((F, J, 3)), np.empty((F, V, J)), np.empty((F, 2, V)))
+
+
+# ---------------------------------------------------------------------- spatio-temporal
+# The preconditioner of the spatio-temporal window solve (:func:`.spatiotemporal.solve_window`):
+# ``N`` independent symmetric banded systems ``(λ_c I + μ K) x_c = r_c`` over the ``n`` frames of
+# a window, ``K = (Δ^k)ᵀ Δ^k`` (bandwidth ``k``), one per eigen-channel ``c`` of the mean
+# per-frame matrix.  Frames outer (the recursion), channels inner and contiguous (SIMD lanes).
+# The numpy reference is :func:`.spatiotemporal.banded_factor_reference` (LAPACK, per channel).
+
+
+@njit(**_OPTS)
+def banded_ldl(lam, mu, bands, dinv, low):
+    """LDLᵀ of ``λ_c I + μ K`` for every channel: ``lam (N,)``, ``bands (k+1, n)`` with
+    ``bands[j, s] = K[s, s+j]``; writes ``dinv (n, N)`` = 1/D and ``low (k, n, N)`` with
+    ``low[j-1, t, c] = L[t, t-j]`` (unit lower triangular factor)."""
+    k = bands.shape[0] - 1
+    n = bands.shape[1]
+    N = lam.shape[0]
+    d = np.empty((n, N))
+    for t in range(n):
+        for j in range(k, 0, -1):
+            if t - j < 0:
+                for c in range(N):
+                    low[j - 1, t, c] = 0.0
+                continue
+            tj = mu * bands[j, t - j]
+            for c in range(N):
+                s = tj
+                for m in range(j + 1, k + 1):
+                    if t - m >= 0:
+                        s -= low[m - 1, t, c] * low[m - j - 1, t - j, c] * d[t - m, c]
+                low[j - 1, t, c] = s / d[t - j, c]
+        t0 = mu * bands[0, t]
+        for c in range(N):
+            s = lam[c] + t0
+            for j in range(1, k + 1):
+                if t - j >= 0:
+                    lv = low[j - 1, t, c]
+                    s -= lv * lv * d[t - j, c]
+            d[t, c] = s
+            dinv[t, c] = 1.0 / s
+
+
+@njit(**_OPTS)
+def banded_solve(dinv, low, x):
+    """Solve the factored systems of :func:`banded_ldl` in place: ``x (n, N)``."""
+    k = low.shape[0]
+    n, N = x.shape
+    for t in range(1, n):
+        for j in range(1, k + 1):
+            if t - j >= 0:
+                for c in range(N):
+                    x[t, c] -= low[j - 1, t, c] * x[t - j, c]
+    for t in range(n):
+        for c in range(N):
+            x[t, c] *= dinv[t, c]
+    for t in range(n - 2, -1, -1):
+        for j in range(1, k + 1):
+            if t + j < n:
+                for c in range(N):
+                    x[t, c] -= low[j - 1, t + j, c] * x[t + j, c]

@@ -408,7 +408,7 @@ def _temporal_stage(preds, kp, conf, cfg, plan, out, seq_id, min_views, robust, 
     opts = cfg.temporal()
     R_up = plan.R_up
     Yu = out.poses @ R_up.T  # the up-aligned world the prior and the backends use
-    setup = _st._Setup(plan, min_views, plan.spec.uses_confidence, plan.conf_gain2)
+    setup = _st._Setup(plan, min_views, plan.spec.uses_confidence, plan.conf_gain2, cfg.backend)
     Y, bridged, info = _st.refine(
         Yu,
         kp,

@@ -124,30 +124,81 @@ def _ltl_diagonal(n: int, order: int) -> np.ndarray:
     return d
 
 
-def _dct_eigs(n: int, order: int) -> np.ndarray:
-    m = np.arange(n)
-    return (2.0 * np.sin(np.pi * m / (2.0 * n))) ** (2 * order)
+def ltl_bands(n: int, order: int) -> np.ndarray:
+    """The bands of ``K = (Δ^k)ᵀ Δ^k`` (free ends) for ``n`` frames: ``(k+1, n)`` with
+    ``bands[j, s] = K[s, s+j]`` (0 past the end)."""
+    w = np.array([1.0, -1.0]) if order == 1 else np.array([1.0, -2.0, 1.0])
+    out = np.zeros((order + 1, n))
+    rows = n - len(w) + 1  # rows of Δ^k; row i touches frames i .. i+k
+    if rows <= 0:
+        return out
+    for j in range(order + 1):
+        for a in range(len(w) - j):  # K[s, s+j] += w[a] w[a+j] for s = i + a
+            out[j, a : a + rows] += w[a] * w[a + j]
+    return out
 
 
-def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200):
+def banded_factor_reference(lam: np.ndarray, mu: float, bands: np.ndarray) -> np.ndarray:
+    """The numpy (LAPACK) reference of the preconditioner's factorisation: the banded
+    Cholesky factors of ``λ_c I + μ K`` for every channel, ``(N, k+1, n)`` (lower form)."""
+    from scipy.linalg import cholesky_banded
+
+    ab = np.repeat((mu * bands)[None], len(lam), axis=0)
+    ab[:, 0] += lam[:, None]
+    return np.stack([cholesky_banded(a, lower=True) for a in ab])  # per channel (N = 3J calls)
+
+
+def banded_solve_reference(cb: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Solve with the factors of :func:`banded_factor_reference`: ``r (n, N)`` -> ``(n, N)``."""
+    from scipy.linalg import cho_solve_banded
+
+    return np.stack([cho_solve_banded((cb[c], True), r[:, c]) for c in range(r.shape[1])], axis=1)
+
+
+class _Precond:
+    """``(λ_c I + μ K)⁻¹`` per eigen-channel over the frames of a window (the exact inverse of
+    the time-invariant part of the system in the eigenbasis of ``M̄``), numba or numpy."""
+
+    def __init__(self, lam, mu, order, n, backend):
+        bands = ltl_bands(n, order)
+        self.numba = backend == "numba"
+        if self.numba:
+            from . import kernels as _k
+
+            N = len(lam)
+            self.dinv = np.empty((n, N))
+            self.low = np.empty((order, n, N))
+            _k.banded_ldl(lam, float(mu), bands, self.dinv, self.low)
+            self._solve = _k.banded_solve
+        else:
+            self.cb = banded_factor_reference(lam, mu, bands)
+
+    def __call__(self, u: np.ndarray) -> np.ndarray:
+        """``u (n, N)`` C-contiguous, solved in place (numba) or anew (numpy)."""
+        if self.numba:
+            self._solve(self.dinv, self.low, u)
+            return u
+        return banded_solve_reference(self.cb, u)
+
+
+def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200, backend="numba"):
     """Solve one window's system in the canonical frames, frames on the last axis.
 
     ``A6 (6, J, n)`` the data term's 3×3 blocks (canonical), ``rhs (3, J, n)``, ``Pp (3J, 3J)``
     the fixed per-frame matrix (prior + bones, coordinate-major), ``mu`` the temporal weight,
     ``order`` k, ``c, s (n,)`` each frame's yaw, ``Z0 (3, J, n)`` the start.  Returns
     ``(Z (3, J, n), steps)``; stops when every frame's residual is below ``tol`` mm-equivalents.
+    ``backend``: ``numba`` (the compiled banded solves of the preconditioner) or ``numpy``
+    (LAPACK per channel, the reference).
     """
-    from scipy.fft import dct, idct
-
     _, J, n = rhs.shape
     N = 3 * J
     A33 = A6[_ht._FULL]
     Abar = A6.mean(axis=2, keepdims=True)
     M0 = _ht.dense_matrix(Abar, Pp)[0]
     lam, Q = np.linalg.eigh(0.5 * (M0 + M0.T))
-    denom = lam[:, None] + mu * _dct_eigs(n, order)[None, :]
-    denom = np.where(denom > 1e-12 * max(1.0, float(lam.max())), denom, np.inf)
-    QT = np.ascontiguousarray(Q.T)
+    lam = np.maximum(lam, 1e-9 * max(1.0, float(lam.max())))  # a direction no term holds (no data in the window)
+    pre = _Precond(lam, mu, order, n, backend)
     # per (coordinate, joint, frame) diagonal scaling: the mean matrix's diagonal over the
     # actual one (joints missing in some frames, confidences that vary)
     ltl = _ltl_diagonal(n, order)
@@ -157,10 +208,12 @@ def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200):
         sc = np.sqrt(d_ref / d_act)
     sc = np.where(np.isfinite(sc) & (sc > 0), sc, 1.0)
 
+    QT = np.ascontiguousarray(Q.T)
+
     def apply_m(r):
-        u = dct(QT @ (sc * r).reshape(N, n), type=2, norm="ortho", axis=1)
-        u /= denom
-        return sc * (Q @ idct(u, type=2, norm="ortho", axis=1)).reshape(3, J, n)
+        u = np.ascontiguousarray((QT @ (sc * r).reshape(N, n)).T)  # (n, N): frames x eigen-channels
+        u = pre(u)
+        return sc * (Q @ u.T).reshape(3, J, n)
 
     def matvec(p):
         out = np.einsum("abjf,bjf->ajf", A33, p)
@@ -198,8 +251,9 @@ def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200):
 class _Setup:
     """What the refinement needs from the pipeline's plan (see :func:`refine`)."""
 
-    def __init__(self, plan, min_views, uses_confidence, conf_gain2):
+    def __init__(self, plan, min_views, uses_confidence, conf_gain2, backend="numba"):
         self.plan = plan
+        self.backend = backend  # "numba" (compiled preconditioner) or "numpy" (the reference)
         self.cams = plan.cams
         self.model = plan.model
         self.calib = plan.calib
@@ -469,5 +523,5 @@ def _solve_span(
     )  # (3, B, n) canonical
     rhs = q3 - mz[6:9] + beta * np.einsum("bj,abn->ajn", C, target)
     Z0 = _ht.yaw_rotate(np.ascontiguousarray(Yw.transpose(2, 1, 0)), cs, sn)
-    Z, steps = solve_window(mz[:6], rhs, Pp, mu, order, cs, sn, Z0, tol=tol, max_iter=max_iter)
+    Z, steps = solve_window(mz[:6], rhs, Pp, mu, order, cs, sn, Z0, tol=tol, max_iter=max_iter, backend=st.backend)
     return _ht.yaw_rotate(Z, cs, sn, inverse=True).transpose(2, 1, 0), steps

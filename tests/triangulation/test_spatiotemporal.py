@@ -25,12 +25,27 @@ def test_temporal_operator_is_the_normal_matrix_of_the_differences(order):
     Y = np.random.default_rng(0).normal(size=(2, 3, n))
     np.testing.assert_allclose(st.temporal_op(Y, order), Y @ (D.T @ D), atol=1e-12)
     np.testing.assert_allclose(st._ltl_diagonal(n, order), np.diag(D.T @ D), atol=0)
-    # DCT-II diagonalises the first-difference operator with free ends exactly
-    if order == 1:
-        from scipy.fft import dct
+    K = D.T @ D
+    bands = st.ltl_bands(n, order)
+    for j in range(order + 1):
+        np.testing.assert_array_equal(bands[j, : n - j], np.diag(K, j))
+        assert not bands[j, n - j :].any()
 
-        C = dct(np.eye(n), type=2, norm="ortho", axis=0)
-        np.testing.assert_allclose(C @ (D.T @ D) @ C.T, np.diag(st._dct_eigs(n, 1)), atol=1e-12)
+
+@pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.parametrize("n", [1, 2, 3, 17, 200])
+def test_preconditioner_is_the_exact_banded_inverse_and_the_twins_agree(order, n):
+    """``(λ_c I + μ K)⁻¹`` per channel: numba (LDLᵀ) and numpy (LAPACK) against a dense solve."""
+    rng = np.random.default_rng(n + order)
+    N = 7
+    lam = rng.uniform(0.01, 5.0, N)
+    mu = 37.0
+    K = np.diff(np.eye(n), n=order, axis=0).T @ np.diff(np.eye(n), n=order, axis=0) if n > order else np.zeros((n, n))
+    r = rng.normal(size=(n, N))
+    ref = np.stack([np.linalg.solve(lam[c] * np.eye(n) + mu * K, r[:, c]) for c in range(N)], axis=1)
+    for backend in ("numpy", "numba"):
+        got = st._Precond(lam, mu, order, n, backend)(r.copy())
+        np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
 
 
 @pytest.mark.parametrize("fps", [30.0, 60.0, 120.0])
@@ -67,8 +82,9 @@ def _dense_system(A6, Pp, mu, order, c, s):
     return M
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
 @pytest.mark.parametrize("order", [1, 2])
-def test_window_solver_agrees_with_a_dense_solve(order):
+def test_window_solver_agrees_with_a_dense_solve(order, backend):
     rng = np.random.default_rng(3)
     J, n = 4, 12
     N = 3 * J
@@ -82,7 +98,9 @@ def test_window_solver_agrees_with_a_dense_solve(order):
     c, s = np.cos(th), np.sin(th)
     rhs = rng.normal(size=(3, J, n))
     mu = 3.7
-    Z, steps = st.solve_window(A6, rhs, Pp, mu, order, c, s, np.zeros_like(rhs), tol=1e-12, max_iter=500)
+    Z, steps = st.solve_window(
+        A6, rhs, Pp, mu, order, c, s, np.zeros_like(rhs), tol=1e-12, max_iter=500, backend=backend
+    )
     M = _dense_system(A6, Pp, mu, order, c, s)
     ref = np.linalg.solve(M, rhs.transpose(2, 0, 1).reshape(-1)).reshape(n, 3, J).transpose(1, 2, 0)
     np.testing.assert_allclose(Z, ref, atol=1e-8)
@@ -128,6 +146,13 @@ def test_beats_per_frame_ht_and_smoothing_on_real_motion(real):
     e, fields = reprojection_errors(sht.poses, real, np.isfinite(sht.reproj_error))
     np.testing.assert_allclose(e, sht.reproj_error, atol=1e-9)
     assert sht.summary["mean_reproj_px"] == pytest.approx(fields["mean_reproj_px"])
+
+
+def test_numpy_reference_and_compiled_twin_agree(real):
+    fast = triangulate(real, method="sht")
+    ref = triangulate(real, method="sht", backend="numpy")
+    assert fast.summary["backend"] == "numba" and ref.summary["backend"] == "numpy"
+    np.testing.assert_allclose(ref.poses, fast.poses, atol=1e-3)  # where each CG stops (tol 1e-3)
 
 
 def test_windows_equal_the_whole_sequence(real):
