@@ -7,7 +7,17 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import console, guard, parse_float_list, parse_int_list
+from .common import (
+    ENGINE_FLAGS,
+    EngineOption,
+    SchedulerOption,
+    WorkersOption,
+    console,
+    engine_from_options,
+    guard,
+    parse_float_list,
+    parse_int_list,
+)
 
 
 def fit_prior(
@@ -37,18 +47,27 @@ def fit_prior(
         bool, typer.Option("--mirror/--no-mirror", help="Add the left/right mirror image of every training frame.")
     ] = True,
     up: Annotated[str, typer.Option("--up", help="World up axis of the poses: x, y, z, -x, -y, -z.")] = "z",
-    chunk_size: Annotated[int, typer.Option("--chunk-size", min=1, help="Frames per streamed chunk.")] = 8192,
+    chunk_size: Annotated[
+        int, typer.Option("--chunk-size", min=1, help="Frames per streamed chunk (one task of --engine dask).")
+    ] = 8192,
+    engine: EngineOption = "local",
+    scheduler: SchedulerOption = None,
+    workers: WorkersOption = None,
 ):
-    """Fit the anatomy prior (PCA of KCS hop features in the canonical body frame)."""
-    with guard():
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+    """Fit the anatomy prior (PCA of KCS hop features in the canonical body frame).
+
+    .h5 poses files are read a chunk at a time (bounded memory); the chunks' moment sums combine
+    exactly, so --engine dask gives the same bundle, bit for bit."""
+    with guard(ENGINE_FLAGS):
+        import time
+
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
         from ppp_toolkit.errors import InputError
-        from ppp_toolkit.io.formats import read_poses
         from ppp_toolkit.io.paths import check_input_files, check_outputs
         from ppp_toolkit.io.store import provenance
-        from ppp_toolkit.priors.fit import default_accumulators, up_vector, validate_hop_params
-        from ppp_toolkit.priors.fit import fit_prior as fit
+        from ppp_toolkit.prior_files import fit_prior_files
+        from ppp_toolkit.priors.fit import up_vector, validate_hop_params
         from ppp_toolkit.skeleton import load_skeleton
 
         if out.suffix.lower() not in (".h5", ".hdf5"):
@@ -74,39 +93,37 @@ def fit_prior(
         # validate every option before reading (no output on bad input)
         validate_hop_params(hop_list, dim_list, lam_list, sk)
         up_vector(up)
-        extras = default_accumulators(sk, params)
         with Progress(
-            TextColumn("fitting prior: {task.fields[name]}"),
+            TextColumn("fitting prior"),
             BarColumn(),
             MofNCompleteColumn(),
-            TextColumn("files, {task.fields[frames]} frames"),
+            TextColumn("frames, {task.fields[fps]} frames/s, ETA"),
+            TimeRemainingColumn(),
             console=console,
             transient=True,
         ) as bar:
-            task = bar.add_task("fit", total=len(poses), name="", frames=0)
+            task = bar.add_task("fit", total=None, fps="-")
+            t0 = time.perf_counter()
 
-            def sources():  # one file in memory at a time; the fit itself streams in chunks
-                for i, p in enumerate(poses):
-                    bar.update(task, completed=i, name=p.name)
-                    yield read_poses(p, skeleton=sk)
-                bar.update(task, completed=len(poses))
+            def on_progress(done, total):
+                rate = done / max(time.perf_counter() - t0, 1e-9)
+                bar.update(task, completed=done, total=total, fps=f"{rate:,.0f}")
 
-            def on_progress(n):
-                bar.update(task, frames=n)
-
-            bundle = fit(
-                sources(),
-                sk,
-                hop_list,
-                dim_list,
-                lam_list,
-                mirror,
-                up,
-                extra_accumulators=extras,
-                chunk_size=chunk_size,
-                progress=on_progress,
-                provenance=provenance(inputs=poses, params=params),
-            )
+            with engine_from_options(engine, scheduler, workers) as eng:
+                bundle = fit_prior_files(
+                    poses,
+                    sk,
+                    hop_list,
+                    dim_list,
+                    lam_list,
+                    mirror,
+                    up,
+                    chunk_size=chunk_size,
+                    engine=eng,
+                    progress=on_progress,
+                    provenance=provenance(inputs=poses, params=params),
+                    accumulator_params=params,
+                )
         bundle.save(out)
         _summary(bundle, out)
 

@@ -23,6 +23,7 @@ body frame is undefined, are dropped and counted.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -32,7 +33,7 @@ from ..skeleton import Skeleton, load_skeleton
 from ..types import Poses, check_world_bound
 from .bundle import FORMAT_VERSION, PriorBundle
 from .canonical import to_canonical
-from .pca import MomentAccumulator, feature_size, hop_features, pca_from_moments
+from .pca import MomentAccumulator, centred_sums, feature_size, hop_features, pca_from_moments
 
 DEFAULT_HOPS = (0, 1, 2)
 #: Default D_s of a fitted prior: the fewest components that explain at least this share of
@@ -161,6 +162,30 @@ def validate_hop_params(hops, dims, lambdas, skeleton):
     return hops, {h: int(v) for h, v in d.items()}, {h: float(v) for h, v in lam.items()}, sizes
 
 
+def fit_params(sk: Skeleton, hops, dims, lambdas, mirror: bool, up, chunk_size: int):
+    """Validate the options of a fit (before any data is read) -> ``(params, hops, dims,
+    lambdas, sizes, up (3,))``; ``params`` is the bundle's ``params`` record."""
+    hops, dims, lams, sizes = validate_hop_params(hops, dims, lambdas, sk)
+    up_v = up_vector(up)
+    if chunk_size < 1:
+        raise InputError(f"chunk_size: expected >= 1, got {chunk_size}")
+    params = {
+        "hops": hops,
+        "up": up_v.tolist(),
+        "canonical_frame": CANONICAL_FRAME_TEXT,
+        "rooting": f"root-relative: joint '{sk.joint_names[sk.root]}' at the origin",
+        "features": FEATURE_TEXT,
+        "units": "mm",
+        "mirror": bool(mirror),
+        "mirror_text": "x -> -x in the canonical frame, then left/right joints swapped (skeleton.mirror_permutation)",
+        "covariance_ddof": 1,
+        "chunk_size": int(chunk_size),
+        "feature_sizes": {str(h): sizes[h] for h in hops},
+        "format_version": FORMAT_VERSION,
+    }
+    return params, hops, dims, lams, sizes, up_v
+
+
 def fit_prior(
     sources: Iterable,
     skeleton: Skeleton | str = "h36m17",
@@ -200,77 +225,162 @@ def fit_prior(
         (valid input frames, before mirroring).
     """
     sk = load_skeleton(skeleton) if isinstance(skeleton, str) else skeleton
-    hops, dims, lams, sizes = validate_hop_params(hops, dims, lambdas, sk)
-    up_v = up_vector(up)
-    if chunk_size < 1:
-        raise InputError(f"chunk_size: expected >= 1, got {chunk_size}")
-    params = {
-        "hops": hops,
-        "up": up_v.tolist(),
-        "canonical_frame": CANONICAL_FRAME_TEXT,
-        "rooting": f"root-relative: joint '{sk.joint_names[sk.root]}' at the origin",
-        "features": FEATURE_TEXT,
-        "units": "mm",
-        "mirror": bool(mirror),
-        "mirror_text": "x -> -x in the canonical frame, then left/right joints swapped (skeleton.mirror_permutation)",
-        "covariance_ddof": 1,
-        "chunk_size": int(chunk_size),
-        "feature_sizes": {str(h): sizes[h] for h in hops},
-        "format_version": FORMAT_VERSION,
-    }
+    params, hops, dims, lams, sizes, up_v = fit_params(sk, hops, dims, lambdas, mirror, up, chunk_size)
     extras = default_accumulators(sk, params) if extra_accumulators is None else list(extra_accumulators)
-    accs = {h: MomentAccumulator(sizes[h]) for h in hops}
-    n_in = n_valid = 0
+    fit = _Fit(sk, up_v, hops, sizes, bool(mirror), extras)
     for X in iter_chunks(sources, sk, chunk_size):
-        n_in += len(X)
-        Y, R = to_canonical(X, sk, up_v)
-        ok = np.isfinite(X).all(axis=(1, 2)) & np.isfinite(R).all(axis=(1, 2))
-        if not ok.all():
-            X, Y, R = X[ok], Y[ok], R[ok]
-        n_valid += len(X)
-        if len(X):
-            Ym = mirror_canonical(Y, sk) if mirror else None
-            for h in hops:
-                accs[h].update(hop_features(Y, sk, h))
-                if mirror:
-                    accs[h].update(hop_features(Ym, sk, h))
-            for acc in extras:
-                if mirror and getattr(acc, "wants_mirrored", False):
-                    root = X[:, sk.root : sk.root + 1]
-                    Xm = np.einsum("fji,fkj->fki", R, Ym) + root  # R^T @ canonical + root
-                    acc.update(np.concatenate([X, Xm]), np.concatenate([Y, Ym]))
-                else:
-                    acc.update(X, Y)
+        fit.absorb(chunk_part(X, fit.plan()))
         if progress is not None:
-            progress(n_in)
-    if n_valid == 0:
-        raise DataError(
-            f"no usable training frames ({n_in} frame(s) read, all empty or with NaN joints / undefined body frame)"
+            progress(fit.n_in)
+    return fit.finish(params, dims, lams, provenance)
+
+
+# --------------------------------------------------------------------------- chunk tasks
+@dataclass(frozen=True)
+class ChunkPlan:
+    """What a chunk task needs (small, picklable): the skeleton, ``up (3,)``, the hops, the
+    mirror flag, the shifts of the moment sums per hop (None until the first chunk with a valid
+    frame fixed them: the sums of every later chunk are taken about the same shift, so adding
+    them in chunk order gives bit for bit the sequential result) and ``extras``: the params of
+    :func:`default_accumulators`, whose stateless part (``prepare(X)``) then runs in the task
+    (``None``: the caller feeds its accumulators the chunk itself)."""
+
+    skeleton: Skeleton
+    up: tuple
+    hops: tuple
+    mirror: bool
+    shifts: dict | None = None
+    extras: dict | None = None
+
+
+def chunk_part(X: np.ndarray, plan: ChunkPlan) -> dict:
+    """The moment sums of one chunk of poses ``X (F, J, 3)`` mm (what a task returns; small):
+    ``{"n_in", "n_valid", "shifts" {hop: (3K,)}, "sums" {hop: [(n, s1 (3K,), s2 (3K, 3K)), ...]}
+    (the original frames, then the mirrored ones), "extras" [prepared, ...] | None}``.  The
+    BLAS of ``Z^T Z`` runs on one thread here (same numbers as more threads; on a busy
+    2-core machine two threads made it ~100x slower)."""
+    from threadpoolctl import threadpool_limits
+
+    sk = plan.skeleton
+    X = np.asarray(X, dtype=np.float64)
+    n_in = len(X)
+    Y, R = to_canonical(X, sk, np.asarray(plan.up, dtype=float))
+    ok = np.isfinite(X).all(axis=(1, 2)) & np.isfinite(R).all(axis=(1, 2))
+    if not ok.all():
+        X, Y, R = X[ok], Y[ok], R[ok]
+    part: dict = {"n_in": n_in, "n_valid": len(X), "shifts": plan.shifts, "sums": {}, "extras": None}
+    if not len(X):
+        return part
+    Ym = mirror_canonical(Y, sk) if plan.mirror else None
+    shifts = dict(plan.shifts) if plan.shifts is not None else {}
+    with threadpool_limits(limits=1, user_api="blas"):
+        for h in plan.hops:
+            f = hop_features(Y, sk, h)
+            if h not in shifts:
+                shifts[h] = f.mean(0)  # as MomentAccumulator.update does on its first chunk
+            sums = [centred_sums(f, shifts[h])]
+            if Ym is not None:
+                sums.append(centred_sums(hop_features(Ym, sk, h), shifts[h]))
+            part["sums"][h] = sums
+    part["shifts"] = shifts
+    if plan.extras is not None:
+        part["extras"] = [acc.prepare(X) for acc in _preparers(sk, plan.extras)]
+    else:  # an in-process fit feeds its extra accumulators itself (any accumulator, not only prepare/absorb ones)
+        part["frames"] = (X, Y, R, Ym)
+    return part
+
+
+_PREPARERS: dict = {}
+
+
+def _preparers(sk: Skeleton, params: dict) -> list:
+    """:func:`default_accumulators` for the ``prepare`` step of chunk tasks (one set per worker
+    process and parameters: their reservoirs are never filled there)."""
+    import json
+
+    key = (sk.to_json(), json.dumps(params, sort_keys=True, default=str))
+    if key not in _PREPARERS:
+        _PREPARERS.clear()
+        _PREPARERS[key] = default_accumulators(sk, params)
+    return _PREPARERS[key]
+
+
+class _Fit:
+    """The client side of a fit: the moment accumulators and the extra accumulators, fed the
+    chunk parts in chunk order; ``finish`` builds the bundle."""
+
+    def __init__(self, sk: Skeleton, up_v: np.ndarray, hops, sizes, mirror: bool, extras: list):
+        self.sk, self.up, self.hops, self.mirror, self.extras = sk, up_v, list(hops), mirror, extras
+        self.accs = {h: MomentAccumulator(sizes[h]) for h in self.hops}
+        self.n_in = self.n_valid = 0
+
+    @property
+    def shifts(self) -> dict | None:
+        s = {h: a.shift for h, a in self.accs.items() if a.shift is not None}
+        return s if len(s) == len(self.accs) else None
+
+    def plan(self, extras_params: dict | None = None) -> ChunkPlan:
+        """The plan of the next chunk tasks; ``extras_params``: the extra accumulators are the
+        :func:`default_accumulators` of these params, prepared in the tasks."""
+        up = tuple(float(v) for v in self.up)
+        return ChunkPlan(self.sk, up, tuple(self.hops), self.mirror, self.shifts, extras_params)
+
+    def absorb(self, part: dict) -> None:
+        """Add a chunk's part (in chunk order): its moment sums, and the extra accumulators'
+        prepared values (``absorb``) or, in an in-process fit, its frames (``update``)."""
+        self.n_in += part["n_in"]
+        self.n_valid += part["n_valid"]
+        if not part["n_valid"]:
+            return
+        for h in self.hops:
+            for n, s1, s2 in part["sums"][h]:
+                self.accs[h].add_sums(part["shifts"][h], n, s1, s2)
+        if part["extras"] is not None:
+            for acc, prepared in zip(self.extras, part["extras"]):
+                acc.absorb(prepared)
+            return
+        if not self.extras:
+            return
+        X, Y, R, Ym = part["frames"]
+        sk = self.sk
+        for acc in self.extras:
+            if self.mirror and getattr(acc, "wants_mirrored", False):
+                root = X[:, sk.root : sk.root + 1]
+                Xm = np.einsum("fji,fkj->fki", R, Ym) + root  # R^T @ canonical + root
+                acc.update(np.concatenate([X, Xm]), np.concatenate([Y, Ym]))
+            else:
+                acc.update(X, Y)
+
+    def finish(self, params: dict, dims, lams, provenance) -> PriorBundle:
+        hops, n_in, n_valid = self.hops, self.n_in, self.n_valid
+        if n_valid == 0:
+            raise DataError(
+                f"no usable training frames ({n_in} frame(s) read, all empty or with NaN joints / undefined body frame)"
+            )
+        params["n_input_frames"] = int(n_in)
+        params["n_dropped_frames"] = int(n_in - n_valid)
+        pca = {h: pca_from_moments(self.accs[h], h) for h in hops}
+        if not dims:
+            dims = default_dims(pca)
+            params["dims_rule"] = {
+                str(h): f"fewest components explaining >= {100 * DEFAULT_EXPLAINED.get(h, DEFAULT_EXPLAINED_OTHER):g} %"
+                for h in hops
+            }
+        sections: dict[str, dict] = {}
+        for acc in self.extras:
+            for name, sec in acc.finalize().items():
+                if name == "pca" or name in sections:
+                    raise InputError(
+                        f"extra accumulator {type(acc).__name__}: section '{name}' is reserved or already taken"
+                    )
+                sections[name] = sec
+        return PriorBundle(
+            skeleton=self.sk,
+            pca=pca,
+            dims=dims,
+            lambdas=lams,
+            params=params,
+            sections=sections,
+            n_train_frames=int(n_valid),
+            provenance=provenance or {},
         )
-    params["n_input_frames"] = int(n_in)
-    params["n_dropped_frames"] = int(n_in - n_valid)
-    pca = {h: pca_from_moments(accs[h], h) for h in hops}
-    if not dims:
-        dims = default_dims(pca)
-        params["dims_rule"] = {
-            str(h): f"fewest components explaining >= {100 * DEFAULT_EXPLAINED.get(h, DEFAULT_EXPLAINED_OTHER):g} %"
-            for h in hops
-        }
-    sections: dict[str, dict] = {}
-    for acc in extras:
-        for name, sec in acc.finalize().items():
-            if name == "pca" or name in sections:
-                raise InputError(
-                    f"extra accumulator {type(acc).__name__}: section '{name}' is reserved or already taken"
-                )
-            sections[name] = sec
-    return PriorBundle(
-        skeleton=sk,
-        pca=pca,
-        dims=dims,
-        lambdas=lams,
-        params=params,
-        sections=sections,
-        n_train_frames=int(n_valid),
-        provenance=provenance or {},
-    )

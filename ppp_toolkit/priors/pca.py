@@ -39,6 +39,13 @@ def feature_size(skeleton: Skeleton, hop: int) -> int:
     return 3 * skeleton.C(hop).shape[0]
 
 
+def centred_sums(X: np.ndarray, shift: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """``(N, sum(Z), Z^T Z)`` of features ``X (N, D)`` about ``shift (D,)`` (``Z = X - shift``):
+    what :meth:`MomentAccumulator.update` adds, computed where the chunk is."""
+    Z = np.asarray(X, dtype=np.float64) - shift
+    return len(Z), Z.sum(0), Z.T @ Z
+
+
 class MomentAccumulator:
     """Streaming first and second moments of feature vectors ``(N, D)`` in float64."""
 
@@ -57,10 +64,21 @@ class MomentAccumulator:
             return
         if self.shift is None:
             self.shift = X.mean(0)
-        Z = X - self.shift
-        self.n += len(X)
-        self.s1 += Z.sum(0)
-        self.s2 += Z.T @ Z
+        self.add_sums(self.shift, *centred_sums(X, self.shift))
+
+    def add_sums(self, shift: np.ndarray, n: int, s1: np.ndarray, s2: np.ndarray) -> None:
+        """Add the sums :func:`centred_sums` computed (elsewhere, e.g. in a worker) about
+        ``shift``, which must be this accumulator's shift (or becomes it when it has none):
+        adding the sums of the chunks in order gives bit for bit what :meth:`update` gives."""
+        if n == 0:
+            return
+        if self.shift is None:
+            self.shift = np.asarray(shift, dtype=np.float64)
+        elif shift is not self.shift and not np.array_equal(shift, self.shift):
+            raise InputError("MomentAccumulator.add_sums: the sums were taken about another shift (use merge)")
+        self.n += int(n)
+        self.s1 += s1
+        self.s2 += s2
 
     def merge(self, other: "MomentAccumulator") -> None:
         """Add another accumulator's moments (e.g. from a parallel worker)."""

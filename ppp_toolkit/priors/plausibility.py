@@ -152,21 +152,35 @@ class PlausibilityAccumulator:
         self.n_frames = 0
 
     def update(self, joints3d_world: np.ndarray, joints3d_canonical: np.ndarray | None = None) -> None:
+        self.absorb(self.prepare(joints3d_world))
+
+    def prepare(self, joints3d_world: np.ndarray) -> tuple:
+        """The stateless part of :meth:`update` (a chunk task of ``ppp fit-prior --engine dask``
+        runs it where the poses are): ``(angles, bone_lengths, n_frames)`` with the finite angle
+        rows ``(N_a, 2)`` per angle joint (mirrored rows after the originals) and the finite
+        bone-length rows ``(N_b, B)`` mm.  ``update(X) == absorb(prepare(X))``."""
         X = np.asarray(joints3d_world, dtype=float)
         ang = joint_angles(X, self.skeleton, self.specs)  # (F, A, 2)
         if self.params.mirror:  # mirror augmentation: x -> -x, left <-> right
             M = X[:, self.skeleton.mirror_permutation].copy()
             M[..., 0] *= -1.0
             ang = np.concatenate([ang, joint_angles(M, self.skeleton, self.specs)])
+        angles = []
         for i in range(len(self.specs)):
             a = ang[:, i]
-            a = a[np.isfinite(a).all(-1)]
+            angles.append(a[np.isfinite(a).all(-1)])
+        L = bone_lengths(X, self.skeleton)
+        return angles, L[np.isfinite(L).all(-1)], len(X)
+
+    def absorb(self, prepared: tuple) -> None:
+        """Add what :meth:`prepare` returned (in chunk order: the reservoirs are sequential)."""
+        angles, L, n = prepared
+        for i, a in enumerate(angles):
             if len(a):
                 self.occupancy[i].partial_fit(a)
                 self.angle_samples[i].add(a)
-        L = bone_lengths(X, self.skeleton)
-        self.bone_samples.add(L[np.isfinite(L).all(-1)])
-        self.n_frames += len(X)
+        self.bone_samples.add(L)
+        self.n_frames += n
 
     def finalize(self) -> dict[str, dict]:
         p = self.params
