@@ -224,3 +224,39 @@ def test_single_input_with_out_dir_and_formats(sims, tmp_path):
     one_csv = tmp_path / "one.csv"
     r = ppp("score", tmp_path / "t" / "s1.npz", "--gt", sims / "preds" / "s1.npz", "--csv", one_csv)
     assert r.exit_code == 0 and (tmp_path / "r" / "s1.csv").read_text() == one_csv.read_text()
+
+
+def test_people_files_in_a_batch(data, tmp_path):
+    """A people file in a batch is triangulated per person (as one people file with --out is),
+    and tracks are scored against a people ground truth (the multi-person combined report)."""
+    from ppp_toolkit.io.formats import write_poses
+    from ppp_toolkit.simulate import synthetic_walk
+
+    walks = []
+    for s in range(2):
+        walks.append(tmp_path / f"w{s}.npz")
+        write_poses(walks[-1], synthetic_walk(20, seed=s, radius_mm=300.0, subject=f"w{s}"))
+    rig = data / "pose2sim-demo" / "calibration.toml"
+    (tmp_path / "scenes").mkdir()
+    for seed in (1, 2):
+        scene = tmp_path / "scenes" / f"scene{seed}.npz"
+        r = ppp("simulate", *walks, "--rig", rig, "--seed", seed, "--out", scene)
+        assert r.exit_code == 0, r.output
+    tri = tmp_path / "tri"
+    r = ppp("triangulate", tmp_path / "scenes", "--out-dir", tri)
+    assert r.exit_code == 0, r.output
+    assert "person track(s)" in r.output
+    one = tmp_path / "one.npz"
+    assert ppp("triangulate", tmp_path / "scenes" / "scene2.npz", "--out", one).exit_code == 0
+    a, b = read_arrays(tri / "scene2.npz"), read_arrays(one)
+    np.testing.assert_array_equal(a["joints3d"], b["joints3d"])
+    np.testing.assert_array_equal(a["person"], b["person"])
+    rep = tmp_path / "rep"
+    r = ppp(
+        "score", tri / "scene1.npz", tri / "scene2.npz", "--gt", tmp_path / "scenes" / "scene1.npz", "--out-dir", rep
+    )
+    assert r.exit_code == 0, r.output
+    comb = json.loads((rep / "combined.json").read_text())
+    assert comb["kind"] == "multi-person"
+    assert comb["headline"] == ["n_frames", "recall", "mpjpe", "pcp", "pcp_strict", "id_switches"]
+    assert [x["status"] for x in comb["rows"]] == ["ok", "ok"]
