@@ -32,6 +32,13 @@ def export(
             "--y-up", help="TRC only: rotate a z-up world to OpenSim's y-up as Pose2Sim does (TRC X,Y,Z = world Y,Z,X)."
         ),
     ] = False,
+    chunk_frames: Annotated[
+        Optional[int],
+        typer.Option(
+            "--chunk-frames",
+            help="An .h5 poses file exported to .h5/.trc/.csv is streamed this many frames at a time (bounded memory, same file; default 65536; 0 = read it whole).",
+        ),
+    ] = None,
 ):
     """Write 3D poses for other tools (data_specs/trc-csv.md; C3D needs ezc3d, the c3d extra)."""
     with guard():
@@ -44,6 +51,32 @@ def export(
         check_input_files({"poses3d": poses3d})
         check_outputs({"out": out}, [poses3d])
         u = units or ("m" if f == "trc" else "mm")
+        from ppp_toolkit.stream import is_h5
+
+        if chunk_frames != 0 and f in ("h5", "trc", "csv") and is_h5(poses3d):
+            from ppp_toolkit.io.export import export_stream
+            from ppp_toolkit.io.store import array_names
+
+            if "person" not in array_names(poses3d):
+                m = method
+                if m is None:
+                    from ppp_toolkit.io.store import read_arrays, get_json
+
+                    m = (get_json(read_arrays(poses3d, keys=["meta"]), "meta", poses3d, {}) or {}).get("method")
+                F, sk, fps, _, frac = export_stream(
+                    poses3d,
+                    out,
+                    f,
+                    u,
+                    m,
+                    prov=provenance(
+                        inputs=[poses3d], params={"format": f, "units": u, "stream": {"chunk_frames": chunk_frames}}
+                    ),
+                    y_up=y_up,
+                    chunk_frames=chunk_frames,
+                )
+                _table(out, f, u, m, F, sk, fps, frac)
+                return
         p = read_poses(poses3d)
         m = method if method is not None else (p.meta or {}).get("method")
         write_poses_as(out, p, f, u, m, prov=provenance(inputs=[poses3d], params={"format": f, "units": u}), y_up=y_up)
@@ -52,14 +85,19 @@ def export(
 
 def _summary(p, out, fmt, units, method):
     import numpy as np
+
+    _table(out, fmt, units, method, p.n_frames, p.skeleton, p.fps, float(np.isnan(p.joints3d).any(-1).mean()))
+
+
+def _table(out, fmt, units, method, n_frames, skeleton, fps, missing):
     from rich.table import Table
 
     t = Table(title=f"ppp export -> {out}")
     t.add_column("quantity")
     t.add_column("value", justify="right")
     t.add_row("format / units", f"{fmt} / {units}")
-    t.add_row("frames x joints", f"{p.n_frames} x {p.skeleton.n_joints} ({p.skeleton.name})")
-    t.add_row("fps", f"{p.fps:g}")
+    t.add_row("frames x joints", f"{n_frames} x {skeleton.n_joints} ({skeleton.name})")
+    t.add_row("fps", f"{fps:g}")
     t.add_row("method", str(method or "-"))
-    t.add_row("missing joint positions", f"{100 * np.isnan(p.joints3d).any(-1).mean():.2f} %")
+    t.add_row("missing joint positions", f"{100 * missing:.2f} %")
     console.print(t)

@@ -504,3 +504,34 @@ class PosesStreamWriter:
         h.put("fps", np.float64(self.fps))
         h.put("meta", meta)
         h.put("provenance", prov if prov is not None else make_provenance())
+
+
+def export_stream(src_path, out, fmt: str, units: str, method=None, prov=None, y_up: bool = False, chunk_frames=None):
+    """``ppp export`` of an ``.h5`` poses file, a frame range at a time (bounded memory; the same
+    file :func:`write_poses_as` writes from :func:`~ppp_toolkit.io.formats.read_poses`, for h5 /
+    TRC / CSV outputs of single-person poses).  Returns ``(frames, skeleton, fps, meta,
+    missing_fraction)``."""
+    from ..stream import DEFAULT_CHUNK_FRAMES, FrameSource, check_chunk_frames, frame_ranges, read_poses_frames
+
+    chunk = check_chunk_frames(DEFAULT_CHUNK_FRAMES if chunk_frames is None else chunk_frames)
+    src = FrameSource(src_path, "poses")
+    F = src.n_frames
+    if "person" in src.frame_keys:
+        raise InputError(f"{src_path}: multi-person poses are exported in memory")
+    head = read_poses_frames(src, slice(0, min(F, 1)))
+    meta = dict(head.meta or {})
+    if method is not None:
+        meta["method"] = method
+    missing = 0
+    extras = [k for k in src.frame_keys if k not in ("joints3d", "subject", "action", "frame_index")]
+    with PosesStreamWriter(
+        out, fmt, F, head.skeleton, head.fps, units, method, labels_from=src.frame_keys, y_up=y_up
+    ) as w:
+        for a, b in frame_ranges(F, chunk):
+            p = read_poses_frames(src, slice(a, b), head.skeleton)
+            labels = {"subject": p.subject, "action": p.action, "frame_index": p.frame_index}
+            w.rows(a, p.joints3d, labels, {k: p.extra[k] for k in extras} if fmt == "h5" else None)
+            missing += int(np.isnan(p.joints3d).any(-1).sum())
+        w.finish(meta, prov)
+    frac = missing / (F * head.skeleton.n_joints) if F else float("nan")
+    return F, head.skeleton, head.fps, meta, frac
