@@ -60,7 +60,7 @@ def export(
             if "person" not in array_names(poses3d):
                 m = method
                 if m is None:
-                    from ppp_toolkit.io.store import read_arrays, get_json
+                    from ppp_toolkit.io.store import get_json, read_arrays
 
                     m = (get_json(read_arrays(poses3d, keys=["meta"]), "meta", poses3d, {}) or {}).get("method")
                 F, sk, fps, _, frac = export_stream(

@@ -61,9 +61,9 @@ def test_triangulate_and_export_streamed_equal_in_memory(files, tmp_path):
     assert ma == mb
 
 
-def test_bad_chunk_frames_is_one_line_exit_1(files, tmp_path):
+def test_bad_chunk_frames_is_a_usage_error(files, tmp_path):
     _, preds = files
     out = tmp_path / "p3.h5"
     r = runner.invoke(app, ["triangulate", str(preds), "--out", str(out), "--chunk-frames=-5"])
-    assert r.exit_code == 1 and "--chunk-frames" in r.output and "Traceback" not in r.output
+    assert r.exit_code == 2 and "--chunk-frames: expected an integer >= 1" in r.output and "Traceback" not in r.output
     assert not out.exists()
