@@ -11,7 +11,9 @@ failed input (each workflow writes atomically).  Never prints.
 - :func:`triangulate_many` / :func:`score_many`: the loops; they return a :class:`BatchResult`.
 - :func:`triangulate_one` / :func:`score_one`: one input, ``(input, output, kwargs) ->``
   :class:`FileResult`; top-level functions of picklable arguments that return a small
-  picklable record, so an engine (a Dask client's ``map``) can run the inputs as tasks.
+  picklable record; :func:`triangulate_task` / :func:`score_task` take the same as one tuple,
+  the form an engine maps (``engine=`` of the loops: :mod:`ppp_toolkit.engine`, one task per
+  input, results in input order).
 - :func:`combined_report`: the ``score`` runs -> ``DIR/combined.json`` / ``combined.csv``
   (``data_specs/combined-report.md``): one row per input in a fixed column order.
 
@@ -46,8 +48,10 @@ __all__ = [
     "BatchResult",
     "expand_inputs",
     "triangulate_one",
+    "triangulate_task",
     "triangulate_many",
     "score_one",
+    "score_task",
     "score_many",
     "combined_report",
     "COMBINED_HEAD",
@@ -359,6 +363,28 @@ def triangulate_one(input, output, kwargs: dict, reraise: bool = False) -> FileR
     return _run_one(_triangulate, input, output, kwargs, reraise)
 
 
+def triangulate_task(task: tuple) -> FileResult:
+    """:func:`triangulate_one` of one task ``(input, output, kwargs)``: the function an engine
+    maps (:meth:`ppp_toolkit.engine.Engine.map` calls ``fn(task)``)."""
+    input, output, kwargs = task
+    return triangulate_one(input, output, kwargs)
+
+
+def _run_all(fn, task_fn, pairs, kwargs, engine, on_done, reraise) -> list[FileResult]:
+    """Every ``(input, output)`` through ``fn`` here, or through ``engine.map(task_fn, ...)``
+    (results in input order either way; ``on_done`` after each)."""
+    results: list[FileResult] = []
+    if engine is None:
+        done = (fn(p, o, kwargs, reraise) for p, o in pairs)
+    else:  # the tasks: (input, output, kwargs), small and picklable; paths as given
+        done = engine.map(task_fn, [(p, o, kwargs) for p, o in pairs])
+    for i, r in enumerate(done):
+        results.append(r)
+        if on_done is not None:
+            on_done(i, len(pairs), r)
+    return results
+
+
 def _check_triangulate_options(kwargs: dict) -> None:
     """The option checks of ``triangulate_file`` that need no input, before any input is run
     (so a bad option is one usage error, not one failure per input)."""
@@ -391,6 +417,7 @@ def triangulate_many(
     people: bool = False,
     on_done=None,
     reraise: bool = False,
+    engine=None,
     **kwargs,
 ) -> BatchResult:
     """Triangulate every input into ``out_dir/<name>.<format>``.
@@ -403,7 +430,10 @@ def triangulate_many(
         people: every input is several people (as ``triangulate_people_file``); a people file
             is always triangulated so.
         on_done: ``on_done(i, n, FileResult)`` after each input (the CLI prints a line).
-        reraise: raise the first error instead of recording it (``--debug``).
+        reraise: raise the first error instead of recording it (``--debug``; local runs only).
+        engine: an :class:`ppp_toolkit.engine.Engine` to run the inputs on (one task per input,
+            :func:`triangulate_task`); None: one after the other in this process.  The workers
+            open the files themselves: relative paths are resolved in their working folder.
         **kwargs: the keyword arguments of :func:`~ppp_toolkit.workflows.triangulate_file`
             (``prior``, ``rig``, ``fmt`` (default ``npz``), ``units``, ``smooth``, ...); the same
             for every input.  ``progress`` and ``before_run`` are not passed on.
@@ -422,12 +452,7 @@ def triangulate_many(
     others = [kwargs.get("rig"), kwargs.get("prior") if isinstance(kwargs.get("prior"), (str, Path)) else None]
     out_dir, pairs = plan_outputs(paths, folders, out_dir, "." + fmt, others=others)
     kw = {**kwargs, "config": config, "people": people}
-    results = []
-    for i, (p, o) in enumerate(pairs):
-        r = triangulate_one(p, o, kw, reraise)
-        results.append(r)
-        if on_done is not None:
-            on_done(i, len(pairs), r)
+    results = _run_all(triangulate_one, triangulate_task, pairs, kw, engine, on_done, reraise)
     return BatchResult("triangulate", out_dir, results)
 
 
@@ -466,6 +491,12 @@ def score_one(input, output, kwargs: dict, reraise: bool = False) -> FileResult:
     return _run_one(_score, input, output, kwargs, reraise)
 
 
+def score_task(task: tuple) -> FileResult:
+    """:func:`score_one` of one task ``(input, output, kwargs)`` (what an engine maps)."""
+    input, output, kwargs = task
+    return score_one(input, output, kwargs)
+
+
 def score_many(
     inputs,
     out_dir,
@@ -478,6 +509,7 @@ def score_many(
     frames_csv: bool = False,
     on_done=None,
     reraise: bool = False,
+    engine=None,
 ) -> BatchResult:
     """Score every poses file against the same ``gt`` (the leaderboard case: many submissions
     scored at once) into ``out_dir/<name>.json`` (+ ``<name>.csv`` with ``frames_csv``), then
@@ -488,7 +520,7 @@ def score_many(
         gt, preds2d, prior, params, people_params: as :func:`~ppp_toolkit.metrics.workflow.score_files`,
             the same for every input.
         frames_csv: also write each input's per-frame table.
-        on_done, reraise: as :func:`triangulate_many`.
+        on_done, reraise, engine: as :func:`triangulate_many` (tasks: :func:`score_task`).
 
     Returns:
         :class:`BatchResult` with the combined report's paths and columns.  The combined report
@@ -527,12 +559,7 @@ def score_many(
         "people_params": people_params,
         "frames_csv": frames_csv,
     }
-    results = []
-    for i, (p, o) in enumerate(pairs):
-        r = score_one(p, o, kw, reraise)
-        results.append(r)
-        if on_done is not None:
-            on_done(i, len(pairs), r)
+    results = _run_all(score_one, score_task, pairs, kw, engine, on_done, reraise)
     rep = combined_report(results, params=params, gt=gt, preds2d=preds2d, prior=prior)
     from .io.atomic import atomic_group, atomic_write_text
     from .metrics.workflow import write_report_json

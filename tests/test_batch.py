@@ -252,3 +252,39 @@ def test_score_many_up_front_errors(preds, tmp_path):
     with pytest.raises(InputError, match=r"^out_dir .*gt\.npz: is a file"):
         batch.score_many([tri], preds / "gt.npz", gt=preds / "gt.npz")
     assert not (tmp_path / "r").exists()
+
+
+# ----------------------------------------------------------------------------- engines
+def test_engines_run_the_inputs_as_tasks(preds, tmp_path):
+    """The inputs as engine tasks (one per input): the local engine and a Dask LocalCluster of
+    one worker process give the same outputs, records and combined report as the plain loop."""
+    from ppp_toolkit.engine import get_engine
+
+    bad = tmp_path / "in"
+    bad.mkdir()
+    for n in "ab":
+        (bad / f"{n}.npz").write_bytes((preds / "preds" / f"{n}.npz").read_bytes())
+    (bad / "c_bad.npz").write_bytes(b"broken")
+    plain = batch.triangulate_many([bad], tmp_path / "plain", AT)
+    runs = {"local": get_engine("local")}
+    pytest.importorskip("distributed")
+    runs["dask"] = get_engine("dask", workers=1)
+    try:
+        for name, eng in runs.items():
+            seen = []
+            res = batch.triangulate_many([bad], tmp_path / name, AT, engine=eng, on_done=lambda i, n, r: seen.append(i))
+            assert seen == [0, 1, 2]
+            assert [(r.input, r.output.replace(name, "plain"), r.ok, r.error) for r in res.results] == [
+                (r.input, r.output, r.ok, r.error) for r in plain.results
+            ]
+            for n in "ab":
+                _same_arrays(tmp_path / name / f"{n}.npz", tmp_path / "plain" / f"{n}.npz")
+            assert not (tmp_path / name / "c_bad.npz").exists()
+            sc = batch.score_many([tmp_path / name], tmp_path / f"rep_{name}", gt=preds / "gt.npz", engine=eng)
+            assert [r.ok for r in sc.results] == [True, True]
+            rows = json.loads(sc.combined_json.read_text())["rows"]
+            ref = score_files(tmp_path / "plain" / "a.npz", gt=preds / "gt.npz").report["overall"]
+            assert all(rows[0][f] == ref[f] for f in ref)
+    finally:
+        for eng in runs.values():
+            eng.close()
