@@ -169,3 +169,74 @@ def test_frame_ranges():
     assert frame_ranges(10, 4) == [(0, 4), (4, 8), (8, 10)]
     assert frame_ranges(10, 3, multiple=4) == [(0, 4), (4, 8), (8, 10)]
     assert frame_ranges(0, 4) == []
+
+
+# ---------------------------------------------------------------------- score
+@pytest.fixture(scope="module")
+def poses_h5(preds_h5, tmp_path_factory):
+    out = tmp_path_factory.mktemp("stream_score") / "p3.h5"
+    triangulate_file(preds_h5, out, TriangulationConfig(method="at"), chunk_frames=0)
+    return out
+
+
+def _score_pair(tmp_path, pred, chunk=700, **kw):
+    from ppp_toolkit.metrics.workflow import score_files
+
+    a = score_files(pred, json_out=tmp_path / "a.json", csv_out=tmp_path / "a.csv", chunk_frames=0, **kw)
+    b = score_files(pred, json_out=tmp_path / "b.json", csv_out=tmp_path / "b.csv", chunk_frames=chunk, **kw)
+    ja, jb = (json.loads((tmp_path / f"{n}.json").read_text()) for n in "ab")
+    ja.pop("time"), jb.pop("time")
+    return a, b, ja, jb
+
+
+@pytest.mark.parametrize("by", ["action", "sequence"])
+@pytest.mark.parametrize("inputs", ["gt_predictions", "gt_and_2d", "no_gt_self_by_sequence"])
+def test_streamed_score_is_bit_identical(preds_h5, poses_h5, tmp_path, by, inputs):
+    from ppp_toolkit.metrics.params import Params
+
+    kw: dict = {"gt": preds_h5}
+    if inputs == "gt_and_2d":
+        kw["preds2d"] = preds_h5
+    if inputs == "no_gt_self_by_sequence":
+        kw = {}
+    params = Params(by=by, self_reference_by="sequence")
+    a, b, ja, jb = _score_pair(tmp_path, poses_h5, params=params, **kw)
+    assert a.stream == {} and b.frames is None and b.stream["tasks"] == 3  # 4 sequences, ~700 frames a task
+    assert ja == jb
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+
+
+def test_streamed_score_unsorted_sequences_and_interleaved_fallback(preds_h5, poses_h5, tmp_path):
+    """Sequences stored in reverse label order stream (same report); interleaved ones are scored in memory."""
+    from ppp_toolkit.io.formats import read_poses, write_poses
+
+    P, G = read_poses(poses_h5), read_predictions(preds_h5)
+    F = P.n_frames
+    lab = np.char.add(P.subject, P.action)
+    starts = [0, *(np.flatnonzero(lab[1:] != lab[:-1]) + 1).tolist(), F]
+    orders = {
+        "rev": np.concatenate([np.arange(a, b) for a, b in zip(starts[:-1], starts[1:])][::-1]),  # last trial first
+        "mix": np.argsort(np.arange(F) % 7, kind="stable"),  # every 7th frame: the trials interleaved
+    }
+    for name, idx in orders.items():
+        write_poses(tmp_path / f"{name}_p.h5", P.select(idx))
+        write_poses(tmp_path / f"{name}_g.h5", G.gt_poses().select(idx))
+        a, b, ja, jb = _score_pair(tmp_path, tmp_path / f"{name}_p.h5", gt=tmp_path / f"{name}_g.h5")
+        assert ja == jb
+        assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+        assert (b.stream != {}) == (name == "rev")
+
+
+def test_streamed_score_no_ground_truth_frame_is_one_error(preds_h5, poses_h5, tmp_path):
+    from ppp_toolkit.errors import DataError
+    from ppp_toolkit.io.formats import read_poses, write_poses
+    from ppp_toolkit.metrics.workflow import score_files
+
+    g = read_poses(poses_h5)
+    g.joints3d = np.full_like(g.joints3d, np.nan)
+    write_poses(tmp_path / "g.h5", g)
+    with pytest.raises(DataError, match=r"0 of 2522 frames have ground truth"):
+        score_files(
+            poses_h5, gt=tmp_path / "g.h5", json_out=tmp_path / "r.json", csv_out=tmp_path / "r.csv", chunk_frames=700
+        )
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["g.h5"]

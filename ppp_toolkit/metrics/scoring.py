@@ -113,6 +113,7 @@ def evaluate(
     action=None,
     pred2d: np.ndarray | None = None,
     gt2d: np.ndarray | None = None,
+    require_gt_frames: bool = True,
 ) -> FrameMetrics:
     """Per-frame metrics of predicted poses ``pred (F, J, 3)`` mm.
 
@@ -121,6 +122,8 @@ def evaluate(
         prior: a :class:`~ppp_toolkit.priors.plausibility.PlausibilityPrior` (PPP); None: no PPP.
         subject, action: labels ``(F,)`` (groups and the self reference).
         pred2d, gt2d: 2D keypoints ``(F, V, J, 2)`` px for JDR.
+        require_gt_frames: refuse a ground truth with no frame at all (False: a chunk of a
+            streamed score, whose caller checks the whole file).
     """
     p = (params or Params()).validate()
     X = np.asarray(pred, dtype=float)
@@ -144,7 +147,7 @@ def evaluate(
         check_world_bound("ground truth", "joints3d", G, skeleton.joint_names)
         with np.errstate(invalid="ignore"):
             has_gt = np.isfinite(G).all(-1).any(-1)
-        if not has_gt.any():
+        if require_gt_frames and not has_gt.any():
             raise DataError(f"ground truth: 0 of {F} frames have ground truth (every joint is NaN): nothing scored")
     else:
         G = None
@@ -291,18 +294,33 @@ def _field(S, p: Params, f: str, joint=None):
 # ----------------------------------------------------------------------------- summarize
 def summarize(fm: FrameMetrics, meta: dict | None = None) -> Report:
     """Accumulate per sequence, combine into groups and COMBINED, derive every table."""
-    p, sk = fm.params, fm.skeleton
-    fields = output_fields(p, fm.has_gt, fm.has_2d, fm.has_ppp)
-    # 1) per sequence (ppp_toolkit.sequences: one (subject, action) pair)
+    # 1) per sequence (ppp_toolkit.sequences: one (subject, action) pair); 2) groups = unions
+    # of sequences (a sequence has one subject and one action)
+    _, seq_stats, seq_group = sequence_stats(fm)
+    return summarize_stats(fm, seq_stats, dict(enumerate(seq_group)), meta)
+
+
+def sequence_stats(fm: FrameMetrics) -> tuple[list, list, list]:
+    """The per-sequence statistics of ``fm`` (:func:`accumulate` by
+    :func:`~ppp_toolkit.sequences.sequence_ids`): ``(labels, stats, groups)``, one entry per
+    sequence (its label, its statistics, the summary group of its first frame)."""
     seq_codes, seq_names = sequence_ids(fm.subject, fm.action, fm.n_frames)
     seq_stats = accumulate(fm, seq_codes, len(seq_names))
-    # 2) groups = unions of sequences (a sequence has one subject and one action)
     grp = fm.groups()
     idx_first = np.unique(seq_codes, return_index=True)[1]
-    seq_group = {k: str(grp[i]) for k, i in enumerate(idx_first)}
+    return seq_names, seq_stats, [str(grp[i]) for i in idx_first]
+
+
+def summarize_stats(fm: FrameMetrics, seq_stats: list, seq_group: dict, meta: dict | None = None) -> Report:
+    """:func:`summarize` from the per-sequence statistics ``seq_stats`` (in sequence-label order)
+    and each sequence's group ``seq_group {k: name}``; ``fm`` gives only what the data are (the
+    params, skeleton, which metrics apply, the prior's angle joints): a streamed score passes
+    the statistics its chunks accumulated."""
+    p, sk = fm.params, fm.skeleton
+    fields = output_fields(p, fm.has_gt, fm.has_2d, fm.has_ppp)
     rows = []
     for gname in sorted(set(seq_group.values())):
-        S = combine([seq_stats[k] for k in range(len(seq_names)) if seq_group[k] == gname])
+        S = combine([seq_stats[k] for k in range(len(seq_stats)) if seq_group[k] == gname])
         rows.append({"group": gname, **derive(S, p, fields)})
     total = combine(seq_stats)
     overall = derive(total, p, fields)

@@ -12,7 +12,7 @@ Messages name the parameters (``gt``, ``preds2d``, ``sort``); the CLI maps them 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +34,8 @@ class ScoreResult:
     frames: FrameMetrics | PeopleScore  # PeopleScore: a multi-person score
     json_path: Path | None = None
     csv_path: Path | None = None
+    #: a streamed score (``frames`` is then None): ``{"engine", "chunk_frames", "tasks", "seconds"}``
+    stream: dict = field(default_factory=dict)
 
 
 # ----------------------------------------------------------------------------- score
@@ -47,6 +49,8 @@ def score_files(
     json_out=None,
     csv_out=None,
     people_params=None,
+    chunk_frames: int | None = None,
+    engine=None,
 ) -> ScoreResult:
     """Score a 3D poses file.
 
@@ -61,6 +65,12 @@ def score_files(
         prior: prior bundle path (None: the shipped prior), for PPP.
         params: every threshold (:class:`~.params.Params`; default values when None).
         json_out, csv_out: where to write the report (.json) and the per-frame table (.csv).
+        chunk_frames: ``.h5`` inputs whose sequences are contiguous runs of frames are scored
+            **streamed** (:func:`score_stream_eligible`): whole sequences, about this many frames
+            a task (None = :data:`ppp_toolkit.stream.DEFAULT_CHUNK_FRAMES`; 0 = read whole), per
+            sequence statistics combined exactly as in memory (the same report and table, bit
+            for bit); memory follows the longest sequence, not the file.  ``frames`` is then
+            None.  engine: where the tasks run (:func:`ppp_toolkit.engine.get_engine`).
     """
     params = (params or Params()).validate()
     json_out = None if json_out is None else Path(json_out)
@@ -83,6 +93,10 @@ def score_files(
     from ..priors.bundle import load_prior
     from ..priors.plausibility import PlausibilityPrior
 
+    if score_stream_eligible(pred3d, gt, preds2d, params, chunk_frames):
+        plan = _stream_plan(Path(pred3d), gt, preds2d, params, chunk_frames)
+        if plan is not None:
+            return _score_stream(plan, prior, params, json_out, csv_out, engine)
     inputs = load_inputs(pred3d, gt, preds2d)
     bundle = load_prior(None if prior is None else Path(prior))
     plaus = PlausibilityPrior.from_bundle(bundle)
@@ -412,3 +426,301 @@ def leaderboard_files(reports, *, out=None, sort: str | None = None, allow_mixed
         text = board_csv(cols, rows) if out.suffix.lower() == ".csv" else board_markdown(cols, rows)
         atomic_write_text(out, text)
     return Board(cols, rows, notes, out)
+
+
+# ----------------------------------------------------------------------------- streamed score
+def score_stream_eligible(pred3d, gt, preds2d, params: Params, chunk_frames) -> bool:
+    """Whether :func:`score_files` can stream: ``chunk_frames != 0``, every input an ``.h5``
+    file (a single-person poses prediction; the ground truth a poses file or a predictions
+    file with ``joints3d_gt``), and a bone reference that is per frame or per sequence (the
+    ground truth's, the prior's, or the self reference by sequence)."""
+    from ..io.store import array_names
+    from ..stream import is_h5
+
+    if chunk_frames == 0 or not is_h5(pred3d) or not {"joints3d"} <= array_names(pred3d):
+        return False
+    if "person" in array_names(pred3d):
+        return False
+    if gt is not None and not (is_h5(gt) and ({"joints3d"} <= array_names(gt) or {"joints3d_gt"} <= array_names(gt))):
+        return False
+    if preds2d is not None and not (is_h5(preds2d) and {"keypoints2d", "keypoints2d_gt"} <= array_names(preds2d)):
+        return False
+    ref = params.bone_reference
+    if ref == "auto":
+        ref = "gt" if gt is not None else "self"
+    return not (ref == "self" and params.self_reference_by != "sequence")
+
+
+def _stream_plan(pred3d: Path, gt, preds2d, params: Params, chunk_frames):
+    """The tasks of a streamed score: the files, the sorted sequence labels, and frame ranges cut
+    at sequence boundaries (about ``chunk_frames`` each); None when a sequence's frames are not
+    one contiguous run (then the whole file is scored in memory)."""
+    from ..io.store import array_names
+    from ..sequences import sequence_labels
+    from ..stream import (
+        DEFAULT_CHUNK_FRAMES,
+        FrameSource,
+        check_chunk_frames,
+        frame_count,
+        frame_ranges,
+        read_frames,
+    )
+
+    chunk = check_chunk_frames(DEFAULT_CHUNK_FRAMES if chunk_frames is None else chunk_frames)
+    src = FrameSource(pred3d, "poses")
+    F = src.n_frames
+    if F == 0:
+        return None
+    gt_kind = None
+    label_src = {}
+    if gt is not None:
+        gt = Path(gt)
+        gt_kind = "poses" if "joints3d" in array_names(gt) else "predictions"
+        gsrc = FrameSource(gt, gt_kind)
+        what = "joints3d" if gt_kind == "poses" else "joints3d_gt"
+        n = gsrc.n_frames if gt_kind == "poses" else frame_count(gt, "joints3d_gt")
+        if n != F:
+            raise InputError(f"{gt}: {what} has F = {n} frames, but the prediction {pred3d} has F = {F}")
+        for k in ("subject", "action"):
+            if k not in src.frame_keys and k in gsrc.frame_keys:
+                label_src[k] = gsrc
+    for k in ("subject", "action"):
+        if k in src.frame_keys:
+            label_src[k] = src
+    if preds2d is not None:
+        n = frame_count(preds2d, "keypoints2d")
+        if n != F:
+            raise InputError(f"{preds2d}: keypoints2d has F = {n} frames, but the prediction {pred3d} has F = {F}")
+    runs: list = []  # [start, label]
+    for a, b in frame_ranges(F, chunk):
+        d = {}
+        for k, sr in label_src.items():
+            if sr.n_frames == F:
+                d.update(read_frames(sr.path, [k], slice(a, b), F))
+        lab = sequence_labels(d.get("subject"), d.get("action"), b - a)
+        if lab is None:
+            runs = [[0, "all"]]
+            break
+        cut = np.flatnonzero(lab[1:] != lab[:-1]) + 1
+        for i in [0, *cut.tolist()]:
+            if not runs or runs[-1][1] != lab[i]:
+                runs.append([a + i, str(lab[i])])
+    names = [r[1] for r in runs]
+    if len(set(names)) != len(names):
+        return None  # a sequence in several runs: not streamed
+    labels = sorted(names)
+    bounds = [r[0] for r in runs] + [F]
+    ranges, a, end = [], 0, 0
+    for i in range(len(runs)):  # whole sequences, about `chunk` frames a task (a longer sequence alone)
+        if bounds[i + 1] - a > chunk and end > a:
+            ranges.append((a, end))
+            a = end
+        end = bounds[i + 1]
+    ranges.append((a, end))
+    return {
+        "pred": str(pred3d),
+        "gt": None if gt is None else str(gt),
+        "gt_kind": gt_kind,
+        "preds2d": None if preds2d is None else str(preds2d),
+        "labels": labels,
+        "ranges": ranges,
+        "n_frames": F,
+    }
+
+
+_PLAUS_CACHE: dict = {}
+
+
+def _plausibility(prior):
+    key = None if prior is None else str(prior)
+    if key not in _PLAUS_CACHE:
+        from ..priors.bundle import load_prior
+        from ..priors.plausibility import PlausibilityPrior
+
+        bundle = load_prior(None if prior is None else Path(prior))
+        _PLAUS_CACHE.clear()
+        _PLAUS_CACHE[key] = (bundle, PlausibilityPrior.from_bundle(bundle))
+    return _PLAUS_CACHE[key]
+
+
+def _template(fm: FrameMetrics) -> FrameMetrics:
+    """``fm`` without its per-frame arrays (what :func:`~.scoring.summarize_stats` reads of it)."""
+    from dataclasses import fields, replace
+
+    cut = {
+        f.name: getattr(fm, f.name)[:0]
+        for f in fields(fm)
+        if isinstance(getattr(fm, f.name), np.ndarray) and f.name not in ("pred", "gt")
+    }
+    return replace(fm, n_frames=0, pred=None, gt=None, ppp={r: None for r in fm.ppp}, **cut)
+
+
+def score_chunk(task: dict) -> dict:
+    """One task of a streamed ``ppp score`` (top-level, picklable, for
+    :func:`ppp_toolkit.engine.get_engine`'s ``map``): frames ``c0:c1`` (whole sequences) of
+    the inputs, read and cross-checked, evaluated, accumulated per sequence.  Returns the
+    statistics by sequence (codes into the file's sorted labels), each sequence's group, the
+    number of frames with ground truth and (``task["table"]``) the per-frame table rows."""
+    from ..io.formats import Poses
+    from ..sequences import ALL
+    from ..stream import FrameSource, read_poses_frames, read_predictions_frames
+    from .scoring import sequence_stats
+
+    c0, c1 = int(task["c0"]), int(task["c1"])
+    sel = slice(c0, c1)
+    pred = read_poses_frames(FrameSource(task["pred"], "poses"), sel)
+    sk = pred.skeleton
+    subject, action, gt = pred.subject, pred.action, None
+    where = f"frames {c0}-{c1 - 1}"
+
+    def same_index(idx, path):
+        if idx is not None and pred.frame_index is not None and not np.array_equal(idx, pred.frame_index):
+            k = int(np.argmax(idx != pred.frame_index))
+            raise InputError(
+                f"{path}: key 'frame_index' differs from the prediction's at frame {c0 + k} "
+                f"({idx[k]} vs {pred.frame_index[k]}): the frames are not aligned"
+            )
+
+    if task["gt"] is not None:
+        gsrc = FrameSource(task["gt"], task["gt_kind"])
+        g: Poses
+        if task["gt_kind"] == "poses":
+            g = read_poses_frames(gsrc, sel)
+            gj = g.joints3d
+        else:
+            gp = read_predictions_frames(gsrc, sel)
+            g, gj = gp, gp.joints3d_gt  # type: ignore[assignment]
+            if gj is None:
+                raise InputError(
+                    f"{task['gt']}: a predictions file without key 'joints3d_gt'; give a poses file or the output of "
+                    "`ppp simulate`"
+                )
+        if not g.skeleton.same_as(sk):
+            raise InputError(
+                f"{task['gt']}: skeleton '{g.skeleton.name}' differs from the prediction's skeleton '{sk.name}' "
+                "(joint names or parents differ)"
+            )
+        same_index(g.frame_index, task["gt"])
+        gt = gj
+        subject = g.subject if subject is None else subject
+        action = g.action if action is None else action
+    pred2d = gt2d = None
+    if task["preds2d"] is not None:
+        p2 = read_predictions_frames(FrameSource(task["preds2d"], "predictions"), sel)
+        if p2.keypoints2d_gt is None:
+            raise InputError(f"{task['preds2d']}: missing key 'keypoints2d_gt' ({where})")
+        same_index(p2.frame_index, task["preds2d"])
+        pred2d, gt2d = p2.keypoints2d, p2.keypoints2d_gt
+    _, plaus = _plausibility(task["prior"])
+    fm = evaluate(
+        pred.joints3d,
+        sk,
+        gt=gt,
+        prior=plaus,
+        params=task["params"],
+        subject=subject,
+        action=action,
+        pred2d=pred2d,
+        gt2d=gt2d,
+        require_gt_frames=False,
+    )
+    names, stats, groups = sequence_stats(fm)
+    codes = np.searchsorted(np.asarray(task["labels"]), np.asarray(names)).tolist() if names != [ALL] else [0]
+    gt_frames = 0
+    if gt is not None:
+        with np.errstate(invalid="ignore"):
+            gt_frames = int(np.isfinite(gt).all(-1).any(-1).sum())
+    table = None
+    if task["table"]:
+        table = frame_table(fm)
+        table["frame"] = table["frame"] + c0
+    return {
+        "c0": c0,
+        "codes": codes,
+        "stats": stats,
+        "groups": groups,
+        "gt_frames": gt_frames,
+        "table": table,
+        "template": _template(fm),
+        "head_meta": pred.meta if c0 == 0 else None,
+    }
+
+
+def _score_stream(plan: dict, prior, params: Params, json_out, csv_out, engine) -> ScoreResult:
+    import time
+
+    import pandas as pd
+
+    from ..errors import DataError
+    from ..io.atomic import atomic_group, atomic_path
+    from ..stream import engine_for
+    from ..types import Poses
+    from .scoring import summarize_stats
+
+    t0 = time.perf_counter()
+    F = plan["n_frames"]
+    S = len(plan["labels"])
+    base = {k: plan[k] for k in ("pred", "gt", "gt_kind", "preds2d", "labels")}
+    tasks = [
+        {
+            **base,
+            "c0": a,
+            "c1": b,
+            "params": params,
+            "prior": None if prior is None else str(prior),
+            "table": csv_out is not None,
+        }
+        for a, b in plan["ranges"]
+    ]
+    seq_stats: list = [None] * S
+    seq_group: dict = {}
+    gt_frames = 0
+    template = None
+    head_meta: dict = {}
+    eng = engine_for(engine)
+    with atomic_group():
+        ctx = atomic_path(Path(csv_out), suffix=".csv") if csv_out is not None else None
+        tmp = ctx.__enter__() if ctx is not None else None
+        try:
+            fh = open(tmp, "w", newline="") if tmp is not None else None
+            try:
+                for r in eng.map(score_chunk, tasks):
+                    for k, st, gname in zip(r["codes"], r["stats"], r["groups"]):
+                        seq_stats[k] = st
+                        seq_group[k] = gname
+                    gt_frames += r["gt_frames"]
+                    template = r["template"]
+                    if r["head_meta"] is not None:
+                        head_meta = r["head_meta"]
+                    if fh is not None:
+                        pd.DataFrame(r["table"]).to_csv(fh, index=False, header=r["c0"] == 0, float_format="%.6g")
+            finally:
+                if fh is not None:
+                    fh.close()
+            if plan["gt"] is not None and gt_frames == 0:
+                raise DataError(f"ground truth: 0 of {F} frames have ground truth (every joint is NaN): nothing scored")
+            bundle, plaus = _plausibility(None if prior is None else str(prior))
+            paths = {"pred": Path(plan["pred"])}
+            if plan["gt"] is not None:
+                paths["gt"] = Path(plan["gt"])
+            if plan["preds2d"] is not None:
+                paths["preds2d"] = Path(plan["preds2d"])
+            head = Poses(np.zeros((0, 0, 3)), template.skeleton, meta=head_meta)
+            meta = report_meta({"paths": paths, "pred_poses": head}, bundle, plaus, params)
+            rep = summarize_stats(template, seq_stats, seq_group, meta).to_dict()
+            if json_out is not None:
+                write_report_json(json_out, rep)
+        except BaseException as e:
+            if ctx is not None:
+                ctx.__exit__(type(e), e, e.__traceback__)
+            raise
+        if ctx is not None:
+            ctx.__exit__(None, None, None)
+    res = ScoreResult(rep, None, json_out, csv_out)  # type: ignore[arg-type]
+    res.stream = {
+        "engine": eng.describe(),
+        "chunk_frames": max(b - a for a, b in plan["ranges"]),
+        "tasks": len(tasks),
+        "seconds": time.perf_counter() - t0,
+    }
+    return res
