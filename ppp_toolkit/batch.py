@@ -20,8 +20,8 @@ failed input (each workflow writes atomically).  Never prints.
 Rules (checked before any input is run; a violation raises :class:`~ppp_toolkit.errors.InputError`
 naming the parameter or the path, and nothing is written):
 
-- an input is a file, a folder or a glob pattern (``*``, ``?``, ``[``; matches sorted by
-  name).  A folder holding predictions / poses files (``.npz``, ``.h5``, ``.hdf5``) stands for
+- an input is a file, a folder or a glob pattern (``*``, ``?``, ``[``; the folders and
+  ``.npz``/``.h5``/``.hdf5`` files it matches, sorted by name).  A folder holding predictions / poses files (``.npz``, ``.h5``, ``.hdf5``) stands for
   those files (not recursive).  For ``triangulate`` a folder whose sub-folders hold JSON files
   is **one recording**: its sub-folders are the cameras (OpenPose or MMPose JSON, one folder
   per camera, in the order of their names = the rig's order; ``--rig`` needed), its output is
@@ -163,8 +163,9 @@ def expand_inputs(inputs, *, recordings: bool = False) -> tuple[list[Path], list
     """The inputs of a batch and the folders given as inputs.
 
     Args:
-        inputs: paths or glob patterns (``*``, ``?``, ``[``; a pattern that is an existing path
-            is that path).
+        inputs: paths or glob patterns (``*``, ``?``, ``[``, ``**``; a pattern that is an existing
+            path is that path; it stands for the folders and the ``.npz``/``.h5``/``.hdf5`` files
+            it matches).
         recordings: a folder whose sub-folders hold JSON is one recording (``triangulate``).
 
     Returns:
@@ -182,9 +183,9 @@ def expand_inputs(inputs, *, recordings: bool = False) -> tuple[list[Path], list
     for text in items:
         if _is_pattern(text):
             found = [Path(m) for m in sorted(glob.glob(text, recursive=True))]
-            found = [m for m in found if m.is_file() or m.is_dir()]
+            found = [m for m in found if m.is_dir() or (m.is_file() and m.suffix.lower() in FILE_SUFFIXES)]
             if not found:
-                raise InputError(f"{text}: the pattern matches no file or folder")
+                raise InputError(f"{text}: the pattern matches no file ({', '.join(FILE_SUFFIXES)}) or folder")
         else:
             p = Path(text)
             if not p.exists():

@@ -67,8 +67,11 @@ def test_expand_files_folders_patterns(preds, tmp_path):
     assert [x.name for x in paths] == ["a.npz", "b.npz", "c.npz"] and folders == [p]
     paths, folders = batch.expand_inputs([str(p / "[bc].npz"), p / "a.npz"])
     assert [x.name for x in paths] == ["b.npz", "c.npz", "a.npz"] and folders == []
+    assert [x.name for x in batch.expand_inputs([str(p / "*")])[0]] == ["a.npz", "b.npz", "c.npz"]  # not notes.txt
+    with pytest.raises(InputError, match=r"notes\*: the pattern matches no file \(\.npz, \.h5, \.hdf5\) or folder$"):
+        batch.expand_inputs([str(p / "notes*")])
     (p / "notes.txt").unlink()
-    with pytest.raises(InputError, match=r"^.*nothing/\*\.npz: the pattern matches no file or folder$"):
+    with pytest.raises(InputError, match=r"^.*nothing/\*\.npz: the pattern matches no file"):
         batch.expand_inputs([str(tmp_path / "nothing" / "*.npz")])
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match=r"empty: no poses files in this folder \(\.npz, \.h5, \.hdf5\)$"):

@@ -168,7 +168,7 @@ def test_name_clash_and_folder_rules(sims, tmp_path):
          "both would write"),
         (["triangulate", d / "preds", "--out-dir", d / "preds" / "out"], "--out-dir"),
         (["score", tmp_path / "other", "--gt", d / "preds" / "s0.npz", "--out-dir", tmp_path / "other"], "--out-dir"),
-        (["score", f"{tmp_path}/none*.npz", "--out-dir", tmp_path / "o"], "the pattern matches no file or folder"),
+        (["score", f"{tmp_path}/none*.npz", "--out-dir", tmp_path / "o"], "the pattern matches no file"),
     ]  # fmt: skip
     for argv, msg in cases:
         r = ppp(*argv)
