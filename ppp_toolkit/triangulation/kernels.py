@@ -1047,3 +1047,74 @@ def banded_solve(dinv, low, x):
             if t + j < n:
                 for c in range(N):
                     x[t, c] -= low[j - 1, t + j, c] * x[t + j, c]
+
+
+@njit(**_OPTS)
+def st_local_matvec(A6, c, s, mu, bands, p, w, out):
+    """``out += A_t p_t + μ R_t (K (R_uᵀ p_u))_t`` for a window, in place: ``A6 (6, J, n)`` the
+    data term's 3×3 blocks (entries 00 01 02 11 12 22), ``c, s (n,)`` each frame's yaw
+    (canonical = ``R_t`` world), ``bands (k+1, n)`` of ``K`` (:func:`banded_ldl`), ``p, out
+    (3, J, n)`` canonical, ``w (3, J, n)`` scratch (``p`` in the world).  The per-frame fixed
+    matrix is the caller's GEMM."""
+    J = p.shape[1]
+    n = p.shape[2]
+    k = bands.shape[0] - 1
+    for j in range(J):
+        for t in range(n):
+            w[0, j, t] = c[t] * p[0, j, t] - s[t] * p[1, j, t]
+            w[1, j, t] = s[t] * p[0, j, t] + c[t] * p[1, j, t]
+            w[2, j, t] = p[2, j, t]
+    for j in range(J):
+        for t in range(n):
+            p0 = p[0, j, t]
+            p1 = p[1, j, t]
+            p2 = p[2, j, t]
+            a00 = A6[0, j, t]
+            a01 = A6[1, j, t]
+            a02 = A6[2, j, t]
+            a11 = A6[3, j, t]
+            a12 = A6[4, j, t]
+            a22 = A6[5, j, t]
+            b0 = bands[0, t]
+            v0 = b0 * w[0, j, t]
+            v1 = b0 * w[1, j, t]
+            v2 = b0 * w[2, j, t]
+            for q in range(1, k + 1):
+                if t + q < n:
+                    g = bands[q, t]
+                    v0 += g * w[0, j, t + q]
+                    v1 += g * w[1, j, t + q]
+                    v2 += g * w[2, j, t + q]
+                if t - q >= 0:
+                    g = bands[q, t - q]
+                    v0 += g * w[0, j, t - q]
+                    v1 += g * w[1, j, t - q]
+                    v2 += g * w[2, j, t - q]
+            out[0, j, t] += a00 * p0 + a01 * p1 + a02 * p2 + mu * (c[t] * v0 + s[t] * v1)
+            out[1, j, t] += a01 * p0 + a11 * p1 + a12 * p2 + mu * (c[t] * v1 - s[t] * v0)
+            out[2, j, t] += a02 * p0 + a12 * p1 + a22 * p2 + mu * v2
+
+
+@njit(**_OPTS)
+def cg_update(x, r, p, q, alpha):
+    """``x += α p``, ``r -= α q`` (flat, in place); returns ``r·r``."""
+    x1 = x.ravel()
+    r1 = r.ravel()
+    p1 = p.ravel()
+    q1 = q.ravel()
+    acc = 0.0
+    for i in range(x1.shape[0]):
+        x1[i] += alpha * p1[i]
+        v = r1[i] - alpha * q1[i]
+        r1[i] = v
+        acc += v * v
+    return acc
+
+
+@njit(**_OPTS)
+def cg_direction(z, p, beta):
+    """``p = z + β p`` (flat, in place)."""
+    z1 = z.ravel()
+    p1 = p.ravel()
+    for i in range(z1.shape[0]):
+        p1[i] = z1[i] + beta * p1[i]

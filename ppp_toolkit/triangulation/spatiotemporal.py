@@ -208,14 +208,24 @@ def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200, backe
         sc = np.sqrt(d_ref / d_act)
     sc = np.where(np.isfinite(sc) & (sc > 0), sc, 1.0)
 
-    QT = np.ascontiguousarray(Q.T)
+    numba = backend == "numba"
+    if numba:
+        from . import kernels as _k
+
+        bands = ltl_bands(n, order)
+        A6c = np.ascontiguousarray(A6)
+        wk = np.empty((3, J, n))
 
     def apply_m(r):
-        u = np.ascontiguousarray((QT @ (sc * r).reshape(N, n)).T)  # (n, N): frames x eigen-channels
+        u = (sc * r).reshape(N, n).T @ Q  # (n, N): frames x eigen-channels
         u = pre(u)
         return sc * (Q @ u.T).reshape(3, J, n)
 
     def matvec(p):
+        if numba:
+            out = (Pp @ p.reshape(N, n)).reshape(3, J, n)
+            _k.st_local_matvec(A6c, c, s, float(mu), bands, p, wk, out)
+            return out
         out = np.einsum("abjf,bjf->ajf", A33, p)
         out += (Pp @ p.reshape(N, n)).reshape(3, J, n)
         if mu > 0:
@@ -228,9 +238,10 @@ def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200, backe
     z = apply_m(r)
     p = z.copy()
     rz = float(np.vdot(r, z))
+    rr = float(np.vdot(r, r))
     steps = 0
     for steps in range(1, max_iter + 1):
-        if np.sqrt((r * r).sum() / n) <= tol * dbar:  # RMS over the frames, mm-equivalents
+        if np.sqrt(rr / n) <= tol * dbar:  # RMS over the frames, mm-equivalents
             steps -= 1
             break
         q = matvec(p)
@@ -238,11 +249,18 @@ def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200, backe
         if not pq > 0:
             break
         alpha = rz / pq
-        x += alpha * p
-        r -= alpha * q
+        if numba:
+            rr = _k.cg_update(x, r, p, q, alpha)
+        else:
+            x += alpha * p
+            r -= alpha * q
+            rr = float(np.vdot(r, r))
         z = apply_m(r)
         rz_new = float(np.vdot(r, z))
-        p = z + (rz_new / rz) * p if rz > 0 else z
+        if numba and rz > 0:
+            _k.cg_direction(z, p, rz_new / rz)
+        else:
+            p = z + (rz_new / rz) * p if rz > 0 else z
         rz = rz_new
     return x, steps
 
@@ -251,9 +269,10 @@ def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200, backe
 class _Setup:
     """What the refinement needs from the pipeline's plan (see :func:`refine`)."""
 
-    def __init__(self, plan, min_views, uses_confidence, conf_gain2, backend="numba"):
+    def __init__(self, plan, min_views, uses_confidence, conf_gain2, backend="numba", pool=None):
         self.plan = plan
         self.backend = backend  # "numba" (compiled preconditioner) or "numpy" (the reference)
+        self.pool = pool  # a thread pool for independent sequences / windows (None: serial)
         self.cams = plan.cams
         self.model = plan.model
         self.calib = plan.calib
@@ -385,6 +404,7 @@ def refine(
         "bridged_frames": 0,
     }
     runs = split_runs(F, sequences, frame_index, what="sht: sequences")
+    jobs = []
     for a, b in runs:
         idx = np.flatnonzero(has[a:b])
         if len(idx) == 0:
@@ -407,33 +427,17 @@ def refine(
             Y[a:b] = _online(seg, kp[a:b], conf[a:b], st, a, int(lag), int(overlap), kap, bone_weight, C, CtC, cm,
                              order, robust, scale, kernel, tol, max_iter, float(fps), float(cutoff_hz), info)  # fmt: skip
             continue
-        # the data curvature d̄ of this sequence (base weights; a subsample of its frames)
-        step = max(1, (b - a) // 4096)
-        sub = np.arange(a, b, step)
-        _, _, _, c2, coef = _planes(kp[sub], conf[sub], st)
-        dbar = _median_curvature(_curvature(c2, coef, st))
-        mu = kap * dbar
-        beta = float(bone_weight) * dbar
-        Pp = _fixed_matrix(cm, beta, CtC)
-        core = window - 2 * overlap
-        for _ in range(int(rounds)):
-            L = np.nanmedian(np.linalg.norm(seg[:, sk.bones[:, 1]] - seg[:, sk.bones[:, 0]], axis=-1), axis=0)  # (B,)
-            # the canonical frames of the whole sequence (filtered once, not per window)
-            yaw = _smooth_yaw(*_ht.yaw_rotations(seg, sk)[:2], fps=float(fps), cutoff_hz=float(cutoff_hz))
-            new = seg.copy()
-            for c0 in range(0, b - a, core):
-                c1 = min(b - a, c0 + core)
-                w0, w1 = max(0, c0 - overlap), min(b - a, c1 + overlap)
-                Zw, steps = _solve_span(seg[w0:w1], kp[a + w0 : a + w1], conf[a + w0 : a + w1], st, a + w0, L, C,
-                                        Pp, mu, beta, order, robust, scale, kernel, tol, max_iter,
-                                        yaw[0][w0:w1], yaw[1][w0:w1])  # fmt: skip
-                new[c0:c1] = Zw[c0 - w0 : c1 - w0]
-                info["windows"] += 1
-                info["cg_steps_max"] = max(info["cg_steps_max"], steps)
-                info["cg_steps_total"] += steps
-                info["cg_unconverged"] += int(steps >= max_iter)
-            seg = new
+        jobs.append((a, b))
+    opts = dict(kap=kap, bone_weight=bone_weight, C=C, CtC=CtC, cm=cm, order=order, rounds=int(rounds),
+                window=int(window), overlap=int(overlap), robust=robust, scale=scale, kernel=kernel, tol=tol,
+                max_iter=max_iter, fps=float(fps), cutoff_hz=float(cutoff_hz))  # fmt: skip
+    pool = st.pool if len(jobs) > 1 else None  # many sequences: one per thread; one: its windows in parallel
+    seq_pool = None if pool is not None else st.pool
+    fn = lambda ab: _offline(Y[ab[0] : ab[1]], kp[ab[0] : ab[1]], conf[ab[0] : ab[1]], st, ab[0], seq_pool, **opts)  # noqa: E731
+    for (a, b), (seg, stats) in zip(jobs, pool.map(fn, jobs) if pool is not None else map(fn, jobs)):
         Y[a:b] = seg
+        for k, v in stats.items():
+            info[k] = max(info[k], v) if k == "cg_steps_max" else info[k] + v
     info["bridged_frames"] = int(bridged.sum())
     if "latency_ms" in info:  # online: the per-frame cost of a live update
         la = np.asarray(info.pop("latency_ms"))
@@ -443,6 +447,64 @@ def refine(
             "max": float(la.max()),
         }
     return Y, bridged, info
+
+
+#: early rounds (all but the last) stop at this multiple of ``tol``: they only re-linearise the
+#: weights, yaw, bone lengths and directions for the next round (the last round is solved to ``tol``)
+EARLY_TOL_FACTOR = 10.0
+#: sequences up to this many frames keep their views' planes between windows and rounds
+#: (~3 kB per frame for 4 views of 17 joints); longer ones recompute them per window and round
+PLANES_CACHE_FRAMES = 65536
+
+
+def _offline(seg, kp, conf, st, f0, pool, *, kap, bone_weight, C, CtC, cm, order, rounds, window, overlap, robust,
+             scale, kernel, tol, max_iter, fps, cutoff_hz):  # fmt: skip
+    """The offline solve of one sequence ``seg (n, J, 3)`` (frames ``f0 ..`` of the call) in
+    overlapping windows, ``rounds`` times; windows of a round are independent (run on ``pool``
+    when given).  Returns the new poses and the solver statistics."""
+    sk = st.model.skeleton
+    n = len(seg)
+    stats = {"windows": 0, "cg_steps_max": 0, "cg_steps_total": 0, "cg_unconverged": 0}
+    J = seg.shape[1]
+    # the views' planes of the whole sequence, kept for every window and round when it is short
+    allp = _planes(kp, conf, st) if n <= PLANES_CACHE_FRAMES else None
+    # the data curvature d̄ of this sequence (base weights; a subsample of its frames)
+    step = max(1, n // 4096)
+    sub = np.arange(0, n, step)
+    if allp is not None:
+        _, _, _, c2, coef = _slice_planes(allp, J, sub)
+    else:
+        _, _, _, c2, coef = _planes(kp[sub], conf[sub], st)
+    dbar = _median_curvature(_curvature(c2, coef, st))
+    mu = kap * dbar
+    beta = float(bone_weight) * dbar
+    Pp = _fixed_matrix(cm, beta, CtC)
+    core = window - 2 * overlap
+    spans = []
+    for c0 in range(0, n, core):
+        c1 = min(n, c0 + core)
+        spans.append((c0, c1, max(0, c0 - overlap), min(n, c1 + overlap)))
+    for rnd in range(rounds):
+        L = np.nanmedian(np.linalg.norm(seg[:, sk.bones[:, 1]] - seg[:, sk.bones[:, 0]], axis=-1), axis=0)  # (B,)
+        # the canonical frames of the whole sequence (filtered once, not per window)
+        cs, sn = _smooth_yaw(*_ht.yaw_rotations(seg, sk)[:2], fps=fps, cutoff_hz=cutoff_hz)
+        tol_r = tol if rnd == rounds - 1 else EARLY_TOL_FACTOR * tol
+
+        def one(span, seg=seg, L=L, cs=cs, sn=sn, tol_r=tol_r):
+            c0, c1, w0, w1 = span
+            planes = _planes(kp[w0:w1], conf[w0:w1], st) if allp is None else _slice_planes(allp, J, slice(w0, w1))
+            return _solve_span(seg[w0:w1], None, None, st, f0 + w0, L, C, Pp, mu, beta, order, robust, scale,
+                               kernel, tol_r, max_iter, cs[w0:w1], sn[w0:w1], planes)  # fmt: skip
+
+        new = seg.copy()
+        for (c0, c1, w0, w1), (Zw, steps) in zip(spans, pool.map(one, spans) if pool is not None else map(one, spans)):
+            new[c0:c1] = Zw[c0 - w0 : c1 - w0]
+            stats["windows"] += 1
+            stats["cg_steps_max"] = max(stats["cg_steps_max"], steps)
+            stats["cg_steps_total"] += steps
+            stats["cg_unconverged"] += int(steps >= max_iter)
+        seg = new
+    return seg, stats
 
 
 def _online(seg, kp, conf, st, f0, lag, past, kap, bone_weight, C, CtC, cm, order, robust, scale, kernel, tol,
@@ -469,7 +531,7 @@ def _online(seg, kp, conf, st, f0, lag, past, kap, bone_weight, C, CtC, cm, orde
         L = np.nanmedian(np.linalg.norm(Yw[:, sk.bones[:, 1]] - Yw[:, sk.bones[:, 0]], axis=-1), axis=0)
         cs, sn = _smooth_yaw(*_ht.yaw_rotations(Yw, sk)[:2], fps=fps, cutoff_hz=cutoff_hz)
         Zw, steps = _solve_span(Yw, None, None, st, f0 + w0, L, C, Pp, kap * dbar, beta, order, robust, scale,
-                                kernel, tol, max_iter, cs, sn, _slice_planes(planes, J, w0, w1))  # fmt: skip
+                                kernel, tol, max_iter, cs, sn, _slice_planes(planes, J, slice(w0, w1)))  # fmt: skip
         cur[w0:w1] = Zw
         out[t] = Zw[t - w0]
         lat.append(time.perf_counter() - t0)
@@ -483,12 +545,13 @@ def _online(seg, kp, conf, st, f0, lag, past, kap, bone_weight, C, CtC, cm, orde
     return out
 
 
-def _slice_planes(planes, J, w0, w1):
-    """Frames ``w0:w1`` of planes computed for a whole sequence (joint-major ``(..., J*n)``)."""
+def _slice_planes(planes, J, frames):
+    """Frames ``frames`` (a slice or an index array) of planes computed for a whole sequence
+    (joint-major ``(..., J*n)``)."""
     out = []
     for a in planes:
         n = a.shape[-1] // J
-        out.append(np.ascontiguousarray(a.reshape(a.shape[:-1] + (J, n))[..., w0:w1]).reshape(a.shape[:-1] + (-1,)))
+        out.append(np.ascontiguousarray(a.reshape(a.shape[:-1] + (J, n))[..., frames]).reshape(a.shape[:-1] + (-1,)))
     return tuple(out)
 
 
