@@ -95,6 +95,13 @@ def simulate(
         typer.Option("--occlusion-px", min=0.0, help="Scene: occlusion band around a nearer skeleton, px (0: off)."),
     ] = 12.0,
     compress: CompressOption = False,
+    chunk_frames: Annotated[
+        Optional[int],
+        typer.Option(
+            "--chunk-frames",
+            help="An .h5 poses file simulated to an .h5 output is streamed this many frames at a time (bounded memory, the same file; default 65536; 0 = in memory).",
+        ),
+    ] = None,
 ):
     """Project ground-truth poses through a real rig and add realistic detector errors."""
     scene = dict(
@@ -124,11 +131,11 @@ def simulate(
 
             raise InputError(f"{SCENE_FLAGS[changed[0]]}: a scene option; it needs several poses files or --people N")
     poses_file = poses[0]
-    _simulate_one(poses_file, rig, out, noise, subject, views, seed, center, up, stride, convention)
+    _simulate_one(poses_file, rig, out, noise, subject, views, seed, center, up, stride, convention, chunk_frames)
 
 
-def _simulate_one(poses, rig, out, noise, subject, views, seed, center, up, stride, convention):
-    with guard():
+def _simulate_one(poses, rig, out, noise, subject, views, seed, center, up, stride, convention, chunk_frames=None):
+    with guard(flags={"chunk_frames": "--chunk-frames"}):
         from ppp_toolkit.conventions import builtin_conventions, check_skeleton, load_convention
         from ppp_toolkit.errors import InputError
         from ppp_toolkit.io.calibration import read_rig
@@ -150,6 +157,33 @@ def _simulate_one(poses, rig, out, noise, subject, views, seed, center, up, stri
         model = load_noise_model(noise)
         conv = load_convention(convention)
         cams = read_rig(rig, subject)
+        from ppp_toolkit.workflows import simulate_file, simulate_stream_eligible
+
+        if simulate_stream_eligible(poses, out, chunk_frames):
+            inputs = (
+                [poses, rig]
+                + ([Path(noise)] if noise not in PRESETS else [])
+                + ([Path(convention)] if convention not in builtin_conventions() else [])
+            )
+            params = {
+                "noise": model.to_dict(),
+                "views": v if v is not None else list(range(len(cams))),
+                "subject": subject if rig.suffix.lower() == ".json" else None,
+                "center": center,
+                "up": up,
+                "stride": stride,
+                "convention": conv.name,
+            }
+            bar = FramesBar("simulating")
+            try:
+                s = simulate_file(
+                    poses, cams, out, model, seed=seed, views=v, center=center, up=up, convention=conv,
+                    stride=stride, chunk_frames=chunk_frames, prov_params=params, inputs=inputs, progress=bar,
+                )  # fmt: skip
+            finally:
+                bar.stop()
+            _stream_summary(s, out, model.name)
+            return
         p = read_poses(poses)
         check_skeleton(conv, p.skeleton, what=f"poses in {poses}")
         if stride > 1:
@@ -324,4 +358,84 @@ def _summary(pred, out, noise_name):
     if vis.any():
         t.add_row("pixel error median / 95th pct", f"{np.median(err[vis]):.2f} / {np.percentile(err[vis], 95):.2f} px")
         t.add_row("mean confidence (visible)", f"{pred.confidence[vis].mean():.3f}")
+    console.print(t)
+
+
+class FramesBar:
+    """A progress bar with frames/s and the time left, for inputs of at least ``min_frames``
+    frames (started on the first report)."""
+
+    def __init__(self, what: str, min_frames: int = 20000):
+        self.what = what
+        self.min_frames = min_frames
+        self.bar = None
+        self.task = None
+
+    def __call__(self, done, total):
+        if self.bar is None:
+            if total < self.min_frames:
+                return
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self.bar = Progress(
+                TextColumn(self.what),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[fps]} frames/s"),
+                TimeRemainingColumn(),
+                console=console,
+                transient=True,
+            )
+            self.bar.start()
+            self.task = self.bar.add_task("frames", total=total, fps="-")
+        t = self.bar.tasks[0]
+        rate = done / t.elapsed if t.elapsed else 0.0
+        self.bar.update(self.task, completed=done, fps=f"{rate:,.0f}")
+
+    def stop(self):
+        if self.bar is not None:
+            self.bar.stop()
+
+
+def _stream_summary(s, out, noise_name):
+    from rich.table import Table
+
+    r = s["rates"]
+    meta = s["meta"]
+    t = Table(title=f"ppp simulate -> {out} (streamed, {s['chunk_frames']} frames a chunk)", show_header=True)
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    t.add_row("frames x views x joints", f"{s['frames']} x {s['views']} x {s['joints']}")
+    t.add_row("cameras", ", ".join(s["camera_names"]))
+    t.add_row("noise model / seed", f"{noise_name} / {meta['seed']}")
+    conv = meta.get("convention", {})
+    n_conv = len(conv.get("definition", {}).get("joints", {}))
+    t.add_row(
+        "joint convention", f"{conv.get('name', 'mocap')}" + (f" ({n_conv} joints moved)" if n_conv else " (identity)")
+    )
+    pl = meta["placement"]
+    if pl.get("center"):
+        t.add_row(
+            "placement",
+            f"{len(pl['sequences'])} sequence(s) under look-at ("
+            + ", ".join(f"{x:.0f}" for x in pl["look_at_mm"])
+            + ") mm, up "
+            + str([round(x, 3) for x in pl["up"]]),
+        )
+    else:
+        t.add_row("placement", "as given (--no-center)")
+    t.add_row("missing points (all causes)", f"{100 * r['missing']:.2f} %")
+    t.add_row("  outside image / behind camera", f"{100 * r['outside']:.2f} %")
+    t.add_row("  missed detections", f"{100 * r['missed']:.2f} %")
+    t.add_row("gross outliers", f"{100 * r['outlier']:.2f} %")
+    t.add_row(
+        "views with a limb / body swap", f"{100 * r['swap_limb_views']:.2f} % / {100 * r['swap_body_views']:.2f} %"
+    )
+    if s["pixel_error_median"] is not None:
+        t.add_row(
+            "pixel error median / 95th pct (sampled)",
+            f"{s['pixel_error_median']:.2f} / {s['pixel_error_p95']:.2f} px",
+        )
+        t.add_row("mean confidence (visible)", f"{s['mean_confidence_visible']:.3f}")
+    t.add_row("speed", f"{s['frames'] / s['seconds']:,.0f} frames/s ({s['seconds']:.2f} s)")
     console.print(t)

@@ -623,3 +623,168 @@ def synthetic_walk(
         np.arange(F),
         meta={"synthetic": True, "seed": seed, "generator": "ppp_toolkit.simulate.synthetic_walk"},
     )
+
+
+# ---------------------------------------------------------------------- streamed
+class StreamedSimulation:
+    """:func:`simulate_predictions` a frame range at a time, bit for bit (``ppp simulate`` on an
+    ``.h5`` poses file; :func:`ppp_toolkit.workflows.simulate_file`).
+
+    Two passes: :meth:`add_placement` gets every range of raw poses in frame order (the
+    per-sequence pelvis sums of the placement, added in the same order as the in-memory mean),
+    then :meth:`frames` simulates each range in frame order.  The random stream is the one
+    ``numpy.random.default_rng(seed)`` of the in-memory path, drawn in the same
+    :data:`SIM_CHUNK` blocks and carried from range to range (ranges are multiples of
+    ``SIM_CHUNK``): the output is identical to the in-memory one whatever the range size, and
+    the ranges run one after the other (the generator's state after a range depends on every
+    draw before it).
+    """
+
+    def __init__(self, skeleton, rig: Rig, noise="typical", seed: int = 0, views=None, center: bool = True,
+                 up=None, convention=DEFAULT_CONVENTION):  # fmt: skip
+        self.noise = load_noise_model(noise)
+        self.conv = load_convention(convention)
+        self.sk = skeleton
+        check_seed(seed)
+        check_skeleton(self.conv, skeleton)
+        views = list(range(len(rig))) if views is None else [int(v) for v in views]
+        bad = [v for v in views if not 0 <= v < len(rig)]
+        if bad:
+            raise InputError(f"rig has {len(rig)} cameras (views 0..{len(rig) - 1}); cannot select view {bad[0]}")
+        if len(set(views)) != len(views):
+            raise InputError(f"views: each camera at most once, got {views}")
+        if len(views) < 2:
+            raise InputError(f"views: need at least 2 cameras for a predictions file, got {views}")
+        self.seed = int(seed)
+        self.views = views
+        self.rig = rig
+        self.sel = rig.select(views)
+        self.rig_mm = self.sel.in_units("mm")
+        self.center = bool(center)
+        self.up = up
+        self.sigmas = self.noise.sigmas(skeleton)
+        self.scale = _pixel_scale(self.rig_mm, self.noise)
+        self.limbs = limb_groups(skeleton)
+        self.rng = np.random.default_rng(seed)
+        self.any_finite = False
+        self.frames_seen = 0
+        if self.center:
+            rig_all = rig.in_units("mm")
+            rig_up = parse_up(up)
+            self.up_source = "given"
+            if rig_up is None:
+                rig_up, self.up_source = estimate_rig_up(rig_all), "estimated from the cameras"
+            self.rig_up = rig_up
+            self.Rw = rotation_between((0.0, 0.0, 1.0), rig_up)
+            self.target = look_at_point(rig_all, rig_up)
+        self._sums: dict = {}  # sequence key -> [sum of finite pelvis (3,) or None, count, frames]
+        self.offsets = None
+        self._keys: np.ndarray | None = None
+
+    @staticmethod
+    def _keys_of(n, subject, action) -> np.ndarray:
+        subj = np.full(n, "all") if subject is None else np.asarray(subject)
+        act = np.full(n, "all") if action is None else np.asarray(action)
+        return np.char.add(np.char.add(subj.astype(str), "\x1f"), act.astype(str))
+
+    def add_placement(self, joints3d, subject=None, action=None) -> None:
+        """Pass 1 over a range of raw poses ``(n, J, 3)`` mm (in frame order)."""
+        X = np.asarray(joints3d, float)
+        J = self.sk.n_joints
+        if X.ndim != 3 or X.shape[1:] != (J, 3):
+            raise InputError(f"poses: expected joints3d (F, {J}, 3), got {X.shape}")
+        check_world_bound("poses", "joints3d", X, self.sk.joint_names)
+        self.any_finite = self.any_finite or bool(np.isfinite(X).any())
+        self.frames_seen += len(X)
+        if not self.center or not len(X):
+            return
+        X = X @ self.Rw.T
+        keys = self._keys_of(len(X), subject, action)
+        uniq, inv = np.unique(keys, return_inverse=True)
+        root = self.sk.root
+        for g, k in enumerate(uniq.tolist()):
+            pel = X[inv == g, root]
+            pel = pel[np.isfinite(pel).all(-1)]
+            acc = self._sums.setdefault(k, [None, 0, 0])
+            acc[2] += int((inv == g).sum())
+            if len(pel):
+                acc[0] = pel.sum(0) if acc[0] is None else np.concatenate([acc[0][None], pel]).sum(0)
+                acc[1] += len(pel)
+
+    def placement(self) -> dict:
+        """The placement record (after pass 1), as :func:`place_poses` gives it."""
+        if self.frames_seen == 0:
+            raise InputError("poses: no frames to simulate")
+        if not self.any_finite:
+            raise InputError(f"poses: all {self.frames_seen} frames are NaN (no joint to project); nothing to simulate")
+        if not self.center:
+            return {"center": False}
+        keys = sorted(self._sums)
+        self._keys = np.asarray(keys)
+        self.offsets = np.zeros((len(keys), 3))
+        groups = []
+        for g, k in enumerate(keys):
+            s, n, nf = self._sums[k]
+            m = s / n if n else np.zeros(3)
+            d = self.target - m
+            d = d - (d @ self.rig_up) * self.rig_up
+            self.offsets[g] = d
+            su, ac = k.split("\x1f")
+            groups.append({"subject": su, "action": ac, "offset_mm": d.tolist(), "n_frames": nf})
+        return {
+            "center": True,
+            "up": self.rig_up.tolist(),
+            "up_source": self.up_source,
+            "poses_up": [0.0, 0.0, 1.0],
+            "rotation": self.Rw.tolist(),
+            "look_at_mm": self.target.tolist(),
+            "sequences": groups,
+        }
+
+    def meta(self, placement: dict) -> dict:
+        conv = self.conv
+        conv_meta = {"name": conv.name, "up": None, "definition": conv.to_dict()}
+        if not conv.is_identity:
+            conv_meta["up"] = [float(x) for x in self._world_up(placement)]
+        return {
+            "simulated": True,
+            "noise": self.noise.to_dict(),
+            "seed": self.seed,
+            "views": self.views,
+            "camera_names": self.sel.names,
+            "pixel_scale": self.scale.tolist(),
+            "placement": placement,
+            "convention": conv_meta,
+        }
+
+    def _world_up(self, placement):
+        world_up = np.asarray(placement["up"]) if self.center else parse_up(self.up)
+        if world_up is None:
+            world_up = estimate_rig_up(self.rig.in_units("mm"))
+        return world_up
+
+    def frames(self, joints3d, placement: dict, subject=None, action=None):
+        """Pass 2: simulate a range of raw poses ``(n, J, 3)`` mm (in frame order; ``n`` a multiple
+        of :data:`SIM_CHUNK` but for the last range).  Returns ``(joints3d_gt (n, J, 3) mm,
+        keypoints2d_gt, keypoints2d (n, V, J, 2) px, confidence (n, V, J), sim_errors (n, V, J))``."""
+        X = np.asarray(joints3d, float)
+        if self.center:
+            X = X @ self.Rw.T
+            keys = self._keys_of(len(X), subject, action)
+            inv = np.searchsorted(self._keys, keys)
+            X = X + self.offsets[inv][:, None, :]
+        if not self.conv.is_identity:
+            X = self.conv.apply(X, up=self._world_up(placement))
+        F, J = X.shape[:2]
+        V = len(self.sel)
+        uv_gt = np.empty((F, V, J, 2))
+        uv = np.empty((F, V, J, 2))
+        conf = np.empty((F, V, J))
+        flags = np.empty((F, V, J), np.uint8)
+        for f0 in range(0, F, SIM_CHUNK):
+            sl = slice(f0, min(f0 + SIM_CHUNK, F))
+            uv_gt[sl] = self.rig_mm.project(X[sl])
+            uv[sl], conf[sl], flags[sl] = _corrupt(
+                uv_gt[sl], self.rig_mm, self.noise, self.sigmas, self.scale, self.limbs, self.rng
+            )
+        return X, uv_gt, uv, conf, flags

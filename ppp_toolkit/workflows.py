@@ -549,3 +549,153 @@ def _triangulate_stream(path, out, cfg, bundle, fmt, units, chunk_frames, engine
     res = TriangulationResult(None, None, None, None, summary, params, stream_info)  # type: ignore[arg-type]
     poses = Poses(np.zeros((0, J, 3)), sk, head.fps, meta=meta)
     return TriangulateRun(res, head, poses, out, fmt, units, {})
+
+
+# ---------------------------------------------------------------------- streamed simulation
+def simulate_stream_eligible(poses, out, chunk_frames) -> bool:
+    """Whether ``ppp simulate`` streams: an ``.h5`` poses file (one person) to an ``.h5`` output
+    and ``chunk_frames != 0``."""
+    from .io.store import array_names
+    from .stream import is_h5
+
+    if chunk_frames == 0 or Path(out).suffix.lower() not in (".h5", ".hdf5") or not is_h5(poses):
+        return False
+    names = array_names(poses)
+    return "joints3d" in names and "person" not in names
+
+
+def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None, center: bool = True, up=None,
+                  convention="mocap", stride: int = 1, chunk_frames=None, prov_params=None, inputs=None,
+                  progress=None) -> dict:  # fmt: skip
+    """``ppp simulate`` of an ``.h5`` poses file, streamed (:class:`ppp_toolkit.simulate.StreamedSimulation`):
+    the same predictions file as :func:`~ppp_toolkit.simulate.simulate_predictions` +
+    :func:`~ppp_toolkit.io.formats.write_predictions`, bit for bit, in memory independent of
+    the number of frames; atomic.  ``rig``: a :class:`~ppp_toolkit.cameras.Rig`; ``stride``:
+    every stride-th frame.  Returns the summary figures (counts; the pixel-error quantiles
+    over an evenly spaced sample of at most ~1M points)."""
+    import time
+
+    from .io.formats import skeleton_entry
+    from .io.store import _hash_in_background, provenance
+    from .simulate import (
+        ERR_MISSED,
+        ERR_OUTLIER,
+        ERR_OUTSIDE,
+        ERR_SWAP_BODY,
+        ERR_SWAP_LIMB,
+        SIM_CHUNK,
+        StreamedSimulation,
+    )
+    from .stream import (
+        DEFAULT_CHUNK_FRAMES,
+        ChunkedH5Writer,
+        FrameSource,
+        check_chunk_frames,
+        frame_ranges,
+        read_poses_frames,
+    )
+    from .types import check_array, check_confidence
+
+    t0 = time.perf_counter()
+    chunk = check_chunk_frames(DEFAULT_CHUNK_FRAMES if chunk_frames is None else chunk_frames)
+    poses = Path(poses)
+    src = FrameSource(poses, "poses")
+    _hash_in_background(poses, poses.stat())
+    F_in = src.n_frames
+    F = len(range(0, F_in, int(stride)))
+
+    def sel(a, b):
+        return slice(a * stride, min(F_in, (b - 1) * stride + 1), stride)
+
+    head = read_poses_frames(src, slice(0, min(F_in, 1)))
+    sk = head.skeleton
+    sim = StreamedSimulation(sk, rig, noise, seed, views, center, up, convention)
+    ranges = frame_ranges(F, chunk, SIM_CHUNK)
+    for a, b in ranges:  # pass 1: the placement
+        p = read_poses_frames(src, sel(a, b), sk)
+        sim.add_placement(p.joints3d, p.subject, p.action)
+    if F == 0:
+        raise InputError(f"{poses}: no frames")
+    placement = sim.placement()
+    meta = sim.meta(placement)
+    s_units = None
+    V, J = len(sim.sel), sk.n_joints
+    counts = {"points": 0, "missing": 0, "outlier": 0, "missed": 0, "outside": 0, "swap_limb": 0, "swap_body": 0}
+    vis_n, conf_sum, sample = 0, 0.0, []
+    step = max(1, -(-F * V * J // 1_000_000))
+    from .cameras import unit_scale
+
+    s_units = unit_scale("mm", sim.sel.units)
+    where = str(out)
+    with ChunkedH5Writer(out) as w:
+        w.create("keypoints2d", (F, V, J, 2), np.float64)
+        w.create("confidence", (F, V, J), np.float64)
+        w.create("joints3d_gt", (F, J, 3), np.float64)
+        w.create("keypoints2d_gt", (F, V, J, 2), np.float64)
+        w.create("sim_errors", (F, V, J), np.uint8)
+        for a, b in ranges:  # pass 2: the predictions
+            p = read_poses_frames(src, sel(a, b), sk)
+            X, uv_gt, uv, conf, flags = sim.frames(p.joints3d, placement, p.subject, p.action)
+            kp = check_array(where, "keypoints2d", uv, (None, V, J, 2))
+            conf = check_confidence(where, check_array(where, "confidence", conf, (b - a, V, J)), kp)
+            check_array(where, "joints3d_gt", X, (b - a, J, 3))
+            check_array(where, "keypoints2d_gt", uv_gt, (b - a, V, J, 2))
+            w.write("keypoints2d", a, kp)
+            w.write("confidence", a, conf)
+            w.write("joints3d_gt", a, np.asarray(X, dtype=np.float64) * s_units)
+            w.write("keypoints2d_gt", a, uv_gt)
+            w.write("sim_errors", a, flags)
+            for k, v in (("subject", p.subject), ("action", p.action), ("frame_index", p.frame_index)):
+                if v is not None:
+                    if k not in w.f:
+                        w.create(k, (F,), np.asarray(v).dtype)
+                    w.write(k, a, v)
+            counts["points"] += flags.size
+            counts["missing"] += int(np.isnan(kp).any(-1).sum())
+            counts["outlier"] += int(((flags & ERR_OUTLIER) != 0).sum())
+            counts["missed"] += int(((flags & ERR_MISSED) != 0).sum())
+            counts["outside"] += int(((flags & ERR_OUTSIDE) != 0).sum())
+            counts["swap_limb"] += int(((flags & ERR_SWAP_LIMB) != 0).any(-1).sum())
+            counts["swap_body"] += int(((flags & ERR_SWAP_BODY) != 0).any(-1).sum())
+            err = np.linalg.norm(kp - uv_gt, axis=-1)
+            vis = np.isfinite(err)
+            vis_n += int(vis.sum())
+            conf_sum += float(conf[vis].sum())
+            g = np.arange(a, b)
+            e = err[g % step == 0]
+            sample.append(e[np.isfinite(e)])
+            if progress is not None:
+                progress(b, F)
+        for k, v in sim.sel.to_arrays().items():
+            w.put(k, v)
+        w.put("skeleton", skeleton_entry(sk))
+        w.put("joint_names", np.array(sk.joint_names))
+        w.put("fps", np.float64(head.fps / stride))
+        w.put("meta", meta)
+        w.put(
+            "provenance",
+            provenance(inputs=inputs or [poses], params={**(prov_params or {}), "stream": {"engine": {"engine": "local"},
+                       "chunk_frames": ranges[0][1] - ranges[0][0] if ranges else 0}}, seed=seed),
+        )  # fmt: skip
+    e = np.concatenate(sample) if sample else np.zeros(0)
+    n = max(counts["points"], 1)
+    return {
+        "frames": F,
+        "views": V,
+        "joints": J,
+        "camera_names": sim.sel.names,
+        "meta": meta,
+        "rates": {
+            "missing": counts["missing"] / n,
+            "outlier": counts["outlier"] / n,
+            "missed": counts["missed"] / n,
+            "outside": counts["outside"] / n,
+            "swap_limb_views": counts["swap_limb"] / max(F * V, 1),
+            "swap_body_views": counts["swap_body"] / max(F * V, 1),
+        },
+        "pixel_error_median": float(np.median(e)) if e.size else None,
+        "pixel_error_p95": float(np.percentile(e, 95)) if e.size else None,
+        "mean_confidence_visible": conf_sum / vis_n if vis_n else None,
+        "seconds": time.perf_counter() - t0,
+        "chunk_frames": ranges[0][1] - ranges[0][0] if ranges else 0,
+    }
