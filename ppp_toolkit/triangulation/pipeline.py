@@ -335,7 +335,9 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
 
     temporal_info = None
     if "temporal" in spec.stages:
-        temporal_info = _temporal_stage(preds, kp, conf, cfg, plan, out, seq_id, min_views, robust, scale, kernel, pool)
+        temporal_info = _temporal_stage(
+            preds, kp, conf, cfg, plan, out, seq_id, min_views, robust, scale, kernel, pool, backend
+        )
         params["temporal"] = {k: v for k, v in temporal_info.items() if k in ("cutoff_hz", "order", "bone_weight",
                               "rounds", "window", "overlap", "tol", "lag")}  # fmt: skip
     # a joint triangulated beyond the physical world bound (degenerate rays) is not a result:
@@ -399,7 +401,9 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
     return TriangulationResult(out.poses, out.filled, n_views, out.reproj, summary, params)
 
 
-def _temporal_stage(preds, kp, conf, cfg, plan, out, seq_id, min_views, robust, scale, kernel, pool=None) -> dict:
+def _temporal_stage(
+    preds, kp, conf, cfg, plan, out, seq_id, min_views, robust, scale, kernel, pool=None, backend=None
+) -> dict:
     """The spatio-temporal solve (:mod:`.spatiotemporal`) over the per-frame HT poses in ``out``;
     updates ``out`` (poses, filled, reprojection errors and their per-camera sums)."""
     from . import spatiotemporal as _st
@@ -408,7 +412,8 @@ def _temporal_stage(preds, kp, conf, cfg, plan, out, seq_id, min_views, robust, 
     opts = cfg.temporal()
     R_up = plan.R_up
     Yu = out.poses @ R_up.T  # the up-aligned world the prior and the backends use
-    setup = _st._Setup(plan, min_views, plan.spec.uses_confidence, plan.conf_gain2, cfg.backend, pool)
+    kernels = backend if cfg.backend == "numba" else None  # its compiled undistortion and reprojection
+    setup = _st._Setup(plan, min_views, plan.spec.uses_confidence, plan.conf_gain2, cfg.backend, pool, kernels)
     Y, bridged, info = _st.refine(
         Yu,
         kp,
@@ -422,12 +427,15 @@ def _temporal_stage(preds, kp, conf, cfg, plan, out, seq_id, min_views, robust, 
         kernel=kernel,
         **opts,
     )
-    out.poses[:] = Y @ R_up
     out.filled |= bridged[:, None]
     where = np.isfinite(kp[..., 0] + kp[..., 1])
     if plan.spec.uses_confidence:
         where &= conf > 0
-    out.reproj[:], _ = reprojection_errors(out.poses, preds, where, keypoints2d=kp, esum_out=out.esum)
+    if kernels is not None:
+        kernels.reproject(Y, kp, where, out.poses, out.reproj, out.esum)
+    else:
+        out.poses[:] = Y @ R_up
+        out.reproj[:], _ = reprojection_errors(out.poses, preds, where, keypoints2d=kp, esum_out=out.esum)
     return {**opts, **info, "seconds": time.perf_counter() - t0}
 
 

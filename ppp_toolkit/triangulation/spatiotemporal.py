@@ -269,10 +269,11 @@ def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200, backe
 class _Setup:
     """What the refinement needs from the pipeline's plan (see :func:`refine`)."""
 
-    def __init__(self, plan, min_views, uses_confidence, conf_gain2, backend="numba", pool=None):
+    def __init__(self, plan, min_views, uses_confidence, conf_gain2, backend="numba", pool=None, kernels=None):
         self.plan = plan
         self.backend = backend  # "numba" (compiled preconditioner) or "numpy" (the reference)
         self.pool = pool  # a thread pool for independent sequences / windows (None: serial)
+        self.kernels = kernels  # the pipeline's NumbaBackend (its undistortion), None for numpy
         self.cams = plan.cams
         self.model = plan.model
         self.calib = plan.calib
@@ -282,10 +283,18 @@ class _Setup:
 
 
 def _planes(kp, conf, st: _Setup):
-    """Normalised planes of frames ``kp (n, V, J, 2)``: x, y, valid, base weights, coef."""
-    from .backends.numpy import block_points
+    """Normalised planes of frames ``kp (n, V, J, 2)``: x, y, valid, base weights, coef (the
+    undistortion on the compiled kernels when the pipeline runs them, ``st.kernels``)."""
+    from .backends.numpy import block_points, planes_from_normalized
 
-    x, y, valid, c2, _, coef = block_points(kp, conf, st.cams, st.lt)
+    if st.kernels is not None:
+        n, V, J, _ = kp.shape
+        xs, ys = st.kernels.undistorted(kp)  # (n, V, J) -> planes (V, J*n), joint-major
+        xp = np.ascontiguousarray(xs.transpose(1, 2, 0)).reshape(V, J * n)
+        yp = np.ascontiguousarray(ys.transpose(1, 2, 0)).reshape(V, J * n)
+        x, y, valid, c2, coef = planes_from_normalized(xp, yp, conf, st.lt)
+    else:
+        x, y, valid, c2, _, coef = block_points(kp, conf, st.cams, st.lt)
     usable = valid.sum(0) >= st.min_views
     c2 = c2 * st.gain2 * usable[None]
     return x, y, valid & usable[None], c2, coef
@@ -451,7 +460,7 @@ def refine(
 
 #: early rounds (all but the last) stop at this multiple of ``tol``: they only re-linearise the
 #: weights, yaw, bone lengths and directions for the next round (the last round is solved to ``tol``)
-EARLY_TOL_FACTOR = 10.0
+EARLY_TOL_FACTOR = 100.0
 #: sequences up to this many frames keep their views' planes between windows and rounds
 #: (~3 kB per frame for 4 views of 17 joints); longer ones recompute them per window and round
 PLANES_CACHE_FRAMES = 65536

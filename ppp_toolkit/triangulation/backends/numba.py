@@ -148,6 +148,35 @@ class NumbaBackend:
         for fut in [self.pool.submit(fn, int(b0), int(b1)) for b0, b1 in zip(b[:-1], b[1:]) if b1 > b0]:
             fut.result()
 
+    def undistorted(self, kp):
+        """Normalised undistorted points ``x, y (F, V, J)`` of pixels ``kp (F, V, J, 2)`` (the
+        chunk's undistortion, for the spatio-temporal stage; NaN stays NaN)."""
+        k = self.k
+        kp = np.ascontiguousarray(kp, dtype=float)
+        F, V, J, _ = kp.shape
+        x, y, failed = np.empty((F, V, J)), np.empty((F, V, J)), np.empty((F, V, J), np.bool_)
+        tol_u = k.UNDISTORT_RESIDUAL
+        self._par(
+            F, lambda a, b: k.undistort(kp[a:b], self.K, self.dist, self.has_dist, tol_u, x[a:b], y[a:b], failed[a:b])
+        )
+        if failed.any():
+            self.nfail += _fix_failed_fvj(x, y, failed, kp, self.cams.cameras)
+        return x, y
+
+    def reproject(self, Y, kp, where, poses, reproj, esum) -> None:
+        """Poses ``Y (F, J, 3)`` of the up-aligned world into ``poses`` (the rig's world) and
+        their reprojection errors at ``where (F, V, J)`` into ``reproj`` (ideal pixels, as
+        :meth:`chunk` reports them); ``esum (2, V)`` receives the per-camera sums and counts."""
+        k = self.k
+        x, y = self.undistorted(kp)
+        valid = np.ascontiguousarray(where & np.isfinite(x) & np.isfinite(y))
+        Y = np.ascontiguousarray(Y, dtype=float)
+        F, V = x.shape[:2]
+        es = np.empty((F, 2, V))
+        self._par(F, lambda a, b: k.finish(Y[a:b], x[a:b], y[a:b], valid[a:b], self.R, self.t, self.K, self.R_up,
+                                           self.rotate, poses[a:b], reproj[a:b], es[a:b]))  # fmt: skip
+        esum[:] = es.sum(0)
+
     def chunk(self, kp, conf, out: Outputs, c0: int) -> None:
         """Triangulate frames ``c0 : c0 + len(kp)`` of the call (``kp (Fc, V, J, 2)``,
         ``conf (Fc, V, J)``) into ``out``."""

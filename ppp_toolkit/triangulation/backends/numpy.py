@@ -31,6 +31,13 @@ def block_points(kp, conf, cams, lt):
     u, v = _dlt.pixels_to_planes(kp)
     x, y, failed = _dlt.normalize_planes(u, v, cams.K, cams.dist)
     nfail = _dlt._fix_failed(x, y, failed, u, v, cams.cameras)
+    x, y, valid, c2, coef = planes_from_normalized(x, y, conf, lt)
+    return x, y, valid, c2, nfail, coef
+
+
+def planes_from_normalized(x, y, conf, lt):
+    """:func:`block_points` from undistorted normalised planes ``x, y (V, N)`` (modified in
+    place): ``x, y, valid, c2, coef``."""
     valid = np.isfinite(x)
     valid &= np.isfinite(y)
     if lt:
@@ -44,7 +51,7 @@ def block_points(kp, conf, cams, lt):
     inval = ~valid
     np.copyto(x, 0.0, where=inval)
     np.copyto(y, 0.0, where=inval)
-    return x, y, valid, c2, nfail, _dlt.coef_planes(x, y)
+    return x, y, valid, c2, _dlt.coef_planes(x, y)
 
 
 def _dlt_solve(coef, w2, cams):
