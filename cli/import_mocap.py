@@ -70,6 +70,7 @@ def import_mocap(
 
         from ppp_toolkit.io.formats import write_poses
         from ppp_toolkit.io.mocap import import_mocap as run
+        from ppp_toolkit.io.mocap import import_mocap_h5 as run_h5
         from ppp_toolkit.io.mocap import limb_lengths
         from ppp_toolkit.io.paths import check_outputs
         from ppp_toolkit.io.store import check_format
@@ -90,8 +91,7 @@ def import_mocap(
             def progress(done, total, action):
                 bar.update(task, total=total, completed=done, description=action)
 
-            poses = run(
-                sources,
+            kw = dict(
                 format=format,
                 joint_map=joint_map,
                 units=units,
@@ -103,10 +103,18 @@ def import_mocap(
                 source_up=source_up,
                 progress=progress,
             )
-        write_poses(out, poses, units="mm", prov=poses.provenance)
+            whole = None
+            if out.suffix.lower() in (".h5", ".hdf5"):  # streamed: bounded memory, written as it goes (atomic)
+                poses = run_h5(sources, out, **kw)
+                limbs = poses.limbs
+            else:  # an .npz is written whole
+                poses = whole = run(sources, **kw)
+                limbs = limb_lengths(whole)
+        if whole is not None:
+            write_poses(out, whole, units="mm", prov=whole.provenance)
         for w in poses.meta.get("warnings", []):
             err_console.print(f"[yellow]warning:[/] {w}", highlight=False, markup=True, soft_wrap=True)
-        _summary(poses, out, limb_lengths(poses))
+        _summary(poses, out, limbs)
 
 
 def _summary(poses, out: Path, limbs: dict) -> None:

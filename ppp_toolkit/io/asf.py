@@ -295,14 +295,53 @@ def read_asf(path) -> AsfSkeleton:
 _FRAME_LINE = re.compile(rb"^[ \t]*\d+[ \t\r]*$", re.M)
 
 
+#: bytes of AMC text parsed at once by :func:`iter_amc` (~1 kB per CMU frame: ~16k frames); the
+#: vectorised parser needs ~10x a block's bytes while it runs, so this bounds its memory
+AMC_BLOCK_BYTES = 16 << 20
+
+
 def count_amc_frames(path) -> int:
-    """Number of frames in an AMC file (a light scan: counts the frame-number lines)."""
-    data = Path(path).read_bytes()
-    return len(_FRAME_LINE.findall(data))
+    """Number of frames in an AMC file (a light scan: counts the frame-number lines, a block
+    of the file at a time)."""
+    n = 0
+    with open(path, "rb") as f:
+        carry = b""
+        while True:
+            data = f.read(AMC_BLOCK_BYTES)
+            buf = carry + data
+            if not data:
+                return n + len(_FRAME_LINE.findall(buf))
+            cut = buf.rfind(b"\n") + 1  # whole lines only: a frame line is never split
+            n += len(_FRAME_LINE.findall(buf, 0, cut)) if cut else 0
+            carry = buf[cut:]
+
+
+def _amc_header(path: Path, f, asf: AsfSkeleton) -> tuple[bytes, str, int]:
+    """Read up to the first frame-number line: ``(bytes read after it, angle unit, 1-based
+    file line of that frame line)``."""
+    head = b""
+    while True:
+        data = f.read(1 << 16)
+        head += data
+        m = _FRAME_LINE.search(head)
+        if m is not None and (not data or head.find(b"\n", m.end()) >= 0):  # a whole line, not a cut one
+            break
+        if not data:
+            raise InputError(f"{path}: no frames found (expected a frame-number line such as '1')")
+    header = head[: m.start()]
+    angle_unit = asf.angle_unit
+    for hl in header.splitlines():
+        h = hl.strip().upper()
+        if h == b":DEGREES":
+            angle_unit = "deg"
+        elif h == b":RADIANS":
+            angle_unit = "rad"
+    return head[m.start() :], angle_unit, header.count(b"\n") + 1
 
 
 def read_amc(path, asf: AsfSkeleton) -> AmcMotion:
-    """Parse an AMC file against its ASF.
+    """Parse an AMC file against its ASF (the whole file at once; :func:`iter_amc` reads it a
+    block of frames at a time with the same rules and the same numbers).
 
     Every frame must list every bone of the ASF that has dof (and the root) exactly once, with
     exactly as many values as channels; otherwise :class:`InputError` names the file, the line,
@@ -311,19 +350,59 @@ def read_amc(path, asf: AsfSkeleton) -> AmcMotion:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such AMC file")
-    data = path.read_bytes()
-    m = _FRAME_LINE.search(data)
-    if m is None:
-        raise InputError(f"{path}: no frames found (expected a frame-number line such as '1')")
-    header, body = data[: m.start()], data[m.start() :]
-    angle_unit = asf.angle_unit
-    for hl in header.splitlines():
-        h = hl.strip().upper()
-        if h == b":DEGREES":
-            angle_unit = "deg"
-        elif h == b":RADIANS":
-            angle_unit = "rad"
-    line0 = header.count(b"\n") + 1  # 1-based file line of body line 0
+    with open(path, "rb") as f:
+        body, angle_unit, line0 = _amc_header(path, f, asf)
+        body += f.read()
+    return _parse_amc_block(path, asf, body, angle_unit, line0, 0, None, True)
+
+
+def iter_amc(path, asf: AsfSkeleton, block_bytes: int = AMC_BLOCK_BYTES):
+    """The frames of an AMC file as consecutive :class:`AmcMotion` blocks of whole frames
+    (about ``block_bytes`` of text each), so that the text is never held whole: the rules,
+    the messages (file line, frame number) and the values are those of :func:`read_amc`
+    (concatenating the blocks gives its arrays bit for bit)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such AMC file")
+    with open(path, "rb") as f:
+        buf, angle_unit, line0 = _amc_header(path, f, asf)
+        frame0 = 0
+        total = lambda: count_amc_frames(path)  # only for the text of an error
+        eof = False
+        while True:
+            if not eof and len(buf) < block_bytes:
+                data = f.read(block_bytes - len(buf) + (1 << 16))
+                eof = not data
+                buf += data
+                if not eof:
+                    continue
+            cut = len(buf)
+            if not eof:  # the block ends before the last frame-number line in it
+                cut = 0
+                back = 1 << 16
+                while cut == 0 and back < 2 * len(buf):
+                    ms = list(_FRAME_LINE.finditer(buf, max(1, len(buf) - back)))
+                    cut = ms[-1].start() if ms else 0
+                    back *= 4
+                if cut == 0:  # one frame longer than the block: read on
+                    data = f.read(block_bytes)
+                    eof = not data
+                    buf += data
+                    continue
+            block, buf = buf[:cut], buf[cut:]
+            m = _parse_amc_block(path, asf, block, angle_unit, line0, frame0, total, eof and not buf)
+            line0 += block.count(b"\n")
+            frame0 += m.n_frames
+            if m.n_frames:
+                yield m
+            if eof and not buf:
+                return
+
+
+def _parse_amc_block(path, asf, body: bytes, angle_unit, line0: int, frame0: int, total, last: bool) -> AmcMotion:
+    """Parse ``body``: whole frames of an AMC file starting at a frame-number line, which is
+    file line ``line0`` and the file's frame ``frame0 + 1``; ``total()`` gives the file's frame
+    count for messages (None: this block is the whole file); ``last``: no frame follows."""
     buf, line_no, n_tok, fs, fe = scan_lines(body)
     fc = buf[fs]
     is_frame = (fc >= 48) & (fc <= 57)  # a line starting with a digit is a frame number
@@ -334,10 +413,13 @@ def read_amc(path, asf: AsfSkeleton) -> AmcMotion:
     code[named] = token_codes(buf, fs[named], fe[named], owners)
     frame_of = np.cumsum(is_frame) - 1
     F = int(is_frame.sum())
+    n_all = (lambda: F) if total is None else total
     first_token = lambda i: body[fs[i] : fe[i]].decode("latin-1")
 
     def at(i, msg):  # i = index into the scanned lines
-        return InputError(f"{path}: line {int(line_no[i]) + line0} (frame {int(frame_of[i]) + 1} of {F}): {msg}")
+        return InputError(
+            f"{path}: line {int(line_no[i]) + line0} (frame {int(frame_of[i]) + 1 + frame0} of {n_all()}): {msg}"
+        )
 
     bad = np.flatnonzero(code == -1)
     if bad.size:
@@ -370,9 +452,9 @@ def read_amc(path, asf: AsfSkeleton) -> AmcMotion:
             f = int(np.flatnonzero(cnt != 1)[0])
             fl = np.flatnonzero(is_frame)[f]
             what = "is missing" if cnt[f] == 0 else f"appears {int(cnt[f])} times"
-            trunc = " (truncated frame?)" if cnt[f] == 0 and f == F - 1 else ""
+            trunc = " (truncated frame?)" if cnt[f] == 0 and f == F - 1 and last else ""
             raise InputError(
-                f"{path}: frame {f + 1} of {F} (line {int(line_no[fl]) + line0}): bone '{o}' {what}{trunc}"
+                f"{path}: frame {f + 1 + frame0} of {n_all()} (line {int(line_no[fl]) + line0}): bone '{o}' {what}{trunc}"
             )
     vals = parse_numbers(blank_spans(buf, fs[named], fe[named]), int(n_num.sum()))
     if vals is None:

@@ -36,7 +36,7 @@ import numpy as np
 from ..datafiles import builtin_json, builtin_names, read_user_json
 from ..errors import InputError
 from ..skeleton import BUILTIN_SKELETONS, Skeleton, load_skeleton
-from ..types import WORLD_BOUND_MM, Poses, check_world_bound  # noqa: F401  (WORLD_BOUND_MM: documented bound)
+from ..types import WORLD_BOUND_MM, Poses, check_world_bound, validate_poses  # noqa: F401  (WORLD_BOUND_MM: documented bound)
 from . import asf as _asf
 from . import bvh as _bvh
 from .store import provenance as make_provenance
@@ -283,16 +283,26 @@ def floor_offset(joints: np.ndarray, floor_idx) -> float:
     lowest floor joint is an outlier (more than :data:`FLOOR_OUTLIER_SIGMAS` robust standard
     deviations below the median of the per-frame lowest heights), so that one bad frame does
     not lift or sink every other.  ``joints (F, J, 3)`` -> scalar (same unit)."""
+    return floor_from_lows(floor_lows(joints, floor_idx))
+
+
+def floor_lows(joints: np.ndarray, floor_idx) -> np.ndarray:
+    """Per frame, the lowest z of the floor joints ``(F,)`` (NaN where none is finite): what
+    :func:`floor_offset` needs of each frame (a streamed import keeps only these)."""
     z = joints[:, list(floor_idx), 2]
     with np.errstate(all="ignore"):
         import warnings
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # frames without a finite floor joint
-            low = np.nanmin(z, axis=1)  # (F,)
-    low = low[np.isfinite(low)]
+            return np.nanmin(z, axis=1)  # (F,)
+
+
+def floor_from_lows(lows: np.ndarray) -> float:
+    """:func:`floor_offset` from the per-frame lowest heights ``(F,)`` of :func:`floor_lows`."""
+    low = lows[np.isfinite(lows)]
     if low.size == 0:
-        return float(np.nanmin(z))  # raises the caller's error path as before (all NaN)
+        return float("nan")  # all NaN: the caller's error path as before
     med = float(np.median(low))
     sigma = 1.4826 * float(np.median(np.abs(low - med)))
     keep = low >= med - FLOOR_OUTLIER_SIGMAS * sigma
@@ -303,6 +313,16 @@ def center_offset(joints: np.ndarray, root: int) -> np.ndarray:
     """Median horizontal (x, y) position of the root joint over all frames -> ``(2,)``
     (a median: one bad frame does not move the others)."""
     return np.nanmedian(joints[:, root, :2], axis=0)
+
+
+def joints_from_points(pos: dict, pts: list, sk: Skeleton, scale: float, source_up: str) -> np.ndarray:
+    """Target joints ``(F, J, 3)`` mm, z-up, from the FK points ``pos {name: (F, 3)}`` (source
+    units) and the joint map's source points per target joint ``pts`` (their mean)."""
+    F = len(next(iter(pos.values())))
+    J = np.empty((F, sk.n_joints, 3))
+    for j, ps in enumerate(pts):
+        J[:, j] = pos[ps[0]] if len(ps) == 1 else np.mean([pos[p] for p in ps], axis=0)
+    return to_z_up(J * scale, source_up)
 
 
 def check_plausible(joints: np.ndarray, where, names, source_frames=None) -> None:
@@ -534,42 +554,9 @@ def _load(trial: Trial, cache: dict) -> tuple:
     return (_bvh.read_bvh(trial.motion),)
 
 
-def import_mocap(
-    sources,
-    *,
-    format: str = "auto",
-    joint_map: str | JointMap | None = None,
-    units: str | None = None,
-    fps: float = 30.0,
-    source_fps: float | None = None,
-    skeleton: str | None = None,
-    subject: str | None = None,
-    center: bool = True,
-    source_up: str = "y",
-    progress: Callable[[int, int, str], None] | None = None,
-) -> Poses:
-    """Import mocap trials into one :class:`~ppp_toolkit.types.Poses` (mm, z-up).
-
-    Parameters
-    ----------
-    sources : folders / files (see :func:`find_trials`).
-    format : 'auto' | 'asf' | 'bvh'.
-    joint_map : built-in name, JSON path or :class:`JointMap`; ``None`` = ``cmu-asf`` for ASF
-        trials and ``cmu-bvh`` for BVH trials.
-    units : source length unit (mm, cm, m, inch, cmu).  ASF: ``None`` = from ``:units length``
-        (a value overrides the file).  BVH: ``None`` = the joint map's ``units`` (``cmu`` for the
-        built-in ``cmu-bvh``); required when the map states none.
-    fps : output rate; source_fps : source rate (ASF default 120, BVH default 1/Frame Time).
-    skeleton : target skeleton (name or JSON path); ``None`` = the map's, else ``h36m17``.
-    subject : overrides every trial's subject id.
-    center : subtract the mean pelvis x, y of each trial.
-    source_up : the source's up axis ('y' for CMU and BVH; 'z' = already z-up).
-    progress : called as ``progress(done, total, action)`` after each trial.
-
-    Returns ``Poses`` with ``joints3d (F, J, 3)`` mm, ``fps``, ``subject``/``action``
-    ``(F,)`` str, ``frame_index (F,)`` (0-based source frame of each output frame), ``meta``
-    (per-trial record under ``meta['trials']``) and ``provenance``.
-    """
+def _setup(sources, format, joint_map, units, fps, source_fps, skeleton, subject, center, source_up):
+    """Validate the options, find the trials, load the joint maps and the target skeleton
+    (before any heavy work) -> ``(params, trials, maps {format: JointMap}, skeleton)``."""
     params = MocapParams(
         format,
         None if isinstance(joint_map, JointMap) else joint_map,
@@ -616,6 +603,48 @@ def import_mocap(
                 f"{t.motion}: BVH files declare no length unit; pass --units "
                 f"({', '.join(UNITS_TO_MM)}; CMU BVH files use cmu)"
             )
+    return params, trials, maps, sk
+
+
+def import_mocap(
+    sources,
+    *,
+    format: str = "auto",
+    joint_map: str | JointMap | None = None,
+    units: str | None = None,
+    fps: float = 30.0,
+    source_fps: float | None = None,
+    skeleton: str | None = None,
+    subject: str | None = None,
+    center: bool = True,
+    source_up: str = "y",
+    progress: Callable[[int, int, str], None] | None = None,
+) -> Poses:
+    """Import mocap trials into one :class:`~ppp_toolkit.types.Poses` (mm, z-up).
+
+    Parameters
+    ----------
+    sources : folders / files (see :func:`find_trials`).
+    format : 'auto' | 'asf' | 'bvh'.
+    joint_map : built-in name, JSON path or :class:`JointMap`; ``None`` = ``cmu-asf`` for ASF
+        trials and ``cmu-bvh`` for BVH trials.
+    units : source length unit (mm, cm, m, inch, cmu).  ASF: ``None`` = from ``:units length``
+        (a value overrides the file).  BVH: ``None`` = the joint map's ``units`` (``cmu`` for the
+        built-in ``cmu-bvh``); required when the map states none.
+    fps : output rate; source_fps : source rate (ASF default 120, BVH default 1/Frame Time).
+    skeleton : target skeleton (name or JSON path); ``None`` = the map's, else ``h36m17``.
+    subject : overrides every trial's subject id.
+    center : subtract the mean pelvis x, y of each trial.
+    source_up : the source's up axis ('y' for CMU and BVH; 'z' = already z-up).
+    progress : called as ``progress(done, total, action)`` after each trial.
+
+    Returns ``Poses`` with ``joints3d (F, J, 3)`` mm, ``fps``, ``subject``/``action``
+    ``(F,)`` str, ``frame_index (F,)`` (0-based source frame of each output frame), ``meta``
+    (per-trial record under ``meta['trials']``) and ``provenance``.
+    """
+    params, trials, maps, sk = _setup(
+        sources, format, joint_map, units, fps, source_fps, skeleton, subject, center, source_up
+    )
     cache: dict = {}
     chunks, subj, act, fidx, records, warnings = [], [], [], [], [], []
     root = sk.root
@@ -645,10 +674,7 @@ def import_mocap(
             unit_desc = f"{u} ({'--units' if units else 'joint map ' + jmap.name})"
             sfps = float(source_fps) if source_fps else src.fps
             F = src.n_frames
-        J = np.empty((F, sk.n_joints, 3))
-        for j, ps in enumerate(pts):
-            J[:, j] = pos[ps[0]] if len(ps) == 1 else np.mean([pos[p] for p in ps], axis=0)
-        J = to_z_up(J * scale, source_up)
+        J = joints_from_points(pos, pts, sk, scale, source_up)
         check_plausible(J, t.motion, sk.joint_names)
         n_out = int(F * fps / sfps) + 1
         if n_out * sk.n_joints * 3 * 8 > RESAMPLE_MAX_BYTES:
@@ -714,3 +740,263 @@ def import_mocap(
         meta,
         prov,
     )
+
+
+# ----------------------------------------------------------------------------- streamed import
+#: output frames written per piece by :func:`import_mocap_h5`
+WRITE_BLOCK_FRAMES = 65536
+
+
+@dataclass
+class MocapImport:
+    """What :func:`import_mocap_h5` wrote (the output itself stays on disk): the output's
+    ``meta`` and ``provenance``, its frame count, ``fps``, skeleton, and the per-subject median
+    limb lengths of :func:`limb_lengths` (computed from the written frames)."""
+
+    path: str
+    n_frames: int
+    fps: float
+    skeleton: Skeleton
+    meta: dict
+    provenance: dict
+    limbs: dict
+
+
+def _trial_blocks(t: Trial, cache: dict, jmap: JointMap, sk: Skeleton, units, source_fps, source_up, block_bytes):
+    """``(info, blocks)`` of one trial: ``info`` = (scale, unit_desc, source fps), ``blocks`` an
+    iterator of its target joints ``(F_b, J, 3)`` mm z-up, a block of frames at a time (AMC:
+    :func:`~ppp_toolkit.io.asf.iter_amc`; BVH: read whole, one block)."""
+    if t.format == "asf":
+        key = t.skeleton_file.resolve()
+        if key not in cache:
+            cache[key] = _asf.read_asf(t.skeleton_file)
+        src = cache[key]
+        pts = resolve_sources(jmap, sk, "asf", src, t.skeleton_file)
+        if units is None:
+            scale, unit_desc = asf_units_to_mm(src.length_unit), f"1/{src.length_unit:g} inch (ASF :units length)"
+        else:
+            scale, unit_desc = units_to_mm(units), f"{units} (--units)"
+        sfps = float(source_fps) if source_fps else CMU_FPS
+        motions = _asf.iter_amc(t.motion, src, block_bytes)
+        fk = lambda m, needed: _asf.forward_kinematics(src, m, needed)
+    else:
+        src = _bvh.read_bvh(t.motion)
+        if src.n_frames == 0:
+            raise InputError(f"{t.motion}: no frames")
+        pts = resolve_sources(jmap, sk, "bvh", src, t.motion)
+        u = units or jmap.units
+        scale = units_to_mm(u)
+        unit_desc = f"{u} ({'--units' if units else 'joint map ' + jmap.name})"
+        sfps = float(source_fps) if source_fps else src.fps
+        motions = iter([src])
+        fk = lambda m, needed: _bvh.forward_kinematics(m, needed)
+    needed = list(dict.fromkeys(p for ps in pts for p in ps))
+
+    def blocks():
+        for m in motions:
+            yield joints_from_points(fk(m, needed), pts, sk, scale, source_up)
+
+    return (scale, unit_desc, sfps), blocks()
+
+
+def _check_plausible_at(J: np.ndarray, frame0: int, where, names) -> None:
+    """:func:`check_plausible` on a block whose first frame is the trial's ``frame0``."""
+    try:
+        check_plausible(J, where, names)
+    except InputError as e:
+        import re
+
+        msg = re.sub(r"frame (\d+)", lambda m: f"frame {int(m.group(1)) + frame0}", str(e), count=1)
+        raise InputError(msg) from None
+
+
+def _resample_plan(F: int, source_fps: float, fps: float):
+    """The resampling rule of :func:`resample` for ``F`` source frames, without the frames:
+    ``(step or None, n_out, rule)``; ``step``: every ``step``-th frame; None: interpolation."""
+    if not (fps > 0 and source_fps > 0):
+        raise InputError(f"fps must be > 0 (got fps={fps}, source fps={source_fps})")
+    r = source_fps / fps
+    step = round(r)
+    if step >= 1 and abs(r - step) < 1e-6:
+        return step, -(-F // step), "all frames" if step == 1 else f"every {step}th frame from frame 0"
+    n = int(math.floor((F - 1) / r + 1e-9)) + 1
+    return None, n, f"linear interpolation at k/{fps:g} s"
+
+
+def import_mocap_h5(
+    sources,
+    out,
+    *,
+    format: str = "auto",
+    joint_map: str | JointMap | None = None,
+    units: str | None = None,
+    fps: float = 30.0,
+    source_fps: float | None = None,
+    skeleton: str | None = None,
+    subject: str | None = None,
+    center: bool = True,
+    source_up: str = "y",
+    progress: Callable[[int, int, str], None] | None = None,
+    block_bytes: int = _asf.AMC_BLOCK_BYTES,
+    compress: bool | None = None,
+) -> MocapImport:
+    """:func:`import_mocap` written straight into a chunked ``.h5`` poses file ``out``, in
+    bounded memory: the AMC text is parsed a block of frames at a time (``block_bytes``), and
+    the output is written atomically (nothing at ``out`` on an error or Ctrl-C).  The file
+    holds the same arrays, labels and ``meta`` as ``write_poses(out, import_mocap(...))``, bit
+    for bit.
+
+    Two passes per trial, since the floor and the centre are medians over all its frames:
+    the first runs the forward kinematics block by block, keeps per source frame the lowest
+    floor-joint height and the root's x, y (24 bytes a frame), and spills the source frames
+    the resampling needs (every ``s``-th, or all of them for interpolation) to a temporary
+    file beside ``out``; the second subtracts the offsets, resamples and writes.
+    ``progress(done, total, action)``: trials done (first pass) out of all trials.
+    """
+    import tempfile
+
+    from ..stream import ChunkedH5Writer
+    from .formats import skeleton_entry
+
+    params, trials, maps, sk = _setup(
+        sources, format, joint_map, units, fps, source_fps, skeleton, subject, center, source_up
+    )
+    out = Path(out)
+    cache: dict = {}
+    root = sk.root
+    names = sk.joint_names
+    row_bytes = sk.n_joints * 3 * 8
+    plans, records, warnings = [], [], []
+    spill_dir = out.parent if out.parent.is_dir() else None
+    with tempfile.TemporaryFile(prefix=f".{out.name}.", suffix=".spill", dir=spill_dir) as spill:
+        for n, t in enumerate(trials):
+            jmap = maps[t.format]
+            floor_idx = _floor_joints(sk, jmap)
+            (scale, unit_desc, sfps), blocks = _trial_blocks(
+                t, cache, jmap, sk, units, source_fps, source_up, block_bytes
+            )
+            step = _resample_plan(1, sfps, fps)[0]  # the kept frames depend on the rule only
+            lows, roots, fems = [], [], []
+            F = 0
+            base = spill.tell()
+            for J in blocks:
+                _check_plausible_at(J, F, t.motion, names)
+                lows.append(floor_lows(J, floor_idx))
+                roots.append(J[:, root, :2].copy())
+                if "r_hip" in names and "r_knee" in names:
+                    fems.append(np.linalg.norm(J[:, sk.index("r_knee")] - J[:, sk.index("r_hip")], axis=-1))
+                keep = J if step is None else J[(-F) % step :: step]
+                spill.write(np.ascontiguousarray(keep).tobytes())
+                F += len(J)
+            if F == 0:
+                raise InputError(f"{t.motion}: no frames")
+            step, n_out, rule = _resample_plan(F, sfps, fps)
+            fl = floor_from_lows(np.concatenate(lows))
+            c = np.nanmedian(np.concatenate(roots), axis=0) if center else np.zeros(2)
+            del lows, roots
+            plans.append((t, base, F, sfps, step, n_out, fl, c))
+            records.append(
+                {
+                    "action": t.action,
+                    "subject": t.subject,
+                    "format": t.format,
+                    "files": [str(p) for p in t.files],
+                    "joint_map": jmap.name,
+                    "units": unit_desc,
+                    "mm_per_unit": scale,
+                    "source_fps": sfps,
+                    "fps": float(fps),
+                    "n_frames_in": int(F),
+                    "n_frames_out": int(n_out),
+                    "resampling": rule,
+                    "floor_offset_mm": fl,
+                    "center_offset_mm": [float(c[0]), float(c[1])],
+                }
+            )
+            if fems:
+                # the median femur before the offsets are subtracted (the in-memory import takes it after:
+                # the same to ~1e-13 mm; it only decides this warning, printed to 1 mm)
+                fem = float(np.median(np.concatenate(fems)))
+                lo, hi = PLAUSIBLE_FEMUR_MM
+                if not lo <= fem <= hi:
+                    warnings.append(
+                        f"{t.motion}: median femur {fem:.0f} mm is implausible for an adult "
+                        f"(expected {lo:.0f}-{hi:.0f} mm); check --units (source unit: {unit_desc})"
+                    )
+            if progress is not None:
+                progress(n + 1, len(trials), t.action)
+        files = list(dict.fromkeys(p for t in trials for p in t.files))
+        meta = {
+            "source": "mocap",
+            "units": "mm",
+            "up": "z",
+            "joint_maps": {k: {"name": m.name, "source": m.source} for k, m in maps.items()},
+            "center": bool(center),
+            "trials": records,
+            "warnings": warnings,
+        }
+        prov = make_provenance(inputs=files, params={k: v for k, v in vars(params).items()})
+        total = sum(p[5] for p in plans)
+        limb_pairs = [
+            (f"{limb}_{side}", names.index(f"{side}_{a}"), names.index(f"{side}_{b}"))
+            for limb, (a, b) in (("femur", ("hip", "knee")), ("tibia", ("knee", "ankle")))
+            for side in ("r", "l")
+            if f"{side}_{a}" in names and f"{side}_{b}" in names
+        ]
+        lengths: dict[str, dict[str, list]] = {}
+        with ChunkedH5Writer(out, compress=compress) as w:
+            w.create("joints3d", (total, sk.n_joints, 3), np.float64)
+            w.create("subject", (total,), np.dtype("U1"))
+            w.create("action", (total,), np.dtype("U1"))
+            w.create("frame_index", (total,), np.int64)
+            w.put("units", "mm")
+            w.put("skeleton", skeleton_entry(sk))
+            w.put("joint_names", np.array(names))
+            w.put("fps", np.float64(fps))
+            w.put("meta", meta)
+            w.put("provenance", prov)
+            at = 0
+            for t, base, F, sfps, step, n_out, fl, c in plans:
+                per = lengths.setdefault(t.subject, {k: [] for k, _, _ in limb_pairs})
+                for k0 in range(0, n_out, WRITE_BLOCK_FRAMES):
+                    k1 = min(n_out, k0 + WRITE_BLOCK_FRAMES)
+                    if step is not None:  # the spilled rows are the output frames
+                        J = _read_rows(spill, base, k0, k1, row_bytes, sk.n_joints)
+                        J[..., 2] -= fl
+                        J[..., :2] -= c
+                        block = J
+                        idx = np.arange(k0 * step, k1 * step, step, dtype=np.int64)[: k1 - k0]
+                    else:  # interpolation between the spilled source frames, as resample() does
+                        r = sfps / fps
+                        u = np.arange(k0, k1) * r
+                        i0 = np.minimum(np.floor(u).astype(np.int64), F - 1)
+                        i1 = np.minimum(i0 + 1, F - 1)
+                        lo_, hi_ = int(i0.min()), int(i1.max()) + 1
+                        J = _read_rows(spill, base, lo_, hi_, row_bytes, sk.n_joints)
+                        J[..., 2] -= fl
+                        J[..., :2] -= c
+                        wgt = (u - i0)[:, None, None]
+                        block = (1.0 - wgt) * J[i0 - lo_] + wgt * J[i1 - lo_]
+                        idx = np.minimum(np.rint(u).astype(np.int64), F - 1)
+                    validate_poses(
+                        Poses(
+                            block, sk, float(fps), np.full(len(block), t.subject), np.full(len(block), t.action), idx
+                        ),
+                        out,
+                    )
+                    w.write("joints3d", at, np.asarray(block, dtype=np.float64))
+                    w.write("subject", at, np.full(len(block), t.subject))
+                    w.write("action", at, np.full(len(block), t.action))
+                    w.write("frame_index", at, idx)
+                    for k, ja, jb in limb_pairs:
+                        per[k].append(np.linalg.norm(block[:, jb] - block[:, ja], axis=-1))
+                    at += len(block)
+    limbs = {s: {k: float(np.nanmedian(np.concatenate(v))) for k, v in d.items() if v} for s, d in lengths.items()}
+    return MocapImport(str(out), int(total), float(fps), sk, meta, prov, limbs)
+
+
+def _read_rows(f, base: int, a: int, b: int, row_bytes: int, n_joints: int) -> np.ndarray:
+    """Rows ``[a, b)`` of the spilled ``(N, J, 3)`` float64 frames starting at byte ``base``."""
+    f.seek(base + a * row_bytes)
+    data = f.read((b - a) * row_bytes)
+    return np.frombuffer(data, dtype=np.float64).reshape(b - a, n_joints, 3).copy()
