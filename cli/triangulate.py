@@ -11,19 +11,24 @@ from ppp_toolkit.triangulation.config import BACKENDS
 from ppp_toolkit.triangulation.methods import REGISTRY
 
 from .common import (
+    ENGINE_FLAGS,
     CompressOption,
+    EngineOption,
     FpsOption,
     JointMapOption,
     KeypointsOption,
     PriorOption,
     RigOption,
+    SchedulerOption,
     SkeletonOption,
     SourceOption,
     ThreadsOption,
+    WorkersOption,
     announce_compile,
     choices,
     console,
     die,
+    engine_from_options,
     err_console,
     guard,
     parse_float_list,
@@ -204,9 +209,14 @@ def triangulate(
             help="An .h5 predictions file is streamed this many frames at a time (bounded memory, same results; default 65536; 0 = read it whole).",
         ),
     ] = None,
+    engine: EngineOption = "local",
+    scheduler: SchedulerOption = None,
+    workers: WorkersOption = None,
 ):
     """Triangulate multi-view 2D keypoints into 3D poses."""
-    with guard(flags=FLAGS):
+    import contextlib
+
+    with guard(flags=FLAGS), contextlib.ExitStack() as stack:
         _check_mode(preds, out, out_dir, rig, videos)
         from ppp_toolkit.errors import InputError
         from ppp_toolkit.triangulation import TriangulationConfig
@@ -241,11 +251,14 @@ def triangulate(
             bone_weight=bone_weight,
             temporal_lag=lag,
         )
+        # --engine: the chunks of a streamed .h5 input, or the inputs of --out-dir, run as tasks there
+        eng = stack.enter_context(engine_from_options(engine, scheduler, workers))
         if out_dir is not None:  # many inputs, one output each (ppp_toolkit/batch.py)
             _batch(
                 preds,
                 out_dir,
                 cfg,
+                engine=eng,
                 people=people,
                 prior=prior,
                 rig=rig,
@@ -258,6 +271,7 @@ def triangulate(
                 smooth_order=smooth_order,
                 units=units,
                 fmt=fmt,
+                chunk_frames=chunk_frames,
             )
             return
         assert out is not None  # _check_mode
@@ -305,6 +319,7 @@ def triangulate(
                 progress=bar,
                 before_run=_announce,
                 chunk_frames=chunk_frames,
+                engine=eng,
             )
         finally:
             bar.stop()
@@ -341,6 +356,7 @@ FLAGS = {
     "smooth": "--smooth",
     "method": "--method",
     "chunk_frames": "--chunk-frames",
+    **ENGINE_FLAGS,
 }
 
 

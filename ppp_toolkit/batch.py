@@ -330,19 +330,19 @@ def _triangulate(input: Path, output: Path, kwargs: dict) -> dict:
 
     run = triangulate_file(src, output, config, **kwargs)
     res = run.result
-    s = res.summary
-    F, V, J = res.reproj_error.shape
-    err = res.reproj_error[np.isfinite(res.reproj_error)]
+    s = res.summary  # from the summary: a streamed run keeps no per-frame arrays
+    px = float(s.get("mean_reproj_px", float("nan")))
     return {
         "kind": "single",
         "method": res.params["method"],
-        "frames": int(F),
-        "views": int(V),
-        "joints": int(J),
+        "frames": int(s["frames"]),
+        "views": int(s["views"]),
+        "joints": len(s["filled_per_joint"]),
         "nan_frames": int(s["nan_frames"]),
         "nan_joints": int(s["nan_joints"]),
         "filled_joints": int(s["filled_joints"]),
-        "mean_reproj_px": float(err.mean()) if err.size else None,
+        "mean_reproj_px": px if np.isfinite(px) else None,
+        "streamed": bool(getattr(res, "stream", None)),
         "fps": float(s["fps"]),
         "format": run.fmt,
         "units": run.units,

@@ -291,3 +291,20 @@ def test_engines_run_the_inputs_as_tasks(preds, tmp_path):
     finally:
         for eng in runs.values():
             eng.close()
+
+
+def test_streamed_h5_inputs_in_a_batch(preds, tmp_path):
+    """An .h5 predictions file written to .h5 is streamed by triangulate_file (issue 16 item 1):
+    its record comes from the summary (no per-frame arrays kept) and its output is the single call's."""
+    from ppp_toolkit.io.formats import read_predictions
+
+    h5 = tmp_path / "in" / "a.h5"
+    h5.parent.mkdir()
+    write_predictions(h5, read_predictions(preds / "preds" / "a.npz"))
+    res = batch.triangulate_many([h5], tmp_path / "o", AT, fmt="h5", chunk_frames=8)
+    (r,) = res.results
+    assert r.ok, r.error
+    one = triangulate_file(h5, tmp_path / "one.h5", AT, fmt="h5", chunk_frames=8)
+    _same_arrays(tmp_path / "o" / "a.h5", tmp_path / "one.h5")
+    assert r.info["streamed"] and r.info["frames"] == 24 and r.info["views"] == 4 and r.info["joints"] == 17
+    assert r.info["mean_reproj_px"] == pytest.approx(one.result.summary["mean_reproj_px"], rel=1e-12)
