@@ -113,17 +113,6 @@ def temporal_op(Y: np.ndarray, order: int) -> np.ndarray:
     return d
 
 
-def _ltl_diagonal(n: int, order: int) -> np.ndarray:
-    """The diagonal of ``(Δ^k)ᵀ Δ^k`` (free ends) for ``n`` frames, ``(n,)``."""
-    w = np.array([1.0, -1.0]) if order == 1 else np.array([1.0, -2.0, 1.0])
-    d = np.zeros(n)
-    if n < len(w):
-        return d
-    for i in range(len(w)):  # each row of Δ^k touches len(w) consecutive frames
-        d[i : n - len(w) + 1 + i] += w[i] ** 2
-    return d
-
-
 def ltl_bands(n: int, order: int) -> np.ndarray:
     """The bands of ``K = (Δ^k)ᵀ Δ^k`` (free ends) for ``n`` frames: ``(k+1, n)`` with
     ``bands[j, s] = K[s, s+j]`` (0 past the end)."""
@@ -187,61 +176,63 @@ def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200, backe
     ``A6 (6, J, n)`` the data term's 3×3 blocks (canonical), ``rhs (3, J, n)``, ``Pp (3J, 3J)``
     the fixed per-frame matrix (prior + bones, coordinate-major), ``mu`` the temporal weight,
     ``order`` k, ``c, s (n,)`` each frame's yaw, ``Z0 (3, J, n)`` the start.  Returns
-    ``(Z (3, J, n), steps)``; stops when every frame's residual is below ``tol`` mm-equivalents.
-    ``backend``: ``numba`` (the compiled banded solves of the preconditioner) or ``numpy``
-    (LAPACK per channel, the reference).
+    ``(Z (3, J, n), steps)``; stops when the residual's RMS over the frames is below ``tol``
+    mm-equivalents.
+
+    Preconditioned CG in the eigenbasis ``Q`` of the mean per-frame matrix ``M̄ = Ā + Pp =
+    Q Λ Qᵀ``: there the system is ``(Λ + μK) + Qᵀ E Q`` with ``E = (A_t − Ā) + μ(T_yaw − K)``
+    the per-frame deviations (block diagonal in the joints) and the yaw's effect on the
+    temporal term, and the preconditioner ``(Λ + μK)⁻¹`` is exact banded solves per channel.
+    Each step is two ``(3J × 3J) @ (3J × n)`` GEMMs (to the joints and back), one pass of the
+    per-frame terms and one banded solve.  ``backend``: ``numba`` (the compiled per-frame terms,
+    banded solves and CG updates) or ``numpy`` (the reference: numpy and LAPACK per channel).
     """
     _, J, n = rhs.shape
     N = 3 * J
-    A33 = A6[_ht._FULL]
     Abar = A6.mean(axis=2, keepdims=True)
     M0 = _ht.dense_matrix(Abar, Pp)[0]
     lam, Q = np.linalg.eigh(0.5 * (M0 + M0.T))
     lam = np.maximum(lam, 1e-9 * max(1.0, float(lam.max())))  # a direction no term holds (no data in the window)
     pre = _Precond(lam, mu, order, n, backend)
-    # per (coordinate, joint, frame) diagonal scaling: the mean matrix's diagonal over the
-    # actual one (joints missing in some frames, confidences that vary)
-    ltl = _ltl_diagonal(n, order)
-    d_ref = np.diag(M0).reshape(3, J)[:, :, None] + mu * ltl
-    d_act = A6[[0, 3, 5]] + np.diag(Pp).reshape(3, J)[:, :, None] + mu * ltl
-    with np.errstate(all="ignore"):
-        sc = np.sqrt(d_ref / d_act)
-    sc = np.where(np.isfinite(sc) & (sc > 0), sc, 1.0)
-
+    A6d = np.ascontiguousarray(A6 - Abar)  # the per-frame deviations from the mean blocks
     numba = backend == "numba"
     if numba:
         from . import kernels as _k
 
         bands = ltl_bands(n, order)
-        A6c = np.ascontiguousarray(A6)
         wk = np.empty((3, J, n))
+    else:
+        A33d = A6d[_ht._FULL]
 
-    def apply_m(r):
-        u = (sc * r).reshape(N, n).T @ Q  # (n, N): frames x eigen-channels
-        u = pre(u)
-        return sc * (Q @ u.T).reshape(3, J, n)
+    def to_joints(v):  # (n, N) eigen-coordinates -> (3, J, n)
+        return (Q @ v.T).reshape(3, J, n)
 
-    def matvec(p):
+    def to_eigen(y):  # (3, J, n) -> (n, N)
+        return y.reshape(N, n).T @ Q
+
+    def matvec(pe):  # the system on eigen-coordinates (n, N)
+        y = to_joints(pe)
         if numba:
-            out = (Pp @ p.reshape(N, n)).reshape(3, J, n)
-            _k.st_local_matvec(A6c, c, s, float(mu), bands, p, wk, out)
-            return out
-        out = np.einsum("abjf,bjf->ajf", A33, p)
-        out += (Pp @ p.reshape(N, n)).reshape(3, J, n)
-        if mu > 0:
-            out += mu * _ht.yaw_rotate(temporal_op(_ht.yaw_rotate(p, c, s, inverse=True), order), c, s)
-        return out
+            e = np.zeros((3, J, n))
+            _k.st_local_matvec(A6d, c, s, float(mu), bands, y, wk, e)
+        else:
+            e = np.einsum("abjf,bjf->ajf", A33d, y)
+            if mu > 0:
+                e += mu * _ht.yaw_rotate(temporal_op(_ht.yaw_rotate(y, c, s, inverse=True), order), c, s)
+        q = to_eigen(e)
+        q += lam * pe
+        return q
 
     dbar = max(float(np.trace(M0)) / N, 1e-300)
-    x = Z0.copy()
-    r = rhs - matvec(x)
-    z = apply_m(r)
+    x = to_eigen(Z0)
+    r = to_eigen(rhs) - matvec(x)
+    z = pre(r.copy())
     p = z.copy()
     rz = float(np.vdot(r, z))
     rr = float(np.vdot(r, r))
     steps = 0
     for steps in range(1, max_iter + 1):
-        if np.sqrt(rr / n) <= tol * dbar:  # RMS over the frames, mm-equivalents
+        if np.sqrt(rr / n) <= tol * dbar:  # RMS over the frames, mm-equivalents (Q is orthogonal)
             steps -= 1
             break
         q = matvec(p)
@@ -255,14 +246,14 @@ def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200, backe
             x += alpha * p
             r -= alpha * q
             rr = float(np.vdot(r, r))
-        z = apply_m(r)
+        z = pre(r.copy())
         rz_new = float(np.vdot(r, z))
         if numba and rz > 0:
             _k.cg_direction(z, p, rz_new / rz)
         else:
             p = z + (rz_new / rz) * p if rz > 0 else z
         rz = rz_new
-    return x, steps
+    return np.ascontiguousarray(to_joints(x)), steps
 
 
 # ---------------------------------------------------------------------- the method

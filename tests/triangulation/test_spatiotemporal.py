@@ -24,7 +24,6 @@ def test_temporal_operator_is_the_normal_matrix_of_the_differences(order):
     D = np.diff(np.eye(n), n=order, axis=0)  # (n - k, n): the k-th differences
     Y = np.random.default_rng(0).normal(size=(2, 3, n))
     np.testing.assert_allclose(st.temporal_op(Y, order), Y @ (D.T @ D), atol=1e-12)
-    np.testing.assert_allclose(st._ltl_diagonal(n, order), np.diag(D.T @ D), atol=0)
     K = D.T @ D
     bands = st.ltl_bands(n, order)
     for j in range(order + 1):
