@@ -41,12 +41,14 @@ def export(
     ] = None,
 ):
     """Write 3D poses for other tools (data_specs/trc-csv.md; C3D needs ezc3d, the c3d extra)."""
-    with guard():
+    with guard(flags={"chunk_frames": "--chunk-frames"}):
         from ppp_toolkit.io.export import format_from_path, write_poses_as
         from ppp_toolkit.io.formats import read_poses
         from ppp_toolkit.io.paths import check_input_files, check_outputs
         from ppp_toolkit.io.store import provenance
+        from ppp_toolkit.stream import check_chunk_option
 
+        check_chunk_option(chunk_frames)
         f = format_from_path(out, fmt)
         check_input_files({"poses3d": poses3d})
         check_outputs({"out": out}, [poses3d])

@@ -145,6 +145,9 @@ def _simulate_one(poses, rig, out, noise, subject, views, seed, center, up, stri
         from ppp_toolkit.simulate import PRESETS, load_noise_model, parse_up, simulate_predictions
 
         check_format(out)
+        from ppp_toolkit.stream import check_chunk_option
+
+        check_chunk_option(chunk_frames)
         extra_in = ([Path(noise)] if noise not in PRESETS else []) + (
             [Path(convention)] if convention not in builtin_conventions() else []
         )

@@ -47,6 +47,12 @@ def is_h5(path) -> bool:
     return bool(h5py.is_hdf5(p))
 
 
+def check_chunk_option(n) -> None:
+    """A ``chunk_frames`` option: None (the default), 0 (in memory) or an int >= 1."""
+    if n is not None and n != 0:
+        check_chunk_frames(n)
+
+
 def check_chunk_frames(n) -> int:
     """``chunk_frames`` as an int >= 1 (InputError naming the parameter otherwise)."""
     try:

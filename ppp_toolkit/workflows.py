@@ -112,7 +112,9 @@ def triangulate_file(
     from .io.export import write_poses_as
     from .io.openpose import load_predictions_any
     from .io.store import provenance
+    from .stream import check_chunk_option
 
+    check_chunk_option(chunk_frames)
     cfg = config if config is not None else TriangulationConfig()
     paths, out, fmt, units = _triangulation_io(inputs, out, rig, prior, fmt, units)
     if not (np.isfinite(fps) and fps > 0):

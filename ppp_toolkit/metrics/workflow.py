@@ -72,6 +72,9 @@ def score_files(
             for bit); memory follows the longest sequence, not the file.  ``frames`` is then
             None.  engine: where the tasks run (:func:`ppp_toolkit.engine.get_engine`).
     """
+    from ..stream import check_chunk_option
+
+    check_chunk_option(chunk_frames)
     params = (params or Params()).validate()
     json_out = None if json_out is None else Path(json_out)
     csv_out = None if csv_out is None else Path(csv_out)

@@ -585,7 +585,7 @@ def test_oserror_names_the_users_path_not_the_temp_file(work, monkeypatch):
     monkeypatch.setattr(formats, "write_predictions", fail)
     monkeypatch.chdir(work)
     before = _snapshot(work)
-    r = runner.invoke(app, ["simulate", "poses.h5", "--rig", "rig.json", "--out", "sub/im.h5"])
+    r = runner.invoke(app, ["simulate", "poses.h5", "--rig", "rig.json", "--out", "sub/im.h5", "--chunk-frames", "0"])
     assert r.exit_code == 1, r.output
     (line,) = _message_lines(r.output)
     assert "sub/im.h5" in line and ".im.h5." not in line, line
