@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import console, guard
+from .common import ENGINE_FLAGS, EngineOption, SchedulerOption, WorkersOption, console, engine_from_options, guard
 
 #: library parameter -> this command's flag (library messages name parameters)
 FLAGS = {
@@ -24,6 +24,7 @@ FLAGS = {
     "jdr_factor": "--jdr-factor",
     "pcp_alpha": "--pcp-alpha",
     "max_distance_mm": "--match-distance",
+    **ENGINE_FLAGS,
     # the library's messages that name a threshold in words
     "PCK threshold": "--pck-threshold",
     "JDR factor": "--jdr-factor",
@@ -115,9 +116,14 @@ def score(
         bool,
         typer.Option("--frames-csv", help="With --out-dir: also write each input's per-frame table DIR/<name>.csv."),
     ] = False,
+    engine: EngineOption = "local",
+    scheduler: SchedulerOption = None,
+    workers: WorkersOption = None,
 ):
     """Score 3D poses: MPJPE / PA / N-MPJPE / PCK / AUC, PPP@R (plausibility), PCP, and JDR of 2D predictions."""
-    with guard(FLAGS), flags(FLAGS):
+    import contextlib
+
+    with guard(FLAGS), flags(FLAGS), contextlib.ExitStack() as stack:
         from ppp_toolkit.io.paths import check_input_files
         from ppp_toolkit.metrics.params import Params
         from ppp_toolkit.metrics.workflow import score_files
@@ -138,10 +144,13 @@ def score(
         )
         from ppp_toolkit.metrics.people import PeopleParams
 
+        # --engine: the sequences of a streamed .h5 input, or the inputs of --out-dir, run as tasks there
+        eng = stack.enter_context(engine_from_options(engine, scheduler, workers))
         if out_dir is not None:  # many inputs, one report each + the combined report (ppp_toolkit/batch.py)
             _batch(
                 pred3d,
                 out_dir,
+                engine=eng,
                 gt=gt,
                 preds2d=preds2d,
                 prior=prior,
@@ -159,6 +168,7 @@ def score(
             json_out=json_out,
             csv_out=csv_out,
             people_params=PeopleParams(max_distance_mm=match_distance, pcp_alpha=pcp_alpha),
+            engine=eng,
         )
         if res.report.get("kind") == "multi-person":
             print_people_report(res.report, json_out, csv_out)
