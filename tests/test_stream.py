@@ -240,3 +240,59 @@ def test_streamed_score_no_ground_truth_frame_is_one_error(preds_h5, poses_h5, t
             poses_h5, gt=tmp_path / "g.h5", json_out=tmp_path / "r.json", csv_out=tmp_path / "r.csv", chunk_frames=700
         )
     assert sorted(x.name for x in tmp_path.iterdir()) == ["g.h5"]
+
+
+# ---------------------------------------------------------------------- simulate
+@pytest.fixture(scope="module")
+def tiled_poses(preds_h5, tmp_path_factory):
+    """CMU 03 (the ground truth of ``preds_h5``) tiled 4 times, each tile its own subjects: 10,088 frames."""
+    from ppp_toolkit.io.formats import write_poses
+    from ppp_toolkit.types import Poses
+
+    g = read_predictions(preds_h5)
+    k = 4
+    subj = np.concatenate([np.char.add(g.subject, f"_{i}") for i in range(k)])
+    p = Poses(np.concatenate([g.joints3d_gt] * k), g.skeleton, g.fps, subj, np.concatenate([g.action] * k),
+              np.concatenate([g.frame_index] * k))  # fmt: skip
+    out = tmp_path_factory.mktemp("tiled") / "s03x4.h5"
+    write_poses(out, p)
+    return out
+
+
+@pytest.mark.parametrize(
+    "opts", [[], ["--convention", "openpose", "--noise", "hard", "--seed", "7"], ["--stride", "3"]]
+)
+def test_streamed_simulate_is_bit_identical(data, tiled_poses, tmp_path, opts):
+    from typer.testing import CliRunner
+
+    from ppp_toolkit.cli.main import app
+
+    rig = data / "cameras" / "h36m-camera-parameters.json"
+    runner = CliRunner()
+    for name, chunk in (("m", "0"), ("s", "5000")):  # 5000 -> 8192 frames: 2 ranges
+        r = runner.invoke(app, ["simulate", str(tiled_poses), "--rig", str(rig), "--out", str(tmp_path / f"{name}.h5"),
+                                "--chunk-frames", chunk, *opts])  # fmt: skip
+        assert r.exit_code == 0, r.output
+        assert ("frames/s (" in r.output) == (name == "s")  # the streamed summary has a speed row
+    A, B = read_arrays(tmp_path / "m.h5"), read_arrays(tmp_path / "s.h5")
+    assert set(A) == set(B)
+    for k in A:
+        if k != "provenance":
+            assert A[k].dtype == B[k].dtype and np.array_equal(A[k], B[k], equal_nan=A[k].dtype.kind == "f"), k
+    pa, pb = (json.loads(str(X["provenance"])) for X in (A, B))
+    assert pb["params"].pop("stream")["chunk_frames"] == min(8192, len(A["keypoints2d"]))
+    assert pa["params"] == pb["params"] and pa["seed"] == pb["seed"]
+
+
+def test_streamed_simulate_all_nan_is_one_error(data, tiled_poses, tmp_path):
+    from ppp_toolkit.io.calibration import read_rig
+    from ppp_toolkit.io.formats import read_poses, write_poses
+    from ppp_toolkit.workflows import simulate_file
+
+    p = read_poses(tiled_poses)
+    p.joints3d = np.full_like(p.joints3d, np.nan)
+    write_poses(tmp_path / "nan.h5", p)
+    rig = read_rig(data / "cameras" / "h36m-camera-parameters.json", "S9")
+    with pytest.raises(InputError, match="all 10088 frames are NaN"):
+        simulate_file(tmp_path / "nan.h5", rig, tmp_path / "o.h5", chunk_frames=4096)
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["nan.h5"]
