@@ -48,7 +48,7 @@ def export(
         from ppp_toolkit.io.store import provenance
         from ppp_toolkit.stream import check_chunk_option
 
-        check_chunk_option(chunk_frames)
+        chunk_frames = check_chunk_option(chunk_frames)
         f = format_from_path(out, fmt)
         check_input_files({"poses3d": poses3d})
         check_outputs({"out": out}, [poses3d])

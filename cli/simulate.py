@@ -147,7 +147,7 @@ def _simulate_one(poses, rig, out, noise, subject, views, seed, center, up, stri
         check_format(out)
         from ppp_toolkit.stream import check_chunk_option
 
-        check_chunk_option(chunk_frames)
+        chunk_frames = check_chunk_option(chunk_frames)
         extra_in = ([Path(noise)] if noise not in PRESETS else []) + (
             [Path(convention)] if convention not in builtin_conventions() else []
         )

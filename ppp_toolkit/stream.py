@@ -47,10 +47,33 @@ def is_h5(path) -> bool:
     return bool(h5py.is_hdf5(p))
 
 
-def check_chunk_option(n) -> None:
-    """A ``chunk_frames`` option: None (the default), 0 (in memory) or an int >= 1."""
-    if n is not None and n != 0:
+#: environment variable giving the default of ``chunk_frames`` (an int; 0 = read inputs whole)
+CHUNK_ENV = "PPP_CHUNK_FRAMES"
+
+
+def default_chunk_frames() -> int:
+    """``$PPP_CHUNK_FRAMES`` when set (0 = in memory), else :data:`DEFAULT_CHUNK_FRAMES`."""
+    import os
+
+    v = os.environ.get(CHUNK_ENV, "").strip()
+    if not v:
+        return DEFAULT_CHUNK_FRAMES
+    try:
+        n = int(v)
+    except ValueError:
+        raise InputError(f"{CHUNK_ENV}: expected an integer >= 0 (0 = read inputs whole), got {v!r}") from None
+    if n < 0:
+        raise InputError(f"{CHUNK_ENV}: expected an integer >= 0 (0 = read inputs whole), got {v!r}")
+    return n
+
+
+def check_chunk_option(n) -> int:
+    """A ``chunk_frames`` option resolved: None -> :func:`default_chunk_frames`; 0 (in memory) or an int >= 1."""
+    if n is None:
+        return default_chunk_frames()
+    if n != 0:
         check_chunk_frames(n)
+    return int(n)
 
 
 def check_chunk_frames(n) -> int:

@@ -114,7 +114,7 @@ def triangulate_file(
     from .io.store import provenance
     from .stream import check_chunk_option
 
-    check_chunk_option(chunk_frames)
+    chunk_frames = check_chunk_option(chunk_frames)
     cfg = config if config is not None else TriangulationConfig()
     paths, out, fmt, units = _triangulation_io(inputs, out, rig, prior, fmt, units)
     if not (np.isfinite(fps) and fps > 0):

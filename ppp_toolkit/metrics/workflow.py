@@ -74,7 +74,7 @@ def score_files(
     """
     from ..stream import check_chunk_option
 
-    check_chunk_option(chunk_frames)
+    chunk_frames = check_chunk_option(chunk_frames)
     params = (params or Params()).validate()
     json_out = None if json_out is None else Path(json_out)
     csv_out = None if csv_out is None else Path(csv_out)
@@ -113,6 +113,8 @@ def score_files(
         action=inputs["action"],
         pred2d=inputs["pred2d"],
         gt2d=inputs["gt2d"],
+        fps=inputs["pred_poses"].fps,
+        frame_index=inputs["pred_poses"].frame_index,
     )
     rep = summarize(fm, report_meta(inputs, bundle, plaus, params)).to_dict()
     from ..io.atomic import atomic_group
@@ -626,6 +628,8 @@ def score_chunk(task: dict) -> dict:
         pred2d=pred2d,
         gt2d=gt2d,
         require_gt_frames=False,
+        fps=pred.fps,
+        frame_index=pred.frame_index,
     )
     names, stats, groups = sequence_stats(fm)
     codes = np.searchsorted(np.asarray(task["labels"]), np.asarray(names)).tolist() if names != [ALL] else [0]
