@@ -52,6 +52,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -678,8 +679,8 @@ class StreamedSimulation:
             self.Rw = rotation_between((0.0, 0.0, 1.0), rig_up)
             self.target = look_at_point(rig_all, rig_up)
         self._sums: dict = {}  # sequence key -> [sum of finite pelvis (3,) or None, count, frames]
-        self.offsets = None
-        self._keys: np.ndarray | None = None
+        self.offsets: Any = None
+        self._keys: Any = None
 
     @staticmethod
     def _keys_of(n, subject, action) -> np.ndarray:
@@ -743,7 +744,7 @@ class StreamedSimulation:
 
     def meta(self, placement: dict) -> dict:
         conv = self.conv
-        conv_meta = {"name": conv.name, "up": None, "definition": conv.to_dict()}
+        conv_meta: dict[str, Any] = {"name": conv.name, "up": None, "definition": conv.to_dict()}
         if not conv.is_identity:
             conv_meta["up"] = [float(x) for x in self._world_up(placement)]
         return {

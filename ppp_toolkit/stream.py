@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -270,8 +271,8 @@ class ChunkedH5Writer:
         if check_format(self.path) == ".npz":
             raise InputError(f"{self.path}: a streamed output is an .h5 file")
         self.compress = default_compress() if compress is None else bool(compress)
-        self._ctx = None
-        self.f = None
+        self._ctx: Any = None
+        self.f: Any = None
 
     def __enter__(self):
         import h5py

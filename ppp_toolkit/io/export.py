@@ -17,6 +17,7 @@ from __future__ import annotations
 import io
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -406,9 +407,9 @@ class PosesStreamWriter:
         self.names = list(marker_names) if marker_names is not None else list(skeleton.joint_names)
         self.scale = unit_scale("mm", units)
         self.done = 0
-        self._ctx = None
-        self._h5 = None
-        self._fh = None
+        self._ctx: Any = None
+        self._h5: Any = None
+        self._fh: Any = None
 
     def __enter__(self):
         if self.fmt == "h5":

@@ -712,6 +712,7 @@ def _score_stream(plan: dict, prior, params: Params, json_out, csv_out, engine) 
                 paths["gt"] = Path(plan["gt"])
             if plan["preds2d"] is not None:
                 paths["preds2d"] = Path(plan["preds2d"])
+            assert template is not None  # at least one task (F > 0)
             head = Poses(np.zeros((0, 0, 3)), template.skeleton, meta=head_meta)
             meta = report_meta({"paths": paths, "pred_poses": head}, bundle, plaus, params)
             rep = summarize_stats(template, seq_stats, seq_group, meta).to_dict()
