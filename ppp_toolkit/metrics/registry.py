@@ -30,8 +30,9 @@ from ..errors import InputError
 from .params import Params, fmt_r
 from .stats import fin_sum, num, ratio
 
-#: units: ``mm`` (an error), ``share`` (a fraction in [0, 1], shown in %), ``count`` (int)
-UNITS = ("mm", "share", "count")
+#: units: ``mm`` (an error), ``share`` (a fraction in [0, 1], shown in %), ``count`` (int),
+#: ``mm/s2`` (an acceleration, mm/s²)
+UNITS = ("mm", "share", "count", "mm/s2")
 #: when a metric exists: always, with ground truth, with a prior (PPP), with 2D predictions
 NEEDS = ("", "gt", "ppp", "2d")
 #: the score input each need comes from (named in messages; the CLI maps it to its flag)
@@ -214,6 +215,45 @@ def _frame_jdr(fm, r):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return {"jdr": np.nanmean(fm.jdr.reshape(fm.n_frames, -1), 1)}
+
+
+def _acc_temporal(fm, g):
+    if fm.temporal is None:
+        return {}
+    T = fm.temporal
+    return {
+        "bcv_sq": g.sum(T["bcv_sq"]),
+        "bcv_n": g.sum(T["bcv_n"]),
+        "acc_sum": g.sum(T["acc_sum"]),
+        "acc_n": g.sum(T["acc_n"]),
+    }
+
+
+def _bone_cv(S, p, j, ri):
+    if "bcv_sq" not in S:
+        return None
+    v = ratio(S["bcv_sq"], S["bcv_n"])
+    return num(np.sqrt(v)) if v is not None else None
+
+
+def _frame_bone_cv(fm, r):
+    if fm.temporal is None:
+        return {}
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return {"bone_cv": np.sqrt(fm.temporal["bcv_sq"] / fm.temporal["bcv_n"])}
+
+
+def _frame_jitter(fm, r):
+    if fm.temporal is None:
+        return {}
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return {"jitter": fm.temporal["acc_sum"] / fm.temporal["acc_n"]}
+
+
+def _acc_stable(fm, g):
+    if fm.temporal is None:
+        return {}
+    return {"bones_stable": np.stack([g.sum(st) for st in fm.temporal["stable"]], 1)}  # (G, nR)
 
 
 _mp_acc, _mp_val = _error_metric("err", "err")
@@ -437,6 +477,48 @@ METRICS: tuple[Metric, ...] = (
         accumulate=_acc_jdr,
         frame=_frame_jdr,
     ),
+    # GT-free measures over time (.temporal): bones that keep their length, joints that do not shake
+    Metric(
+        "bone_cv",
+        "bone-length variation: RMS over (frame, bone) of length / the sequence's mean length - 1 (no GT needed)",
+        "Bone-length variation (CV)",
+        "share",
+        True,
+        _bone_cv,
+        flag="--max-bone-cv",
+        check_order=11,
+        accumulate=_acc_temporal,
+        frame=_frame_bone_cv,
+    ),
+    Metric(
+        "jitter",
+        "mean ‖acceleration‖ of the joints (central second difference x fps², interior frames; no GT needed)",
+        "Jitter",
+        "mm/s2",
+        True,
+        lambda S, p, j, ri: num(ratio(S["acc_sum"], S["acc_n"])) if "acc_sum" in S else None,
+        flag="--max-jitter",
+        check_order=12,
+        accumulate=lambda fm, g: {},  # the sums come with bone_cv's (one accumulator for both)
+        frame=_frame_jitter,
+    ),
+    Metric(
+        "bone_stable",
+        "share of all frames whose bones are all within R of the sequence's median length (no GT needed)",
+        "Stable bones@R",
+        "share",
+        False,
+        lambda S, p, j, ri: num(ratio(S["bones_stable"][ri], S["n_frames"])) if "bones_stable" in S else None,
+        per_r=True,
+        flag="--min-bone-stable",
+        check_order=13,
+        accumulate=_acc_stable,
+        frame=lambda fm, r: (
+            {}
+            if fm.temporal is None
+            else {f"bone_stable@{fmt_r(r)}": fm.temporal["stable"][list(fm.params.R).index(r)].astype(int)}
+        ),
+    ),
 )
 
 
@@ -517,7 +599,7 @@ def percent_families() -> list[str]:
 
 def units() -> dict[str, str]:
     """Field -> unit label for the terminal (errors in mm)."""
-    return {m.key: m.unit for m in METRICS if m.unit == "mm"}
+    return {m.key: ("mm/s²" if m.unit == "mm/s2" else m.unit) for m in METRICS if m.unit in ("mm", "mm/s2")}
 
 
 def docs_table() -> str:

@@ -39,6 +39,7 @@ from . import mpjpe as _mp
 from . import pcp as _pcp
 from . import ppp as _ppp
 from . import registry
+from . import temporal as _tm
 from .params import Params, fmt_r, param_error
 from .registry import expand, field_spec, output_fields
 from .schema import COMBINED, Report
@@ -68,6 +69,7 @@ class FrameMetrics:
     pcp: np.ndarray | None = None  # (F, L) 1/0/NaN
     bone_reference: str | None = None
     angle_names: tuple = ()
+    temporal: dict | None = None  # per-frame sums of the GT-free measures over time (.temporal.frame_stats)
     pred: np.ndarray | None = None  # (F, J, 3) mm, the inputs (for metrics computed later)
     gt: np.ndarray | None = None  # (F, J, 3) mm
 
@@ -114,6 +116,8 @@ def evaluate(
     pred2d: np.ndarray | None = None,
     gt2d: np.ndarray | None = None,
     require_gt_frames: bool = True,
+    fps: float | None = None,
+    frame_index=None,
 ) -> FrameMetrics:
     """Per-frame metrics of predicted poses ``pred (F, J, 3)`` mm.
 
@@ -124,6 +128,8 @@ def evaluate(
         pred2d, gt2d: 2D keypoints ``(F, V, J, 2)`` px for JDR.
         require_gt_frames: refuse a ground truth with no frame at all (False: a chunk of a
             streamed score, whose caller checks the whole file).
+        fps, frame_index: the rate of the rows (Hz; jitter) and ``(F,)`` frame numbers (a jump
+            ends a sequence) for the measures over time (:mod:`.temporal`; no jitter without fps).
     """
     p = (params or Params()).validate()
     X = np.asarray(pred, dtype=float)
@@ -161,6 +167,9 @@ def evaluate(
         pred=X,
         gt=G,
     )
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise InputError(f"fps: expected the frame rate (> 0 Hz), got {fps}")
+    fm.temporal = _tm.frame_stats(X, skeleton.bones, p.R, fm.sequence(), frame_index, fps)
     if G is not None:
         root = skeleton.root
         fm.err = _mp.joint_errors(X, G)

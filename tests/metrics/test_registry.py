@@ -41,8 +41,20 @@ def test_fixed_orders():
         "n_frames_unevaluable",
         "pcp",
         "jdr",
+        "bone_cv",
+        "jitter",
+        "bone_stable@0.1",
+        "bone_stable@0.2",
     ]
-    assert output_fields(p, has_gt=False, has_2d=False, has_ppp=False) == ["n_frames", "n_frames_nan", "n_joints_nan"]
+    assert output_fields(p, has_gt=False, has_2d=False, has_ppp=False) == [
+        "n_frames",
+        "n_frames_nan",
+        "n_joints_nan",
+        "bone_cv",
+        "jitter",
+        "bone_stable@0.1",
+        "bone_stable@0.2",
+    ]
     assert board_columns([0.2, 0.3]) == [
         "rank",
         "report",
@@ -80,6 +92,9 @@ def test_fixed_orders():
         "--min-pcp",
         "--max-nan-frames",
         "--min-ppp",
+        "--max-bone-cv",
+        "--max-jitter",
+        "--min-bone-stable",
     ]
 
 
@@ -93,7 +108,10 @@ def test_rows_are_consistent():
 
 
 def test_unknown_metric_lists_the_choices():
-    with pytest.raises(InputError, match="unknown metric 'mpjpee'; metrics: n_frames, n_frames_nan, .*, jdr$"):
+    with pytest.raises(
+        InputError,
+        match="unknown metric 'mpjpee'; metrics: n_frames, n_frames_nan, .*, jdr, bone_cv, jitter, bone_stable$",
+    ):
         get("mpjpee")
     with pytest.raises(InputError, match="metrics: .*pa_mpjpe"):
         thresholds({"mpjpee": 3})

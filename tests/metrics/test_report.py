@@ -130,6 +130,10 @@ def test_fields_in_fixed_order(prior):
         "ppp_angles",
         "n_frames_unevaluable",
         "pcp",
+        "bone_cv",
+        "jitter",
+        "bone_stable@0.3",
+        "bone_stable@0.1",
     ]
     rep = summarize(evaluate(pred, SK, prior=prior, params=p, subject=subj, action=act))  # no GT: self-referenced
     assert rep.fields == [
@@ -142,6 +146,10 @@ def test_fields_in_fixed_order(prior):
         "ppp_bones@0.1",
         "ppp_angles",
         "n_frames_unevaluable",
+        "bone_cv",
+        "jitter",
+        "bone_stable@0.3",
+        "bone_stable@0.1",
     ]
     assert rep.bone_reference == "self" and rep.to_dict()["ppp_label"] == "self-referenced PPP"
     assert [r["group"] for r in rep.groups] == ["run", "walk", COMBINED]
