@@ -99,6 +99,13 @@ def _decode(a):
     if isinstance(a, bytes):
         return np.array(a.decode("utf-8"))
     a = np.asarray(a)
+    if a.dtype.kind == "O" and a.size and all(isinstance(x, bytes) for x in a.flat[:1]):
+        try:  # h5py's variable-length strings: bytes objects -> one vectorised decode
+            b = a.astype("S")  # (a trailing NUL byte would be lost: then the slow path)
+            if np.array_equal(np.frompyfunc(len, 1, 1)(a).astype(np.int64), np.char.str_len(b)):
+                return np.char.decode(b, "utf-8")
+        except (TypeError, ValueError, UnicodeDecodeError):
+            pass
     if a.dtype.kind in ("O", "S"):
         return np.array([x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in a.ravel()], dtype=str).reshape(
             a.shape

@@ -362,6 +362,10 @@ def triangulate_chunk(task: dict) -> dict:
     return r
 
 
+#: label runs kept by :func:`_sequence_counts` (more: a second pass over the labels finds the samples)
+MAX_LABEL_RUNS = 1_000_000
+
+
 def _sequence_counts(src, chunk: int):
     """Two passes over the labels of a predictions / poses h5 file: the sorted sequence labels,
     their frame counts, and the frames :func:`~ppp_toolkit.triangulation.calibrate.sample_frames`
@@ -376,15 +380,43 @@ def _sequence_counts(src, chunk: int):
         sub = (np.arange(take, dtype=np.int64) * F) // take
         return [ALL], np.array([F], np.int64), sub, np.zeros(len(sub), np.int64)
     tally: dict = {}
+    runs: list | None = []  # [start, stop, label] while the runs stay few (then no second pass)
     for a, b, subj, act in label_chunks(src, chunk):
         lab = sequence_labels(subj, act, b - a)
         assert lab is not None  # the file has a label key
         names, cnt = np.unique(lab, return_counts=True)
         for n_, c_ in zip(names.tolist(), cnt.tolist()):
             tally[n_] = tally.get(n_, 0) + c_
+        if runs is not None:
+            cut = [0, *(np.flatnonzero(lab[1:] != lab[:-1]) + 1).tolist(), b - a]
+            for i, j in zip(cut[:-1], cut[1:]):
+                if runs and runs[-1][2] == lab[i] and runs[-1][1] == a + i:
+                    runs[-1][1] = a + j
+                else:
+                    runs.append([a + i, a + j, str(lab[i])])
+            if len(runs) > MAX_LABEL_RUNS:
+                runs = None
     labels = sorted(tally)
     counts = np.array([tally[n_] for n_ in labels], np.int64)
     take = np.minimum(counts, SAMPLE_FRAMES)
+    if runs is not None:  # the k-th sample of a sequence = its (k * count // take)-th frame, found in its runs
+        code = {n_: i for i, n_ in enumerate(labels)}
+        by_seq: list = [[] for _ in labels]
+        for r0, r1, n_ in runs:
+            by_seq[code[n_]].append((r0, r1))
+        picks, pick_ids = [], []
+        for s, (c, t) in enumerate(zip(counts, take)):
+            rank = (np.arange(t) * c) // t
+            starts = np.array([r[0] for r in by_seq[s]], np.int64)
+            lens = np.array([r[1] - r[0] for r in by_seq[s]], np.int64)
+            before = np.cumsum(lens) - lens  # frames of the sequence before each run
+            k = np.searchsorted(before, rank, side="right") - 1
+            picks.append(starts[k] + rank - before[k])
+            pick_ids.append(np.full(int(t), s, np.int64))
+        sub = np.concatenate(picks)
+        ids = np.concatenate(pick_ids)
+        order = np.argsort(sub, kind="stable")
+        return labels, counts, sub[order], ids[order]
     wanted = [np.zeros(c + 1, bool) for c in counts]  # occurrence ranks sampled, per sequence
     for s, (c, t) in enumerate(zip(counts, take)):
         wanted[s][(np.arange(t) * c) // t] = True

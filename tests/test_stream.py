@@ -296,3 +296,33 @@ def test_streamed_simulate_all_nan_is_one_error(data, tiled_poses, tmp_path):
     with pytest.raises(InputError, match="all 10088 frames are NaN"):
         simulate_file(tmp_path / "nan.h5", rig, tmp_path / "o.h5", chunk_frames=4096)
     assert sorted(x.name for x in tmp_path.iterdir()) == ["nan.h5"]
+
+
+@pytest.mark.parametrize("max_runs", [1_000_000, 0])
+def test_first_pass_sample_from_the_label_runs_or_a_second_pass(tmp_path, monkeypatch, max_runs):
+    """The frames the streamed first pass reads = calibrate.sample_frames over the whole file
+    (contiguous trials and interleaved labels; from the runs of pass 1, or by a second pass)."""
+    from ppp_toolkit import workflows
+    from ppp_toolkit.sequences import sequence_ids
+    from ppp_toolkit.stream import FrameSource
+    from ppp_toolkit.triangulation.calibrate import sample_frames
+
+    monkeypatch.setattr(workflows, "MAX_LABEL_RUNS", max_runs)
+    rng = np.random.default_rng(0)
+    for trial in range(4):
+        if trial % 2:
+            lab = np.repeat(rng.choice(["a", "b", "c", "d"], size=20), rng.integers(1, 400, 20))
+        else:
+            lab = rng.choice(["a", "b", "c"], size=int(rng.integers(1, 3000)))
+        F = len(lab)
+        p = tmp_path / f"x{trial}.h5"
+        with ChunkedH5Writer(p) as w:
+            w.create("keypoints2d", (F, 2, 1, 2), np.float64)
+            w.create("subject", (F,), np.dtype("<U4"))
+            w.write("subject", 0, lab)
+        labels, counts, sub, ids = workflows._sequence_counts(FrameSource(p, "predictions"), 700)
+        sid, names = sequence_ids(lab, None, F)
+        ref = sample_frames(sid)
+        assert labels == names and counts.tolist() == np.bincount(sid).tolist()
+        np.testing.assert_array_equal(sub, ref)
+        np.testing.assert_array_equal(ids, sid[ref])
