@@ -258,6 +258,31 @@ def label_chunks(source: FrameSource, chunk: int):
         yield a, b, d.get("subject"), d.get("action")
 
 
+def sequence_label_bytes(source: FrameSource, chunk: int):
+    """``(start, stop, labels)`` per range of ``chunk`` frames: the
+    :func:`~ppp_toolkit.sequences.sequence_labels` of the range as UTF-8 bytes (``"S"``; their
+    sort order is the strings'), without decoding every frame's label."""
+    keys = [k for k in ("subject", "action") if k in source.frame_keys]
+    with _open(source.path) as f:
+        for a, b in frame_ranges(source.n_frames, chunk):
+            parts = []
+            for k in ("subject", "action"):
+                if k not in keys:
+                    parts.append(np.full(b - a, b"all", dtype="S3"))
+                    continue
+                raw = np.asarray(f[k][a:b])
+                if raw.dtype.kind == "O":
+                    s = raw.astype("S")
+                    if not np.array_equal(np.frompyfunc(len, 1, 1)(raw).astype(np.int64), np.char.str_len(s)):
+                        s = np.char.encode(_decode(raw), "utf-8")
+                elif raw.dtype.kind == "S":
+                    s = raw
+                else:
+                    s = np.char.encode(raw.astype(str), "utf-8")
+                parts.append(s)
+            yield a, b, np.char.add(np.char.add(parts[0], b"/"), parts[1])
+
+
 # ---------------------------------------------------------------------- writer
 class ChunkedH5Writer:
     """An h5 file written a frame range at a time, atomically (a temporary file in the same

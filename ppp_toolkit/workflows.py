@@ -379,21 +379,23 @@ def _sequence_counts(src, chunk: int):
         take = min(F, SAMPLE_FRAMES)
         sub = (np.arange(take, dtype=np.int64) * F) // take
         return [ALL], np.array([F], np.int64), sub, np.zeros(len(sub), np.int64)
+    from .stream import sequence_label_bytes
+
     tally: dict = {}
     runs: list | None = []  # [start, stop, label] while the runs stay few (then no second pass)
-    for a, b, subj, act in label_chunks(src, chunk):
-        lab = sequence_labels(subj, act, b - a)
-        assert lab is not None  # the file has a label key
+    for a, b, lab in sequence_label_bytes(src, chunk):  # UTF-8 bytes: decoded once per distinct label
         names, cnt = np.unique(lab, return_counts=True)
+        names = np.char.decode(names, "utf-8")
         for n_, c_ in zip(names.tolist(), cnt.tolist()):
             tally[n_] = tally.get(n_, 0) + c_
         if runs is not None:
             cut = [0, *(np.flatnonzero(lab[1:] != lab[:-1]) + 1).tolist(), b - a]
             for i, j in zip(cut[:-1], cut[1:]):
-                if runs and runs[-1][2] == lab[i] and runs[-1][1] == a + i:
+                name = lab[i].decode("utf-8")
+                if runs and runs[-1][2] == name and runs[-1][1] == a + i:
                     runs[-1][1] = a + j
                 else:
-                    runs.append([a + i, a + j, str(lab[i])])
+                    runs.append([a + i, a + j, name])
             if len(runs) > MAX_LABEL_RUNS:
                 runs = None
     labels = sorted(tally)
