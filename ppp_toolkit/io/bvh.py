@@ -115,6 +115,66 @@ def read_bvh(path) -> Bvh:
     if not path.is_file():
         raise InputError(f"{path}: no such BVH file")
     data, k = _header(path)
+    joints, n_ch, n_frames, frame_time, body_start, body_line0 = _read_head(path, data, k)
+    body = data[body_start:]
+    motion = _parse_motion(path, body, body_line0, n_ch, 0)
+    if len(motion) != n_frames:
+        raise InputError(f"{path}: 'Frames: {n_frames}' but the MOTION section holds {len(motion)} frames")
+    _check_channel_values(path, joints, motion)
+    return Bvh(str(path), joints, motion, frame_time)
+
+
+#: bytes of BVH motion text parsed at once by :func:`iter_bvh`
+BVH_BLOCK_BYTES = 16 << 20
+
+
+def iter_bvh(path, block_bytes: int = BVH_BLOCK_BYTES):
+    """The frames of a BVH file as consecutive :class:`Bvh` blocks (the same joints, ``motion``
+    a block of about ``block_bytes`` of text, whole lines), so that the text is never held whole;
+    the rules, messages and values are those of :func:`read_bvh` (the ``Frames:`` count is
+    checked once the last block is read)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such BVH file")
+    with open(path, "rb") as f:
+        data = b""
+        while True:  # the hierarchy and the three MOTION lines
+            more = f.read(1 << 16)
+            data += more
+            m = _MOTION.search(data)
+            if m is not None and data.count(b"\n", m.start()) >= 3 or not more:
+                break
+        if not data.lstrip().upper().startswith(b"HIERARCHY"):
+            raise InputError(f"{path}: not a BVH file (it does not start with HIERARCHY)")
+        if m is None:
+            raise InputError(f"{path}: no MOTION section")
+        joints, n_ch, n_frames, frame_time, body_start, line0 = _read_head(path, data, m.start())
+        buf, frame0, eof = data[body_start:], 0, False
+        while True:
+            if not eof:
+                more = f.read(max(block_bytes - len(buf), 1 << 16))
+                eof = not more
+                buf += more
+            cut = len(buf) if eof else buf.rfind(b"\n") + 1
+            if cut == 0 and not eof:
+                continue
+            block, buf = buf[:cut], buf[cut:]
+            motion = _parse_motion(path, block, line0, n_ch, frame0)
+            _check_channel_values(path, joints, motion, frame0)
+            line0 += block.count(b"\n")
+            frame0 += len(motion)
+            if len(motion):
+                yield Bvh(str(path), joints, motion, frame_time)
+            if eof and not buf:
+                break
+    if frame0 != n_frames:
+        raise InputError(f"{path}: 'Frames: {n_frames}' but the MOTION section holds {frame0} frames")
+
+
+def _read_head(path: Path, data: bytes, k: int):
+    """The HIERARCHY (``data[:k]``) and the ``Frames:`` / ``Frame Time:`` lines after MOTION ->
+    ``(joints, n_channels, n_frames, frame_time, body_start, body_line0)``: the motion lines
+    begin at byte ``body_start`` of ``data``, file line ``body_line0``."""
     head = data[:k].decode("latin-1").splitlines()
     joints: list[BvhJoint] = []
     stack: list[int] = []  # joint index of each open '{'
@@ -210,7 +270,8 @@ def read_bvh(path) -> Bvh:
         joints.append(BvhJoint(r["name"], r["parent"], offsets[j], cs, n_ch, r["end"]))
         n_ch += len(cs)
     # ---- MOTION
-    rest = data[k:].lstrip(b" \t")
+    lead = len(data[k:]) - len(data[k:].lstrip(b" \t"))
+    rest = data[k + lead :]
     lines = rest.split(b"\n", 3)
     line_k = data[:k].count(b"\n") + 1  # file line of 'MOTION'
     n_frames, frame_time = None, None
@@ -227,29 +288,32 @@ def read_bvh(path) -> Bvh:
         raise InputError(f"{path}: line {line_k}: MOTION must be followed by 'Frames: N' and 'Frame Time: dt' lines")
     if frame_time <= 0:
         raise InputError(f"{path}: line {line_k + 2}: Frame Time must be > 0, got {frame_time}")
-    body = lines[3]
-    body_line0 = line_k + 3
+    body_start = k + lead + sum(len(x) + 1 for x in lines[:3])
+    return joints, n_ch, n_frames, frame_time, body_start, line_k + 3
+
+
+def _parse_motion(path, body: bytes, body_line0: int, n_ch: int, frame0: int) -> np.ndarray:
+    """Motion lines ``body`` (whole lines; file line ``body_line0``, frame ``frame0 + 1``) ->
+    ``(F, n_ch)``: every line must hold exactly ``n_ch`` numbers."""
     _, line_no, n_tok, _, _ = scan_lines(body)
     bad = np.flatnonzero(n_tok != n_ch)
     if bad.size:
         i = bad[0]
         raise InputError(
-            f"{path}: line {int(line_no[i]) + body_line0} (frame {i + 1}): expected {n_ch} channel "
+            f"{path}: line {int(line_no[i]) + body_line0} (frame {i + 1 + frame0}): expected {n_ch} channel "
             f"values, got {int(n_tok[i])}"
         )
-    if line_no.size != n_frames:
-        raise InputError(f"{path}: 'Frames: {n_frames}' but the MOTION section holds {line_no.size} frames")
-    vals = parse_numbers(body, n_frames * n_ch)
+    F = int(line_no.size)
+    vals = parse_numbers(body, F * n_ch)
     if vals is None:
         blines = body.split(b"\n")
         hit = first_bad_number([blines[int(n)] for n in line_no], [False] * line_no.size)
         i = hit[0] if hit else 0
         raise InputError(
-            f"{path}: line {int(line_no[i]) + body_line0} (frame {i + 1}): '{hit[1] if hit else '?'}' is not a number"
+            f"{path}: line {int(line_no[i]) + body_line0} (frame {i + 1 + frame0}): '{hit[1] if hit else '?'}' "
+            "is not a number"
         )
-    motion = vals.reshape(n_frames, n_ch)
-    _check_channel_values(path, joints, motion)
-    return Bvh(str(path), joints, motion, frame_time)
+    return vals.reshape(F, n_ch)
 
 
 #: largest plausible |angle| of a BVH rotation channel, degrees (a corrupt value such as 1e30
@@ -258,7 +322,7 @@ def read_bvh(path) -> Bvh:
 ANGLE_BOUND_DEG = 1e5
 
 
-def _check_channel_values(path, joints, motion) -> None:
+def _check_channel_values(path, joints, motion, frame0: int = 0) -> None:
     """Refuse non-finite channel values and rotation angles beyond :data:`ANGLE_BOUND_DEG`,
     naming the file, the frame, the joint and the channel."""
     if motion.size == 0:
@@ -275,7 +339,7 @@ def _check_channel_values(path, joints, motion) -> None:
         f, k = (int(x) for x in np.argwhere(bad)[0])
         name, ch = owner[k]
         raise InputError(
-            f"{path}: MOTION frame {f + 1}, joint '{name}', channel {ch}: value {motion[f, k]:g} is not plausible "
+            f"{path}: MOTION frame {f + 1 + frame0}, joint '{name}', channel {ch}: value {motion[f, k]:g} is not plausible "
             f"(rotations within +-{ANGLE_BOUND_DEG:g} degrees, finite values; {int(bad.sum())} such value(s); "
             f"see data_specs/mocap.md)"
         )

@@ -26,6 +26,7 @@ maps in ``data_specs/joint-map.md``.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -764,8 +765,8 @@ class MocapImport:
 
 def _trial_blocks(t: Trial, cache: dict, jmap: JointMap, sk: Skeleton, units, source_fps, source_up, block_bytes):
     """``(info, blocks)`` of one trial: ``info`` = (scale, unit_desc, source fps), ``blocks`` an
-    iterator of its target joints ``(F_b, J, 3)`` mm z-up, a block of frames at a time (AMC:
-    :func:`~ppp_toolkit.io.asf.iter_amc`; BVH: read whole, one block)."""
+    iterator of its target joints ``(F_b, J, 3)`` mm z-up, a block of frames at a time
+    (:func:`~ppp_toolkit.io.asf.iter_amc`, :func:`~ppp_toolkit.io.bvh.iter_bvh`)."""
     if t.format == "asf":
         key = t.skeleton_file.resolve()
         if key not in cache:
@@ -780,15 +781,16 @@ def _trial_blocks(t: Trial, cache: dict, jmap: JointMap, sk: Skeleton, units, so
         motions = _asf.iter_amc(t.motion, src, block_bytes)
         fk = lambda m, needed: _asf.forward_kinematics(src, m, needed)
     else:
-        src = _bvh.read_bvh(t.motion)
-        if src.n_frames == 0:
+        blocks_ = _bvh.iter_bvh(t.motion, block_bytes)
+        src = next(blocks_, None)
+        if src is None:
             raise InputError(f"{t.motion}: no frames")
         pts = resolve_sources(jmap, sk, "bvh", src, t.motion)
         u = units or jmap.units
         scale = units_to_mm(u)
         unit_desc = f"{u} ({'--units' if units else 'joint map ' + jmap.name})"
         sfps = float(source_fps) if source_fps else src.fps
-        motions = iter([src])
+        motions = itertools.chain([src], blocks_)
         fk = lambda m, needed: _bvh.forward_kinematics(m, needed)
     needed = list(dict.fromkeys(p for ps in pts for p in ps))
 

@@ -111,3 +111,36 @@ def test_cli_h5_equals_npz(cmu, tmp_path):
     t1 = [x for x in r1.output.splitlines() if "49" in x]
     t2 = [x for x in r2.output.splitlines() if "49" in x]
     assert t1[-1].split()[:6] == t2[-1].split()[:6]  # the same summary row (limb lengths included)
+
+
+def test_iter_bvh_blocks_equal_read_bvh(data, tmp_path):
+    from ppp_toolkit.io import bvh as B
+
+    p = data / "cmu-bvh" / "131_01.bvh"
+    if not p.is_file():
+        pytest.skip(f"{p} is missing")
+    ref = B.read_bvh(p)
+    blocks = list(B.iter_bvh(p, block_bytes=70_000))
+    assert len(blocks) > 5 and all(b.joints is blocks[0].joints for b in blocks)
+    assert np.array_equal(np.concatenate([b.motion for b in blocks]), ref.motion)
+    fk, parts = B.forward_kinematics(ref), [B.forward_kinematics(b) for b in blocks]
+    assert all(np.array_equal(np.concatenate([q[k] for q in parts]), fk[k]) for k in fk)
+    # a bad value late in the file: the same message (file line, frame) as the whole-file reader
+    lines = p.read_bytes().split(b"\n")
+    i = len(lines) - 40
+    lines[i] = lines[i].replace(b" ", b" x", 1)
+    bad = tmp_path / "131_01.bvh"
+    bad.write_bytes(b"\n".join(lines))
+    with pytest.raises(InputError) as whole:
+        B.read_bvh(bad)
+    with pytest.raises(InputError) as streamed:
+        list(B.iter_bvh(bad, block_bytes=70_000))
+    assert str(streamed.value) == str(whole.value) and f"line {i + 1} (frame" in str(whole.value)
+    # fewer frames than declared: the same message, after the last block
+    short = tmp_path / "short.bvh"
+    short.write_bytes(b"\n".join(p.read_bytes().split(b"\n")[:-30]) + b"\n")
+    with pytest.raises(InputError) as whole:
+        B.read_bvh(short)
+    with pytest.raises(InputError) as streamed:
+        list(B.iter_bvh(short, block_bytes=70_000))
+    assert str(streamed.value) == str(whole.value) and "'Frames: 994' but the MOTION section holds" in str(whole.value)
