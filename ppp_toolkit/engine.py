@@ -186,8 +186,8 @@ class DaskEngine(Engine):
                     result = fut.result()
                 except KilledWorker as e:
                     raise DataError(
-                        f"engine: a dask task ({fut.key}) killed its worker every time it ran ({e}); "
-                        "is the worker's memory limit too low?"
+                        f"dask: task {fut.key} was running on every worker that died ({e}); Dask gave up on it "
+                        "(distributed.scheduler.allowed-failures): is the workers' memory limit too low?"
                     ) from None
                 fut.release()
                 for t in itertools.islice(tasks, 1):
