@@ -1,0 +1,203 @@
+"""The Dask engine vs the local engine on the same inputs (issue 16 item 3): wall time,
+overhead per task, identical outputs, and a projection to N machines.
+
+    python scripts/bench_dask.py [--fit-frames 1000000] [--tri-frames 200000] [--chunk 65536]
+
+Runs, in this process, for each workload: the local engine, then a ``LocalCluster`` of 1 and of
+2 worker processes (one thread each; the cluster's start-up timed apart):
+
+- fit-prior: ``prior_files.fit_prior_files`` on a chunked h5 poses file of ``--fit-frames``
+  frames (CMU 03 at 30 fps tiled), ``--fit-chunk`` frames a task;
+- triangulate: ``workflows.triangulate_file`` (streamed, AT and HT) on a chunked h5
+  predictions file of ``--tri-frames`` frames (4 Human3.6M S9 cameras, ``ppp simulate`` of the
+  tiled poses), ``--chunk`` frames a task.
+
+Per task overhead = (wall with 1 worker - wall local) / tasks: what shipping a task, its result
+and the bookkeeping cost beyond the work itself (the 1-worker cluster does the same work, one
+task at a time, in another process).  Outputs are compared array by array (bit for bit; the
+provenance / timing fields aside).  Writes ``reports/dask.md`` and ``.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+DATA = Path(os.environ.get("PPP_DATA", ROOT.parent / "shared" / "data"))
+
+
+def _items(p: Path, skip=("provenance", "meta")) -> dict:
+    import h5py
+
+    out = {}
+    with h5py.File(p) as f:
+        f.visititems(lambda n, o: out.__setitem__(n, o[()]) if isinstance(o, h5py.Dataset) else None)
+    return {k: v for k, v in out.items() if not any(s in k for s in skip)}
+
+
+def same(a: Path, b: Path) -> bool:
+    x, y = _items(a), _items(b)
+    return x.keys() == y.keys() and all(
+        np.array_equal(x[k], y[k], equal_nan=isinstance(x[k], np.ndarray) and x[k].dtype.kind == "f") for k in x
+    )
+
+
+def run_fit(poses: Path, out: Path, eng, chunk: int) -> dict:
+    from ppp_toolkit.prior_files import fit_prior_files, prior_tasks
+
+    params = {"skeleton": "h36m17", "hops": [0, 1, 2], "mirror": True, "up": "z", "chunk_size": chunk}
+    t = time.perf_counter()
+    b = fit_prior_files([poses], "h36m17", chunk_size=chunk, engine=eng, accumulator_params=params)
+    t_map = time.perf_counter() - t
+    b.save(out)
+    return {"wall_s": time.perf_counter() - t, "fit_s": t_map, "tasks": len(prior_tasks([poses], chunk))}
+
+
+def run_tri(preds: Path, out: Path, eng, chunk: int, method: str) -> dict:
+    from ppp_toolkit.triangulation import TriangulationConfig
+    from ppp_toolkit.workflows import triangulate_file
+
+    cfg = TriangulationConfig.from_options(method=method, threads=1)
+    t = time.perf_counter()
+    r = triangulate_file(preds, out, cfg, chunk_frames=chunk, engine=eng)
+    wall = time.perf_counter() - t
+    st = r.result.stream if getattr(r.result, "stream", None) else {}
+    return {"wall_s": wall, "tasks": int(st.get("tasks", 0) or 0), "stream": {k: st[k] for k in st if k != "engine"}}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--fit-frames", type=int, default=1_000_000)
+    ap.add_argument("--fit-chunk", type=int, default=65536)
+    ap.add_argument("--tri-frames", type=int, default=200_000)
+    ap.add_argument("--chunk", type=int, default=16384)
+    ap.add_argument("--workers", default="1,2")
+    ap.add_argument("--out", default=str(ROOT / "reports" / "dask"))
+    args = ap.parse_args()
+    from bench_stream_mocap import tiled_poses
+
+    from ppp_toolkit.engine import get_engine
+
+    load0 = os.getloadavg()
+    res: dict = {"workloads": {}}
+    with tempfile.TemporaryDirectory(prefix="bench_dask_") as tmp:
+        tmp = Path(tmp)
+        poses = tmp / "poses.h5"
+        tiled_poses(args.fit_frames, poses)
+        small = tmp / "poses_small.h5"
+        tiled_poses(args.tri_frames, small)
+        preds = tmp / "preds.h5"
+        r = subprocess.run(
+            [sys.executable, "-m", "ppp_toolkit.cli.main", "simulate", str(small), "--rig",
+             str(DATA / "cameras" / "h36m-camera-parameters.json"), "--subject", "S9", "--out", str(preds)],
+            capture_output=True, text=True, cwd=ROOT,
+        )  # fmt: skip
+        if r.returncode != 0:
+            raise RuntimeError(r.stderr[-2000:])
+        work = [
+            ("fit-prior", lambda o, e: run_fit(poses, o, e, args.fit_chunk), args.fit_frames),
+            ("triangulate AT", lambda o, e: run_tri(preds, o, e, args.chunk, "at"), args.tri_frames),
+            ("triangulate HT", lambda o, e: run_tri(preds, o, e, args.chunk, "ht"), args.tri_frames),
+        ]
+        engines = [("local", None)] + [(f"dask {w} worker(s)", int(w)) for w in args.workers.split(",")]
+        for ename, w in engines:
+            t = time.perf_counter()
+            eng = get_engine("local") if w is None else get_engine("dask", workers=w)
+            startup = time.perf_counter() - t
+            try:
+                for name, fn, frames in work:
+                    out = tmp / f"{name.replace(' ', '_')}_{w or 0}.h5"
+                    row = fn(out, eng) | {"load": os.getloadavg(), "engine_start_s": startup}
+                    wl = res["workloads"].setdefault(name, {"frames": frames, "runs": {}})
+                    wl["runs"][ename] = row
+                    ref = tmp / f"{name.replace(' ', '_')}_0.h5"
+                    row["identical_to_local"] = same(ref, out) if w is not None else None
+                    print(ename, name, json.dumps(row), flush=True)
+            finally:
+                eng.close()
+    for wl in res["workloads"].values():
+        loc = wl["runs"]["local"]
+        n = max(1, loc["tasks"])
+        d1 = wl["runs"].get("dask 1 worker(s)")
+        d2 = wl["runs"].get("dask 2 worker(s)")
+        if d1:
+            wl["overhead_per_task_s"] = (d1["wall_s"] - loc["wall_s"]) / n
+        if d1 and d2:
+            work_s = max(0.0, 2 * (d1["wall_s"] - d2["wall_s"]))  # n * t_task, from 1 vs 2 workers
+            serial_s = max(0.0, d1["wall_s"] - work_s)
+            wl["model"] = {"tasks": n, "work_s": work_s, "serial_s": serial_s}
+    git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
+    import distributed
+
+    res.update(
+        command="python scripts/bench_dask.py " + " ".join(sys.argv[1:]),
+        git=git.strip(),
+        machine=f"{os.cpu_count()} CPU(s), {platform.processor() or platform.machine()}, python {platform.python_version()}",
+        distributed=distributed.__version__,
+        load_average_start=load0,
+        load_average_end=os.getloadavg(),
+        date=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    )
+    Path(args.out + ".json").write_text(json.dumps(res, indent=1))
+    write_md(res, Path(args.out + ".md"))
+
+
+def write_md(res: dict, path: Path) -> None:
+    L = [
+        "# `--engine dask`: a Dask LocalCluster of 1 and 2 workers vs the local engine",
+        "",
+        f"- command: `{res['command']}` (git {res['git']}, distributed {res['distributed']}, {res['date']})",
+        f"- machine: {res['machine']}; load average at start {res['load_average_start']}, at end "
+        f"{res['load_average_end']} — **2 cores shared with three other jobs**: a second worker has no idle core to "
+        "run on, so the 2-worker times say little about scaling; the per-task overhead is the number to use",
+        "- inputs: real frames tiled (CMU 03 at 30 fps); triangulate: `ppp simulate` of them on 4 Human3.6M S9 "
+        "cameras; every output compared with the local engine's, array by array",
+        "- workers: `LocalCluster(n_workers=N, threads_per_worker=1, processes=True)`; its start-up is timed apart",
+        "",
+        "| workload | frames | engine | tasks | wall s | cluster start s | identical to local | load (1 min) |",
+        "| --- | ---: | --- | ---: | ---: | ---: | --- | ---: |",
+    ]
+    for name, wl in res["workloads"].items():
+        for ename, r in wl["runs"].items():
+            ident = {True: "yes (bit for bit)", False: "NO", None: "–"}[r["identical_to_local"]]
+            L.append(
+                f"| {name} | {wl['frames']:,} | {ename} | {r['tasks']} | {r['wall_s']:.2f} | "
+                f"{r['engine_start_s']:.2f} | {ident} | {r['load'][0]:.2f} |"
+            )
+    L += ["", "## Overhead per task and a projection to N machines", ""]
+    L += [
+        "Model (an estimate, not a measurement): wall(N machines of c cores) ≈ serial + tasks × overhead + "
+        "work / (N × c), where *work* = the tasks' compute (from the 1- vs 2-worker runs: 2 × (T1 − T2)), "
+        "*serial* = what the client does alone (reading the plan, combining, writing: T1 − work), *overhead* = "
+        "(T1 − T_local) / tasks.  On this loaded 2-core machine T2 is unreliable (the second worker competes with "
+        "the other jobs), so *work* is a lower bound and the projection optimistic about the serial part.",
+        "",
+        "| workload | tasks | overhead per task ms | work s | serial s | projected wall, 4 machines × 8 cores | 16 × 8 |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for name, wl in res["workloads"].items():
+        m = wl.get("model")
+        if not m:
+            continue
+        o = wl.get("overhead_per_task_s", 0.0)
+        proj = lambda n, c=8: m["serial_s"] + m["tasks"] * max(o, 0.0) + m["work_s"] / (n * c)
+        L.append(
+            f"| {name} | {m['tasks']} | {1e3 * o:.0f} | {m['work_s']:.2f} | {m['serial_s']:.2f} | "
+            f"{proj(4):.2f} s | {proj(16):.2f} s |"
+        )
+    path.write_text("\n".join(L) + "\n")
+
+
+if __name__ == "__main__":
+    main()
