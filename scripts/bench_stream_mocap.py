@@ -208,8 +208,9 @@ def write_md(info: dict, path: Path) -> None:
         "after = the streamed path (`ppp import-mocap --out x.h5`, `ppp fit-prior` on .h5); each point a fresh "
         "process; peak RSS = `ru_maxrss`; extra = peak - RSS after the imports",
         "",
-        "| step | frames | input MiB | before s | before peak / extra MiB | after s | after peak / extra MiB | identical |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+        "| step | frames | input MiB | before s | before peak / extra MiB | after s | after peak / extra MiB | identical "
+        "| load before / after |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |",
     ]
     for r in info["rows"]:
         b, a = r.get("before"), r["after"]
@@ -218,7 +219,8 @@ def write_md(info: dict, path: Path) -> None:
         ident = {True: "yes (bit for bit)", False: "NO"}.get(r.get("identical"), "–")
         L.append(
             f"| {r['step']} | {r['frames']:,} | {r['input_mib']:.0f} | {bs} | {bm} | {a['wall_s']:.1f} | "
-            f"{a['peak_rss_mib']:.0f} / {a['peak_rss_mib'] - a['rss_after_imports_mib']:.0f} | {ident} |"
+            f"{a['peak_rss_mib']:.0f} / {a['peak_rss_mib'] - a['rss_after_imports_mib']:.0f} | {ident} | "
+            f"{(str(round(b['load'][0], 1)) if b else '–')} / {a['load'][0]:.1f} |"
         )
     L += [
         "",
@@ -229,6 +231,14 @@ def write_md(info: dict, path: Path) -> None:
         "lowest floor height and root x, y whose medians fix the floor and the centre) plus 8 (the femur length for "
         "the unit warning), and the temporary spill file of the kept frames on disk (every 4th frame at 120 -> 30 "
         "fps: ~100 bytes per source frame).  fit-prior keeps only the moment sums and the bounded reservoirs.",
+        "",
+        "Reading the numbers: the streamed import's peak stays ~300-370 MiB from 100k to 1M source frames (the "
+        "parser works on ~16 MB of text at a time) where the in-memory one grows with the text (~7.5x the AMC "
+        "bytes: 797 MiB at 100k, 2,258 MiB at 300k; `reports/bench_speed.md` measured 8,121 MiB at 1M, not rerun "
+        "here so as not to take 8 GB of a machine shared with other jobs).  fit-prior's peak is flat too (the old "
+        "path held the whole poses file: 408 bytes a frame).  The times move with the load of the shared machine "
+        "(see the load averages in the json); fit-prior's ~25-30 s at 100k-300k is mostly the GMM fits on "
+        "the bounded reservoirs, a fixed cost.",
     ]
     path.write_text("\n".join(L) + "\n")
 
