@@ -65,18 +65,25 @@ def export(
                     from ppp_toolkit.io.store import get_json, read_arrays
 
                     m = (get_json(read_arrays(poses3d, keys=["meta"]), "meta", poses3d, {}) or {}).get("method")
-                F, sk, fps, _, frac = export_stream(
-                    poses3d,
-                    out,
-                    f,
-                    u,
-                    m,
-                    prov=provenance(
-                        inputs=[poses3d], params={"format": f, "units": u, "stream": {"chunk_frames": chunk_frames}}
-                    ),
-                    y_up=y_up,
-                    chunk_frames=chunk_frames,
-                )
+                from .simulate import FramesBar
+
+                bar = FramesBar("exporting")
+                try:
+                    F, sk, fps, _, frac = export_stream(
+                        poses3d,
+                        out,
+                        f,
+                        u,
+                        m,
+                        prov=provenance(
+                            inputs=[poses3d], params={"format": f, "units": u, "stream": {"chunk_frames": chunk_frames}}
+                        ),
+                        y_up=y_up,
+                        chunk_frames=chunk_frames,
+                        progress=bar,
+                    )
+                finally:
+                    bar.stop()
                 _table(out, f, u, m, F, sk, fps, frac)
                 return
         p = read_poses(poses3d)

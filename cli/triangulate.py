@@ -34,6 +34,7 @@ from .common import (
     parse_float_list,
     parse_int_list,
 )
+from .simulate import FramesBar
 
 PROGRESS_MIN_FRAMES = 20000
 #: --method / --backend choices, from the method registry and the config (a wrong value is a usage error, exit 2)
@@ -463,34 +464,11 @@ def _announce(preds, cfg):
     announce_compile(cfg.backend)
 
 
-class _Bar:
-    """A progress bar for long inputs (>= PROGRESS_MIN_FRAMES frames), started on the first report."""
+class _Bar(FramesBar):
+    """A progress bar for long inputs (>= PROGRESS_MIN_FRAMES frames): frames/s and the time left."""
 
     def __init__(self):
-        self.bar = None
-        self.task = None
-
-    def __call__(self, done, total):
-        if self.bar is None:
-            if total < PROGRESS_MIN_FRAMES:
-                return
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-            self.bar = Progress(
-                TextColumn("triangulating"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TimeRemainingColumn(),
-                console=console,
-                transient=True,
-            )
-            self.bar.start()
-            self.task = self.bar.add_task("frames", total=total)
-        self.bar.update(self.task, completed=done)
-
-    def stop(self):
-        if self.bar is not None:
-            self.bar.stop()
+        super().__init__("triangulating", PROGRESS_MIN_FRAMES)
 
 
 def _people_summary(pr):

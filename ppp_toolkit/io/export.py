@@ -507,7 +507,9 @@ class PosesStreamWriter:
         h.put("provenance", prov if prov is not None else make_provenance())
 
 
-def export_stream(src_path, out, fmt: str, units: str, method=None, prov=None, y_up: bool = False, chunk_frames=None):
+def export_stream(
+    src_path, out, fmt: str, units: str, method=None, prov=None, y_up: bool = False, chunk_frames=None, progress=None
+):
     """``ppp export`` of an ``.h5`` poses file, a frame range at a time (bounded memory; the same
     file :func:`write_poses_as` writes from :func:`~ppp_toolkit.io.formats.read_poses`, for h5 /
     TRC / CSV outputs of single-person poses).  Returns ``(frames, skeleton, fps, meta,
@@ -533,6 +535,8 @@ def export_stream(src_path, out, fmt: str, units: str, method=None, prov=None, y
             labels = {"subject": p.subject, "action": p.action, "frame_index": p.frame_index}
             w.rows(a, p.joints3d, labels, {k: p.extra[k] for k in extras} if fmt == "h5" else None)
             missing += int(np.isnan(p.joints3d).any(-1).sum())
+            if progress is not None:
+                progress(b, F)
         w.finish(meta, prov)
     frac = missing / (F * head.skeleton.n_joints) if F else float("nan")
     return F, head.skeleton, head.fps, meta, frac
