@@ -53,6 +53,30 @@ def same(a: Path, b: Path) -> bool:
     )
 
 
+from ppp_toolkit.engine import LocalEngine  # noqa: E402
+
+
+class TimedLocal(LocalEngine):
+    """The local engine, timing each task (the compute a worker would do): ``task_s``."""
+
+    def __init__(self):
+        self.inner = LocalEngine()
+        self.task_s = 0.0
+
+    def map(self, fn, tasks, window=None):
+        for t in tasks:
+            t0 = time.perf_counter()
+            r = fn(t)
+            self.task_s += time.perf_counter() - t0
+            yield r
+
+    def describe(self):
+        return self.inner.describe()
+
+    def close(self):
+        pass
+
+
 def run_fit(poses: Path, out: Path, eng, chunk: int) -> dict:
     from ppp_toolkit.prior_files import fit_prior_files, prior_tasks
 
@@ -113,12 +137,15 @@ def main() -> None:
         engines = [("local", None)] + [(f"dask {w} worker(s)", int(w)) for w in args.workers.split(",")]
         for ename, w in engines:
             t = time.perf_counter()
-            eng = get_engine("local") if w is None else get_engine("dask", workers=w)
+            eng = TimedLocal() if w is None else get_engine("dask", workers=w)
             startup = time.perf_counter() - t
             try:
                 for name, fn, frames in work:
                     out = tmp / f"{name.replace(' ', '_')}_{w or 0}.h5"
+                    t_before = getattr(eng, "task_s", 0.0)
                     row = fn(out, eng) | {"load": os.getloadavg(), "engine_start_s": startup}
+                    if w is None:
+                        row["task_s"] = eng.task_s - t_before
                     wl = res["workloads"].setdefault(name, {"frames": frames, "runs": {}})
                     wl["runs"][ename] = row
                     ref = tmp / f"{name.replace(' ', '_')}_0.h5"
@@ -130,13 +157,9 @@ def main() -> None:
         loc = wl["runs"]["local"]
         n = max(1, loc["tasks"])
         d1 = wl["runs"].get("dask 1 worker(s)")
-        d2 = wl["runs"].get("dask 2 worker(s)")
         if d1:
             wl["overhead_per_task_s"] = (d1["wall_s"] - loc["wall_s"]) / n
-        if d1 and d2:
-            work_s = max(0.0, 2 * (d1["wall_s"] - d2["wall_s"]))  # n * t_task, from 1 vs 2 workers
-            serial_s = max(0.0, d1["wall_s"] - work_s)
-            wl["model"] = {"tasks": n, "work_s": work_s, "serial_s": serial_s}
+            wl["model"] = {"tasks": n, "work_s": loc["task_s"], "serial_s": loc["wall_s"] - loc["task_s"]}
     git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
     import distributed
 
@@ -177,25 +200,44 @@ def write_md(res: dict, path: Path) -> None:
             )
     L += ["", "## Overhead per task and a projection to N machines", ""]
     L += [
-        "Model (an estimate, not a measurement): wall(N machines of c cores) ≈ serial + tasks × overhead + "
-        "work / (N × c), where *work* = the tasks' compute (from the 1- vs 2-worker runs: 2 × (T1 − T2)), "
-        "*serial* = what the client does alone (reading the plan, combining, writing: T1 − work), *overhead* = "
-        "(T1 − T_local) / tasks.  On this loaded 2-core machine T2 is unreliable (the second worker competes with "
-        "the other jobs), so *work* is a lower bound and the projection optimistic about the serial part.",
+        "Measured: *work* = the time spent inside the tasks with the local engine (what workers would share), "
+        "*serial* = the rest of the local run (the client alone: planning, combining the parts in order, the "
+        "GMM fits of fit-prior, writing the output), *overhead* = (wall with 1 worker − wall local) / tasks "
+        "(shipping a task and its result between processes, the scheduler's bookkeeping).  Projection (an "
+        "estimate, not a measurement): wall(N machines × c cores) ≈ serial + tasks × overhead + (work / tasks) "
+        "× ceil(tasks / (N × c)) — the overhead counted as serial (the client receives every result), no "
+        "contention for the shared file system; at 10x the frames, work, tasks and serial × 10 (an upper bound "
+        "for fit-prior, whose GMM fits are a fixed cost).",
         "",
-        "| workload | tasks | overhead per task ms | work s | serial s | projected wall, 4 machines × 8 cores | 16 × 8 |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| workload | tasks | work s | serial s | overhead per task ms | 1 machine × 2 cores | 4 × 8 | 16 × 8 | "
+        "10x frames on 16 × 8 |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
+    import math
+
     for name, wl in res["workloads"].items():
         m = wl.get("model")
         if not m:
             continue
-        o = wl.get("overhead_per_task_s", 0.0)
-        proj = lambda n, c=8: m["serial_s"] + m["tasks"] * max(o, 0.0) + m["work_s"] / (n * c)
+        o = max(0.0, wl.get("overhead_per_task_s", 0.0))
+
+        def proj(n, c, k=1):
+            t = m["tasks"] * k
+            return m["serial_s"] * k + t * o + (m["work_s"] / m["tasks"]) * math.ceil(t / (n * c))
+
         L.append(
-            f"| {name} | {m['tasks']} | {1e3 * o:.0f} | {m['work_s']:.2f} | {m['serial_s']:.2f} | "
-            f"{proj(4):.2f} s | {proj(16):.2f} s |"
+            f"| {name} | {m['tasks']} | {m['work_s']:.2f} | {m['serial_s']:.2f} | {1e3 * o:.0f} | {proj(1, 2):.1f} s | "
+            f"{proj(4, 8):.1f} s | {proj(16, 8):.1f} s | {proj(16, 8, 10):.1f} s |"
         )
+    L += [
+        "",
+        "What this says: on these inputs the client's serial part dominates once the tasks are spread — for "
+        "fit-prior the GMM fits and absorbing the plausibility accumulator's rows (each 65,536-frame task "
+        "returns ~27 MB of joint angles and bone lengths for the seeded reservoirs and occupancy counts, which is "
+        "also most of its per-task overhead), for triangulate the writing of the output.  Scaling further needs "
+        "those moved into the tasks (per-task occupancy histograms summed exactly; only the rows the reservoir "
+        "keeps shipped) and workers writing part files; the engine and the task functions already allow it.",
+    ]
     path.write_text("\n".join(L) + "\n")
 
 
