@@ -187,6 +187,8 @@ def write_md(res: dict, path: Path) -> None:
         "- inputs: real frames tiled (CMU 03 at 30 fps); triangulate: `ppp simulate` of them on 4 Human3.6M S9 "
         "cameras; every output compared with the local engine's, array by array",
         "- workers: `LocalCluster(n_workers=N, threads_per_worker=1, processes=True)`; its start-up is timed apart",
+        "- sizes: 1M frames for fit-prior, 200k for triangulate — not the issue's 10M (4-view keypoints of 10M frames "
+        "are ~11 GB, on a 24 GB machine shared by four jobs); the 10x column of the projection stands in for it",
         "",
         "| workload | frames | engine | tasks | wall s | cluster start s | identical to local | load (1 min) |",
         "| --- | ---: | --- | ---: | ---: | ---: | --- | ---: |",
@@ -231,12 +233,14 @@ def write_md(res: dict, path: Path) -> None:
         )
     L += [
         "",
-        "What this says: on these inputs the client's serial part dominates once the tasks are spread — for "
-        "fit-prior the GMM fits and absorbing the plausibility accumulator's rows (each 65,536-frame task "
-        "returns ~27 MB of joint angles and bone lengths for the seeded reservoirs and occupancy counts, which is "
-        "also most of its per-task overhead), for triangulate the writing of the output.  Scaling further needs "
-        "those moved into the tasks (per-task occupancy histograms summed exactly; only the rows the reservoir "
-        "keeps shipped) and workers writing part files; the engine and the task functions already allow it.",
+        "What this says: locally most of fit-prior is task work (the joint angles of the plausibility "
+        "accumulator, ~50 of 64 s), so workers help — 2 workers beat the local engine even on this loaded machine — "
+        "but once the tasks are spread the client's share dominates: for fit-prior the GMM fits and absorbing the "
+        "rows each task ships (a 65,536-frame task returns ~27 MB of joint angles and bone lengths for the seeded "
+        "reservoirs and the occupancy counts: most of its per-task overhead), for triangulate HT the client's "
+        "share of the run (planning the sequences, combining, writing).  Scaling further needs those moved into the "
+        "tasks (occupancy histograms summed exactly in the tasks; only the rows the reservoirs keep shipped; workers "
+        "writing part files) and larger tasks on a real cluster; the engine already allows it.",
     ]
     path.write_text("\n".join(L) + "\n")
 
