@@ -280,7 +280,8 @@ def _planes(kp, conf, st: _Setup):
 
     if st.kernels is not None:
         n, V, J, _ = kp.shape
-        xs, ys = st.kernels.undistorted(kp)  # (n, V, J) -> planes (V, J*n), joint-major
+        # (n, V, J) -> planes (V, J*n), joint-major; serial: this may run inside a task of the pool
+        xs, ys = st.kernels.undistorted(kp, parallel=False)
         xp = np.ascontiguousarray(xs.transpose(1, 2, 0)).reshape(V, J * n)
         yp = np.ascontiguousarray(ys.transpose(1, 2, 0)).reshape(V, J * n)
         x, y, valid, c2, coef = planes_from_normalized(xp, yp, conf, st.lt)

@@ -154,6 +154,19 @@ def test_numpy_reference_and_compiled_twin_agree(real):
     np.testing.assert_allclose(ref.poses, fast.poses, atol=1e-3)  # where each CG stops (tol 1e-3)
 
 
+def test_threads_give_the_same_result_on_long_sequences(real):
+    """Sequences run on the pipeline's thread pool, each long enough (> 2 x 256 frames) that
+    the compiled undistortion would split it over that same pool: it must not wait on the pool
+    from inside one of its tasks (a deadlock), and the result does not depend on the threads."""
+    rep = lambda a: np.concatenate([a] * 12)  # noqa: E731 - 1080 frames, two sequences of 540
+    big = replace(real, keypoints2d=rep(real.keypoints2d), confidence=rep(real.confidence), joints3d_gt=None,
+                  keypoints2d_gt=None, frame_index=None, subject=None, action=np.repeat(["a", "b"], 540))  # fmt: skip
+    r1 = triangulate(big, method="sht", threads=1)
+    r2 = triangulate(big, method="sht", threads=2)
+    assert r2.summary["temporal"]["sequences"] == 2 and r2.summary["threads"] == 2
+    np.testing.assert_array_equal(r1.poses, r2.poses)
+
+
 def test_windows_equal_the_whole_sequence(real):
     whole = triangulate(real, method="sht")
     win = triangulate(real, method="sht", temporal_window=64, temporal_overlap=20)  # 4 windows per round

@@ -148,17 +148,20 @@ class NumbaBackend:
         for fut in [self.pool.submit(fn, int(b0), int(b1)) for b0, b1 in zip(b[:-1], b[1:]) if b1 > b0]:
             fut.result()
 
-    def undistorted(self, kp):
+    def undistorted(self, kp, parallel: bool = True):
         """Normalised undistorted points ``x, y (F, V, J)`` of pixels ``kp (F, V, J, 2)`` (the
-        chunk's undistortion, for the spatio-temporal stage; NaN stays NaN)."""
+        chunk's undistortion, for the spatio-temporal stage; NaN stays NaN).  ``parallel=False``
+        from inside a task of the pool itself (a nested wait on the same pool would deadlock)."""
         k = self.k
         kp = np.ascontiguousarray(kp, dtype=float)
         F, V, J, _ = kp.shape
         x, y, failed = np.empty((F, V, J)), np.empty((F, V, J)), np.empty((F, V, J), np.bool_)
         tol_u = k.UNDISTORT_RESIDUAL
-        self._par(
-            F, lambda a, b: k.undistort(kp[a:b], self.K, self.dist, self.has_dist, tol_u, x[a:b], y[a:b], failed[a:b])
-        )
+        fn = lambda a, b: k.undistort(kp[a:b], self.K, self.dist, self.has_dist, tol_u, x[a:b], y[a:b], failed[a:b])  # noqa: E731
+        if parallel:
+            self._par(F, fn)
+        else:
+            fn(0, F)
         if failed.any():
             self.nfail += _fix_failed_fvj(x, y, failed, kp, self.cams.cameras)
         return x, y
