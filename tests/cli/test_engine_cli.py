@@ -114,3 +114,22 @@ def test_unknown_engine_is_a_usage_error(files, tmp_path):
     r = run("score", files / "s.h5", "--gt", files / "s.h5", "--engine", "spark")
     text = " ".join(x.strip(" │╭╮╰╯─") for x in r.output.splitlines())  # the box may wrap the line
     assert r.exit_code == 2 and "Invalid value for '--engine'" in text and "'local'," in text and "'dask'" in text
+
+
+def test_out_dir_batch_same_on_dask(files, scheduler, tmp_path):
+    """--out-dir with --engine dask: one task per input (batch.score_task), the same reports."""
+    d = files
+    if not (d / "t_local.h5").exists():  # run alone
+        assert run("triangulate", d / "s.h5", "--out", d / "t_local.h5").exit_code == 0
+    (tmp_path / "in").mkdir()
+    for name in ("a.h5", "b.h5"):
+        (tmp_path / "in" / name).write_bytes((d / "t_local.h5").read_bytes())
+    r1 = run("score", tmp_path / "in", "--gt", d / "s.h5", "--out-dir", tmp_path / "local")
+    r2 = run("score", tmp_path / "in", "--gt", d / "s.h5", "--out-dir", tmp_path / "dask", "--engine", "dask",
+             "--scheduler", scheduler)  # fmt: skip
+    assert r1.exit_code == 0 and r2.exit_code == 0, r1.output + r2.output
+    names = sorted(p.name for p in (tmp_path / "local").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "dask").iterdir()) and "combined.csv" in names
+    a = (tmp_path / "local" / "combined.csv").read_text().replace(str(tmp_path / "local"), "OUT")
+    b = (tmp_path / "dask" / "combined.csv").read_text().replace(str(tmp_path / "dask"), "OUT")
+    assert a == b  # every number of every input (the report paths aside)
