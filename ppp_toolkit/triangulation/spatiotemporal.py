@@ -453,6 +453,9 @@ def refine(
 #: early rounds (all but the last) stop at this multiple of ``tol``: they only re-linearise the
 #: weights, yaw, bone lengths and directions for the next round (the last round is solved to ``tol``)
 EARLY_TOL_FACTOR = 100.0
+#: ... and after at most this many CG steps (the first round starts from the per-frame poses,
+#: whose outliers a temporal solve takes many steps to move; the next rounds go on from there)
+EARLY_MAX_ITER = 20
 #: sequences up to this many frames keep their views' planes between windows and rounds
 #: (~3 kB per frame for 4 views of 17 joints); longer ones recompute them per window and round
 PLANES_CACHE_FRAMES = 65536
@@ -489,13 +492,15 @@ def _offline(seg, kp, conf, st, f0, pool, *, kap, bone_weight, C, CtC, cm, order
         L = np.nanmedian(np.linalg.norm(seg[:, sk.bones[:, 1]] - seg[:, sk.bones[:, 0]], axis=-1), axis=0)  # (B,)
         # the canonical frames of the whole sequence (filtered once, not per window)
         cs, sn = _smooth_yaw(*_ht.yaw_rotations(seg, sk)[:2], fps=fps, cutoff_hz=cutoff_hz)
-        tol_r = tol if rnd == rounds - 1 else EARLY_TOL_FACTOR * tol
+        last = rnd == rounds - 1
+        tol_r = tol if last else EARLY_TOL_FACTOR * tol
+        iter_r = max_iter if last else min(max_iter, EARLY_MAX_ITER)
 
-        def one(span, seg=seg, L=L, cs=cs, sn=sn, tol_r=tol_r):
+        def one(span, seg=seg, L=L, cs=cs, sn=sn, tol_r=tol_r, iter_r=iter_r):
             c0, c1, w0, w1 = span
             planes = _planes(kp[w0:w1], conf[w0:w1], st) if allp is None else _slice_planes(allp, J, slice(w0, w1))
             return _solve_span(seg[w0:w1], None, None, st, f0 + w0, L, C, Pp, mu, beta, order, robust, scale,
-                               kernel, tol_r, max_iter, cs[w0:w1], sn[w0:w1], planes)  # fmt: skip
+                               kernel, tol_r, iter_r, cs[w0:w1], sn[w0:w1], planes)  # fmt: skip
 
         new = seg.copy()
         for (c0, c1, w0, w1), (Zw, steps) in zip(spans, pool.map(one, spans) if pool is not None else map(one, spans)):
