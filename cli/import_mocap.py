@@ -105,7 +105,19 @@ def import_mocap(
             )
             whole = None
             if out.suffix.lower() in (".h5", ".hdf5"):  # streamed: bounded memory, written as it goes (atomic)
-                poses = run_h5(sources, out, **kw)
+                import time
+
+                t0 = time.perf_counter()
+                frames = bar.add_task("", total=None, visible=False)
+
+                def progress_frames(n, done, total, action):  # by bytes of motion text: a rate and an ETA
+                    rate = n / max(time.perf_counter() - t0, 1e-9)
+                    bar.update(
+                        frames, total=total, completed=done, visible=True,
+                        description=f"{action}: {n:,} frames, {rate:,.0f} frames/s, ETA {_eta(done, total, t0)}",
+                    )  # fmt: skip
+
+                poses = run_h5(sources, out, progress_frames=progress_frames, **kw)
                 limbs = poses.limbs
             else:  # an .npz is written whole
                 poses = whole = run(sources, **kw)
@@ -115,6 +127,15 @@ def import_mocap(
         for w in poses.meta.get("warnings", []):
             err_console.print(f"[yellow]warning:[/] {w}", highlight=False, markup=True, soft_wrap=True)
         _summary(poses, out, limbs)
+
+
+def _eta(done: int, total: int, t0: float) -> str:
+    import time
+
+    dt = time.perf_counter() - t0
+    if not done or not total or dt <= 0:
+        return "-"
+    return f"{max(0.0, dt * (total - done) / done):.0f} s"
 
 
 def _summary(poses, out: Path, limbs: dict) -> None:

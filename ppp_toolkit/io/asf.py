@@ -356,11 +356,12 @@ def read_amc(path, asf: AsfSkeleton) -> AmcMotion:
     return _parse_amc_block(path, asf, body, angle_unit, line0, 0, None, True)
 
 
-def iter_amc(path, asf: AsfSkeleton, block_bytes: int = AMC_BLOCK_BYTES):
+def iter_amc(path, asf: AsfSkeleton, block_bytes: int = AMC_BLOCK_BYTES, on_bytes=None):
     """The frames of an AMC file as consecutive :class:`AmcMotion` blocks of whole frames
     (about ``block_bytes`` of text each), so that the text is never held whole: the rules,
     the messages (file line, frame number) and the values are those of :func:`read_amc`
-    (concatenating the blocks gives its arrays bit for bit)."""
+    (concatenating the blocks gives its arrays bit for bit).  ``on_bytes(n)``: called before
+    each block is yielded with the bytes of the file parsed so far (for a progress bar)."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such AMC file")
@@ -393,6 +394,8 @@ def iter_amc(path, asf: AsfSkeleton, block_bytes: int = AMC_BLOCK_BYTES):
             m = _parse_amc_block(path, asf, block, angle_unit, line0, frame0, total, eof and not buf)
             line0 += block.count(b"\n")
             frame0 += m.n_frames
+            if on_bytes is not None:
+                on_bytes(f.tell() - len(buf))
             if m.n_frames:
                 yield m
             if eof and not buf:

@@ -128,11 +128,11 @@ def read_bvh(path) -> Bvh:
 BVH_BLOCK_BYTES = 16 << 20
 
 
-def iter_bvh(path, block_bytes: int = BVH_BLOCK_BYTES):
+def iter_bvh(path, block_bytes: int = BVH_BLOCK_BYTES, on_bytes=None):
     """The frames of a BVH file as consecutive :class:`Bvh` blocks (the same joints, ``motion``
     a block of about ``block_bytes`` of text, whole lines), so that the text is never held whole;
     the rules, messages and values are those of :func:`read_bvh` (the ``Frames:`` count is
-    checked once the last block is read)."""
+    checked once the last block is read).  ``on_bytes(n)``: as :func:`~ppp_toolkit.io.asf.iter_amc`'s."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such BVH file")
@@ -163,6 +163,8 @@ def iter_bvh(path, block_bytes: int = BVH_BLOCK_BYTES):
             _check_channel_values(path, joints, motion, frame0)
             line0 += block.count(b"\n")
             frame0 += len(motion)
+            if on_bytes is not None:
+                on_bytes(f.tell() - len(buf))
             if len(motion):
                 yield Bvh(str(path), joints, motion, frame_time)
             if eof and not buf:

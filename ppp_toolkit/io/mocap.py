@@ -763,7 +763,9 @@ class MocapImport:
     limbs: dict
 
 
-def _trial_blocks(t: Trial, cache: dict, jmap: JointMap, sk: Skeleton, units, source_fps, source_up, block_bytes):
+def _trial_blocks(
+    t: Trial, cache: dict, jmap: JointMap, sk: Skeleton, units, source_fps, source_up, block_bytes, on_bytes=None
+):
     """``(info, blocks)`` of one trial: ``info`` = (scale, unit_desc, source fps), ``blocks`` an
     iterator of its target joints ``(F_b, J, 3)`` mm z-up, a block of frames at a time
     (:func:`~ppp_toolkit.io.asf.iter_amc`, :func:`~ppp_toolkit.io.bvh.iter_bvh`)."""
@@ -778,10 +780,10 @@ def _trial_blocks(t: Trial, cache: dict, jmap: JointMap, sk: Skeleton, units, so
         else:
             scale, unit_desc = units_to_mm(units), f"{units} (--units)"
         sfps = float(source_fps) if source_fps else CMU_FPS
-        motions = _asf.iter_amc(t.motion, src, block_bytes)
+        motions = _asf.iter_amc(t.motion, src, block_bytes, on_bytes)
         fk = lambda m, needed: _asf.forward_kinematics(src, m, needed)
     else:
-        blocks_ = _bvh.iter_bvh(t.motion, block_bytes)
+        blocks_ = _bvh.iter_bvh(t.motion, block_bytes, on_bytes)
         src = next(blocks_, None)
         if src is None:
             raise InputError(f"{t.motion}: no frames")
@@ -841,6 +843,7 @@ def import_mocap_h5(
     progress: Callable[[int, int, str], None] | None = None,
     block_bytes: int = _asf.AMC_BLOCK_BYTES,
     compress: bool | None = None,
+    progress_frames: Callable[[int, int, int, str], None] | None = None,
 ) -> MocapImport:
     """:func:`import_mocap` written straight into a chunked ``.h5`` poses file ``out``, in
     bounded memory: the AMC text is parsed a block of frames at a time (``block_bytes``), and
@@ -853,7 +856,9 @@ def import_mocap_h5(
     floor-joint height and the root's x, y (24 bytes a frame), and spills the source frames
     the resampling needs (every ``s``-th, or all of them for interpolation) to a temporary
     file beside ``out``; the second subtracts the offsets, resamples and writes.
-    ``progress(done, total, action)``: trials done (first pass) out of all trials.
+    ``progress(done, total, action)``: trials done (first pass) out of all trials;
+    ``progress_frames(source_frames_done, bytes_done, bytes_total, action)`` after each block
+    (bytes of the motion files: a rate and an ETA for one long trial too).
     """
     import tempfile
 
@@ -870,12 +875,19 @@ def import_mocap_h5(
     row_bytes = sk.n_joints * 3 * 8
     plans, records, warnings = [], [], []
     spill_dir = out.parent if out.parent.is_dir() else None
+    sizes = [t.motion.stat().st_size for t in trials]
+    bytes_total, bytes_before, frames_done = sum(sizes), 0, 0
     with tempfile.TemporaryFile(prefix=f".{out.name}.", suffix=".spill", dir=spill_dir) as spill:
         for n, t in enumerate(trials):
             jmap = maps[t.format]
             floor_idx = _floor_joints(sk, jmap)
+            on_bytes = None
+            if progress_frames is not None:
+                on_bytes = lambda b, t=t, base=bytes_before: progress_frames(
+                    frames_done, base + b, bytes_total, t.action
+                )
             (scale, unit_desc, sfps), blocks = _trial_blocks(
-                t, cache, jmap, sk, units, source_fps, source_up, block_bytes
+                t, cache, jmap, sk, units, source_fps, source_up, block_bytes, on_bytes
             )
             step = _resample_plan(1, sfps, fps)[0]  # the kept frames depend on the rule only
             lows, roots, fems = [], [], []
@@ -890,6 +902,7 @@ def import_mocap_h5(
                 keep = J if step is None else J[(-F) % step :: step]
                 spill.write(np.ascontiguousarray(keep).tobytes())
                 F += len(J)
+                frames_done += len(J)
             if F == 0:
                 raise InputError(f"{t.motion}: no frames")
             step, n_out, rule = _resample_plan(F, sfps, fps)
@@ -925,6 +938,7 @@ def import_mocap_h5(
                         f"{t.motion}: median femur {fem:.0f} mm is implausible for an adult "
                         f"(expected {lo:.0f}-{hi:.0f} mm); check --units (source unit: {unit_desc})"
                     )
+            bytes_before += sizes[n]
             if progress is not None:
                 progress(n + 1, len(trials), t.action)
         files = list(dict.fromkeys(p for t in trials for p in t.files))

@@ -76,7 +76,13 @@ def test_import_h5_equals_in_memory(cmu, data, tmp_path, subjects, kw):
     srcs = [cmu / s if s != "bvh" else data / "cmu-bvh" / "131_01.bvh" for s in subjects]
     poses = import_mocap(srcs, **kw)
     write_poses(tmp_path / "mem.h5", poses, prov=poses.provenance)
-    got = import_mocap_h5(srcs, tmp_path / "stream.h5", block_bytes=40_000, **kw)
+    seen = []
+    got = import_mocap_h5(
+        srcs, tmp_path / "stream.h5", block_bytes=40_000, progress_frames=lambda *a: seen.append(a[:3]), **kw
+    )
+    total = sum(t.stat().st_size for t in (p for s in srcs for p in ([s] if s.is_file() else s.glob("*.amc"))))
+    assert seen[-1][1:] == (total, total) and [x[1] for x in seen] == sorted(x[1] for x in seen)  # bytes, in order
+    assert 0 <= seen[-1][0] <= sum(r["n_frames_in"] for r in got.meta["trials"])  # source frames done so far
     _same_file(tmp_path / "mem.h5", tmp_path / "stream.h5")
     assert got.n_frames == poses.n_frames and got.limbs == limb_lengths(poses)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mem.h5", "stream.h5"]  # no spill left
