@@ -66,7 +66,14 @@ def import_mocap(
 ):
     """Import real motion capture (CMU ASF/AMC, BVH) into one poses file: mm, z-up, feet on the floor, resampled."""
     with guard():
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TaskProgressColumn,
+            TextColumn,
+            TimeElapsedColumn,
+        )
 
         from ppp_toolkit.io.formats import write_poses
         from ppp_toolkit.io.mocap import import_mocap as run
@@ -77,16 +84,18 @@ def import_mocap(
 
         check_format(out)
         check_outputs({"out": out}, sources)
+        streamed = out.suffix.lower() in (".h5", ".hdf5")
+        count = TaskProgressColumn() if streamed else MofNCompleteColumn()  # streamed: % of the motion bytes
         with Progress(
             TextColumn("importing"),
             BarColumn(),
-            MofNCompleteColumn(),
+            count,
             TextColumn("{task.description}"),
             TimeElapsedColumn(),
             console=err_console,
             transient=True,
         ) as bar:
-            task = bar.add_task("", total=None)
+            task = bar.add_task("", total=None, visible=not streamed)
 
             def progress(done, total, action):
                 bar.update(task, total=total, completed=done, description=action)
@@ -104,7 +113,7 @@ def import_mocap(
                 progress=progress,
             )
             whole = None
-            if out.suffix.lower() in (".h5", ".hdf5"):  # streamed: bounded memory, written as it goes (atomic)
+            if streamed:  # bounded memory, written as it goes (atomic)
                 import time
 
                 t0 = time.perf_counter()
