@@ -272,7 +272,7 @@ EngineOption = Annotated[
     typer.Option(
         "--engine",
         help="Where the chunk / file tasks run: local (this process, default) or dask (a Dask cluster: --scheduler, "
-        "else a LocalCluster of --workers processes; needs the [dask] extra). The output is the same.",
+        "else a LocalCluster of --workers processes; needs the dask extra of ppp_toolkit). The output is the same.",
     ),
 ]
 SchedulerOption = Annotated[
