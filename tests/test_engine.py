@@ -108,6 +108,26 @@ def test_dask_missing_is_one_clear_line(monkeypatch):
     )
 
 
+def test_cli_without_dask_one_line_exit_1(monkeypatch, tmp_path):
+    """ppp ... --engine dask where dask is not installed: one line naming the extra, exit 1, nothing written."""
+    from typer.testing import CliRunner
+
+    from ppp_toolkit.cli.main import app
+    from ppp_toolkit.io.formats import write_poses
+    from ppp_toolkit.simulate import synthetic_walk
+
+    write_poses(tmp_path / "p.h5", synthetic_walk(50, seed=0))
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    r = CliRunner().invoke(
+        app, ["fit-prior", str(tmp_path / "p.h5"), "--out", str(tmp_path / "b.h5"), "--engine", "dask"]
+    )
+    assert r.exit_code == 1, r.output
+    assert r.output.strip() == (
+        "error: dask is not installed: --engine dask needs the [dask] extra: pip install 'ppp_toolkit[dask]'"
+    )
+    assert not (tmp_path / "b.h5").exists()
+
+
 # ---- the dask engine on a LocalCluster of 2 worker processes (one cluster for the module) ----
 
 distributed = pytest.importorskip("distributed", reason="the [dask] extra is not installed")
