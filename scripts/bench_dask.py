@@ -77,6 +77,17 @@ class TimedLocal(LocalEngine):
         pass
 
 
+def _warm_up(_):
+    """What a worker imports for the tasks (run once per worker before the timed runs)."""
+    import ppp_toolkit.metrics.workflow  # noqa: F401
+    import ppp_toolkit.prior_files  # noqa: F401
+    import ppp_toolkit.priors.plausibility  # noqa: F401
+    import ppp_toolkit.triangulation.kernels  # noqa: F401
+    import ppp_toolkit.workflows  # noqa: F401
+
+    return os.getpid()
+
+
 def run_fit(poses: Path, out: Path, eng, chunk: int) -> dict:
     from ppp_toolkit.prior_files import fit_prior_files, prior_tasks
 
@@ -139,11 +150,16 @@ def main() -> None:
             t = time.perf_counter()
             eng = TimedLocal() if w is None else get_engine("dask", workers=w)
             startup = time.perf_counter() - t
+            warm = 0.0
+            if w is not None:  # the workers import the toolkit once (~2.4 s each here): timed apart, not per task
+                t = time.perf_counter()
+                list(eng.map(_warm_up, range(w)))
+                warm = time.perf_counter() - t
             try:
                 for name, fn, frames in work:
                     out = tmp / f"{name.replace(' ', '_')}_{w or 0}.h5"
                     t_before = getattr(eng, "task_s", 0.0)
-                    row = fn(out, eng) | {"load": os.getloadavg(), "engine_start_s": startup}
+                    row = fn(out, eng) | {"load": os.getloadavg(), "engine_start_s": startup, "warm_up_s": warm}
                     if w is None:
                         row["task_s"] = eng.task_s - t_before
                     wl = res["workloads"].setdefault(name, {"frames": frames, "runs": {}})
@@ -186,11 +202,13 @@ def write_md(res: dict, path: Path) -> None:
         "run on, so the 2-worker times say little about scaling; the per-task overhead is the number to use",
         "- inputs: real frames tiled (CMU 03 at 30 fps); triangulate: `ppp simulate` of them on 4 Human3.6M S9 "
         "cameras; every output compared with the local engine's, array by array",
-        "- workers: `LocalCluster(n_workers=N, threads_per_worker=1, processes=True)`; its start-up is timed apart",
+        "- workers: `LocalCluster(n_workers=N, threads_per_worker=1, processes=True)`; its start-up and the workers' "
+        "first import of the toolkit (one warm-up task per worker) are timed apart, not in the wall times",
         "- sizes: 1M frames for fit-prior, 200k for triangulate — not the issue's 10M (4-view keypoints of 10M frames "
         "are ~11 GB, on a 24 GB machine shared by four jobs); the 10x column of the projection stands in for it",
         "",
-        "| workload | frames | engine | tasks | wall s | cluster start s | identical to local | load (1 min) |",
+        "| workload | frames | engine | tasks | wall s | cluster start + worker imports s | identical to local | "
+        "load (1 min) |",
         "| --- | ---: | --- | ---: | ---: | ---: | --- | ---: |",
     ]
     for name, wl in res["workloads"].items():
@@ -198,7 +216,7 @@ def write_md(res: dict, path: Path) -> None:
             ident = {True: "yes (bit for bit)", False: "NO", None: "–"}[r["identical_to_local"]]
             L.append(
                 f"| {name} | {wl['frames']:,} | {ename} | {r['tasks']} | {r['wall_s']:.2f} | "
-                f"{r['engine_start_s']:.2f} | {ident} | {r['load'][0]:.2f} |"
+                f"{r['engine_start_s']:.2f} + {r.get('warm_up_s', 0.0):.2f} | {ident} | {r['load'][0]:.2f} |"
             )
     L += ["", "## Overhead per task and a projection to N machines", ""]
     L += [
