@@ -254,9 +254,12 @@ class ChunkPlan:
 
 
 def chunk_part(X: np.ndarray, plan: ChunkPlan) -> dict:
-    """The moment sums of one chunk of poses ``X (F, J, 3)`` mm (what a task returns; small):
+    """The moment sums of one chunk of poses ``X (F, J, 3)`` mm (what a task returns):
     ``{"n_in", "n_valid", "shifts" {hop: (3K,)}, "sums" {hop: [(n, s1 (3K,), s2 (3K, 3K)), ...]}
-    (the original frames, then the mirrored ones), "extras" [prepared, ...] | None}``.  The
+    (the original frames, then the mirrored ones), "extras" [prepared, ...] | None}`` — a few
+    kB of sums, plus the extras' prepared rows (the plausibility accumulator's finite angles
+    and bone lengths: ~420 bytes a frame), or, in an in-process fit (``plan.extras`` None),
+    ``"frames"``: the valid ``(X, Y, R, Ym)`` for the caller's accumulators.  The
     BLAS of ``Z^T Z`` runs on one thread here (same numbers as more threads; on a busy
     2-core machine two threads made it ~100x slower)."""
     from threadpoolctl import threadpool_limits
