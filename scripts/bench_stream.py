@@ -271,7 +271,8 @@ def main():
         f"(shared with other work; the 1-minute load average before each run is in the table).",
         "",
         "Frames: CMU 03 imported with `ppp import-mocap` (2,522 frames at 30 fps) tiled to N, one sequence per "
-        f"{SEQ_FRAMES:,} frames; rig H36M S9 (4 views). Streamed = the default for .h5 inputs (65,536-frame chunks); "
+        f"{SEQ_FRAMES:,} frames; rig H36M S9 (4 views). Streamed = the default for .h5 inputs (65,536-frame chunks, rounded up "
+        "to 81,920 for triangulate: a multiple of its 20,480-frame backend chunks); "
         "in memory = `PPP_CHUNK_FRAMES=0`. Peak RSS = the command's maximum resident set size (`/usr/bin/time -v`); "
         "library = the library call on arrays already in memory (`simulate_predictions`, `triangulate`, "
         "`evaluate` + `summarize`), a fresh process.",
