@@ -476,8 +476,10 @@ def stream_eligible(
     if not (fmt in ("h5", "trc", "csv") and streamable(cfg) and not smooth and is_h5(paths[0])):
         return False
     from .io.store import array_names
+    from .stream import frame_count
 
-    return "keypoints2d" in array_names(paths[0])
+    # an empty file goes the in-memory way (its messages)
+    return "keypoints2d" in array_names(paths[0]) and frame_count(paths[0], "keypoints2d") > 0
 
 
 def _triangulate_stream(path, out, cfg, bundle, fmt, units, chunk_frames, engine, progress, before_run, used):

@@ -326,3 +326,25 @@ def test_first_pass_sample_from_the_label_runs_or_a_second_pass(tmp_path, monkey
         assert labels == names and counts.tolist() == np.bincount(sid).tolist()
         np.testing.assert_array_equal(sub, ref)
         np.testing.assert_array_equal(ids, sid[ref])
+
+
+def test_empty_predictions_file_gets_the_in_memory_message(preds_h5, tmp_path):
+    """A 0-frame .h5 goes the in-memory way: the same one-line error as before, nothing written."""
+    import h5py
+
+    from ppp_toolkit.errors import PPPError
+
+    src = tmp_path / "empty.h5"
+    d = read_arrays(preds_h5)
+    with h5py.File(src, "w") as f:
+        for k, v in d.items():
+            if v.ndim and v.shape[0] == 2522:
+                v = v[:0]
+            f.create_dataset(k, data=np.char.encode(v, "utf-8") if v.dtype.kind == "U" else v)
+    msgs = []
+    for chunk in (0, 1024):
+        with pytest.raises(PPPError) as e:
+            triangulate_file(src, tmp_path / f"o{chunk}.h5", TriangulationConfig(method="at"), chunk_frames=chunk)
+        msgs.append(str(e.value))
+    assert msgs[0] == msgs[1]
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["empty.h5"]
