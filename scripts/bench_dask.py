@@ -188,8 +188,24 @@ def main() -> None:
         load_average_end=os.getloadavg(),
         date=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     )
+    res["earlier_runs"] = earlier_runs(Path(args.out + ".json"))
     Path(args.out + ".json").write_text(json.dumps(res, indent=1))
     write_md(res, Path(args.out + ".md"))
+
+
+def earlier_runs(path: Path, keep: int = 3) -> list:
+    """The wall times of the runs before this one (from the json this run replaces): the same
+    workloads on this shared machine vary from run to run, and the report says by how much."""
+    if not path.is_file():
+        return []
+    old = json.loads(path.read_text())
+    summary = {
+        "git": old.get("git"),
+        "date": old.get("date"),
+        "load_average_start": old.get("load_average_start"),
+        "walls": {n: {e: r["wall_s"] for e, r in wl["runs"].items()} for n, wl in old.get("workloads", {}).items()},
+    }
+    return ([summary] + list(old.get("earlier_runs", [])))[:keep]
 
 
 def write_md(res: dict, path: Path) -> None:
@@ -218,6 +234,14 @@ def write_md(res: dict, path: Path) -> None:
                 f"| {name} | {wl['frames']:,} | {ename} | {r['tasks']} | {r['wall_s']:.2f} | "
                 f"{r['engine_start_s']:.2f} + {r.get('warm_up_s', 0.0):.2f} | {ident} | {r['load'][0]:.2f} |"
             )
+    fpw = res["workloads"].get("fit-prior", {})
+    fp = fpw.get("model", {})
+    fp_local = fpw.get("runs", {}).get("local", {}).get("wall_s", 0.0)
+    runs2 = [(w["fit-prior"]["local"], w["fit-prior"].get("dask 2 worker(s)")) for w in
+             [{n: {k: r["wall_s"] for k, r in x["runs"].items()} for n, x in res["workloads"].items()}]
+             + [e["walls"] for e in res.get("earlier_runs", [])] if "fit-prior" in w]  # fmt: skip
+    faster = sum(1 for lo, d2 in runs2 if d2 is not None and d2 < lo)
+    two = f"faster than the local engine in {faster} of {len(runs2)} runs"
     L += ["", "## Overhead per task and a projection to N machines", ""]
     L += [
         "Measured: *work* = the time spent inside the tasks with the local engine (what workers would share), "
@@ -251,15 +275,34 @@ def write_md(res: dict, path: Path) -> None:
         )
     L += [
         "",
-        "What this says: locally most of fit-prior is task work (the joint angles of the plausibility "
-        "accumulator, ~50 of 64 s), so workers help — 2 workers beat the local engine even on this loaded machine — "
-        "but once the tasks are spread the client's share dominates: for fit-prior the GMM fits and absorbing the "
-        "rows each task ships (a 65,536-frame task returns ~27 MB of joint angles and bone lengths for the seeded "
-        "reservoirs and the occupancy counts: most of its per-task overhead), for triangulate HT the client's "
-        "share of the run (planning the sequences, combining, writing).  Scaling further needs those moved into the "
-        "tasks (occupancy histograms summed exactly in the tasks; only the rows the reservoirs keep shipped; workers "
-        "writing part files) and larger tasks on a real cluster; the engine already allows it.",
+        f"What this says: locally most of fit-prior is task work (the joint angles of the plausibility accumulator, "
+        f"{fp.get('work_s', 0):.0f} of {fp_local:.0f} s), so it is the workload that workers can share; with 2 workers "
+        f"on this machine it was {two} only: the second worker has no idle core (load 2-4 from other jobs; the "
+        "overhead per task moves as much between runs: see 'Run to run').  Once the tasks are spread the client's share dominates: for fit-prior the GMM fits and "
+        "absorbing the rows each task ships (a 65,536-frame task returns ~27 MB of joint angles and bone lengths for "
+        "the seeded reservoirs and the occupancy counts: most of its per-task overhead), for triangulate HT the "
+        "client's share of the run (planning the sequences, combining, writing).  Scaling further needs those moved "
+        "into the tasks (occupancy histograms summed exactly in the tasks; only the rows the reservoirs keep "
+        "shipped; workers writing part files) and larger tasks on a real cluster; the engine already allows it.",
     ]
+    if res.get("earlier_runs"):
+        L += [
+            "",
+            "## Run to run",
+            "",
+            "Wall seconds of the same command in earlier runs (the machine's other jobs vary):",
+            "",
+        ]
+        L += ["| run | workload | " + " | ".join(res["workloads"][next(iter(res["workloads"]))]["runs"]) + " |"]
+        L += ["| --- | --- |" + " ---: |" * len(res["workloads"][next(iter(res["workloads"]))]["runs"])]
+        for e in [
+            {
+                "git": res["git"] + " (this run)",
+                "walls": {n: {k: r["wall_s"] for k, r in wl["runs"].items()} for n, wl in res["workloads"].items()},
+            }
+        ] + res["earlier_runs"]:
+            for n, w in e["walls"].items():
+                L.append(f"| {e['git']} | {n} | " + " | ".join(f"{v:.2f}" for v in w.values()) + " |")
     path.write_text("\n".join(L) + "\n")
 
 
