@@ -113,3 +113,44 @@ def test_corrupt_chunk_clear_error_nothing_written(poses_file, tmp_path):
     assert f"{bad}: key 'joints3d': cannot read frames 960-1023" in lines[0].replace("\n", "")
     assert "truncated or corrupt" in lines[0]
     assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["bad.h5"]
+
+
+def test_corrupt_chunk_in_predictions_triangulate(data, tmp_path):
+    """The same for ppp triangulate's chunk tasks (an .h5 predictions file streamed on the cluster)."""
+    from typer.testing import CliRunner
+
+    from ppp_toolkit.cli.main import app
+
+    src = data / "cmu-asfamc" / "35"
+    if not src.is_dir():
+        pytest.skip(f"the CMU mocap data is not in {src}")
+    run = lambda *a: CliRunner().invoke(app, [str(x) for x in a])
+    assert run("import-mocap", src, "--out", tmp_path / "g.h5", "--fps", 120).exit_code == 0
+    rig = data / "cameras" / "h36m-camera-parameters.json"
+    assert (
+        run("simulate", tmp_path / "g.h5", "--rig", rig, "--subject", "S9", "--out", tmp_path / "s.h5").exit_code == 0
+    )
+    bad = tmp_path / "bad.h5"
+    with h5py.File(tmp_path / "s.h5") as f, h5py.File(bad, "w") as g:  # keypoints2d as gzip chunks of 50 frames
+        for k, ds in f.items():
+            if k == "keypoints2d":
+                g.create_dataset(k, data=ds[()], chunks=(50,) + ds.shape[1:], compression="gzip")
+            else:
+                f.copy(ds, g, name=k)
+    with h5py.File(bad, "r") as f:
+        info = f["keypoints2d"].id.get_chunk_info_by_coord((200, 0, 0, 0))
+    with open(bad, "r+b") as fh:
+        fh.seek(info.byte_offset + 4)
+        fh.write(b"\xff" * 16)
+    out = tmp_path / "t.h5"
+    with cluster(nworkers=2) as (scheduler, _):
+        r = run("triangulate", bad, "--out", out, "--method", "at", "--chunk-frames", 100, "--engine", "dask",
+                "--scheduler", scheduler["address"])  # fmt: skip
+    assert r.exit_code == 1, r.output
+    lines = [x for x in r.output.strip().splitlines() if x.strip()]
+    assert len(lines) == 1 and "Traceback" not in r.output, r.output
+    import re
+
+    m = re.search(r"key 'keypoints2d': cannot read frames (\d+)-(\d+)", lines[0])
+    assert str(bad) in lines[0] and m and int(m.group(1)) <= 200 <= int(m.group(2)), lines[0]  # the broken range
+    assert not out.exists()
