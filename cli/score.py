@@ -12,6 +12,7 @@ from .common import ENGINE_FLAGS, EngineOption, SchedulerOption, WorkersOption, 
 
 #: library parameter -> this command's flag (library messages name parameters)
 FLAGS = {
+    "chunk_frames": "--chunk-frames",
     "gt": "--gt",
     "preds2d": "--preds2d",
     "prior": "--prior",
@@ -119,6 +120,13 @@ def score(
     engine: EngineOption = "local",
     scheduler: SchedulerOption = None,
     workers: WorkersOption = None,
+    chunk_frames: Annotated[
+        Optional[int],
+        typer.Option(
+            "--chunk-frames",
+            help="One .h5 input is scored streamed, whole sequences of about this many frames a task (bounded memory, the same report; default 65536; 0 = read it whole).",
+        ),
+    ] = None,
 ):
     """Score 3D poses: MPJPE / PA / N-MPJPE / PCK / AUC, PPP@R (plausibility), PCP, and JDR of 2D predictions."""
     import contextlib
@@ -169,6 +177,7 @@ def score(
             csv_out=csv_out,
             people_params=PeopleParams(max_distance_mm=match_distance, pcp_alpha=pcp_alpha),
             engine=eng,
+            chunk_frames=chunk_frames,
         )
         if res.report.get("kind") == "multi-person":
             print_people_report(res.report, json_out, csv_out)

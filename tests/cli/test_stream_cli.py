@@ -67,3 +67,22 @@ def test_bad_chunk_frames_is_a_usage_error(files, tmp_path):
     r = runner.invoke(app, ["triangulate", str(preds), "--out", str(out), "--chunk-frames=-5"])
     assert r.exit_code == 2 and "--chunk-frames: expected an integer >= 1" in r.output and "Traceback" not in r.output
     assert not out.exists()
+
+
+def test_score_streamed_equals_in_memory(files, tmp_path):
+    import json
+
+    d, preds = files
+    p3 = tmp_path / "p3.h5"
+    r = runner.invoke(app, ["triangulate", str(preds), "--out", str(p3), "--method", "at"])
+    assert r.exit_code == 0, r.output
+    reps = {}
+    for name, chunk in (("mem", "0"), ("str", "700")):
+        out = tmp_path / f"{name}.json"
+        r = runner.invoke(app, ["score", str(p3), "--gt", str(preds), "--json", str(out), "--chunk-frames", chunk])
+        assert r.exit_code == 0, r.output
+        reps[name] = json.loads(out.read_text())
+        reps[name].pop("time"), reps[name].pop("command")
+    assert reps["mem"] == reps["str"]
+    r = runner.invoke(app, ["score", str(p3), "--gt", str(preds), "--chunk-frames=-1"])
+    assert r.exit_code == 2 and "--chunk-frames: expected an integer >= 1" in r.output
