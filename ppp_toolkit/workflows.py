@@ -97,7 +97,7 @@ def triangulate_file(
         before_run: ``before_run(predictions, config)`` called once the inputs are read and
             checked, just before triangulating (the CLI announces a kernel compilation there).
         chunk_frames: an ``.h5`` predictions file written to ``.h5`` / ``.trc`` / ``.csv`` with a
-            per-frame method and no ``smooth`` is **streamed** (:func:`stream_eligible`): read,
+            per-frame method is **streamed** (:func:`stream_eligible`; ``smooth`` one sequence at a time): read,
             triangulated and written this many frames at a time (None =
             :data:`ppp_toolkit.stream.DEFAULT_CHUNK_FRAMES`, rounded up to a multiple of the
             config's ``chunk_frames``; 0 = read it whole), memory independent of its length,
@@ -129,7 +129,19 @@ def triangulate_file(
             bundle = load_prior(prior)
         used = [*paths] + ([Path(bundle.path)] if bundle is not None and bundle.path else [])
         return _triangulate_stream(
-            paths[0], out, cfg, bundle, fmt, units, chunk_frames, engine, progress, before_run, used
+            paths[0],
+            out,
+            cfg,
+            bundle,
+            fmt,
+            units,
+            chunk_frames,
+            engine,
+            progress,
+            before_run,
+            used,
+            smooth,
+            smooth_order,
         )
     p = load_predictions_any(
         paths, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps, source=source, joint_map=joint_map
@@ -466,14 +478,15 @@ def stream_eligible(
     inputs, fmt: str, cfg: TriangulationConfig, smooth: float, chunk_frames, rig=None, source: str = "auto"
 ) -> bool:
     """Whether :func:`triangulate_file` streams: one ``.h5`` predictions file (no ``rig``), an
-    h5 / TRC / CSV output, a per-frame method (not ``sht``), no ``smooth`` and ``chunk_frames != 0``."""
+    h5 / TRC / CSV output, a per-frame method (not ``sht``) and ``chunk_frames != 0`` (``smooth``
+    is streamed a sequence at a time)."""
     from .stream import is_h5
     from .triangulation.pipeline import streamable
 
     paths = [Path(p) for p in (inputs if isinstance(inputs, (list, tuple)) else [inputs])]
     if not (chunk_frames != 0 and len(paths) == 1 and rig is None and source in ("auto", "predictions")):
         return False
-    if not (fmt in ("h5", "trc", "csv") and streamable(cfg) and not smooth and is_h5(paths[0])):
+    if not (fmt in ("h5", "trc", "csv") and streamable(cfg) and is_h5(paths[0])):
         return False
     from .io.store import array_names
     from .stream import frame_count
@@ -482,8 +495,12 @@ def stream_eligible(
     return "keypoints2d" in array_names(paths[0]) and frame_count(paths[0], "keypoints2d") > 0
 
 
-def _triangulate_stream(path, out, cfg, bundle, fmt, units, chunk_frames, engine, progress, before_run, used):
-    """The streamed :func:`triangulate_file` (see :func:`stream_eligible`)."""
+def _triangulate_stream(
+    path, out, cfg, bundle, fmt, units, chunk_frames, engine, progress, before_run, used, smooth=0.0, smooth_order=4
+):
+    """The streamed :func:`triangulate_file` (see :func:`stream_eligible`); with ``smooth``, the
+    triangulation goes to a temporary h5 first and each sequence (a run of one label) is then
+    smoothed whole, its reprojection errors recomputed in the in-memory path's 8,192-frame blocks."""
     import pickle
     import shutil
     import tempfile
@@ -503,6 +520,8 @@ def _triangulate_stream(path, out, cfg, bundle, fmt, units, chunk_frames, engine
     F = src.n_frames
     head = read_predictions_frames(src, slice(0, 1))
     rig, sk = head.rig, head.skeleton
+    if smooth != 0 and not 0 < smooth < head.fps / 2:
+        raise InputError(f"smooth: expected a cutoff 0 < HZ < fps/2 = {head.fps / 2:g} Hz (or 0 = off), got {smooth:g}")
     V, J = head.keypoints2d.shape[1:3]
     labels, counts, sub, sub_ids = _sequence_counts(src, chunk)
     spec = cfg.spec
@@ -539,7 +558,12 @@ def _triangulate_stream(path, out, cfg, bundle, fmt, units, chunk_frames, engine
         _STREAM_CONTEXTS[token] = sp
         tasks = [{"token": token, "context": str(ctx), "path": str(path), "c0": a, "c1": b} for a, b in ranges]
         eng = engine_for(engine)
-        with PosesStreamWriter(out, fmt, F, sk, head.fps, units, spec.name, labels_from=src.frame_keys) as w:
+        smoothing = smooth > 0
+        raw = tmpdir / "raw.h5"
+        first = (raw, "h5", "mm") if smoothing else (out, fmt, units)
+        with PosesStreamWriter(
+            first[0], first[1], F, sk, head.fps, first[2], spec.name, labels_from=src.frame_keys
+        ) as w:
             for r in eng.map(triangulate_chunk, tasks):
                 if r["needs_carry"] and totals.last_yaw is not None:  # as run() would: the yaw before
                     r = triangulate_chunk({**tasks[r["c0"] // ranges[0][1]], "carry": totals.last_yaw})
@@ -562,23 +586,37 @@ def _triangulate_stream(path, out, cfg, bundle, fmt, units, chunk_frames, engine
             seconds = time.perf_counter() - t0
             summary = totals.summary(rig, sk, seconds, n_threads)
             params = totals.params(rig)
-            meta = dict(params)
-            meta["smooth"] = {}
-            meta["summary"] = {k: v for k, v in summary.items() if k not in ("seconds_at", "seconds_ht")}
-            meta["per_joint"] = {
-                "filled": summary["filled_per_joint"],
-                "nan": {n_: int(c) for n_, c in zip(sk.joint_names, totals.nan_any_per_joint)},
-            }
-            meta["source"] = str(path)
             stream_info = {
                 "engine": eng.describe(),
                 "chunk_frames": int(ranges[0][1] - ranges[0][0]),
                 "tasks": len(ranges),
             }
-            prov = provenance(
-                inputs=used, params={**params, "smooth": {}, "config": cfg.to_dict(), "stream": stream_info}
-            )
-            w.finish(meta, prov)
+
+            def finish(wr, sm_meta, nan_any):
+                meta = dict(params)
+                meta["smooth"] = sm_meta
+                meta["summary"] = {k: v for k, v in summary.items() if k not in ("seconds_at", "seconds_ht")}
+                meta["per_joint"] = {
+                    "filled": summary["filled_per_joint"],
+                    "nan": {n_: int(c) for n_, c in zip(sk.joint_names, nan_any)},
+                }
+                meta["source"] = str(path)
+                prov = provenance(
+                    inputs=used, params={**params, "smooth": sm_meta, "config": cfg.to_dict(), "stream": stream_info}
+                )
+                wr.finish(meta, prov)
+                return meta
+
+            if smoothing:
+                w.finish({}, {})
+            else:
+                meta = finish(w, {}, totals.nan_any_per_joint)
+        sm_meta: dict = {}
+        if smoothing:
+            gt = _smooth_stream(src, raw, out, fmt, units, spec.name, head, smooth, smooth_order, summary, progress,
+                                finish)  # fmt: skip
+            totals.gt_sum, totals.gt_n = gt["gt"]
+            sm_meta, meta = gt["smooth"], gt["meta"]
     finally:
         _STREAM_CONTEXTS.pop(token, None)
         shutil.rmtree(tmpdir, ignore_errors=True)
@@ -586,7 +624,83 @@ def _triangulate_stream(path, out, cfg, bundle, fmt, units, chunk_frames, engine
     stream_info["reruns"] = reruns
     res = TriangulationResult(None, None, None, None, summary, params, stream_info)  # type: ignore[arg-type]
     poses = Poses(np.zeros((0, J, 3)), sk, head.fps, meta=meta)
-    return TriangulateRun(res, head, poses, out, fmt, units, {})
+    return TriangulateRun(res, head, poses, out, fmt, units, sm_meta)
+
+
+#: frames per block of the reprojection errors of smoothed poses (pipeline.reprojection_errors' default)
+SMOOTH_REPROJ_BLOCK = 8192
+
+
+def _smooth_stream(src, raw_path, out, fmt, units, method, head, smooth, order, summary, progress, finish) -> dict:
+    """Stage 2 of a streamed ``--smooth``: each sequence of the raw streamed triangulation
+    ``raw_path`` (a run of one label; what :func:`~ppp_toolkit.triangulation.temporal.smooth_poses`
+    never crosses) smoothed whole, the reprojection errors of the smoothed poses recomputed at
+    the points the triangulation used, in the 8,192-frame blocks of
+    :func:`~ppp_toolkit.triangulation.pipeline.reprojection_errors` (the same sums), written to
+    ``out``.  Updates ``summary`` with the new reprojection fields; returns ``{"smooth", "meta",
+    "gt": (sum, count) of the smoothed poses' errors to joints3d_gt}``."""
+    from .io.export import PosesStreamWriter
+    from .stream import FrameSource, read_frames, read_poses_frames, read_predictions_frames, sequence_label_bytes
+    from .triangulation.backends.common import Cams
+    from .triangulation.pipeline import reprojection_block, reprojection_fields
+    from .triangulation.temporal import smooth_poses
+
+    raw = FrameSource(raw_path, "poses")
+    F = raw.n_frames
+    sk, fps = head.skeleton, float(head.fps)
+    J = sk.n_joints
+    cams = Cams(head.rig, np.eye(3))
+    V = cams.V
+    runs: list = []
+    for a, b, lab in sequence_label_bytes(raw, SMOOTH_REPROJ_BLOCK * 8):
+        cut = [0, *(np.flatnonzero(lab[1:] != lab[:-1]) + 1).tolist(), b - a]
+        for i, j in zip(cut[:-1], cut[1:]):
+            if runs and runs[-1][2] == lab[i] and runs[-1][1] == a + i:
+                runs[-1][1] = a + j
+            else:
+                runs.append([a + i, a + j, lab[i]])
+    info_tot: dict = {}
+    esum = np.zeros((2, V))
+    nan_any = np.zeros(J, np.int64)
+    gt_sum = gt_n = 0.0
+    buf, buf0 = [], 0  # smoothed rows from frame buf0 on, not yet written
+    B = SMOOTH_REPROJ_BLOCK
+    with PosesStreamWriter(out, fmt, F, sk, fps, units, method, labels_from=raw.frame_keys) as w:
+
+        def block(c0, c1, X):
+            nonlocal gt_sum, gt_n
+            p = read_predictions_frames(src, slice(c0, c1))
+            r = read_frames(raw.path, ["filled", "n_views", "reproj_error", "subject", "action", "frame_index"],
+                            slice(c0, c1), F)  # fmt: skip
+            e = reprojection_block(X, p.keypoints2d, np.isfinite(r["reproj_error"]), cams, esum)
+            nan_any[:] += np.isnan(X).any(-1).sum(0)
+            if p.joints3d_gt is not None:
+                d = np.linalg.norm(X - p.joints3d_gt, axis=-1)
+                ok = np.isfinite(d)
+                gt_sum += float(d[ok].sum())
+                gt_n += float(ok.sum())
+            labels = {k: r.get(k) for k in ("subject", "action", "frame_index")}
+            w.rows(c0, X, labels, {"filled": r["filled"], "n_views": r["n_views"], "reproj_error": e.astype("float32")})
+            if progress is not None:
+                progress(c1, F)
+
+        for a, b, _ in runs:
+            p = read_poses_frames(raw, slice(a, b), sk)
+            sm, info = smooth_poses(p.joints3d, fps, smooth, frame_index=p.frame_index, order=order, return_info=True)
+            for k, v in info.items():
+                info_tot[k] = info_tot.get(k, 0) + v
+            buf.append(sm)
+            have = sum(len(x) for x in buf)
+            while have >= B or (buf0 + have == F and have > 0):
+                allx = np.concatenate(buf) if len(buf) > 1 else buf[0]
+                n = min(B, have)
+                block(buf0, buf0 + n, allx[:n])
+                buf, buf0, have = ([allx[n:]] if n < have else []), buf0 + n, have - n
+        summary.update(reprojection_fields(esum, head.rig.names))
+        sm_meta = {"method": "butterworth", "cutoff_hz": float(smooth), "order": int(order), "fps": fps, "robust": True}
+        sm_meta.update(info_tot)
+        meta = finish(w, sm_meta, nan_any)
+    return {"smooth": sm_meta, "meta": meta, "gt": (gt_sum, gt_n)}
 
 
 # ---------------------------------------------------------------------- streamed simulation

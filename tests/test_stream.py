@@ -141,7 +141,7 @@ def test_interrupt_leaves_nothing(preds_h5, tmp_path):
 def test_whole_sequence_methods_and_npz_outputs_use_the_in_memory_path(preds_h5, tmp_path):
     r = triangulate_file(preds_h5, tmp_path / "p.npz", TriangulationConfig(method="at"), chunk_frames=512)
     assert r.result.stream == {} and r.result.poses is not None
-    r = triangulate_file(preds_h5, tmp_path / "s.h5", TriangulationConfig(method="at"), chunk_frames=512, smooth=6.0)
+    r = triangulate_file(preds_h5, tmp_path / "s.h5", TriangulationConfig(method="sht"), chunk_frames=512)
     assert r.result.stream == {}
 
 
@@ -348,3 +348,31 @@ def test_empty_predictions_file_gets_the_in_memory_message(preds_h5, tmp_path):
         msgs.append(str(e.value))
     assert msgs[0] == msgs[1]
     assert sorted(x.name for x in tmp_path.iterdir()) == ["empty.h5"]
+
+
+@pytest.mark.parametrize("method,suffix", [("at", "h5"), ("ht", "h5"), ("ht", "trc")])
+def test_streamed_smooth_is_bit_identical(data, tiled_poses, tmp_path, method, suffix):
+    """--smooth streamed: each sequence smoothed whole, the errors recomputed in 8,192-frame blocks
+    (10,088 frames, 16 sequences: blocks straddle sequences) == in memory."""
+    from typer.testing import CliRunner
+
+    from ppp_toolkit.cli.main import app
+
+    preds = tmp_path / "p.h5"
+    rig = data / "cameras" / "h36m-camera-parameters.json"
+    r = CliRunner().invoke(app, ["simulate", str(tiled_poses), "--rig", str(rig), "--seed", "3", "--out", str(preds)])
+    assert r.exit_code == 0, r.output
+    cfg = TriangulationConfig.from_options(method=method, chunk_frames=512, block_frames=128)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a = triangulate_file(preds, tmp_path / "a" / f"s.{suffix}", cfg, chunk_frames=0, smooth=6.0)
+    b = triangulate_file(preds, tmp_path / "b" / f"s.{suffix}", cfg, chunk_frames=600, smooth=6.0)
+    assert b.result.stream["tasks"] == 10 and a.smooth == b.smooth and b.smooth["sequences"] == 16
+    if suffix == "trc":
+        assert (tmp_path / "a" / "s.trc").read_bytes() == (tmp_path / "b" / "s.trc").read_bytes()
+        return
+    prov = _same(tmp_path / "a" / "s.h5", tmp_path / "b" / "s.h5")
+    assert prov["params"]["smooth"] == a.smooth
+    assert b.result.stream["gt_mpjpe_mm"] == pytest.approx(
+        float(np.nanmean(np.linalg.norm(a.result.poses - a.predictions.joints3d_gt, axis=-1))), rel=1e-9
+    )

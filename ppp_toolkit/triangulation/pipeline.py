@@ -675,7 +675,6 @@ def reprojection_errors(
     ``esum_out (2, V)``: receives the per-camera sums and counts the fields come from.
     """
     from .backends.common import Cams
-    from .backends.numpy import block_points, pixel_errors
 
     poses = np.asarray(poses, float)
     F, J = poses.shape[:2]
@@ -687,15 +686,25 @@ def reprojection_errors(
     for c0 in range(0, F, chunk):
         c1 = min(F, c0 + chunk)
         kp = np.asarray((preds.keypoints2d if keypoints2d is None else keypoints2d)[c0:c1], float)
-        x, y, _, _, _, _ = block_points(kp, None, cams, lt=True)
-        X = _dlt.joints_to_planes(poses[c0:c1])
-        e = pixel_errors(X, x, y, cams).reshape(V, J, c1 - c0).transpose(2, 0, 1)
-        e = np.where(where[c0:c1], e, np.nan)
-        ok = np.isfinite(e)
-        esum[0] += np.where(ok, e, 0.0).sum(axis=(0, 2))
-        esum[1] += ok.sum(axis=(0, 2))
-        reproj[c0:c1] = e
+        reproj[c0:c1] = reprojection_block(poses[c0:c1], kp, where[c0:c1], cams, esum)
     return reproj, reprojection_fields(esum, [c.name for c in cams.cameras])
+
+
+def reprojection_block(poses, kp, where, cams, esum) -> np.ndarray:
+    """One block of :func:`reprojection_errors`: errors ``(n, V, J)`` px of ``poses (n, J, 3)``
+    against ``kp (n, V, J, 2)`` at ``where (n, V, J)``; adds the block's sums to ``esum (2, V)``."""
+    from .backends.numpy import block_points, pixel_errors
+
+    n, J = poses.shape[:2]
+    V = cams.V
+    x, y, _, _, _, _ = block_points(kp, None, cams, lt=True)
+    X = _dlt.joints_to_planes(poses)
+    e = pixel_errors(X, x, y, cams).reshape(V, J, n).transpose(2, 0, 1)
+    e = np.where(where, e, np.nan)
+    ok = np.isfinite(e)
+    esum[0] += np.where(ok, e, 0.0).sum(axis=(0, 2))
+    esum[1] += ok.sum(axis=(0, 2))
+    return e
 
 
 # ---------------------------------------------------------------------- the streamed path
