@@ -285,9 +285,8 @@ SchedulerOption = Annotated[
 ]
 WorkersOption = Annotated[
     Optional[int],
-    typer.Option(
+    typer.Option(  # no min=: its range text widens every command's option column (checked by the library)
         "--workers",
-        min=1,
         help="--engine dask: worker processes of the LocalCluster (default: one per core); with --scheduler, "
         "wait until this many workers are connected.",
     ),
