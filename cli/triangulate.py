@@ -363,7 +363,7 @@ FLAGS = {
 
 def _check_mode(preds, out, out_dir, rig, videos) -> None:
     """One output file (``--out``) or one per input (``--out-dir``): the usage errors (exit 2)."""
-    from ppp_toolkit.batch import FILE_SUFFIXES
+    from ppp_toolkit.batch import is_predictions_file
 
     if out is not None and out_dir is not None:
         die("--out and --out-dir exclude each other: --out writes one file, --out-dir one file per input", 2)
@@ -376,7 +376,8 @@ def _check_mode(preds, out, out_dir, rig, videos) -> None:
     pattern = next((p for p in preds if any(c in str(p) for c in "*?[") and not p.exists()), None)
     if pattern is not None:
         die(f"{pattern}: a glob pattern stands for several inputs: give --out-dir DIR, not --out", 2)
-    if len(preds) > 1 and rig is None and all(p.is_file() and p.suffix.lower() in FILE_SUFFIXES for p in preds):
+    # several predictions files (not one detector file per camera, e.g. DeepLabCut .h5): --out-dir
+    if len(preds) > 1 and rig is None and all(is_predictions_file(p) for p in preds):
         die(
             f"{len(preds)} predictions files: give --out-dir DIR (one output per input), not --out "
             "(several inputs with --out are one detector output per camera, with --rig)",

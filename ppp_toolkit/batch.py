@@ -118,6 +118,22 @@ class BatchResult:
 
 
 # ----------------------------------------------------------------------------- inputs and outputs
+def is_predictions_file(path) -> bool:
+    """True for a toolkit predictions file (an ``.npz``, or an ``.h5`` holding ``keypoints2d``);
+    False for anything else, e.g. a DeepLabCut ``.h5`` (one camera's detections, a pandas table)."""
+    p = Path(path)
+    if not p.is_file() or p.suffix.lower() not in FILE_SUFFIXES:
+        return False
+    if p.suffix.lower() == ".npz":
+        return True
+    from .io.store import array_names
+
+    try:
+        return "keypoints2d" in array_names(p)
+    except Exception:  # noqa: BLE001 - unreadable: the reader it goes to names the problem
+        return False
+
+
 def _is_pattern(text: str) -> bool:
     return any(c in text for c in "*?[") and not Path(text).exists()
 
