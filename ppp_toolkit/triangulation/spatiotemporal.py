@@ -368,6 +368,7 @@ def refine(
     ``Y0 (F, J, 3)`` mm, the per-frame HT poses in the up-aligned world (NaN for frames with
     no usable joint), ``kp (F, V, J, 2)`` px and ``conf (F, V, J)`` as the pipeline prepared
     them, ``st`` the pipeline's plan, ``fps``, the sequence labels and ``frame_index``.
+    ``Y0`` is solved in place and returned as ``Y``.
     Returns ``(Y (F, J, 3), bridged (F,) bool, info)``: the poses (up-aligned world), the
     frames filled by the temporal term, and solver/sequence statistics.
 
@@ -393,7 +394,7 @@ def refine(
     C = sk.C(1)  # bones x joints: +1 child, -1 parent (the hop-1 KCS matrix)
     CtC = C.T @ C
     cm = model._cm()
-    Y = Y0.copy()
+    Y = Y0  # solved in place (the pipeline hands a fresh array): no second copy of the poses
     bridged = np.zeros(F, bool)
     has = np.isfinite(Y0).all(-1).any(-1)  # frames the per-frame solve could place
     info = {

@@ -22,6 +22,8 @@ from .common import Outputs, Plan, YawCarry
 KERNEL_CODES = {"cauchy": 0, "huber": 1}
 #: the compiled backend gives each thread slices of at least this many frames
 MIN_FRAMES_PER_SLICE = 256
+#: frames per block of :meth:`NumbaBackend.reproject` (the spatio-temporal stage's final errors)
+REPROJECT_BLOCK = 65536
 
 
 def available_cores() -> int:
@@ -171,14 +173,18 @@ class NumbaBackend:
         their reprojection errors at ``where (F, V, J)`` into ``reproj`` (ideal pixels, as
         :meth:`chunk` reports them); ``esum (2, V)`` receives the per-camera sums and counts."""
         k = self.k
-        x, y = self.undistorted(kp)
-        valid = np.ascontiguousarray(where & np.isfinite(x) & np.isfinite(y))
-        Y = np.ascontiguousarray(Y, dtype=float)
-        F, V = x.shape[:2]
-        es = np.empty((F, 2, V))
-        self._par(F, lambda a, b: k.finish(Y[a:b], x[a:b], y[a:b], valid[a:b], self.R, self.t, self.K, self.R_up,
-                                           self.rotate, poses[a:b], reproj[a:b], es[a:b]))  # fmt: skip
-        esum[:] = es.sum(0)
+        F, V = kp.shape[:2]
+        esum[:] = 0.0
+        for c0 in range(0, F, REPROJECT_BLOCK):  # blocks of frames: working memory independent of F
+            c1 = min(F, c0 + REPROJECT_BLOCK)
+            x, y = self.undistorted(kp[c0:c1])
+            valid = np.ascontiguousarray(where[c0:c1] & np.isfinite(x) & np.isfinite(y))
+            Yb = np.ascontiguousarray(Y[c0:c1], dtype=float)
+            es = np.empty((c1 - c0, 2, V))
+            pb, rb = poses[c0:c1], reproj[c0:c1]
+            self._par(c1 - c0, lambda a, b: k.finish(Yb[a:b], x[a:b], y[a:b], valid[a:b], self.R, self.t, self.K,
+                                                     self.R_up, self.rotate, pb[a:b], rb[a:b], es[a:b]))  # fmt: skip
+            esum += es.sum(0)
 
     def chunk(self, kp, conf, out: Outputs, c0: int) -> None:
         """Triangulate frames ``c0 : c0 + len(kp)`` of the call (``kp (Fc, V, J, 2)``,
