@@ -192,14 +192,25 @@ def _check_preds(preds: Predictions):
     return kp, conf
 
 
-def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None, pool=None, n_threads: int = 1):
-    """:func:`triangulate` with a resolved config and an open kernel pool."""
-    t_start = time.perf_counter()
+@dataclass
+class _Resolved:
+    """What :func:`_resolve_plan` settles before the chunks: the backends' ``plan``, the
+    output's ``params``, the HT ``model`` (None for LT/AT), the self-calibration ``calib``
+    (``{}`` without a model) and the robust scale's ``scale_info`` (None unless from the data)."""
+
+    plan: Plan
+    params: dict
+    model: object
+    calib: dict
+    scale_info: dict | None
+
+
+def _resolve_plan(cfg: TriangulationConfig, rig, sk, V: int, prior, first_pass, adapted) -> _Resolved:
+    """:func:`run`'s and :func:`prepare_stream`'s steps before the chunk loop, on ``V`` views:
+    the prior model, the first pass (``first_pass(min_views, normalization, robust, scale_auto,
+    scale, kernel, iters, lt)``: the robust scale, the world up, the person's shape), the up,
+    the self-calibrated prior (``adapted(model, mu0, first, R_up)``), the confidence gain."""
     spec = cfg.spec
-    kp, conf = _check_preds(preds)
-    F, V, J, _ = kp.shape
-    kp, conf, n_far = _drop_far_outside(kp, conf, preds.rig)
-    sk = preds.skeleton
     min_views = cfg.min_views
     if min_views > V:
         raise InputError(f"min_views: {min_views} exceeds the number of views V = {V}")
@@ -208,9 +219,6 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
     scale = float("nan") if scale_auto else float(cfg.robust_scale)
     kernel = cfg.robust_kernel
     it_at, it_ht = cfg.irls
-    cf = cfg.chunk_frames
-    n_views = _view_counts(kp, conf, spec.uses_confidence, cf)
-
     norm_eff = cfg.row_normalization
     params = {
         "method": spec.name,
@@ -246,25 +254,11 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
 
     # ---- first pass (robust AT on a sample of every sequence's frames): the robust scale
     # from the data, the world up when the cameras do not give it, the person's shape
-    from ..sequences import sequence_ids
-
-    seq_id, seq_labels = sequence_ids(preds.subject, preds.action, F)
     first: dict = {}  # filled when a first pass runs (robust auto scale, or HT)
     scale_info = None
     if (robust and scale_auto) or model is not None:
-        first = _first_pass(
-            kp,
-            conf,
-            preds.rig,
-            seq_id,
-            min_views,
-            norm_eff,
-            robust,
-            scale_auto,
-            scale,
-            kernel,
-            REGISTRY["at"].irls[0],
-            not spec.uses_confidence,
+        first = first_pass(
+            min_views, norm_eff, robust, scale_auto, scale, kernel, REGISTRY["at"].irls[0], not spec.uses_confidence
         )
         if robust and scale_auto:
             scale, scale_info = first["scale"], first["scale_info"]
@@ -275,7 +269,7 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
     R_up = np.eye(3)
     if model is not None:
         if cfg.up is None:
-            up_v = rig_up(preds.rig)
+            up_v = rig_up(rig)
             up_source = "rig"
             if up_v is None:
                 from ..up import estimate_up
@@ -291,7 +285,7 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
     # ---- the prior's right-hand side per sequence (self-calibrated means)
     calib: dict = {}
     if model is not None:
-        calib = _adapted_prior(model, mu0, first, R_up, seq_id, seq_labels, cfg.adapt, cfg.adapt_min_frames)
+        calib = adapted(model, mu0, first, R_up)
         params["adapt"] = {
             "enabled": cfg.adapt,
             "min_frames": cfg.adapt_min_frames,
@@ -306,7 +300,7 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
         params["confidence_gain"] = conf_gain2
 
     plan = Plan(
-        Cams(preds.rig, R_up),
+        Cams(rig, R_up),
         spec,
         min_views,
         norm_eff,
@@ -324,6 +318,30 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
         conf_gain2,
         cfg.block_frames,
     )
+    return _Resolved(plan, params, model, calib, scale_info)
+
+
+def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None, pool=None, n_threads: int = 1):
+    """:func:`triangulate` with a resolved config and an open kernel pool."""
+    t_start = time.perf_counter()
+    spec = cfg.spec
+    kp, conf = _check_preds(preds)
+    F, V, J, _ = kp.shape
+    kp, conf, n_far = _drop_far_outside(kp, conf, preds.rig)
+    sk = preds.skeleton
+    from ..sequences import sequence_ids
+
+    seq_id, seq_labels = sequence_ids(preds.subject, preds.action, F)
+    # the first pass: robust AT on a sample of every sequence's frames
+    first_pass = lambda *a: _first_pass(kp, conf, preds.rig, seq_id, *a)  # noqa: E731
+    adapted = lambda model, mu0, first, R_up: _adapted_prior(  # noqa: E731
+        model, mu0, first, R_up, seq_id, seq_labels, cfg.adapt, cfg.adapt_min_frames
+    )
+    rs = _resolve_plan(cfg, preds.rig, sk, V, prior, first_pass, adapted)
+    plan, params, model, calib, scale_info = rs.plan, rs.params, rs.model, rs.calib, rs.scale_info
+    min_views, robust, scale, kernel = plan.min_views, plan.robust, plan.scale, plan.kernel
+    cf = cfg.chunk_frames
+    n_views = _view_counts(kp, conf, spec.uses_confidence, cf)
     out = Outputs(np.empty((F, J, 3)), np.empty((F, V, J)), np.zeros((F, J), bool), np.zeros((2, V)))
     yaw = YawCarry(sk)
     backend = NumbaBackend(plan, yaw, pool, n_threads) if cfg.backend == "numba" else NumpyBackend(plan, yaw)
@@ -766,116 +784,12 @@ def prepare_stream(rig, skeleton, n_frames, labels, counts, sub, sub_ids, kps, c
         raise InputError(f"method: {spec.name} needs whole sequences and is not streamed")
     V, J = kps.shape[1], kps.shape[2]
     kps, confs, _ = _drop_far_outside(kps, confs, rig)
-    min_views = cfg.min_views
-    if min_views > V:
-        raise InputError(f"min_views: {min_views} exceeds the number of views V = {V}")
-    robust = cfg.robust_on
-    scale_auto = isinstance(cfg.robust_scale, str)
-    scale = float("nan") if scale_auto else float(cfg.robust_scale)
-    kernel = cfg.robust_kernel
-    it_at, it_ht = cfg.irls
-    params = {
-        "method": spec.name,
-        "min_views": min_views,
-        "robust": robust,
-        "robust_kernel": kernel if robust else None,
-        "robust_scale": None,
-        "robust_iters": [it_at, it_ht] if robust else None,
-        "normalization": cfg.row_normalization,
-    }
-    model = mu0 = None
-    if spec.needs_prior:
-        from ..priors.bundle import PriorBundle, load_prior
-
-        if not isinstance(prior, PriorBundle):
-            prior = load_prior(prior)
-        hops_, lams_, dims_ = _resolve_prior_params(prior, skeleton, cfg.hops, cfg.lambdas, cfg.dims)
-        pcas = {h: prior.hop(h, D) for h, D in zip(hops_, dims_)}
-        model = _ht.build_model(skeleton, pcas, dict(zip(hops_, lams_)), cfg.rooting, beta=cfg.ppca_beta)
-        mu0 = _base_mean_pose(prior, skeleton)
-        params.update(
-            {
-                "hops": hops_,
-                "lambdas": lams_,
-                "dims": dims_,
-                "rooting": cfg.rooting,
-                "ppca_beta": cfg.ppca_beta,
-                "prior": prior.identity(),
-            }
-        )
-    first: dict = {}
-    scale_info = None
-    if (robust and scale_auto) or model is not None:
-        first = _first_pass_sample(
-            kps,
-            confs,
-            sub,
-            rig,
-            min_views,
-            cfg.row_normalization,
-            robust,
-            scale_auto,
-            scale,
-            kernel,
-            REGISTRY["at"].irls[0],
-            not spec.uses_confidence,
-        )
-        if robust and scale_auto:
-            scale, scale_info = first["scale"], first["scale_info"]
-    if robust:
-        params["robust_scale"] = scale
-        params["robust_scale_source"] = "data" if scale_auto else "given"
-    R_up = np.eye(3)
-    if model is not None:
-        if cfg.up is None:
-            up_v = rig_up(rig)
-            up_source = "rig"
-            if up_v is None:
-                from ..up import estimate_up
-
-                up_v = estimate_up(first["X"], skeleton)
-                up_source = "poses"
-        else:
-            up_v = np.asarray(cfg.up, float)
-            up_source = "given"
-        R_up = _ht.up_alignment(up_v)
-        params["up"] = [float(a) for a in up_v]
-        params["up_source"] = up_source
-    calib: dict = {}
-    if model is not None:
-        calib = _adapted_prior(
-            model, mu0, first, R_up, None, labels, cfg.adapt, cfg.adapt_min_frames, np.asarray(counts), sub_ids
-        )
-        params["adapt"] = {
-            "enabled": cfg.adapt,
-            "min_frames": cfg.adapt_min_frames,
-            "sequences_adapted": int(calib["adapted"].sum()),
-        }
-    conf_gain2 = 1.0
-    if model is not None:
-        med = first["c2_median"]
-        if cfg.confidence_reference > 0 and spec.uses_confidence and np.isfinite(med) and med > 0:
-            conf_gain2 = cfg.confidence_reference / med
-        params["confidence_gain"] = conf_gain2
-    plan = Plan(
-        Cams(rig, R_up),
-        spec,
-        min_views,
-        cfg.row_normalization,
-        robust,
-        scale,
-        kernel,
-        it_at,
-        it_ht,
-        cfg.irls_cg_steps,
-        cfg.cg_tol,
-        cfg.cg_max_iter,
-        model,
-        calib or None,
-        R_up,
-        conf_gain2,
-        cfg.block_frames,
+    first_pass = lambda *a: _first_pass_sample(kps, confs, sub, rig, *a)  # noqa: E731
+    adapted = lambda model, mu0, first, R_up: _adapted_prior(  # noqa: E731
+        model, mu0, first, R_up, None, labels, cfg.adapt, cfg.adapt_min_frames, np.asarray(counts), sub_ids
     )
+    rs = _resolve_plan(cfg, rig, skeleton, V, prior, first_pass, adapted)
+    plan, params, scale_info, calib = rs.plan, rs.params, rs.scale_info, rs.calib
     return StreamPlan(
         cfg,
         plan,
