@@ -607,6 +607,32 @@ def _setup(sources, format, joint_map, units, fps, source_fps, skeleton, subject
     return params, trials, maps, sk
 
 
+def _femur_warning(motion, fem: float, unit_desc: str) -> list[str]:
+    """The import's unit check: a warning when a trial's median femur ``fem`` (mm) is not an adult's."""
+    lo, hi = PLAUSIBLE_FEMUR_MM
+    if lo <= fem <= hi:
+        return []
+    return [
+        f"{motion}: median femur {fem:.0f} mm is implausible for an adult "
+        f"(expected {lo:.0f}-{hi:.0f} mm); check --units (source unit: {unit_desc})"
+    ]
+
+
+def _import_record(trials, maps, center, records, warnings, params) -> tuple[dict, dict]:
+    """The imported poses' ``meta`` and provenance (the in-memory and the streamed import)."""
+    files = list(dict.fromkeys(p for t in trials for p in t.files))
+    meta = {
+        "source": "mocap",
+        "units": "mm",
+        "up": "z",
+        "joint_maps": {k: {"name": m.name, "source": m.source} for k, m in maps.items()},
+        "center": bool(center),
+        "trials": records,
+        "warnings": warnings,
+    }
+    return meta, make_provenance(inputs=files, params={k: v for k, v in vars(params).items()})
+
+
 def import_mocap(
     sources,
     *,
@@ -711,25 +737,10 @@ def import_mocap(
         records.append(rec)
         if "r_hip" in sk.joint_names and "r_knee" in sk.joint_names:
             fem = float(np.median(np.linalg.norm(J[:, sk.index("r_knee")] - J[:, sk.index("r_hip")], axis=-1)))
-            lo, hi = PLAUSIBLE_FEMUR_MM
-            if not lo <= fem <= hi:
-                warnings.append(
-                    f"{t.motion}: median femur {fem:.0f} mm is implausible for an adult "
-                    f"(expected {lo:.0f}-{hi:.0f} mm); check --units (source unit: {unit_desc})"
-                )
+            warnings += _femur_warning(t.motion, fem, unit_desc)
         if progress is not None:
             progress(n + 1, len(trials), t.action)
-    files = list(dict.fromkeys(p for t in trials for p in t.files))
-    meta = {
-        "source": "mocap",
-        "units": "mm",
-        "up": "z",
-        "joint_maps": {k: {"name": m.name, "source": m.source} for k, m in maps.items()},
-        "center": bool(center),
-        "trials": records,
-        "warnings": warnings,
-    }
-    prov = make_provenance(inputs=files, params={k: v for k, v in vars(params).items()})
+    meta, prov = _import_record(trials, maps, center, records, warnings, params)
     return Poses(
         np.concatenate(chunks, axis=0),
         sk,
@@ -931,27 +942,11 @@ def import_mocap_h5(
             if fems:
                 # the median femur before the offsets are subtracted (the in-memory import takes it after:
                 # the same to ~1e-13 mm; it only decides this warning, printed to 1 mm)
-                fem = float(np.median(np.concatenate(fems)))
-                lo, hi = PLAUSIBLE_FEMUR_MM
-                if not lo <= fem <= hi:
-                    warnings.append(
-                        f"{t.motion}: median femur {fem:.0f} mm is implausible for an adult "
-                        f"(expected {lo:.0f}-{hi:.0f} mm); check --units (source unit: {unit_desc})"
-                    )
+                warnings += _femur_warning(t.motion, float(np.median(np.concatenate(fems))), unit_desc)
             bytes_before += sizes[n]
             if progress is not None:
                 progress(n + 1, len(trials), t.action)
-        files = list(dict.fromkeys(p for t in trials for p in t.files))
-        meta = {
-            "source": "mocap",
-            "units": "mm",
-            "up": "z",
-            "joint_maps": {k: {"name": m.name, "source": m.source} for k, m in maps.items()},
-            "center": bool(center),
-            "trials": records,
-            "warnings": warnings,
-        }
-        prov = make_provenance(inputs=files, params={k: v for k, v in vars(params).items()})
+        meta, prov = _import_record(trials, maps, center, records, warnings, params)
         total = sum(p[5] for p in plans)
         limb_pairs = [
             (f"{limb}_{side}", names.index(f"{side}_{a}"), names.index(f"{side}_{b}"))
