@@ -318,33 +318,24 @@ def _scene_summary(sc, out, noise_name):
     console.print(t)
 
 
-def _summary(pred, out, noise_name):
-    import numpy as np
-    from rich.table import Table
-
-    from ppp_toolkit.simulate import error_rates
-
-    F, V, J, _ = pred.keypoints2d.shape
-    r = error_rates(pred)
-    err = np.linalg.norm(pred.keypoints2d - pred.keypoints2d_gt, axis=-1)
-    vis = np.isfinite(err)
-    t = Table(title=f"ppp simulate -> {out}", show_header=True)
+def _summary_rows(t, dims, camera_names, noise_name, meta, r) -> None:
+    """The rows both simulate summaries (in memory, streamed) show: sizes ``dims (F, V, J)``,
+    cameras, noise, convention, placement (from the predictions' ``meta``) and error rates ``r``."""
     t.add_column("quantity")
     t.add_column("value", justify="right")
-    t.add_row("frames x views x joints", f"{F} x {V} x {J}")
-    t.add_row("cameras", ", ".join(pred.rig.names))
-    t.add_row("noise model / seed", f"{noise_name} / {pred.meta['seed']}")
-    conv = pred.meta.get("convention", {})
+    t.add_row("frames x views x joints", " x ".join(str(d) for d in dims))
+    t.add_row("cameras", ", ".join(camera_names))
+    t.add_row("noise model / seed", f"{noise_name} / {meta['seed']}")
+    conv = meta.get("convention", {})
     n_conv = len(conv.get("definition", {}).get("joints", {}))
     t.add_row(
         "joint convention", f"{conv.get('name', 'mocap')}" + (f" ({n_conv} joints moved)" if n_conv else " (identity)")
     )
-    pl = pred.meta["placement"]
+    pl = meta["placement"]
     if pl.get("center"):
         t.add_row(
             "placement",
-            f"{len(pl['sequences'])} sequence(s) under look-at "
-            + "("
+            f"{len(pl['sequences'])} sequence(s) under look-at ("
             + ", ".join(f"{x:.0f}" for x in pl["look_at_mm"])
             + ") mm, up "
             + str([round(x, 3) for x in pl["up"]]),
@@ -358,6 +349,20 @@ def _summary(pred, out, noise_name):
     t.add_row(
         "views with a limb / body swap", f"{100 * r['swap_limb_views']:.2f} % / {100 * r['swap_body_views']:.2f} %"
     )
+
+
+def _summary(pred, out, noise_name):
+    import numpy as np
+    from rich.table import Table
+
+    from ppp_toolkit.simulate import error_rates
+
+    F, V, J, _ = pred.keypoints2d.shape
+    r = error_rates(pred)
+    err = np.linalg.norm(pred.keypoints2d - pred.keypoints2d_gt, axis=-1)
+    vis = np.isfinite(err)
+    t = Table(title=f"ppp simulate -> {out}", show_header=True)
+    _summary_rows(t, (F, V, J), pred.rig.names, noise_name, pred.meta, r)
     if vis.any():
         t.add_row("pixel error median / 95th pct", f"{np.median(err[vis]):.2f} / {np.percentile(err[vis], 95):.2f} px")
         t.add_row("mean confidence (visible)", f"{pred.confidence[vis].mean():.3f}")
@@ -406,34 +411,7 @@ def _stream_summary(s, out, noise_name):
     r = s["rates"]
     meta = s["meta"]
     t = Table(title=f"ppp simulate -> {out} (streamed, {s['chunk_frames']} frames a chunk)", show_header=True)
-    t.add_column("quantity")
-    t.add_column("value", justify="right")
-    t.add_row("frames x views x joints", f"{s['frames']} x {s['views']} x {s['joints']}")
-    t.add_row("cameras", ", ".join(s["camera_names"]))
-    t.add_row("noise model / seed", f"{noise_name} / {meta['seed']}")
-    conv = meta.get("convention", {})
-    n_conv = len(conv.get("definition", {}).get("joints", {}))
-    t.add_row(
-        "joint convention", f"{conv.get('name', 'mocap')}" + (f" ({n_conv} joints moved)" if n_conv else " (identity)")
-    )
-    pl = meta["placement"]
-    if pl.get("center"):
-        t.add_row(
-            "placement",
-            f"{len(pl['sequences'])} sequence(s) under look-at ("
-            + ", ".join(f"{x:.0f}" for x in pl["look_at_mm"])
-            + ") mm, up "
-            + str([round(x, 3) for x in pl["up"]]),
-        )
-    else:
-        t.add_row("placement", "as given (--no-center)")
-    t.add_row("missing points (all causes)", f"{100 * r['missing']:.2f} %")
-    t.add_row("  outside image / behind camera", f"{100 * r['outside']:.2f} %")
-    t.add_row("  missed detections", f"{100 * r['missed']:.2f} %")
-    t.add_row("gross outliers", f"{100 * r['outlier']:.2f} %")
-    t.add_row(
-        "views with a limb / body swap", f"{100 * r['swap_limb_views']:.2f} % / {100 * r['swap_body_views']:.2f} %"
-    )
+    _summary_rows(t, (s["frames"], s["views"], s["joints"]), s["camera_names"], noise_name, meta, r)
     if s["pixel_error_median"] is not None:
         t.add_row(
             "pixel error median / 95th pct (sampled)",
