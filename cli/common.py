@@ -100,6 +100,25 @@ def _os_message(e: BaseException) -> str:
     return text[0] if text else type(e).__name__
 
 
+def print_input_error(r, flags: dict | None) -> None:
+    """One red line for a failed input of a batch (``--out-dir``; ``r`` a :class:`ppp_toolkit.batch.FileResult`),
+    naming the input, the library's parameters mapped to the command's ``flags``."""
+    from rich.markup import escape
+
+    msg = _render(r.error or "", flags, 1)[0]
+    msg = msg if msg.startswith(r.input) else f"{r.input}: {msg}"
+    err_console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
+
+
+def exit_if_failed(res, what: str) -> None:
+    """After a batch: exit 1 naming the failed inputs (``what`` says what they did not get)."""
+    from rich.markup import escape
+
+    if res.failed:
+        names = ", ".join(r.input for r in res.failed)
+        die(escape(f"{len(res.failed)} of {len(res.results)} input(s) failed, {what}: {names}"), 1)
+
+
 def announce_compile(backend: str = "numba") -> None:
     """Before a run whose compiled kernels are not in numba's disk cache yet, say so (one line,
     printed, not a spinner: it must show in a log too)."""

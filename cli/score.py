@@ -210,11 +210,9 @@ def _check_mode(pred3d, out_dir, json_out, csv_out, frames_csv) -> None:
 def _batch(pred3d, out_dir, **kwargs) -> None:
     """``--out-dir``: :func:`ppp_toolkit.batch.score_many`, a line per input, the combined table,
     then exit 1 naming the failed inputs."""
-    from rich.markup import escape
-
     from ppp_toolkit.batch import score_many
 
-    from .common import STATE, _render, die, err_console
+    from .common import STATE, exit_if_failed, print_input_error
 
     def done(i, n, r):
         if r.ok:
@@ -225,15 +223,11 @@ def _batch(pred3d, out_dir, **kwargs) -> None:
                 soft_wrap=True,
             )
         else:
-            msg = _render(r.error or "", FLAGS, 1)[0]
-            msg = msg if msg.startswith(r.input) else f"{r.input}: {msg}"
-            err_console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
+            print_input_error(r, FLAGS)
 
     res = score_many(pred3d, out_dir, on_done=done, reraise=STATE["debug"], **kwargs)
     print_combined(res)
-    if res.failed:
-        names = ", ".join(r.input for r in res.failed)
-        die(escape(f"{len(res.failed)} of {len(res.results)} input(s) failed, no report for them: {names}"), 1)
+    exit_if_failed(res, "no report for them")
 
 
 def print_combined(res) -> None:

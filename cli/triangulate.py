@@ -254,26 +254,12 @@ def triangulate(
         )
         # --engine: the chunks of a streamed .h5 input, or the inputs of --out-dir, run as tasks there
         eng = stack.enter_context(engine_from_options(engine, scheduler, workers))
+        # what a predictions file's triangulation takes, one file or each of a batch
+        common = dict(prior=prior, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps, source=source,
+                      joint_map=joint_map, smooth=smooth, smooth_order=smooth_order, units=units, fmt=fmt,
+                      chunk_frames=chunk_frames, engine=eng)  # fmt: skip
         if out_dir is not None:  # many inputs, one output each (ppp_toolkit/batch.py)
-            _batch(
-                preds,
-                out_dir,
-                cfg,
-                engine=eng,
-                people=people,
-                prior=prior,
-                rig=rig,
-                keypoints=keypoints,
-                skeleton=skeleton,
-                fps=fps,
-                source=source,
-                joint_map=joint_map,
-                smooth=smooth,
-                smooth_order=smooth_order,
-                units=units,
-                fmt=fmt,
-                chunk_frames=chunk_frames,
-            )
+            _batch(preds, out_dir, cfg, people=people, **common)
             return
         assert out is not None  # _check_mode
         if videos:  # detect first (cli/detect.py), then triangulate the JSON folders it wrote
@@ -302,26 +288,7 @@ def triangulate(
             return
         bar = _Bar()
         try:
-            run = triangulate_file(
-                preds,
-                out,
-                cfg,
-                prior=prior,
-                rig=rig,
-                keypoints=keypoints,
-                skeleton=skeleton,
-                fps=fps,
-                source=source,
-                joint_map=joint_map,
-                smooth=smooth,
-                smooth_order=smooth_order,
-                units=units,
-                fmt=fmt,
-                progress=bar,
-                before_run=_announce,
-                chunk_frames=chunk_frames,
-                engine=eng,
-            )
+            run = triangulate_file(preds, out, cfg, progress=bar, before_run=_announce, **common)
         finally:
             bar.stop()
         _summary(run.result, run.predictions, out)
@@ -392,7 +359,7 @@ def _batch(preds, out_dir, cfg, **kwargs) -> None:
 
     from ppp_toolkit.batch import triangulate_many
 
-    from .common import STATE, _render
+    from .common import STATE, exit_if_failed, print_input_error
 
     announce_compile(cfg.backend)
 
@@ -412,9 +379,7 @@ def _batch(preds, out_dir, cfg, **kwargs) -> None:
                 soft_wrap=True,
             )
         else:
-            msg = _render(r.error or "", FLAGS, 1)[0]
-            msg = msg if msg.startswith(r.input) else f"{r.input}: {msg}"
-            err_console.print(f"[bold red]error:[/] {escape(msg)}", highlight=False, soft_wrap=True)
+            print_input_error(r, FLAGS)
 
     res = triangulate_many(preds, out_dir, cfg, on_done=done, reraise=STATE["debug"], **kwargs)
     _batch_summary(res)
@@ -423,9 +388,7 @@ def _batch(preds, out_dir, cfg, **kwargs) -> None:
             err_console.print(
                 f"[bold yellow]warning:[/] {escape(r.input)}: {escape(w)}", highlight=False, soft_wrap=True
             )
-    if res.failed:
-        names = ", ".join(r.input for r in res.failed)
-        die(escape(f"{len(res.failed)} of {len(res.results)} input(s) failed, nothing written for them: {names}"), 1)
+    exit_if_failed(res, "nothing written for them")
 
 
 def _batch_summary(res) -> None:
