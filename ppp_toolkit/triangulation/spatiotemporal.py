@@ -33,10 +33,13 @@ solved in the canonical (yaw-normalised) frame of every frame by preconditioned 
 gradients over the whole window at once (frames on the last axis: every step is a few
 ``(3J × 3J) @ (3J × n)`` GEMMs and vectorised shifts along time, O(n) per step).  The
 preconditioner is exact for the time-invariant part of the system: the mean per-frame matrix
-``M̄ = mean_t D_t + P + β CᵀC`` is diagonalised once (``M̄ = Q Λ Qᵀ``) and the temporal operator
-with free ends is diagonalised by the DCT-II (eigenvalues ``(2 sin(π m / 2n))^{2k}``; exact for
-``k = 1``), so ``(I ⊗ M̄ + μ LᵀL ⊗ I)⁻¹`` costs two GEMMs and two DCTs.  Steps are counted in the
-summary; the residual tolerance is in mm (:data:`DEFAULTS` ``tol``).
+``M̄ = mean_t D_t + P + β CᵀC`` is diagonalised once (``M̄ = Q Λ Qᵀ``); the CG runs in that
+eigenbasis, where the time-invariant part is ``Λ_c + μ (Δ^k)ᵀΔ^k`` per channel ``c`` (free ends),
+banded in time and inverted exactly by a banded LDLᵀ per channel (:class:`_Precond`), so a step
+is two GEMMs (to the joints and back), one pass of the per-frame terms and one banded solve
+(:func:`solve_window`).  Early rounds only re-linearise and stop early (:data:`EARLY_TOL_FACTOR`,
+:data:`EARLY_MAX_ITER`).  Steps are counted in the summary; the residual tolerance is in mm
+(:data:`DEFAULTS` ``tol``).
 
 Sequences, gaps, windows
 ------------------------
@@ -48,7 +51,10 @@ NaN.  Long sequences are solved in overlapping windows (``window`` frames, of wh
 ``overlap`` on each side are context and discarded); the result equals the whole-sequence
 solve to well below 0.1 mm (tested) and memory does not grow with the sequence length.
 
-This module is the numpy reference; its heavy steps are BLAS GEMMs and FFTs.
+The numpy path (``backend="numpy"``: numpy and LAPACK) is the reference; with ``numba`` the
+per-frame terms, the banded solves, the CG updates, the undistortion and the final reprojection
+run on the compiled twins in :mod:`.kernels` (tested to agree).  Independent sequences, or the
+windows of one sequence, run on the pipeline's thread pool.
 """
 
 from __future__ import annotations
@@ -58,6 +64,7 @@ import functools
 import numpy as np
 
 from ..errors import InputError
+from ..priors.bones import bone_lengths
 from ..sequences import split_runs
 from . import dlt as _dlt
 from . import holistic as _ht
@@ -149,7 +156,7 @@ class _Precond:
     the time-invariant part of the system in the eigenbasis of ``M̄``), numba or numpy."""
 
     def __init__(self, lam, mu, order, n, backend):
-        bands = ltl_bands(n, order)
+        self.bands = bands = ltl_bands(n, order)  # (k+1, n), also the compiled matvec's
         self.numba = backend == "numba"
         if self.numba:
             from . import kernels as _k
@@ -199,7 +206,7 @@ def solve_window(A6, rhs, Pp, mu, order, c, s, Z0, tol=1e-3, max_iter=200, backe
     if numba:
         from . import kernels as _k
 
-        bands = ltl_bands(n, order)
+        bands = pre.bands
         wk = np.empty((3, J, n))
     else:
         A33d = A6d[_ht._FULL]
@@ -462,6 +469,15 @@ EARLY_MAX_ITER = 20
 PLANES_CACHE_FRAMES = 65536
 
 
+def _count_solve(stats: dict, steps: int, max_iter: int) -> None:
+    """One window solve into the solver statistics (``windows``, ``cg_steps_*``, ``cg_unconverged``:
+    stopped by ``max_iter`` before the tolerance)."""
+    stats["windows"] += 1
+    stats["cg_steps_max"] = max(stats["cg_steps_max"], steps)
+    stats["cg_steps_total"] += steps
+    stats["cg_unconverged"] += int(steps >= max_iter)
+
+
 def _offline(seg, kp, conf, st, f0, pool, *, kap, bone_weight, C, CtC, cm, order, rounds, window, overlap, robust,
              scale, kernel, tol, max_iter, fps, cutoff_hz):  # fmt: skip
     """The offline solve of one sequence ``seg (n, J, 3)`` (frames ``f0 ..`` of the call) in
@@ -490,7 +506,7 @@ def _offline(seg, kp, conf, st, f0, pool, *, kap, bone_weight, C, CtC, cm, order
         c1 = min(n, c0 + core)
         spans.append((c0, c1, max(0, c0 - overlap), min(n, c1 + overlap)))
     for rnd in range(rounds):
-        L = np.nanmedian(np.linalg.norm(seg[:, sk.bones[:, 1]] - seg[:, sk.bones[:, 0]], axis=-1), axis=0)  # (B,)
+        L = np.nanmedian(bone_lengths(seg, sk), axis=0)  # (B,) the sequence's own lengths
         # the canonical frames of the whole sequence (filtered once, not per window)
         cs, sn = _smooth_yaw(*_ht.yaw_rotations(seg, sk)[:2], fps=fps, cutoff_hz=cutoff_hz)
         last = rnd == rounds - 1
@@ -500,16 +516,13 @@ def _offline(seg, kp, conf, st, f0, pool, *, kap, bone_weight, C, CtC, cm, order
         def one(span, seg=seg, L=L, cs=cs, sn=sn, tol_r=tol_r, iter_r=iter_r):
             c0, c1, w0, w1 = span
             planes = _planes(kp[w0:w1], conf[w0:w1], st) if allp is None else _slice_planes(allp, J, slice(w0, w1))
-            return _solve_span(seg[w0:w1], None, None, st, f0 + w0, L, C, Pp, mu, beta, order, robust, scale,
-                               kernel, tol_r, iter_r, cs[w0:w1], sn[w0:w1], planes)  # fmt: skip
+            return _solve_span(seg[w0:w1], planes, st, f0 + w0, L, C, Pp, mu, beta, order, robust, scale, kernel,
+                               tol_r, iter_r, cs[w0:w1], sn[w0:w1])  # fmt: skip
 
         new = seg.copy()
         for (c0, c1, w0, w1), (Zw, steps) in zip(spans, pool.map(one, spans) if pool is not None else map(one, spans)):
             new[c0:c1] = Zw[c0 - w0 : c1 - w0]
-            stats["windows"] += 1
-            stats["cg_steps_max"] = max(stats["cg_steps_max"], steps)
-            stats["cg_steps_total"] += steps
-            stats["cg_unconverged"] += int(steps >= max_iter)
+            _count_solve(stats, steps, max_iter)
         seg = new
     return seg, stats
 
@@ -535,17 +548,14 @@ def _online(seg, kp, conf, st, f0, lag, past, kap, bone_weight, C, CtC, cm, orde
         dbar = _median_curvature(tr[:, w0:w1])
         beta = float(bone_weight) * dbar
         Pp = _fixed_matrix(cm, beta, CtC)
-        L = np.nanmedian(np.linalg.norm(Yw[:, sk.bones[:, 1]] - Yw[:, sk.bones[:, 0]], axis=-1), axis=0)
+        L = np.nanmedian(bone_lengths(Yw, sk), axis=0)
         cs, sn = _smooth_yaw(*_ht.yaw_rotations(Yw, sk)[:2], fps=fps, cutoff_hz=cutoff_hz)
-        Zw, steps = _solve_span(Yw, None, None, st, f0 + w0, L, C, Pp, kap * dbar, beta, order, robust, scale,
-                                kernel, tol, max_iter, cs, sn, _slice_planes(planes, J, slice(w0, w1)))  # fmt: skip
+        Zw, steps = _solve_span(Yw, _slice_planes(planes, J, slice(w0, w1)), st, f0 + w0, L, C, Pp, kap * dbar, beta,
+                                order, robust, scale, kernel, tol, max_iter, cs, sn)  # fmt: skip
         cur[w0:w1] = Zw
         out[t] = Zw[t - w0]
         lat.append(time.perf_counter() - t0)
-        info["windows"] += 1
-        info["cg_steps_max"] = max(info["cg_steps_max"], steps)
-        info["cg_steps_total"] += steps
-        info["cg_unconverged"] += int(steps >= max_iter)
+        _count_solve(info, steps, max_iter)
     info["lag_frames"] = lag
     info.setdefault("latency_ms", [])
     info["latency_ms"].extend(1e3 * np.asarray(lat))
@@ -562,15 +572,13 @@ def _slice_planes(planes, J, frames):
     return tuple(out)
 
 
-def _solve_span(
-    Yw, kp, conf, st, f0, L, C, Pp, mu, beta, order, robust, scale, kernel, tol, max_iter, cs, sn, planes=None
-):
-    """One window: IRLS weights and linearisations at ``Yw (n, J, 3)``, the canonical yaw
-    ``cs, sn (n,)``, then the solve (``planes``: the window's :func:`_planes`, if at hand).
-    Returns the new poses ``(n, J, 3)`` (up-aligned world) and the CG steps."""
+def _solve_span(Yw, planes, st, f0, L, C, Pp, mu, beta, order, robust, scale, kernel, tol, max_iter, cs, sn):
+    """One window: IRLS weights and linearisations at ``Yw (n, J, 3)`` with the window's views'
+    ``planes`` (:func:`_planes`) and canonical yaw ``cs, sn (n,)``, then the solve.  Returns the
+    new poses ``(n, J, 3)`` (up-aligned world) and the CG steps."""
     n, J, _ = Yw.shape
     cams = st.cams
-    x, y, valid, c2, coef = _planes(kp, conf, st) if planes is None else planes
+    x, y, valid, c2, coef = planes
     X = _dlt.joints_to_planes(Yw)
     base = c2 * _depth_weights(Yw, valid, st)
     if robust:
