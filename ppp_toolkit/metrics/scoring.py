@@ -169,7 +169,7 @@ def evaluate(
     )
     if fps is not None and not (np.isfinite(fps) and fps > 0):
         raise InputError(f"fps: expected the frame rate (> 0 Hz), got {fps}")
-    fm.temporal = _tm.frame_stats(X, skeleton.bones, p.R, fm.sequence(), frame_index, fps)
+    fm.temporal = _tm.frame_stats(X, skeleton, p.R, fm.sequence(), frame_index, fps)
     if G is not None:
         root = skeleton.root
         fm.err = _mp.joint_errors(X, G)

@@ -28,26 +28,23 @@ import warnings
 
 import numpy as np
 
+from ..priors.bones import bone_lengths
 from ..sequences import split_runs
+from ..skeleton import Skeleton
 
 
-def bone_lengths(X: np.ndarray, bones: np.ndarray) -> np.ndarray:
-    """``(F, J, 3)`` mm, ``bones (B, 2)`` (parent, child) -> lengths ``(F, B)`` mm (NaN if a joint is)."""
-    return np.linalg.norm(X[:, bones[:, 1]] - X[:, bones[:, 0]], axis=-1)
-
-
-def frame_stats(X: np.ndarray, bones: np.ndarray, R, sequences=None, frame_index=None, fps=None) -> dict:
+def frame_stats(X: np.ndarray, skeleton: Skeleton, R, sequences=None, frame_index=None, fps=None) -> dict:
     """The per-frame statistics of the module's measures for poses ``X (F, J, 3)`` mm.
 
     Returns ``{"bcv_sq": (F,), "bcv_n": (F,), "acc_sum": (F,), "acc_n": (F,),
     "stable": (nR, F) bool}``: the sum of ``(ℓ/ℓ̄ − 1)²`` over the frame's finite bones and
     their count, the sum of ``‖a‖`` mm/s² over its joints with a finite acceleration and their
     count (0 everywhere when ``fps`` is None), and whether all its bones are within each R of
-    the sequence's median.  ``sequences (F,)``: labels; ``frame_index (F,)``: jumps end a
-    sequence."""
+    the sequence's median.  ``skeleton``: the poses' (its bones); ``sequences (F,)``: labels;
+    ``frame_index (F,)``: jumps end a sequence."""
     X = np.asarray(X, float)
     F = X.shape[0]
-    L = bone_lengths(X, bones)  # (F, B)
+    L = bone_lengths(X, skeleton)  # (F, B) mm
     fin = np.isfinite(L)
     runs = split_runs(F, sequences, frame_index, what="sequences")
     mean = np.full_like(L, np.nan)

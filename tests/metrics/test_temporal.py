@@ -56,7 +56,7 @@ def test_bone_variation_and_stable_bones_by_hand():
     o, _ = _overall(X)
     assert o["bone_cv"] == pytest.approx(e, rel=1e-9)
     assert o["bone_stable@0.05"] == 0.0 and o["bone_stable@0.2"] == 1.0
-    st = frame_stats(X, SK.bones, (0.2,), fps=10.0)
+    st = frame_stats(X, SK, (0.2,), fps=10.0)
     assert st["bcv_n"].tolist() == [SK.n_bones] * 10  # every bone of every frame counted
 
 
