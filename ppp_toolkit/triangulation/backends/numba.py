@@ -154,19 +154,24 @@ class NumbaBackend:
         """Normalised undistorted points ``x, y (F, V, J)`` of pixels ``kp (F, V, J, 2)`` (the
         chunk's undistortion, for the spatio-temporal stage; NaN stays NaN).  ``parallel=False``
         from inside a task of the pool itself (a nested wait on the same pool would deadlock)."""
-        k = self.k
         kp = np.ascontiguousarray(kp, dtype=float)
         F, V, J, _ = kp.shape
         x, y, failed = np.empty((F, V, J)), np.empty((F, V, J)), np.empty((F, V, J), np.bool_)
+        self._undistort_into(kp, x, y, failed, parallel)
+        return x, y
+
+    def _undistort_into(self, kp, x, y, failed, parallel: bool = True) -> None:
+        """The compiled undistortion of ``kp (F, V, J, 2)`` (contiguous) into ``x, y, failed
+        (F, V, J)``; the points it flags go to the camera's own method."""
+        k = self.k
         tol_u = k.UNDISTORT_RESIDUAL
         fn = lambda a, b: k.undistort(kp[a:b], self.K, self.dist, self.has_dist, tol_u, x[a:b], y[a:b], failed[a:b])  # noqa: E731
         if parallel:
-            self._par(F, fn)
+            self._par(len(kp), fn)
         else:
-            fn(0, F)
+            fn(0, len(kp))
         if failed.any():
             self.nfail += _fix_failed_fvj(x, y, failed, kp, self.cams.cameras)
-        return x, y
 
     def reproject(self, Y, kp, where, poses, reproj, esum) -> None:
         """Poses ``Y (F, J, 3)`` of the up-aligned world into ``poses`` (the rig's world) and
@@ -199,12 +204,7 @@ class NumbaBackend:
             conf = conf * self.conf_gain
         Fc, V, J, _ = kp.shape
         x, y, failed, X, w2, base, valid, usable, Y, used, iters, dense, es = self._scratch(Fc, V, J)
-        tol_u = k.UNDISTORT_RESIDUAL
-        self._par(
-            Fc, lambda a, b: k.undistort(kp[a:b], self.K, self.dist, self.has_dist, tol_u, x[a:b], y[a:b], failed[a:b])
-        )
-        if failed.any():
-            self.nfail += _fix_failed_fvj(x, y, failed, kp, self.cams.cameras)
+        self._undistort_into(kp, x, y, failed)
         self._par(
             Fc,
             lambda a, b: k.algebraic(
