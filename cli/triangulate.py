@@ -266,6 +266,7 @@ def triangulate(
             from .detect import detect_for_triangulate
 
             preds, keypoints, fps = detect_for_triangulate(preds, out, rig, keypoints)
+            common.update(keypoints=keypoints, fps=fps)  # the detections' layout and rate
         from ppp_toolkit.io.people import is_people_file
 
         if people or (len(preds) == 1 and is_people_file(preds[0])):
