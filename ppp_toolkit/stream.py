@@ -96,20 +96,15 @@ def frame_ranges(n_frames: int, chunk: int, multiple: int = 1) -> list[tuple[int
 
 
 def _decode(a):
+    """A value read from an h5 file with its strings as ``str`` (as
+    :func:`~ppp_toolkit.io.store.read_arrays` decodes them: each distinct label once)."""
     if isinstance(a, bytes):
         return np.array(a.decode("utf-8"))
     a = np.asarray(a)
-    if a.dtype.kind == "O" and a.size and all(isinstance(x, bytes) for x in a.flat[:1]):
-        try:  # h5py's variable-length strings: bytes objects -> one vectorised decode
-            b = a.astype("S")  # (a trailing NUL byte would be lost: then the slow path)
-            if np.array_equal(np.frompyfunc(len, 1, 1)(a).astype(np.int64), np.char.str_len(b)):
-                return np.char.decode(b, "utf-8")
-        except (TypeError, ValueError, UnicodeDecodeError):
-            pass
     if a.dtype.kind in ("O", "S"):
-        return np.array([x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in a.ravel()], dtype=str).reshape(
-            a.shape
-        )
+        from .io.store import decode_utf8
+
+        return decode_utf8(a)
     return a
 
 
@@ -262,6 +257,8 @@ def sequence_label_bytes(source: FrameSource, chunk: int):
     """``(start, stop, labels)`` per range of ``chunk`` frames: the
     :func:`~ppp_toolkit.sequences.sequence_labels` of the range as UTF-8 bytes (``"S"``; their
     sort order is the strings'), without decoding every frame's label."""
+    from .io.store import encode_utf8
+
     keys = [k for k in ("subject", "action") if k in source.frame_keys]
     with _open(source.path) as f:
         for a, b in frame_ranges(source.n_frames, chunk):
@@ -274,11 +271,11 @@ def sequence_label_bytes(source: FrameSource, chunk: int):
                 if raw.dtype.kind == "O":
                     s = raw.astype("S")
                     if not np.array_equal(np.frompyfunc(len, 1, 1)(raw).astype(np.int64), np.char.str_len(s)):
-                        s = np.char.encode(_decode(raw), "utf-8")
+                        s = encode_utf8(_decode(raw))
                 elif raw.dtype.kind == "S":
                     s = raw
                 else:
-                    s = np.char.encode(raw.astype(str), "utf-8")
+                    s = encode_utf8(raw.astype(str))
                 parts.append(s)
             yield a, b, np.char.add(np.char.add(parts[0], b"/"), parts[1])
 
@@ -353,13 +350,15 @@ class ChunkedH5Writer:
     def write(self, key: str, start: int, rows) -> None:
         a = np.asarray(rows)
         if a.dtype.kind == "U":
-            a = np.char.encode(a, "utf-8")
+            from .io.store import encode_utf8
+
+            a = encode_utf8(a)
         self.f[key][start : start + len(a)] = a
 
     def put(self, key: str, value) -> None:
         import h5py
 
-        from .io.store import _check_key, _to_storable
+        from .io.store import _check_key, _to_storable, encode_utf8
 
         if value is None:
             return
@@ -368,7 +367,7 @@ class ChunkedH5Writer:
         if a.dtype.kind == "U":
             self.f.create_dataset(
                 key,
-                data=np.char.encode(a, "utf-8") if a.ndim else a.item().encode("utf-8"),
+                data=encode_utf8(a) if a.ndim else a.item().encode("utf-8"),
                 dtype=h5py.string_dtype("utf-8"),
             )
         elif self.compress and a.ndim and a.size > 1024:

@@ -170,6 +170,50 @@ def check_format(path) -> str:
     return suf
 
 
+#: below this many values, strings are encoded / decoded one by one (no np.unique)
+_DISTINCT_MIN = 64
+
+
+def encode_utf8(a) -> np.ndarray:
+    """``np.char.encode(a, "utf-8")`` of a ``str`` array (any shape; the same ``S`` array, its
+    width the longest encoding), each distinct value encoded once: a file's labels repeat
+    for every frame, and encoding 65,536 of them one by one takes ~30 ms against ~3 ms."""
+    a = np.asarray(a)
+    if a.ndim == 0 or a.size < _DISTINCT_MIN:
+        return np.char.encode(a, "utf-8")
+    values, inverse = np.unique(a.ravel(), return_inverse=True)
+    return np.char.encode(values, "utf-8")[inverse.ravel()].reshape(a.shape)
+
+
+def decode_utf8(a) -> np.ndarray:
+    """A ``str`` array of UTF-8 strings read from a file: ``a`` an ``S`` array or an object
+    array of ``bytes`` / ``str`` (h5py's variable-length strings), any shape.  The result is
+    what decoding every value one by one gives (``np.array([...], dtype=str)``: its width the
+    longest string), each distinct value decoded once.  Values with a trailing NUL byte, or
+    of other types, take the one-by-one path (``str(x)`` for a non-``bytes`` value)."""
+    a = np.asarray(a)
+    if a.dtype.kind == "U":
+        return a
+    flat = a.ravel()
+    b = None
+    if a.dtype.kind == "S":
+        b = flat
+    elif a.dtype.kind == "O" and flat.size >= _DISTINCT_MIN and isinstance(flat[0], bytes):
+        try:  # one fixed-width copy, if no value loses a trailing NUL byte (or is not bytes/ASCII str)
+            s = flat.astype("S")
+            if np.array_equal(np.frompyfunc(len, 1, 1)(flat).astype(np.int64), np.char.str_len(s)):
+                b = s
+        except (TypeError, ValueError, UnicodeError):
+            pass
+    if b is None or b.size < _DISTINCT_MIN:
+        return np.array(
+            [x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in flat.tolist()], dtype=str
+        ).reshape(a.shape)
+    values, inverse = np.unique(b, return_inverse=True)
+    text = np.array([x.decode("utf-8") for x in values.tolist()], dtype=str)
+    return text[inverse.ravel()].reshape(a.shape)
+
+
 def _to_storable(v, key="?", path=None):
     if isinstance(v, dict):
         return np.array(json.dumps(v, default=_json_default))
@@ -251,7 +295,7 @@ def write_arrays(path, data: dict, compress: bool | None = None) -> None:
                     if a.dtype.kind == "U":
                         f.create_dataset(
                             k,
-                            data=np.char.encode(a, "utf-8") if a.ndim else a.item().encode("utf-8"),
+                            data=encode_utf8(a) if a.ndim else a.item().encode("utf-8"),
                             dtype=h5py.string_dtype("utf-8"),
                         )
                     elif compress and a.ndim and a.size > 1024:
@@ -347,9 +391,7 @@ def read_arrays(path, keys=None) -> dict:
                     if isinstance(a, bytes):
                         a = np.array(a.decode("utf-8"))
                     elif isinstance(a, np.ndarray) and a.dtype.kind in ("O", "S"):
-                        a = np.array(
-                            [x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in a.ravel()], dtype=str
-                        ).reshape(a.shape)
+                        a = decode_utf8(a)
                     out[k] = np.asarray(a)
     except InputError:
         raise

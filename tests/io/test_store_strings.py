@@ -1,0 +1,75 @@
+"""Labels encoded / decoded a distinct value at a time (io.store.encode_utf8 / decode_utf8)
+give exactly what encoding / decoding every value one by one gives: values and dtype."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ppp_toolkit.io.store import decode_utf8, encode_utf8, read_arrays, write_arrays
+from ppp_toolkit.stream import ChunkedH5Writer, FrameSource, read_frames
+
+
+def _one_by_one(a):
+    a = np.asarray(a)
+    return np.array([x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in a.ravel()], dtype=str).reshape(
+        a.shape
+    )
+
+
+WORDS = ["S9", "walking", "Directions 1", "", "été", "日本語", "x" * 40]
+
+
+def _labels(n, rng):
+    return np.array(WORDS, dtype=str)[rng.integers(0, len(WORDS), n)]
+
+
+@pytest.mark.parametrize("n", [0, 1, 63, 64, 65, 1000])
+def test_encode_is_np_char_encode(n):
+    u = _labels(n, np.random.default_rng(n))
+    for a in (u, u.reshape(-1, 1) if n else u, np.array("été")):
+        got, want = encode_utf8(a), np.char.encode(a, "utf-8")
+        assert got.dtype == want.dtype and got.shape == want.shape
+        assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("n", [0, 5, 64, 1000])
+def test_decode_is_one_by_one(n):
+    u = _labels(n, np.random.default_rng(n + 1))
+    b = np.char.encode(u, "utf-8")
+    cases = [
+        b,  # fixed width bytes
+        b.astype(object),  # h5py's variable-length strings
+        np.array([x.encode() for x in u.tolist()], dtype=object).reshape(-1, 1) if n else b,
+    ]
+    if n:
+        o = b.astype(object)
+        o[-1] = b"tail\x00"  # a trailing NUL: kept, as one by one
+        cases.append(o)
+        o = b.astype(object)
+        o[n // 2] = "été"  # a str among the bytes
+        cases.append(o)
+        o = b.astype(object)
+        o[0] = 7  # not a string at all
+        cases.append(o)
+    for a in cases:
+        got, want = decode_utf8(a), _one_by_one(a)
+        assert got.dtype == want.dtype and got.shape == want.shape
+        assert np.array_equal(got, want)
+
+
+def test_h5_round_trip_of_labels(tmp_path):
+    u = _labels(5000, np.random.default_rng(3))
+    write_arrays(tmp_path / "a.h5", {"subject": u, "joints3d": np.zeros((5000, 1, 3))})
+    back = read_arrays(tmp_path / "a.h5")["subject"]
+    assert back.dtype == np.array(u.tolist(), dtype=str).dtype and np.array_equal(back, u)
+    with ChunkedH5Writer(tmp_path / "b.h5") as w:
+        w.create("subject", (5000,), u.dtype)
+        w.create("joints3d", (5000, 1, 3), np.float64)
+        for a in range(0, 5000, 1500):
+            w.write("subject", a, u[a : a + 1500])
+            w.write("joints3d", a, np.zeros((len(u[a : a + 1500]), 1, 3)))
+    assert np.array_equal(read_arrays(tmp_path / "b.h5")["subject"], u)
+    src = FrameSource(tmp_path / "b.h5", "poses")
+    part = read_frames(src.path, ["subject"], slice(1000, 3000), 5000)["subject"]
+    assert np.array_equal(part, u[1000:3000])
