@@ -460,27 +460,47 @@ def _temporal_stage(
 def _drop_far_outside(kp, conf, rig):
     """Detections far outside their image (:data:`FAR_OUTSIDE_IMAGE_SIZES` image sizes beyond an
     edge, or :data:`FAR_PIXELS_UNKNOWN_SIZE` px with an unknown size) become missing (NaN,
-    confidence 0).  Returns ``(kp, conf, count)``; the inputs themselves when there are none."""
-    far = None
+    confidence 0).  Returns ``(kp, conf, count)``; the inputs themselves when there are none.
+
+    One vectorised pass over ``kp (F, V, J, 2)``: every coordinate against its camera's bounds
+    ``lo < u < hi`` laid out as one ``(V, J, 2)`` row (so the comparison's inner loop runs over a
+    whole frame); ``|u| > B`` is ``u < -B or u > B``, the same test."""
+    V = kp.shape[1]
+    lo = np.empty((V, 2))
+    hi = np.empty((V, 2))
+    m = FAR_OUTSIDE_IMAGE_SIZES
+    for v, cam in enumerate(rig.cameras):
+        W, H = cam.image_size
+        if np.isfinite(W) and np.isfinite(H):
+            lo[v] = (-m * W, -m * H)
+            hi[v] = ((m + 1) * W, (m + 1) * H)
+        else:
+            lo[v] = -FAR_PIXELS_UNKNOWN_SIZE
+            hi[v] = FAR_PIXELS_UNKNOWN_SIZE
+    row = kp.shape[1:]
     with np.errstate(invalid="ignore"):
-        for v, cam in enumerate(rig.cameras):
-            u, w = kp[:, v, :, 0], kp[:, v, :, 1]
-            W, H = cam.image_size
-            if np.isfinite(W) and np.isfinite(H):
-                m = FAR_OUTSIDE_IMAGE_SIZES
-                bad = (u < -m * W) | (u > (m + 1) * W) | (w < -m * H) | (w > (m + 1) * H)
-            else:
-                bad = (np.abs(u) > FAR_PIXELS_UNKNOWN_SIZE) | (np.abs(w) > FAR_PIXELS_UNKNOWN_SIZE)
-            if bad.any():
-                if far is None:
-                    far = np.zeros(kp.shape[:3], bool)
-                far[:, v] = bad
-    if far is None:
+        bad = np.less(kp, np.ascontiguousarray(np.broadcast_to(lo[:, None, :], row)))
+        bad |= np.greater(kp, np.ascontiguousarray(np.broadcast_to(hi[:, None, :], row)))
+    if not bad.any():
         return kp, conf, 0
+    far = bad[..., 0] | bad[..., 1]
     kp = kp.copy()
     kp[far] = np.nan
     conf = np.where(far, 0.0, conf)
-    return kp, conf, int(far.sum())
+    return kp, conf, int(np.count_nonzero(far))
+
+
+def _gt_error_sum(poses: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
+    """The sum and count of the finite joint errors ``|poses - gt|`` mm over ``(n, J, 3)``: the
+    values of ``np.linalg.norm(poses - gt, axis=-1)`` (its sum of squares ``(x² + y²) + z²``, bit
+    for bit) without its slow reduction over the length-3 axis."""
+    D = poses - gt
+    D *= D
+    d = D[..., 0] + D[..., 1]
+    d += D[..., 2]
+    np.sqrt(d, out=d)
+    ok = np.isfinite(d)
+    return float(d[ok].sum()), float(ok.sum())
 
 
 def _median_reproj_at_f1150(reproj, rig, max_samples: int = 1_000_000) -> float:
@@ -886,9 +906,7 @@ def stream_chunk(sp: StreamPlan, preds: Predictions, c0: int, carry=None, pool=N
     g = c0 + np.arange(n)
     gt_sum = gt_n = 0.0
     if preds.joints3d_gt is not None:
-        d = np.linalg.norm(out.poses - preds.joints3d_gt, axis=-1)
-        ok = np.isfinite(d)
-        gt_sum, gt_n = float(d[ok].sum()), float(ok.sum())
+        gt_sum, gt_n = _gt_error_sum(out.poses, np.asarray(preds.joints3d_gt, float))
     return {
         "c0": int(c0),
         "poses": out.poses,
