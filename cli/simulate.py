@@ -11,7 +11,17 @@ from typing import Annotated, Optional
 
 import typer
 
-from .common import CompressOption, console, guard, parse_int_list
+from .common import (
+    ENGINE_FLAGS,
+    CompressOption,
+    EngineOption,
+    SchedulerOption,
+    WorkersOption,
+    console,
+    engine_from_options,
+    guard,
+    parse_int_list,
+)
 
 
 def simulate(
@@ -102,6 +112,9 @@ def simulate(
             help="An .h5 poses file simulated to an .h5 output is streamed this many frames at a time (bounded memory, the same file; default 65536; 0 = in memory).",
         ),
     ] = None,
+    engine: EngineOption = "local",
+    scheduler: SchedulerOption = None,
+    workers: WorkersOption = None,
 ):
     """Project ground-truth poses through a real rig and add realistic detector errors."""
     scene = dict(
@@ -116,7 +129,13 @@ def simulate(
         occlusion=occlusion_radius > 0,
         occlusion_radius_px=occlusion_radius,
     )
+    distributed = getattr(engine, "value", engine) != "local"
+    if not distributed:
+        with guard(ENGINE_FLAGS):  # --scheduler / --workers without --engine dask: the engine's usage error
+            engine_from_options(engine, scheduler, workers).close()
     if len(poses) > 1 or people is not None:
+        if distributed:
+            _not_streamed("a multi-person scene is simulated in memory")
         return _simulate_scene(
             poses, rig, out, noise, subject, views, seed, center, up, stride, convention, people, scene
         )
@@ -131,11 +150,24 @@ def simulate(
 
             raise InputError(f"{SCENE_FLAGS[changed[0]]}: a scene option; it needs several poses files or --people N")
     poses_file = poses[0]
-    _simulate_one(poses_file, rig, out, noise, subject, views, seed, center, up, stride, convention, chunk_frames)
+    _simulate_one(poses_file, rig, out, noise, subject, views, seed, center, up, stride, convention, chunk_frames,
+                  (engine, scheduler, workers) if distributed else None)  # fmt: skip
 
 
-def _simulate_one(poses, rig, out, noise, subject, views, seed, center, up, stride, convention, chunk_frames=None):
-    with guard(flags={"chunk_frames": "--chunk-frames"}):
+def _not_streamed(why: str) -> None:
+    """--engine dask (or --scheduler / --workers) on a run that is not streamed: a usage error."""
+    from .common import die
+
+    die(
+        f"--engine: {why}; --engine dask runs the chunks of a streamed simulation (an .h5 poses file to an .h5 "
+        "output, --chunk-frames not 0)",
+        2,
+    )
+
+
+def _simulate_one(poses, rig, out, noise, subject, views, seed, center, up, stride, convention, chunk_frames=None,
+                  engine_options=None):  # fmt: skip
+    with guard(flags={"chunk_frames": "--chunk-frames", **ENGINE_FLAGS}):
         from ppp_toolkit.conventions import builtin_conventions, check_skeleton, load_convention
         from ppp_toolkit.errors import InputError
         from ppp_toolkit.io.calibration import read_rig
@@ -179,14 +211,22 @@ def _simulate_one(poses, rig, out, noise, subject, views, seed, center, up, stri
             }
             bar = FramesBar("simulating")
             try:
-                s = simulate_file(
-                    poses, cams, out, model, seed=seed, views=v, center=center, up=up, convention=conv,
-                    stride=stride, chunk_frames=chunk_frames, prov_params=params, inputs=inputs, progress=bar,
-                )  # fmt: skip
+                with engine_from_options(*(engine_options or ("local",))) as eng:
+                    s = simulate_file(
+                        poses, cams, out, model, seed=seed, views=v, center=center, up=up, convention=conv,
+                        stride=stride, chunk_frames=chunk_frames, prov_params=params, inputs=inputs, progress=bar,
+                        engine=eng,
+                    )  # fmt: skip
             finally:
                 bar.stop()
             _stream_summary(s, out, model.name)
             return
+        if engine_options is not None:
+            _not_streamed(
+                "this run is simulated in memory ("
+                + ("--chunk-frames 0" if chunk_frames == 0 else "an .npz poses file or output")
+                + ")"
+            )
         p = read_poses(poses)
         check_skeleton(conv, p.skeleton, what=f"poses in {poses}")
         if stride > 1:
@@ -419,4 +459,8 @@ def _stream_summary(s, out, noise_name):
         )
         t.add_row("mean confidence (visible)", f"{s['mean_confidence_visible']:.3f}")
     t.add_row("speed", f"{s['frames'] / s['seconds']:,.0f} frames/s ({s['seconds']:.2f} s)")
+    e = s.get("engine") or {}
+    if e.get("engine", "local") != "local":
+        where = "a local cluster" if e.get("cluster") == "local" else str(e.get("scheduler"))
+        t.add_row("engine", f"{e['engine']}: {e['workers']} workers on {where}, {s['tasks']} tasks")
     console.print(t)

@@ -315,20 +315,30 @@ SIM_CHUNK = 4096
 the random draws are made chunk by chunk, so this constant must not change between runs)."""
 
 
-def _corrupt(uv_gt, rig_mm: Rig, noise: NoiseModel, sigmas, scale, limbs, rng):
-    """The detector-error model on clean pixels ``(F, V, J, 2)`` -> (uv, conf, flags)."""
-    F, V, J, _ = uv_gt.shape
-    # --- every random draw, full chunk shape, fixed order (bit-for-bit reproducible)
+def _draws(rng, F: int, V: int, J: int, n_limbs: int) -> tuple:
+    """Every random draw of one block of ``F`` frames, full block shape, fixed order (bit-for-bit
+    reproducible): ``(z_noise (F, V, J, 2), u_body, u_limb, limb_choice (F, V), u_out,
+    out_angle, out_len, u_conf_err, u_miss, z_conf (F, V, J))``.  The one place that draws, so
+    :meth:`StreamedSimulation.skip` moves a generator exactly as :func:`_corrupt` does."""
     z_noise = rng.standard_normal((F, V, J, 2))
     u_body = rng.random((F, V))
     u_limb = rng.random((F, V))
-    limb_choice = rng.integers(0, max(len(limbs), 1), size=(F, V))
+    limb_choice = rng.integers(0, max(n_limbs, 1), size=(F, V))
     u_out = rng.random((F, V, J))
     out_angle = rng.random((F, V, J)) * (2 * np.pi)
     out_len = rng.random((F, V, J))
     u_conf_err = rng.random((F, V, J))
     u_miss = rng.random((F, V, J))
     z_conf = rng.standard_normal((F, V, J))
+    return z_noise, u_body, u_limb, limb_choice, u_out, out_angle, out_len, u_conf_err, u_miss, z_conf
+
+
+def _corrupt(uv_gt, rig_mm: Rig, noise: NoiseModel, sigmas, scale, limbs, rng):
+    """The detector-error model on clean pixels ``(F, V, J, 2)`` -> (uv, conf, flags)."""
+    F, V, J, _ = uv_gt.shape
+    z_noise, u_body, u_limb, limb_choice, u_out, out_angle, out_len, u_conf_err, u_miss, z_conf = _draws(
+        rng, F, V, J, len(limbs)
+    )
 
     # 1. Gaussian noise
     sd = sigmas[None, None, :, None] * scale[None, :, None, None]
@@ -636,9 +646,16 @@ class StreamedSimulation:
     then :meth:`frames` simulates each range in frame order.  The random stream is the one
     ``numpy.random.default_rng(seed)`` of the in-memory path, drawn in the same
     :data:`SIM_CHUNK` blocks and carried from range to range (ranges are multiples of
-    ``SIM_CHUNK``): the output is identical to the in-memory one whatever the range size, and
-    the ranges run one after the other (the generator's state after a range depends on every
-    draw before it).
+    ``SIM_CHUNK``): the output is identical to the in-memory one whatever the range size.
+
+    As tasks (``ppp simulate --engine dask``, :mod:`ppp_toolkit.simulate_files`): pass 1 splits
+    into :meth:`placement_part` (pure, per range, on a worker) and :meth:`add_placement_part`
+    (in frame order, here).  Pass 2 needs each range's generator state: which uint64 words a
+    block consumes depends only on the seed and the block's shape ``(SIM_CHUNK, V, J)``, never
+    on the poses, so :meth:`skip` replays a range's draws (:func:`_draws`, the same calls,
+    results discarded) to find the next range's state (:meth:`rng_state`), and
+    ``frames(..., rng_state=state)`` simulates a range on its own, anywhere.  The replay costs
+    the draws alone (~10 % of a range's work) and is serial: the floor of a distributed run.
     """
 
     def __init__(self, skeleton, rig: Rig, noise="typical", seed: int = 0, views=None, center: bool = True,
@@ -690,27 +707,51 @@ class StreamedSimulation:
 
     def add_placement(self, joints3d, subject=None, action=None) -> None:
         """Pass 1 over a range of raw poses ``(n, J, 3)`` mm (in frame order)."""
+        self.add_placement_part(self.placement_part(joints3d, subject, action))
+
+    def placement_part(self, joints3d, subject=None, action=None) -> dict:
+        """Pass 1's work on one range of raw poses ``(n, J, 3)`` mm, in any order (a task): the
+        checks, and per sequence its rotated finite pelvis rows ``(m, 3)`` (what
+        :meth:`add_placement_part` sums, in frame order, as the in-memory mean does).
+        ``{"n", "any_finite", "groups": [(sequence key, pelvis rows, frames)]}``."""
         X = np.asarray(joints3d, float)
         J = self.sk.n_joints
         if X.ndim != 3 or X.shape[1:] != (J, 3):
             raise InputError(f"poses: expected joints3d (F, {J}, 3), got {X.shape}")
         check_world_bound("poses", "joints3d", X, self.sk.joint_names)
-        self.any_finite = self.any_finite or bool(np.isfinite(X).any())
-        self.frames_seen += len(X)
+        part: dict = {"n": len(X), "any_finite": bool(np.isfinite(X).any()), "groups": []}
         if not self.center or not len(X):
-            return
-        X = X @ self.Rw.T
+            return part
+        root = self.sk.root
+        X = X @ self.Rw.T  # the whole array, as the in-memory placement rotates it (the same rounding)
         keys = self._keys_of(len(X), subject, action)
         uniq, inv = np.unique(keys, return_inverse=True)
-        root = self.sk.root
         for g, k in enumerate(uniq.tolist()):
             pel = X[inv == g, root]
-            pel = pel[np.isfinite(pel).all(-1)]
+            part["groups"].append((k, pel[np.isfinite(pel).all(-1)], int((inv == g).sum())))
+        return part
+
+    def add_placement_part(self, part: dict) -> None:
+        """Add one :meth:`placement_part` (call in frame order: the sums are those of the in-memory mean)."""
+        self.any_finite = self.any_finite or part["any_finite"]
+        self.frames_seen += part["n"]
+        for k, pel, nf in part["groups"]:
             acc = self._sums.setdefault(k, [None, 0, 0])
-            acc[2] += int((inv == g).sum())
+            acc[2] += nf
             if len(pel):
                 acc[0] = pel.sum(0) if acc[0] is None else np.concatenate([acc[0][None], pel]).sum(0)
                 acc[1] += len(pel)
+
+    def rng_state(self) -> dict:
+        """The generator's state now (the start of the next range of pass 2): a small dict."""
+        return self.rng.bit_generator.state
+
+    def skip(self, n_frames: int) -> None:
+        """Move the generator past ``n_frames`` frames of pass 2 without simulating them (the
+        draws of their :data:`SIM_CHUNK` blocks, made and discarded), as :meth:`frames` would."""
+        V, J = len(self.sel), self.sk.n_joints
+        for f0 in range(0, int(n_frames), SIM_CHUNK):
+            _draws(self.rng, min(SIM_CHUNK, int(n_frames) - f0), V, J, len(self.limbs))
 
     def placement(self) -> dict:
         """The placement record (after pass 1), as :func:`place_poses` gives it."""
@@ -764,10 +805,17 @@ class StreamedSimulation:
             world_up = estimate_rig_up(self.rig.in_units("mm"))
         return world_up
 
-    def frames(self, joints3d, placement: dict, subject=None, action=None):
+    def frames(self, joints3d, placement: dict, subject=None, action=None, rng_state: dict | None = None):
         """Pass 2: simulate a range of raw poses ``(n, J, 3)`` mm (in frame order; ``n`` a multiple
         of :data:`SIM_CHUNK` but for the last range).  Returns ``(joints3d_gt (n, J, 3) mm,
-        keypoints2d_gt, keypoints2d (n, V, J, 2) px, confidence (n, V, J), sim_errors (n, V, J))``."""
+        keypoints2d_gt, keypoints2d (n, V, J, 2) px, confidence (n, V, J), sim_errors (n, V, J))``.
+        ``rng_state``: the range's generator state (:meth:`rng_state` after :meth:`skip` of the
+        frames before it): the range is then simulated alone (the run's generator untouched);
+        None: the run's generator carries on (ranges in frame order)."""
+        rng = self.rng
+        if rng_state is not None:
+            rng = np.random.default_rng()
+            rng.bit_generator.state = rng_state
         X = np.asarray(joints3d, float)
         if self.center:
             X = X @ self.Rw.T
@@ -786,6 +834,6 @@ class StreamedSimulation:
             sl = slice(f0, min(f0 + SIM_CHUNK, F))
             uv_gt[sl] = self.rig_mm.project(X[sl])
             uv[sl], conf[sl], flags[sl] = _corrupt(
-                uv_gt[sl], self.rig_mm, self.noise, self.sigmas, self.scale, self.limbs, self.rng
+                uv_gt[sl], self.rig_mm, self.noise, self.sigmas, self.scale, self.limbs, rng
             )
         return X, uv_gt, uv, conf, flags
