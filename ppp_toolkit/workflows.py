@@ -478,15 +478,18 @@ def stream_eligible(
     inputs, fmt: str, cfg: TriangulationConfig, smooth: float, chunk_frames, rig=None, source: str = "auto"
 ) -> bool:
     """Whether :func:`triangulate_file` streams: one ``.h5`` predictions file (no ``rig``), an
-    h5 / TRC / CSV output, a per-frame method (not ``sht``) and ``chunk_frames != 0`` (``smooth``
-    is streamed a sequence at a time)."""
+    h5 / TRC / CSV output, a per-frame method or offline ``sht`` (its temporal stage a task of whole
+    sequences at a time; not with ``smooth`` or ``temporal_lag``) and ``chunk_frames != 0``
+    (``smooth`` is streamed a sequence at a time)."""
     from .stream import is_h5
-    from .triangulation.pipeline import streamable
+    from .triangulation.pipeline import has_temporal, streamable
 
     paths = [Path(p) for p in (inputs if isinstance(inputs, (list, tuple)) else [inputs])]
     if not (chunk_frames != 0 and len(paths) == 1 and rig is None and source in ("auto", "predictions")):
         return False
     if not (fmt in ("h5", "trc", "csv") and streamable(cfg) and is_h5(paths[0])):
+        return False
+    if smooth and has_temporal(cfg):  # sht + --smooth: the in-memory path
         return False
     from .io.store import array_names
     from .stream import frame_count
@@ -510,7 +513,7 @@ def _triangulate_stream(
     from .io.export import PosesStreamWriter
     from .io.store import _hash_in_background, provenance
     from .stream import DEFAULT_CHUNK_FRAMES, FrameSource, check_chunk_frames, engine_for, read_predictions_frames
-    from .triangulation.pipeline import StreamTotals, prepare_stream
+    from .triangulation.pipeline import StreamTotals, has_temporal, prepare_stream
 
     t0 = time.perf_counter()
     path = Path(path)
@@ -559,8 +562,9 @@ def _triangulate_stream(
         tasks = [{"token": token, "context": str(ctx), "path": str(path), "c0": a, "c1": b} for a, b in ranges]
         eng = engine_for(engine)
         smoothing = smooth > 0
+        temporal = has_temporal(cfg)  # sht: per-frame HT to raw.h5 first, then the temporal stage
         raw = tmpdir / "raw.h5"
-        first = (raw, "h5", "mm") if smoothing else (out, fmt, units)
+        first = (raw, "h5", "mm") if smoothing or temporal else (out, fmt, units)
         with PosesStreamWriter(
             first[0], first[1], F, sk, head.fps, first[2], spec.name, labels_from=src.frame_keys
         ) as w:
@@ -607,11 +611,20 @@ def _triangulate_stream(
                 wr.finish(meta, prov)
                 return meta
 
-            if smoothing:
+            if smoothing or temporal:
                 w.finish({}, {})
             else:
                 meta = finish(w, {}, totals.nan_any_per_joint)
         sm_meta: dict = {}
+        if temporal:
+
+            def settle():  # the run's summary and params after the temporal stage (finish and the result hold these)
+                summary.clear()
+                summary.update(totals.summary(rig, sk, time.perf_counter() - t0, n_threads))
+                params.clear()
+                params.update(totals.params(rig))
+
+            meta = _temporal_stream(src, raw, out, fmt, units, sp, totals, head, chunk, progress, finish, settle)
         if smoothing:
             gt = _smooth_stream(src, raw, out, fmt, units, spec.name, head, smooth, smooth_order, summary, progress,
                                 finish)  # fmt: skip
@@ -701,6 +714,50 @@ def _smooth_stream(src, raw_path, out, fmt, units, method, head, smooth, order, 
         sm_meta.update(info_tot)
         meta = finish(w, sm_meta, nan_any)
     return {"smooth": sm_meta, "meta": meta, "gt": (gt_sum, gt_n)}
+
+
+def _temporal_stream(src, raw_path, out, fmt, units, sp, totals, head, chunk, progress, finish, settle) -> dict:
+    """Stage 2 of a streamed ``sht`` (:func:`ppp_toolkit.triangulation.pipeline.stream_temporal`):
+    the runs of the whole file (labels and ``frame_index`` read a chunk at a time), the temporal
+    solve of whole runs per task from the per-frame HT poses of ``raw_path``, the rows written to
+    ``out``; then ``settle()`` (the run's summary) and ``finish``.  Runs in this process."""
+    from .io.export import PosesStreamWriter
+    from .stream import read_frames, read_predictions_frames, sequence_label_bytes
+    from .triangulation.backends.common import one_blas_thread
+    from .triangulation.backends.numba import kernel_pool
+    from .triangulation.pipeline import stream_temporal, temporal_runs
+
+    F = src.n_frames
+    has_fi = "frame_index" in src.frame_keys
+
+    def blocks():
+        for a, b, lab in sequence_label_bytes(src, chunk):
+            fi = read_frames(src.path, ["frame_index"], slice(a, b), F)["frame_index"] if has_fi else None
+            yield a, b, lab, fi
+
+    runs = temporal_runs(blocks())
+    keys = ["filled", "n_views", "subject", "action", "frame_index"]
+
+    def read_ht(a, b):
+        r = read_frames(raw_path, ["joints3d", "filled"], slice(a, b), F)
+        return r["joints3d"], r["filled"]
+
+    with PosesStreamWriter(
+        out, fmt, F, head.skeleton, head.fps, units, sp.cfg.spec.name, labels_from=src.frame_keys
+    ) as w:
+
+        def emit(r):
+            c0, n = r["c0"], len(r["poses"])
+            x = read_frames(raw_path, keys, slice(c0, c0 + n), F)
+            labels = {k: x.get(k) for k in ("subject", "action", "frame_index")}
+            w.rows(c0, r["poses"], labels, {"filled": r["filled"], "n_views": x["n_views"],
+                                            "reproj_error": r["reproj"].astype("float32")})  # fmt: skip
+
+        with one_blas_thread(), kernel_pool(sp.cfg.backend, sp.cfg.threads) as (pool, n_threads):
+            stream_temporal(sp, totals, runs, lambda sel: read_predictions_frames(src, sel), read_ht, emit, chunk,
+                            float(head.fps), pool, n_threads, progress)  # fmt: skip
+        settle()
+        return finish(w, {}, totals.nan_any_per_joint)
 
 
 # ---------------------------------------------------------------------- streamed simulation

@@ -61,6 +61,11 @@ SELF_CALIBRATION_LISTED = 200
 #: :data:`FAR_PIXELS_UNKNOWN_SIZE` px from the origin
 FAR_OUTSIDE_IMAGE_SIZES = 10.0
 FAR_PIXELS_UNKNOWN_SIZE = 1e6
+#: the temporal stage's settings recorded in ``params["temporal"]``, and its statistics added over tasks
+TEMPORAL_PARAMS = ("cutoff_hz", "order", "bone_weight", "rounds", "window", "overlap", "tol", "lag")
+TEMPORAL_COUNTS = ("sequences", "windows", "cg_steps_max", "cg_steps_total", "cg_unconverged", "bridged_frames")
+#: frames per block of :func:`reprojection_errors` (its sums are added a block at a time)
+REPROJECTION_ERRORS_BLOCK = 8192
 #: median reprojection error (px, rescaled to a focal length of 1150 px) above which the summary
 #: warns that the rig does not seem to match the detections
 RIG_MISMATCH_PX_AT_F1150 = 50.0
@@ -356,8 +361,7 @@ def run(preds: Predictions, cfg: TriangulationConfig, prior=None, progress=None,
         temporal_info = _temporal_stage(
             preds, kp, conf, cfg, plan, out, seq_id, min_views, robust, scale, kernel, pool, backend
         )
-        params["temporal"] = {k: v for k, v in temporal_info.items() if k in ("cutoff_hz", "order", "bone_weight",
-                              "rounds", "window", "overlap", "tol", "lag")}  # fmt: skip
+        params["temporal"] = {k: v for k, v in temporal_info.items() if k in TEMPORAL_PARAMS}
     # a joint triangulated beyond the physical world bound (degenerate rays) is not a result:
     # NaN, counted (every file we write must be readable by read_poses)
     beyond = beyond_world_bound(out.poses)
@@ -699,7 +703,7 @@ def reprojection_fields(esum: np.ndarray, camera_names) -> dict:
 
 
 def reprojection_errors(
-    poses, preds, where, chunk: int = 8192, keypoints2d=None, esum_out=None
+    poses, preds, where, chunk: int = REPROJECTION_ERRORS_BLOCK, keypoints2d=None, esum_out=None
 ) -> tuple[np.ndarray, dict]:
     """Reprojection errors of ``poses (F, J, 3)`` mm (the rig's world) against the detections of
     ``preds``, in ideal (undistorted) pixels as :func:`triangulate` reports them, at the points
@@ -746,7 +750,8 @@ def reprojection_block(poses, kp, where, cams, esum) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- the streamed path
-#: methods whose stages need a whole sequence at once (not streamed: the in-memory path runs them)
+#: stages that need whole sequences: streamed in a second stage of sequence-aware tasks
+#: (:func:`stream_temporal`), after the per-frame stages have been streamed as for HT
 WHOLE_SEQUENCE_STAGES = ("temporal",)
 
 
@@ -774,8 +779,15 @@ class StreamPlan:
 
 
 def streamable(cfg: TriangulationConfig) -> bool:
-    """Whether the method can be streamed chunk by chunk (every stage per frame)."""
-    return not any(st in cfg.spec.stages for st in WHOLE_SEQUENCE_STAGES)
+    """Whether the method can be streamed: every per-frame method, and ``sht`` offline (its
+    temporal stage by :func:`stream_temporal`); the online ``sht`` (``temporal_lag``) is not (its
+    per-frame latency statistics need every frame's at once: the in-memory path runs it)."""
+    return not (has_temporal(cfg) and cfg.temporal_lag is not None)
+
+
+def has_temporal(cfg: TriangulationConfig) -> bool:
+    """Whether the method has a whole-sequence stage (``sht``'s temporal solve)."""
+    return any(st in cfg.spec.stages for st in WHOLE_SEQUENCE_STAGES)
 
 
 def chunk_codes(labels: list, subject, action, n: int) -> np.ndarray:
@@ -801,7 +813,7 @@ def prepare_stream(rig, skeleton, n_frames, labels, counts, sub, sub_ids, kps, c
     """
     spec = cfg.spec
     if not streamable(cfg):
-        raise InputError(f"method: {spec.name} needs whole sequences and is not streamed")
+        raise InputError(f"method: {spec.name} with temporal_lag (online) is not streamed")
     V, J = kps.shape[1], kps.shape[2]
     kps, confs, _ = _drop_far_outside(kps, confs, rig)
     first_pass = lambda *a: _first_pass_sample(kps, confs, sub, rig, *a)  # noqa: E731
@@ -864,6 +876,37 @@ class _ChunkYaw(YawCarry):
         return super().__call__(X)
 
 
+def _final_rows(sp: StreamPlan, preds: Predictions, c0: int, poses, filled, reproj, bound: bool = True) -> dict:
+    """A chunk's output rows and the counts :class:`StreamTotals` adds: joints beyond the world
+    bound set NaN (``bound``; :func:`run` does it after the last stage), then the NaN and filled
+    counts, the sampled rows of the median reprojection error and the error to ``joints3d_gt``."""
+    n_beyond = 0
+    if bound:
+        beyond = beyond_world_bound(poses)
+        n_beyond = int(beyond.sum())
+        if n_beyond:
+            poses[beyond] = np.nan
+            filled[beyond] = False
+    nan_joint = np.isnan(poses[..., 0])
+    g = c0 + np.arange(len(poses))
+    gt_sum = gt_n = 0.0
+    if preds.joints3d_gt is not None:
+        gt_sum, gt_n = _gt_error_sum(poses, np.asarray(preds.joints3d_gt, float))
+    return {
+        "c0": int(c0),
+        "poses": poses,
+        "filled": filled,
+        "reproj": reproj,
+        "n_beyond": n_beyond,
+        "nan_frames": int(nan_joint.all(axis=1).sum()),
+        "nan_per_joint": nan_joint.sum(0).astype(np.int64),
+        "nan_any_per_joint": np.isnan(poses).any(-1).sum(0).astype(np.int64),
+        "filled_per_joint": filled.sum(0).astype(np.int64),
+        "median_rows": reproj[g % sp.median_step == 0],
+        "gt_err": (gt_sum, gt_n),
+    }
+
+
 def stream_chunk(sp: StreamPlan, preds: Predictions, c0: int, carry=None, pool=None, n_threads: int = 1) -> dict:
     """Triangulate the frames ``c0 : c0 + len(preds)`` of a streamed run (``preds``: those
     frames, read and validated).  Returns the output rows (``poses (n, J, 3)`` mm, ``filled
@@ -897,32 +940,14 @@ def stream_chunk(sp: StreamPlan, preds: Predictions, c0: int, carry=None, pool=N
     for a in range(0, n, cf):
         b = min(n, a + cf)
         backend.chunk(kp[a:b], conf[a:b], out, a)
-    beyond = beyond_world_bound(out.poses)
-    n_beyond = int(beyond.sum())
-    if n_beyond:
-        out.poses[beyond] = np.nan
-        out.filled[beyond] = False
-    nan_joint = np.isnan(out.poses[..., 0])
-    g = c0 + np.arange(n)
-    gt_sum = gt_n = 0.0
-    if preds.joints3d_gt is not None:
-        gt_sum, gt_n = _gt_error_sum(out.poses, np.asarray(preds.joints3d_gt, float))
+    rows = _final_rows(sp, preds, c0, out.poses, out.filled, out.reproj, not has_temporal(cfg))
     return {
-        "c0": int(c0),
-        "poses": out.poses,
-        "filled": out.filled,
+        **rows,
         "n_views": n_views,
-        "reproj": out.reproj,
         "any_point": any_point,
         "n_far": int(n_far),
-        "n_beyond": n_beyond,
         "clipped": int((preds.meta or {}).get("confidence_clipped", 0) or 0),
         "esum_log": log.log,
-        "nan_frames": int(nan_joint.all(axis=1).sum()),
-        "nan_per_joint": nan_joint.sum(0).astype(np.int64),
-        "nan_any_per_joint": np.isnan(out.poses).any(-1).sum(0).astype(np.int64),
-        "filled_per_joint": out.filled.sum(0).astype(np.int64),
-        "median_rows": out.reproj[g % sp.median_step == 0],
         "nfail": int(backend.nfail),
         "t_at": float(backend.t_at),
         "t_ht": float(backend.t_ht),
@@ -932,7 +957,6 @@ def stream_chunk(sp: StreamPlan, preds: Predictions, c0: int, carry=None, pool=N
         "borrowed": int(yaw.borrowed),
         "last_yaw": yaw.last,
         "needs_carry": bool(yaw.needs_carry),
-        "gt_err": (gt_sum, gt_n),
     }
 
 
@@ -955,6 +979,7 @@ class StreamTotals:
         self.max_rel_residual = 0.0
         self.gt_sum = self.gt_n = 0.0
         self.last_yaw = None
+        self.temporal: dict | None = None  # sht: the temporal stage's settings and statistics
 
     def add(self, r: dict) -> None:
         for i, v in r["esum_log"]:
@@ -982,6 +1007,78 @@ class StreamTotals:
         self.gt_n += r["gt_err"][1]
         if r["last_yaw"] is not None:
             self.last_yaw = r["last_yaw"]
+
+    # ---- sht's second stage (:func:`stream_temporal`): the output rows are those of the temporal
+    # solve; the per-frame stage's solver counts stay, its row counts and error sums are redone
+    def start_temporal(self, opts: dict, backend: str) -> None:
+        """Before the temporal stage's first task: the row counts and the error sums restart."""
+        from .backends.numba import REPROJECT_BLOCK
+
+        J = self.sp.J
+        self.n_beyond = self.nan_frames = 0
+        self.nan_per_joint = np.zeros(J, np.int64)
+        self.nan_any_per_joint = np.zeros(J, np.int64)
+        self.filled_per_joint = np.zeros(J, np.int64)
+        self.median_rows = []
+        self.gt_sum = self.gt_n = 0.0
+        self.esum = np.zeros((2, self.sp.V))
+        self.temporal = dict(opts)
+        self._info = {k: 0 for k in TEMPORAL_COUNTS}
+        self._t0 = time.perf_counter()
+        # :func:`_temporal_stage`'s sums: the compiled reprojection's per-frame sums in blocks of
+        # REPROJECT_BLOCK frames (numba), or reprojection_errors' 8,192-frame blocks of the errors
+        self._numba = backend == "numba"
+        self._block = REPROJECT_BLOCK if self._numba else REPROJECTION_ERRORS_BLOCK
+        self._buf: list = []
+        self._have = 0
+
+    def add_info(self, info: dict, nfail: int) -> None:
+        """A temporal solve's statistics (:func:`.spatiotemporal.refine`'s ``info``) and undistortion fallbacks."""
+        for k in TEMPORAL_COUNTS:
+            v = int(info.get(k, 0))
+            self._info[k] = max(self._info[k], v) if k == "cg_steps_max" else self._info[k] + v
+        self.nfail += int(nfail)
+
+    def add_temporal(self, r: dict) -> None:
+        """The rows of a temporal task (:func:`temporal_chunk`, :func:`temporal_rows`), in frame order."""
+        self.n_beyond += r["n_beyond"]
+        self.nan_frames += r["nan_frames"]
+        self.nan_per_joint += r["nan_per_joint"]
+        self.nan_any_per_joint += r["nan_any_per_joint"]
+        self.filled_per_joint += r["filled_per_joint"]
+        self.median_rows.append(r["median_rows"])
+        self.gt_sum += r["gt_err"][0]
+        self.gt_n += r["gt_err"][1]
+        if "info" in r:
+            self.add_info(r["info"], r["nfail"])
+        else:
+            self.nfail += int(r["nfail"])
+        rows = r["es"] if self._numba else r["reproj"]
+        self._buf.append(rows)
+        self._have += len(rows)
+        self._flush(False)
+
+    def _flush(self, final: bool) -> None:
+        B = self._block
+        while self._have >= B or (final and self._have > 0):
+            allx = np.concatenate(self._buf) if len(self._buf) > 1 else self._buf[0]
+            k = min(B, self._have)
+            blk = np.ascontiguousarray(allx[:k])
+            if self._numba:  # NumbaBackend.reproject: esum += es.sum(0) per block
+                self.esum += blk.sum(0)
+            else:  # reprojection_block: the errors are NaN where not used
+                ok = np.isfinite(blk)
+                self.esum[0] += np.where(ok, blk, 0.0).sum(axis=(0, 2))
+                self.esum[1] += ok.sum(axis=(0, 2))
+            self._buf = [allx[k:]] if k < self._have else []
+            self._have -= k
+
+    def end_temporal(self) -> None:
+        """After the last temporal task: the last block's sums, the stage's statistics and time."""
+        self._flush(True)
+        assert self.temporal is not None
+        self.temporal.update(self._info)
+        self.temporal["seconds"] = time.perf_counter() - self._t0
 
     def summary(self, rig, skeleton, seconds: float, n_threads: int, meta_clipped: int | None = None) -> dict:
         """:func:`run`'s ``summary`` (same keys, same values but the timings)."""
@@ -1058,10 +1155,320 @@ class StreamTotals:
                     "self_calibration": sp.calib_summary,
                 }
             )
+        if self.temporal is not None:
+            summary["temporal"] = dict(self.temporal)
         return summary
 
     def params(self, rig) -> dict:
         par = dict(self.sp.params)
+        if self.temporal is not None:
+            par["temporal"] = {k: v for k, v in self.temporal.items() if k in TEMPORAL_PARAMS}
         if rig.orthonormalized:
             par["rig_orthonormalized"] = rig.orthonormalized
         return par
+
+
+# ---------------------------------------------------------------------- sht streamed: the temporal stage
+# ``--method sht`` streams in two stages.  Stage 1 is the per-frame HT of the streamed path
+# (:func:`stream_chunk`, chunks aligned as for ``ht``; joints beyond the world bound are left for
+# the end, as :func:`run` does), written to a temporary file.  Stage 2 (:func:`stream_temporal`)
+# cuts the file at sequence boundaries: the runs of :func:`ppp_toolkit.sequences.split_runs`
+# over the whole file (:func:`temporal_runs`: label changes, and ``frame_index`` jumps by the
+# median step of each labelled run, as in memory), grouped into tasks of whole runs of at most
+# ``chunk`` frames (:func:`temporal_chunk`: the in-memory solve of those runs, nothing couples
+# two runs).  A run longer than the chunk is one task of its own (:func:`temporal_long_run`):
+# held whole up to ``PLANES_CACHE_FRAMES`` frames (65,536; the in-memory solve), longer ones
+# solved window by window from the file by the same solver (its poses are held, ~1.3 kB a frame,
+# for the rounds' whole-sequence statistics: median bone lengths, d̄, the filtered yaw), then
+# written a chunk at a time.  The output is the in-memory path's, bit for bit (tested).
+
+
+def temporal_runs(blocks) -> list[tuple[int, int]]:
+    """The runs ``[(start, stop), ...]`` :func:`.spatiotemporal.refine` solves, from the file's
+    labels and frame indices read in order: ``blocks`` yields ``(start, stop, labels, frame_index)``
+    (``labels (n,)`` comparable values, e.g. UTF-8 bytes; ``frame_index (n,)`` or None).  Holds the
+    frame indices of one labelled run at a time (its median step is :func:`~ppp_toolkit.sequences.split_runs`')."""
+    from ..sequences import split_runs
+
+    runs: list[tuple[int, int]] = []
+    cur0, end, last = 0, 0, None
+    fis: list = []
+
+    def close(stop):
+        n = stop - cur0
+        if n > 0:
+            fi = np.concatenate(fis) if fis and fis[0] is not None else None
+            runs.extend((cur0 + x, cur0 + y) for x, y in split_runs(n, None, fi))
+
+    for a, b, lab, fi in blocks:
+        if b <= a:
+            continue
+        lab = np.asarray(lab)
+        cuts = (np.flatnonzero(lab[1:] != lab[:-1]) + 1).tolist()
+        if last is not None and lab[0] != last:
+            cuts = [0, *cuts]
+        pos = 0
+        for c in cuts:
+            if c > pos:
+                fis.append(None if fi is None else np.asarray(fi[pos:c], np.int64))
+            close(a + c)
+            cur0, fis, pos = a + c, [], c
+        fis.append(None if fi is None else np.asarray(fi[pos:], np.int64))
+        last, end = lab[-1], b
+    close(end)
+    return runs
+
+
+def temporal_tasks(runs, chunk: int) -> list[tuple[str, int, int, list]]:
+    """The tasks of the temporal stage: ``("runs", start, stop, runs)`` consecutive whole runs of
+    at most ``chunk`` frames together, or ``("long", start, stop, [run])`` one run longer than ``chunk``."""
+    tasks: list = []
+    cur: list | None = None
+    for a, b in runs:
+        if b - a > chunk:
+            if cur is not None:
+                tasks.append(tuple(cur))
+                cur = None
+            tasks.append(("long", a, b, [(a, b)]))
+            continue
+        if cur is not None and b - cur[1] > chunk:
+            tasks.append(tuple(cur))
+            cur = None
+        if cur is None:
+            cur = ["runs", a, b, [(a, b)]]
+        else:
+            cur[2] = b
+            cur[3].append((a, b))
+    if cur is not None:
+        tasks.append(tuple(cur))
+    return tasks
+
+
+def _temporal_setup(sp: StreamPlan, rows: np.ndarray, pool=None, n_threads: int = 1):
+    """The plan of a temporal task (its frames' prior rows ``rows (n,)``), a backend (its compiled
+    undistortion and reprojection, as :func:`_temporal_stage` uses the run's) and the solver's setup."""
+    from dataclasses import replace
+
+    from . import spatiotemporal as _st
+
+    cfg, plan = sp.cfg, sp.plan
+    assert plan.calib is not None
+    p = replace(
+        plan, calib={**plan.calib, "row": np.asarray(rows, np.int64)}, stats=_ht.SolveStats(check=plan.stats.check)
+    )
+    yaw = YawCarry(p.model.skeleton)  # type: ignore[attr-defined]
+    if cfg.backend == "numba":
+        backend: NumbaBackend | NumpyBackend = NumbaBackend(p, yaw, pool, n_threads)
+        kernels = backend
+    else:
+        backend, kernels = NumpyBackend(p, yaw), None
+    st = _st._Setup(p, p.min_views, sp.cfg.spec.uses_confidence, p.conf_gain2, cfg.backend, pool, kernels)
+    return p, backend, st
+
+
+def _temporal_inputs(preds: Predictions, sp: StreamPlan, what: str):
+    """A task's detections as the pipeline prepares them (checked, far-outside points dropped)."""
+    kp, conf = _check_preds(preds)
+    if kp.shape[1:3] != (sp.V, sp.J):
+        raise InputError(f"keypoints2d: frames {what} have V, J = {kp.shape[1:3]}; expected {sp.V}, {sp.J}")
+    kp, conf, _ = _drop_far_outside(kp, conf, preds.rig)
+    return kp, conf
+
+
+def temporal_rows(sp: StreamPlan, p: Plan, backend, preds: Predictions, kp, conf, Y, filled, c0: int) -> dict:
+    """The output rows of frames ``c0 ..`` after the temporal solve: ``Y (n, J, 3)`` (up-aligned
+    world) into the rig's world and their reprojection errors at the points used, as
+    :func:`_temporal_stage` computes them (the compiled reprojection in blocks of
+    :data:`.backends.numba.REPROJECT_BLOCK` frames, or :func:`reprojection_errors`' blocks), with
+    the per-frame sums (``es (n, 2, V)``, numba) that :class:`StreamTotals` adds in the file's
+    blocks; then :func:`_final_rows`."""
+    from .backends.numba import REPROJECT_BLOCK
+
+    n, V = kp.shape[:2]
+    J = sp.J
+    where = np.isfinite(kp[..., 0] + kp[..., 1])
+    if sp.cfg.spec.uses_confidence:
+        where &= conf > 0
+    es_all = None
+    if isinstance(backend, NumbaBackend):
+        k = backend.k
+        poses, reproj, es_all = np.empty((n, J, 3)), np.empty((n, V, J)), np.empty((n, 2, V))
+        for b0 in range(0, n, REPROJECT_BLOCK):
+            b1 = min(n, b0 + REPROJECT_BLOCK)
+            x, y = backend.undistorted(kp[b0:b1])
+            valid = np.ascontiguousarray(where[b0:b1] & np.isfinite(x) & np.isfinite(y))
+            Yb = np.ascontiguousarray(Y[b0:b1], dtype=float)
+            pb, rb, es = poses[b0:b1], reproj[b0:b1], es_all[b0:b1]
+            backend._par(b1 - b0, lambda a, b: k.finish(Yb[a:b], x[a:b], y[a:b], valid[a:b], backend.R, backend.t,
+                                                        backend.K, backend.R_up, backend.rotate, pb[a:b], rb[a:b],
+                                                        es[a:b]))  # fmt: skip
+    else:
+        from .backends.common import Cams
+
+        poses = Y @ p.R_up
+        cams = Cams(preds.rig, np.eye(3))
+        reproj = np.empty((n, V, J))
+        scratch = np.zeros((2, V))
+        for b0 in range(0, n, REPROJECTION_ERRORS_BLOCK):
+            b1 = min(n, b0 + REPROJECTION_ERRORS_BLOCK)
+            reproj[b0:b1] = reprojection_block(poses[b0:b1], np.asarray(kp[b0:b1], float), where[b0:b1], cams, scratch)
+    r = _final_rows(sp, preds, c0, poses, filled, reproj)
+    r["es"] = es_all
+    return r
+
+
+def temporal_chunk(sp: StreamPlan, preds: Predictions, ht_poses, ht_filled, c0: int, runs, pool=None,
+                   n_threads: int = 1) -> dict:  # fmt: skip
+    """A task of whole runs (frames ``c0 ..``, ``runs`` their ``(start, stop)`` in the file):
+    the temporal solve of :func:`_temporal_stage` from the per-frame HT poses ``ht_poses (n, J, 3)``
+    (the rig's world) and ``ht_filled (n, J)``; returns :func:`temporal_rows`' rows, the solver's
+    ``info`` and the undistortion fallbacks ``nfail``."""
+    from . import spatiotemporal as _st
+
+    n = len(ht_poses)
+    kp, conf = _temporal_inputs(preds, sp, f"{c0}-{c0 + n - 1}")
+    p, backend, st = _temporal_setup(sp, chunk_codes(sp.labels, preds.subject, preds.action, n), pool, n_threads)
+    ids = np.empty(n, np.int64)
+    for i, (a, b) in enumerate(runs):
+        ids[a - c0 : b - c0] = i
+    Yu = np.asarray(ht_poses, float) @ p.R_up.T
+    Y, bridged, info = _st.refine(Yu, kp, conf, st, float(preds.fps), ids, None, robust=p.robust, scale=p.scale,
+                                  kernel=p.kernel, **sp.cfg.temporal())  # fmt: skip
+    filled = np.asarray(ht_filled, bool) | bridged[:, None]
+    r = temporal_rows(sp, p, backend, preds, kp, conf, Y, filled, c0)
+    r["info"] = info
+    r["nfail"] = int(backend.nfail)
+    return r
+
+
+class _FramesOf:
+    """``kp`` or ``conf`` of a long run's frames, read from the file when sliced (frames relative
+    to ``f0``): what :func:`.spatiotemporal._offline` takes of a sequence longer than
+    ``PLANES_CACHE_FRAMES`` (it slices its windows and a sample of frames, nothing else).  A slice
+    of ``kp`` reads both arrays; the same slice of ``conf`` then takes the other (thread-safe)."""
+
+    def __init__(self, read, sp, f0: int, which: int, shared: dict):
+        self.read, self.sp, self.f0, self.which, self.shared = read, sp, int(f0), which, shared
+
+    def __getitem__(self, sel):
+        import threading
+
+        if isinstance(sel, slice):
+            g = slice(self.f0 + sel.start, self.f0 + sel.stop)
+            key: tuple = ("s", g.start, g.stop)
+            what = f"{g.start}-{g.stop - 1}"
+        else:
+            idx = np.asarray(sel, np.int64)
+            g = self.f0 + idx  # type: ignore[assignment]
+            key = ("i", int(idx[0]), int(idx[-1]), len(idx))
+            what = f"{int(g[0])}-{int(g[-1])} (sampled)"
+        lock = self.shared.setdefault("lock", threading.Lock())
+        with lock:
+            got = self.shared.pop(key, None)  # the other array of a read done for this slice
+        if got is None:
+            got = _temporal_inputs(self.read(g), self.sp, what)
+            with lock:
+                self.shared[key] = got
+        return got[self.which]
+
+
+def temporal_long_run(sp: StreamPlan, a: int, b: int, read, ht_poses, code: int, fps: float, pool=None,
+                      n_threads: int = 1):  # fmt: skip
+    """One run ``[a, b)`` longer than a task: :func:`.spatiotemporal.refine`'s solve of that run
+    with its detections read from the file (``read(sel)``: the Predictions of file frames ``sel``),
+    whole up to ``PLANES_CACHE_FRAMES`` frames, window by window beyond.  ``ht_poses (n, J, 3)``
+    the per-frame HT poses (rig's world), ``code`` the run's sequence.  Returns ``(Y (n, J, 3)``
+    up-aligned, ``bridged (n,)``, ``info``, ``nfail)``."""
+    from . import spatiotemporal as _st
+    from .temporal import _fill_linear
+
+    n = b - a
+    p, backend, st = _temporal_setup(sp, np.full(n, int(code), np.int64), pool, n_threads)
+    opts = sp.cfg.temporal()
+    Y = np.asarray(ht_poses, float) @ p.R_up.T
+    has = np.isfinite(Y).all(-1).any(-1)
+    idx = np.flatnonzero(has)
+    if len(idx) == 0:  # no frame with data: NaN, as in memory
+        return Y, np.zeros(n, bool), {}, 0
+    s0, s1 = int(idx[0]), int(idx[-1]) + 1
+    if s1 - s0 <= _st.PLANES_CACHE_FRAMES:  # held whole: the in-memory solve of this run
+        kp, conf = _temporal_inputs(read(slice(a + s0, a + s1)), sp, f"{a + s0}-{a + s1 - 1}")
+        Ys, bridged_s, info = _st.refine(Y[s0:s1], kp, conf, st, fps, None, None, robust=p.robust, scale=p.scale,
+                                         kernel=p.kernel, **opts)  # fmt: skip
+        Y[s0:s1] = Ys
+        bridged = np.zeros(n, bool)
+        bridged[s0:s1] = bridged_s
+        return Y, bridged, info, int(backend.nfail)
+    # refine's steps for one run, its detections read a window at a time
+    _st.refine(Y[:0], np.zeros((0, sp.V, sp.J, 2)), np.zeros((0, sp.V, sp.J)), st, fps, None, None, robust=p.robust,
+               scale=p.scale, kernel=p.kernel, **opts)  # fmt: skip  # the option checks
+    model = st.model
+    sk = model.skeleton
+    C = sk.C(1)
+    seg = Y[s0:s1]
+    gap = ~has[s0:s1]
+    bridged = np.zeros(n, bool)
+    if gap.any():
+        flat = seg.reshape(s1 - s0, -1)
+        seg[:] = _fill_linear(flat, np.isfinite(flat)).reshape(seg.shape)
+        bridged[s0:s1] = gap
+    shared: dict = {}
+    kpv, confv = _FramesOf(read, sp, a + s0, 0, shared), _FramesOf(read, sp, a + s0, 1, shared)
+    kw = dict(kap=_st.kappa(opts["cutoff_hz"], fps, opts["order"]), bone_weight=opts["bone_weight"], C=C,
+              CtC=C.T @ C, cm=model._cm(), order=opts["order"], rounds=int(opts["rounds"]),
+              window=int(opts["window"]), overlap=int(opts["overlap"]), robust=p.robust, scale=p.scale,
+              kernel=p.kernel, tol=opts["tol"], max_iter=opts["max_iter"], fps=float(fps),
+              cutoff_hz=float(opts["cutoff_hz"]))  # fmt: skip
+    out, stats = _st._offline(seg, kpv, confv, st, s0, pool, **kw)
+    Y[s0:s1] = out
+    info = {"sequences": 1, **stats, "bridged_frames": int(bridged.sum())}
+    return Y, bridged, info, int(backend.nfail)
+
+
+def stream_temporal(sp: StreamPlan, totals: StreamTotals, runs, read, read_ht, emit, chunk: int, fps: float,
+                    pool=None, n_threads: int = 1, progress=None) -> None:  # fmt: skip
+    """Stage 2 of a streamed ``sht`` (see above): every task of :func:`temporal_tasks` over the
+    file's ``runs`` (:func:`temporal_runs`), in frame order.  ``read(sel)``: the validated
+    Predictions of file frames ``sel`` (a slice or sorted indices); ``read_ht(start, stop)``: the
+    per-frame stage's ``(poses (n, J, 3) mm, filled (n, J))``; ``emit(rows)``: writes a task's
+    rows (``c0``, ``poses``, ``filled``, ``reproj``).  Adds every task to ``totals``."""
+    totals.start_temporal(sp.cfg.temporal(), sp.cfg.backend)
+    F = sp.n_frames
+    for kind, a, b, rr in temporal_tasks(runs, chunk):
+        if kind == "runs":
+            P, Fl = read_ht(a, b)
+            r = temporal_chunk(sp, read(slice(a, b)), P, Fl, a, rr, pool, n_threads)
+            totals.add_temporal(r)
+            emit(r)
+            if progress is not None:
+                progress(b, F)
+            continue
+        head = read(slice(a, a + 1))
+        code = int(chunk_codes(sp.labels, head.subject, head.action, 1)[0])
+        P, _ = read_ht(a, b)
+        Y, bridged, info, nfail = temporal_long_run(sp, a, b, read, P, code, fps, pool, n_threads)
+        del P
+        totals.add_info(info, nfail)
+        for c0 in range(a, b, chunk):
+            c1 = min(b, c0 + chunk)
+            pr = read(slice(c0, c1))
+            kp, conf = _temporal_inputs(pr, sp, f"{c0}-{c1 - 1}")
+            _, Fl = read_ht(c0, c1)
+            p, backend, _ = _temporal_setup(sp, np.full(c1 - c0, code, np.int64), pool, n_threads)
+            r = temporal_rows(
+                sp,
+                p,
+                backend,
+                pr,
+                kp,
+                conf,
+                Y[c0 - a : c1 - a],
+                np.asarray(Fl, bool) | bridged[c0 - a : c1 - a, None],
+                c0,
+            )
+            r["nfail"] = int(backend.nfail)
+            totals.add_temporal(r)
+            emit(r)
+            if progress is not None:
+                progress(c1, F)
+    totals.end_temporal()
