@@ -141,8 +141,12 @@ def test_interrupt_leaves_nothing(preds_h5, tmp_path):
 def test_whole_sequence_methods_and_npz_outputs_use_the_in_memory_path(preds_h5, tmp_path):
     r = triangulate_file(preds_h5, tmp_path / "p.npz", TriangulationConfig(method="at"), chunk_frames=512)
     assert r.result.stream == {} and r.result.poses is not None
-    r = triangulate_file(preds_h5, tmp_path / "s.h5", TriangulationConfig(method="sht"), chunk_frames=512)
-    assert r.result.stream == {}
+    # sht streams (tests/test_stream_sht.py) but online (temporal_lag) or with --smooth
+    from ppp_toolkit.workflows import stream_eligible
+
+    assert stream_eligible(preds_h5, "h5", TriangulationConfig(method="sht"), 0.0, 512)
+    assert not stream_eligible(preds_h5, "h5", TriangulationConfig(method="sht", temporal_lag=5), 0.0, 512)
+    assert not stream_eligible(preds_h5, "h5", TriangulationConfig(method="sht"), 3.0, 512)
 
 
 def test_chunked_writer_is_atomic(tmp_path):
