@@ -142,16 +142,57 @@ def read_small(path, frame_keys=()) -> dict:
     return out
 
 
+#: first byte width tried by :func:`_string_slab` (wider when a value fills it)
+_STRING_WIDTH = 32
+
+
+def _string_slab(ds, lo: int, hi: int):
+    """Rows ``lo:hi`` of a 1-D variable-length string dataset as a fixed-width ``S`` array (the
+    bytes h5py gives as one ``bytes`` object per value, its width the longest value), read
+    with HDF5's own conversion to fixed-width strings: ~2.5x faster than a Python object per
+    value.  Read again wider while a value fills the width (it may have been cut).  None when
+    ``ds`` is not such a dataset."""
+    import h5py
+
+    info = h5py.check_string_dtype(ds.dtype)
+    if info is None or info.length is not None or ds.ndim != 1 or hi <= lo:
+        return None
+    n = hi - lo
+    width = _STRING_WIDTH
+    while True:
+        mtype = h5py.h5t.C_S1.copy()
+        mtype.set_size(width)
+        mtype.set_strpad(h5py.h5t.STR_NULLPAD)
+        mtype.set_cset(ds.id.get_type().get_cset())
+        out = np.zeros(n, dtype=f"S{width}")
+        fspace = ds.id.get_space()
+        fspace.select_hyperslab((lo,), (n,))
+        ds.id.read(h5py.h5s.create_simple((n,)), fspace, out, mtype=mtype)
+        longest = int(np.char.str_len(out).max())
+        if longest < width:
+            return out.astype(f"S{max(1, longest)}")
+        width *= 4
+
+
+def _slab(ds, lo: int, hi: int):
+    """Rows ``lo:hi`` of an h5 dataset (strings: :func:`_string_slab`)."""
+    s = _string_slab(ds, lo, hi)
+    return ds[lo:hi] if s is None else s
+
+
 def _rows(ds, sel):
     """Rows ``sel`` (a slice, or sorted unique indices) of an h5 dataset."""
     if isinstance(sel, slice):
-        return ds[sel]
+        if sel.step not in (None, 1):
+            return ds[sel]
+        lo, hi, _ = sel.indices(int(ds.shape[0]))
+        return _slab(ds, lo, hi)
     idx = np.asarray(sel, np.int64)
     if idx.size == 0:
         return ds[0:0]
     lo, hi = int(idx[0]), int(idx[-1]) + 1
     if hi - lo <= 8 * idx.size:  # dense: one slab, then the rows
-        return ds[lo:hi][idx - lo]
+        return _slab(ds, lo, hi)[idx - lo]
     return ds[idx]
 
 
@@ -267,7 +308,7 @@ def sequence_label_bytes(source: FrameSource, chunk: int):
                 if k not in keys:
                     parts.append(np.full(b - a, b"all", dtype="S3"))
                     continue
-                raw = np.asarray(f[k][a:b])
+                raw = np.asarray(_slab(f[k], a, b))
                 if raw.dtype.kind == "O":
                     s = raw.astype("S")
                     if not np.array_equal(np.frompyfunc(len, 1, 1)(raw).astype(np.int64), np.char.str_len(s)):
