@@ -480,6 +480,7 @@ def _score(input: Path, output: Path, kwargs: dict) -> dict:
     frames_csv = kwargs.pop("frames_csv", False)
     res = score_files(input, json_out=output, csv_out=output.with_suffix(".csv") if frames_csv else None, **kwargs)
     rep = res.report
+    st = rep.get("stream") or {}
     ins = rep.get("inputs") or {}
     return {
         "kind": rep.get("kind", "single-person"),
@@ -494,6 +495,7 @@ def _score(input: Path, output: Path, kwargs: dict) -> dict:
         "bone_reference": rep.get("bone_reference"),
         "method": (rep.get("pred_meta") or {}).get("method"),
         "csv": str(output.with_suffix(".csv")) if frames_csv else None,
+        "chunk_frames": st.get("chunk_frames"),
     }
 
 
@@ -568,6 +570,9 @@ def score_many(
     cj, cc = out_dir / f"{COMBINED_NAME}.json", out_dir / f"{COMBINED_NAME}.csv"
     check_outputs({"out_dir": cj}, [*paths, *(x for x in others if x is not None)])
     check_outputs({"out_dir": cc}, [*paths, *(x for x in others if x is not None)])
+    from .engine import LocalEngine
+
+    ran_on = (engine if engine is not None else LocalEngine()).describe()  # one task per input
     kw = {
         "gt": gt,
         "preds2d": preds2d,
@@ -575,9 +580,10 @@ def score_many(
         "params": params,
         "people_params": people_params,
         "frames_csv": frames_csv,
+        "batch": {"engine": ran_on, "inputs": len(pairs)},  # into each report's stream
     }
     results = _run_all(score_one, score_task, pairs, kw, engine, on_done, reraise)
-    rep = combined_report(results, params=params, gt=gt, preds2d=preds2d, prior=prior)
+    rep = combined_report(results, params=params, gt=gt, preds2d=preds2d, prior=prior, engine=ran_on)
     from .io.atomic import atomic_group, atomic_write_text
     from .metrics.workflow import write_report_json
 
@@ -613,15 +619,21 @@ def headline_fields(fields: list[str], kind: str) -> list[str]:
     return [f for f in fields if shown(f)]
 
 
-def combined_report(results: list[FileResult], *, params=None, gt=None, preds2d=None, prior=None) -> dict:
+def combined_report(
+    results: list[FileResult], *, params=None, gt=None, preds2d=None, prior=None, engine: dict | None = None
+) -> dict:
     """The combined report of a ``score`` batch (``data_specs/combined-report.md``).
 
     One row per input in input order, columns in a fixed order: :data:`COMBINED_HEAD`, the
     reports' metric fields (the registry's order, as in each report's ``fields``),
     :data:`COMBINED_TAIL`.  A failed input's row has ``status`` ``failed``, null metrics and its
     error.  No row combines the inputs: they are alternatives scored against one ground truth
-    (submissions), not parts of one prediction.
+    (submissions), not parts of one prediction.  ``stream`` says how the batch ran: ``engine``
+    (the :meth:`~ppp_toolkit.engine.Engine.describe` of the engine the inputs ran on, one task
+    each; None: the local engine), ``tasks``, and each input's ``chunk_frames`` (its report's;
+    0 = read whole, null = failed), in row order.
     """
+    from .engine import LocalEngine
     from .io.store import provenance
 
     fields, kind = _fields(results)
@@ -658,6 +670,11 @@ def combined_report(results: list[FileResult], *, params=None, gt=None, preds2d=
         "headline": headline_fields(fields, kind),
         "rows": rows,
         "failed": [r.input for r in results if not r.ok],
+        "stream": {
+            "engine": engine if engine is not None else LocalEngine().describe(),
+            "tasks": len(results),
+            "chunk_frames": [r.info.get("chunk_frames") if r.ok else None for r in results],
+        },
     }
 
 

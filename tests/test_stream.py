@@ -190,6 +190,9 @@ def _score_pair(tmp_path, pred, chunk=700, **kw):
     b = score_files(pred, json_out=tmp_path / "b.json", csv_out=tmp_path / "b.csv", chunk_frames=chunk, **kw)
     ja, jb = (json.loads((tmp_path / f"{n}.json").read_text()) for n in "ab")
     ja.pop("time"), jb.pop("time")
+    sa, sb = ja.pop("stream"), jb.pop("stream")  # how each ran: in memory / streamed
+    assert sa["chunk_frames"] == 0 and sa["tasks"] == 1  # a: read whole; b: streamed (or its in-memory fallback)
+    assert sb["chunk_frames"] == b.stream.get("chunk_frames", 0) and sb["tasks"] == b.stream.get("tasks", 1)
     return a, b, ja, jb
 
 

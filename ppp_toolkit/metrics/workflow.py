@@ -51,6 +51,7 @@ def score_files(
     people_params=None,
     chunk_frames: int | None = None,
     engine=None,
+    batch: dict | None = None,
 ) -> ScoreResult:
     """Score a 3D poses file.
 
@@ -70,7 +71,15 @@ def score_files(
             a task (None = :data:`ppp_toolkit.stream.DEFAULT_CHUNK_FRAMES`; 0 = read whole), per
             sequence statistics combined exactly as in memory (the same report and table, bit
             for bit); memory follows the longest sequence, not the file.  ``frames`` is then
-            None.  engine: where the tasks run (:func:`ppp_toolkit.engine.get_engine`).
+            None.
+        engine: where a streamed score's tasks run (:func:`ppp_toolkit.engine.get_engine`: an
+            engine or a name; None = local).  An input scored in memory (in this process) with
+            an engine other than ``local`` is an :class:`InputError` naming ``engine``.
+        batch: the record of a batch this input is one task of (``batch.score_many``:
+            ``{"engine", "inputs"}``), written into the report's ``stream``.
+
+    The report's ``stream`` says how it ran, as triangulate's provenance does: ``{"engine"
+    (Engine.describe()), "chunk_frames" (0 = read whole), "tasks"}`` (+ ``"batch"``).
     """
     from ..stream import check_chunk_option
 
@@ -90,16 +99,19 @@ def score_files(
         for name, v in (("preds2d", preds2d), ("prior", prior)):
             if v is not None:
                 raise InputError(f"{name}: not used when scoring several people (gt {gt} is a people file)")
+        _in_memory(engine, pred3d, "a multi-person score")
         return score_people_files(
-            pred3d, gt, params=people_params, pcp_alpha=params.pcp_alpha, json_out=json_out, csv_out=csv_out
-        )
+            pred3d, gt, params=people_params, pcp_alpha=params.pcp_alpha, json_out=json_out, csv_out=csv_out,
+            batch=batch,
+        )  # fmt: skip
     from ..priors.bundle import load_prior
     from ..priors.plausibility import PlausibilityPrior
 
     if score_stream_eligible(pred3d, gt, preds2d, params, chunk_frames):
         plan = _stream_plan(Path(pred3d), gt, preds2d, params, chunk_frames)
         if plan is not None:
-            return _score_stream(plan, prior, params, json_out, csv_out, engine)
+            return _score_stream(plan, prior, params, json_out, csv_out, engine, batch)
+    _in_memory(engine, pred3d, "asked to be read whole" if chunk_frames == 0 else "not a streamed input")
     inputs = load_inputs(pred3d, gt, preds2d)
     bundle = load_prior(None if prior is None else Path(prior))
     plaus = PlausibilityPrior.from_bundle(bundle)
@@ -117,6 +129,7 @@ def score_files(
         frame_index=inputs["pred_poses"].frame_index,
     )
     rep = summarize(fm, report_meta(inputs, bundle, plaus, params)).to_dict()
+    rep["stream"] = stream_record(None, 0, 1, batch)
     from ..io.atomic import atomic_group
 
     with atomic_group():  # both outputs or neither
@@ -127,7 +140,37 @@ def score_files(
     return ScoreResult(rep, fm, json_out, csv_out)
 
 
-def score_people_files(pred3d, gt, *, params=None, pcp_alpha=None, json_out=None, csv_out=None) -> ScoreResult:
+def stream_record(engine, chunk_frames: int, tasks: int, batch: dict | None = None) -> dict:
+    """A report's ``stream``: how the score ran, with the keys of triangulate's provenance
+    ``params.stream``: ``{"engine": engine.describe() (None: this process, the local engine),
+    "chunk_frames" (0 = read whole), "tasks"}``, and ``"batch"`` (the batch's engine and
+    number of inputs) when the input was one task of ``ppp score --out-dir``."""
+    from ..engine import LocalEngine
+
+    d = {
+        "engine": (engine if engine is not None else LocalEngine()).describe(),
+        "chunk_frames": int(chunk_frames),
+        "tasks": int(tasks),
+    }
+    if batch is not None:
+        d["batch"] = batch
+    return d
+
+
+def _in_memory(engine, pred3d, why: str) -> None:
+    """An input scored in memory, here: an engine other than the local one would not run it."""
+    name = getattr(engine, "name", engine)
+    name = getattr(name, "value", name)
+    if name not in (None, "local"):
+        raise InputError(
+            f"engine: {pred3d} is scored in memory in this process ({why}); engine '{name}' runs the sequences "
+            "of a streamed score (.h5 inputs) or the inputs of a batch"
+        )
+
+
+def score_people_files(
+    pred3d, gt, *, params=None, pcp_alpha=None, json_out=None, csv_out=None, batch: dict | None = None
+) -> ScoreResult:
     """Multi-person score (:mod:`.people`): a tracks poses file (one row per (person, frame),
     ``frame_index``, extra ``person``) against a people file with ``joints3d_gt``.
 
@@ -227,6 +270,7 @@ def score_people_files(pred3d, gt, *, params=None, pcp_alpha=None, json_out=None
             "ap": [_num(x) for x in res.ap["ap"]],
             "recall": [_num(x) for x in res.ap["recall"]],
         },
+        "stream": stream_record(None, 0, 1, batch),
     }
     from ..io.atomic import atomic_group
 
@@ -653,7 +697,7 @@ def score_chunk(task: dict) -> dict:
     }
 
 
-def _score_stream(plan: dict, prior, params: Params, json_out, csv_out, engine) -> ScoreResult:
+def _score_stream(plan: dict, prior, params: Params, json_out, csv_out, engine, batch=None) -> ScoreResult:
     import time
 
     import pandas as pd
@@ -716,6 +760,7 @@ def _score_stream(plan: dict, prior, params: Params, json_out, csv_out, engine) 
             head = Poses(np.zeros((0, 0, 3)), template.skeleton, meta=head_meta)
             meta = report_meta({"paths": paths, "pred_poses": head}, bundle, plaus, params)
             rep = summarize_stats(template, seq_stats, seq_group, meta).to_dict()
+            rep["stream"] = stream_record(eng, max(b - a for a, b in plan["ranges"]), len(tasks), batch)
             if json_out is not None:
                 write_report_json(json_out, rep)
         except BaseException as e:

@@ -74,8 +74,13 @@ def test_score_same_report_on_dask(files, scheduler):
     for rep in (a, b):
         rep.get("meta", {}).pop("provenance", None)
         rep.pop("provenance", None)
-    drop = lambda rep: {k: v for k, v in rep.items() if k not in ("meta", "time", "command")}
+    drop = lambda rep: {k: v for k, v in rep.items() if k not in ("meta", "time", "command", "stream")}
     assert drop(a) == drop(b)
+    assert a["stream"]["engine"]["engine"] == "local" and b["stream"]["engine"]["engine"] == "dask"
+    assert b["stream"]["engine"]["scheduler"] == scheduler and b["stream"]["engine"]["workers"] == 2
+    assert (
+        a["stream"]["chunk_frames"] == b["stream"]["chunk_frames"] > 0 and a["stream"]["tasks"] == b["stream"]["tasks"]
+    )
 
 
 def test_fit_prior_same_bundle_on_dask(files, scheduler):

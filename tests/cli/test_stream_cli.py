@@ -83,6 +83,7 @@ def test_score_streamed_equals_in_memory(files, tmp_path):
         assert r.exit_code == 0, r.output
         reps[name] = json.loads(out.read_text())
         reps[name].pop("time"), reps[name].pop("command")
+        assert (reps[name].pop("stream")["chunk_frames"] == 0) == (name == "mem")  # how it ran (0 = read whole)
     assert reps["mem"] == reps["str"]
     r = runner.invoke(app, ["score", str(p3), "--gt", str(preds), "--chunk-frames=-1"])
     assert r.exit_code == 2 and "--chunk-frames: expected an integer >= 1" in r.output
