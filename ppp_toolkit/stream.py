@@ -196,14 +196,88 @@ def _rows(ds, sel):
     return ds[idx]
 
 
+#: most runs of one value kept per label key by :func:`sequence_label_bytes` (more: not kept)
+LABEL_RUNS_MAX = 100_000
+#: (file, key) -> (file identity, run starts, run values): the subject / action labels of the
+#: files whose labels :func:`sequence_label_bytes` went through, as runs of one value (a few per
+#: sequence), so that :func:`read_frames` gives a range's labels without reading them again
+_LABEL_RUNS: dict = {}
+
+
+def _identity(path) -> tuple:
+    import os
+
+    st = os.stat(path)
+    return (st.st_size, st.st_mtime_ns, st.st_ino, st.st_dev)
+
+
+def _label_key(path, key: str) -> tuple:
+    import os
+
+    return (os.path.abspath(path), key)
+
+
+class _Runs:
+    """Runs of one value of a label dataset, gathered a range at a time (in order)."""
+
+    def __init__(self) -> None:
+        self.starts: list = []
+        self.values: list = []
+        self.n = 0
+        self.last = None
+        self.ok = True
+
+    def add(self, a: int, s) -> None:
+        if not self.ok or len(s) == 0:
+            return
+        st = np.concatenate([[0], np.flatnonzero(s[1:] != s[:-1]) + 1])
+        v = s[st]
+        if self.last is not None and v[0] == self.last:
+            st, v = st[1:], v[1:]
+        self.starts.append(st + a)
+        self.values.append(v)
+        self.n += len(st)
+        if len(v):
+            self.last = v[-1]
+        if self.n > LABEL_RUNS_MAX:
+            self.ok, self.starts, self.values = False, [], []
+
+    def keep(self, path, key: str, ident: tuple) -> None:
+        if self.ok and self.starts:
+            _LABEL_RUNS[_label_key(path, key)] = (ident, np.concatenate(self.starts), np.concatenate(self.values))
+
+
+def _cached_label_rows(path, key: str, sel, n_frames: int):
+    """Rows ``sel`` (a slice) of label ``key`` as bytes, from :data:`_LABEL_RUNS` (None when not kept)."""
+    if key not in ("subject", "action") or not isinstance(sel, slice) or sel.step not in (None, 1) or not _LABEL_RUNS:
+        return None
+    ent = _LABEL_RUNS.get(_label_key(path, key))
+    if ent is None or ent[0] != _identity(path):
+        return None
+    _, starts, values = ent
+    lo, hi, _ = sel.indices(int(n_frames))
+    if not lo < hi or int(starts[0]) != 0:
+        return None
+    i0 = int(np.searchsorted(starts, lo, "right")) - 1
+    i1 = int(np.searchsorted(starts, hi, "left"))
+    edges = np.concatenate([[lo], starts[i0 + 1 : i1], [hi]])
+    return np.repeat(values[i0:i1], np.diff(edges))
+
+
 def read_frames(path, keys, sel, n_frames: int) -> dict:
     """Rows ``sel`` of the per-frame datasets ``keys`` (those present whose first dimension
-    is ``n_frames``), decoded as :func:`~ppp_toolkit.io.store.read_arrays` does."""
+    is ``n_frames``), decoded as :func:`~ppp_toolkit.io.store.read_arrays` does.  The labels
+    of a file whose labels :func:`sequence_label_bytes` went through in this process come
+    from the runs it kept (the same values, not read again)."""
     out = {}
     with _open(path) as f:
         for k in keys:
             if k in f and f[k].ndim and f[k].shape[0] == n_frames:
                 try:
+                    cached = _cached_label_rows(path, k, sel, n_frames)
+                    if cached is not None:
+                        out[k] = _decode(cached)
+                        continue
                     out[k] = _decode(_rows(f[k], sel))
                 except (OSError, ValueError, RuntimeError) as e:
                     raise InputError(
@@ -301,6 +375,8 @@ def sequence_label_bytes(source: FrameSource, chunk: int):
     from .io.store import encode_utf8
 
     keys = [k for k in ("subject", "action") if k in source.frame_keys]
+    ident = _identity(source.path)
+    runs = {k: _Runs() for k in keys}
     with _open(source.path) as f:
         for a, b in frame_ranges(source.n_frames, chunk):
             parts = []
@@ -313,12 +389,17 @@ def sequence_label_bytes(source: FrameSource, chunk: int):
                     s = raw.astype("S")
                     if not np.array_equal(np.frompyfunc(len, 1, 1)(raw).astype(np.int64), np.char.str_len(s)):
                         s = encode_utf8(_decode(raw))
+                    runs[k].ok = False  # (read_frames decodes these its own way)
                 elif raw.dtype.kind == "S":
                     s = raw
+                    runs[k].add(a, s)
                 else:
                     s = encode_utf8(raw.astype(str))
+                    runs[k].ok = False  # (numbers: read_frames gives them as numbers)
                 parts.append(s)
             yield a, b, np.char.add(np.char.add(parts[0], b"/"), parts[1])
+    for k, r in runs.items():  # the whole file went through: its labels are known
+        r.keep(source.path, k, ident)
 
 
 # ---------------------------------------------------------------------- writer

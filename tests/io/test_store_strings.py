@@ -97,3 +97,36 @@ def test_string_rows_read_fixed_width_are_the_vlen_values(tmp_path, cset):
             assert [bytes(x) for x in got.tolist()] == list(want)
             assert np.array_equal(decode_utf8(got), decode_utf8(want))
         assert _rows(f["short"], slice(0, 10)).dtype == np.dtype("S2")
+
+
+@pytest.mark.parametrize("pattern", ["runs", "interleaved", "numbers"])
+def test_labels_kept_by_the_label_pass_are_those_read(tmp_path, monkeypatch, pattern):
+    import ppp_toolkit.stream as st
+
+    monkeypatch.setattr(st, "LABEL_RUNS_MAX", 500)
+    F = 5000
+    g = np.arange(F)
+    subject = {"runs": np.char.add("S", (g // 700).astype(str)), "interleaved": np.char.add("S", (g % 3).astype(str))}
+    subject["numbers"] = g // 900
+    action = np.array(["walk", "été", "x" * 50])[(g // 1100) % 3]
+    path = tmp_path / "p.h5"
+    write_arrays(path, {"joints3d": np.zeros((F, 1, 3)), "subject": subject[pattern], "action": action})
+    src = FrameSource(path, "poses")
+    st._LABEL_RUNS.clear()
+    sels = [(0, F), (0, 1), (699, 701), (4999, 5000), (1234, 4321), (4000, 9000)]
+    want = {ab: read_frames(path, ["subject", "action"], slice(*ab), F) for ab in sels}
+    list(st.sequence_label_bytes(src, 1024))
+    kept = {k for (_, k) in st._LABEL_RUNS}
+    assert kept == {"runs": {"subject", "action"}, "interleaved": {"action"}, "numbers": {"action"}}[pattern]
+    read = []
+    rows = st._rows
+    monkeypatch.setattr(st, "_rows", lambda ds, sel: read.append(ds.name) or rows(ds, sel))
+    for ab, w in want.items():
+        got = read_frames(path, ["subject", "action"], slice(*ab), F)
+        for k in w:
+            assert got[k].dtype == w[k].dtype and np.array_equal(got[k], w[k]), (ab, k)
+    assert {x.strip("/") for x in read} == {"subject", "action"} - kept  # the kept ones are not read again
+    write_arrays(path, {"joints3d": np.zeros((F, 1, 3)), "subject": subject[pattern], "action": action[::-1]})
+    got = read_frames(path, ["action"], slice(0, F), F)["action"]
+    assert np.array_equal(got, action[::-1])  # the file changed: read again
+    st._LABEL_RUNS.clear()
