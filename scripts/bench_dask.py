@@ -10,7 +10,12 @@ Runs, in this process, for each workload: the local engine, then a ``LocalCluste
   frames (CMU 03 at 30 fps tiled), ``--fit-chunk`` frames a task;
 - triangulate: ``workflows.triangulate_file`` (streamed, AT and HT) on a chunked h5
   predictions file of ``--tri-frames`` frames (4 Human3.6M S9 cameras, ``ppp simulate`` of the
-  tiled poses), ``--chunk`` frames a task.
+  tiled poses), ``--chunk`` frames a task;
+- simulate: ``simulate_files.simulate_file`` (streamed, noise ``typical``) of the same
+  ``--tri-frames`` tiled poses on the same 4 cameras, ``--chunk`` frames a task, two passes
+  (placement, then predictions: 2 tasks per range).  On a Dask cluster the client replays each
+  range's random draws to hand it its generator state: that replay is timed apart
+  (``StreamedSimulation.skip`` over every frame) and counted as serial in the projection.
 
 Per task overhead = (wall with 1 worker - wall local) / tasks: what shipping a task, its result
 and the bookkeeping cost beyond the work itself (the 1-worker cluster does the same work, one
@@ -82,6 +87,7 @@ def _warm_up(_):
     import ppp_toolkit.metrics.workflow  # noqa: F401
     import ppp_toolkit.prior_files  # noqa: F401
     import ppp_toolkit.priors.plausibility  # noqa: F401
+    import ppp_toolkit.simulate_files  # noqa: F401
     import ppp_toolkit.triangulation.kernels  # noqa: F401
     import ppp_toolkit.workflows  # noqa: F401
 
@@ -109,6 +115,35 @@ def run_tri(preds: Path, out: Path, eng, chunk: int, method: str) -> dict:
     wall = time.perf_counter() - t
     st = r.result.stream if getattr(r.result, "stream", None) else {}
     return {"wall_s": wall, "tasks": int(st.get("tasks", 0) or 0), "stream": {k: st[k] for k in st if k != "engine"}}
+
+
+def _rig():
+    from ppp_toolkit.io.calibration import read_rig
+
+    return read_rig(DATA / "cameras" / "h36m-camera-parameters.json", "S9")
+
+
+def run_sim(poses: Path, out: Path, eng, chunk: int) -> dict:
+    from ppp_toolkit.simulate_files import simulate_file
+
+    rig = _rig()
+    t = time.perf_counter()
+    s = simulate_file(poses, rig, out, "typical", seed=0, chunk_frames=chunk, engine=eng)
+    wall = time.perf_counter() - t
+    return {"wall_s": wall, "tasks": 2 * s["tasks"], "ranges": s["tasks"], "out_bytes": out.stat().st_size}
+
+
+def replay_seconds(poses: Path) -> float:
+    """What the client adds on a cluster: the random draws of every frame replayed (skip)."""
+    from ppp_toolkit.simulate import StreamedSimulation
+    from ppp_toolkit.stream import FrameSource, read_poses_frames
+
+    src = FrameSource(poses, "poses")
+    sk = read_poses_frames(src, slice(0, 1)).skeleton
+    sim = StreamedSimulation(sk, _rig(), "typical", 0)
+    t = time.perf_counter()
+    sim.skip(src.n_frames)
+    return time.perf_counter() - t
 
 
 def main() -> None:
@@ -144,7 +179,9 @@ def main() -> None:
             ("fit-prior", lambda o, e: run_fit(poses, o, e, args.fit_chunk), args.fit_frames),
             ("triangulate AT", lambda o, e: run_tri(preds, o, e, args.chunk, "at"), args.tri_frames),
             ("triangulate HT", lambda o, e: run_tri(preds, o, e, args.chunk, "ht"), args.tri_frames),
+            ("simulate", lambda o, e: run_sim(small, o, e, args.chunk), args.tri_frames),
         ]
+        res["simulate_replay_s"] = replay_seconds(small)
         engines = [("local", None)] + [(f"dask {w} worker(s)", int(w)) for w in args.workers.split(",")]
         for ename, w in engines:
             t = time.perf_counter()
@@ -176,6 +213,8 @@ def main() -> None:
         if d1:
             wl["overhead_per_task_s"] = (d1["wall_s"] - loc["wall_s"]) / n
             wl["model"] = {"tasks": n, "work_s": loc["task_s"], "serial_s": loc["wall_s"] - loc["task_s"]}
+    if "simulate" in res["workloads"] and "model" in res["workloads"]["simulate"]:
+        res["workloads"]["simulate"]["model"]["serial_s"] += res["simulate_replay_s"]  # the client's replay
     git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
     import distributed
 
@@ -216,11 +255,11 @@ def write_md(res: dict, path: Path) -> None:
         f"- machine: {res['machine']}; load average at start {res['load_average_start']}, at end "
         f"{res['load_average_end']} — **2 cores shared with three other jobs**: a second worker has no idle core to "
         "run on, so the 2-worker times say little about scaling; the per-task overhead is the number to use",
-        "- inputs: real frames tiled (CMU 03 at 30 fps); triangulate: `ppp simulate` of them on 4 Human3.6M S9 "
+        "- inputs: real frames tiled (CMU 03 at 30 fps); simulate: them on 4 Human3.6M S9 cameras; triangulate: `ppp simulate` of them on the same 4 "
         "cameras; every output compared with the local engine's, array by array",
         "- workers: `LocalCluster(n_workers=N, threads_per_worker=1, processes=True)`; its start-up and the workers' "
         "first import of the toolkit (one warm-up task per worker) are timed apart, not in the wall times",
-        "- sizes: 1M frames for fit-prior, 200k for triangulate — not the issue's 10M (4-view keypoints of 10M frames "
+        "- sizes: 1M frames for fit-prior, 200k for triangulate and simulate — not the issue's 10M (4-view keypoints of 10M frames "
         "are ~11 GB, on a 24 GB machine shared by four jobs); the 10x column of the projection stands in for it",
         "",
         "| workload | frames | engine | tasks | wall s | cluster start + worker imports s | identical to local | "
@@ -285,6 +324,23 @@ def write_md(res: dict, path: Path) -> None:
         "into the tasks (occupancy histograms summed exactly in the tasks; only the rows the reservoirs keep "
         "shipped; workers writing part files) and larger tasks on a real cluster; the engine already allows it.",
     ]
+    sim = res["workloads"].get("simulate")
+    if sim and sim.get("model") and "simulate_replay_s" in res:
+        m, loc, rp = sim["model"], sim["runs"]["local"], res["simulate_replay_s"]
+        per_frame = loc.get("out_bytes", 0) / max(1, sim["frames"])
+        d2 = sim["runs"].get("dask 2 worker(s)", {}).get("wall_s")
+        L += [
+            "",
+            f"Simulate ({sim['frames']:,} frames, {loc.get('ranges', 0)} ranges, 2 tasks each): the tasks' work is "
+            f"{m['work_s']:.1f} of the local {loc['wall_s']:.1f} s"
+            + (f" (2 workers: {d2:.1f} s)" if d2 is not None else "")
+            + ".  On a cluster the client adds two serial parts: it replays the random draws of every frame to hand "
+            f"each range its generator state ({rp:.2f} s here, {100 * rp / max(m['work_s'], 1e-9):.0f} % of the "
+            f"work: counted in *serial* above), and it receives and writes every range's output rows "
+            f"({per_frame / 1e3:.1f} kB a frame, {loc.get('out_bytes', 0) / 1e6:.0f} MB in all: most of the overhead "
+            "per task).  The replay is the price of keeping the existing random stream (every simulated file stays "
+            "the same); workers writing part files would remove the second.",
+        ]
     if res.get("earlier_runs"):
         L += [
             "",
