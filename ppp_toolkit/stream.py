@@ -311,9 +311,12 @@ _RIG_KEYS = ("K", "R", "t", "dist", "image_size", "camera_names", "units", "skel
 class FrameSource:
     """A predictions or poses h5 file read a frame range at a time: the keys that are not per
     frame are read once (``small``), the per-frame keys per range (``kind``: ``"predictions"``
-    or ``"poses"``; extra per-frame arrays of a poses file are read too)."""
+    or ``"poses"``; extra per-frame arrays of a poses file are read too).  ``skip``: per-frame
+    keys a command does not use, not read at all (e.g. ``keypoints2d_gt`` for triangulate:
+    ~1/3 of a predictions file's bytes); the main key (``keypoints2d`` / ``joints3d``) is
+    always read."""
 
-    def __init__(self, path, kind: str = "predictions"):
+    def __init__(self, path, kind: str = "predictions", skip: tuple = ()):
         self.path = Path(path)
         self.kind = kind
         main = "keypoints2d" if kind == "predictions" else "joints3d"
@@ -324,17 +327,19 @@ class FrameSource:
             self.frame_keys = tuple(
                 k for k in f if hasattr(f[k], "shape") and f[k].ndim and f[k].shape[0] == self.n_frames
             )
-        skip: tuple = ()
+        extras: tuple = ()
         if kind == "predictions":
             # only these are per frame in a predictions file (a rig of F cameras is not); other
             # per-frame arrays (e.g. sim_errors) are extras no streamed command uses: not read
-            skip = tuple(k for k in self.frame_keys if k not in PREDICTION_FRAME_KEYS and k not in _RIG_KEYS)
+            extras = tuple(k for k in self.frame_keys if k not in PREDICTION_FRAME_KEYS and k not in _RIG_KEYS)
             self.frame_keys = tuple(k for k in self.frame_keys if k in PREDICTION_FRAME_KEYS)
         else:
             self.frame_keys = tuple(
                 k for k in self.frame_keys if k not in ("joint_names", "meta", "provenance", "skeleton", "units", "fps")
             )
-        self.small = read_small(self.path, self.frame_keys + skip)
+        unused = tuple(k for k in skip if k in self.frame_keys and k != main)
+        self.frame_keys = tuple(k for k in self.frame_keys if k not in unused)
+        self.small = read_small(self.path, self.frame_keys + extras + unused)
 
     def arrays(self, sel) -> dict:
         """Every key for the frames ``sel``: the small keys and the rows of the per-frame ones."""

@@ -97,7 +97,8 @@ def triangulate_file(
         before_run: ``before_run(predictions, config)`` called once the inputs are read and
             checked, just before triangulating (the CLI announces a kernel compilation there).
         chunk_frames: an ``.h5`` predictions file written to ``.h5`` / ``.trc`` / ``.csv`` with a
-            per-frame method is **streamed** (:func:`stream_eligible`; ``smooth`` one sequence at a time): read,
+            per-frame method or offline ``sht`` is **streamed** (:func:`stream_eligible`; ``smooth``
+            one sequence at a time, ``sht``'s temporal stage whole sequences a task): read,
             triangulated and written this many frames at a time (None =
             :data:`ppp_toolkit.stream.DEFAULT_CHUNK_FRAMES`, rounded up to a multiple of the
             config's ``chunk_frames``; 0 = read it whole), memory independent of its length,
@@ -351,6 +352,10 @@ def _stream_context(task: dict):
     return sp
 
 
+#: per-frame keys of a predictions file a streamed triangulate does not read (stream.FrameSource's skip)
+UNUSED_BY_TRIANGULATE = ("keypoints2d_gt",)
+
+
 def triangulate_chunk(task: dict) -> dict:
     """One task of a streamed ``ppp triangulate`` (a top-level, picklable function for
     :func:`ppp_toolkit.engine.get_engine`'s ``map``): reads frames ``task["c0"]:task["c1"]``
@@ -364,7 +369,7 @@ def triangulate_chunk(task: dict) -> dict:
     from .triangulation.pipeline import stream_chunk
 
     sp = _stream_context(task)
-    src = FrameSource(task["path"], "predictions")
+    src = FrameSource(task["path"], "predictions", skip=UNUSED_BY_TRIANGULATE)
     c0, c1 = int(task["c0"]), int(task["c1"])
     p = read_predictions_frames(src, slice(c0, c1))
     with one_blas_thread(), kernel_pool(sp.cfg.backend, sp.cfg.threads) as (pool, n_threads):
@@ -518,7 +523,7 @@ def _triangulate_stream(
     t0 = time.perf_counter()
     path = Path(path)
     chunk = check_chunk_frames(DEFAULT_CHUNK_FRAMES if chunk_frames is None else chunk_frames)
-    src = FrameSource(path, "predictions")
+    src = FrameSource(path, "predictions", skip=UNUSED_BY_TRIANGULATE)
     _hash_in_background(path, path.stat())
     F = src.n_frames
     head = read_predictions_frames(src, slice(0, 1))
