@@ -1118,3 +1118,90 @@ def cg_direction(z, p, beta):
     p1 = p.ravel()
     for i in range(z1.shape[0]):
         p1[i] = z1[i] + beta * p1[i]
+
+
+@njit(**_OPTS)
+def st_linearise(xs, ys, c2, valid, Y, R, t, basis, angle, robust, scale, kernel, cs, sn, A6, g3):
+    """The data term of a spatio-temporal window at the current joints, canonical: per frame
+    ``f`` the depth factor ``(z̄/z)²`` of the angle normalisation (``angle``), the IRLS weights
+    (``robust``; ``kernel`` 0 Cauchy, 1 Huber; NaN joints or a point behind a camera: 1), the
+    normal equations and their rotation by the frame's yaw ``cs, sn (n,)``.
+
+    ``xs, ys, c2 (n, V, J)`` the views' normalised points (0 where missing) and base squared
+    weights, ``valid (n, V, J)``, ``Y (n, J, 3)`` mm (up-aligned world), ``R, t, basis`` the
+    cameras'.  Writes ``A6 (6, J, n)`` (entries 00 01 02 11 12 22) and ``g3 (3, J, n)``: the
+    numpy reference is :func:`.spatiotemporal._solve_span`'s planes path (``depth_factor``,
+    ``residual_planes``, ``irls_weights``, ``normal_planes_from_coef``, ``rotate_sym_planes``)."""
+    n, V, J = xs.shape
+    M9 = np.empty((9, J))
+    w2 = np.empty((V, J))
+    z = np.empty((V, J))
+    zs = np.empty(J)
+    cnt = np.empty(J)
+    fin = np.empty(J, np.bool_)
+    inv_s2 = 1.0 / (scale * scale) if scale > 0 else 0.0
+    for f in range(n):
+        for j in range(J):
+            X0 = Y[f, j, 0]
+            X1 = Y[f, j, 1]
+            X2 = Y[f, j, 2]
+            fin[j] = (abs(X0) < np.inf) & (abs(X1) < np.inf) & (abs(X2) < np.inf)
+            zs[j] = 0.0
+            cnt[j] = 0.0
+        for v in range(V):
+            for j in range(J):
+                X0 = Y[f, j, 0] if fin[j] else 0.0
+                X1 = Y[f, j, 1] if fin[j] else 0.0
+                X2 = Y[f, j, 2] if fin[j] else 0.0
+                zv = R[v, 2, 0] * X0 + R[v, 2, 1] * X1 + R[v, 2, 2] * X2 + t[v, 2]
+                z[v, j] = zv
+                if valid[f, v, j] and zv > 0 and fin[j]:
+                    zs[j] += zv
+                    cnt[j] += 1.0
+        for v in range(V):
+            for j in range(J):
+                zv = z[v, j]
+                ok = valid[f, v, j] and zv > 0 and fin[j]
+                fw = 1.0
+                if angle and ok:
+                    q = (zs[j] / cnt[j]) / zv
+                    q = q * q
+                    if abs(q) < np.inf:
+                        fw = q
+                om = 1.0
+                if robust and fin[j] and zv > 0:
+                    X0 = Y[f, j, 0]
+                    X1 = Y[f, j, 1]
+                    X2 = Y[f, j, 2]
+                    iz = 1.0 / zv
+                    rx = xs[f, v, j] - (R[v, 0, 0] * X0 + R[v, 0, 1] * X1 + R[v, 0, 2] * X2 + t[v, 0]) * iz
+                    ry = ys[f, v, j] - (R[v, 1, 0] * X0 + R[v, 1, 1] * X1 + R[v, 1, 2] * X2 + t[v, 1]) * iz
+                    e2 = rx * rx + ry * ry
+                    if kernel == 0:
+                        om = 1.0 / (1.0 + e2 * inv_s2)
+                    else:
+                        om = min(1.0, scale / math.sqrt(e2))
+                    if not abs(om) < np.inf:
+                        om = 1.0
+                w2[v, j] = c2[f, v, j] * fw * om
+        _normals_j(xs[f], ys[f], w2, basis, V, J, M9)
+        c = cs[f]
+        s = sn[f]
+        C2 = c * c
+        S2 = s * s
+        CS = c * s
+        for j in range(J):
+            a = M9[0, j]
+            b = M9[1, j]
+            cc = M9[2, j]
+            d = M9[3, j]
+            e = M9[4, j]
+            A6[0, j, f] = C2 * a + 2 * CS * b + S2 * d
+            A6[1, j, f] = CS * (d - a) + (C2 - S2) * b
+            A6[2, j, f] = c * cc + s * e
+            A6[3, j, f] = S2 * a - 2 * CS * b + C2 * d
+            A6[4, j, f] = c * e - s * cc
+            A6[5, j, f] = M9[5, j]
+            g3[0, j, f] = c * M9[6, j] + s * M9[7, j]
+            g3[1, j, f] = c * M9[7, j] - s * M9[6, j]
+            g3[2, j, f] = M9[8, j]

@@ -278,22 +278,50 @@ class _Setup:
         self.min_views = min_views
         self.lt = not uses_confidence
         self.gain2 = conf_gain2
+        self.prior_scale = 1.0  # the prior's weight in the joint solve (refine sets it)
+
+
+class _FrameViews:
+    """The views' rows of a run of frames on the compiled path, frame-major: normalised
+    undistorted points ``x, y (n, V, J)`` (0 where missing), ``valid (n, V, J)`` and the base
+    squared weights ``c2 (n, V, J)`` (confidence², the gain, 0 where the joint has too few
+    views).  The numpy path keeps :func:`_planes`' joint-major planes instead."""
+
+    __slots__ = ("x", "y", "valid", "c2")
+
+    def __init__(self, x, y, valid, c2):
+        self.x, self.y, self.valid, self.c2 = x, y, valid, c2
+
+    def take(self, frames) -> "_FrameViews":
+        """Frames ``frames`` (a slice or an index array) of these rows, contiguous."""
+        return _FrameViews(*(np.ascontiguousarray(a[frames]) for a in (self.x, self.y, self.valid, self.c2)))
 
 
 def _planes(kp, conf, st: _Setup):
-    """Normalised planes of frames ``kp (n, V, J, 2)``: x, y, valid, base weights, coef (the
-    undistortion on the compiled kernels when the pipeline runs them, ``st.kernels``)."""
-    from .backends.numpy import block_points, planes_from_normalized
+    """The views' rows of frames ``kp (n, V, J, 2)``, ``conf (n, V, J)``: on the compiled
+    kernels (``st.kernels``) a :class:`_FrameViews`; on numpy the normalised planes x, y, valid,
+    base weights, coef (joint-major ``(V, J*n)``)."""
+    from .backends.numpy import block_points
 
     if st.kernels is not None:
-        n, V, J, _ = kp.shape
-        # (n, V, J) -> planes (V, J*n), joint-major; serial: this may run inside a task of the pool
+        # serial: this may run inside a task of the pool
         xs, ys = st.kernels.undistorted(kp, parallel=False)
-        xp = np.ascontiguousarray(xs.transpose(1, 2, 0)).reshape(V, J * n)
-        yp = np.ascontiguousarray(ys.transpose(1, 2, 0)).reshape(V, J * n)
-        x, y, valid, c2, coef = planes_from_normalized(xp, yp, conf, st.lt)
-    else:
-        x, y, valid, c2, _, coef = block_points(kp, conf, st.cams, st.lt)
+        valid = np.isfinite(xs) & np.isfinite(ys)
+        if st.lt:
+            c2 = valid.astype(float)
+        else:
+            c = np.array(conf, dtype=float)
+            valid &= c > 0  # NaN confidences count as 0
+            c2 = np.multiply(c, c, out=c)
+            np.copyto(c2, 0.0, where=~valid)
+        np.copyto(xs, 0.0, where=~valid)
+        np.copyto(ys, 0.0, where=~valid)
+        usable = valid.sum(1) >= st.min_views  # (n, J)
+        c2 *= st.gain2
+        c2 *= usable[:, None, :]
+        valid &= usable[:, None, :]
+        return _FrameViews(xs, ys, valid, c2)
+    x, y, valid, c2, _, coef = block_points(kp, conf, st.cams, st.lt)
     usable = valid.sum(0) >= st.min_views
     c2 = c2 * st.gain2 * usable[None]
     return x, y, valid & usable[None], c2, coef
@@ -305,10 +333,20 @@ def _fixed_matrix(cm: dict, beta: float, CtC: np.ndarray) -> np.ndarray:
     return cm["P"] + beta * np.kron(np.eye(3), CtC)
 
 
-def _curvature(c2, coef, st: _Setup) -> np.ndarray:
+def _curvature(planes, st: _Setup) -> np.ndarray:
     """The data term's curvature per joint coordinate, ``tr(A_j) / 3`` of every (joint, frame)
-    plane ``(J*n,)``, at the base weights ``c2``."""
-    m = _dlt.normal_planes_from_coef(coef, c2, st.cams.basis)
+    ``(J*n,)`` joint-major, at the base weights of ``planes`` (:func:`_planes`)."""
+    if isinstance(planes, _FrameViews):
+        from . import kernels as _k
+
+        n, V, J = planes.x.shape
+        A6, g3 = np.empty((6, J, n)), np.empty((3, J, n))
+        one, zero = np.ones(n), np.zeros(n)
+        cams = st.cams
+        _k.st_linearise(planes.x, planes.y, planes.c2, planes.valid, np.zeros((n, J, 3)), cams.R, cams.t,
+                        cams.basis, False, False, 1.0, 0, one, zero, A6, g3)  # fmt: skip
+        return ((A6[0] + A6[3] + A6[5]) / 3.0).reshape(J * n)
+    m = _dlt.normal_planes_from_coef(planes[4], planes[3], st.cams.basis)
     return (m[0] + m[3] + m[5]) / 3.0
 
 
@@ -369,6 +407,7 @@ def refine(
     scale: float,
     kernel: str,
     lag: int | None = None,
+    prior_weight: float = 1.0,
 ):
     """STHT from the per-frame HT poses.
 
@@ -401,6 +440,10 @@ def refine(
     C = sk.C(1)  # bones x joints: +1 child, -1 parent (the hop-1 KCS matrix)
     CtC = C.T @ C
     cm = model._cm()
+    g = float(prior_weight)
+    st.prior_scale = g
+    if g != 1.0:
+        cm = dict(cm, P=g * cm["P"])
     Y = Y0  # solved in place (the pipeline hands a fresh array): no second copy of the poses
     bridged = np.zeros(F, bool)
     has = np.isfinite(Y0).all(-1).any(-1)  # frames the per-frame solve could place
@@ -492,11 +535,8 @@ def _offline(seg, kp, conf, st, f0, pool, *, kap, bone_weight, C, CtC, cm, order
     # the data curvature d̄ of this sequence (base weights; a subsample of its frames)
     step = max(1, n // 4096)
     sub = np.arange(0, n, step)
-    if allp is not None:
-        _, _, _, c2, coef = _slice_planes(allp, J, sub)
-    else:
-        _, _, _, c2, coef = _planes(kp[sub], conf[sub], st)
-    dbar = _median_curvature(_curvature(c2, coef, st))
+    sp = _slice_planes(allp, J, sub) if allp is not None else _planes(kp[sub], conf[sub], st)
+    dbar = _median_curvature(_curvature(sp, st))
     mu = kap * dbar
     beta = float(bone_weight) * dbar
     Pp = _fixed_matrix(cm, beta, CtC)
@@ -537,7 +577,7 @@ def _online(seg, kp, conf, st, f0, lag, past, kap, bone_weight, C, CtC, cm, orde
     sk = st.model.skeleton
     n, J, _ = seg.shape
     planes = _planes(kp, conf, st)  # each frame's rows once (live: when the frame arrives)
-    tr = _curvature(planes[3], planes[4], st).reshape(J, n)
+    tr = _curvature(planes, st).reshape(J, n)
     cur = seg.copy()  # the running estimates (the fixed-lag smoother's iterate)
     out = seg.copy()
     lat = []
@@ -564,7 +604,9 @@ def _online(seg, kp, conf, st, f0, lag, past, kap, bone_weight, C, CtC, cm, orde
 
 def _slice_planes(planes, J, frames):
     """Frames ``frames`` (a slice or an index array) of planes computed for a whole sequence
-    (joint-major ``(..., J*n)``)."""
+    (joint-major ``(..., J*n)``, or a :class:`_FrameViews`)."""
+    if isinstance(planes, _FrameViews):
+        return planes.take(frames)
     out = []
     for a in planes:
         n = a.shape[-1] // J
@@ -578,20 +620,33 @@ def _solve_span(Yw, planes, st, f0, L, C, Pp, mu, beta, order, robust, scale, ke
     new poses ``(n, J, 3)`` (up-aligned world) and the CG steps."""
     n, J, _ = Yw.shape
     cams = st.cams
-    x, y, valid, c2, coef = planes
-    X = _dlt.joints_to_planes(Yw)
-    base = c2 * _depth_weights(Yw, valid, st)
-    if robust:
-        rx, ry, _ = _dlt.residual_planes(X, x, y, cams.R, cams.t)
-        om = irls_weights(rx, ry, scale, kernel)
-        np.copyto(om, 1.0, where=~np.isfinite(om))
-        w2 = om * base
+    if isinstance(planes, _FrameViews):  # the compiled linearisation (same terms as below)
+        from . import kernels as _k
+        from .backends.numba import KERNEL_CODES
+
+        A6, g3 = np.empty((6, J, n)), np.empty((3, J, n))
+        _k.st_linearise(planes.x, planes.y, planes.c2, planes.valid, np.ascontiguousarray(Yw), cams.R, cams.t,
+                        cams.basis, st.plan.normalization == "angle", bool(robust),
+                        float(scale) if robust else 1.0, KERNEL_CODES.get(kernel, 0), np.ascontiguousarray(cs, dtype=float),
+                        np.ascontiguousarray(sn, dtype=float), A6, g3)  # fmt: skip
     else:
-        w2 = base
-    m = _dlt.normal_planes_from_coef(coef, w2, cams.basis).reshape(9, J, n)
-    mz = _ht.rotate_sym_planes(m, cs, sn)
+        x, y, valid, c2, coef = planes
+        X = _dlt.joints_to_planes(Yw)
+        base = c2 * _depth_weights(Yw, valid, st)
+        if robust:
+            rx, ry, _ = _dlt.residual_planes(X, x, y, cams.R, cams.t)
+            om = irls_weights(rx, ry, scale, kernel)
+            np.copyto(om, 1.0, where=~np.isfinite(om))
+            w2 = om * base
+        else:
+            w2 = base
+        m = _dlt.normal_planes_from_coef(coef, w2, cams.basis).reshape(9, J, n)
+        mz = _ht.rotate_sym_planes(m, cs, sn)
+        A6, g3 = mz[:6], mz[6:9]
     rows = st.calib["row"][f0 : f0 + n]
     q3 = st.calib["qcm"][rows].reshape(n, 3, J).transpose(1, 2, 0)
+    if st.prior_scale != 1.0:
+        q3 = st.prior_scale * q3
     bones = Yw[:, st.model.skeleton.bones[:, 1]] - Yw[:, st.model.skeleton.bones[:, 0]]  # (n, B, 3)
     with np.errstate(all="ignore"):
         u = bones / np.linalg.norm(bones, axis=-1, keepdims=True)
@@ -599,7 +654,7 @@ def _solve_span(Yw, planes, st, f0, L, C, Pp, mu, beta, order, robust, scale, ke
     target = _ht.yaw_rotate(
         np.ascontiguousarray((u * L[None, :, None]).transpose(2, 1, 0)), cs, sn
     )  # (3, B, n) canonical
-    rhs = q3 - mz[6:9] + beta * np.einsum("bj,abn->ajn", C, target)
+    rhs = q3 - g3 + beta * np.matmul(C.T, target)  # (J, B) @ (3, B, n)
     Z0 = _ht.yaw_rotate(np.ascontiguousarray(Yw.transpose(2, 1, 0)), cs, sn)
-    Z, steps = solve_window(mz[:6], rhs, Pp, mu, order, cs, sn, Z0, tol=tol, max_iter=max_iter, backend=st.backend)
+    Z, steps = solve_window(A6, rhs, Pp, mu, order, cs, sn, Z0, tol=tol, max_iter=max_iter, backend=st.backend)
     return _ht.yaw_rotate(Z, cs, sn, inverse=True).transpose(2, 1, 0), steps

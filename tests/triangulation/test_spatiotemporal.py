@@ -147,11 +147,26 @@ def test_beats_per_frame_ht_and_smoothing_on_real_motion(real):
     assert sht.summary["mean_reproj_px"] == pytest.approx(fields["mean_reproj_px"])
 
 
-def test_numpy_reference_and_compiled_twin_agree(real):
-    fast = triangulate(real, method="sht")
-    ref = triangulate(real, method="sht", backend="numpy")
+@pytest.mark.parametrize(
+    "opts",
+    [{}, {"robust": False}, {"robust_kernel": "huber"}, {"normalization": "metric"}, {"robust_scale": 0.004}],
+    ids=["default", "no-robust", "huber", "metric", "fixed-scale"],
+)
+def test_numpy_reference_and_compiled_twin_agree(real, opts):
+    """The compiled linearisation (depth factor, IRLS weights, normal equations, yaw) and window
+    CG against the numpy reference, for every data-term option; a missed joint and a frame with
+    no data (bridged) on the way."""
+    from dataclasses import replace
+
+    kp = real.keypoints2d.copy()
+    kp[10, :, 3] = np.nan  # a joint missed in every view
+    kp[20] = np.nan  # a frame with no data
+    pred = replace(real, keypoints2d=kp)
+    fast = triangulate(pred, method="sht", **opts)
+    ref = triangulate(pred, method="sht", backend="numpy", **opts)
     assert fast.summary["backend"] == "numba" and ref.summary["backend"] == "numpy"
-    np.testing.assert_allclose(ref.poses, fast.poses, atol=1e-3)  # where each CG stops (tol 1e-3)
+    assert fast.summary["temporal"]["bridged_frames"] == ref.summary["temporal"]["bridged_frames"] == 1
+    np.testing.assert_allclose(ref.poses, fast.poses, atol=1e-6)  # float rounding only
 
 
 def test_threads_give_the_same_result_on_long_sequences(real):
