@@ -214,3 +214,37 @@ def test_cli_workers_without_dask_is_a_usage_error(files, tmp_path):
     assert r.exit_code == 2, r.output
     assert "--workers" in r.output and "local engine" in r.output
     assert not any(tmp_path.iterdir())
+
+
+def test_worker_killed_mid_run_same_file(files, tmp_path):
+    """A worker SIGKILLed in the middle of pass 2: the scheduler runs its tasks again on the other
+    worker (each task carries its generator state: pure, idempotent) and the file is the same."""
+    import os
+    import signal
+
+    d, p, rig, _ = files
+    big = tmp_path / "big.h5"
+    q = Poses(
+        np.concatenate([p.joints3d] * 2), p.skeleton, p.fps, np.concatenate([p.subject, np.char.add(p.subject, "b")]),
+        np.concatenate([p.action] * 2), np.concatenate([p.frame_index] * 2),
+    )  # fmt: skip
+    write_poses(big, q)  # 21,000 frames: 6 ranges
+    simulate_file(big, rig, tmp_path / "loc.h5", chunk_frames=SIM_CHUNK, seed=3)
+    with cluster(nworkers=2) as (sched, workers):
+        with get_engine("dask", scheduler=sched["address"], workers=2) as eng:
+            pids = eng.client.run(os.getpid)
+            victim = workers[1]["address"]
+            killed = []
+
+            def progress(done, total):
+                if not killed and done >= SIM_CHUNK:  # the first range written: the rest in flight
+                    os.kill(pids[victim], signal.SIGKILL)
+                    workers[1]["proc"]().join(10)
+                    killed.append(done)
+
+            s = simulate_file(big, rig, tmp_path / "dask.h5", chunk_frames=SIM_CHUNK, seed=3, engine=eng,
+                              progress=progress)  # fmt: skip
+            assert killed and killed[0] < len(q.joints3d)  # in the middle of the run
+            assert victim not in eng.client.scheduler_info()["workers"]
+            assert s["engine"]["workers"] == 1 and s["tasks"] == 6  # finished on the other worker
+    _same_file(tmp_path / "loc.h5", tmp_path / "dask.h5")
