@@ -225,3 +225,18 @@ def test_streamed_sht_interrupted_leaves_nothing(many_short, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         triangulate_file(many_short, tmp_path / "s.h5", cfg, chunk_frames=1024, progress=progress)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_streams_sht_and_prints_its_temporal_row(many_short, tmp_path):
+    from typer.testing import CliRunner
+
+    from ppp_toolkit.cli.main import app
+
+    runner = CliRunner()
+    for name, chunk in (("m", "0"), ("s", "400")):
+        r = runner.invoke(app, ["triangulate", str(many_short), "--method", "sht", "--out", str(tmp_path / f"{name}.h5"),
+                                "--chunk-frames", chunk], env={"COLUMNS": "240"})  # fmt: skip
+        assert r.exit_code == 0, r.output
+        assert "temporal term (sht)" in r.output and "20 sequence(s)" in r.output
+    meta, _ = _same(tmp_path / "m.h5", tmp_path / "s.h5")
+    assert meta["temporal"]["window"] == 2048
