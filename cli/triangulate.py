@@ -170,7 +170,14 @@ def triangulate(
         Optional[float],
         typer.Option(
             "--bone-weight",
-            help="sht: weight of the term holding each bone at the sequence's own length (dimensionless; 0 = off; default 0.3).",
+            help="sht: weight of the term holding each bone at the sequence's own length (dimensionless; 0 = off; default 0.2).",
+        ),
+    ] = None,
+    prior_weight: Annotated[
+        Optional[float],
+        typer.Option(
+            "--prior-weight",
+            help="sht: the anatomy prior's weight in the joint solve, a factor on λ (1 = per-frame HT's; default 0.2).",
         ),
     ] = None,
     lag: Annotated[
@@ -250,6 +257,7 @@ def triangulate(
             temporal_cutoff=temporal_cutoff,
             temporal_order=temporal_order,
             bone_weight=bone_weight,
+            prior_weight=prior_weight,
             temporal_lag=lag,
         )
         # --engine: the chunks of a streamed .h5 input, or the inputs of --out-dir, run as tasks there
@@ -319,6 +327,7 @@ FLAGS = {
     "temporal_cutoff": "--temporal-cutoff",
     "temporal_order": "--temporal-order",
     "bone_weight": "--bone-weight",
+    "prior_weight": "--prior-weight",
     "temporal_lag": "--lag",
     "up": "--up",
     "units": "--units",
@@ -502,6 +511,7 @@ def _summary(res, p, out):
         t.add_row(
             "temporal term (sht)",
             f"cut-off {tp['cutoff_hz']:g} Hz, order {tp['order']}, bone weight {tp['bone_weight']:g}, "
+            f"prior weight {tp.get('prior_weight', 1.0):g}, "
             f"{tp['rounds']} round(s); {tp['sequences']} sequence(s), {tp['windows']} window solve(s), "
             f"<= {tp['cg_steps_max']} CG steps, {tp['bridged_frames']} frame(s) bridged",
         )

@@ -27,6 +27,7 @@ TEMPORAL_FIELDS = (
     "temporal_cutoff",
     "temporal_order",
     "bone_weight",
+    "prior_weight",
     "temporal_rounds",
     "temporal_window",
     "temporal_overlap",
@@ -94,6 +95,8 @@ class TriangulationConfig:
         temporal_cutoff: the temporal term's equivalent cut-off in Hz (dimensionless weight
             that means the same at any frame rate and unit); temporal_order: 1 or 2 (the
             finite difference); bone_weight: β, dimensionless (0 = no bone term);
+            prior_weight: the anatomy prior's weight in the joint solve, a factor on λ (1 =
+            per-frame HT's; 0 = none: the per-frame start keeps the full prior);
         temporal_rounds: re-linearisations (IRLS weights, yaw, bone directions and lengths);
         temporal_window, temporal_overlap: frames per solve window and context on each side.
         temporal_lag: None = offline (whole sequences); N = online, causal fixed-lag: frame
@@ -126,6 +129,7 @@ class TriangulationConfig:
     temporal_cutoff: float | None = None
     temporal_order: int | None = None
     bone_weight: float | None = None
+    prior_weight: float | None = None
     temporal_rounds: int | None = None
     temporal_window: int | None = None
     temporal_overlap: int | None = None
@@ -249,6 +253,11 @@ class TriangulationConfig:
             if not (np.isfinite(b) and 0 <= b <= LAMBDA_MAX):
                 raise InputError(f"bone_weight: expected a value in [0, {LAMBDA_MAX:g}] (dimensionless), got {b:g}")
             set_("bone_weight", b)
+        if self.prior_weight is not None:
+            g = float(self.prior_weight)
+            if not (np.isfinite(g) and 0 <= g <= LAMBDA_MAX):
+                raise InputError(f"prior_weight: expected a factor on λ in [0, {LAMBDA_MAX:g}], got {g:g}")
+            set_("prior_weight", g)
         if self.temporal_rounds is not None:
             if not 1 <= int(self.temporal_rounds) <= 50:
                 raise InputError(f"temporal_rounds: expected 1 .. 50, got {self.temporal_rounds}")
@@ -268,6 +277,7 @@ class TriangulationConfig:
             "cutoff_hz": self.temporal_cutoff,
             "order": self.temporal_order,
             "bone_weight": self.bone_weight,
+            "prior_weight": self.prior_weight,
             "rounds": self.temporal_rounds,
             "window": self.temporal_window,
             "overlap": self.temporal_overlap,

@@ -71,11 +71,13 @@ from . import holistic as _ht
 from .robust import irls_weights
 
 #: defaults of the STHT-specific settings (the HT ones come from the config as for ``ht``);
-#: ``cutoff_hz``, ``order`` and ``bone_weight`` tuned on CMU subject 03 (reports/sht.md)
+#: ``cutoff_hz``, ``order``, ``bone_weight`` and ``prior_weight`` tuned on CMU subject 03 only
+#: (imported at 30 and at 120 fps; typical and hard noise; reports/sht.md)
 DEFAULTS = {
     "cutoff_hz": 4.0,
     "order": 2,
-    "bone_weight": 0.3,
+    "bone_weight": 0.2,
+    "prior_weight": 0.2,
     "rounds": 3,
     "window": 2048,
     "overlap": 96,
@@ -327,10 +329,10 @@ def _planes(kp, conf, st: _Setup):
     return x, y, valid & usable[None], c2, coef
 
 
-def _fixed_matrix(cm: dict, beta: float, CtC: np.ndarray) -> np.ndarray:
-    """The per-frame fixed matrix: the prior's ``P`` plus the bone term ``β kron(I3, CᵀC)``
-    (coordinate-major)."""
-    return cm["P"] + beta * np.kron(np.eye(3), CtC)
+def _fixed_matrix(cm: dict, beta: float, CtC: np.ndarray, g: float = 1.0) -> np.ndarray:
+    """The per-frame fixed matrix: the prior's ``P`` (× the prior weight ``g``) plus the bone
+    term ``β kron(I3, CᵀC)`` (coordinate-major)."""
+    return g * cm["P"] + beta * np.kron(np.eye(3), CtC)
 
 
 def _curvature(planes, st: _Setup) -> np.ndarray:
@@ -407,7 +409,7 @@ def refine(
     scale: float,
     kernel: str,
     lag: int | None = None,
-    prior_weight: float = 1.0,
+    prior_weight: float = DEFAULTS["prior_weight"],
 ):
     """STHT from the per-frame HT poses.
 
@@ -440,10 +442,7 @@ def refine(
     C = sk.C(1)  # bones x joints: +1 child, -1 parent (the hop-1 KCS matrix)
     CtC = C.T @ C
     cm = model._cm()
-    g = float(prior_weight)
-    st.prior_scale = g
-    if g != 1.0:
-        cm = dict(cm, P=g * cm["P"])
+    st.prior_scale = float(prior_weight)  # the prior's weight in the joint solves (× λ)
     Y = Y0  # solved in place (the pipeline hands a fresh array): no second copy of the poses
     bridged = np.zeros(F, bool)
     has = np.isfinite(Y0).all(-1).any(-1)  # frames the per-frame solve could place
@@ -539,7 +538,7 @@ def _offline(seg, kp, conf, st, f0, pool, *, kap, bone_weight, C, CtC, cm, order
     dbar = _median_curvature(_curvature(sp, st))
     mu = kap * dbar
     beta = float(bone_weight) * dbar
-    Pp = _fixed_matrix(cm, beta, CtC)
+    Pp = _fixed_matrix(cm, beta, CtC, st.prior_scale)
     core = window - 2 * overlap
     spans = []
     for c0 in range(0, n, core):
@@ -587,7 +586,7 @@ def _online(seg, kp, conf, st, f0, lag, past, kap, bone_weight, C, CtC, cm, orde
         Yw = cur[w0:w1]
         dbar = _median_curvature(tr[:, w0:w1])
         beta = float(bone_weight) * dbar
-        Pp = _fixed_matrix(cm, beta, CtC)
+        Pp = _fixed_matrix(cm, beta, CtC, st.prior_scale)
         L = np.nanmedian(bone_lengths(Yw, sk), axis=0)
         cs, sn = _smooth_yaw(*_ht.yaw_rotations(Yw, sk)[:2], fps=fps, cutoff_hz=cutoff_hz)
         Zw, steps = _solve_span(Yw, _slice_planes(planes, J, slice(w0, w1)), st, f0 + w0, L, C, Pp, kap * dbar, beta,

@@ -253,7 +253,12 @@ def test_config_ranges_and_other_methods():
         TriangulationConfig(method="sht", temporal_cutoff=-1)
     with pytest.raises(InputError, match="overlap < window/2"):
         TriangulationConfig(method="sht", temporal_window=32, temporal_overlap=16).temporal()
+    with pytest.raises(InputError, match="prior_weight: method 'at' has no temporal term"):
+        TriangulationConfig(method="at", prior_weight=0.5)
+    with pytest.raises(InputError, match=r"prior_weight: expected a factor on λ in \[0, "):
+        TriangulationConfig(method="sht", prior_weight=-0.1)
     assert TriangulationConfig(method="sht").temporal()["order"] == st.DEFAULTS["order"]
+    assert TriangulationConfig(method="sht", prior_weight=1).temporal()["prior_weight"] == 1.0
 
 
 def test_cli_sht(real, tmp_path):
@@ -319,3 +324,49 @@ def test_cli_online(real, tmp_path):
     assert read_poses(out).meta["temporal"]["lag"] == 2
     r = CliRunner().invoke(app, ["triangulate", str(src), "--lag", "2", "--out", str(tmp_path / "x.npz")])
     assert r.exit_code == 2 and "--lag: method 'ht' has no temporal term" in r.output
+
+
+# ----------------------------------------------------------------------------- limits of the model
+@pytest.fixture(scope="module")
+def glide(data):
+    """One real pose (CMU 35, frame 0) gliding at a constant 1.2 m/s for 60 frames at 30 fps,
+    seen without any detector error (the ``clean`` preset) by the Human3.6M S9 rig."""
+    from ppp_toolkit.io.calibration import read_h36m_json
+    from ppp_toolkit.io.mocap import import_mocap
+    from ppp_toolkit.simulate import simulate_predictions
+
+    poses = import_mocap([data / "cmu-asfamc" / "35"], fps=30.0)
+    n = 60
+    v = np.array([1200.0, -400.0, 0.0]) / 30.0  # mm per frame
+    X = poses.joints3d[0][None] + np.arange(n)[:, None, None] * v
+    glide = replace(poses, joints3d=X, subject=None, action=None, frame_index=None, extra={})
+    rig = read_h36m_json(data / "cameras" / "h36m-camera-parameters.json", "S9")
+    return simulate_predictions(glide, rig, "clean", seed=0)
+
+
+def test_constant_velocity_passes_unchanged_with_k2_not_k1(glide):
+    """The second difference of a constant-velocity trajectory is 0: with k = 2 (and no prior or
+    bone pull) the joint solve gives the exact (noise-free) poses back; k = 1 holds velocity
+    against the data and bends it."""
+    kw = dict(method="sht", prior_weight=0.0, bone_weight=0.0, robust=False)
+    gt = glide.joints3d_gt
+    k2 = triangulate(glide, temporal_order=2, **kw)
+    np.testing.assert_allclose(k2.poses, gt, atol=1e-6)
+    k1 = triangulate(glide, temporal_order=1, **kw)
+    assert _mpjpe(k1.poses, gt) > 1.0
+
+
+def test_without_temporal_bone_and_prior_terms_it_is_the_per_frame_dlt(glide, monkeypatch):
+    """μ = β = 0 and no prior: the joint system falls apart into the per-frame, per-joint
+    weighted DLT, i.e. AT with the same rows (no robust re-weighting, metric rows), to 1e-6 mm
+    (the window CG solved to 1e-10)."""
+    noisy = replace(
+        glide, keypoints2d=glide.keypoints2d + np.random.default_rng(2).normal(0, 2.0, glide.keypoints2d.shape)
+    )
+    monkeypatch.setattr(st, "kappa", lambda *a: 0.0)
+    monkeypatch.setitem(st.DEFAULTS, "tol", 1e-10)
+    kw = dict(robust=False, normalization="metric")
+    r = triangulate(noisy, method="sht", prior_weight=0.0, bone_weight=0.0, **kw)
+    at = triangulate(noisy, method="at", **kw)
+    np.testing.assert_allclose(r.poses, at.poses, atol=1e-6)
+    assert _mpjpe(r.poses, glide.joints3d_gt) > 1.0  # the noise is there (not a trivial agreement)
