@@ -44,7 +44,13 @@ SMOOTH_HZ = (2.0, 3.0, 4.0)
 SEG_FRAMES = 100  # bench_peers' optim_frames
 #: (key, label, extra triangulate kwargs) of the STHT rows
 STHT_ROWS = (
-    ("sht_default", "STHT default (cut-off 4 Hz, order 2, bone weight 0.3)", {}),
+    ("sht_default", "STHT default (cut-off 4 Hz, order 2, bone weight 0.2, prior weight 0.2)", {}),
+    (
+        "sht_prior1",
+        "STHT prior_weight=1, bone_weight=0.3 (the previous defaults)",
+        {"prior_weight": 1.0, "bone_weight": 0.3},
+    ),
+    ("sht_prior0", "STHT prior_weight=0 (no prior in the joint solve)", {"prior_weight": 0.0}),
     ("sht_order1", "STHT temporal_order=1", {"temporal_order": 1}),
     ("sht_bw0", "STHT bone_weight=0", {"bone_weight": 0.0}),
 )

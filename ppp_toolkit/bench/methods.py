@@ -66,6 +66,8 @@ def baseline_methods() -> list[Method]:
 LT, AT, AT_ROB = (m for m in baseline_methods() if m.key in ("lt", "at", "at_rob"))
 HT_DEFAULT = Method("ht_default", "HT default (prior's hops, λ, D; robust)", dict(method="ht"))
 ANI_TRI = Method("ani_tri", "aniposelib triangulate (DLT)", {}, peer="anipose_tri")
+#: spatio-temporal HT with its defaults (one robust solve per sequence; limb lengths + time)
+SHT_DEFAULT = Method("sht_default", "STHT default (spatio-temporal HT, whole sequence)", dict(method="sht"))
 
 
 def run_method(m: Method, pred, prior=None, ctx_cache: dict | None = None) -> tuple[np.ndarray, float]:
@@ -80,7 +82,7 @@ def run_method(m: Method, pred, prior=None, ctx_cache: dict | None = None) -> tu
     from ..triangulation.kernels import warm_up
 
     kw = dict(m.kwargs)
-    if kw.get("method") == "ht":
+    if kw.get("method") in ("ht", "sht"):
         kw["prior"] = prior
     if kw.get("backend", "numba") == "numba":
         warm_up()  # the first call of a process would otherwise time the kernels' loading (~0.5 s)

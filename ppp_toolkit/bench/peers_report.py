@@ -22,6 +22,7 @@ import numpy as np
 from . import methods as M
 from . import peers
 from .common import REF_CONVENTION, Context, fmt_ci, header_md, md_table, t_interval, write_report
+from .methods import run_method
 from .runner import runner
 
 SETS = ("s03", "b131")
@@ -105,7 +106,7 @@ def run_peers(ctx: Context):
     noises = [n for n in ("typical", "hard") if n in cfg.noises] or list(cfg.noises)
     # ---- 2. every frame
     run = runner(ctx)
-    methods = [M.LT, M.AT, M.AT_ROB, M.default_ht(ctx.prior)] + ([M.ANI_TRI] if ok else [])
+    methods = [M.LT, M.AT, M.AT_ROB, M.default_ht(ctx.prior), M.SHT_DEFAULT] + ([M.ANI_TRI] if ok else [])
     full = {}
 
     def poses(noise, s, seed, m):
@@ -171,7 +172,7 @@ def run_peers(ctx: Context):
             pred0 = ctx.preds(s, "S9", noise, cfg.seeds[0])
             segs = segments(pred0, cfg.optim_frames, cfg.seeds)
             per = {m.key: [] for m in methods}
-            per["optim_on"], per["optim_off"] = [], []
+            per["optim_on"], per["optim_off"], per["sht_seg"] = [], [], []
             for key, _, _ in smooth_methods.values():
                 per[key] = []
             for i, seed in enumerate(cfg.seeds):
@@ -182,6 +183,12 @@ def run_peers(ctx: Context):
                     per[m.key].append(ctx.score(poses(noise, s, seed, m)[idx], ps))
                 for name, (key, _, hz) in smooth_methods.items():  # smoothed on the segment alone, like optim_points
                     per[key].append(ctx.score(smooth_of(poses(noise, s, seed, bases[name])[idx], ps, hz)[0], ps))
+                # STHT on the segment alone (it sees only those frames, as optim_points does)
+                t_seg = time.perf_counter()
+                Yseg = run_method(M.SHT_DEFAULT, ps, ctx.prior)[0]
+                rec = ctx.score(Yseg, ps)
+                rec["fps"] = len(idx) / (time.perf_counter() - t_seg)
+                per["sht_seg"].append(rec)
                 init = poses(noise, s, seed, M.ANI_TRI)[idx]
                 for smooth, key in ((True, "optim_on"), (False, "optim_off")):
                     ctx.progress(
@@ -198,6 +205,7 @@ def run_peers(ctx: Context):
             for key, lab, _ in smooth_methods.values():
                 rows[key] = _agg(per[key], None, lab, key)
                 rows[key]["fps"] = full[noise][s][key]["fps"]
+            rows["sht_seg"] = _agg(per["sht_seg"], None, "STHT default on the segment alone", "sht_seg")
             rows["optim_on"] = _agg(
                 per["optim_on"],
                 None,

@@ -62,7 +62,7 @@ SELF_CALIBRATION_LISTED = 200
 FAR_OUTSIDE_IMAGE_SIZES = 10.0
 FAR_PIXELS_UNKNOWN_SIZE = 1e6
 #: the temporal stage's settings recorded in ``params["temporal"]``, and its statistics added over tasks
-TEMPORAL_PARAMS = ("cutoff_hz", "order", "bone_weight", "rounds", "window", "overlap", "tol", "lag")
+TEMPORAL_PARAMS = ("cutoff_hz", "order", "bone_weight", "prior_weight", "rounds", "window", "overlap", "tol", "lag")
 TEMPORAL_COUNTS = ("sequences", "windows", "cg_steps_max", "cg_steps_total", "cg_unconverged", "bridged_frames")
 #: frames per block of :func:`reprojection_errors` (its sums are added a block at a time)
 REPROJECTION_ERRORS_BLOCK = 8192
