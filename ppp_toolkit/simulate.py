@@ -333,6 +333,33 @@ def _draws(rng, F: int, V: int, J: int, n_limbs: int) -> tuple:
     return z_noise, u_body, u_limb, limb_choice, u_out, out_angle, out_len, u_conf_err, u_miss, z_conf
 
 
+def _advance_words(bg, n: int) -> None:
+    """Move a PCG64 bit generator ``bg`` past ``n`` 64-bit words, keeping its buffered 32-bit half
+    (``advance`` clears it; the draws of :func:`_draws` between never touch it)."""
+    st = bg.state
+    bg.advance(int(n))
+    s2 = bg.state
+    s2["has_uint32"], s2["uinteger"] = st["has_uint32"], st["uinteger"]
+    bg.state = s2
+
+
+def _skip_draws(rng, F: int, V: int, J: int, n_limbs: int, bufs: dict) -> None:
+    """``rng`` moved exactly as :func:`_draws` moves it, cheaper (~2.7x): the uniform doubles take
+    one 64-bit word each (numpy's ``next_double``), so they are skipped with ``advance``; the
+    normals (ziggurat, a variable number of words) and the bounded integers (32-bit halves,
+    rejections) are drawn into reused buffers.  PCG64 only (``default_rng``); tested against
+    :func:`_draws`.  ``bufs``: scratch arrays kept between calls."""
+    bg = rng.bit_generator
+    for key, shape in (("z_noise", (F, V, J, 2)), ("z_conf", (F, V, J))):
+        if key not in bufs or bufs[key].shape != shape:
+            bufs[key] = np.empty(shape)
+    rng.standard_normal(out=bufs["z_noise"])  # z_noise
+    _advance_words(bg, 2 * F * V)  # u_body, u_limb
+    rng.integers(0, max(n_limbs, 1), size=(F, V))  # limb_choice
+    _advance_words(bg, 5 * F * V * J)  # u_out, out_angle, out_len, u_conf_err, u_miss
+    rng.standard_normal(out=bufs["z_conf"])  # z_conf
+
+
 def _corrupt(uv_gt, rig_mm: Rig, noise: NoiseModel, sigmas, scale, limbs, rng):
     """The detector-error model on clean pixels ``(F, V, J, 2)`` -> (uv, conf, flags)."""
     F, V, J, _ = uv_gt.shape
@@ -652,10 +679,10 @@ class StreamedSimulation:
     into :meth:`placement_part` (pure, per range, on a worker) and :meth:`add_placement_part`
     (in frame order, here).  Pass 2 needs each range's generator state: which uint64 words a
     block consumes depends only on the seed and the block's shape ``(SIM_CHUNK, V, J)``, never
-    on the poses, so :meth:`skip` replays a range's draws (:func:`_draws`, the same calls,
-    results discarded) to find the next range's state (:meth:`rng_state`), and
-    ``frames(..., rng_state=state)`` simulates a range on its own, anywhere.  The replay costs
-    the draws alone (~10 % of a range's work) and is serial: the floor of a distributed run.
+    on the poses, so :meth:`skip` replays a range's draws (:func:`_skip_draws`: the draws of
+    :func:`_draws`, the uniform ones skipped by ``advance``, the rest made and discarded) to find the next range's state
+    (:meth:`rng_state`), and ``frames(..., rng_state=state)`` simulates a range on its own,
+    anywhere.  The replay costs ~7 % of a range's work and is serial: the floor of a distributed run.
     """
 
     def __init__(self, skeleton, rig: Rig, noise="typical", seed: int = 0, views=None, center: bool = True,
@@ -747,11 +774,18 @@ class StreamedSimulation:
         return self.rng.bit_generator.state
 
     def skip(self, n_frames: int) -> None:
-        """Move the generator past ``n_frames`` frames of pass 2 without simulating them (the
-        draws of their :data:`SIM_CHUNK` blocks, made and discarded), as :meth:`frames` would."""
+        """Move the generator past ``n_frames`` frames of pass 2 without simulating them, exactly as
+        :meth:`frames` would: the draws of their :data:`SIM_CHUNK` blocks (:func:`_skip_draws`:
+        the uniform ones skipped by ``advance``, the rest drawn and discarded)."""
         V, J = len(self.sel), self.sk.n_joints
+        fast = type(self.rng.bit_generator).__name__ == "PCG64"
+        bufs: dict = {}
         for f0 in range(0, int(n_frames), SIM_CHUNK):
-            _draws(self.rng, min(SIM_CHUNK, int(n_frames) - f0), V, J, len(self.limbs))
+            n = min(SIM_CHUNK, int(n_frames) - f0)
+            if fast:
+                _skip_draws(self.rng, n, V, J, len(self.limbs), bufs)
+            else:  # pragma: no cover (default_rng is PCG64)
+                _draws(self.rng, n, V, J, len(self.limbs))
 
     def placement(self) -> dict:
         """The placement record (after pass 1), as :func:`place_poses` gives it."""

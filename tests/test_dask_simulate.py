@@ -84,6 +84,23 @@ def test_skip_moves_the_generator_as_the_simulation_does(files):
     assert b.rng_state() == state  # frames(rng_state=...) leaves the run's generator alone
 
 
+@pytest.mark.parametrize("V, n_limbs", [(4, 2), (3, 2), (5, 1), (2, 0)])
+@pytest.mark.parametrize("n", [1, 123, SIM_CHUNK + 7])
+def test_skip_draws_moves_pcg64_as_the_draws(V, n_limbs, n):
+    """The cheap replay (uniform doubles skipped with advance) == the draws themselves, also with
+    a 32-bit half buffered from the bounded integers (odd counts) and across several blocks."""
+    from ppp_toolkit.simulate import _draws, _skip_draws
+
+    J = 17
+    a, b = np.random.default_rng(11), np.random.default_rng(11)
+    bufs: dict = {}
+    for f in (n, 5, n):  # blocks of different sizes one after the other
+        _draws(a, f, V, J, n_limbs)
+        _skip_draws(b, f, V, J, n_limbs, bufs)
+        assert a.bit_generator.state == b.bit_generator.state
+    assert np.array_equal(a.random(9), b.random(9)) and np.array_equal(a.integers(0, 3, 9), b.integers(0, 3, 9))
+
+
 def test_local_engine_same_as_in_memory(files, tmp_path):
     d, p, rig, _ = files
     pred = simulate_predictions(p, rig, "typical", seed=2)
