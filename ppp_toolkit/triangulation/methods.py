@@ -103,7 +103,9 @@ REGISTRY: dict[str, Method] = {
             needs_prior=True,
             supports_robust=True,
             robust_default=True,
-            irls=(1, 4),
+            # the per-frame start needs fewer HT re-weightings: the temporal rounds re-weight again
+            # (1, 2) vs HT's (1, 4): MPJPE within 0.04 mm on CMU 03 at 30 and 120 fps (reports/sht.md)
+            irls=(1, 2),
         ),
     )
 }
