@@ -78,6 +78,7 @@ def main(argv=None) -> None:
     seeds = [int(x) for x in a.seeds.split(",")]
     t0 = time.perf_counter()
     load0 = os.getloadavg()
+    rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
     ctxs = {fps: _ctx(a.data, fps) for fps in RATES}
     ref = run(ctxs, PREVIOUS, seeds)
     rows = []
@@ -97,7 +98,6 @@ def main(argv=None) -> None:
         cur = dict(pick["setting"])
         rows += sweep
     best = next(r for r in reversed(rows) if r.get("picked"))
-    rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
     P = {
         "command": "python scripts/tune_sht.py " + " ".join(argv or sys.argv[1:]),
         "git": rev.strip(),
