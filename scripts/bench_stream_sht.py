@@ -34,16 +34,18 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("PPP_DATA", ROOT.parent / "shared" / "data"))
-PPP = str(Path(sys.executable).with_name("ppp"))
+PPP = [str(Path(sys.executable).with_name("ppp"))]
+#: with --snapshot: every command runs on a copy of the committed tree (git HEAD), not on the working tree
+SNAP: dict = {}
 RIG = DATA / "cameras" / "h36m-camera-parameters.json"
 
 
 def run(argv, env_extra=None) -> dict:
     """Run a command under /usr/bin/time -v: wall seconds, peak RSS (MiB), load before it."""
-    env = {**os.environ, **(env_extra or {})}
+    env = {**os.environ, **(env_extra or {}), **SNAP.get("env", {})}
     load = os.getloadavg()
     t0 = time.perf_counter()
-    p = subprocess.run(["/usr/bin/time", "-v", *argv], capture_output=True, text=True, env=env)
+    p = subprocess.run(["/usr/bin/time", "-v", *argv], capture_output=True, text=True, env=env, cwd=SNAP.get("cwd"))
     wall = time.perf_counter() - t0
     m = re.search(r"Maximum resident set size \(kbytes\): (\d+)", p.stderr)
     if p.returncode != 0:
@@ -88,27 +90,29 @@ def tile(out: Path, n: int, one_sequence: bool) -> None:
         w.put("provenance", provenance(inputs=[src], params={"tiled": n}))
 
 
-def same_h5(a: Path, b: Path) -> bool:
-    """Every dataset equal (dtype, bits, NaN where NaN; a slab at a time), the meta equal but for the timings."""
+def differences(a: Path, b: Path) -> list:
+    """The keys that differ (dtype, bits, NaN where NaN; a slab at a time; the meta but for the
+    timings, by its keys): [] when the files are the same."""
     import h5py
 
+    out = []
     with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
-        if set(fa) != set(fb):
-            return False
-        for k in fa:
+        out += sorted(set(fa) ^ set(fb))
+        for k in sorted(set(fa) & set(fb)):
             if k in ("meta", "provenance"):
                 continue
             da, db = fa[k], fb[k]
             if da.shape != db.shape or da.dtype != db.dtype:
-                return False
-            if not da.shape:
+                out.append(k)
+            elif not da.shape:
                 if da[()] != db[()]:
-                    return False
-                continue
-            for s in range(0, da.shape[0], 131072):
-                x, y = da[s : s + 131072], db[s : s + 131072]
-                if not np.array_equal(x, y, equal_nan=x.dtype.kind == "f"):
-                    return False
+                    out.append(k)
+            else:
+                for s in range(0, da.shape[0], 131072):
+                    x, y = da[s : s + 131072], db[s : s + 131072]
+                    if not np.array_equal(x, y, equal_nan=x.dtype.kind == "f"):
+                        out.append(f"{k} (from frame {s})")
+                        break
     from ppp_toolkit.io.store import read_arrays
 
     ma, mb = (json.loads(str(read_arrays(x, keys=["meta"])["meta"])) for x in (a, b))
@@ -116,7 +120,16 @@ def same_h5(a: Path, b: Path) -> bool:
         for k in ("seconds", "fps"):
             m["summary"].pop(k, None)
         (m["summary"].get("temporal") or {}).pop("seconds", None)
-    return ma == mb
+    for k in sorted(set(ma) | set(mb)):
+        x, y = ma.get(k), mb.get(k)
+        if x != y:
+            sub = (
+                sorted(kk for kk in set(x) | set(y) if x.get(kk) != y.get(kk))
+                if isinstance(x, dict) and isinstance(y, dict)
+                else []
+            )
+            out.append(f"meta.{k}" + (f" ({', '.join(sub)})" if sub else ""))
+    return out
 
 
 def temporal_summary(path: Path) -> dict:
@@ -127,14 +140,34 @@ def temporal_summary(path: Path) -> dict:
     return {k: t.get(k) for k in ("sequences", "windows", "cg_steps_max", "bridged_frames", "seconds")}
 
 
+def snapshot(work: Path) -> str:
+    """The committed tree (``git archive HEAD``: ppp_toolkit/ and cli/ as ppp_toolkit/cli) under
+    ``work/snap``; the commands then run ``python -m ppp_toolkit.cli.main`` from ``work`` with it
+    first on the path, so that edits made in the working tree meanwhile do not change the run."""
+    global PPP
+    snap = work / "snap"
+    shutil.rmtree(snap, ignore_errors=True)
+    snap.mkdir(parents=True)
+    tar = subprocess.run(["git", "archive", "HEAD", "ppp_toolkit", "cli"], capture_output=True, cwd=ROOT, check=True)
+    subprocess.run(["tar", "-x", "-C", str(snap)], input=tar.stdout, check=True)
+    shutil.copytree(snap / "cli", snap / "ppp_toolkit" / "cli")
+    SNAP.update(env={"PYTHONPATH": str(snap)}, cwd=str(work))
+    PPP = [sys.executable, "-m", "ppp_toolkit.cli.main"]
+    chk = subprocess.run([sys.executable, "-c", "import ppp_toolkit.triangulation.pipeline as p; print(p.__file__)"],
+                         capture_output=True, text=True, env={**os.environ, **SNAP["env"]}, cwd=work, check=True)  # fmt: skip
+    assert chk.stdout.strip().startswith(str(snap)), chk.stdout
+    rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
+    return rev.strip() + " (committed tree, snapshot)"
+
+
 def warm(work: Path) -> None:
     """Compile (and cache) the kernels on a small file first: no row pays numba's first compilation."""
     poses, preds = work / "warm_poses.h5", work / "warm_p.h5"
     tile(poses, 3000, False)
-    run([PPP, "simulate", str(poses), "--rig", str(RIG), "--subject", "S9", "--seed", "0", "--out", str(preds)])
+    run([*PPP, "simulate", str(poses), "--rig", str(RIG), "--subject", "S9", "--seed", "0", "--out", str(preds)])
     for method in ("sht", "ht"):
         for chunk in ("0", "1000"):
-            run([PPP, "triangulate", str(preds), "--method", method, "--out", str(work / "warm.h5")],
+            run([*PPP, "triangulate", str(preds), "--method", method, "--out", str(work / "warm.h5")],
                 {"PPP_CHUNK_FRAMES": chunk})  # fmt: skip
     for f in (poses, preds, work / "warm.h5"):
         f.unlink()
@@ -144,28 +177,100 @@ def case(work: Path, n: int, one_sequence: bool, compare: bool, ht: bool) -> dic
     tag = f"{'long' if one_sequence else 'tiled'}{n}"
     poses, preds = work / f"{tag}_poses.h5", work / f"{tag}_p.h5"
     tile(poses, n, one_sequence)
-    sim = run([PPP, "simulate", str(poses), "--rig", str(RIG), "--subject", "S9", "--seed", "0", "--out", str(preds)])
+    sim = run([*PPP, "simulate", str(poses), "--rig", str(RIG), "--subject", "S9", "--seed", "0", "--out", str(preds)])
     poses.unlink()
     row: dict = {"frames": n, "sequences": 1 if one_sequence else -(-n // 994), "simulate": sim}
     out_s, out_m, out_h = work / f"{tag}_s.h5", work / f"{tag}_m.h5", work / f"{tag}_h.h5"
-    row["sht_streamed"] = run([PPP, "triangulate", str(preds), "--method", "sht", "--out", str(out_s)])
+    row["sht_streamed"] = run([*PPP, "triangulate", str(preds), "--method", "sht", "--out", str(out_s)])
     row["sht_streamed"]["temporal"] = temporal_summary(out_s)
     if ht:
-        row["ht_streamed"] = run([PPP, "triangulate", str(preds), "--method", "ht", "--out", str(out_h)])
+        row["ht_streamed"] = run([*PPP, "triangulate", str(preds), "--method", "ht", "--out", str(out_h)])
         out_h.unlink()
     if compare:
         row["sht_in_memory"] = run(
             [PPP, "triangulate", str(preds), "--method", "sht", "--out", str(out_m)], {"PPP_CHUNK_FRAMES": "0"}
         )
-        row["identical"] = same_h5(out_s, out_m)
-        out_m.unlink()
-    out_s.unlink()
-    preds.unlink()
+        row["differences"] = differences(out_s, out_m)
+        row["identical"] = not row["differences"]
+        if row["identical"]:
+            out_m.unlink()
+    if row.get("identical", True):
+        out_s.unlink()
+        preds.unlink()
     for k in ("sht_streamed", "ht_streamed", "sht_in_memory"):
         if k in row:
             row[k]["frames_per_s"] = round(n / row[k]["wall_s"])
     print(json.dumps(row), flush=True)
     return row
+
+
+def _drop_far_loop(kp, conf, rig):
+    """``pipeline._drop_far_outside`` before the one-pass version (a loop over cameras): the reference timed."""
+    from ppp_toolkit.triangulation.pipeline import FAR_OUTSIDE_IMAGE_SIZES, FAR_PIXELS_UNKNOWN_SIZE
+
+    far = None
+    with np.errstate(invalid="ignore"):
+        for v, cam in enumerate(rig.cameras):
+            u, w = kp[:, v, :, 0], kp[:, v, :, 1]
+            W, H = cam.image_size
+            if np.isfinite(W) and np.isfinite(H):
+                m = FAR_OUTSIDE_IMAGE_SIZES
+                bad = (u < -m * W) | (u > (m + 1) * W) | (w < -m * H) | (w > (m + 1) * H)
+            else:
+                bad = (np.abs(u) > FAR_PIXELS_UNKNOWN_SIZE) | (np.abs(w) > FAR_PIXELS_UNKNOWN_SIZE)
+            if bad.any():
+                if far is None:
+                    far = np.zeros(kp.shape[:3], bool)
+                far[:, v] = bad
+    if far is None:
+        return kp, conf, 0
+    kp = kp.copy()
+    kp[far] = np.nan
+    return kp, np.where(far, 0.0, conf), int(far.sum())
+
+
+def _norm_sum(P, G):
+    """``stream_chunk``'s error to the ground truth before (``np.linalg.norm``)."""
+    d = np.linalg.norm(P - G, axis=-1)
+    ok = np.isfinite(d)
+    return float(d[ok].sum()), float(ok.sum())
+
+
+def steps(frames: int = 200_000, repeats: int = 7) -> dict:
+    """Two steps of ``pipeline.stream_chunk`` on ``frames`` frames (H36M S9, 4 views, 17 joints),
+    before and after, alternating, the median of ``repeats``; the outputs compared bit for bit."""
+    from ppp_toolkit.io.calibration import read_rig
+    from ppp_toolkit.triangulation.pipeline import _drop_far_outside, _gt_error_sum
+
+    rig = read_rig(RIG, "S9")
+    rng = np.random.default_rng(0)
+    kp = rng.uniform(0, 1000, (frames, len(rig.cameras), 17, 2))
+    kp[rng.random(kp.shape[:3]) < 0.05] = np.nan
+    conf = rng.random(kp.shape[:3])
+    far = kp.copy()
+    far[rng.random(kp.shape[:3]) < 1e-4, 0] = 1e7
+    P = rng.normal(0, 1000, (frames, 17, 3))
+    G = P + rng.normal(0, 30, P.shape)
+    P[rng.random((frames, 17)) < 0.03] = np.nan
+    out: dict = {"frames": frames, "repeats": repeats, "load_before": [round(x, 2) for x in os.getloadavg()]}
+    for name, old, new, args in (
+        ("drop_far_outside, none far", _drop_far_loop, _drop_far_outside, (kp, conf, rig)),
+        ("drop_far_outside, 0.01 % far", _drop_far_loop, _drop_far_outside, (far, conf, rig)),
+        ("error to joints3d_gt (3 chunks' norms)", _norm_sum, _gt_error_sum, (P, G)),
+    ):
+        ta, tb = [], []
+        for _ in range(repeats):
+            for f, t in ((old, ta), (new, tb)):
+                t0 = time.perf_counter()
+                r = f(*args)
+                t.append(time.perf_counter() - t0)
+            a, b = old(*args), new(*args)
+        same = all(np.array_equal(x, y, equal_nan=True) for x, y in zip(a, b))
+        out[name] = {"before_s": round(float(np.median(ta)), 4), "after_s": round(float(np.median(tb)), 4),
+                     "identical": bool(same)}  # fmt: skip
+        del r
+    out["load_after"] = [round(x, 2) for x in os.getloadavg()]
+    return out
 
 
 def main():
@@ -175,15 +280,25 @@ def main():
     ap.add_argument("--compare-at", default="100000,1000000", help="sizes also run in memory and compared")
     ap.add_argument("--work", default="/tmp/ppp_bench_stream_sht")
     ap.add_argument("--out", default=str(ROOT / "reports"))
+    ap.add_argument("--steps-only", action="store_true", help="only the stream_chunk steps, added to the json")
+    ap.add_argument("--snapshot", action=argparse.BooleanOptionalAction, default=True,
+                    help="run the committed tree (git HEAD), not the working tree (default)")  # fmt: skip
     args = ap.parse_args()
+    out = Path(args.out)
+    if args.steps_only:
+        info = json.loads((out / "stream_sht.json").read_text())
+        info["steps"] = steps()
+        info["steps"]["command"] = "python scripts/bench_stream_sht.py " + " ".join(sys.argv[1:])
+        info["steps"]["git"] = _rev()
+        (out / "stream_sht.json").write_text(json.dumps(info, indent=1) + "\n")
+        (out / "stream_sht.md").write_text(markdown(info))
+        return
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     cmp = {int(s) for s in args.compare_at.split(",") if s.strip()}
-    rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
-    dirty = subprocess.run(["git", "status", "--porcelain", "--", "ppp_toolkit"], capture_output=True, text=True,
-                           cwd=ROOT).stdout.strip() != ""  # fmt: skip
     t0 = time.time()
     rows = []
+    rev = snapshot(work) if args.snapshot else _rev()
     try:
         warm(work)
         for n in [int(s) for s in args.sizes.split(",") if s.strip()]:
@@ -191,20 +306,29 @@ def main():
         for n in [int(s) for s in args.long.split(",") if s.strip()]:
             rows.append(case(work, n, True, True, False))
     finally:
-        shutil.rmtree(work, ignore_errors=True)
+        if all(r.get("identical", True) for r in rows):
+            shutil.rmtree(work, ignore_errors=True)
+        else:
+            print(f"differences: files kept in {work}", flush=True)
     cmd = "python scripts/bench_stream_sht.py " + " ".join(sys.argv[1:])
     info = {
         "command": cmd.strip(),
-        "git": rev.strip() + (" (ppp_toolkit/ with uncommitted changes by others)" if dirty else ""),
+        "git": rev,
         "machine": f"{platform.node()}, {os.cpu_count()} cores, {platform.python_version()}",
         "started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(t0)),
         "minutes": round((time.time() - t0) / 60, 1),
         "chunk_frames": 65536,
         "rows": rows,
     }
-    out = Path(args.out)
     (out / "stream_sht.json").write_text(json.dumps(info, indent=1) + "\n")
     (out / "stream_sht.md").write_text(markdown(info))
+
+
+def _rev() -> str:
+    rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
+    dirty = subprocess.run(["git", "status", "--porcelain", "--", "ppp_toolkit"], capture_output=True, text=True,
+                           cwd=ROOT).stdout.strip() != ""  # fmt: skip
+    return rev.strip() + (" (ppp_toolkit/ with uncommitted changes by others)" if dirty else "")
 
 
 def markdown(info) -> str:
@@ -236,7 +360,7 @@ def markdown(info) -> str:
     for r in info["rows"]:
         s, m, h = r["sht_streamed"], r.get("sht_in_memory"), r.get("ht_streamed")
         kind = "one sequence" if r["sequences"] == 1 else "131 tiled"
-        same = "-" if m is None else ("yes" if r.get("identical") else "NO")
+        same = "-" if m is None else ("yes" if r.get("identical") else "NO: " + ", ".join(r.get("differences", [])))
         L.append(
             f"| {kind} | {r['frames']:,} | {r['sequences']:,} | {f(s, 'wall_s', '{:.1f}')} | {f(s, 'frames_per_s')} | "
             f"{f(s, 'peak_rss_mib')} | {f(m, 'wall_s', '{:.1f}')} | {f(m, 'peak_rss_mib')} | {same} | "
@@ -253,6 +377,24 @@ def markdown(info) -> str:
         + ".",
         "",
     ]
+    st = info.get("steps")
+    if st:
+        L += [
+            "## Two steps of `pipeline.stream_chunk` (every streamed triangulation)",
+            "",
+            f"Command: `{st['command']}` (git {st['git']}); {st['frames']:,} frames x 4 views x 17 joints (H36M S9 "
+            f"image sizes), random points (5 % NaN), before / after in the same process, alternating, median of "
+            f"{st['repeats']}; load {st['load_before'][0]} -> {st['load_after'][0]}.  Before = the loop over cameras "
+            "and `np.linalg.norm` (copied into the script), after = `pipeline._drop_far_outside` (one vectorised "
+            "pass) and `pipeline._gt_error_sum` (`(x²+y²)+z²`, the same bits).",
+            "",
+            "| step | before s | after s | identical |",
+            "|---|---:|---:|---|",
+        ]
+        for k, v in st.items():
+            if isinstance(v, dict):
+                L.append(f"| {k} | {v['before_s']:.3f} | {v['after_s']:.3f} | {'yes' if v['identical'] else 'NO'} |")
+        L.append("")
     return "\n".join(L)
 
 
