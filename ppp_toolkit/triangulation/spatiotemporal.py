@@ -3,7 +3,7 @@
 Per-frame HT (:mod:`.holistic`) solves every frame alone.  STHT solves all the frames of a
 sequence together, minimising
 
-    Σ_t [ |A_t Y_t + B_t|² + Σ_s λ_s |H_s R_t (Y_t - Y_t,root) - c_s,t|² ]
+    Σ_t [ |A_t Y_t + B_t|² + γ Σ_s λ_s |H_s R_t (Y_t - Y_t,root) - c_s,t|² ]
       + μ Σ_t |Δ^k Y_t|²  +  β Σ_t Σ_b |(Y_c - Y_p)_t - ℓ_b u_b,t|²
 
 over ``Y (F, J, 3)`` (an up-aligned world, mm): the per-frame HT objective exactly as the HT
@@ -24,7 +24,11 @@ they mean the same in mm and m and for any number of views or confidence scale (
 ``1 / (1 + κ (2 sin(π f / fps))^{2k})`` (``μ = κ d̄``), and ``κ = (2 sin(π f_c / fps))^{-2k}``
 puts its half-gain point at ``f_c`` at any frame rate.  The prior and the views add to the
 data curvature, so the effective smoothing is weaker where the data are strong and stronger
-where they are weak (a missed joint is carried by its neighbours in time).
+where they are weak (a missed joint is carried by its neighbours in time).  ``γ``
+(``prior_weight``) scales the prior's λ in the joint solve: pooled over time, the data's noise
+shrinks while a prior's bias for a given person does not, so the joint solve wants less of it
+than one frame does (default 0.2, chosen on CMU 03 at 30 and 120 fps; the per-frame start keeps
+HT's full λ).
 
 Solver
 ------
