@@ -188,7 +188,7 @@ def case(work: Path, n: int, one_sequence: bool, compare: bool, ht: bool) -> dic
         out_h.unlink()
     if compare:
         row["sht_in_memory"] = run(
-            [PPP, "triangulate", str(preds), "--method", "sht", "--out", str(out_m)], {"PPP_CHUNK_FRAMES": "0"}
+            [*PPP, "triangulate", str(preds), "--method", "sht", "--out", str(out_m)], {"PPP_CHUNK_FRAMES": "0"}
         )
         row["differences"] = differences(out_s, out_m)
         row["identical"] = not row["differences"]
