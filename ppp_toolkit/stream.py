@@ -115,9 +115,30 @@ def _open(path):
     if not p.is_file():
         raise InputError(f"{p}: no such file")
     try:
-        return h5py.File(p, "r")
+        # no chunk cache: a streamed read touches each chunk once, and without the cache HDF5
+        # copies an uncompressed chunk's rows straight into the array (a slab read ~25 % and
+        # the first pass's sampled rows ~45 % less CPU); compressed datasets get one (_dataset)
+        return h5py.File(p, "r", rdcc_nbytes=0)
     except OSError as e:
         raise InputError(f"{p}: cannot read as .h5 ({type(e).__name__}: {e})") from None
+
+
+#: chunk cache of a compressed dataset read by :func:`_dataset` (sampled rows: each chunk inflated once)
+_COMPRESSED_CACHE_BYTES = 8 << 20
+
+
+def _dataset(f, key: str):
+    """Dataset ``key`` of a file opened by :func:`_open`; a filtered (e.g. gzip) one reopened with
+    a chunk cache, so that rows read one at a time do not inflate their chunk each time."""
+    import h5py
+
+    ds = f[key]
+    if not isinstance(ds, h5py.Dataset) or ds.chunks is None or ds.id.get_create_plist().get_nfilters() == 0:
+        return ds
+    dapl = h5py.h5p.create(h5py.h5p.DATASET_ACCESS)
+    chunk_bytes = int(np.prod(ds.chunks, dtype=np.int64)) * ds.dtype.itemsize
+    dapl.set_chunk_cache(521, max(_COMPRESSED_CACHE_BYTES, 2 * chunk_bytes), 0.75)
+    return h5py.Dataset(h5py.h5d.open(f.id, key.encode(), dapl))
 
 
 def frame_count(path, key: str) -> int:
@@ -278,7 +299,7 @@ def read_frames(path, keys, sel, n_frames: int) -> dict:
                     if cached is not None:
                         out[k] = _decode(cached)
                         continue
-                    out[k] = _decode(_rows(f[k], sel))
+                    out[k] = _decode(_rows(_dataset(f, k), sel))
                 except (OSError, ValueError, RuntimeError) as e:
                     raise InputError(
                         f"{path}: key '{k}': cannot read frames {_sel_text(sel)} ({type(e).__name__}: {e}); "
@@ -389,7 +410,7 @@ def sequence_label_bytes(source: FrameSource, chunk: int):
                 if k not in keys:
                     parts.append(np.full(b - a, b"all", dtype="S3"))
                     continue
-                raw = np.asarray(_slab(f[k], a, b))
+                raw = np.asarray(_slab(_dataset(f, k), a, b))
                 if raw.dtype.kind == "O":
                     s = raw.astype("S")
                     if not np.array_equal(np.frompyfunc(len, 1, 1)(raw).astype(np.int64), np.char.str_len(s)):
