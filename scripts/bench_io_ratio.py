@@ -57,6 +57,11 @@ try:
     src = FrameSource(path, "predictions", skip=("keypoints2d_gt",))
 except TypeError:
     pass
+from ppp_toolkit.workflows import _sequence_counts
+labels, counts, sub, ids = _sequence_counts(src, 65536)
+t = time.process_time()
+read_predictions_frames(src, sub)
+out[f"the first pass's {len(sub):,} sampled frames"] = time.process_time() - t
 t = time.process_time()
 for a, b in frame_ranges(src.n_frames, 81920):
     read_predictions_frames(src, slice(a, b))
