@@ -276,8 +276,9 @@ def load_eval_sets(data: Path, cfg: BenchConfig) -> dict[str, EvalSet]:
     ):
         if cfg.max_frames is not None and poses.n_frames > cfg.max_frames:
             idx = np.unique(np.linspace(0, poses.n_frames - 1, cfg.max_frames).astype(int))
-            poses = poses.select(idx)
-            note += f", subsampled to {len(idx)} frames (--max-frames)"
+            rate = poses.fps * (len(idx) - 1) / (poses.n_frames - 1)  # the rows' mean rate: time stays time
+            poses = replace(poses.select(idx), fps=rate)
+            note += f", subsampled to {len(idx)} frames (--max-frames; {rate:.3g} rows/s)"
         sets[key] = EvalSet(key, label, role, poses, [str(f) for f in files], note)
     return sets
 
