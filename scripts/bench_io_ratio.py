@@ -173,14 +173,16 @@ def measure(trees: dict, d: Path, n: int, record, no_library: bool) -> None:
         for tag in ("before", "after"):  # one after the other, same input, same minute
             argv, out = cmds[tag][name]
             res[tag] = run(argv, trees[tag])
-        if name == "simulate":
-            shutil.copy(cmds["after"]["simulate"][1], d / "preds.h5")
-        if name == "triangulate HT":
-            shutil.copy(cmds["after"]["triangulate HT"][1], d / "ht.h5")
         if record is not None:
-            rows, checks = record
+            checks = record[1]
             checks.append({"command": name, "frames": n, **compare(cmds["before"][name][1], cmds["after"][name][1])})
             print(json.dumps(checks[-1]), flush=True)
+        if name in ("simulate", "triangulate HT"):  # the next commands' input (disk: moved, not copied)
+            os.replace(cmds["after"][name][1], d / ("preds.h5" if name == "simulate" else "ht.h5"))
+        for tag in ("before", "after"):
+            cmds[tag][name][1].unlink(missing_ok=True)
+        if record is not None:
+            rows = record[0]
             kind = {"simulate": "simulate", "triangulate AT": "at", "triangulate HT": "ht", "score": "score"}[name]
             paths = {"simulate": (d / "poses.h5", RIG), "at": (d / "preds.h5",), "ht": (d / "preds.h5",),
                      "score": (d / "ht.h5", d / "preds.h5")}[kind]  # fmt: skip
@@ -200,8 +202,6 @@ def measure(trees: dict, d: Path, n: int, record, no_library: bool) -> None:
                 }
                 rows.append(row)
                 print(json.dumps(row), flush=True)
-        for tag in ("before", "after"):
-            cmds[tag][name][1].unlink(missing_ok=True)
 
 
 def main():
