@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -1342,26 +1343,35 @@ def temporal_chunk(sp: StreamPlan, preds: Predictions, ht_poses, ht_filled, c0: 
 
 
 class _FramesOf:
-    """``kp`` or ``conf`` of a long run's frames, read from the file when sliced (frames relative
-    to ``f0``): what :func:`.spatiotemporal._offline` takes of a sequence longer than
-    ``PLANES_CACHE_FRAMES`` (it slices its windows and a sample of frames, nothing else).  A slice
-    of ``kp`` reads both arrays; the same slice of ``conf`` then takes the other (thread-safe)."""
+    """``kp`` or ``conf`` of a long run's frames for :func:`.spatiotemporal.refine`, read from the
+    file when sliced (frames relative to ``f0``).  ``refine`` slices each sequence out once:
+    up to ``PLANES_CACHE_FRAMES`` frames that slice is read (the sequence is then held whole, as
+    in memory); a longer one is a view again (``top=False``), of which ``_offline`` slices only
+    its windows and the sample of d̄ (read then).  A slice of ``kp`` reads both arrays; the same
+    slice of ``conf`` then takes the other (thread-safe: the windows run on the pool)."""
 
-    def __init__(self, read, sp, f0: int, which: int, shared: dict):
-        self.read, self.sp, self.f0, self.which, self.shared = read, sp, int(f0), which, shared
+    def __init__(self, read, sp, f0: int, which: int, shared: dict, top: bool = True):
+        self.read, self.sp, self.f0, self.which, self.shared, self.top = read, sp, int(f0), which, shared, top
 
     def __getitem__(self, sel):
         import threading
 
+        from . import spatiotemporal as _st
+
         if isinstance(sel, slice):
-            g = slice(self.f0 + sel.start, self.f0 + sel.stop)
-            key: tuple = ("s", g.start, g.stop)
-            what = f"{g.start}-{g.stop - 1}"
+            a, b, step = sel.indices(1 << 62)
+            if step != 1:
+                raise ValueError("a long run's detections are sliced with step 1")
+            if self.top and b - a > _st.PLANES_CACHE_FRAMES:
+                return _FramesOf(self.read, self.sp, self.f0 + a, self.which, self.shared, top=False)
+            g: slice | np.ndarray = slice(self.f0 + a, self.f0 + b)
+            key: tuple = ("s", self.f0 + a, self.f0 + b)
+            what = f"{self.f0 + a}-{self.f0 + b - 1}"
         else:
             idx = np.asarray(sel, np.int64)
-            g = self.f0 + idx  # type: ignore[assignment]
-            key = ("i", int(idx[0]), int(idx[-1]), len(idx))
-            what = f"{int(g[0])}-{int(g[-1])} (sampled)"
+            g = self.f0 + idx
+            key = ("i", int(g[0]), int(g[-1]), len(idx))
+            what = f"{int(g[0])}-{int(g[-1])} ({len(idx)} sampled)"
         lock = self.shared.setdefault("lock", threading.Lock())
         with lock:
             got = self.shared.pop(key, None)  # the other array of a read done for this slice
@@ -1374,54 +1384,20 @@ class _FramesOf:
 
 def temporal_long_run(sp: StreamPlan, a: int, b: int, read, ht_poses, code: int, fps: float, pool=None,
                       n_threads: int = 1):  # fmt: skip
-    """One run ``[a, b)`` longer than a task: :func:`.spatiotemporal.refine`'s solve of that run
-    with its detections read from the file (``read(sel)``: the Predictions of file frames ``sel``),
-    whole up to ``PLANES_CACHE_FRAMES`` frames, window by window beyond.  ``ht_poses (n, J, 3)``
-    the per-frame HT poses (rig's world), ``code`` the run's sequence.  Returns ``(Y (n, J, 3)``
-    up-aligned, ``bridged (n,)``, ``info``, ``nfail)``."""
+    """One run ``[a, b)`` longer than a task: :func:`.spatiotemporal.refine` on that run, its
+    detections read from the file (``read(sel)``: the Predictions of file frames ``sel``) by
+    :class:`_FramesOf`: whole up to ``PLANES_CACHE_FRAMES`` frames, a window at a time beyond.
+    ``ht_poses (n, J, 3)`` the per-frame HT poses (rig's world), ``code`` the run's sequence.
+    Returns ``(Y (n, J, 3)`` up-aligned, ``bridged (n,)``, ``info``, ``nfail)``."""
     from . import spatiotemporal as _st
-    from .temporal import _fill_linear
 
-    n = b - a
-    p, backend, st = _temporal_setup(sp, np.full(n, int(code), np.int64), pool, n_threads)
-    opts = sp.cfg.temporal()
+    p, backend, st = _temporal_setup(sp, np.full(b - a, int(code), np.int64), pool, n_threads)
     Y = np.asarray(ht_poses, float) @ p.R_up.T
-    has = np.isfinite(Y).all(-1).any(-1)
-    idx = np.flatnonzero(has)
-    if len(idx) == 0:  # no frame with data: NaN, as in memory
-        return Y, np.zeros(n, bool), {}, 0
-    s0, s1 = int(idx[0]), int(idx[-1]) + 1
-    if s1 - s0 <= _st.PLANES_CACHE_FRAMES:  # held whole: the in-memory solve of this run
-        kp, conf = _temporal_inputs(read(slice(a + s0, a + s1)), sp, f"{a + s0}-{a + s1 - 1}")
-        Ys, bridged_s, info = _st.refine(Y[s0:s1], kp, conf, st, fps, None, None, robust=p.robust, scale=p.scale,
-                                         kernel=p.kernel, **opts)  # fmt: skip
-        Y[s0:s1] = Ys
-        bridged = np.zeros(n, bool)
-        bridged[s0:s1] = bridged_s
-        return Y, bridged, info, int(backend.nfail)
-    # refine's steps for one run, its detections read a window at a time
-    _st.refine(Y[:0], np.zeros((0, sp.V, sp.J, 2)), np.zeros((0, sp.V, sp.J)), st, fps, None, None, robust=p.robust,
-               scale=p.scale, kernel=p.kernel, **opts)  # fmt: skip  # the option checks
-    model = st.model
-    sk = model.skeleton
-    C = sk.C(1)
-    seg = Y[s0:s1]
-    gap = ~has[s0:s1]
-    bridged = np.zeros(n, bool)
-    if gap.any():
-        flat = seg.reshape(s1 - s0, -1)
-        seg[:] = _fill_linear(flat, np.isfinite(flat)).reshape(seg.shape)
-        bridged[s0:s1] = gap
     shared: dict = {}
-    kpv, confv = _FramesOf(read, sp, a + s0, 0, shared), _FramesOf(read, sp, a + s0, 1, shared)
-    kw = dict(kap=_st.kappa(opts["cutoff_hz"], fps, opts["order"]), bone_weight=opts["bone_weight"], C=C,
-              CtC=C.T @ C, cm=model._cm(), order=opts["order"], rounds=int(opts["rounds"]),
-              window=int(opts["window"]), overlap=int(opts["overlap"]), robust=p.robust, scale=p.scale,
-              kernel=p.kernel, tol=opts["tol"], max_iter=opts["max_iter"], fps=float(fps),
-              cutoff_hz=float(opts["cutoff_hz"]))  # fmt: skip
-    out, stats = _st._offline(seg, kpv, confv, st, s0, pool, **kw)
-    Y[s0:s1] = out
-    info = {"sequences": 1, **stats, "bridged_frames": int(bridged.sum())}
+    kpv: Any = _FramesOf(read, sp, a, 0, shared)  # sliced like the (n, V, J, 2) / (n, V, J) arrays
+    confv: Any = _FramesOf(read, sp, a, 1, shared)
+    Y, bridged, info = _st.refine(Y, kpv, confv, st, fps, None, None, robust=p.robust, scale=p.scale,
+                                  kernel=p.kernel, **sp.cfg.temporal())  # fmt: skip
     return Y, bridged, info, int(backend.nfail)
 
 
