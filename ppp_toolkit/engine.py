@@ -41,6 +41,14 @@ ENGINES = ("local", "dask")
 #: how many dask tasks are in flight at once, per worker thread (the window of ``map``)
 TASKS_IN_FLIGHT_PER_THREAD = 2
 
+#: variables of dask's ``distributed.nanny.pre-spawn-environ`` that the LocalCluster started here
+#: does not set in its workers: ``MALLOC_TRIM_THRESHOLD_=65536`` turns off glibc's adaptive mmap
+#: threshold, so every large numpy temporary of a task is a fresh mmap paged in again; one
+#: 16,384-frame ``ppp simulate`` task took 2.5 s in such a worker, 1.7 s without it, 1.4 s in the
+#: client process (medians of 5, load 7-8, 2 cores; the outputs do not depend on it).  A worker
+#: started by ``dask worker`` keeps whatever its environment says.
+NO_WORKER_ENV = ("MALLOC_TRIM_THRESHOLD_",)
+
 _DASK_MISSING = "dask is not installed: --engine dask needs the [dask] extra: pip install 'ppp_toolkit[dask]'"
 
 
@@ -114,14 +122,17 @@ class DaskEngine(Engine):
         if scheduler is None:
             import logging
 
+            import dask
+
             n = workers if workers is not None else _cores()
-            self._cluster = distributed.LocalCluster(
-                n_workers=n,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=None,
-                silence_logs=logging.ERROR,
-            )
+            with dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": None for k in NO_WORKER_ENV}):
+                self._cluster = distributed.LocalCluster(
+                    n_workers=n,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=logging.ERROR,
+                )
             try:
                 self._client = distributed.Client(self._cluster)
             except BaseException:

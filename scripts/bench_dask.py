@@ -257,7 +257,9 @@ def write_md(res: dict, path: Path) -> None:
         "run on, so the 2-worker times say little about scaling; the per-task overhead is the number to use",
         "- inputs: real frames tiled (CMU 03 at 30 fps); simulate: them on 4 Human3.6M S9 cameras; triangulate: `ppp simulate` of them on the same 4 "
         "cameras; every output compared with the local engine's, array by array",
-        "- workers: `LocalCluster(n_workers=N, threads_per_worker=1, processes=True)`; its start-up and the workers' "
+        "- workers: `LocalCluster(n_workers=N, threads_per_worker=1, processes=True)`, without dask's "
+        "`MALLOC_TRIM_THRESHOLD_=65536` (`engine.NO_WORKER_ENV`: with it a 16,384-frame simulate task took 2.5 s in a "
+        "worker, 1.7 s without, 1.4 s in the client; medians of 5, load 7-8); its start-up and the workers' "
         "first import of the toolkit (one warm-up task per worker) are timed apart, not in the wall times",
         "- sizes: 1M frames for fit-prior, 200k for triangulate and simulate — not the issue's 10M (4-view keypoints of 10M frames "
         "are ~11 GB, on a 24 GB machine shared by four jobs); the 10x column of the projection stands in for it",

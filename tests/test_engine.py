@@ -152,6 +152,21 @@ def test_dask_describe(dask_engine):
     assert d["scheduler"].startswith(("tcp://", "inproc://"))
 
 
+def _trim_env(_):
+    import os
+
+    return os.environ.get("MALLOC_TRIM_THRESHOLD_")
+
+
+def test_dask_local_cluster_workers_keep_glibc_malloc_trimming(dask_engine):
+    """The LocalCluster's workers do not get dask's MALLOC_TRIM_THRESHOLD_=65536 (engine.NO_WORKER_ENV)."""
+    import os
+
+    if "MALLOC_TRIM_THRESHOLD_" in os.environ:  # inherited from this process (set by the user or an earlier nanny)
+        pytest.skip("MALLOC_TRIM_THRESHOLD_ is set in this process: the workers inherit it")
+    assert list(dask_engine.map(_trim_env, range(2))) == [None, None]
+
+
 def test_dask_window_bounds_tasks_in_flight(dask_engine):
     """With window=2, the third task is only submitted after the first result was taken."""
     submitted = []
