@@ -275,6 +275,16 @@ def write_md(res: dict, path: Path) -> None:
                 f"| {name} | {wl['frames']:,} | {ename} | {r['tasks']} | {r['wall_s']:.2f} | "
                 f"{r['engine_start_s']:.2f} + {r.get('warm_up_s', 0.0):.2f} | {ident} | {r['load'][0]:.2f} |"
             )
+    by_engine: dict = {}
+    for wl in res["workloads"].values():
+        for ename, r in wl["runs"].items():
+            by_engine.setdefault(ename, []).append(r["load"][0])
+    L += [
+        "",
+        "Load (1 min) while each engine ran, min-max over its rows: "
+        + "; ".join(f"{e} {min(v):.1f}-{max(v):.1f}" for e, v in by_engine.items())
+        + ".  Rows run at different loads are not comparable as a speed-up: the machine's other jobs come and go.",
+    ]
     fpw = res["workloads"].get("fit-prior", {})
     fp = fpw.get("model", {})
     fp_local = fpw.get("runs", {}).get("local", {}).get("wall_s", 0.0)
@@ -283,6 +293,8 @@ def write_md(res: dict, path: Path) -> None:
              + [e["walls"] for e in res.get("earlier_runs", [])] if "fit-prior" in w]  # fmt: skip
     faster = sum(1 for lo, d2 in runs2 if d2 is not None and d2 < lo)
     two = f"faster than the local engine in {faster} of {len(runs2)} runs"
+    loads = [r["load"][0] for wl in res["workloads"].values() for r in wl["runs"].values()]
+    lo_load, hi_load = min(loads), max(loads)
     L += ["", "## Overhead per task and a projection to N machines", ""]
     L += [
         "Measured: *work* = the time spent inside the tasks with the local engine (what workers would share), "
@@ -318,7 +330,8 @@ def write_md(res: dict, path: Path) -> None:
         "",
         f"What this says: locally most of fit-prior is task work (the joint angles of the plausibility accumulator, "
         f"{fp.get('work_s', 0):.0f} of {fp_local:.0f} s), so it is the workload that workers can share; with 2 workers "
-        f"on this machine it was {two} only: the second worker has no idle core (load 2-4 from other jobs; the "
+        f"on this machine it was {two} only: the second worker has no idle core (load {lo_load:.1f}-{hi_load:.1f} "
+        "in this run, mostly from other jobs; the "
         "overhead per task moves as much between runs: see 'Run to run').  Once the tasks are spread the client's share dominates: for fit-prior the GMM fits and "
         "absorbing the rows each task ships (a 65,536-frame task returns ~27 MB of joint angles and bone lengths for "
         "the seeded reservoirs and the occupancy counts: most of its per-task overhead), for triangulate HT the "
