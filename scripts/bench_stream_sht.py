@@ -370,7 +370,7 @@ def markdown(info) -> str:
         "",
         "The temporal stage of the streamed runs (from the output's summary): "
         + "; ".join(
-            f"{r['frames']:,} frames: {r['sht_streamed']['temporal']['sequences']} sequences, "
+            f"{r['frames']:,} frames: {r['sht_streamed']['temporal']['sequences']} sequence(s), "
             f"{r['sht_streamed']['temporal']['windows']} window solves, {r['sht_streamed']['temporal']['seconds']:.1f} s"
             for r in info["rows"]
         )
