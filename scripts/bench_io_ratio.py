@@ -14,7 +14,8 @@ trees are compared (every array, bit for bit; meta and provenance but the timing
 
 Frames: CMU 03 imported with ``ppp import-mocap`` (2,522 frames at 30 fps) tiled to N, one
 sequence per 100,000 frames (``scripts/bench_stream.py``'s inputs); rig Human3.6M S9 (4
-views).  Writes reports/io_ratio.md and reports/io_ratio.json; the big files are deleted.
+views).  Writes reports/io_ratio.md and .json (``--report NAME``: reports/NAME.*); the big files are deleted.
+``--only "triangulate AT"`` measures some commands (simulate, and HT for score, still make the inputs).
 """
 
 from __future__ import annotations
@@ -164,15 +165,22 @@ def compare(a: Path, b: Path) -> dict:
     return {"arrays_identical": bool(bs.same_h5(a, b)), "differs_in": _diff_keys(ma, mb)}
 
 
-def measure(trees: dict, d: Path, n: int, record, no_library: bool) -> None:
-    """Every command before / after on the inputs in ``d``; rows and checks appended to ``record``
-    (None: a warm-up, nothing kept).  The next command's input is the 'after' tree's output."""
+def measure(trees: dict, d: Path, n: int, record, no_library: bool, only=COMMANDS) -> None:
+    """The commands ``only`` before / after on the inputs in ``d``; rows and checks appended to
+    ``record`` (None: a warm-up, nothing kept).  The next command's input is the 'after' tree's
+    output (simulate's, HT's: run by the 'after' tree alone when not measured)."""
     cmds = {tag: commands(tree, d, tag) for tag, tree in trees.items()}
     for name in COMMANDS:
+        needed = name == "simulate" or (name == "triangulate HT" and "score" in only)
+        if name not in only and not needed:
+            continue
         res = {}
-        for tag in ("before", "after"):  # one after the other, same input, same minute
+        for tag in ("before", "after") if name in only else ("after",):  # one after the other, same input
             argv, out = cmds[tag][name]
             res[tag] = run(argv, trees[tag])
+        if name not in only:
+            os.replace(cmds["after"][name][1], d / ("preds.h5" if name == "simulate" else "ht.h5"))
+            continue
         if record is not None:
             checks = record[1]
             checks.append({"command": name, "frames": n, **compare(cmds["before"][name][1], cmds["after"][name][1])})
@@ -211,7 +219,12 @@ def main():
     ap.add_argument("--sizes", default="200000,1000000")
     ap.add_argument("--work", default="/tmp/ppp_bench_io_ratio")
     ap.add_argument("--no-library", action="store_true", help="skip the library calls (no ratios)")
+    ap.add_argument("--only", default=",".join(COMMANDS), help="the commands measured (comma-separated)")
+    ap.add_argument("--report", default="io_ratio", help="reports/NAME.md and .json")
     args = ap.parse_args()
+    only = tuple(c.strip() for c in args.only.split(","))
+    if not set(only) <= set(COMMANDS):
+        ap.error(f"--only: expected some of {', '.join(COMMANDS)}, got {args.only!r}")
     work = Path(args.work)
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
@@ -230,7 +243,7 @@ def main():
         d = work / str(n)
         d.mkdir()
         bs.tile(base, d / "poses.h5", n)
-        measure(trees, d, n, (rows, checks), args.no_library)
+        measure(trees, d, n, (rows, checks), args.no_library, only)
         for tag in ("before", "after"):
             p = subprocess.run([PY, "-c", STAGES, str(d / "preds.h5"), str(d / f"{tag}_labels.h5")],
                                env=env_for(trees[tag]), cwd=tempfile.gettempdir(), capture_output=True, text=True)  # fmt: skip
@@ -251,7 +264,7 @@ def main():
         "checks": checks,
         "stages_cpu_s": stages,
     }
-    (ROOT / "reports" / "io_ratio.json").write_text(json.dumps(report, indent=1) + "\n")
+    (ROOT / "reports" / f"{args.report}.json").write_text(json.dumps(report, indent=1) + "\n")
     md = [
         "# End-to-end time vs the library call (issue 16 item 0), before and after",
         "",
@@ -290,7 +303,7 @@ def main():
         md.append(
             f"| {s['frames']:,} | {s['tree']} | " + " | ".join(f"{s[k]:.2f}" for k in keys) + f" | {s['load_1min']} |"
         )
-    (ROOT / "reports" / "io_ratio.md").write_text("\n".join(md) + "\n")
+    (ROOT / "reports" / f"{args.report}.md").write_text("\n".join(md) + "\n")
 
 
 if __name__ == "__main__":
