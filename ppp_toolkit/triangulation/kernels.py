@@ -1138,51 +1138,49 @@ def st_linearise(xs, ys, c2, valid, Y, R, t, basis, angle, robust, scale, kernel
     z = np.empty((V, J))
     zs = np.empty(J)
     cnt = np.empty(J)
+    X = np.empty((3, J))
     fin = np.empty(J, np.bool_)
     inv_s2 = 1.0 / (scale * scale) if scale > 0 else 0.0
+    inf = np.inf
     for f in range(n):
-        for j in range(J):
+        for j in range(J):  # SIMD over joints: branch-free selects from here on
             X0 = Y[f, j, 0]
             X1 = Y[f, j, 1]
             X2 = Y[f, j, 2]
-            fin[j] = (abs(X0) < np.inf) & (abs(X1) < np.inf) & (abs(X2) < np.inf)
+            ok = (abs(X0) < inf) & (abs(X1) < inf) & (abs(X2) < inf)
+            fin[j] = ok
+            X[0, j] = X0 if ok else 0.0
+            X[1, j] = X1 if ok else 0.0
+            X[2, j] = X2 if ok else 0.0
             zs[j] = 0.0
             cnt[j] = 0.0
         for v in range(V):
+            r20, r21, r22, t2 = R[v, 2, 0], R[v, 2, 1], R[v, 2, 2], t[v, 2]
             for j in range(J):
-                X0 = Y[f, j, 0] if fin[j] else 0.0
-                X1 = Y[f, j, 1] if fin[j] else 0.0
-                X2 = Y[f, j, 2] if fin[j] else 0.0
-                zv = R[v, 2, 0] * X0 + R[v, 2, 1] * X1 + R[v, 2, 2] * X2 + t[v, 2]
+                zv = r20 * X[0, j] + r21 * X[1, j] + r22 * X[2, j] + t2
                 z[v, j] = zv
-                if valid[f, v, j] and zv > 0 and fin[j]:
-                    zs[j] += zv
-                    cnt[j] += 1.0
+                ok = valid[f, v, j] & (zv > 0) & fin[j]
+                zs[j] += zv if ok else 0.0
+                cnt[j] += 1.0 if ok else 0.0
         for v in range(V):
+            r00, r01, r02, t0 = R[v, 0, 0], R[v, 0, 1], R[v, 0, 2], t[v, 0]
+            r10, r11, r12, t1 = R[v, 1, 0], R[v, 1, 1], R[v, 1, 2], t[v, 1]
             for j in range(J):
                 zv = z[v, j]
-                ok = valid[f, v, j] and zv > 0 and fin[j]
-                fw = 1.0
-                if angle and ok:
-                    q = (zs[j] / cnt[j]) / zv
-                    q = q * q
-                    if abs(q) < np.inf:
-                        fw = q
-                om = 1.0
-                if robust and fin[j] and zv > 0:
-                    X0 = Y[f, j, 0]
-                    X1 = Y[f, j, 1]
-                    X2 = Y[f, j, 2]
-                    iz = 1.0 / zv
-                    rx = xs[f, v, j] - (R[v, 0, 0] * X0 + R[v, 0, 1] * X1 + R[v, 0, 2] * X2 + t[v, 0]) * iz
-                    ry = ys[f, v, j] - (R[v, 1, 0] * X0 + R[v, 1, 1] * X1 + R[v, 1, 2] * X2 + t[v, 1]) * iz
-                    e2 = rx * rx + ry * ry
-                    if kernel == 0:
-                        om = 1.0 / (1.0 + e2 * inv_s2)
-                    else:
-                        om = min(1.0, scale / math.sqrt(e2))
-                    if not abs(om) < np.inf:
-                        om = 1.0
+                front = (zv > 0) & fin[j]
+                ok = valid[f, v, j] & front
+                q = (zs[j] / cnt[j]) / zv
+                q = q * q
+                fw = q if (angle & ok & (abs(q) < inf)) else 1.0
+                iz = 1.0 / zv
+                rx = xs[f, v, j] - (r00 * X[0, j] + r01 * X[1, j] + r02 * X[2, j] + t0) * iz
+                ry = ys[f, v, j] - (r10 * X[0, j] + r11 * X[1, j] + r12 * X[2, j] + t1) * iz
+                e2 = rx * rx + ry * ry
+                if kernel == 0:
+                    om = 1.0 / (1.0 + e2 * inv_s2)
+                else:
+                    om = min(1.0, scale / math.sqrt(e2))
+                om = om if (robust & front & (abs(om) < inf)) else 1.0
                 w2[v, j] = c2[f, v, j] * fw * om
         _normals_j(xs[f], ys[f], w2, basis, V, J, M9)
         c = cs[f]
