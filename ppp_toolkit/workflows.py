@@ -623,13 +623,17 @@ def _triangulate_stream(
         sm_meta: dict = {}
         if temporal:
 
-            def settle():  # the run's summary and params after the temporal stage (finish and the result hold these)
+            def settle(n_tasks):  # the run's summary and params after the temporal stage (finish reads these)
+                stream_info["temporal_tasks"] = n_tasks
                 summary.clear()
                 summary.update(totals.summary(rig, sk, time.perf_counter() - t0, n_threads))
                 params.clear()
                 params.update(totals.params(rig))
 
-            meta = _temporal_stream(src, raw, out, fmt, units, sp, totals, head, chunk, progress, finish, settle)
+            task0 = {"token": token, "context": str(ctx), "path": str(path), "raw": str(raw)}
+            meta = _temporal_stream(
+                src, raw, out, fmt, units, sp, totals, head, chunk, progress, finish, settle, eng, task0
+            )
         if smoothing:
             gt = _smooth_stream(src, raw, out, fmt, units, spec.name, head, smooth, smooth_order, summary, progress,
                                 finish)  # fmt: skip
@@ -721,11 +725,32 @@ def _smooth_stream(src, raw_path, out, fmt, units, method, head, smooth, order, 
     return {"smooth": sm_meta, "meta": meta, "gt": (gt_sum, gt_n)}
 
 
-def _temporal_stream(src, raw_path, out, fmt, units, sp, totals, head, chunk, progress, finish, settle) -> dict:
+def triangulate_temporal_chunk(task: dict) -> dict:
+    """One temporal task of a streamed ``sht`` on an engine's worker (top-level, picklable): the
+    whole runs ``task["runs"]`` of frames ``task["c0"]:task["c1"]`` of ``task["path"]``, from the
+    per-frame HT poses in ``task["raw"]`` (:func:`ppp_toolkit.triangulation.pipeline.temporal_chunk`)."""
+    from .stream import FrameSource, read_frames, read_predictions_frames
+    from .triangulation.backends.common import one_blas_thread
+    from .triangulation.backends.numba import kernel_pool
+    from .triangulation.pipeline import temporal_chunk
+
+    sp = _stream_context(task)
+    src = FrameSource(task["path"], "predictions", skip=UNUSED_BY_TRIANGULATE)
+    a, b = int(task["c0"]), int(task["c1"])
+    p = read_predictions_frames(src, slice(a, b))
+    ht = read_frames(task["raw"], ["joints3d", "filled"], slice(a, b), src.n_frames)
+    with one_blas_thread(), kernel_pool(sp.cfg.backend, sp.cfg.threads) as (pool, n_threads):
+        return temporal_chunk(sp, p, ht["joints3d"], ht["filled"], a, task["runs"], pool, n_threads)
+
+
+def _temporal_stream(src, raw_path, out, fmt, units, sp, totals, head, chunk, progress, finish, settle, eng=None,
+                     task0=None) -> dict:  # fmt: skip
     """Stage 2 of a streamed ``sht`` (:func:`ppp_toolkit.triangulation.pipeline.stream_temporal`):
     the runs of the whole file (labels and ``frame_index`` read a chunk at a time), the temporal
-    solve of whole runs per task from the per-frame HT poses of ``raw_path``, the rows written to
-    ``out``; then ``settle()`` (the run's summary) and ``finish``.  Runs in this process."""
+    solve of whole runs per task from the per-frame HT poses of ``raw_path`` (on ``eng``'s workers
+    when it is not the local engine: :func:`triangulate_temporal_chunk` with ``task0``'s keys; a
+    run longer than the chunk here), the rows written to ``out``; then ``settle(tasks)`` (the run's
+    summary) and ``finish``.  Returns the meta written."""
     from .io.export import PosesStreamWriter
     from .stream import read_frames, read_predictions_frames, sequence_label_bytes
     from .triangulation.backends.common import one_blas_thread
@@ -758,10 +783,16 @@ def _temporal_stream(src, raw_path, out, fmt, units, sp, totals, head, chunk, pr
             w.rows(c0, r["poses"], labels, {"filled": r["filled"], "n_views": x["n_views"],
                                             "reproj_error": r["reproj"].astype("float32")})  # fmt: skip
 
+        run_tasks = None  # local: the tasks run here, on this process's kernel pool
+        if eng is not None and eng.name != "local":
+            run_tasks = lambda ts: eng.map(  # noqa: E731
+                triangulate_temporal_chunk, ({**task0, "c0": a, "c1": b, "runs": rr} for _, a, b, rr in ts)
+            )
+
         with one_blas_thread(), kernel_pool(sp.cfg.backend, sp.cfg.threads) as (pool, n_threads):
-            stream_temporal(sp, totals, runs, lambda sel: read_predictions_frames(src, sel), read_ht, emit, chunk,
-                            float(head.fps), pool, n_threads, progress)  # fmt: skip
-        settle()
+            n_tasks = stream_temporal(sp, totals, runs, lambda sel: read_predictions_frames(src, sel), read_ht, emit,
+                                      chunk, float(head.fps), pool, n_threads, progress, run_tasks)  # fmt: skip
+        settle(n_tasks)
         return finish(w, {}, totals.nan_any_per_joint)
 
 

@@ -240,3 +240,22 @@ def test_cli_streams_sht_and_prints_its_temporal_row(many_short, tmp_path):
         assert "temporal term (sht)" in r.output and "20 sequence(s)" in r.output
     meta, _ = _same(tmp_path / "m.h5", tmp_path / "s.h5")
     assert meta["temporal"]["window"] == 2048
+
+
+def test_streamed_sht_on_dask_workers_is_bit_identical(many_short, tmp_path):
+    """--engine dask: the per-frame chunks and the temporal tasks of whole runs run on 2 worker
+    processes (they read the input and the per-frame stage's file themselves): the same file."""
+    pytest.importorskip("distributed", reason="the [dask] extra is not installed")
+    from distributed.utils_test import cluster
+
+    from ppp_toolkit.engine import get_engine
+
+    cfg = TriangulationConfig.from_options(method="sht", chunk_frames=512)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    triangulate_file(many_short, tmp_path / "a" / "s.h5", cfg, chunk_frames=0)
+    with cluster(nworkers=2) as (s, _), get_engine("dask", scheduler=s["address"], workers=2) as eng:
+        b = triangulate_file(many_short, tmp_path / "b" / "s.h5", cfg, chunk_frames=400, engine=eng)
+    assert b.result.stream["engine"]["engine"] == "dask" and b.result.stream["temporal_tasks"] == 9
+    _, prov = _same(tmp_path / "a" / "s.h5", tmp_path / "b" / "s.h5")
+    assert prov["params"]["stream"]["temporal_tasks"] == 9  # 20 runs in tasks of <= 400 frames

@@ -1402,18 +1402,28 @@ def temporal_long_run(sp: StreamPlan, a: int, b: int, read, ht_poses, code: int,
 
 
 def stream_temporal(sp: StreamPlan, totals: StreamTotals, runs, read, read_ht, emit, chunk: int, fps: float,
-                    pool=None, n_threads: int = 1, progress=None) -> None:  # fmt: skip
+                    pool=None, n_threads: int = 1, progress=None, run_tasks=None) -> int:  # fmt: skip
     """Stage 2 of a streamed ``sht`` (see above): every task of :func:`temporal_tasks` over the
     file's ``runs`` (:func:`temporal_runs`), in frame order.  ``read(sel)``: the validated
     Predictions of file frames ``sel`` (a slice or sorted indices); ``read_ht(start, stop)``: the
     per-frame stage's ``(poses (n, J, 3) mm, filled (n, J))``; ``emit(rows)``: writes a task's
-    rows (``c0``, ``poses``, ``filled``, ``reproj``).  Adds every task to ``totals``."""
+    rows (``c0``, ``poses``, ``filled``, ``reproj``).  ``run_tasks(tasks)``: the results of the
+    tasks of whole runs (``("runs", start, stop, runs)``; :func:`temporal_chunk`'s), in order, e.g.
+    on an engine's workers (None = here, on ``pool``); a run longer than the chunk is solved here.
+    Adds every task to ``totals``; returns the number of tasks."""
     totals.start_temporal(sp.cfg.temporal(), sp.cfg.backend)
     F = sp.n_frames
-    for kind, a, b, rr in temporal_tasks(runs, chunk):
-        if kind == "runs":
+    tasks = temporal_tasks(runs, chunk)
+
+    def here(ts):
+        for _, a, b, rr in ts:
             P, Fl = read_ht(a, b)
-            r = temporal_chunk(sp, read(slice(a, b)), P, Fl, a, rr, pool, n_threads)
+            yield temporal_chunk(sp, read(slice(a, b)), P, Fl, a, rr, pool, n_threads)
+
+    results = iter((run_tasks or here)(t for t in tasks if t[0] == "runs"))
+    for kind, a, b, rr in tasks:
+        if kind == "runs":
+            r = next(results)
             totals.add_temporal(r)
             emit(r)
             if progress is not None:
@@ -1431,20 +1441,12 @@ def stream_temporal(sp: StreamPlan, totals: StreamTotals, runs, read, read_ht, e
             kp, conf = _temporal_inputs(pr, sp, f"{c0}-{c1 - 1}")
             _, Fl = read_ht(c0, c1)
             p, backend, _ = _temporal_setup(sp, np.full(c1 - c0, code, np.int64), pool, n_threads)
-            r = temporal_rows(
-                sp,
-                p,
-                backend,
-                pr,
-                kp,
-                conf,
-                Y[c0 - a : c1 - a],
-                np.asarray(Fl, bool) | bridged[c0 - a : c1 - a, None],
-                c0,
-            )
+            fl = np.asarray(Fl, bool) | bridged[c0 - a : c1 - a, None]
+            r = temporal_rows(sp, p, backend, pr, kp, conf, Y[c0 - a : c1 - a], fl, c0)
             r["nfail"] = int(backend.nfail)
             totals.add_temporal(r)
             emit(r)
             if progress is not None:
                 progress(c1, F)
     totals.end_temporal()
+    return len(tasks)
