@@ -281,6 +281,8 @@ def main():
     ap.add_argument("--work", default="/tmp/ppp_bench_stream_sht")
     ap.add_argument("--out", default=str(ROOT / "reports"))
     ap.add_argument("--steps-only", action="store_true", help="only the stream_chunk steps, added to the json")
+    ap.add_argument("--add", action="store_true",
+                    help="add these rows to the existing stream_sht.json (same input and size: replaced)")  # fmt: skip
     ap.add_argument("--snapshot", action=argparse.BooleanOptionalAction, default=True,
                     help="run the committed tree (git HEAD), not the working tree (default)")  # fmt: skip
     args = ap.parse_args()
@@ -320,6 +322,17 @@ def main():
         "chunk_frames": 65536,
         "rows": rows,
     }
+    if args.add:  # earlier rows kept, with the run that measured them
+        old = json.loads((out / "stream_sht.json").read_text())
+        runs = old.get("runs") or [{k: old[k] for k in ("command", "git", "machine", "started", "minutes")}]
+        for r in old["rows"]:
+            r.setdefault("run", 0)
+        new_keys = {(r["frames"], r["sequences"] == 1) for r in rows}
+        kept = [r for r in old["rows"] if (r["frames"], r["sequences"] == 1) not in new_keys]
+        for r in rows:
+            r["run"] = len(runs)
+        runs.append({k: info[k] for k in ("command", "git", "machine", "started", "minutes")})
+        info = {**old, "runs": runs, "rows": sorted(kept + rows, key=lambda r: (r["sequences"] == 1, r["frames"]))}
     (out / "stream_sht.json").write_text(json.dumps(info, indent=1) + "\n")
     (out / "stream_sht.md").write_text(markdown(info))
 
@@ -332,12 +345,17 @@ def _rev() -> str:
 
 
 def markdown(info) -> str:
-    L = [
-        "# `ppp triangulate --method sht` streamed (issue 16, item 1)",
+    runs = info.get("runs") or [info]
+    L = ["# `ppp triangulate --method sht` streamed (issue 16, item 1)", ""]
+    for i, r in enumerate(runs):
+        L.append(
+            f"{'Run ' + str(i) + ': c' if len(runs) > 1 else 'C'}ommand: `{r['command']}` (git {r['git']}; "
+            f"{r['machine']}; started {r['started']}, {r['minutes']} min)."
+        )
+    L += [
         "",
-        f"Command: `{info['command']}` (git {info['git']}; {info['machine']}; started {info['started']}, "
-        f"{info['minutes']} min).  Written by scripts/bench_stream_sht.py; load average (1, 5, 15 min) before "
-        "and after each command in stream_sht.json.",
+        "Written by scripts/bench_stream_sht.py; load average (1, 5, 15 min) before and after each command "
+        "in stream_sht.json.",
         "",
         "Input: CMU 131 (120 fps, 994 frames) tiled to N frames, each copy its own sequence (`frame_index` "
         "jumps), or **one** sequence of N frames (`long`); `ppp simulate` in H36M S9 (4 views, typical, seed 0). "
@@ -350,8 +368,8 @@ def markdown(info) -> str:
         "solved window by window from the file beyond (its poses held: ~1.3 kB a frame).",
         "",
         "| input | frames | sequences | sht streamed: wall s | frames/s | peak RSS MiB | sht in memory: wall s "
-        "| peak RSS MiB | identical | ht streamed: wall s | peak RSS MiB | load (1 min) before |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---|",
+        "| peak RSS MiB | identical | ht streamed: wall s | peak RSS MiB | load (1 min) before | run |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---|---|",
     ]
 
     def f(x, key, fmt="{:,}"):
@@ -364,7 +382,7 @@ def markdown(info) -> str:
         L.append(
             f"| {kind} | {r['frames']:,} | {r['sequences']:,} | {f(s, 'wall_s', '{:.1f}')} | {f(s, 'frames_per_s')} | "
             f"{f(s, 'peak_rss_mib')} | {f(m, 'wall_s', '{:.1f}')} | {f(m, 'peak_rss_mib')} | {same} | "
-            f"{f(h, 'wall_s', '{:.1f}')} | {f(h, 'peak_rss_mib')} | {s['load_before'][0]} |"
+            f"{f(h, 'wall_s', '{:.1f}')} | {f(h, 'peak_rss_mib')} | {s['load_before'][0]} | {r.get('run', 0)} |"
         )
     L += [
         "",
