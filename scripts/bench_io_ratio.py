@@ -62,7 +62,7 @@ from ppp_toolkit.workflows import _sequence_counts
 labels, counts, sub, ids = _sequence_counts(src, 65536)
 t = time.process_time()
 read_predictions_frames(src, sub)
-out[f"the first pass's {len(sub):,} sampled frames"] = time.process_time() - t
+out["the first pass's sampled frames"] = time.process_time() - t
 t = time.process_time()
 for a, b in frame_ranges(src.n_frames, 81920):
     read_predictions_frames(src, slice(a, b))
@@ -214,14 +214,22 @@ def measure(trees: dict, d: Path, n: int, record, no_library: bool, only=COMMAND
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--before", required=True, help="git revision measured as 'before'")
+    ap.add_argument("--before", help="git revision measured as 'before' (required but with --render)")
     ap.add_argument("--after", default="HEAD", help="git revision measured as 'after'")
     ap.add_argument("--sizes", default="200000,1000000")
     ap.add_argument("--work", default="/tmp/ppp_bench_io_ratio")
     ap.add_argument("--no-library", action="store_true", help="skip the library calls (no ratios)")
     ap.add_argument("--only", default=",".join(COMMANDS), help="the commands measured (comma-separated)")
     ap.add_argument("--report", default="io_ratio", help="reports/NAME.md and .json")
+    ap.add_argument("--render", action="store_true", help="only write reports/NAME.md again from its .json")
     args = ap.parse_args()
+    if args.render:
+        render(
+            json.loads((ROOT / "reports" / f"{args.report}.json").read_text()), ROOT / "reports" / f"{args.report}.md"
+        )
+        return
+    if not args.before:
+        ap.error("--before: required")
     only = tuple(c.strip() for c in args.only.split(","))
     if not set(only) <= set(COMMANDS):
         ap.error(f"--only: expected some of {', '.join(COMMANDS)}, got {args.only!r}")
@@ -265,6 +273,19 @@ def main():
         "stages_cpu_s": stages,
     }
     (ROOT / "reports" / f"{args.report}.json").write_text(json.dumps(report, indent=1) + "\n")
+    render(report, ROOT / "reports" / f"{args.report}.md")
+
+
+SAMPLED = "the first pass's sampled frames"
+
+
+def render(report: dict, path: Path) -> None:
+    """reports/NAME.md from the report dict (``--render``: from reports/NAME.json again)."""
+    revs = {k: report[k] for k in ("before", "after")}
+    rows, checks = report["rows"], report["checks"]
+    stages = [
+        {(SAMPLED if k.startswith("the first pass's ") else k): v for k, v in s.items()} for s in report["stages_cpu_s"]
+    ]
     md = [
         "# End-to-end time vs the library call (issue 16 item 0), before and after",
         "",
@@ -296,14 +317,18 @@ def main():
             f"- {c['command']} at {c['frames']:,} frames: {arr}; differs in: {', '.join(c['differs_in']) or 'nothing'}"
         )
     md += ["", "I/O stages of a streamed triangulate on the predictions file, CPU seconds (one process each):", ""]
-    keys = [k for k in stages[0] if k not in ("frames", "tree", "load_1min")] if stages else []
+    keys: list = []
+    for st in stages:
+        keys += [k for k in st if k not in ("frames", "tree", "load_1min") and k not in keys]
     md.append("| frames | tree | " + " | ".join(keys) + " | load |")
     md.append("|---:|---|" + "---:|" * len(keys) + "---:|")
     for s in stages:
         md.append(
-            f"| {s['frames']:,} | {s['tree']} | " + " | ".join(f"{s[k]:.2f}" for k in keys) + f" | {s['load_1min']} |"
+            f"| {s['frames']:,} | {s['tree']} | "
+            + " | ".join(f"{s[k]:.2f}" if k in s else "-" for k in keys)
+            + f" | {s['load_1min']} |"
         )
-    (ROOT / "reports" / f"{args.report}.md").write_text("\n".join(md) + "\n")
+    path.write_text("\n".join(md) + "\n")
 
 
 if __name__ == "__main__":
