@@ -231,6 +231,17 @@ class DaskEngine(Engine):
             cluster.close()
 
 
+def refuse_distributed(engine, what: str, runs: str) -> None:
+    """For a run done in memory in this process: an ``engine`` (an :class:`Engine`, a name or
+    None) other than ``local`` would not run it, so it is an :class:`InputError` naming
+    ``engine``, ``what`` is done here and what the engine ``runs`` instead (rather than an
+    output that does not say it ignored the engine asked for)."""
+    name = getattr(engine, "name", engine)
+    name = getattr(name, "value", name)
+    if name not in (None, "local"):
+        raise InputError(f"engine: {what} in memory in this process; engine '{name}' runs {runs}")
+
+
 def get_engine(name: str = "local", scheduler: str | None = None, workers: int | None = None) -> Engine:
     """The engine ``name`` (one of :data:`ENGINES`).  ``scheduler`` (a Dask scheduler
     address) and ``workers`` (> 1) only go with ``dask``; the local engine is one worker."""

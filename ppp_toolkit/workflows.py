@@ -144,6 +144,10 @@ def triangulate_file(
             smooth,
             smooth_order,
         )
+    from .engine import refuse_distributed
+
+    refuse_distributed(engine, f"{paths[0]} is triangulated (not a streamed run)",
+                       "the chunks of a streamed triangulation (stream_eligible) or the inputs of a batch")  # fmt: skip
     p = load_predictions_any(
         paths, rig=rig, keypoints=keypoints, skeleton=skeleton, fps=fps, source=source, joint_map=joint_map
     )

@@ -102,8 +102,28 @@ def test_score_in_memory_on_dask_is_a_usage_error(files, tmp_path, scheduler):
             "--engine", "dask", "--scheduler", scheduler)  # fmt: skip
     assert r.exit_code == 2, r.output
     text = " ".join(r.output.split())
-    assert "--engine: " in text and "is scored in memory in this process (asked to be read whole)" in text
+    assert "--engine: " in text and "is scored (asked to be read whole) in memory in this process" in text
     assert not (tmp_path / "r.json").exists()
+
+
+@pytest.mark.parametrize("chunk", [[], ["--chunk-frames", "0"]])
+def test_triangulate_in_memory_on_dask_is_a_usage_error(files, tmp_path, scheduler, chunk):
+    """An npz input (or --chunk-frames 0) is triangulated here: --engine dask would not run it."""
+    src = files / "s.h5" if chunk else files / "s.npz"
+    if not src.exists():
+        _npz(files / "s.h5", src)
+    r = run("triangulate", src, "--method", "at", "--out", tmp_path / "t.h5", "--engine", "dask",
+            "--scheduler", scheduler, *chunk)  # fmt: skip
+    assert r.exit_code == 2, r.output
+    text = " ".join(r.output.split())
+    assert "--engine: " in text and "is triangulated (not a streamed run) in memory in this process" in text
+    assert not (tmp_path / "t.h5").exists()
+
+
+def _npz(h5, npz) -> None:
+    from ppp_toolkit.io.formats import read_predictions, write_predictions
+
+    write_predictions(npz, read_predictions(h5))
 
 
 def test_score_out_dir_records_the_batch_engine(files, tmp_path, engine):

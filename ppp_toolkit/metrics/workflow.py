@@ -159,13 +159,11 @@ def stream_record(engine, chunk_frames: int, tasks: int, batch: dict | None = No
 
 def _in_memory(engine, pred3d, why: str) -> None:
     """An input scored in memory, here: an engine other than the local one would not run it."""
-    name = getattr(engine, "name", engine)
-    name = getattr(name, "value", name)
-    if name not in (None, "local"):
-        raise InputError(
-            f"engine: {pred3d} is scored in memory in this process ({why}); engine '{name}' runs the sequences "
-            "of a streamed score (.h5 inputs) or the inputs of a batch"
-        )
+    from ..engine import refuse_distributed
+
+    refuse_distributed(
+        engine, f"{pred3d} is scored ({why})", "the sequences of a streamed score (.h5 inputs) or the inputs of a batch"
+    )
 
 
 def score_people_files(
