@@ -468,7 +468,10 @@ def triangulate_many(
     paths, folders = expand_inputs(inputs, recordings=True)
     others = [kwargs.get("rig"), kwargs.get("prior") if isinstance(kwargs.get("prior"), (str, Path)) else None]
     out_dir, pairs = plan_outputs(paths, folders, out_dir, "." + fmt, others=others)
-    kw = {**kwargs, "config": config, "people": people}
+    from .engine import LocalEngine
+
+    ran_on = (engine if engine is not None else LocalEngine()).describe()  # one task per input
+    kw = {**kwargs, "config": config, "people": people, "batch": {"engine": ran_on, "inputs": len(pairs)}}
     results = _run_all(triangulate_one, triangulate_task, pairs, kw, engine, on_done, reraise)
     return BatchResult("triangulate", out_dir, results)
 

@@ -78,6 +78,7 @@ def triangulate_file(
     before_run=None,
     chunk_frames: int | None = None,
     engine=None,
+    batch: dict | None = None,
 ) -> TriangulateRun:
     """Triangulate a predictions file (or one detector output per camera) into a poses file.
 
@@ -106,6 +107,8 @@ def triangulate_file(
             are in the file) and ``result.stream`` says how it ran.
         engine: where the chunks run (:func:`ppp_toolkit.engine.get_engine`: a name or an
             engine; None = ``"local"``).
+        batch: the record of a batch this input is one task of (``batch.triangulate_many``:
+            ``{"engine", "inputs"}``), written into the provenance as ``params.batch``.
 
     Returns:
         :class:`TriangulateRun`.  The file is written atomically (nothing on error).
@@ -143,6 +146,7 @@ def triangulate_file(
             used,
             smooth,
             smooth_order,
+            batch,
         )
     from .engine import refuse_distributed
 
@@ -211,7 +215,10 @@ def triangulate_file(
         fmt,
         units,
         res.params["method"],
-        prov=provenance(inputs=used, params={**res.params, "smooth": sm_meta, "config": cfg.to_dict()}),
+        prov=provenance(
+            inputs=used,
+            params={**res.params, "smooth": sm_meta, "config": cfg.to_dict(), **({"batch": batch} if batch else {})},
+        ),
     )
     return TriangulateRun(res, p, poses, out, fmt, units, sm_meta)
 
@@ -508,8 +515,9 @@ def stream_eligible(
 
 
 def _triangulate_stream(
-    path, out, cfg, bundle, fmt, units, chunk_frames, engine, progress, before_run, used, smooth=0.0, smooth_order=4
-):
+    path, out, cfg, bundle, fmt, units, chunk_frames, engine, progress, before_run, used, smooth=0.0, smooth_order=4,
+    batch=None,
+):  # fmt: skip
     """The streamed :func:`triangulate_file` (see :func:`stream_eligible`); with ``smooth``, the
     triangulation goes to a temporary h5 first and each sequence (a run of one label) is then
     smoothed whole, its reprojection errors recomputed in the in-memory path's 8,192-frame blocks."""
@@ -615,8 +623,10 @@ def _triangulate_stream(
                 }
                 meta["source"] = str(path)
                 prov = provenance(
-                    inputs=used, params={**params, "smooth": sm_meta, "config": cfg.to_dict(), "stream": stream_info}
-                )
+                    inputs=used,
+                    params={**params, "smooth": sm_meta, "config": cfg.to_dict(), "stream": stream_info,
+                            **({"batch": batch} if batch else {})},
+                )  # fmt: skip
                 wr.finish(meta, prov)
                 return meta
 

@@ -151,3 +151,23 @@ def test_fit_prior_records_engine_and_chunk_size(files, tmp_path, engine):
         prov = json.loads(f.attrs["provenance"])
     check(prov["engine"])
     assert prov["params"]["chunk_size"] == 500
+
+
+def test_triangulate_out_dir_records_the_batch_engine(files, tmp_path, engine):
+    """Each output of ``ppp triangulate --out-dir``: the engine that ran the inputs (one task
+    each) in ``params.batch``; a streamed input's own chunks in ``params.stream`` (the task's process)."""
+    opts, check = engine
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / "a.h5").write_bytes((files / "s.h5").read_bytes())
+    if not (files / "s.npz").exists():
+        _npz(files / "s.h5", files / "s.npz")
+    (tmp_path / "in" / "b.npz").write_bytes((files / "s.npz").read_bytes())
+    r = run("triangulate", tmp_path / "in", "--method", "at", "--out-dir", tmp_path / "o", "--format", "h5", *opts)
+    assert r.exit_code == 0, r.output
+    for name, streamed in (("a", True), ("b", False)):
+        prov = _prov(tmp_path / "o" / f"{name}.h5")["params"]
+        check(prov["batch"]["engine"])
+        assert prov["batch"]["inputs"] == 2
+        assert ("stream" in prov) == streamed
+        if streamed:
+            assert prov["stream"]["engine"] == LOCAL
