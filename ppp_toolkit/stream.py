@@ -202,18 +202,17 @@ def _slab(ds, lo: int, hi: int):
 
 
 def _rows(ds, sel):
-    """Rows ``sel`` (a slice, or sorted unique indices) of an h5 dataset."""
+    """Rows ``sel`` (a slice, or sorted unique indices) of an h5 dataset.  (Strings come as h5py
+    gives them: :func:`_string_slab` is for the label pass only; read here, whole sequences at
+    a time, it raised ``ppp score``'s peak RSS at 1M frames from 0.91 to 1.08 GB.)"""
     if isinstance(sel, slice):
-        if sel.step not in (None, 1):
-            return ds[sel]
-        lo, hi, _ = sel.indices(int(ds.shape[0]))
-        return _slab(ds, lo, hi)
+        return ds[sel]
     idx = np.asarray(sel, np.int64)
     if idx.size == 0:
         return ds[0:0]
     lo, hi = int(idx[0]), int(idx[-1]) + 1
     if hi - lo <= 8 * idx.size:  # dense: one slab, then the rows
-        return _slab(ds, lo, hi)[idx - lo]
+        return ds[lo:hi][idx - lo]
     return ds[idx]
 
 

@@ -79,7 +79,7 @@ def test_h5_round_trip_of_labels(tmp_path):
 def test_string_rows_read_fixed_width_are_the_vlen_values(tmp_path, cset):
     import h5py
 
-    from ppp_toolkit.stream import _rows
+    from ppp_toolkit.stream import _slab
 
     rng = np.random.default_rng(5)
     words = WORDS + ["y" * 31, "z" * 32, "w" * 33, "v" * 200] if cset == "utf-8" else ["a", "", "bb" * 20, "c" * 129]
@@ -88,15 +88,16 @@ def test_string_rows_read_fixed_width_are_the_vlen_values(tmp_path, cset):
     with h5py.File(tmp_path / "s.h5", "w") as f:
         f.create_dataset("s", data=b, dtype=h5py.string_dtype(cset), chunks=(700,))
         f.create_dataset("short", data=np.array([b"s9"] * 10, dtype=object), dtype=h5py.string_dtype(cset))
+        f.create_dataset("n", data=np.arange(10))
     with h5py.File(tmp_path / "s.h5", "r") as f:
         ds = f["s"]
-        for sel in (slice(0, 3000), slice(100, 2900), slice(5, 5), slice(2990, 4000), np.arange(10, 2000, 3)):
-            got = _rows(ds, sel)
-            want = ds[sel] if isinstance(sel, slice) else ds[int(sel[0]) : int(sel[-1]) + 1][sel - sel[0]]
+        for lo, hi in ((0, 3000), (100, 2900), (5, 5), (2990, 3000)):
+            got, want = _slab(ds, lo, hi), ds[lo:hi]
             assert got.dtype.kind == "S" or got.size == 0
             assert [bytes(x) for x in got.tolist()] == list(want)
             assert np.array_equal(decode_utf8(got), decode_utf8(want))
-        assert _rows(f["short"], slice(0, 10)).dtype == np.dtype("S2")
+        assert _slab(f["short"], 0, 10).dtype == np.dtype("S2")
+        assert np.array_equal(_slab(f["n"], 2, 7), np.arange(2, 7))
 
 
 @pytest.mark.parametrize("pattern", ["runs", "interleaved", "numbers"])
