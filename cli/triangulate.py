@@ -260,6 +260,14 @@ def triangulate(
             prior_weight=prior_weight,
             temporal_lag=lag,
         )
+        from ppp_toolkit.io.people import is_people_file
+
+        one_people = out_dir is None and (people or (not videos and len(preds) == 1 and is_people_file(preds[0])))
+        if one_people:  # several people are triangulated here, in memory: refused before a cluster starts
+            from ppp_toolkit.engine import refuse_distributed
+
+            refuse_distributed(engine, f"{preds[0]} is triangulated per person (--people)",
+                               "the chunks of a streamed .h5 input or the inputs of --out-dir")  # fmt: skip
         # --engine: the chunks of a streamed .h5 input, or the inputs of --out-dir, run as tasks there
         eng = stack.enter_context(engine_from_options(engine, scheduler, workers))
         # what a predictions file's triangulation takes, one file or each of a batch
@@ -275,9 +283,7 @@ def triangulate(
 
             preds, keypoints, fps = detect_for_triangulate(preds, out, rig, keypoints)
             common.update(keypoints=keypoints, fps=fps)  # the detections' layout and rate
-        from ppp_toolkit.io.people import is_people_file
-
-        if people or (len(preds) == 1 and is_people_file(preds[0])):
+        if one_people:
             from ppp_toolkit.workflows import triangulate_people_file
 
             announce_compile(cfg.backend)

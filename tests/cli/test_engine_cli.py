@@ -138,3 +138,14 @@ def test_out_dir_batch_same_on_dask(files, scheduler, tmp_path):
     a = (tmp_path / "local" / "combined.csv").read_text().replace(str(tmp_path / "local"), "OUT")
     b = (tmp_path / "dask" / "combined.csv").read_text().replace(str(tmp_path / "dask"), "OUT")
     assert a == b  # every number of every input (the report paths aside)
+
+
+def test_triangulate_people_refuses_a_distributed_engine(files, tmp_path):
+    """--people runs in memory in this process: --engine dask is a usage error naming the input,
+    raised before any cluster starts, and nothing is written."""
+    out = tmp_path / "t.h5"
+    r = run("triangulate", files / "s.h5", "--people", "--engine", "dask", "--out", out)
+    assert r.exit_code == 2, r.output
+    text = " ".join(r.output.split())
+    assert "engine:" in text and "s.h5 is triangulated per person (--people) in memory" in text, r.output
+    assert "Traceback" not in r.output and not out.exists()
