@@ -222,6 +222,8 @@ LABEL_RUNS_MAX = 100_000
 #: files whose labels :func:`sequence_label_bytes` went through, as runs of one value (a few per
 #: sequence), so that :func:`read_frames` gives a range's labels without reading them again
 _LABEL_RUNS: dict = {}
+#: most (file, key) entries kept in :data:`_LABEL_RUNS`
+_LABEL_FILES_MAX = 64
 
 
 def _identity(path) -> tuple:
@@ -264,6 +266,8 @@ class _Runs:
 
     def keep(self, path, key: str, ident: tuple) -> None:
         if self.ok and self.starts:
+            if len(_LABEL_RUNS) >= _LABEL_FILES_MAX:  # (a batch of many files: keep the latest)
+                _LABEL_RUNS.clear()
             _LABEL_RUNS[_label_key(path, key)] = (ident, np.concatenate(self.starts), np.concatenate(self.values))
 
 
