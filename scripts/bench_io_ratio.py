@@ -300,6 +300,7 @@ def render(report: dict, path: Path) -> None:
         "memory, a fresh process, each tree its own (`simulate_predictions`, `triangulate`, `evaluate` + "
         "`summarize`; scripts/bench_stream.py's code); ratio = wall / library (goal: <= 1.4).",
         "",
+        *(["Reading (written after the run): " + report["reading"], ""] if report.get("reading") else []),
         "| command | frames | tree | wall s | CPU s | peak RSS MiB | library s | wall / library | load |",
         "|---|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
