@@ -1401,6 +1401,22 @@ def temporal_long_run(sp: StreamPlan, a: int, b: int, read, ht_poses, code: int,
     return Y, bridged, info, int(backend.nfail)
 
 
+def _release_freed_memory() -> None:
+    """Hand the heap's free pages back to the system after a task (glibc ``malloc_trim``; nothing
+    elsewhere).  A task's arrays differ in size from task to task, and glibc's growing mmap
+    threshold then keeps their freed memory in the heap: without this the peak RSS of a streamed
+    sht crept up with the number of tasks (1M frames 948 MiB, 3M 1,365 MiB)."""
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc
+        pass
+
+
 def stream_temporal(sp: StreamPlan, totals: StreamTotals, runs, read, read_ht, emit, chunk: int, fps: float,
                     pool=None, n_threads: int = 1, progress=None, run_tasks=None) -> int:  # fmt: skip
     """Stage 2 of a streamed ``sht`` (see above): every task of :func:`temporal_tasks` over the
@@ -1426,6 +1442,8 @@ def stream_temporal(sp: StreamPlan, totals: StreamTotals, runs, read, read_ht, e
             r = next(results)
             totals.add_temporal(r)
             emit(r)
+            del r
+            _release_freed_memory()
             if progress is not None:
                 progress(b, F)
             continue
@@ -1446,6 +1464,8 @@ def stream_temporal(sp: StreamPlan, totals: StreamTotals, runs, read, read_ht, e
             r["nfail"] = int(backend.nfail)
             totals.add_temporal(r)
             emit(r)
+            del r
+            _release_freed_memory()
             if progress is not None:
                 progress(c1, F)
     totals.end_temporal()
