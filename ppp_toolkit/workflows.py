@@ -746,7 +746,7 @@ def triangulate_temporal_chunk(task: dict) -> dict:
     from .stream import FrameSource, read_frames, read_predictions_frames
     from .triangulation.backends.common import one_blas_thread
     from .triangulation.backends.numba import kernel_pool
-    from .triangulation.pipeline import temporal_chunk
+    from .triangulation.pipeline import _release_freed_memory, temporal_chunk
 
     sp = _stream_context(task)
     src = FrameSource(task["path"], "predictions", skip=UNUSED_BY_TRIANGULATE)
@@ -754,7 +754,10 @@ def triangulate_temporal_chunk(task: dict) -> dict:
     p = read_predictions_frames(src, slice(a, b))
     ht = read_frames(task["raw"], ["joints3d", "filled"], slice(a, b), src.n_frames)
     with one_blas_thread(), kernel_pool(sp.cfg.backend, sp.cfg.threads) as (pool, n_threads):
-        return temporal_chunk(sp, p, ht["joints3d"], ht["filled"], a, task["runs"], pool, n_threads)
+        r = temporal_chunk(sp, p, ht["joints3d"], ht["filled"], a, task["runs"], pool, n_threads)
+    del p, ht
+    _release_freed_memory()  # a worker runs many tasks (see the function)
+    return r
 
 
 def _temporal_stream(src, raw_path, out, fmt, units, sp, totals, head, chunk, progress, finish, settle, eng=None,
