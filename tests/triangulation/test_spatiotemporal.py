@@ -107,6 +107,27 @@ def test_window_solver_agrees_with_a_dense_solve(order, backend):
     assert A6[_FULL].shape == (3, 3, J, n)
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_without_temporal_and_bone_terms_the_window_is_per_frame_ht(backend):
+    """μ = β = 0: the window's system falls apart into the frames' own HT systems (HT's
+    ``dense_matrix``: data blocks + the prior's fixed matrix), each solved alone, to 1e-6 mm."""
+    rng = np.random.default_rng(5)
+    J, n = 5, 9
+    N = 3 * J
+    G = rng.normal(size=(J, n, 3, 3))
+    A = np.einsum("...ij,...kj->...ik", G, G) * 0.2
+    A6 = np.stack([A[..., r, c] for r, c in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))])
+    B = rng.normal(size=(N, N))
+    Pp = B @ B.T / N  # the prior's fixed matrix (β = 0: no bone part)
+    th = rng.normal(0, 0.3, n)
+    c, s = np.cos(th), np.sin(th)
+    rhs = rng.normal(size=(3, J, n)) * 100.0
+    Z, _ = st.solve_window(A6, rhs, Pp, 0.0, 2, c, s, np.zeros_like(rhs), tol=1e-13, max_iter=500, backend=backend)
+    blocks = dense_matrix(A6, Pp)  # (n, 3J, 3J) coordinate-major, HT's per-frame matrices
+    ref = np.stack([np.linalg.solve(blocks[t], rhs[:, :, t].reshape(N)) for t in range(n)], axis=-1)
+    np.testing.assert_allclose(Z.reshape(N, n), ref, atol=1e-6)
+
+
 # ----------------------------------------------------------------------------- real motion
 @pytest.fixture(scope="module")
 def real(data):
