@@ -990,13 +990,8 @@ class StreamTotals:
                 self.esum[i] += v
         self.any_point = self.any_point or r["any_point"]
         self.n_far += r["n_far"]
-        self.n_beyond += r["n_beyond"]
         self.clipped += r["clipped"]
-        self.nan_frames += r["nan_frames"]
-        self.nan_per_joint += r["nan_per_joint"]
-        self.nan_any_per_joint += r["nan_any_per_joint"]
-        self.filled_per_joint += r["filled_per_joint"]
-        self.median_rows.append(r["median_rows"])
+        self._add_rows(r)
         self.nfail += r["nfail"]
         self.t_at += r["t_at"]
         self.t_ht += r["t_ht"]
@@ -1004,10 +999,19 @@ class StreamTotals:
         self.dense_frames += r["dense_frames"]
         self.max_rel_residual = max(self.max_rel_residual, r["max_rel_residual"])
         self.borrowed += r["borrowed"]
-        self.gt_sum += r["gt_err"][0]
-        self.gt_n += r["gt_err"][1]
         if r["last_yaw"] is not None:
             self.last_yaw = r["last_yaw"]
+
+    def _add_rows(self, r: dict) -> None:
+        """The output rows' counts of a chunk or a temporal task (:func:`_final_rows`)."""
+        self.n_beyond += r["n_beyond"]
+        self.nan_frames += r["nan_frames"]
+        self.nan_per_joint += r["nan_per_joint"]
+        self.nan_any_per_joint += r["nan_any_per_joint"]
+        self.filled_per_joint += r["filled_per_joint"]
+        self.median_rows.append(r["median_rows"])
+        self.gt_sum += r["gt_err"][0]
+        self.gt_n += r["gt_err"][1]
 
     # ---- sht's second stage (:func:`stream_temporal`): the output rows are those of the temporal
     # solve; the per-frame stage's solver counts stay, its row counts and error sums are redone
@@ -1042,14 +1046,7 @@ class StreamTotals:
 
     def add_temporal(self, r: dict) -> None:
         """The rows of a temporal task (:func:`temporal_chunk`, :func:`temporal_rows`), in frame order."""
-        self.n_beyond += r["n_beyond"]
-        self.nan_frames += r["nan_frames"]
-        self.nan_per_joint += r["nan_per_joint"]
-        self.nan_any_per_joint += r["nan_any_per_joint"]
-        self.filled_per_joint += r["filled_per_joint"]
-        self.median_rows.append(r["median_rows"])
-        self.gt_sum += r["gt_err"][0]
-        self.gt_n += r["gt_err"][1]
+        self._add_rows(r)
         if "info" in r:
             self.add_info(r["info"], r["nfail"])
         else:
