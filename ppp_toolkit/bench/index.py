@@ -133,7 +133,7 @@ def _headline(out: Path) -> str:
     if not d or "full" not in d:
         return ""
     conv = d.get("convention", "mocap")
-    order = ["at", "ht_default", "ht_default_smooth", "ani_tri", "optim_on", "optim_off"]
+    order = ["at", "ht_default", "ht_default_smooth", "sht_default", "ani_tri", "optim_on", "optim_off"]
     rows = []
     for s, noise in (("b131", "typical"), ("b131", "hard"), ("s03", "typical"), ("s03", "hard")):
         full = d["full"].get(noise, {}).get(s, {})
@@ -166,10 +166,11 @@ def _headline(out: Path) -> str:
     rows += _convention_rows(out)
     mach = d.get("machine", {})
     return (
-        "\n## Headline: AT vs HT vs aniposelib\n\nFrom `bench_peers.md`: rig Human3.6M S9, the same simulated 2D "
+        "\n## Headline: AT vs HT vs STHT vs aniposelib\n\nFrom `bench_peers.md`: rig Human3.6M S9, the same simulated 2D "
         "inputs for every method, mean ± 95 % t-interval over seeds; f/s on "
         f"{mach.get('nproc')} shared CPU(s) ({mach.get('cpu_model')}).  aniposelib optim_points ran on "
-        "short segments (it is slow) and uses temporal smoothness, like our `--smooth` rows (cut-off tuned on S03); see "
+        "short segments (it is slow) and uses temporal smoothness, like our `--smooth` rows (cut-off tuned on S03) and "
+        "STHT (`--method sht`, whole sequences; on the segments: `bench_peers.md` section 3); see "
         "`bench_peers.md` section 3.  Convention: the joint convention of the simulated 2D inputs and of the "
         "ground truth (`mocap` = mocap joint centres; `openpose` = detector-style joints, `ppp simulate "
         "--convention openpose`; those rows come from `bench_tables.md` table 1, f/s = 1 / its ms per frame).  "
