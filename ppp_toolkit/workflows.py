@@ -571,6 +571,7 @@ def _triangulate_stream(
     tmpdir = Path(tempfile.mkdtemp(prefix=".ppp-stream-", dir=out.parent if out.parent.exists() else None))
     n_threads = 1
     reruns = 0
+    eng = None  # made here from a name: closed here (a given Engine is the caller's)
     try:
         ctx = tmpdir / "context.pkl"
         with open(ctx, "wb") as f:
@@ -656,6 +657,8 @@ def _triangulate_stream(
     finally:
         _STREAM_CONTEXTS.pop(token, None)
         shutil.rmtree(tmpdir, ignore_errors=True)
+        if eng is not None and eng is not engine:
+            eng.close()
     stream_info["gt_mpjpe_mm"] = totals.gt_sum / totals.gt_n if totals.gt_n else None
     stream_info["reruns"] = reruns
     res = TriangulationResult(None, None, None, None, summary, params, stream_info)  # type: ignore[arg-type]

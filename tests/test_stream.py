@@ -383,3 +383,46 @@ def test_streamed_smooth_is_bit_identical(data, tiled_poses, tmp_path, method, s
     assert b.result.stream["gt_mpjpe_mm"] == pytest.approx(
         float(np.nanmean(np.linalg.norm(a.result.poses - a.predictions.joints3d_gt, axis=-1))), rel=1e-9
     )
+
+
+def test_an_engine_made_from_a_name_is_closed_a_given_one_is_not(preds_h5, tmp_path, monkeypatch):
+    """The streamed triangulate and score make their engine when given a name, and close it at
+    the end, also on an error (a Dask cluster would otherwise outlive the call); an Engine the
+    caller hands in stays open for the caller."""
+    from ppp_toolkit import engine as E
+    from ppp_toolkit.metrics.workflow import score_files
+
+    made = []
+
+    class Spy(E.LocalEngine):
+        closed = 0
+
+        def close(self):
+            self.closed += 1
+
+    real = E.get_engine
+
+    def spy_get_engine(name="local", scheduler=None, workers=None):
+        real(name, scheduler, workers)  # the usual checks
+        made.append(Spy())
+        return made[-1]
+
+    monkeypatch.setattr(E, "get_engine", spy_get_engine)
+    cfg = TriangulationConfig(method="at", chunk_frames=1024)
+    triangulate_file([preds_h5], tmp_path / "a.h5", cfg, chunk_frames=700, engine="local")
+    score_files(tmp_path / "a.h5", gt=preds_h5, json_out=tmp_path / "a.json", chunk_frames=700, engine="local")
+    assert len(made) == 2 and all(e.closed == 1 for e in made)
+    import ppp_toolkit.metrics.workflow as W
+
+    def broken(task):
+        raise InputError("a task failed")
+
+    with monkeypatch.context() as m:  # an error inside the run: closed all the same
+        m.setattr(W, "score_chunk", broken)
+        with pytest.raises(InputError, match="a task failed"):
+            score_files(tmp_path / "a.h5", gt=preds_h5, json_out=tmp_path / "c.json", chunk_frames=700, engine="local")
+    assert len(made) == 3 and made[-1].closed == 1 and not (tmp_path / "c.json").exists()
+    mine = Spy()
+    triangulate_file([preds_h5], tmp_path / "b.h5", cfg, chunk_frames=700, engine=mine)
+    score_files(tmp_path / "b.h5", gt=preds_h5, json_out=tmp_path / "b.json", chunk_frames=700, engine=mine)
+    assert mine.closed == 0 and len(made) == 3

@@ -726,52 +726,59 @@ def _score_stream(plan: dict, prior, params: Params, json_out, csv_out, engine, 
     gt_frames = 0
     template = None
     head_meta: dict = {}
-    eng = engine_for(engine)
-    with atomic_group():
-        ctx = atomic_path(Path(csv_out), suffix=".csv") if csv_out is not None else None
-        tmp = ctx.__enter__() if ctx is not None else None
-        try:
-            fh = open(tmp, "w", newline="") if tmp is not None else None
+    eng = engine_for(engine)  # made here from a name: closed here (a given Engine is the caller's)
+    try:
+        with atomic_group():
+            ctx = atomic_path(Path(csv_out), suffix=".csv") if csv_out is not None else None
+            tmp = ctx.__enter__() if ctx is not None else None
             try:
-                for r in eng.map(score_chunk, tasks):
-                    for k, st, gname in zip(r["codes"], r["stats"], r["groups"]):
-                        seq_stats[k] = st
-                        seq_group[k] = gname
-                    gt_frames += r["gt_frames"]
-                    template = r["template"]
-                    if r["head_meta"] is not None:
-                        head_meta = r["head_meta"]
+                fh = open(tmp, "w", newline="") if tmp is not None else None
+                try:
+                    for r in eng.map(score_chunk, tasks):
+                        for k, st, gname in zip(r["codes"], r["stats"], r["groups"]):
+                            seq_stats[k] = st
+                            seq_group[k] = gname
+                        gt_frames += r["gt_frames"]
+                        template = r["template"]
+                        if r["head_meta"] is not None:
+                            head_meta = r["head_meta"]
+                        if fh is not None:
+                            pd.DataFrame(r["table"]).to_csv(fh, index=False, header=r["c0"] == 0, float_format="%.6g")
+                finally:
                     if fh is not None:
-                        pd.DataFrame(r["table"]).to_csv(fh, index=False, header=r["c0"] == 0, float_format="%.6g")
-            finally:
-                if fh is not None:
-                    fh.close()
-            if plan["gt"] is not None and gt_frames == 0:
-                raise DataError(f"ground truth: 0 of {F} frames have ground truth (every joint is NaN): nothing scored")
-            bundle, plaus = _plausibility(None if prior is None else str(prior))
-            paths = {"pred": Path(plan["pred"])}
-            if plan["gt"] is not None:
-                paths["gt"] = Path(plan["gt"])
-            if plan["preds2d"] is not None:
-                paths["preds2d"] = Path(plan["preds2d"])
-            assert template is not None  # at least one task (F > 0)
-            head = Poses(np.zeros((0, 0, 3)), template.skeleton, meta=head_meta)
-            meta = report_meta({"paths": paths, "pred_poses": head}, bundle, plaus, params)
-            rep = summarize_stats(template, seq_stats, seq_group, meta).to_dict()
-            rep["stream"] = stream_record(eng, max(b - a for a, b in plan["ranges"]), len(tasks), batch)
-            if json_out is not None:
-                write_report_json(json_out, rep)
-        except BaseException as e:
+                        fh.close()
+                if plan["gt"] is not None and gt_frames == 0:
+                    raise DataError(
+                        f"ground truth: 0 of {F} frames have ground truth (every joint is NaN): nothing scored"
+                    )
+                bundle, plaus = _plausibility(None if prior is None else str(prior))
+                paths = {"pred": Path(plan["pred"])}
+                if plan["gt"] is not None:
+                    paths["gt"] = Path(plan["gt"])
+                if plan["preds2d"] is not None:
+                    paths["preds2d"] = Path(plan["preds2d"])
+                assert template is not None  # at least one task (F > 0)
+                head = Poses(np.zeros((0, 0, 3)), template.skeleton, meta=head_meta)
+                meta = report_meta({"paths": paths, "pred_poses": head}, bundle, plaus, params)
+                rep = summarize_stats(template, seq_stats, seq_group, meta).to_dict()
+                rep["stream"] = stream_record(eng, max(b - a for a, b in plan["ranges"]), len(tasks), batch)
+                if json_out is not None:
+                    write_report_json(json_out, rep)
+            except BaseException as e:
+                if ctx is not None:
+                    ctx.__exit__(type(e), e, e.__traceback__)
+                raise
             if ctx is not None:
-                ctx.__exit__(type(e), e, e.__traceback__)
-            raise
-        if ctx is not None:
-            ctx.__exit__(None, None, None)
-    res = ScoreResult(rep, None, json_out, csv_out)  # type: ignore[arg-type]
-    res.stream = {
-        "engine": eng.describe(),
-        "chunk_frames": max(b - a for a, b in plan["ranges"]),
-        "tasks": len(tasks),
-        "seconds": time.perf_counter() - t0,
-    }
+                ctx.__exit__(None, None, None)
+        desc = eng.describe()
+        res = ScoreResult(rep, None, json_out, csv_out)  # type: ignore[arg-type]
+        res.stream = {
+            "engine": desc,
+            "chunk_frames": max(b - a for a, b in plan["ranges"]),
+            "tasks": len(tasks),
+            "seconds": time.perf_counter() - t0,
+        }
+    finally:
+        if eng is not engine:
+            eng.close()
     return res
