@@ -307,21 +307,12 @@ def _planes(kp, conf, st: _Setup):
     """The views' rows of frames ``kp (n, V, J, 2)``, ``conf (n, V, J)``: on the compiled
     kernels (``st.kernels``) a :class:`_FrameViews`; on numpy the normalised planes x, y, valid,
     base weights, coef (joint-major ``(V, J*n)``)."""
-    from .backends.numpy import block_points
+    from .backends.numpy import block_points, valid_weights
 
     if st.kernels is not None:
         # serial: this may run inside a task of the pool
         xs, ys = st.kernels.undistorted(kp, parallel=False)
-        valid = np.isfinite(xs) & np.isfinite(ys)
-        if st.lt:
-            c2 = valid.astype(float)
-        else:
-            c = np.array(conf, dtype=float)
-            valid &= c > 0  # NaN confidences count as 0
-            c2 = np.multiply(c, c, out=c)
-            np.copyto(c2, 0.0, where=~valid)
-        np.copyto(xs, 0.0, where=~valid)
-        np.copyto(ys, 0.0, where=~valid)
+        valid, c2 = valid_weights(xs, ys, None if st.lt else np.array(conf, dtype=float), st.lt)
         usable = valid.sum(1) >= st.min_views  # (n, J)
         c2 *= st.gain2
         c2 *= usable[:, None, :]
@@ -630,7 +621,7 @@ def _solve_span(Yw, planes, st, f0, L, C, Pp, mu, beta, order, robust, scale, ke
         A6, g3 = np.empty((6, J, n)), np.empty((3, J, n))
         _k.st_linearise(planes.x, planes.y, planes.c2, planes.valid, np.ascontiguousarray(Yw), cams.R, cams.t,
                         cams.basis, st.plan.normalization == "angle", bool(robust),
-                        float(scale) if robust else 1.0, KERNEL_CODES.get(kernel, 0), np.ascontiguousarray(cs, dtype=float),
+                        float(scale) if robust else 1.0, KERNEL_CODES[kernel] if robust else 0, np.ascontiguousarray(cs, dtype=float),
                         np.ascontiguousarray(sn, dtype=float), A6, g3)  # fmt: skip
     else:
         x, y, valid, c2, coef = planes

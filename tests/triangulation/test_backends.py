@@ -231,3 +231,26 @@ def test_reprojection_errors_reproduce_the_pipelines(scene):
         assert fields["mean_reproj_px"] == pytest.approx(res.summary["mean_reproj_px"], rel=1e-6, abs=1e-8)
         for k, v in res.summary["mean_reproj_px_per_camera"].items():
             assert fields["mean_reproj_px_per_camera"][k] == pytest.approx(v, rel=1e-6, abs=1e-8)
+
+
+@pytest.mark.parametrize("F", [1, 3])
+def test_planes_leave_the_callers_confidences_alone(F):
+    """The numpy backend squares the confidences of a block into its weights: a one-frame block,
+    whose planes are a view of the caller's array, must not square the caller's values."""
+    from ppp_toolkit.triangulation.backends.numpy import planes_from_normalized
+
+    rng = np.random.default_rng(F)
+    V, J = 3, 4
+    conf = rng.uniform(0.1, 1.0, (F, V, J))
+    conf[0, 1, 2] = np.nan
+    before = conf.copy()
+    x, y = rng.normal(size=(V, J * F)), rng.normal(size=(V, J * F))
+    x[0, 0] = np.nan
+    _, _, valid, c2, _ = planes_from_normalized(x, y, conf, lt=False)
+    np.testing.assert_array_equal(conf, before)
+    ref = np.transpose(before, (1, 2, 0)).reshape(V, J * F) ** 2
+    ok = np.isfinite(ref)
+    ok[0, 0] = False
+    np.testing.assert_array_equal(valid, ok)
+    np.testing.assert_array_equal(c2, np.where(ok, ref, 0.0))
+    assert x[0, 0] == 0.0

@@ -35,15 +35,16 @@ def block_points(kp, conf, cams, lt):
     return x, y, valid, c2, nfail, coef
 
 
-def planes_from_normalized(x, y, conf, lt):
-    """:func:`block_points` from undistorted normalised planes ``x, y (V, N)`` (modified in
-    place): ``x, y, valid, c2, coef``."""
+def valid_weights(x, y, c, lt):
+    """Validity and base squared weights of normalised points ``x, y`` and their confidences
+    ``c``, any one layout (``c`` unused with ``lt``: every view weighs 1): ``valid`` (finite point,
+    confidence > 0; NaN counts as 0) and ``c2`` (c², 0 where invalid).  ``x, y`` become 0 where
+    invalid and ``c`` is squared, both in place: give arrays of your own."""
     valid = np.isfinite(x)
     valid &= np.isfinite(y)
     if lt:
         c2 = valid.astype(float)
     else:
-        c = _dlt.values_to_planes(conf)
         valid &= c > 0  # NaN confidences count as 0
         c *= c
         c2 = c
@@ -51,6 +52,18 @@ def planes_from_normalized(x, y, conf, lt):
     inval = ~valid
     np.copyto(x, 0.0, where=inval)
     np.copyto(y, 0.0, where=inval)
+    return valid, c2
+
+
+def planes_from_normalized(x, y, conf, lt):
+    """:func:`block_points` from undistorted normalised planes ``x, y (V, N)`` (modified in
+    place) and ``conf (F, V, J)`` (not modified): ``x, y, valid, c2, coef``."""
+    c = None
+    if not lt:
+        c = _dlt.values_to_planes(conf)
+        if np.may_share_memory(c, conf):  # one frame: the planes are a view of the caller's array
+            c = c.copy()
+    valid, c2 = valid_weights(x, y, c, lt)
     return x, y, valid, c2, _dlt.coef_planes(x, y)
 
 
