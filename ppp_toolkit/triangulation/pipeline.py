@@ -1433,16 +1433,18 @@ def stream_temporal(sp: StreamPlan, totals: StreamTotals, runs, read, read_ht, e
             P, Fl = read_ht(a, b)
             yield temporal_chunk(sp, read(slice(a, b)), P, Fl, a, rr, pool, n_threads)
 
+    def done(r, upto):  # a task's rows, in frame order; its arrays dropped before memory goes back
+        totals.add_temporal(r)
+        emit(r)
+        r.clear()
+        _release_freed_memory()
+        if progress is not None:
+            progress(upto, F)
+
     results = iter((run_tasks or here)(t for t in tasks if t[0] == "runs"))
     for kind, a, b, rr in tasks:
         if kind == "runs":
-            r = next(results)
-            totals.add_temporal(r)
-            emit(r)
-            del r
-            _release_freed_memory()
-            if progress is not None:
-                progress(b, F)
+            done(next(results), b)
             continue
         head = read(slice(a, a + 1))
         code = int(chunk_codes(sp.labels, head.subject, head.action, 1)[0])
@@ -1459,11 +1461,6 @@ def stream_temporal(sp: StreamPlan, totals: StreamTotals, runs, read, read_ht, e
             fl = np.asarray(Fl, bool) | bridged[c0 - a : c1 - a, None]
             r = temporal_rows(sp, p, backend, pr, kp, conf, Y[c0 - a : c1 - a], fl, c0)
             r["nfail"] = int(backend.nfail)
-            totals.add_temporal(r)
-            emit(r)
-            del r
-            _release_freed_memory()
-            if progress is not None:
-                progress(c1, F)
+            done(r, c1)
     totals.end_temporal()
     return len(tasks)
