@@ -36,7 +36,8 @@ def preds_h5(data, tmp_path_factory):
 
 
 def _same(a_path, b_path):
-    """Every array equal (dtype and bits, NaN where NaN), the meta equal but for the timings."""
+    """Every array equal (dtype and bits, NaN where NaN), the meta equal but for the timings
+    (the temporal stage's too); returns ``(meta, provenance)`` of the second file."""
     A, B = read_arrays(a_path), read_arrays(b_path)
     assert set(A) == set(B)
     for k in A:
@@ -48,8 +49,10 @@ def _same(a_path, b_path):
     for m in (ma, mb):
         for k in ("seconds", "fps"):
             m["summary"].pop(k)
+        if "temporal" in m["summary"]:
+            m["summary"]["temporal"].pop("seconds")
     assert ma == mb
-    return json.loads(str(B["provenance"]))
+    return ma, json.loads(str(B["provenance"]))
 
 
 CASES = [
@@ -73,7 +76,7 @@ def test_streamed_triangulation_is_bit_identical(preds_h5, tmp_path, method, bac
     assert a.result.stream == {} and a.result.poses is not None
     assert b.result.poses is None and b.result.stream["tasks"] == 3  # 600 -> 1024 frames (a multiple of 512)
     assert b.result.stream["chunk_frames"] == 1024 and seen == [1024, 2048, 2522]
-    prov = _same(tmp_path / "a" / "p.h5", tmp_path / "b" / "p.h5")
+    _, prov = _same(tmp_path / "a" / "p.h5", tmp_path / "b" / "p.h5")
     assert prov["params"]["stream"]["chunk_frames"] == 1024 and prov["params"]["stream"]["engine"]["engine"] == "local"
     sa, sb = dict(a.result.summary), dict(b.result.summary)
     for k in ("seconds", "fps", "seconds_at", "seconds_ht", "threads"):
@@ -378,7 +381,7 @@ def test_streamed_smooth_is_bit_identical(data, tiled_poses, tmp_path, method, s
     if suffix == "trc":
         assert (tmp_path / "a" / "s.trc").read_bytes() == (tmp_path / "b" / "s.trc").read_bytes()
         return
-    prov = _same(tmp_path / "a" / "s.h5", tmp_path / "b" / "s.h5")
+    _, prov = _same(tmp_path / "a" / "s.h5", tmp_path / "b" / "s.h5")
     assert prov["params"]["smooth"] == a.smooth
     assert b.result.stream["gt_mpjpe_mm"] == pytest.approx(
         float(np.nanmean(np.linalg.norm(a.result.poses - a.predictions.joints3d_gt, axis=-1))), rel=1e-9

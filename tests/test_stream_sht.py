@@ -5,19 +5,18 @@ written is the in-memory path's, bit for bit.  Plus the two cheaper steps of ``s
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from ppp_toolkit.io.formats import read_predictions, write_predictions
-from ppp_toolkit.io.store import read_arrays
 from ppp_toolkit.sequences import split_runs
 from ppp_toolkit.triangulation import TriangulationConfig
 from ppp_toolkit.triangulation import pipeline as pl
 from ppp_toolkit.triangulation import spatiotemporal as st
 from ppp_toolkit.workflows import triangulate_file
+from tests.test_stream import _same as _same_files
 
 
 @pytest.fixture(scope="module")
@@ -67,21 +66,10 @@ def one_long(p03, tmp_path_factory):
 
 
 def _same(a_path, b_path):
-    """Every array equal (dtype and bits), the meta equal but for the timings; returns the provenance."""
-    A, B = read_arrays(a_path), read_arrays(b_path)
-    assert set(A) == set(B)
-    for k in A:
-        if k in ("meta", "provenance"):
-            continue
-        assert A[k].dtype == B[k].dtype, k
-        assert np.array_equal(A[k], B[k], equal_nan=A[k].dtype.kind == "f"), k
-    ma, mb = json.loads(str(A["meta"])), json.loads(str(B["meta"]))
-    for m in (ma, mb):
-        for k in ("seconds", "fps"):
-            m["summary"].pop(k)
-        m["summary"]["temporal"].pop("seconds")
-    assert ma == mb
-    return ma, json.loads(str(B["provenance"]))
+    """:func:`tests.test_stream._same` for an sht output: its summary has the temporal stage's."""
+    meta, prov = _same_files(a_path, b_path)
+    assert "temporal" in meta["summary"]
+    return meta, prov
 
 
 def _pair(src, tmp_path, chunk, **opts):
