@@ -527,6 +527,37 @@ class ChunkedH5Writer:
             self.f.create_dataset(key, data=a)
 
 
+def run_ahead(fn, tasks, ahead: int = 1):
+    """``fn(task)`` for each task, in order, with ``ahead`` tasks computed at once on threads
+    (their compiled kernels and large numpy steps release the GIL): while the caller works on
+    task k's result (adding its counts, writing its rows), tasks k+1 .. k+ahead are read and
+    computed.  Values and errors are those of ``(fn(t) for t in tasks)``; an error in a task is
+    raised when that task's result is reached.  At most ``ahead + 1`` tasks' results are held.
+    For the local engine (on Dask, the workers run the tasks); ``fn`` must be thread-safe."""
+    import collections
+    from concurrent.futures import ThreadPoolExecutor
+
+    tasks = list(tasks)
+    if len(tasks) < 2:
+        yield from (fn(t) for t in tasks)
+        return
+    ahead = max(1, min(int(ahead), len(tasks)))
+    with ThreadPoolExecutor(max_workers=ahead, thread_name_prefix="ppp-ahead") as ex:
+        running = collections.deque(ex.submit(fn, t) for t in tasks[:ahead])
+        k = ahead
+        try:
+            while running:
+                cur = running.popleft().result()
+                if k < len(tasks):
+                    running.append(ex.submit(fn, tasks[k]))
+                    k += 1
+                yield cur
+                del cur
+        finally:
+            for f in running:  # stopped early (an error, Ctrl-C): the tasks not started are dropped
+                f.cancel()
+
+
 # ---------------------------------------------------------------------- progress
 class Progress:
     """Wraps a ``progress(done, total)`` callback (or None) and keeps the rate: ``fps`` (frames

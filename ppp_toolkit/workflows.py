@@ -12,6 +12,7 @@ parses its options, calls one of these and prints what it returns.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -116,8 +117,9 @@ def triangulate_file(
     from .io.export import write_poses_as
     from .io.openpose import load_predictions_any
     from .io.store import provenance
-    from .stream import check_chunk_option
+    from .stream import CHUNK_ENV, check_chunk_option
 
+    default_chunk = chunk_frames is None and not os.environ.get(CHUNK_ENV, "").strip()  # the chunk is ours to pick
     chunk_frames = check_chunk_option(chunk_frames)
     cfg = config if config is not None else TriangulationConfig()
     paths, out, fmt, units = _triangulation_io(inputs, out, rig, prior, fmt, units)
@@ -139,7 +141,7 @@ def triangulate_file(
             bundle,
             fmt,
             units,
-            chunk_frames,
+            None if default_chunk else chunk_frames,
             engine,
             progress,
             before_run,
@@ -367,23 +369,59 @@ def _stream_context(task: dict):
 UNUSED_BY_TRIANGULATE = ("keypoints2d_gt",)
 
 
+#: most tasks a streamed triangulate runs at once on the local engine (each holds its frames)
+MAX_LOCAL_TASKS = 4
+
+
+def _local_tasks(engine, cfg, chunk_frames) -> tuple[int, int, int | None]:
+    """How a streamed triangulate runs its tasks on the local engine: ``(at_once, threads,
+    chunk)``.  Each task's single-threaded steps (reading and validating its frames, the
+    per-chunk numpy steps, its rows' counts) take one core, so with C cores the tasks run
+    ``min(C, MAX_LOCAL_TASKS)`` at once on threads (:func:`~ppp_toolkit.stream.run_ahead`),
+    the config's kernel threads shared out between them, while this thread writes the rows in
+    order.  The default chunk is split between the tasks at once (the frames held stay about
+    one default chunk); a given ``chunk_frames`` is each task's.  ``(1, threads, None)`` on
+    another engine (a worker runs its tasks) or the numpy backend.  The outputs do not depend
+    on any of it."""
+    from .engine import Engine
+    from .stream import DEFAULT_CHUNK_FRAMES
+    from .triangulation.backends.numba import available_cores
+
+    local = engine.describe()["engine"] == "local" if isinstance(engine, Engine) else engine in (None, "local")
+    threads = available_cores() if cfg.threads == 0 else int(cfg.threads)
+    if not local or cfg.backend != "numba":  # the numpy backend is the one-thread reference
+        return 1, cfg.threads, None
+    at_once = max(1, min(threads, MAX_LOCAL_TASKS))
+    chunk = None if chunk_frames is not None else max(1, DEFAULT_CHUNK_FRAMES // at_once)
+    return at_once, max(1, threads // at_once), chunk
+
+
+def read_chunk(task: dict):
+    """The validated :class:`~ppp_toolkit.types.Predictions` of a streamed triangulate's task
+    (frames ``task["c0"]:task["c1"]`` of ``task["path"]``, without the keys it does not use)."""
+    from .stream import FrameSource, read_predictions_frames
+
+    src = FrameSource(task["path"], "predictions", skip=UNUSED_BY_TRIANGULATE)
+    return read_predictions_frames(src, slice(int(task["c0"]), int(task["c1"])))
+
+
 def triangulate_chunk(task: dict) -> dict:
     """One task of a streamed ``ppp triangulate`` (a top-level, picklable function for
     :func:`ppp_toolkit.engine.get_engine`'s ``map``): reads frames ``task["c0"]:task["c1"]``
     of ``task["path"]`` (validated as :func:`~ppp_toolkit.io.formats.read_predictions` does),
     triangulates them with the run's plan (``task["context"]``, written by
     :func:`triangulate_file`) and returns the output rows and the chunk's counts
-    (:func:`ppp_toolkit.triangulation.pipeline.stream_chunk`)."""
-    from .stream import FrameSource, read_predictions_frames
+    (:func:`ppp_toolkit.triangulation.pipeline.stream_chunk`).  ``task["threads"]``: its kernel
+    threads (default: the config's); the local engine runs several tasks at once on threads
+    (:func:`_local_tasks`)."""
     from .triangulation.backends.common import one_blas_thread
     from .triangulation.backends.numba import kernel_pool
     from .triangulation.pipeline import stream_chunk
 
     sp = _stream_context(task)
-    src = FrameSource(task["path"], "predictions", skip=UNUSED_BY_TRIANGULATE)
-    c0, c1 = int(task["c0"]), int(task["c1"])
-    p = read_predictions_frames(src, slice(c0, c1))
-    with one_blas_thread(), kernel_pool(sp.cfg.backend, sp.cfg.threads) as (pool, n_threads):
+    c0 = int(task["c0"])
+    p = read_chunk(task)
+    with one_blas_thread(), kernel_pool(sp.cfg.backend, task.get("threads", sp.cfg.threads)) as (pool, n_threads):
         r = stream_chunk(sp, p, c0, task.get("carry"), pool, n_threads)
     r["threads"] = n_threads
     r["labels"] = {"subject": p.subject, "action": p.action, "frame_index": p.frame_index}
@@ -529,7 +567,14 @@ def _triangulate_stream(
 
     from .io.export import PosesStreamWriter
     from .io.store import _hash_in_background, provenance
-    from .stream import DEFAULT_CHUNK_FRAMES, FrameSource, check_chunk_frames, engine_for, read_predictions_frames
+    from .stream import (
+        DEFAULT_CHUNK_FRAMES,
+        FrameSource,
+        check_chunk_frames,
+        engine_for,
+        read_predictions_frames,
+        run_ahead,
+    )
     from .triangulation.pipeline import StreamTotals, has_temporal, prepare_stream
 
     t0 = time.perf_counter()
@@ -566,7 +611,8 @@ def _triangulate_stream(
     sp = prepare_stream(rig, sk, F, labels, counts, sub, sub_ids, kps, confs, cfg, bundle)
     del kps, confs
     totals = StreamTotals(sp)
-    ranges = _ranges(F, chunk, cfg.chunk_frames)
+    at_once, task_threads, task_chunk = _local_tasks(engine, cfg, chunk_frames)
+    ranges = _ranges(F, task_chunk or chunk, cfg.chunk_frames)
     token = uuid.uuid4().hex
     tmpdir = Path(tempfile.mkdtemp(prefix=".ppp-stream-", dir=out.parent if out.parent.exists() else None))
     n_threads = 1
@@ -578,6 +624,8 @@ def _triangulate_stream(
             pickle.dump(sp, f, protocol=pickle.HIGHEST_PROTOCOL)
         _STREAM_CONTEXTS[token] = sp
         tasks = [{"token": token, "context": str(ctx), "path": str(path), "c0": a, "c1": b} for a, b in ranges]
+        if task_chunk is not None or at_once > 1:  # local: the tasks' share of the kernel threads
+            tasks = [{**t, "threads": task_threads} for t in tasks]
         eng = engine_for(engine)
         smoothing = smooth > 0
         temporal = has_temporal(cfg)  # sht: per-frame HT to raw.h5 first, then the temporal stage
@@ -586,12 +634,14 @@ def _triangulate_stream(
         with PosesStreamWriter(
             first[0], first[1], F, sk, head.fps, first[2], spec.name, labels_from=src.frame_keys
         ) as w:
-            for r in eng.map(triangulate_chunk, tasks):
+            local = eng.describe()["engine"] == "local"
+            chunks = run_ahead(triangulate_chunk, tasks, at_once) if local else eng.map(triangulate_chunk, tasks)
+            for r in chunks:
                 if r["needs_carry"] and totals.last_yaw is not None:  # as run() would: the yaw before
                     r = triangulate_chunk({**tasks[r["c0"] // ranges[0][1]], "carry": totals.last_yaw})
                     reruns += 1
                 totals.add(r)
-                n_threads = r["threads"]
+                n_threads = r["threads"] * (at_once if local else 1)
                 n = len(r["poses"])
                 w.rows(
                     r["c0"],

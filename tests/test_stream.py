@@ -178,6 +178,51 @@ def test_frame_ranges():
     assert frame_ranges(0, 4) == []
 
 
+def test_local_tasks_share_the_cores_and_the_default_chunk(monkeypatch):
+    from ppp_toolkit.stream import DEFAULT_CHUNK_FRAMES
+    from ppp_toolkit.triangulation.backends import numba as nb
+    from ppp_toolkit.workflows import MAX_LOCAL_TASKS, _local_tasks
+
+    monkeypatch.setattr(nb, "available_cores", lambda: 8)
+    cfg = TriangulationConfig(method="ht")
+    at_once, threads, chunk = _local_tasks(None, cfg, None)  # 8 cores: 4 tasks of 2 kernel threads
+    assert (at_once, threads) == (MAX_LOCAL_TASKS, 8 // MAX_LOCAL_TASKS) and chunk == DEFAULT_CHUNK_FRAMES // at_once
+    assert _local_tasks("local", cfg, 5000) == (4, 2, None)  # a given chunk is each task's
+    assert _local_tasks(None, TriangulationConfig(method="ht", threads=1), None) == (1, 1, DEFAULT_CHUNK_FRAMES)
+    assert _local_tasks(None, TriangulationConfig(method="ht", threads=3), None)[:2] == (3, 1)
+    assert _local_tasks("dask", cfg, None) == (1, 0, None)  # a worker runs its own tasks
+    assert _local_tasks(None, TriangulationConfig(method="ht", backend="numpy"), None) == (1, 0, None)
+
+
+def test_run_ahead_keeps_order_and_errors_and_runs_one_task_ahead():
+    import threading
+
+    from ppp_toolkit.stream import run_ahead
+
+    started, main = [], threading.get_ident()
+
+    def fn(t):
+        started.append((t, threading.get_ident() != main))
+        if t == 3:
+            raise ValueError("task 3")
+        return t * 10
+
+    assert list(run_ahead(fn, [0, 1, 2])) == [0, 10, 20] and all(other for _, other in started)
+    assert list(run_ahead(fn, [5])) == [50] and list(run_ahead(fn, [])) == []
+    started.clear()
+    it = run_ahead(fn, [0, 1, 2, 3, 4])
+    got = [next(it), next(it), next(it)]  # 3 is computed (and fails) while 2 is handed out
+    assert got == [0, 10, 20]
+    with pytest.raises(ValueError, match="task 3"):
+        next(it)
+    assert [t for t, _ in started] == [0, 1, 2, 3]  # 4 never started
+    started.clear()
+    it = run_ahead(fn, [0, 1, 2, 4])
+    assert next(it) == 0
+    it.close()  # the caller stops: at most the task in flight (1) ran, not 2
+    assert [t for t, _ in started] in ([0], [0, 1])
+
+
 # ---------------------------------------------------------------------- score
 @pytest.fixture(scope="module")
 def poses_h5(preds_h5, tmp_path_factory):

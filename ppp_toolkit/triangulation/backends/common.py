@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -95,12 +96,31 @@ class YawCarry:
         return cs, sn
 
 
+_BLAS_LOCK = threading.Lock()
+_BLAS_USERS = [0, None]  # [calls inside, the limits to restore when the last leaves]
+
+
+@contextlib.contextmanager
 def one_blas_thread():
     """Limit BLAS to one thread for the call: the GEMMs here are small (51×51 by ~1000
     frames), and OpenBLAS's threads make them several times slower on a busy machine.
-    ``threadpoolctl`` ships with scikit-learn, a dependency."""
+    ``threadpoolctl`` ships with scikit-learn, a dependency.  BLAS's thread count is global to
+    the process, so calls on several threads at once (the local engine's tasks) share one
+    limit: the first in sets it, the last out restores it."""
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:  # pragma: no cover
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
+        yield
+        return
+    with _BLAS_LOCK:
+        if _BLAS_USERS[0] == 0:
+            _BLAS_USERS[1] = threadpool_limits(limits=1, user_api="blas")
+        _BLAS_USERS[0] += 1
+    try:
+        yield
+    finally:
+        with _BLAS_LOCK:
+            _BLAS_USERS[0] -= 1
+            if _BLAS_USERS[0] == 0:
+                _BLAS_USERS[1].restore_original_limits()
+                _BLAS_USERS[1] = None
