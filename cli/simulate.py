@@ -177,8 +177,9 @@ def _simulate_one(poses, rig, out, noise, subject, views, seed, center, up, stri
         from ppp_toolkit.simulate import PRESETS, load_noise_model, parse_up, simulate_predictions
 
         check_format(out)
-        from ppp_toolkit.stream import check_chunk_option
+        from ppp_toolkit.stream import check_chunk_option, chunk_is_default
 
+        default_chunk = chunk_is_default(chunk_frames)  # the streamed run may split it between its tasks
         chunk_frames = check_chunk_option(chunk_frames)
         extra_in = ([Path(noise)] if noise not in PRESETS else []) + (
             [Path(convention)] if convention not in builtin_conventions() else []
@@ -214,7 +215,7 @@ def _simulate_one(poses, rig, out, noise, subject, views, seed, center, up, stri
                 with engine_from_options(*(engine_options or ("local",))) as eng:
                     s = simulate_file(
                         poses, cams, out, model, seed=seed, views=v, center=center, up=up, convention=conv,
-                        stride=stride, chunk_frames=chunk_frames, prov_params=params, inputs=inputs, progress=bar,
+                        stride=stride, chunk_frames=None if default_chunk else chunk_frames, prov_params=params, inputs=inputs, progress=bar,
                         engine=eng,
                     )  # fmt: skip
             finally:

@@ -120,8 +120,10 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
         out: the ``.h5`` predictions file (written atomically).
         noise, seed, views, center, up, convention: as :func:`~ppp_toolkit.simulate.simulate_predictions`.
         stride: every ``stride``-th frame.
-        chunk_frames: frames per task (None = :data:`ppp_toolkit.stream.DEFAULT_CHUNK_FRAMES`),
-            rounded up to a multiple of :data:`~ppp_toolkit.simulate.SIM_CHUNK`.
+        chunk_frames: frames per task (None = :data:`ppp_toolkit.stream.DEFAULT_CHUNK_FRAMES`,
+            split between the ranges the local engine runs at once on threads:
+            :func:`~ppp_toolkit.stream.local_at_once`), rounded up to a multiple of
+            :data:`~ppp_toolkit.simulate.SIM_CHUNK`.
         prov_params, inputs: the provenance's parameters and input files (default: ``poses``).
         progress: ``progress(frames_done, frames_total)`` after each range.
         engine: where the tasks run: an :class:`~ppp_toolkit.engine.Engine` (the caller closes
@@ -145,7 +147,9 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
         check_chunk_frames,
         engine_for,
         frame_ranges,
+        local_at_once,
         read_poses_frames,
+        run_ahead,
     )
 
     t0 = time.perf_counter()
@@ -165,16 +169,25 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
     head = read_poses_frames(src, slice(0, min(F_in, 1)))
     sk = head.skeleton
     sim = StreamedSimulation(sk, rig, noise, seed, views, center, up, convention)
-    ranges = frame_ranges(F, chunk, SIM_CHUNK)
     own = not isinstance(engine, Engine)
     eng = engine_for(engine)
+    # the local engine runs several ranges at once on threads, each from its generator state as a
+    # worker would (the client skips the draws before it); the default chunk is split between them
+    at_once = local_at_once() if eng.name == "local" else 1
+    if chunk_frames is None and at_once > 1:
+        chunk = max(SIM_CHUNK, DEFAULT_CHUNK_FRAMES // at_once)
+    ranges = frame_ranges(F, chunk, SIM_CHUNK)
+
+    def run(fn, ts):
+        return run_ahead(fn, ts, at_once) if at_once > 1 else eng.map(fn, ts)
+
     try:
         import copy
 
         light = copy.copy(sim)  # pass 1's tasks carry the simulation without the sums being added up
         light._sums = {}
         tasks1 = [{"sim": light, "path": str(poses), "sel": sel(a, b)} for a, b in ranges]
-        for part in eng.map(simulate_placement_task, tasks1):
+        for part in run(simulate_placement_task, tasks1):
             sim.add_placement_part(part)  # in frame order: the in-memory sums
         if F == 0:
             raise InputError(f"{poses}: no frames")
@@ -183,7 +196,7 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
         V, J = len(sim.sel), sk.n_joints
         step = max(1, -(-F * V * J // 1_000_000))
         s_units = unit_scale("mm", sim.sel.units)
-        carry = eng.name == "local"  # in order, in this process: the generator carries on
+        carry = eng.name == "local" and at_once == 1  # one range at a time, here: the generator carries on
         slim = {"center": placement["center"], "up": placement.get("up")}  # what frames() reads of it
 
         base = {"sim": sim, "path": str(poses)}
@@ -205,7 +218,7 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
             w.create("joints3d_gt", (F, J, 3), np.float64)
             w.create("keypoints2d_gt", (F, V, J, 2), np.float64)
             w.create("sim_errors", (F, V, J), np.uint8)
-            for r in eng.map(simulate_chunk_task, tasks()):
+            for r in run(simulate_chunk_task, tasks()):
                 a = r["a"]
                 for k in ("keypoints2d", "confidence", "joints3d_gt", "keypoints2d_gt", "sim_errors"):
                     w.write(k, a, r[k])

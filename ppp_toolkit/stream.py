@@ -329,13 +329,15 @@ PREDICTION_FRAME_KEYS = (
     "frame_index",
 )
 POSES_FRAME_KEYS = ("joints3d", "subject", "action", "frame_index")
+GROUND_TRUTH_FRAME_KEYS = ("joints3d_gt", "subject", "action", "frame_index")
 _RIG_KEYS = ("K", "R", "t", "dist", "image_size", "camera_names", "units", "skeleton", "joint_names")
 
 
 class FrameSource:
     """A predictions or poses h5 file read a frame range at a time: the keys that are not per
-    frame are read once (``small``), the per-frame keys per range (``kind``: ``"predictions"``
-    or ``"poses"``; extra per-frame arrays of a poses file are read too).  ``skip``: per-frame
+    frame are read once (``small``), the per-frame keys per range (``kind``: ``"predictions"``,
+    ``"poses"``, or ``"ground_truth"``: a predictions file's ``joints3d_gt`` and labels only;
+    extra per-frame arrays of a poses file are read too).  ``skip``: per-frame
     keys a command does not use, not read at all (e.g. ``keypoints2d_gt`` for triangulate:
     ~1/3 of a predictions file's bytes); the main key (``keypoints2d`` / ``joints3d``) is
     always read."""
@@ -343,8 +345,13 @@ class FrameSource:
     def __init__(self, path, kind: str = "predictions", skip: tuple = ()):
         self.path = Path(path)
         self.kind = kind
-        main = "keypoints2d" if kind == "predictions" else "joints3d"
+        main = {"predictions": "keypoints2d", "ground_truth": "joints3d_gt"}.get(kind, "joints3d")
         with _open(self.path) as f:
+            if main not in f and kind == "ground_truth":
+                raise InputError(
+                    f"{self.path}: a predictions file without key 'joints3d_gt'; give a poses file or the output of "
+                    "`ppp simulate`"
+                )
             if main not in f:
                 raise InputError(f"{self.path}: missing key '{main}'")
             self.n_frames = int(f[main].shape[0]) if f[main].ndim else 0
@@ -352,7 +359,10 @@ class FrameSource:
                 k for k in f if hasattr(f[k], "shape") and f[k].ndim and f[k].shape[0] == self.n_frames
             )
         extras: tuple = ()
-        if kind == "predictions":
+        if kind == "ground_truth":  # a predictions file's joints3d_gt and labels; not its 2D keys
+            extras = tuple(k for k in self.frame_keys if k not in GROUND_TRUTH_FRAME_KEYS and k not in _RIG_KEYS)
+            self.frame_keys = tuple(k for k in self.frame_keys if k in GROUND_TRUTH_FRAME_KEYS)
+        elif kind == "predictions":
             # only these are per frame in a predictions file (a rig of F cameras is not); other
             # per-frame arrays (e.g. sim_errors) are extras no streamed command uses: not read
             extras = tuple(k for k in self.frame_keys if k not in PREDICTION_FRAME_KEYS and k not in _RIG_KEYS)
@@ -379,6 +389,15 @@ def read_predictions_frames(source: FrameSource, sel):
     from .io.formats import predictions_from_arrays
 
     return predictions_from_arrays(source.arrays(sel), source.where(sel))
+
+
+def read_ground_truth_frames(source: FrameSource, sel):
+    """The ground truth of the frames ``sel`` of a predictions file (a ``"ground_truth"``
+    :class:`FrameSource`), validated as :func:`~ppp_toolkit.io.formats.read_ground_truth`
+    does; messages name the range."""
+    from .io.formats import ground_truth_from_arrays
+
+    return ground_truth_from_arrays(source.arrays(sel), source.where(sel))
 
 
 def read_poses_frames(source: FrameSource, sel, skeleton=None):
@@ -527,32 +546,75 @@ class ChunkedH5Writer:
             self.f.create_dataset(key, data=a)
 
 
+def release_freed_memory() -> None:
+    """Hand the heap's free pages back to the system after a task (glibc ``malloc_trim``, every
+    arena; nothing elsewhere).  A task's arrays differ in size from task to task, and glibc's
+    growing mmap threshold then keeps their freed memory in the heap (and, with tasks on
+    threads, in each thread's arena): without this the peak RSS of a streamed run crept up
+    with the number of tasks (sht at 1M frames 948 MiB, 3M 1,365 MiB; AT with two tasks at once
+    762 MiB at 1M, 1,403 MiB at 10M)."""
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc
+        pass
+
+
+#: most tasks the local engine runs at once on threads (each holds its frames)
+MAX_LOCAL_TASKS = 4
+
+
+def local_at_once(threads: int = 0) -> int:
+    """How many tasks a streamed command runs at once on the local engine
+    (:func:`run_ahead`): one per core (``threads``; 0 = the cores this process may use), at
+    most :data:`MAX_LOCAL_TASKS`."""
+    from .triangulation.backends.numba import available_cores
+
+    n = available_cores() if threads == 0 else int(threads)
+    return max(1, min(n, MAX_LOCAL_TASKS))
+
+
+def chunk_is_default(chunk_frames) -> bool:
+    """Whether a command's ``chunk_frames`` option was left to it (None, and no
+    ``$PPP_CHUNK_FRAMES``): then it may split :data:`DEFAULT_CHUNK_FRAMES` between the tasks
+    it runs at once."""
+    import os
+
+    return chunk_frames is None and not os.environ.get(CHUNK_ENV, "").strip()
+
+
 def run_ahead(fn, tasks, ahead: int = 1):
     """``fn(task)`` for each task, in order, with ``ahead`` tasks computed at once on threads
     (their compiled kernels and large numpy steps release the GIL): while the caller works on
     task k's result (adding its counts, writing its rows), tasks k+1 .. k+ahead are read and
-    computed.  Values and errors are those of ``(fn(t) for t in tasks)``; an error in a task is
-    raised when that task's result is reached.  At most ``ahead + 1`` tasks' results are held.
-    For the local engine (on Dask, the workers run the tasks); ``fn`` must be thread-safe."""
+    computed.  ``tasks`` is consumed lazily (a task is made when a thread is free for it).
+    Values and errors are those of ``(fn(t) for t in tasks)``; an error in a task is raised
+    when that task's result is reached.  At most ``ahead + 1`` tasks' results are held, and the
+    freed memory is handed back after each (:func:`release_freed_memory`).  For
+    the local engine (on Dask, the workers run the tasks); ``fn`` must be thread-safe."""
     import collections
+    import itertools
     from concurrent.futures import ThreadPoolExecutor
 
-    tasks = list(tasks)
-    if len(tasks) < 2:
-        yield from (fn(t) for t in tasks)
+    it = iter(tasks)
+    head = list(itertools.islice(it, 2))
+    if len(head) < 2:
+        yield from (fn(t) for t in head)
         return
-    ahead = max(1, min(int(ahead), len(tasks)))
-    with ThreadPoolExecutor(max_workers=ahead, thread_name_prefix="ppp-ahead") as ex:
-        running = collections.deque(ex.submit(fn, t) for t in tasks[:ahead])
-        k = ahead
+    it = itertools.chain(head, it)
+    with ThreadPoolExecutor(max_workers=max(1, int(ahead)), thread_name_prefix="ppp-ahead") as ex:
+        running = collections.deque(ex.submit(fn, t) for t in itertools.islice(it, max(1, int(ahead))))
         try:
             while running:
                 cur = running.popleft().result()
-                if k < len(tasks):
-                    running.append(ex.submit(fn, tasks[k]))
-                    k += 1
+                running.extend(ex.submit(fn, t) for t in itertools.islice(it, 1))
                 yield cur
                 del cur
+                release_freed_memory()  # the task's arrays, freed by this thread and the workers
         finally:
             for f in running:  # stopped early (an error, Ctrl-C): the tasks not started are dropped
                 f.cancel()

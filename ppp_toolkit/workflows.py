@@ -12,7 +12,6 @@ parses its options, calls one of these and prints what it returns.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -117,9 +116,9 @@ def triangulate_file(
     from .io.export import write_poses_as
     from .io.openpose import load_predictions_any
     from .io.store import provenance
-    from .stream import CHUNK_ENV, check_chunk_option
+    from .stream import check_chunk_option, chunk_is_default
 
-    default_chunk = chunk_frames is None and not os.environ.get(CHUNK_ENV, "").strip()  # the chunk is ours to pick
+    default_chunk = chunk_is_default(chunk_frames)  # the chunk is ours to pick
     chunk_frames = check_chunk_option(chunk_frames)
     cfg = config if config is not None else TriangulationConfig()
     paths, out, fmt, units = _triangulation_io(inputs, out, rig, prior, fmt, units)
@@ -369,29 +368,25 @@ def _stream_context(task: dict):
 UNUSED_BY_TRIANGULATE = ("keypoints2d_gt",)
 
 
-#: most tasks a streamed triangulate runs at once on the local engine (each holds its frames)
-MAX_LOCAL_TASKS = 4
-
-
 def _local_tasks(engine, cfg, chunk_frames) -> tuple[int, int, int | None]:
     """How a streamed triangulate runs its tasks on the local engine: ``(at_once, threads,
     chunk)``.  Each task's single-threaded steps (reading and validating its frames, the
     per-chunk numpy steps, its rows' counts) take one core, so with C cores the tasks run
-    ``min(C, MAX_LOCAL_TASKS)`` at once on threads (:func:`~ppp_toolkit.stream.run_ahead`),
+    ``min(C, stream.MAX_LOCAL_TASKS)`` at once on threads (:func:`~ppp_toolkit.stream.run_ahead`),
     the config's kernel threads shared out between them, while this thread writes the rows in
     order.  The default chunk is split between the tasks at once (the frames held stay about
     one default chunk); a given ``chunk_frames`` is each task's.  ``(1, threads, None)`` on
     another engine (a worker runs its tasks) or the numpy backend.  The outputs do not depend
     on any of it."""
     from .engine import Engine
-    from .stream import DEFAULT_CHUNK_FRAMES
+    from .stream import DEFAULT_CHUNK_FRAMES, local_at_once
     from .triangulation.backends.numba import available_cores
 
     local = engine.describe()["engine"] == "local" if isinstance(engine, Engine) else engine in (None, "local")
     threads = available_cores() if cfg.threads == 0 else int(cfg.threads)
     if not local or cfg.backend != "numba":  # the numpy backend is the one-thread reference
         return 1, cfg.threads, None
-    at_once = max(1, min(threads, MAX_LOCAL_TASKS))
+    at_once = local_at_once(threads)
     chunk = None if chunk_frames is not None else max(1, DEFAULT_CHUNK_FRAMES // at_once)
     return at_once, max(1, threads // at_once), chunk
 

@@ -179,9 +179,9 @@ def test_frame_ranges():
 
 
 def test_local_tasks_share_the_cores_and_the_default_chunk(monkeypatch):
-    from ppp_toolkit.stream import DEFAULT_CHUNK_FRAMES
+    from ppp_toolkit.stream import DEFAULT_CHUNK_FRAMES, MAX_LOCAL_TASKS
     from ppp_toolkit.triangulation.backends import numba as nb
-    from ppp_toolkit.workflows import MAX_LOCAL_TASKS, _local_tasks
+    from ppp_toolkit.workflows import _local_tasks
 
     monkeypatch.setattr(nb, "available_cores", lambda: 8)
     cfg = TriangulationConfig(method="ht")
@@ -221,6 +221,38 @@ def test_run_ahead_keeps_order_and_errors_and_runs_one_task_ahead():
     assert next(it) == 0
     it.close()  # the caller stops: at most the task in flight (1) ran, not 2
     assert [t for t, _ in started] in ([0], [0, 1])
+    made = []
+
+    def lazy():
+        for t in range(10):
+            made.append(t)
+            yield t
+
+    it = run_ahead(lambda t: t, lazy(), 2)
+    assert next(it) == 0 and len(made) <= 4  # two at once and the next one: the tasks are made as threads free up
+    assert list(it) == list(range(1, 10))
+
+
+def test_score_reads_only_the_ground_truth_of_a_predictions_file(preds_h5, poses_h5, tmp_path):
+    """A predictions file as ground truth: its joints3d_gt is read, its 2D keys are not (an inf in
+    its confidences does not stop the score, in memory or streamed); without joints3d_gt, one error."""
+    import h5py
+
+    from ppp_toolkit.metrics.workflow import score_files
+
+    gt = tmp_path / "gt.h5"
+    write_predictions(gt, read_predictions(preds_h5))
+    with h5py.File(gt, "r+") as f:
+        f["confidence"][5, 0, 0] = np.inf
+    good = score_files(poses_h5, gt=preds_h5, chunk_frames=0).report
+    assert good["overall"]["mpjpe"] > 0
+    for chunk in (0, 700):
+        assert score_files(poses_h5, gt=gt, chunk_frames=chunk).report["overall"] == good["overall"]
+    with h5py.File(gt, "r+") as f:
+        del f["joints3d_gt"]
+    for chunk in (0, 700):
+        with pytest.raises(InputError, match=r"gt\.h5: a predictions file without key 'joints3d_gt'"):
+            score_files(poses_h5, gt=gt, chunk_frames=chunk)
 
 
 # ---------------------------------------------------------------------- score

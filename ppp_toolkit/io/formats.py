@@ -170,6 +170,64 @@ def read_predictions(path) -> Predictions:
     return predictions_from_arrays(read_arrays(path), path)
 
 
+#: the keys :func:`read_ground_truth` reads of a predictions file (the 2D keys are not)
+GROUND_TRUTH_KEYS = (
+    "joints3d_gt",
+    "K",
+    "R",
+    "t",
+    "dist",
+    "image_size",
+    "camera_names",
+    "units",
+    "skeleton",
+    "joint_names",
+    "fps",
+    "subject",
+    "action",
+    "frame_index",
+    "meta",
+    "provenance",
+)
+
+
+def read_ground_truth(path) -> Poses:
+    """The ground truth of a predictions file (the output of ``ppp simulate``): its
+    ``joints3d_gt (F, J, 3)`` in mm as :class:`Poses`, with the labels, frame indices and frame
+    rate, validated as :func:`read_predictions` validates them (the rig for its units).  The 2D
+    keys (``keypoints2d``, ``confidence``, ``keypoints2d_gt``) are not read: scoring against the
+    file does not use them."""
+    return ground_truth_from_arrays(read_arrays(path, keys=list(GROUND_TRUTH_KEYS)), path)
+
+
+def ground_truth_from_arrays(d: dict, path) -> Poses:
+    """:func:`read_ground_truth` on arrays already read (``d``: key -> array, e.g. a frame range
+    of an h5 file); ``path`` names them in messages."""
+    if "joints3d_gt" not in d:
+        raise InputError(
+            f"{path}: a predictions file without key 'joints3d_gt'; give a poses file or the output of `ppp simulate`"
+        )
+    gt = float_array(d, "joints3d_gt", (None, None, 3), path)
+    F, J, _ = gt.shape
+    V = int(np.shape(d["K"])[0]) if "K" in d and np.ndim(d["K"]) == 3 else 0
+    rig = rig_from_arrays(d, path, V, what="K")
+    sk = resolve_skeleton(get_str(d, "skeleton", path), d.get("joint_names"), source=str(path))
+    if sk.n_joints != J:
+        raise InputError(f"{path}: key 'joints3d_gt': skeleton '{sk.name}' has {sk.n_joints} joints, got J = {J}")
+    gt3 = _to_mm(gt, rig.units)
+    check_world_bound(path, "joints3d_gt", gt3, sk.joint_names, units=rig.units)
+    return Poses(
+        gt3,
+        sk,
+        check_fps(d, path),
+        per_frame_labels(d, "subject", F, path, "str"),
+        per_frame_labels(d, "action", F, path, "str"),
+        per_frame_labels(d, "frame_index", F, path, "int"),
+        meta=get_json(d, "meta", path, {}),
+        provenance=get_json(d, "provenance", path, {}),
+    )
+
+
 def predictions_from_arrays(d: dict, path) -> Predictions:
     """:func:`read_predictions` on arrays already read (``d``: key -> array; e.g. a frame range
     of an h5 file, :mod:`ppp_toolkit.stream`); ``path`` names them in messages."""

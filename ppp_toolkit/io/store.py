@@ -74,6 +74,75 @@ def _hash_key(path, st=None):
     return (os.path.realpath(path), st.st_size, st.st_mtime_ns, st.st_ino)
 
 
+#: files at least this big keep their SHA-256 on disk between runs (:func:`_disk_digest`)
+DISK_DIGEST_MIN_BYTES = 64 << 20
+DIGEST_CACHE_ENV = "PPP_DIGEST_CACHE"
+
+
+def _digest_dir() -> Path | None:
+    """Where big files' digests are kept between runs: ``$PPP_DIGEST_CACHE`` (a folder; ``off``
+    / ``0`` = nowhere), else ``$XDG_CACHE_HOME/ppp_toolkit/sha256``, else
+    ``~/.cache/ppp_toolkit/sha256``."""
+    v = os.environ.get(DIGEST_CACHE_ENV, "").strip()
+    if v.lower() in ("0", "off", "false", "no", "none"):
+        return None
+    if v:
+        return Path(v)
+    base = os.environ.get("XDG_CACHE_HOME", "").strip() or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "ppp_toolkit" / "sha256"
+
+
+def _disk_key(path, st) -> dict:
+    # what changes whenever the bytes can have changed: the file (device, inode), its size, and
+    # its modification and status-change times (ctime moves on every write and cannot be set back)
+    return {"path": os.path.realpath(path), "dev": st.st_dev, "ino": st.st_ino, "size": st.st_size,
+            "mtime_ns": st.st_mtime_ns, "ctime_ns": st.st_ctime_ns}  # fmt: skip
+
+
+def _disk_entry(key: dict) -> Path | None:
+    d = _digest_dir()
+    if d is None:
+        return None
+    name = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:40]
+    return d / f"{name}.json"
+
+
+def _disk_digest(path, st) -> str | None:
+    """The SHA-256 kept for ``path`` by an earlier run, if the file has not changed since
+    (:func:`_disk_key`); None for a small file, an unknown or changed one, or no cache."""
+    if st.st_size < DISK_DIGEST_MIN_BYTES:
+        return None
+    key = _disk_key(path, st)
+    entry = _disk_entry(key)
+    if entry is None:
+        return None
+    try:
+        rec = json.loads(entry.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(rec, dict) or rec.get("key") != key or not isinstance(rec.get("sha256"), str):
+        return None
+    return rec["sha256"]
+
+
+def _keep_digest(path, st, digest: str) -> None:
+    """Keep a big file's digest for later runs (written atomically; never an error): only if the
+    file is unchanged since ``st``, the stat taken before it was read."""
+    if st.st_size < DISK_DIGEST_MIN_BYTES:
+        return
+    with contextlib.suppress(OSError, ValueError):
+        if _disk_key(path, os.stat(path)) != _disk_key(path, st):
+            return  # it changed while it was read: the digest may be of neither version
+        key = _disk_key(path, st)
+        entry = _disk_entry(key)
+        if entry is None:
+            return
+        entry.parent.mkdir(parents=True, exist_ok=True)
+        tmp = entry.with_name(f".{entry.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+        tmp.write_text(json.dumps({"key": key, "sha256": digest}))
+        os.replace(tmp, entry)
+
+
 def _remember_hash(key, digest: str) -> None:
     with _HASHES_LOCK:
         if len(_HASHES) > 4096:
@@ -115,6 +184,14 @@ def file_sha256(path) -> str:
                 _remember_hash(key, hit)
         if hit is not None:
             return hit
+    st = None
+    with contextlib.suppress(OSError):
+        st = os.stat(path)
+        hit = _disk_digest(path, st)
+        if hit is not None:
+            if key is not None:
+                _remember_hash(key, hit)
+            return hit
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 24), b""):
@@ -122,6 +199,8 @@ def file_sha256(path) -> str:
     digest = h.hexdigest()
     if key is not None:
         _remember_hash(key, digest)
+    if st is not None:
+        _keep_digest(path, st, digest)
     return digest
 
 
@@ -415,6 +494,7 @@ class _PendingHash:
         import mmap
 
         self.key = _hash_key(path, st)
+        self._path, self._st = path, st
         self._done = threading.Event()
         self.digest: str | None = None
         with open(path, "rb") as f:
@@ -437,6 +517,7 @@ class _PendingHash:
                         mm.madvise(mmap.MADV_DONTNEED, i, n)  # keep the resident set small
             mv.release()
             self.digest = h.hexdigest()
+            _keep_digest(self._path, self._st, self.digest)
         except Exception:  # noqa: BLE001 (file_sha256 then hashes the file itself)
             self.digest = None
         finally:
@@ -457,6 +538,10 @@ def _hash_in_background(path, st) -> None:
     with _HASHES_LOCK:
         if key in _HASHES:
             return
+    kept = _disk_digest(path, st)
+    if kept is not None:  # an earlier run read it: not read again
+        _remember_hash(key, kept)
+        return
     try:
         pending = _PendingHash(path, st)
     except (OSError, ValueError):

@@ -12,6 +12,7 @@ Messages name the parameters (``gt``, ``preds2d``, ``sort``); the CLI maps them 
 from __future__ import annotations
 
 import json
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -81,8 +82,9 @@ def score_files(
     The report's ``stream`` says how it ran, as triangulate's provenance does: ``{"engine"
     (Engine.describe()), "chunk_frames" (0 = read whole), "tasks"}`` (+ ``"batch"``).
     """
-    from ..stream import check_chunk_option
+    from ..stream import DEFAULT_CHUNK_FRAMES, check_chunk_option, chunk_is_default, local_at_once
 
+    default_chunk = chunk_is_default(chunk_frames)
     chunk_frames = check_chunk_option(chunk_frames)
     params = (params or Params()).validate()
     json_out = None if json_out is None else Path(json_out)
@@ -108,9 +110,12 @@ def score_files(
     from ..priors.plausibility import PlausibilityPrior
 
     if score_stream_eligible(pred3d, gt, preds2d, params, chunk_frames):
-        plan = _stream_plan(Path(pred3d), gt, preds2d, params, chunk_frames)
+        # the local engine scores several tasks at once on threads; the default chunk is split between them
+        at_once = local_at_once() if _is_local(engine) else 1
+        task_chunk = max(1, DEFAULT_CHUNK_FRAMES // at_once) if default_chunk else chunk_frames
+        plan = _stream_plan(Path(pred3d), gt, preds2d, params, task_chunk)
         if plan is not None:
-            return _score_stream(plan, prior, params, json_out, csv_out, engine, batch)
+            return _score_stream(plan, prior, params, json_out, csv_out, engine, batch, at_once)
     _in_memory(engine, pred3d, "asked to be read whole" if chunk_frames == 0 else "not a streamed input")
     inputs = load_inputs(pred3d, gt, preds2d)
     bundle = load_prior(None if prior is None else Path(prior))
@@ -297,7 +302,7 @@ def load_inputs(pred3d, gt=None, preds2d=None) -> dict:
     "pred2d", "gt2d" (F, V, J, 2) | None, "paths" {role: path}, "subject", "action" (F,) | None}``;
     labels missing from the prediction come from the ground truth.
     """
-    from ..io.formats import read_poses, read_predictions
+    from ..io.formats import read_ground_truth, read_poses, read_predictions
     from ..io.store import array_names
 
     pred3d = Path(pred3d)
@@ -349,16 +354,12 @@ def load_inputs(pred3d, gt=None, preds2d=None) -> dict:
             same_frames(g.n_frames, gt, "joints3d")
             same_index(g.frame_index, gt)
             out["gt"], gsub, gact = g.joints3d, g.subject, g.action
-        elif "keypoints2d" in keys:
-            g = read_predictions(gt)
-            if g.joints3d_gt is None:
-                raise InputError(
-                    f"{gt}: a predictions file without key 'joints3d_gt'; give a poses file or the output of `ppp simulate`"
-                )
+        elif "keypoints2d" in keys:  # its joints3d_gt (read_ground_truth: not the 2D keys)
+            g = read_ground_truth(gt)
             same_skeleton(g.skeleton, gt)
-            same_frames(len(g.joints3d_gt), gt, "joints3d_gt")
+            same_frames(g.n_frames, gt, "joints3d_gt")
             same_index(g.frame_index, gt)
-            out["gt"], gsub, gact = g.joints3d_gt, g.subject, g.action
+            out["gt"], gsub, gact = g.joints3d, g.subject, g.action
         else:
             raise InputError(
                 f"{gt}: neither a poses file (key 'joints3d') nor a predictions file (key 'keypoints2d' "
@@ -576,18 +577,20 @@ def _stream_plan(pred3d: Path, gt, preds2d, params: Params, chunk_frames):
 
 
 _PLAUS_CACHE: dict = {}
+_PLAUS_LOCK = threading.Lock()  # score tasks run on threads (the local engine)
 
 
 def _plausibility(prior):
     key = None if prior is None else str(prior)
-    if key not in _PLAUS_CACHE:
-        from ..priors.bundle import load_prior
-        from ..priors.plausibility import PlausibilityPrior
+    with _PLAUS_LOCK:
+        if key not in _PLAUS_CACHE:
+            from ..priors.bundle import load_prior
+            from ..priors.plausibility import PlausibilityPrior
 
-        bundle = load_prior(None if prior is None else Path(prior))
-        _PLAUS_CACHE.clear()
-        _PLAUS_CACHE[key] = (bundle, PlausibilityPrior.from_bundle(bundle))
-    return _PLAUS_CACHE[key]
+            bundle = load_prior(None if prior is None else Path(prior))
+            _PLAUS_CACHE.clear()
+            _PLAUS_CACHE[key] = (bundle, PlausibilityPrior.from_bundle(bundle))
+        return _PLAUS_CACHE[key]
 
 
 def _template(fm: FrameMetrics) -> FrameMetrics:
@@ -610,7 +613,7 @@ def score_chunk(task: dict) -> dict:
     number of frames with ground truth and (``task["table"]``) the per-frame table rows."""
     from ..io.formats import Poses
     from ..sequences import ALL
-    from ..stream import FrameSource, read_poses_frames, read_predictions_frames
+    from ..stream import FrameSource, read_ground_truth_frames, read_poses_frames, read_predictions_frames
     from .scoring import sequence_stats
 
     c0, c1 = int(task["c0"]), int(task["c1"])
@@ -629,19 +632,12 @@ def score_chunk(task: dict) -> dict:
             )
 
     if task["gt"] is not None:
-        gsrc = FrameSource(task["gt"], task["gt_kind"])
         g: Poses
         if task["gt_kind"] == "poses":
-            g = read_poses_frames(gsrc, sel)
-            gj = g.joints3d
-        else:
-            gp = read_predictions_frames(gsrc, sel)
-            g, gj = gp, gp.joints3d_gt  # type: ignore[assignment]
-            if gj is None:
-                raise InputError(
-                    f"{task['gt']}: a predictions file without key 'joints3d_gt'; give a poses file or the output of "
-                    "`ppp simulate`"
-                )
+            g = read_poses_frames(FrameSource(task["gt"], "poses"), sel)
+        else:  # a predictions file's joints3d_gt (its 2D keys are not read)
+            g = read_ground_truth_frames(FrameSource(task["gt"], "ground_truth"), sel)
+        gj = g.joints3d
         if not g.skeleton.same_as(sk):
             raise InputError(
                 f"{task['gt']}: skeleton '{g.skeleton.name}' differs from the prediction's skeleton '{sk.name}' "
@@ -695,14 +691,22 @@ def score_chunk(task: dict) -> dict:
     }
 
 
-def _score_stream(plan: dict, prior, params: Params, json_out, csv_out, engine, batch=None) -> ScoreResult:
+def _is_local(engine) -> bool:
+    from ..engine import Engine
+
+    return engine.describe()["engine"] == "local" if isinstance(engine, Engine) else engine in (None, "local")
+
+
+def _score_stream(
+    plan: dict, prior, params: Params, json_out, csv_out, engine, batch=None, at_once: int = 1
+) -> ScoreResult:
     import time
 
     import pandas as pd
 
     from ..errors import DataError
     from ..io.atomic import atomic_group, atomic_path
-    from ..stream import engine_for
+    from ..stream import engine_for, run_ahead
     from ..types import Poses
     from .scoring import summarize_stats
 
@@ -734,7 +738,11 @@ def _score_stream(plan: dict, prior, params: Params, json_out, csv_out, engine, 
             try:
                 fh = open(tmp, "w", newline="") if tmp is not None else None
                 try:
-                    for r in eng.map(score_chunk, tasks):
+                    local = eng.describe()["engine"] == "local"
+                    parts = (
+                        run_ahead(score_chunk, tasks, at_once) if local and at_once > 1 else eng.map(score_chunk, tasks)
+                    )
+                    for r in parts:
                         for k, st, gname in zip(r["codes"], r["stats"], r["groups"]):
                             seq_stats[k] = st
                             seq_group[k] = gname

@@ -1399,19 +1399,10 @@ def temporal_long_run(sp: StreamPlan, a: int, b: int, read, ht_poses, code: int,
 
 
 def _release_freed_memory() -> None:
-    """Hand the heap's free pages back to the system after a task (glibc ``malloc_trim``; nothing
-    elsewhere).  A task's arrays differ in size from task to task, and glibc's growing mmap
-    threshold then keeps their freed memory in the heap: without this the peak RSS of a streamed
-    sht crept up with the number of tasks (1M frames 948 MiB, 3M 1,365 MiB)."""
-    import ctypes
-    import sys
+    """:func:`ppp_toolkit.stream.release_freed_memory` (the temporal stage's tasks call it)."""
+    from ..stream import release_freed_memory
 
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):  # not glibc
-        pass
+    release_freed_memory()
 
 
 def stream_temporal(sp: StreamPlan, totals: StreamTotals, runs, read, read_ht, emit, chunk: int, fps: float,

@@ -5,6 +5,7 @@ bit for bit, old compressed files included), the hash computed alongside reading
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import zipfile
 
@@ -207,3 +208,50 @@ def test_after_fork_the_child_drops_the_parents_pending_hashes(tmp_path):
     assert file_sha256(p) == hashlib.sha256(p.read_bytes()).hexdigest()
     for v in pending:
         v.result()  # the parent's thread itself finishes
+
+
+def test_big_files_digest_kept_between_runs_and_dropped_on_change(tmp_path, monkeypatch):
+    """A big input's SHA-256 is kept on disk (``$PPP_DIGEST_CACHE``), so a later run (here: a
+    cleared in-process cache) does not read the file again; any change to the file (size, mtime,
+    ctime, inode) is a miss, and a wrong entry is never used."""
+    cache = tmp_path / "cache"
+    monkeypatch.setenv(store.DIGEST_CACHE_ENV, str(cache))
+    monkeypatch.setattr(store, "DISK_DIGEST_MIN_BYTES", 1 << 10)
+    p = tmp_path / "big.h5"
+    write_arrays(p, {"a": np.random.default_rng(1).normal(size=4096)})
+    truth = hashlib.sha256(p.read_bytes()).hexdigest()
+    store.clear_hash_cache()
+    assert file_sha256(p) == truth and len(list(cache.iterdir())) == 1
+    store.clear_hash_cache()
+    opened = []
+    real_open = open
+    monkeypatch.setattr("builtins.open", lambda path, *a, **k: (opened.append(str(path)), real_open(path, *a, **k))[1])
+    assert file_sha256(p) == truth and str(p) not in opened  # from the kept digest: the file is not read
+    store._hash_in_background(p, os.stat(p))  # nor hashed in the background
+    monkeypatch.undo()
+    monkeypatch.setenv(store.DIGEST_CACHE_ENV, str(cache))
+    monkeypatch.setattr(store, "DISK_DIGEST_MIN_BYTES", 1 << 10)
+    assert not [v for v in store._HASHES.values() if not isinstance(v, str)]
+    # changed in place, same size, mtime set back: ctime moved, so the kept digest is not used
+    st = os.stat(p)
+    raw = bytearray(p.read_bytes())
+    raw[-30] ^= 1
+    p.write_bytes(bytes(raw))
+    os.utime(p, ns=(st.st_atime_ns, st.st_mtime_ns))
+    store.clear_hash_cache()
+    assert file_sha256(p) == hashlib.sha256(bytes(raw)).hexdigest() != truth
+    # a tampered entry (another key) is ignored; off = no cache at all
+    for e in cache.iterdir():
+        rec = json.loads(e.read_text())
+        rec["key"]["size"] += 1
+        e.write_text(json.dumps(rec))
+    store.clear_hash_cache()
+    assert file_sha256(p) == hashlib.sha256(bytes(raw)).hexdigest()
+    monkeypatch.setenv(store.DIGEST_CACHE_ENV, "off")
+    assert store._digest_dir() is None
+    small = tmp_path / "small.npz"
+    write_arrays(small, {"a": np.arange(3.0)})
+    monkeypatch.setenv(store.DIGEST_CACHE_ENV, str(tmp_path / "c2"))
+    monkeypatch.setattr(store, "DISK_DIGEST_MIN_BYTES", 64 << 20)
+    file_sha256(small)
+    assert not (tmp_path / "c2").exists()  # small files are not kept
