@@ -149,6 +149,7 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
         frame_ranges,
         local_at_once,
         read_poses_frames,
+        release_freed_memory,
         run_ahead,
     )
 
@@ -234,6 +235,8 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
                 sample.append(r["sample"])
                 if progress is not None:
                     progress(a + len(r["sim_errors"]), F)
+                if at_once == 1 and not carry:  # the rows a worker sent (run_ahead hands the local ones back)
+                    release_freed_memory()
             for k, v in sim.sel.to_arrays().items():
                 w.put(k, v)
             w.put("skeleton", skeleton_entry(sk))

@@ -568,6 +568,7 @@ def _triangulate_stream(
         check_chunk_frames,
         engine_for,
         read_predictions_frames,
+        release_freed_memory,
         run_ahead,
     )
     from .triangulation.pipeline import StreamTotals, has_temporal, prepare_stream
@@ -650,6 +651,8 @@ def _triangulate_stream(
                 )
                 if progress is not None:
                     progress(r["c0"] + n, F)
+                if not local:  # the rows a worker sent (run_ahead hands the local ones back itself)
+                    release_freed_memory()
             seconds = time.perf_counter() - t0
             summary = totals.summary(rig, sk, seconds, n_threads)
             params = totals.params(rig)

@@ -61,14 +61,15 @@ def write(report: dict) -> None:
         "call's time scaled by the frames (*est.*). Streamed == in memory bit for bit was checked at 1M frames in "
         "reports/stream.md.",
         "",
-        "| command | frames | views | wall s | frames/s | peak RSS MiB | library s | wall / library | load |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| command | frames | views | git | wall s | frames/s | peak RSS MiB | library s | wall / library | load |",
+        "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lib = "-" if r["library_s"] is None else f"{r['library_s']}" + (" est." if r["library_estimated"] else "")
         ratio = "-" if r["ratio_vs_library"] is None else f"{r['ratio_vs_library']}"
         md.append(
-            f"| {r['command']} | {r['frames']:,} | {r['views']} | {r['wall_s']:.2f} | {r['frames_per_s']:,} | "
+            f"| {r['command']} | {r['frames']:,} | {r['views']} | {r.get('git_rev', report['git_rev'])} | "
+            f"{r['wall_s']:.2f} | {r['frames_per_s']:,} | "
             f"{r['peak_rss_mib']:,} | {lib} | {ratio} | {r['load_1min']} |"
         )
     if dask:
@@ -80,9 +81,9 @@ def write(report: dict) -> None:
             "one thread each, started by the command: its start-up is in the wall time) against the local engine on "
             "the same file. Overhead per task = (wall with 1 worker - wall local) / tasks.",
             "",
-            "| engine | frames | tasks | wall s | frames/s | peak RSS MiB (client) | overhead per task ms | identical to local"
-            " | load |",
-            "|---|---:|---:|---:|---:|---:|---:|---|---:|",
+            "| engine | frames | git | tasks | wall s | frames/s | peak RSS MiB (client) | overhead per task ms "
+            "| identical to local | load |",
+            "|---|---:|---|---:|---:|---:|---:|---:|---|---:|",
         ]
         for r in dask:
             oh = "-" if r.get("overhead_per_task_ms") is None else f"{r['overhead_per_task_ms']:.0f}"
@@ -90,9 +91,11 @@ def write(report: dict) -> None:
                 "-" if r["identical_to_local"] is None else ("yes (bit for bit)" if r["identical_to_local"] else "NO")
             )
             md.append(
-                f"| {r['engine']} | {r['frames']:,} | {r['tasks']} | {r['wall_s']:.2f} | {r['frames_per_s']:,} | "
+                f"| {r['engine']} | {r['frames']:,} | {r.get('git_rev', report['git_rev'])} | {r['tasks']} | "
+                f"{r['wall_s']:.2f} | {r['frames_per_s']:,} | "
                 f"{r['peak_rss_mib']:,} | {oh} | {same} | {r['load_1min']} |"
             )
+    md += ["", *report.get("notes", [])]
     (ROOT / "reports" / "scale.md").write_text("\n".join(md) + "\n")
 
 
@@ -103,7 +106,11 @@ def main() -> None:
     ap.add_argument("--library-max", type=int, default=1_000_000, help="largest size whose library call is run")
     ap.add_argument("--dask-workers", default="1,2", help="LocalCluster sizes run on the largest 4-view input")
     ap.add_argument("--work", default="/tmp/ppp_bench_scale")
+    ap.add_argument("--rerun", metavar="PREDS", help="append to reports/scale.json: triangulate AT, HT and score "
+                    "(and --dask-workers) at this revision on an existing predictions file of this run")  # fmt: skip
     args = ap.parse_args()
+    if args.rerun:
+        return rerun(Path(args.rerun), args)
     sizes = [(int(s), 4) for s in args.sizes.split(",")]
     sizes += [(int(s), 9) for s in args.nine_view_sizes.split(",") if s.strip()]
     largest4 = max(n for n, v in sizes if v == 4)
@@ -195,6 +202,45 @@ def main() -> None:
         shutil.rmtree(d, ignore_errors=True)
     report["load_at_end"] = uptime()
     write(report)
+
+
+def rerun(preds: Path, args) -> None:
+    """The rows of the commands that read ``preds`` (an existing 4-view predictions file, e.g. the
+    10M one of an earlier run) again at this revision, appended to reports/scale.json; library
+    times scaled from the report's largest measured ones (same library code)."""
+    import h5py
+
+    report = json.loads((ROOT / "reports" / "scale.json").read_text())
+    rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT)
+    rev = rev.stdout.strip()
+    with h5py.File(preds, "r") as f:
+        n = int(f["keypoints2d"].shape[0])
+    lib: dict[str, float] = {}  # command -> library seconds a frame, from its largest measured 4-view row
+    for r in sorted(report["rows"], key=lambda r: r["frames"]):
+        if r["views"] == 4 and not r["library_estimated"] and r["library_s"]:
+            lib[r["command"]] = r["library_s"] / r["frames"]
+    d = Path(args.work) / f"rerun_{n}"
+    d.mkdir(parents=True, exist_ok=True)
+    cmds = {
+        "triangulate AT": [PPP, "triangulate", str(preds), "--method", "at", "--out", str(d / "at.h5")],
+        "triangulate HT": [PPP, "triangulate", str(preds), "--out", str(d / "ht.h5")],
+        "score": [PPP, "score", str(d / "ht.h5"), "--gt", str(preds), "--json", str(d / "score.json")],
+    }
+    report["command_rerun"] = "python scripts/bench_scale.py " + " ".join(sys.argv[1:])
+    for name, argv in cmds.items():
+        r = run(argv)
+        lb = lib.get(name, 0) * n or None
+        row = {"command": name, "frames": n, "views": 4, "git_rev": rev, "wall_s": round(r["wall_s"], 2),
+               "frames_per_s": round(n / r["wall_s"]), "peak_rss_mib": round(r["peak_rss_mib"]),
+               "library_s": None if lb is None else round(lb, 2), "library_estimated": True,
+               "ratio_vs_library": None if lb is None else round(r["wall_s"] / lb, 2),
+               "load_1min": round(r["load_1min"], 2), "disk_free_gb": round(disk_gb(d), 1)}  # fmt: skip
+        report["rows"].append(row)
+        print(json.dumps(row), flush=True)
+        write(report)
+        if name == "triangulate HT":
+            (d / "at.h5").unlink()
+    shutil.rmtree(d, ignore_errors=True)
 
 
 if __name__ == "__main__":
