@@ -120,8 +120,8 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
         out: the ``.h5`` predictions file (written atomically).
         noise, seed, views, center, up, convention: as :func:`~ppp_toolkit.simulate.simulate_predictions`.
         stride: every ``stride``-th frame.
-        chunk_frames: frames per task (None = :data:`ppp_toolkit.stream.DEFAULT_CHUNK_FRAMES`,
-            split between the ranges the local engine runs at once on threads:
+        chunk_frames: frames per task (None = :func:`ppp_toolkit.stream.default_chunk` of the
+            frames' views x joints, split between the ranges the local engine runs at once on threads:
             :func:`~ppp_toolkit.stream.local_at_once`), rounded up to a multiple of
             :data:`~ppp_toolkit.simulate.SIM_CHUNK`.
         prov_params, inputs: the provenance's parameters and input files (default: ``poses``).
@@ -145,6 +145,7 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
         ChunkedH5Writer,
         FrameSource,
         check_chunk_frames,
+        default_chunk,
         engine_for,
         frame_ranges,
         local_at_once,
@@ -175,8 +176,8 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
     # the local engine runs several ranges at once on threads, each from its generator state as a
     # worker would (the client skips the draws before it); the default chunk is split between them
     at_once = local_at_once() if eng.name == "local" else 1
-    if chunk_frames is None and at_once > 1:
-        chunk = max(SIM_CHUNK, DEFAULT_CHUNK_FRAMES // at_once)
+    if chunk_frames is None:  # fewer frames a chunk for many views
+        chunk = max(SIM_CHUNK, default_chunk(len(sim.sel) * sk.n_joints) // at_once)
     ranges = frame_ranges(F, chunk, SIM_CHUNK)
 
     def run(fn, ts):

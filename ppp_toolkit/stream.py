@@ -38,6 +38,21 @@ H5_CHUNK_BYTES = 1 << 20
 _H5_SUFFIXES = (".h5", ".hdf5")
 
 
+#: the points (views x joints) of a frame :data:`DEFAULT_CHUNK_FRAMES` is sized for: 4 views, 17 joints
+CHUNK_REFERENCE_POINTS = 68
+#: the fewest frames of a default chunk, however many points a frame has
+MIN_DEFAULT_CHUNK = 4096
+
+
+def default_chunk(points_per_frame: int) -> int:
+    """The default chunk of a streamed command whose frames have ``points_per_frame`` 2D points
+    (views x joints): :data:`DEFAULT_CHUNK_FRAMES` up to 68 points (4 views, 17 joints), fewer
+    frames for bigger frames so that a chunk holds about as many bytes (9 views x 17 joints:
+    29,127), at least :data:`MIN_DEFAULT_CHUNK`."""
+    p = max(1, int(points_per_frame))
+    return max(MIN_DEFAULT_CHUNK, min(DEFAULT_CHUNK_FRAMES, DEFAULT_CHUNK_FRAMES * CHUNK_REFERENCE_POINTS // p))
+
+
 def is_h5(path) -> bool:
     """Whether ``path`` is an existing h5 file (by suffix and signature)."""
     p = Path(path)

@@ -101,8 +101,9 @@ def triangulate_file(
             per-frame method or offline ``sht`` is **streamed** (:func:`stream_eligible`; ``smooth``
             one sequence at a time, ``sht``'s temporal stage whole sequences a task): read,
             triangulated and written this many frames at a time (None =
-            :data:`ppp_toolkit.stream.DEFAULT_CHUNK_FRAMES`, rounded up to a multiple of the
-            config's ``chunk_frames``; 0 = read it whole), memory independent of its length,
+            :func:`ppp_toolkit.stream.default_chunk` of the frames' views x joints, split between
+            the tasks the local engine runs at once (:func:`_local_tasks`); rounded up to a
+            multiple of the config's ``chunk_frames``; 0 = read it whole), memory independent of its length,
             results identical to the in-memory path; ``result``'s arrays are then None (they
             are in the file) and ``result.stream`` says how it ran.
         engine: where the chunks run (:func:`ppp_toolkit.engine.get_engine`: a name or an
@@ -368,14 +369,16 @@ def _stream_context(task: dict):
 UNUSED_BY_TRIANGULATE = ("keypoints2d_gt",)
 
 
-def _local_tasks(engine, cfg, chunk_frames) -> tuple[int, int, int | None]:
+def _local_tasks(engine, cfg, chunk_frames, default: int | None = None) -> tuple[int, int, int | None]:
     """How a streamed triangulate runs its tasks on the local engine: ``(at_once, threads,
     chunk)``.  Each task's single-threaded steps (reading and validating its frames, the
     per-chunk numpy steps, its rows' counts) take one core, so with C cores the tasks run
     ``min(C, stream.MAX_LOCAL_TASKS)`` at once on threads (:func:`~ppp_toolkit.stream.run_ahead`),
     the config's kernel threads shared out between them, while this thread writes the rows in
-    order.  The default chunk is split between the tasks at once (the frames held stay about
-    one default chunk); a given ``chunk_frames`` is each task's.  ``(1, threads, None)`` on
+    order.  The default chunk (``default``: :func:`~ppp_toolkit.stream.default_chunk` of the
+    frames' points; else :data:`~ppp_toolkit.stream.DEFAULT_CHUNK_FRAMES`) is split between the
+    tasks at once (the frames held stay about one default chunk); a given ``chunk_frames`` is
+    each task's.  ``(1, threads, None)`` on
     another engine (a worker runs its tasks) or the numpy backend.  The outputs do not depend
     on any of it."""
     from .engine import Engine
@@ -387,7 +390,7 @@ def _local_tasks(engine, cfg, chunk_frames) -> tuple[int, int, int | None]:
     if not local or cfg.backend != "numba":  # the numpy backend is the one-thread reference
         return 1, cfg.threads, None
     at_once = local_at_once(threads)
-    chunk = None if chunk_frames is not None else max(1, DEFAULT_CHUNK_FRAMES // at_once)
+    chunk = None if chunk_frames is not None else max(1, (default or DEFAULT_CHUNK_FRAMES) // at_once)
     return at_once, max(1, threads // at_once), chunk
 
 
@@ -563,9 +566,9 @@ def _triangulate_stream(
     from .io.export import PosesStreamWriter
     from .io.store import _hash_in_background, provenance
     from .stream import (
-        DEFAULT_CHUNK_FRAMES,
         FrameSource,
         check_chunk_frames,
+        default_chunk,
         engine_for,
         read_predictions_frames,
         release_freed_memory,
@@ -575,7 +578,8 @@ def _triangulate_stream(
 
     t0 = time.perf_counter()
     path = Path(path)
-    chunk = check_chunk_frames(DEFAULT_CHUNK_FRAMES if chunk_frames is None else chunk_frames)
+    if chunk_frames is not None:
+        check_chunk_frames(chunk_frames)
     src = FrameSource(path, "predictions", skip=UNUSED_BY_TRIANGULATE)
     _hash_in_background(path, path.stat())
     F = src.n_frames
@@ -584,6 +588,8 @@ def _triangulate_stream(
     if smooth != 0 and not 0 < smooth < head.fps / 2:
         raise InputError(f"smooth: expected a cutoff 0 < HZ < fps/2 = {head.fps / 2:g} Hz (or 0 = off), got {smooth:g}")
     V, J = head.keypoints2d.shape[1:3]
+    own_chunk = default_chunk(V * J)  # fewer frames a chunk for many views
+    chunk = own_chunk if chunk_frames is None else int(chunk_frames)
     labels, counts, sub, sub_ids = _sequence_counts(src, chunk)
     spec = cfg.spec
     robust_auto = cfg.robust_on and isinstance(cfg.robust_scale, str)
@@ -607,7 +613,7 @@ def _triangulate_stream(
     sp = prepare_stream(rig, sk, F, labels, counts, sub, sub_ids, kps, confs, cfg, bundle)
     del kps, confs
     totals = StreamTotals(sp)
-    at_once, task_threads, task_chunk = _local_tasks(engine, cfg, chunk_frames)
+    at_once, task_threads, task_chunk = _local_tasks(engine, cfg, chunk_frames, own_chunk)
     ranges = _ranges(F, task_chunk or chunk, cfg.chunk_frames)
     token = uuid.uuid4().hex
     tmpdir = Path(tempfile.mkdtemp(prefix=".ppp-stream-", dir=out.parent if out.parent.exists() else None))

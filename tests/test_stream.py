@@ -178,6 +178,14 @@ def test_frame_ranges():
     assert frame_ranges(0, 4) == []
 
 
+def test_default_chunk_holds_about_as_many_points_whatever_the_views():
+    from ppp_toolkit.stream import DEFAULT_CHUNK_FRAMES, MIN_DEFAULT_CHUNK, default_chunk
+
+    assert default_chunk(4 * 17) == DEFAULT_CHUNK_FRAMES == 65536 and default_chunk(2 * 17) == DEFAULT_CHUNK_FRAMES
+    assert default_chunk(9 * 17) == 65536 * 68 // 153 == 29127
+    assert default_chunk(100 * 133) == MIN_DEFAULT_CHUNK and default_chunk(0) == DEFAULT_CHUNK_FRAMES
+
+
 def test_local_tasks_share_the_cores_and_the_default_chunk(monkeypatch):
     from ppp_toolkit.stream import DEFAULT_CHUNK_FRAMES, MAX_LOCAL_TASKS
     from ppp_toolkit.triangulation.backends import numba as nb
