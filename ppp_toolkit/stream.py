@@ -178,36 +178,20 @@ def read_small(path, frame_keys=()) -> dict:
     return out
 
 
-#: first byte width tried by :func:`_string_slab` (wider when a value fills it)
-_STRING_WIDTH = 32
-
-
 def _string_slab(ds, lo: int, hi: int):
-    """Rows ``lo:hi`` of a 1-D variable-length string dataset as a fixed-width ``S`` array (the
-    bytes h5py gives as one ``bytes`` object per value, its width the longest value), read
-    with HDF5's own conversion to fixed-width strings: ~2.5x faster than a Python object per
-    value.  Read again wider while a value fills the width (it may have been cut).  None when
-    ``ds`` is not such a dataset."""
+    """Rows ``lo:hi`` of a 1-D variable-length string dataset as a fixed-width ``S`` array of
+    their UTF-8 bytes (its width the longest value).  None when ``ds`` is not such a dataset.
+
+    Read as h5py's ``bytes`` objects and packed by numpy.  Not with HDF5's own conversion to
+    fixed-width strings (a ``C_S1`` memory type): as fast, but HDF5 2.0 leaks the vlen buffers
+    of that conversion, ~49 MiB a label per million rows (the label pass of a 10M-frame
+    triangulate held 1 GB more than at 1M)."""
     import h5py
 
     info = h5py.check_string_dtype(ds.dtype)
     if info is None or info.length is not None or ds.ndim != 1 or hi <= lo:
         return None
-    n = hi - lo
-    width = _STRING_WIDTH
-    while True:
-        mtype = h5py.h5t.C_S1.copy()
-        mtype.set_size(width)
-        mtype.set_strpad(h5py.h5t.STR_NULLPAD)
-        mtype.set_cset(ds.id.get_type().get_cset())
-        out = np.zeros(n, dtype=f"S{width}")
-        fspace = ds.id.get_space()
-        fspace.select_hyperslab((lo,), (n,))
-        ds.id.read(h5py.h5s.create_simple((n,)), fspace, out, mtype=mtype)
-        longest = int(np.char.str_len(out).max())
-        if longest < width:
-            return out.astype(f"S{max(1, longest)}")
-        width *= 4
+    return ds[lo:hi].astype(bytes)  # (all empty: S1)
 
 
 def _slab(ds, lo: int, hi: int):
