@@ -108,12 +108,15 @@ def main() -> None:
     ap.add_argument("--work", default="/tmp/ppp_bench_scale")
     ap.add_argument("--rerun", metavar="PREDS", help="append to reports/scale.json: triangulate AT, HT and score "
                     "(and --dask-workers) at this revision on an existing predictions file of this run")  # fmt: skip
+    ap.add_argument(
+        "--append", action="store_true", help="add the rows to reports/scale.json (each row has its git revision)"
+    )
     args = ap.parse_args()
     if args.rerun:
         return rerun(Path(args.rerun), args)
-    sizes = [(int(s), 4) for s in args.sizes.split(",")]
+    sizes = [(int(s), 4) for s in args.sizes.split(",") if s.strip()]
     sizes += [(int(s), 9) for s in args.nine_view_sizes.split(",") if s.strip()]
-    largest4 = max(n for n, v in sizes if v == 4)
+    largest4 = max([n for n, v in sizes if v == 4], default=0)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     rig4 = DATA / "cameras" / "h36m-camera-parameters.json"
@@ -132,6 +135,12 @@ def main() -> None:
         "rows": [],
         "dask": [],
     }
+    if args.append:
+        old_report = json.loads((ROOT / "reports" / "scale.json").read_text())
+        old_report.setdefault("commands_appended", []).append(report["command"] + " at git " + report["git_rev"])
+        report, rev_now = old_report, report["git_rev"]
+    else:
+        rev_now = report["git_rev"]
     per_frame_lib: dict[tuple[str, int], float] = {}  # (command, views) -> library seconds a frame, largest size
     for n, views in sizes:
         rig = rig4 if views == 4 else rig9
@@ -167,6 +176,7 @@ def main() -> None:
                 "ratio_vs_library": None if not lib else round(r["wall_s"] / lib, 2),
                 "load_1min": round(r["load_1min"], 2),
                 "disk_free_gb": round(disk_gb(work), 1),
+                "git_rev": rev_now,
             }
             report["rows"].append(row)
             print(json.dumps(row), flush=True)
