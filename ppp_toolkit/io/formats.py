@@ -255,27 +255,7 @@ def predictions_from_arrays(d: dict, path) -> Predictions:
     if n_clipped:
         meta = {**meta, "confidence_clipped": n_clipped}
     gt2 = float_array(d, "keypoints2d_gt", (F, V, J, 2), path) if "keypoints2d_gt" in d else None
-    standard = {
-        "keypoints2d",
-        "confidence",
-        "K",
-        "R",
-        "t",
-        "dist",
-        "image_size",
-        "camera_names",
-        "units",
-        "skeleton",
-        "joint_names",
-        "fps",
-        "joints3d_gt",
-        "keypoints2d_gt",
-        "subject",
-        "action",
-        "frame_index",
-        "meta",
-        "provenance",
-    }
+    standard = {"keypoints2d", "confidence", "keypoints2d_gt", *GROUND_TRUTH_KEYS}
     extra = {k: v for k, v in d.items() if k not in standard}
     return Predictions(
         kp,
