@@ -514,3 +514,25 @@ def test_an_engine_made_from_a_name_is_closed_a_given_one_is_not(preds_h5, tmp_p
     triangulate_file([preds_h5], tmp_path / "b.h5", cfg, chunk_frames=700, engine=mine)
     score_files(tmp_path / "b.h5", gt=preds_h5, json_out=tmp_path / "b.json", chunk_frames=700, engine=mine)
     assert mine.closed == 0 and len(made) == 3
+
+
+def test_first_pass_in_blocks_is_the_first_pass_at_once(preds_h5, monkeypatch):
+    """The first pass solves its sampled frames a block at a time (bounded memory whatever the
+    number of sequences): the robust scale, the median squared confidence and which joints are
+    usable are those of solving all the frames at once, and every joint agrees to 1e-9 mm (the
+    stacked solves round differently by batch size: ~1e-12 here).  The in-memory and streamed
+    paths both solve in these blocks, so they stay identical to each other."""
+    from ppp_toolkit.triangulation import pipeline
+
+    p = read_predictions(preds_h5)
+    sub = np.arange(0, len(p.keypoints2d), 3)
+    args = (p.keypoints2d[sub], p.confidence[sub], sub, p.rig, 2, "isotropic", True, True, 0.01, "cauchy", 3, "angle")
+    monkeypatch.setattr(pipeline, "FIRST_PASS_BLOCK", 10**9)
+    whole = pipeline._first_pass_sample(*args)
+    monkeypatch.setattr(pipeline, "FIRST_PASS_BLOCK", 97)  # 841 frames: 9 blocks, the last short
+    blocks = pipeline._first_pass_sample(*args)
+    assert whole["scale_info"]["points"] > 0 and whole["scale"] == blocks["scale"]
+    assert whole["scale_info"] == blocks["scale_info"] and whole["c2_median"] == blocks["c2_median"]
+    assert np.isfinite(whole["X"]).mean() > 0.9 and np.array_equal(np.isnan(whole["X"]), np.isnan(blocks["X"]))
+    np.testing.assert_allclose(blocks["X"], whole["X"], rtol=0, atol=1e-9)
+    assert np.array_equal(whole["usable"], blocks["usable"])

@@ -600,29 +600,47 @@ def _first_pass(kp, conf, rig, seq_id, min_views, normalization, robust, scale_a
     )
 
 
+#: sampled frames the first pass solves at a time (its planes and IRLS temporaries are ~20 kB a
+#: frame at 4 views: 100 sequences' 51,200 sampled frames at once took ~1 GB)
+FIRST_PASS_BLOCK = 8192
+
+
 def _first_pass_sample(kps, confs, sub, rig, min_views, normalization, robust, scale_auto, scale, kernel, iters, lt):
     """:func:`_first_pass` on the sampled frames ``sub (N,)`` already taken: ``kps (N, V, J, 2)``,
-    ``confs (N, V, J)`` (the streamed path reads only these from the file)."""
+    ``confs (N, V, J)`` (the streamed path reads only these from the file).  Solved
+    :data:`FIRST_PASS_BLOCK` frames at a time (every joint is solved on its own; the robust
+    scale and the median squared confidence are medians over all the blocks' points)."""
     N = len(sub)
+    J = kps.shape[2]
     cams0 = Cams(rig, np.eye(3))
-    x, y, valid, c2, _, coef = block_points(kps, confs, cams0, lt)
-    nv = valid.sum(0)
-    usable = nv >= min_views
-    uw = usable[None].astype(float)
+    blocks = [(a, min(N, a + FIRST_PASS_BLOCK)) for a in range(0, N, FIRST_PASS_BLOCK)] or [(0, 0)]
+    pts = []  # per block: the points (x, y, valid, c2, usable, uw, coef), joint-major over its frames
+    for a, b in blocks:
+        x, y, valid, c2, _, coef = block_points(kps[a:b], confs[a:b], cams0, lt)
+        usable = valid.sum(0) >= min_views
+        pts.append((x, y, valid, c2, usable, usable[None].astype(float), coef))
     info = None
     if robust and scale_auto:
-        X0, w2, _, _ = algebraic(x, y, c2, uw, cams0, normalization, False, 1.0, kernel, 0, coef)
-        X0[:, ~usable] = np.nan
-        rx, ry, _ = _dlt.residual_planes(X0, x, y, cams0.R, cams0.t)
-        scale, info = _cal.residual_scale(rx, ry, nv, valid & usable[None])
-    X, _, _, _ = algebraic(x, y, c2, uw, cams0, normalization, robust, scale, kernel, iters if robust else 0, coef)
-    X[:, ~usable] = np.nan
-    J = kps.shape[2]
-    c2_median = float(np.median(c2[valid])) if valid.any() else float("nan")
+        res = []
+        for x, y, valid, c2, usable, uw, coef in pts:
+            X0, _, _, _ = algebraic(x, y, c2, uw, cams0, normalization, False, 1.0, kernel, 0, coef)
+            X0[:, ~usable] = np.nan
+            rx, ry, _ = _dlt.residual_planes(X0, x, y, cams0.R, cams0.t)
+            res.append((rx, ry, valid.sum(0), valid & usable[None]))
+        scale, info = _cal.residual_scale(*(np.concatenate(z, axis=-1) for z in zip(*res)))
+        del res
+    Xs, us = [], []
+    for (a, b), (x, y, valid, c2, usable, uw, coef) in zip(blocks, pts):
+        X, _, _, _ = algebraic(x, y, c2, uw, cams0, normalization, robust, scale, kernel, iters if robust else 0, coef)
+        X[:, ~usable] = np.nan
+        Xs.append(_dlt.planes_to_joints(X, b - a))
+        us.append(usable.reshape(J, b - a).T)
+    c2v = np.concatenate([c2[valid] for _, _, valid, c2, _, _, _ in pts])
+    c2_median = float(np.median(c2v)) if c2v.size else float("nan")
     return {
         "sub": sub,
-        "X": _dlt.planes_to_joints(X, N),
-        "usable": usable.reshape(J, N).T,
+        "X": np.concatenate(Xs) if len(Xs) > 1 else Xs[0],
+        "usable": np.concatenate(us) if len(us) > 1 else us[0],
         "scale": scale,
         "scale_info": info,
         "c2_median": c2_median,
