@@ -108,6 +108,8 @@ def main() -> None:
     ap.add_argument("--work", default="/tmp/ppp_bench_scale")
     ap.add_argument("--rerun", metavar="PREDS", help="append to reports/scale.json: triangulate AT, HT and score "
                     "(and --dask-workers) at this revision on an existing predictions file of this run")  # fmt: skip
+    ap.add_argument("--commands", default="simulate,triangulate AT,triangulate HT,score", help="the commands run "
+                    "(comma-separated; simulate always runs to make the input)")  # fmt: skip
     ap.add_argument(
         "--append", action="store_true", help="add the rows to reports/scale.json (each row has its git revision)"
     )
@@ -155,6 +157,8 @@ def main() -> None:
             "score": [PPP, "score", str(d / "ht.h5"), "--gt", str(preds), "--json", str(d / "score.json")],
         }
         for name, argv in cmds.items():
+            if name not in args.commands.split(",") and name != "simulate":
+                continue
             r = run(argv)
             lib, est = None, False
             if n <= args.library_max:
