@@ -231,15 +231,23 @@ class DaskEngine(Engine):
             cluster.close()
 
 
+def is_local(engine) -> bool:
+    """Whether ``engine`` (an :class:`Engine`, a name, a CLI Enum member or None) is the local
+    engine: the tasks run in this process."""
+    name = getattr(engine, "name", engine)
+    return getattr(name, "value", name) in (None, "local")
+
+
 def refuse_distributed(engine, what: str, runs: str) -> None:
     """For a run done in memory in this process: an ``engine`` (an :class:`Engine`, a name or
     None) other than ``local`` would not run it, so it is an :class:`InputError` naming
     ``engine``, ``what`` is done here and what the engine ``runs`` instead (rather than an
     output that does not say it ignored the engine asked for)."""
-    name = getattr(engine, "name", engine)
-    name = getattr(name, "value", name)
-    if name not in (None, "local"):
-        raise InputError(f"engine: {what} in memory in this process; engine '{name}' runs {runs}")
+    if not is_local(engine):
+        name = getattr(engine, "name", engine)
+        raise InputError(
+            f"engine: {what} in memory in this process; engine '{getattr(name, 'value', name)}' runs {runs}"
+        )
 
 
 def get_engine(name: str = "local", scheduler: str | None = None, workers: int | None = None) -> Engine:

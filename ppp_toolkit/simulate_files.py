@@ -136,12 +136,11 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
         chunk size and the number of tasks, under ``params.stream``).
     """
     from .cameras import unit_scale
-    from .engine import Engine
+    from .engine import Engine, is_local
     from .io.formats import skeleton_entry
     from .io.store import _hash_in_background, provenance
     from .simulate import SIM_CHUNK, StreamedSimulation
     from .stream import (
-        DEFAULT_CHUNK_FRAMES,
         ChunkedH5Writer,
         FrameSource,
         check_chunk_frames,
@@ -155,7 +154,8 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
     )
 
     t0 = time.perf_counter()
-    chunk = check_chunk_frames(DEFAULT_CHUNK_FRAMES if chunk_frames is None else chunk_frames)
+    if chunk_frames is not None:
+        check_chunk_frames(chunk_frames)
     stride = int(stride)
     if stride < 1:
         raise InputError(f"stride: expected an integer >= 1, got {stride}")
@@ -175,9 +175,13 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
     eng = engine_for(engine)
     # the local engine runs several ranges at once on threads, each from its generator state as a
     # worker would (the client skips the draws before it); the default chunk is split between them
-    at_once = local_at_once() if eng.name == "local" else 1
-    if chunk_frames is None:  # fewer frames a chunk for many views
+    local = is_local(eng)
+    at_once = local_at_once() if local else 1
+    # the default: fewer frames a chunk for many views, split between the ranges at once
+    if chunk_frames is None:
         chunk = max(SIM_CHUNK, default_chunk(len(sim.sel) * sk.n_joints) // at_once)
+    else:
+        chunk = int(chunk_frames)
     ranges = frame_ranges(F, chunk, SIM_CHUNK)
 
     def run(fn, ts):
@@ -198,7 +202,7 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
         V, J = len(sim.sel), sk.n_joints
         step = max(1, -(-F * V * J // 1_000_000))
         s_units = unit_scale("mm", sim.sel.units)
-        carry = eng.name == "local" and at_once == 1  # one range at a time, here: the generator carries on
+        carry = local and at_once == 1  # one range at a time, here: the generator carries on
         slim = {"center": placement["center"], "up": placement.get("up")}  # what frames() reads of it
 
         base = {"sim": sim, "path": str(poses)}
@@ -236,7 +240,7 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
                 sample.append(r["sample"])
                 if progress is not None:
                     progress(a + len(r["sim_errors"]), F)
-                if at_once == 1 and not carry:  # the rows a worker sent (run_ahead hands the local ones back)
+                if not local:  # the rows a worker sent (run_ahead hands the local ones back itself)
                     release_freed_memory()
             for k, v in sim.sel.to_arrays().items():
                 w.put(k, v)

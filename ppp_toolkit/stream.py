@@ -347,10 +347,9 @@ class FrameSource:
         main = {"predictions": "keypoints2d", "ground_truth": "joints3d_gt"}.get(kind, "joints3d")
         with _open(self.path) as f:
             if main not in f and kind == "ground_truth":
-                raise InputError(
-                    f"{self.path}: a predictions file without key 'joints3d_gt'; give a poses file or the output of "
-                    "`ppp simulate`"
-                )
+                from .io.formats import no_ground_truth
+
+                raise no_ground_truth(self.path)
             if main not in f:
                 raise InputError(f"{self.path}: missing key '{main}'")
             self.n_frames = int(f[main].shape[0]) if f[main].ndim else 0
@@ -549,9 +548,10 @@ def release_freed_memory() -> None:
     """Hand the heap's free pages back to the system after a task (glibc ``malloc_trim``, every
     arena; nothing elsewhere).  A task's arrays differ in size from task to task, and glibc's
     growing mmap threshold then keeps their freed memory in the heap (and, with tasks on
-    threads, in each thread's arena): without this the peak RSS of a streamed run crept up
-    with the number of tasks (sht at 1M frames 948 MiB, 3M 1,365 MiB; AT with two tasks at once
-    762 MiB at 1M, 1,403 MiB at 10M)."""
+    threads, in each thread's arena): without this the peak RSS of a streamed sht crept up
+    with the number of tasks (1M frames 948 MiB, 3M 1,365 MiB).  (A 10M-frame AT run's growth,
+    1,403 MiB against 762 at 1M, was HDF5's string-conversion leak, not this: see
+    :func:`_string_slab`.)"""
     import ctypes
     import sys
 

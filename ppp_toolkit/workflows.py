@@ -381,13 +381,12 @@ def _local_tasks(engine, cfg, chunk_frames, default: int | None = None) -> tuple
     each task's.  ``(1, threads, None)`` on
     another engine (a worker runs its tasks) or the numpy backend.  The outputs do not depend
     on any of it."""
-    from .engine import Engine
+    from .engine import is_local
     from .stream import DEFAULT_CHUNK_FRAMES, local_at_once
     from .triangulation.backends.numba import available_cores
 
-    local = engine.describe()["engine"] == "local" if isinstance(engine, Engine) else engine in (None, "local")
     threads = available_cores() if cfg.threads == 0 else int(cfg.threads)
-    if not local or cfg.backend != "numba":  # the numpy backend is the one-thread reference
+    if not is_local(engine) or cfg.backend != "numba":  # the numpy backend is the one-thread reference
         return 1, cfg.threads, None
     at_once = local_at_once(threads)
     chunk = None if chunk_frames is not None else max(1, (default or DEFAULT_CHUNK_FRAMES) // at_once)
@@ -563,6 +562,7 @@ def _triangulate_stream(
     import time
     import uuid
 
+    from .engine import is_local
     from .io.export import PosesStreamWriter
     from .io.store import _hash_in_background, provenance
     from .stream import (
@@ -636,7 +636,7 @@ def _triangulate_stream(
         with PosesStreamWriter(
             first[0], first[1], F, sk, head.fps, first[2], spec.name, labels_from=src.frame_keys
         ) as w:
-            local = eng.describe()["engine"] == "local"
+            local = is_local(eng)
             chunks = run_ahead(triangulate_chunk, tasks, at_once) if local else eng.map(triangulate_chunk, tasks)
             for r in chunks:
                 if r["needs_carry"] and totals.last_yaw is not None:  # as run() would: the yaw before
@@ -800,10 +800,10 @@ def triangulate_temporal_chunk(task: dict) -> dict:
     """One temporal task of a streamed ``sht`` on an engine's worker (top-level, picklable): the
     whole runs ``task["runs"]`` of frames ``task["c0"]:task["c1"]`` of ``task["path"]``, from the
     per-frame HT poses in ``task["raw"]`` (:func:`ppp_toolkit.triangulation.pipeline.temporal_chunk`)."""
-    from .stream import FrameSource, read_frames, read_predictions_frames
+    from .stream import FrameSource, read_frames, read_predictions_frames, release_freed_memory
     from .triangulation.backends.common import one_blas_thread
     from .triangulation.backends.numba import kernel_pool
-    from .triangulation.pipeline import _release_freed_memory, temporal_chunk
+    from .triangulation.pipeline import temporal_chunk
 
     sp = _stream_context(task)
     src = FrameSource(task["path"], "predictions", skip=UNUSED_BY_TRIANGULATE)
@@ -813,7 +813,7 @@ def triangulate_temporal_chunk(task: dict) -> dict:
     with one_blas_thread(), kernel_pool(sp.cfg.backend, sp.cfg.threads) as (pool, n_threads):
         r = temporal_chunk(sp, p, ht["joints3d"], ht["filled"], a, task["runs"], pool, n_threads)
     del p, ht
-    _release_freed_memory()  # a worker runs many tasks (see the function)
+    release_freed_memory()  # a worker runs many tasks (see the function)
     return r
 
 

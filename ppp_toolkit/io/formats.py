@@ -191,6 +191,13 @@ GROUND_TRUTH_KEYS = (
 )
 
 
+def no_ground_truth(path) -> InputError:
+    """The error for a predictions file given as ground truth without ``joints3d_gt``."""
+    return InputError(
+        f"{path}: a predictions file without key 'joints3d_gt'; give a poses file or the output of `ppp simulate`"
+    )
+
+
 def read_ground_truth(path) -> Poses:
     """The ground truth of a predictions file (the output of ``ppp simulate``): its
     ``joints3d_gt (F, J, 3)`` in mm as :class:`Poses`, with the labels, frame indices and frame
@@ -204,9 +211,7 @@ def ground_truth_from_arrays(d: dict, path) -> Poses:
     """:func:`read_ground_truth` on arrays already read (``d``: key -> array, e.g. a frame range
     of an h5 file); ``path`` names them in messages."""
     if "joints3d_gt" not in d:
-        raise InputError(
-            f"{path}: a predictions file without key 'joints3d_gt'; give a poses file or the output of `ppp simulate`"
-        )
+        raise no_ground_truth(path)
     gt = float_array(d, "joints3d_gt", (None, None, 3), path)
     F, J, _ = gt.shape
     V = int(np.shape(d["K"])[0]) if "K" in d and np.ndim(d["K"]) == 3 else 0

@@ -131,9 +131,9 @@ def _keep_digest(path, st, digest: str) -> None:
     if st.st_size < DISK_DIGEST_MIN_BYTES:
         return
     with contextlib.suppress(OSError, ValueError):
-        if _disk_key(path, os.stat(path)) != _disk_key(path, st):
-            return  # it changed while it was read: the digest may be of neither version
         key = _disk_key(path, st)
+        if _disk_key(path, os.stat(path)) != key:
+            return  # it changed while it was read: the digest may be of neither version
         entry = _disk_entry(key)
         if entry is None:
             return

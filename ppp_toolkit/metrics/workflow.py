@@ -82,6 +82,7 @@ def score_files(
     The report's ``stream`` says how it ran, as triangulate's provenance does: ``{"engine"
     (Engine.describe()), "chunk_frames" (0 = read whole), "tasks"}`` (+ ``"batch"``).
     """
+    from ..engine import is_local
     from ..stream import DEFAULT_CHUNK_FRAMES, check_chunk_option, chunk_is_default, local_at_once
 
     default_chunk = chunk_is_default(chunk_frames)
@@ -111,7 +112,7 @@ def score_files(
 
     if score_stream_eligible(pred3d, gt, preds2d, params, chunk_frames):
         # the local engine scores several tasks at once on threads; the default chunk is split between them
-        at_once = local_at_once() if _is_local(engine) else 1
+        at_once = local_at_once() if is_local(engine) else 1
         task_chunk = max(1, DEFAULT_CHUNK_FRAMES // at_once) if default_chunk else chunk_frames
         plan = _stream_plan(Path(pred3d), gt, preds2d, params, task_chunk)
         if plan is not None:
@@ -691,12 +692,6 @@ def score_chunk(task: dict) -> dict:
     }
 
 
-def _is_local(engine) -> bool:
-    from ..engine import Engine
-
-    return engine.describe()["engine"] == "local" if isinstance(engine, Engine) else engine in (None, "local")
-
-
 def _score_stream(
     plan: dict, prior, params: Params, json_out, csv_out, engine, batch=None, at_once: int = 1
 ) -> ScoreResult:
@@ -738,10 +733,8 @@ def _score_stream(
             try:
                 fh = open(tmp, "w", newline="") if tmp is not None else None
                 try:
-                    local = eng.describe()["engine"] == "local"
-                    parts = (
-                        run_ahead(score_chunk, tasks, at_once) if local and at_once > 1 else eng.map(score_chunk, tasks)
-                    )
+                    # at_once > 1: the local engine (score_files), its tasks at once on threads
+                    parts = run_ahead(score_chunk, tasks, at_once) if at_once > 1 else eng.map(score_chunk, tasks)
                     for r in parts:
                         for k, st, gname in zip(r["codes"], r["stats"], r["groups"]):
                             seq_stats[k] = st

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DataError, InputError
+from ..stream import release_freed_memory
 from ..types import WORLD_BOUND_MM, Predictions, beyond_world_bound
 from ..up import rig_up
 from . import calibrate as _cal
@@ -1416,13 +1417,6 @@ def temporal_long_run(sp: StreamPlan, a: int, b: int, read, ht_poses, code: int,
     return Y, bridged, info, int(backend.nfail)
 
 
-def _release_freed_memory() -> None:
-    """:func:`ppp_toolkit.stream.release_freed_memory` (the temporal stage's tasks call it)."""
-    from ..stream import release_freed_memory
-
-    release_freed_memory()
-
-
 def stream_temporal(sp: StreamPlan, totals: StreamTotals, runs, read, read_ht, emit, chunk: int, fps: float,
                     pool=None, n_threads: int = 1, progress=None, run_tasks=None) -> int:  # fmt: skip
     """Stage 2 of a streamed ``sht`` (see above): every task of :func:`temporal_tasks` over the
@@ -1446,7 +1440,7 @@ def stream_temporal(sp: StreamPlan, totals: StreamTotals, runs, read, read_ht, e
         totals.add_temporal(r)
         emit(r)
         r.clear()
-        _release_freed_memory()
+        release_freed_memory()
         if progress is not None:
             progress(upto, F)
 
