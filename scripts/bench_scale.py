@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_stream import DATA, PPP, ROOT, SEQ_FRAMES, lib_time, nine_view_rig, run, same_h5, tile, uptime  # noqa: E402
+from bench_stream import PPP, ROOT, SEQ_FRAMES, bench_inputs, lib_time, run, same_h5, tile, uptime  # noqa: E402
 
 
 def disk_gb(p: Path) -> float:
@@ -120,13 +120,7 @@ def main() -> None:
     sizes += [(int(s), 9) for s in args.nine_view_sizes.split(",") if s.strip()]
     largest4 = max([n for n, v in sizes if v == 4], default=0)
     work = Path(args.work)
-    work.mkdir(parents=True, exist_ok=True)
-    rig4 = DATA / "cameras" / "h36m-camera-parameters.json"
-    rig9 = nine_view_rig(work / "rig9.toml")
-    base = work / "s03.h5"
-    if not base.exists():
-        subprocess.run([PPP, "import-mocap", str(DATA / "cmu-asfamc" / "03"), "--out", str(base)], check=True,
-                       capture_output=True)  # fmt: skip
+    rig4, rig9, base = bench_inputs(work)
     rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT)
     report = {
         "command": "python scripts/bench_scale.py " + " ".join(sys.argv[1:]),

@@ -137,6 +137,18 @@ def nine_view_rig(out: Path) -> Path:
     return out
 
 
+def bench_inputs(work: Path) -> tuple[Path, Path, Path]:
+    """The inputs every streaming benchmark starts from, under ``work``: the 4-camera rig (H36M
+    S9), the 9-camera rig (:func:`nine_view_rig`) and CMU 03 imported once (``s03.h5``)."""
+    work.mkdir(parents=True, exist_ok=True)
+    rig9 = nine_view_rig(work / "rig9.toml")
+    base = work / "s03.h5"
+    if not base.exists():
+        subprocess.run([PPP, "import-mocap", str(DATA / "cmu-asfamc" / "03"), "--out", str(base)], check=True,
+                       capture_output=True)  # fmt: skip
+    return DATA / "cameras" / "h36m-camera-parameters.json", rig9, base
+
+
 def same_h5(a: Path, b: Path, skip=("meta", "provenance")) -> bool:
     """Every dataset equal (dtype, bits, NaN where NaN), compared a slab at a time."""
     import h5py
@@ -189,13 +201,7 @@ def main():
     sizes = [(int(s), 4) for s in args.sizes.split(",")]
     sizes += [(int(s), 9) for s in args.nine_view_sizes.split(",") if s.strip()]
     work = Path(args.work)
-    work.mkdir(parents=True, exist_ok=True)
-    rig4 = DATA / "cameras" / "h36m-camera-parameters.json"
-    rig9 = nine_view_rig(work / "rig9.toml")
-    base = work / "s03.h5"
-    if not base.exists():
-        subprocess.run([PPP, "import-mocap", str(DATA / "cmu-asfamc" / "03"), "--out", str(base)], check=True,
-                       capture_output=True)  # fmt: skip
+    rig4, rig9, base = bench_inputs(work)
     rev = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT
     ).stdout.strip()
