@@ -501,10 +501,12 @@ class ChunkedH5Writer:
     def create(self, key: str, shape, dtype) -> None:
         import h5py
 
+        from .io.store import h5_string_width
+
         shape = tuple(int(s) for s in shape)
         dt = np.dtype(dtype)
-        if dt.kind == "U":
-            dt = h5py.string_dtype("utf-8")
+        if dt.kind == "U":  # fixed-width, widened by write() to the longest value (h5_string_width)
+            dt = h5py.string_dtype("utf-8", h5_string_width(0))
             row = 64
         else:
             row = max(1, int(np.prod(shape[1:], dtype=np.int64)) * dt.itemsize)
@@ -521,35 +523,64 @@ class ChunkedH5Writer:
             from .io.store import encode_utf8
 
             a = encode_utf8(a)
+            self._fit_strings(key, a.dtype.itemsize)
+            a = a.astype(self.f[key].dtype)  # (h5py's UTF-8 string dtype: not an ASCII S array)
         self.f[key][start : start + len(a)] = a
 
-    def put(self, key: str, value) -> None:
+    def _fit_strings(self, key: str, nbytes: int) -> None:
+        """Make string dataset ``key`` wide enough for values of ``nbytes`` UTF-8 bytes: the
+        width :func:`~ppp_toolkit.io.store.h5_string_width` gives for the longest value written
+        so far (variable-length beyond its limit), the rows written so far copied over a chunk
+        at a time.  So the dataset ends with the dtype a whole-array write of its values gives.
+        Returns whether the dataset is fixed-width."""
         import h5py
 
-        from .io.store import _check_key, _to_storable, encode_utf8
+        from .io.store import h5_string_width
+
+        ds = self.f[key]
+        width = h5py.check_string_dtype(ds.dtype).length
+        if width is None or nbytes <= width:
+            return
+        w = h5_string_width(nbytes)
+        dt = h5py.string_dtype("utf-8", w)
+        tmp = f"{key}.widening"
+        new = self.f.create_dataset(tmp, shape=ds.shape, dtype=dt, chunks=ds.chunks)
+        step = ds.chunks[0] if ds.chunks else max(1, len(ds))
+        for a in range(0, len(ds), step):
+            part = ds[a : a + step]
+            new[a : a + len(part)] = part.astype(dt)
+        del self.f[key]
+        self.f.move(tmp, key)
+
+    def put(self, key: str, value) -> None:
+
+        from .io.store import _check_key, _to_storable, create_h5_strings
 
         if value is None:
             return
         a = _to_storable(value, key, self.path)
         _check_key(key, self.path)
         if a.dtype.kind == "U":
-            self.f.create_dataset(
-                key,
-                data=encode_utf8(a) if a.ndim else a.item().encode("utf-8"),
-                dtype=h5py.string_dtype("utf-8"),
-            )
+            create_h5_strings(self.f, key, a)
         elif self.compress and a.ndim and a.size > 1024:
             self.f.create_dataset(key, data=a, compression="gzip", shuffle=True)
         else:
             self.f.create_dataset(key, data=a)
 
 
-def release_freed_memory() -> None:
+#: free heap memory a process keeps between tasks (:func:`release_freed_memory`)
+KEEP_FREE_BYTES = 256 << 20
+
+
+def release_freed_memory(keep: int | None = None) -> None:
     """Hand the heap's free pages back to the system after a task (glibc ``malloc_trim``, every
-    arena; nothing elsewhere).  A task's arrays differ in size from task to task, and glibc's
-    growing mmap threshold then keeps their freed memory in the heap (and, with tasks on
-    threads, in each thread's arena): without this the peak RSS of a streamed sht crept up
-    with the number of tasks (1M frames 948 MiB, 3M 1,365 MiB).  (A 10M-frame AT run's growth,
+    arena; nothing elsewhere) once more than ``keep`` bytes (None: :data:`KEEP_FREE_BYTES`)
+    of it are free.  A task's arrays differ in size from task to task, and glibc's growing
+    mmap threshold then keeps their freed memory in the heap (and, with tasks on threads, in
+    each thread's arena): without this the peak RSS of a streamed sht crept up with the number
+    of tasks (1M frames 948 MiB, 3M 1,365 MiB).  Up to ``keep`` bytes stay, for the next task
+    to reuse: trimming every time had the next task fault the same pages in again (a 1M-frame
+    AT: 0.8 s of system time, 100-200 MiB free after each task).  (A 10M-frame AT run's growth,
     1,403 MiB against 762 at 1M, was HDF5's string-conversion leak, not this: see
     :func:`_string_slab`.)"""
     import ctypes
@@ -558,9 +589,34 @@ def release_freed_memory() -> None:
     if not sys.platform.startswith("linux"):
         return
     try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):  # not glibc
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc
+        return
+    keep = KEEP_FREE_BYTES if keep is None else int(keep)
+    if keep > 0 and _heap_free_bytes(libc) <= keep:
+        return
+    try:
+        libc.malloc_trim(0)
+    except AttributeError:  # not glibc
         pass
+
+
+def _heap_free_bytes(libc) -> int:
+    """Free bytes in glibc's heap, every arena (``mallinfo2().fordblks``, glibc >= 2.33);
+    a huge number when unknown (so the heap is trimmed)."""
+    import ctypes
+
+    fields = ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")
+
+    class MallInfo2(ctypes.Structure):
+        _fields_ = [(n, ctypes.c_size_t) for n in fields]
+
+    try:
+        fn = libc.mallinfo2
+    except AttributeError:
+        return 1 << 62
+    fn.restype = MallInfo2
+    return int(fn().fordblks)
 
 
 #: most tasks the local engine runs at once on threads (each holds its frames)

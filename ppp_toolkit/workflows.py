@@ -422,6 +422,9 @@ def triangulate_chunk(task: dict) -> dict:
         r = stream_chunk(sp, p, c0, task.get("carry"), pool, n_threads)
     r["threads"] = n_threads
     r["labels"] = {"subject": p.subject, "action": p.action, "frame_index": p.frame_index}
+    # the dtypes the output stores, converted here (on the task's thread or worker, not by the writer)
+    r["n_views"] = r["n_views"].astype(np.int16)
+    r["reproj"] = r["reproj"].astype(np.float32)
     return r
 
 
@@ -651,8 +654,8 @@ def _triangulate_stream(
                     r["labels"],
                     {
                         "filled": r["filled"],
-                        "n_views": r["n_views"].astype("int16"),
-                        "reproj_error": r["reproj"].astype("float32"),
+                        "n_views": np.asarray(r["n_views"], np.int16),
+                        "reproj_error": np.asarray(r["reproj"], np.float32),
                     },
                 )
                 if progress is not None:

@@ -172,6 +172,37 @@ def test_chunked_writer_is_atomic(tmp_path):
     assert d["s"].tolist() == [f"f{i}" for i in range(10)] and json.loads(str(d["meta"])) == {"k": 1}
 
 
+@pytest.mark.parametrize(
+    "labels,width",
+    [
+        (["a"] * 5 + ["walk"] * 4, 8),  # the narrowest width: 8 bytes
+        (["a"] * 5 + ["seq_long_label_\u00e9"] * 5, 32),  # widened once: 17 bytes of UTF-8 -> 32
+        (["\u00e9"] * 3 + [""] * 4, 8),
+        (["a"] * 5 + ["x" * 300] * 3, None),  # beyond 256 bytes: variable-length
+    ],
+)
+def test_chunked_writer_strings_have_the_dtype_of_a_whole_array_write(tmp_path, labels, width):
+    """Label columns are fixed-width UTF-8 (the next power of two >= the longest value, >= 8),
+    variable-length beyond 256 bytes; written a few rows at a time (widened as longer values
+    come) they end with the dtype and values of one whole-array write."""
+    import h5py
+
+    from ppp_toolkit.io.store import write_arrays
+
+    lab = np.array(labels)
+    with ChunkedH5Writer(tmp_path / "c.h5") as w:
+        w.create("s", (len(lab),), lab.dtype)
+        for a, b in frame_ranges(len(lab), 4):
+            w.write("s", a, lab[a:b])
+    write_arrays(tmp_path / "d.h5", {"s": lab})
+    for name in ("c.h5", "d.h5"):
+        with h5py.File(tmp_path / name) as f:
+            info = h5py.check_string_dtype(f["s"].dtype)
+            assert info.encoding == "utf-8" and info.length == width, name
+            assert set(f) == {"s"}  # (no dataset left over from the widening)
+        assert read_arrays(tmp_path / name)["s"].tolist() == labels
+
+
 def test_frame_ranges():
     assert frame_ranges(10, 4) == [(0, 4), (4, 8), (8, 10)]
     assert frame_ranges(10, 3, multiple=4) == [(0, 4), (4, 8), (8, 10)]

@@ -445,7 +445,9 @@ class PosesStreamWriter:
 
     def rows(self, start: int, joints3d, labels=None, extra=None) -> None:
         labels = labels or {}
-        X = np.asarray(joints3d, dtype=np.float64) * self.scale
+        X = np.asarray(joints3d, dtype=np.float64)
+        if self.scale != 1:
+            X = X * self.scale
         n = len(X)
         if start != self.done:
             raise InputError(f"{self.path}: rows {start}-{start + n - 1} written out of order (next is {self.done})")

@@ -1,8 +1,9 @@
 """Generic key -> array storage in ``.npz`` or ``.h5`` with the same keys.
 
 - npz: a zip of ``.npy`` members; strings are numpy unicode arrays; never pickled.
-- h5: one dataset per key at the root; strings stored as UTF-8 (``h5py.string_dtype``);
-  scalars as 0-d datasets.
+- h5: one dataset per key at the root; strings stored as UTF-8 (``h5py.string_dtype``):
+  arrays fixed-width (:func:`h5_string_width`: a label column reads and writes as plain
+  bytes), a single string variable-length; scalars as 0-d datasets.
 - Compression (one rule for every writer, :func:`write_arrays`): off by default (npz members
   stored, h5 datasets contiguous: writing runs at the speed of the disk); ``compress=True``
   (``--compress`` on the writing commands, or ``PPP_COMPRESS=1`` in the environment) gives
@@ -293,6 +294,39 @@ def decode_utf8(a) -> np.ndarray:
     return text[inverse.ravel()].reshape(a.shape)
 
 
+#: string arrays are stored fixed-width in h5 up to this many UTF-8 bytes a value (longer:
+#: variable-length; :func:`h5_string_width`)
+H5_FIXED_STRING_MAX = 256
+
+
+def h5_string_width(nbytes: int) -> int | None:
+    """The width in bytes of an h5 string array whose longest value is ``nbytes`` bytes of
+    UTF-8: the next power of two >= max(8, ``nbytes``), or None (variable-length) beyond
+    :data:`H5_FIXED_STRING_MAX`.  Fixed-width strings are read and written as one block of
+    bytes (h5py's variable-length strings are a Python object a row: 0.4 s per million rows of
+    a label, each way); the width depends only on the longest value, so a file written a
+    frame range at a time (:class:`~ppp_toolkit.stream.ChunkedH5Writer`) stores its labels
+    with the dtype a whole-array write gives."""
+    n = max(8, int(nbytes))
+    w = 1 << (n - 1).bit_length()
+    return w if w <= H5_FIXED_STRING_MAX else None
+
+
+def create_h5_strings(f, key: str, a, **kw):
+    """Dataset ``key`` of h5 file ``f`` holding the ``str`` array ``a`` (any shape) as UTF-8:
+    fixed-width (:func:`h5_string_width`) or, for a 0-d value or longer values,
+    variable-length.  ``kw``: ``create_dataset``'s other arguments (chunks)."""
+    import h5py
+
+    a = np.asarray(a)
+    if a.ndim == 0:
+        return f.create_dataset(key, data=a.item().encode("utf-8"), dtype=h5py.string_dtype("utf-8"), **kw)
+    enc = encode_utf8(a) if a.dtype.kind == "U" else np.asarray(a, dtype="S")
+    w = h5_string_width(enc.dtype.itemsize)
+    dt = h5py.string_dtype("utf-8", w)  # (converted to it: h5py writes a plain S array as ASCII)
+    return f.create_dataset(key, data=enc.astype(dt), dtype=dt, **kw)
+
+
 def _to_storable(v, key="?", path=None):
     if isinstance(v, dict):
         return np.array(json.dumps(v, default=_json_default))
@@ -372,11 +406,7 @@ def write_arrays(path, data: dict, compress: bool | None = None) -> None:
             with h5py.File(tmp, "w") as f:
                 for k, a in items.items():
                     if a.dtype.kind == "U":
-                        f.create_dataset(
-                            k,
-                            data=encode_utf8(a) if a.ndim else a.item().encode("utf-8"),
-                            dtype=h5py.string_dtype("utf-8"),
-                        )
+                        create_h5_strings(f, k, a)
                     elif compress and a.ndim and a.size > 1024:
                         f.create_dataset(k, data=a, compression="gzip", shuffle=True)
                     else:
