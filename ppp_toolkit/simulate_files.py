@@ -47,9 +47,9 @@ def simulate_stream_eligible(poses, out, chunk_frames) -> bool:
 
 
 def _frames(task: dict):
-    from .stream import FrameSource, read_poses_frames
+    from .stream import read_poses_frames, task_source
 
-    src = FrameSource(task["path"], "poses")
+    src = task_source(task["path"], "poses")
     return read_poses_frames(src, task["sel"], task["sim"].sk)
 
 

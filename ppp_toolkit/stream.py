@@ -381,6 +381,29 @@ class FrameSource:
         return f"{self.path} (frames {_sel_text(sel)})"
 
 
+#: (path, kind, skip) -> (file identity, FrameSource) of the tasks this process ran (:func:`task_source`)
+_TASK_SOURCES: dict = {}
+#: most entries kept in :data:`_TASK_SOURCES`
+_TASK_SOURCES_MAX = 8
+
+
+def task_source(path, kind: str = "predictions", skip: tuple = ()) -> FrameSource:
+    """The :class:`FrameSource` of a task's input, made once per process and file (its keys
+    found and its small keys read once, not in each of a run's tasks: ~10 ms a task, and h5py
+    calls are serialised between threads); made again when the file changed (size, mtime,
+    inode)."""
+    key = (str(Path(path).resolve()), kind, tuple(skip))
+    ident = _identity(path) if Path(path).is_file() else None
+    hit = _TASK_SOURCES.get(key)
+    if hit is not None and ident is not None and hit[0] == ident:
+        return hit[1]
+    src = FrameSource(path, kind, skip)
+    if len(_TASK_SOURCES) >= _TASK_SOURCES_MAX:
+        _TASK_SOURCES.clear()
+    _TASK_SOURCES[key] = (ident, src)
+    return src
+
+
 def read_predictions_frames(source: FrameSource, sel):
     """:class:`~ppp_toolkit.types.Predictions` of the frames ``sel`` (validated as
     :func:`~ppp_toolkit.io.formats.read_predictions` does; messages name the range)."""

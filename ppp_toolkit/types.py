@@ -35,8 +35,10 @@ def per_frame_labels(d, key, F, path, kind):
     return a.astype(np.int64)
 
 
-def float_array(d, key, shape, path, allow_nan=True):
-    """Fetch ``d[key]`` and check its shape against ``shape`` (None = any size)."""
+def float_array(d, key, shape, path, allow_nan=True, value_range: list | None = None):
+    """Fetch ``d[key]`` and check its shape against ``shape`` (None = any size).
+    ``value_range``: a list, set to ``[min, max]`` of the values ignoring NaN when NaN is
+    allowed (the infinity check's reductions; :func:`nan_min_max`)."""
     if key not in d:
         raise InputError(f"{path}: missing key '{key}' (expected shape {fmt_shape(shape)})")
     a = d[key]
@@ -47,8 +49,12 @@ def float_array(d, key, shape, path, allow_nan=True):
     a = a.astype(np.float64, copy=False)  # the array was just read: no need to copy it again
     if not allow_nan and not np.all(np.isfinite(a)):
         raise InputError(f"{path}: key '{key}': contains NaN or infinite values")
-    if allow_nan and has_inf(a):
-        raise InputError(f"{path}: key '{key}': contains infinite values (use NaN for missing)")
+    if allow_nan:
+        lo, hi = nan_min_max(a)
+        if lo == -np.inf or hi == np.inf:
+            raise InputError(f"{path}: key '{key}': contains infinite values (use NaN for missing)")
+        if value_range is not None:
+            value_range[:] = [lo, hi]
     return a
 
 
@@ -130,14 +136,15 @@ def confidence_clipped(conf) -> int:
         return int(np.count_nonzero(np.asarray(conf) > 1))
 
 
-def check_confidence(path, conf, kp, *, missing=None, inplace: bool = False) -> np.ndarray:
+def check_confidence(path, conf, kp, *, missing=None, inplace: bool = False, value_range=None) -> np.ndarray:
     """Confidence ``(F, V, J)`` in [0, 1]; NaN -> 0; 0 where a keypoint is NaN.
 
     Values in (1, :data:`CONFIDENCE_CLIP_MAX`] are clipped to 1 (count them with
     :func:`confidence_clipped`); values below 0 or above the bound are refused.
     ``missing``: :func:`missing_keypoints` of ``kp`` when the caller has it already;
-    ``inplace``: ``conf`` is a fresh float64 array the result may overwrite (a reader's)."""
-    lo, hi = nan_min_max(conf)
+    ``inplace``: ``conf`` is a fresh float64 array the result may overwrite (a reader's);
+    ``value_range``: :func:`nan_min_max` of ``conf`` when the caller has it already."""
+    lo, hi = nan_min_max(conf) if value_range is None else value_range
     if lo == lo and (lo < 0 or hi > CONFIDENCE_CLIP_MAX):
         raise InputError(
             f"{path}: key 'confidence': values must lie in [0, 1] (up to {CONFIDENCE_CLIP_MAX:g} is accepted "

@@ -396,9 +396,9 @@ def _local_tasks(engine, cfg, chunk_frames, default: int | None = None) -> tuple
 def read_chunk(task: dict):
     """The validated :class:`~ppp_toolkit.types.Predictions` of a streamed triangulate's task
     (frames ``task["c0"]:task["c1"]`` of ``task["path"]``, without the keys it does not use)."""
-    from .stream import FrameSource, read_predictions_frames
+    from .stream import read_predictions_frames, task_source
 
-    src = FrameSource(task["path"], "predictions", skip=UNUSED_BY_TRIANGULATE)
+    src = task_source(task["path"], "predictions", skip=UNUSED_BY_TRIANGULATE)
     return read_predictions_frames(src, slice(int(task["c0"]), int(task["c1"])))
 
 
@@ -450,12 +450,18 @@ def _sequence_counts(src, chunk: int):
     tally: dict = {}
     runs: list | None = []  # [start, stop, label] while the runs stay few (then no second pass)
     for a, b, lab in sequence_label_bytes(src, chunk):  # UTF-8 bytes: decoded once per distinct label
-        names, cnt = np.unique(lab, return_counts=True)
+        edges = np.flatnonzero(lab[1:] != lab[:-1]) + 1
+        if 64 * len(edges) < len(lab):  # a few runs of one label (sequences): counted by their lengths
+            starts = np.concatenate([[0], edges])
+            names, inv = np.unique(lab[starts], return_inverse=True)
+            cnt = np.bincount(inv.ravel(), weights=np.diff(np.concatenate([starts, [b - a]]))).astype(np.int64)
+        else:
+            names, cnt = np.unique(lab, return_counts=True)
         names = np.char.decode(names, "utf-8")
         for n_, c_ in zip(names.tolist(), cnt.tolist()):
             tally[n_] = tally.get(n_, 0) + c_
         if runs is not None:
-            cut = [0, *(np.flatnonzero(lab[1:] != lab[:-1]) + 1).tolist(), b - a]
+            cut = [0, *edges.tolist(), b - a]
             for i, j in zip(cut[:-1], cut[1:]):
                 name = lab[i].decode("utf-8")
                 if runs and runs[-1][2] == name and runs[-1][1] == a + i:
@@ -803,13 +809,13 @@ def triangulate_temporal_chunk(task: dict) -> dict:
     """One temporal task of a streamed ``sht`` on an engine's worker (top-level, picklable): the
     whole runs ``task["runs"]`` of frames ``task["c0"]:task["c1"]`` of ``task["path"]``, from the
     per-frame HT poses in ``task["raw"]`` (:func:`ppp_toolkit.triangulation.pipeline.temporal_chunk`)."""
-    from .stream import FrameSource, read_frames, read_predictions_frames, release_freed_memory
+    from .stream import read_frames, read_predictions_frames, release_freed_memory, task_source
     from .triangulation.backends.common import one_blas_thread
     from .triangulation.backends.numba import kernel_pool
     from .triangulation.pipeline import temporal_chunk
 
     sp = _stream_context(task)
-    src = FrameSource(task["path"], "predictions", skip=UNUSED_BY_TRIANGULATE)
+    src = task_source(task["path"], "predictions", skip=UNUSED_BY_TRIANGULATE)
     a, b = int(task["c0"]), int(task["c1"])
     p = read_predictions_frames(src, slice(a, b))
     ht = read_frames(task["raw"], ["joints3d", "filled"], slice(a, b), src.n_frames)

@@ -192,6 +192,10 @@ def test_drop_far_outside_and_gt_error_match_their_references():
     inside = np.clip(kp, 0, 900)
     same = pl._drop_far_outside(inside, conf, Rig())
     assert same[0] is inside and same[1] is conf and same[2] == 0
+    wide = inside.copy()
+    wide[:, 1] = 5e5  # beyond the other cameras' bounds, within this one's (no image size): none far
+    same = pl._drop_far_outside(wide, conf, Rig())
+    assert same[0] is wide and same[2] == 0 == _drop_far_reference(wide, conf, Rig())[2]
     P = rng.normal(0, 1000, (300, 17, 3))
     G = P + rng.normal(0, 30, P.shape)
     P[rng.random((300, 17)) < 0.1] = np.nan

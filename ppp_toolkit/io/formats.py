@@ -240,12 +240,14 @@ def predictions_from_arrays(d: dict, path) -> Predictions:
     F, V, J, _ = kp.shape
     if V < 2:
         raise InputError(f"{path}: key 'keypoints2d': need at least 2 views (cameras), got V = {V}")
-    conf = float_array(d, "confidence", (F, V, J), path) if "confidence" in d else np.ones((F, V, J))
+    r: list = []
+    conf = float_array(d, "confidence", (F, V, J), path, value_range=r) if "confidence" in d else np.ones((F, V, J))
+    lo_hi = (r[0], r[1]) if r else nan_min_max(conf)
     missing = missing_keypoints(kp)
-    n_clipped = confidence_clipped(conf) if nan_min_max(conf)[1] > 1 else 0
+    n_clipped = confidence_clipped(conf) if lo_hi[1] > 1 else 0
     # kp and conf are fresh arrays of this read (or float64 copies of them): fixed in place
     kp = kp if kp.flags.writeable else kp.copy()
-    conf = check_confidence(path, conf, kp, missing=missing, inplace=conf.flags.writeable)
+    conf = check_confidence(path, conf, kp, missing=missing, inplace=conf.flags.writeable, value_range=lo_hi)
     if missing.any():
         kp[missing] = np.nan  # a keypoint with one NaN coordinate is missing: both NaN
     rig = rig_from_arrays(d, path, V)

@@ -261,8 +261,23 @@ def encode_utf8(a) -> np.ndarray:
     a = np.asarray(a)
     if a.ndim == 0 or a.size < _DISTINCT_MIN:
         return np.char.encode(a, "utf-8")
+    runs = _few_runs(a.ravel())
+    if runs is not None:
+        starts, lengths = runs
+        return np.repeat(encode_utf8(a.ravel()[starts]), lengths).reshape(a.shape)
     values, inverse = np.unique(a.ravel(), return_inverse=True)
     return np.char.encode(values, "utf-8")[inverse.ravel()].reshape(a.shape)
+
+
+def _few_runs(flat: np.ndarray):
+    """``(starts, lengths)`` of the runs of equal values of a 1-D array when they are few (at
+    most 1/64 of its values: a label column, one run per sequence), else None.  The values of a
+    run are converted once (a linear pass, not a sort)."""
+    edges = np.flatnonzero(flat[1:] != flat[:-1]) + 1
+    if 64 * (len(edges) + 1) > flat.size:
+        return None
+    starts = np.concatenate([np.zeros(1, np.int64), edges])
+    return starts, np.diff(np.concatenate([starts, [flat.size]]))
 
 
 def decode_utf8(a) -> np.ndarray:
@@ -289,6 +304,10 @@ def decode_utf8(a) -> np.ndarray:
         return np.array(
             [x.decode("utf-8") if isinstance(x, bytes) else str(x) for x in flat.tolist()], dtype=str
         ).reshape(a.shape)
+    runs = _few_runs(b)
+    if runs is not None:
+        starts, lengths = runs
+        return np.repeat(decode_utf8(b[starts]), lengths).reshape(a.shape)
     values, inverse = np.unique(b, return_inverse=True)
     text = np.array([x.decode("utf-8") for x in values.tolist()], dtype=str)
     return text[inverse.ravel()].reshape(a.shape)

@@ -614,12 +614,12 @@ def score_chunk(task: dict) -> dict:
     number of frames with ground truth and (``task["table"]``) the per-frame table rows."""
     from ..io.formats import Poses
     from ..sequences import ALL
-    from ..stream import FrameSource, read_ground_truth_frames, read_poses_frames, read_predictions_frames
+    from ..stream import read_ground_truth_frames, read_poses_frames, read_predictions_frames, task_source
     from .scoring import sequence_stats
 
     c0, c1 = int(task["c0"]), int(task["c1"])
     sel = slice(c0, c1)
-    pred = read_poses_frames(FrameSource(task["pred"], "poses"), sel)
+    pred = read_poses_frames(task_source(task["pred"], "poses"), sel)
     sk = pred.skeleton
     subject, action, gt = pred.subject, pred.action, None
     where = f"frames {c0}-{c1 - 1}"
@@ -635,9 +635,9 @@ def score_chunk(task: dict) -> dict:
     if task["gt"] is not None:
         g: Poses
         if task["gt_kind"] == "poses":
-            g = read_poses_frames(FrameSource(task["gt"], "poses"), sel)
+            g = read_poses_frames(task_source(task["gt"], "poses"), sel)
         else:  # a predictions file's joints3d_gt (its 2D keys are not read)
-            g = read_ground_truth_frames(FrameSource(task["gt"], "ground_truth"), sel)
+            g = read_ground_truth_frames(task_source(task["gt"], "ground_truth"), sel)
         gj = g.joints3d
         if not g.skeleton.same_as(sk):
             raise InputError(
@@ -650,7 +650,7 @@ def score_chunk(task: dict) -> dict:
         action = g.action if action is None else action
     pred2d = gt2d = None
     if task["preds2d"] is not None:
-        p2 = read_predictions_frames(FrameSource(task["preds2d"], "predictions"), sel)
+        p2 = read_predictions_frames(task_source(task["preds2d"], "predictions"), sel)
         if p2.keypoints2d_gt is None:
             raise InputError(f"{task['preds2d']}: missing key 'keypoints2d_gt' ({where})")
         same_index(p2.frame_index, task["preds2d"])

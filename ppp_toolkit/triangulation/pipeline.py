@@ -45,7 +45,7 @@ import numpy as np
 
 from ..errors import DataError, InputError
 from ..stream import release_freed_memory
-from ..types import WORLD_BOUND_MM, Predictions, beyond_world_bound
+from ..types import WORLD_BOUND_MM, Predictions, beyond_world_bound, nan_min_max
 from ..up import rig_up
 from . import calibrate as _cal
 from . import dlt as _dlt
@@ -483,6 +483,9 @@ def _drop_far_outside(kp, conf, rig):
         else:
             lo[v] = -FAR_PIXELS_UNKNOWN_SIZE
             hi[v] = FAR_PIXELS_UNKNOWN_SIZE
+    kp_lo, kp_hi = nan_min_max(kp)  # every coordinate within every camera's bounds: none is far (two reductions)
+    if kp_lo >= lo.max() and kp_hi <= hi.min():
+        return kp, conf, 0
     row = kp.shape[1:]
     with np.errstate(invalid="ignore"):
         bad = np.less(kp, np.ascontiguousarray(np.broadcast_to(lo[:, None, :], row)))
@@ -908,6 +911,8 @@ def _final_rows(sp: StreamPlan, preds: Predictions, c0: int, poses, filled, repr
             poses[beyond] = np.nan
             filled[beyond] = False
     nan_joint = np.isnan(poses[..., 0])
+    nan_any = nan_joint | np.isnan(poses[..., 1])  # (np.isnan(poses).any(-1), without its slow length-3 reduction)
+    nan_any |= np.isnan(poses[..., 2])
     g = c0 + np.arange(len(poses))
     gt_sum = gt_n = 0.0
     if preds.joints3d_gt is not None:
@@ -920,7 +925,7 @@ def _final_rows(sp: StreamPlan, preds: Predictions, c0: int, poses, filled, repr
         "n_beyond": n_beyond,
         "nan_frames": int(nan_joint.all(axis=1).sum()),
         "nan_per_joint": nan_joint.sum(0).astype(np.int64),
-        "nan_any_per_joint": np.isnan(poses).any(-1).sum(0).astype(np.int64),
+        "nan_any_per_joint": nan_any.sum(0).astype(np.int64),
         "filled_per_joint": filled.sum(0).astype(np.int64),
         "median_rows": reproj[g % sp.median_step == 0],
         "gt_err": (gt_sum, gt_n),

@@ -58,6 +58,19 @@ def test_decode_is_one_by_one(n):
         assert np.array_equal(got, want)
 
 
+@pytest.mark.parametrize("n_runs", [1, 2, 15, 16, 17, 40])
+def test_label_runs_convert_as_one_by_one(n_runs):
+    """A label column (runs of one value: the run path, when the runs are at most 1/64 of the
+    values) encodes and decodes to what every value one by one gives: values and dtype."""
+    rng = np.random.default_rng(n_runs)
+    u = np.repeat(_labels(n_runs, rng), 64 if n_runs < 40 else rng.integers(1, 80, n_runs))
+    got, want = encode_utf8(u), np.char.encode(u, "utf-8")
+    assert got.dtype == want.dtype and np.array_equal(got, want)
+    for a in (want, want.astype(object), want.reshape(-1, 1)):
+        got, ref = decode_utf8(a), _one_by_one(a)
+        assert got.dtype == ref.dtype and got.shape == ref.shape and np.array_equal(got, ref)
+
+
 def test_h5_round_trip_of_labels(tmp_path):
     u = _labels(5000, np.random.default_rng(3))
     write_arrays(tmp_path / "a.h5", {"subject": u, "joints3d": np.zeros((5000, 1, 3))})
