@@ -92,7 +92,9 @@ def export_tree(rev: str, dest: Path) -> str:
 
 
 def env_for(tree: Path) -> dict:
-    return {**os.environ, "PYTHONPATH": str(tree)}
+    """``tree`` first on the path, and its own digest cache (``$PPP_DIGEST_CACHE``): each tree's
+    first command on a file hashes it, whichever tree ran first."""
+    return {**os.environ, "PYTHONPATH": str(tree), "PPP_DIGEST_CACHE": str(tree / "digest_cache")}
 
 
 PPP_MAIN = "import sys; from ppp_toolkit.cli.main import main; sys.argv[0] = 'ppp'; sys.exit(main())"
@@ -162,7 +164,11 @@ def compare(a: Path, b: Path) -> dict:
     for m in (ma, mb):
         for k in ("seconds", "fps"):
             (m.get("summary") or {}).pop(k, None)
-    return {"arrays_identical": bool(bs.same_h5(a, b)), "differs_in": _diff_keys(ma, mb)}
+    return {
+        "arrays_identical": bool(bs.same_h5(a, b, string_values=True)),
+        "string_storage": bs.string_storage(a, b),
+        "differs_in": _diff_keys(ma, mb),
+    }
 
 
 def measure(trees: dict, d: Path, n: int, record, no_library: bool, only=COMMANDS) -> None:
@@ -314,8 +320,10 @@ def render(report: dict, path: Path) -> None:
            "timings and provenance aside:", ""]  # fmt: skip
     for c in checks:
         arr = {True: "arrays identical", False: "arrays DIFFERENT", None: "report"}[c["arrays_identical"]]
+        strings = c.get("string_storage") or []
         md.append(
             f"- {c['command']} at {c['frames']:,} frames: {arr}; differs in: {', '.join(c['differs_in']) or 'nothing'}"
+            + (f"; string storage (same values): {', '.join(strings)}" if strings else "")
         )
     md += ["", "I/O stages of a streamed triangulate on the predictions file, CPU seconds (one process each):", ""]
     keys: list = []

@@ -149,8 +149,10 @@ def bench_inputs(work: Path) -> tuple[Path, Path, Path]:
     return DATA / "cameras" / "h36m-camera-parameters.json", rig9, base
 
 
-def same_h5(a: Path, b: Path, skip=("meta", "provenance")) -> bool:
-    """Every dataset equal (dtype, bits, NaN where NaN), compared a slab at a time."""
+def same_h5(a: Path, b: Path, skip=("meta", "provenance"), string_values: bool = False) -> bool:
+    """Every dataset equal (dtype, bits, NaN where NaN), compared a slab at a time.
+    ``string_values``: string datasets compared by their values (UTF-8 text), whatever their
+    storage (variable-length or fixed-width: see :func:`string_storage`)."""
     import h5py
 
     with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
@@ -160,6 +162,10 @@ def same_h5(a: Path, b: Path, skip=("meta", "provenance")) -> bool:
             if k in skip:
                 continue
             da, db = fa[k], fb[k]
+            if string_values and h5py.check_string_dtype(da.dtype) and h5py.check_string_dtype(db.dtype):
+                if da.shape != db.shape or not np.array_equal(da.asstr()[()], db.asstr()[()]):
+                    return False
+                continue
             if da.shape != db.shape or da.dtype != db.dtype:
                 return False
             if not da.shape:
@@ -171,6 +177,24 @@ def same_h5(a: Path, b: Path, skip=("meta", "provenance")) -> bool:
                 if not np.array_equal(x, y, equal_nan=x.dtype.kind == "f"):
                     return False
     return True
+
+
+def string_storage(a: Path, b: Path) -> list:
+    """``"key: form -> form"`` for each string dataset stored differently in ``a`` and ``b``
+    (``vlen`` or ``S<width>``)."""
+    import h5py
+
+    def form(ds):
+        n = h5py.check_string_dtype(ds.dtype).length
+        return "vlen" if n is None else f"S{n}"
+
+    out = []
+    with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
+        for k in sorted(set(fa) & set(fb)):
+            da, db = fa[k], fb[k]
+            if h5py.check_string_dtype(da.dtype) and h5py.check_string_dtype(db.dtype) and form(da) != form(db):
+                out.append(f"{k}: {form(da)} -> {form(db)}")
+    return out
 
 
 def same_meta(a: Path, b: Path) -> bool:
