@@ -310,6 +310,21 @@ def floor_from_lows(lows: np.ndarray) -> float:
     return float(low[keep].min())
 
 
+def floor_from_low_blocks(blocks) -> float:
+    """:func:`floor_from_lows` of the lowest heights given a block at a time
+    (:data:`ppp_toolkit.spill.Blocks`; a long trial's, kept in a file), bit for bit: the
+    medians by :func:`ppp_toolkit.spill.median`, the minimum block by block."""
+    from .. import spill
+
+    low = spill.filtered(blocks, np.isfinite)
+    if not any(len(x) for x in low()):
+        return float("nan")
+    med = spill.median(low)
+    sigma = 1.4826 * spill.median(spill.transformed(low, lambda x: np.abs(x - med)))
+    bound = med - FLOOR_OUTLIER_SIGMAS * sigma
+    return float(min(float(x[x >= bound].min()) for x in low() if (x >= bound).any()))
+
+
 def center_offset(joints: np.ndarray, root: int) -> np.ndarray:
     """Median horizontal (x, y) position of the root joint over all frames -> ``(2,)``
     (a median: one bad frame does not move the others)."""
@@ -866,13 +881,17 @@ def import_mocap_h5(
     the first runs the forward kinematics block by block, keeps per source frame the lowest
     floor-joint height and the root's x, y (24 bytes a frame), and spills the source frames
     the resampling needs (every ``s``-th, or all of them for interpolation) to a temporary
-    file beside ``out``; the second subtracts the offsets, resamples and writes.
+    file beside ``out``; the second subtracts the offsets, resamples and writes.  A trial of
+    more than :data:`ppp_toolkit.spill.COLLECT_MAX` source frames keeps those values in a
+    temporary file too, and so do the limb lengths of a subject's output frames (their medians
+    exact: :mod:`ppp_toolkit.spill`): the memory held does not grow with the frames.
     ``progress(done, total, action)``: trials done (first pass) out of all trials;
     ``progress_frames(source_frames_done, bytes_done, bytes_total, action)`` after each block
     (bytes of the motion files: a rate and an ETA for one long trial too).
     """
     import tempfile
 
+    from ..spill import FrameValues, median, nanmedian
     from ..stream import ChunkedH5Writer
     from .formats import skeleton_entry
 
@@ -901,13 +920,14 @@ def import_mocap_h5(
                 t, cache, jmap, sk, units, source_fps, source_up, block_bytes, on_bytes
             )
             step = _resample_plan(1, sfps, fps)[0]  # the kept frames depend on the rule only
-            lows, roots, fems = [], [], []
+            # per source frame for the trial's medians: in memory up to spill.COLLECT_MAX frames, then in a file
+            lows, roots, fems = (FrameValues(w, spill_dir) for w in (1, 2, 1))
             F = 0
             base = spill.tell()
             for J in blocks:
                 _check_plausible_at(J, F, t.motion, names)
                 lows.append(floor_lows(J, floor_idx))
-                roots.append(J[:, root, :2].copy())
+                roots.append(J[:, root, :2])
                 if "r_hip" in names and "r_knee" in names:
                     fems.append(np.linalg.norm(J[:, sk.index("r_knee")] - J[:, sk.index("r_hip")], axis=-1))
                 keep = J if step is None else J[(-F) % step :: step]
@@ -917,9 +937,15 @@ def import_mocap_h5(
             if F == 0:
                 raise InputError(f"{t.motion}: no frames")
             step, n_out, rule = _resample_plan(F, sfps, fps)
-            fl = floor_from_lows(np.concatenate(lows))
-            c = np.nanmedian(np.concatenate(roots), axis=0) if center else np.zeros(2)
-            del lows, roots
+            fl = floor_from_low_blocks(lows.column()) if lows.spilled else floor_from_lows(lows.array())
+            if not center:
+                c = np.zeros(2)
+            elif roots.spilled:
+                c = np.array([nanmedian(roots.column(0)), nanmedian(roots.column(1))])
+            else:
+                c = np.nanmedian(roots.array(), axis=0)
+            lows.close()
+            roots.close()
             plans.append((t, base, F, sfps, step, n_out, fl, c))
             records.append(
                 {
@@ -939,10 +965,12 @@ def import_mocap_h5(
                     "center_offset_mm": [float(c[0]), float(c[1])],
                 }
             )
-            if fems:
+            if fems.n:
                 # the median femur before the offsets are subtracted (the in-memory import takes it after:
                 # the same to ~1e-13 mm; it only decides this warning, printed to 1 mm)
-                warnings += _femur_warning(t.motion, float(np.median(np.concatenate(fems))), unit_desc)
+                fem = median(fems.column()) if fems.spilled else float(np.median(fems.array()))
+                warnings += _femur_warning(t.motion, fem, unit_desc)
+            fems.close()
             bytes_before += sizes[n]
             if progress is not None:
                 progress(n + 1, len(trials), t.action)
@@ -954,7 +982,7 @@ def import_mocap_h5(
             for side in ("r", "l")
             if f"{side}_{a}" in names and f"{side}_{b}" in names
         ]
-        lengths: dict[str, dict[str, list]] = {}
+        lengths: dict[str, FrameValues] = {}  # subject -> per output frame, the limbs' lengths
         with ChunkedH5Writer(out, compress=compress) as w:
             w.create("joints3d", (total, sk.n_joints, 3), np.float64)
             w.create("subject", (total,), np.dtype("U1"))
@@ -968,7 +996,7 @@ def import_mocap_h5(
             w.put("provenance", prov)
             at = 0
             for t, base, F, sfps, step, n_out, fl, c in plans:
-                per = lengths.setdefault(t.subject, {k: [] for k, _, _ in limb_pairs})
+                per = lengths.setdefault(t.subject, FrameValues(max(1, len(limb_pairs)), spill_dir))
                 for k0 in range(0, n_out, WRITE_BLOCK_FRAMES):
                     k1 = min(n_out, k0 + WRITE_BLOCK_FRAMES)
                     if step is not None:  # the spilled rows are the output frames
@@ -999,10 +1027,16 @@ def import_mocap_h5(
                     w.write("subject", at, np.full(len(block), t.subject))
                     w.write("action", at, np.full(len(block), t.action))
                     w.write("frame_index", at, idx)
-                    for k, ja, jb in limb_pairs:
-                        per[k].append(np.linalg.norm(block[:, jb] - block[:, ja], axis=-1))
+                    if limb_pairs:
+                        per.append(np.stack([np.linalg.norm(block[:, jb] - block[:, ja], axis=-1)
+                                             for _, ja, jb in limb_pairs], axis=1))  # fmt: skip
                     at += len(block)
-    limbs = {s: {k: float(np.nanmedian(np.concatenate(v))) for k, v in d.items() if v} for s, d in lengths.items()}
+    limbs = {}
+    for s, per in lengths.items():
+        limbs[s] = {}
+        for i, (k, _, _) in enumerate(limb_pairs if per.n else ()):
+            limbs[s][k] = nanmedian(per.column(i)) if per.spilled else float(np.nanmedian(per.array()[:, i]))
+        per.close()
     return MocapImport(str(out), int(total), float(fps), sk, meta, prov, limbs)
 
 

@@ -88,6 +88,27 @@ def test_import_h5_equals_in_memory(cmu, data, tmp_path, subjects, kw):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mem.h5", "stream.h5"]  # no spill left
 
 
+@pytest.mark.parametrize("subjects, kw", [(["03", "49"], {}), (["49"], {"fps": 7.0, "center": False})])
+def test_import_h5_with_its_medians_from_files_equals_in_memory(cmu, tmp_path, monkeypatch, subjects, kw):
+    """Trials longer than spill.COLLECT_MAX frames (here 300) keep their per-frame values for the
+    floor, the centre, the femur check and the limb lengths in temporary files: the medians (a
+    radix selection over the files) and so the output are those of the in-memory import."""
+    from ppp_toolkit import spill
+
+    srcs = [cmu / s for s in subjects]
+    poses = import_mocap(srcs, **kw)
+    write_poses(tmp_path / "mem.h5", poses, prov=poses.provenance)
+    monkeypatch.setattr(spill, "COLLECT_MAX", 300)
+    made = []
+    real = spill.SpilledColumns.__init__
+    monkeypatch.setattr(spill.SpilledColumns, "__init__", lambda self, *a: made.append(a) or real(self, *a))
+    got = import_mocap_h5(srcs, tmp_path / "stream.h5", block_bytes=40_000, **kw)
+    assert len(made) >= 4  # lows, roots, femurs of a long trial; a subject's limb lengths
+    _same_file(tmp_path / "mem.h5", tmp_path / "stream.h5")
+    assert got.meta == poses.meta and got.limbs == limb_lengths(poses)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mem.h5", "stream.h5"]
+
+
 def test_import_h5_error_writes_nothing(cmu, tmp_path):
     src = tmp_path / "s"
     src.mkdir()
