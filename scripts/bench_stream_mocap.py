@@ -148,14 +148,17 @@ def main() -> None:
     ap.add_argument("--sizes", default="100000,300000,1000000", help="source frames (import) / poses frames (fit)")
     ap.add_argument("--before-max", type=int, default=300000, help="largest size run in memory (before)")
     ap.add_argument("--out", default=str(ROOT / "reports" / "stream_mocap"))
+    ap.add_argument("--steps", default="import,fit", help="which steps: import (import-mocap), fit (fit-prior)")
+    ap.add_argument("--reading", default=None, help="the report's reading (default: the one of the first report)")
     args = ap.parse_args()
+    steps = {s.strip() for s in args.steps.split(",")}
     sizes = [int(s) for s in args.sizes.split(",")]
     rows = []
     load0 = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="bench_stream_mocap_") as tmp:
         tmp = Path(tmp)
         asf = DATA / "cmu-asfamc" / "03" / "03.asf"
-        for n in sizes:
+        for n in sizes if "import" in steps else ():
             amc = tmp / "big.amc"
             tiled_amc(DATA / "cmu-asfamc" / "03" / "03_04.amc", n, amc)
             row = {"step": "import-mocap", "frames": n, "input_mib": amc.stat().st_size / 2**20}
@@ -168,7 +171,7 @@ def main() -> None:
             print(json.dumps(row), flush=True)
             for p in (amc, tmp / "before.h5", tmp / "after.h5"):
                 p.unlink(missing_ok=True)
-        for n in sizes:
+        for n in sizes if "fit" in steps else ():
             poses = tmp / "poses.h5"
             tiled_poses(n, poses)
             row = {"step": "fit-prior", "frames": n, "input_mib": poses.stat().st_size / 2**20}
@@ -190,6 +193,7 @@ def main() -> None:
         "load_average_end": os.getloadavg(),
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "rows": rows,
+        "reading": args.reading,
     }
     Path(args.out + ".json").write_text(json.dumps(info, indent=1))
     write_md(info, Path(args.out + ".md"))
@@ -227,12 +231,15 @@ def write_md(info: dict, path: Path) -> None:
         "Identical = every dataset of the two output files equal (the provenance's time aside): the poses file of "
         "import-mocap, every array of the prior bundle for fit-prior.",
         "",
-        "What stays proportional to the frames in the streamed import: 24 bytes per source frame (the per-frame "
+        "What stays proportional to the frames in the streamed import (before git 8daa275's spill.FrameValues; "
+        "since, these are held in memory up to 2M rows and in a temporary file beyond): 24 bytes per source frame "
+        "(the per-frame "
         "lowest floor height and root x, y whose medians fix the floor and the centre) plus 8 (the femur length for "
         "the unit warning), and the temporary spill file of the kept frames on disk (every 4th frame at 120 -> 30 "
         "fps: ~100 bytes per source frame).  fit-prior keeps only the moment sums and the bounded reservoirs.",
         "",
-        "Reading the numbers: the streamed import's peak stays ~300-370 MiB from 100k to 1M source frames (the "
+        info.get("reading")
+        or "Reading the numbers: the streamed import's peak stays ~300-370 MiB from 100k to 1M source frames (the "
         "parser works on ~16 MB of text at a time) where the in-memory one grows with the text (~7.5x the AMC "
         "bytes: 797 MiB at 100k, 2,258 MiB at 300k; `reports/bench_speed.md` measured 8,121 MiB at 1M, not rerun "
         "here so as not to take 8 GB of a machine shared with other jobs).  fit-prior's peak is flat too (the old "
