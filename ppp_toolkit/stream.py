@@ -478,7 +478,9 @@ class ChunkedH5Writer:
     otherwise, a ``KeyboardInterrupt`` included).
 
     ``create(key, shape, dtype)`` declares a dataset (chunked along its first axis; gzip +
-    shuffle when ``compress``, the rule of :func:`~ppp_toolkit.io.store.write_arrays`),
+    shuffle when ``compress``, the rule of :func:`~ppp_toolkit.io.store.write_arrays`; a
+    ``str`` dataset fixed-width, widened as longer values are written, so that it ends with
+    the dtype :func:`~ppp_toolkit.io.store.create_h5_strings` gives the whole array),
     ``write(key, start, rows)`` fills rows, ``put(key, value)`` writes a whole value
     (strings, JSON dicts, small arrays) as :func:`~ppp_toolkit.io.store.write_arrays` does.
     Values read back by :func:`~ppp_toolkit.io.store.read_arrays` are those written.
@@ -554,8 +556,7 @@ class ChunkedH5Writer:
         """Make string dataset ``key`` wide enough for values of ``nbytes`` UTF-8 bytes: the
         width :func:`~ppp_toolkit.io.store.h5_string_width` gives for the longest value written
         so far (variable-length beyond its limit), the rows written so far copied over a chunk
-        at a time.  So the dataset ends with the dtype a whole-array write of its values gives.
-        Returns whether the dataset is fixed-width."""
+        at a time.  So the dataset ends with the dtype a whole-array write of its values gives."""
         import h5py
 
         from .io.store import h5_string_width
@@ -576,7 +577,6 @@ class ChunkedH5Writer:
         self.f.move(tmp, key)
 
     def put(self, key: str, value) -> None:
-
         from .io.store import _check_key, _to_storable, create_h5_strings
 
         if value is None:
