@@ -428,6 +428,23 @@ def triangulate_chunk(task: dict) -> dict:
     return r
 
 
+def _any_sampled_point(samples, read, uses_confidence: bool) -> bool:
+    """Whether a sampled frame (as read: far-outside points not yet dropped) has a finite 2D
+    point (with positive confidence when the method uses it); read a block at a time, up to the
+    first block that has one."""
+    for a, b in samples.blocks():
+        if b <= a:
+            continue
+        kps, confs = read(samples.sub[a:b])
+        with np.errstate(all="ignore"):
+            fin = np.isfinite(kps[..., 0] + kps[..., 1])
+        if uses_confidence:
+            fin &= confs > 0
+        if fin.any():
+            return True
+    return False
+
+
 #: label runs kept by :func:`_sequence_counts` (more: a second pass over the labels finds the samples)
 MAX_LABEL_RUNS = 1_000_000
 
@@ -583,7 +600,7 @@ def _triangulate_stream(
         release_freed_memory,
         run_ahead,
     )
-    from .triangulation.pipeline import StreamTotals, has_temporal, prepare_stream
+    from .triangulation.pipeline import SampledFrames, StreamTotals, has_temporal, prepare_stream
 
     t0 = time.perf_counter()
     path = Path(path)
@@ -602,25 +619,27 @@ def _triangulate_stream(
     labels, counts, sub, sub_ids = _sequence_counts(src, chunk)
     spec = cfg.spec
     robust_auto = cfg.robust_on and isinstance(cfg.robust_scale, str)
-    if robust_auto or spec.needs_prior:
-        ps = read_predictions_frames(src, sub)
-        kps, confs = ps.keypoints2d, ps.confidence
-        with np.errstate(all="ignore"):
-            fin = np.isfinite(kps[..., 0] + kps[..., 1])
-        if spec.uses_confidence:
-            fin &= confs > 0
-        if not fin.any() and not _any_point(src, chunk, spec.uses_confidence):
+    if robust_auto or spec.needs_prior:  # the first pass reads its sampled frames a block at a time
+
+        def read_sampled(sel):
+            ps = read_predictions_frames(src, sel)
+            return ps.keypoints2d, ps.confidence
+
+        samples = SampledFrames.of_reader(read_sampled, sub, V, J, rig)
+        if not _any_sampled_point(samples, read_sampled, spec.uses_confidence) and not _any_point(
+            src, chunk, spec.uses_confidence
+        ):
             from .errors import DataError
 
             raise DataError(
                 "keypoints2d: no finite 2D point with positive confidence in any frame or view; nothing to triangulate"
             )
     else:
-        kps, confs = np.zeros((0, V, J, 2)), np.zeros((0, V, J))
+        samples = SampledFrames.of_arrays(np.zeros((0, V, J, 2)), np.zeros((0, V, J)), sub[:0])
     if before_run is not None:
         before_run(head, cfg)
-    sp = prepare_stream(rig, sk, F, labels, counts, sub, sub_ids, kps, confs, cfg, bundle)
-    del kps, confs
+    sp = prepare_stream(rig, sk, F, labels, counts, samples, sub_ids, cfg, bundle)
+    del samples
     totals = StreamTotals(sp)
     at_once, task_threads, task_chunk = _local_tasks(engine, cfg, chunk_frames, own_chunk)
     ranges = _ranges(F, task_chunk or chunk, cfg.chunk_frames)

@@ -557,7 +557,8 @@ def test_first_pass_in_blocks_is_the_first_pass_at_once(preds_h5, monkeypatch):
 
     p = read_predictions(preds_h5)
     sub = np.arange(0, len(p.keypoints2d), 3)
-    args = (p.keypoints2d[sub], p.confidence[sub], sub, p.rig, 2, "isotropic", True, True, 0.01, "cauchy", 3, "angle")
+    samples = pipeline.SampledFrames.of_arrays(p.keypoints2d, p.confidence, sub)
+    args = (samples, p.rig, 2, "isotropic", True, True, 0.01, "cauchy", 3, "angle")
     monkeypatch.setattr(pipeline, "FIRST_PASS_BLOCK", 10**9)
     whole = pipeline._first_pass_sample(*args)
     monkeypatch.setattr(pipeline, "FIRST_PASS_BLOCK", 97)  # 841 frames: 9 blocks, the last short
@@ -567,3 +568,30 @@ def test_first_pass_in_blocks_is_the_first_pass_at_once(preds_h5, monkeypatch):
     assert np.isfinite(whole["X"]).mean() > 0.9 and np.array_equal(np.isnan(whole["X"]), np.isnan(blocks["X"]))
     np.testing.assert_allclose(blocks["X"], whole["X"], rtol=0, atol=1e-9)
     assert np.array_equal(whole["usable"], blocks["usable"])
+
+
+def test_streamed_first_pass_reads_one_block_of_sampled_frames_at_a_time(preds_h5, tmp_path, monkeypatch):
+    """The streamed first pass reads its sampled frames (512 a sequence: their number grows with
+    the sequences, not the frames) FIRST_PASS_BLOCK at a time, and its robust scale, median
+    confidence and output are those of the in-memory path, bit for bit, with the medians taken
+    from temporary files (spill.COLLECT_MAX small)."""
+    from ppp_toolkit import spill
+    from ppp_toolkit.triangulation import pipeline
+
+    cfg = TriangulationConfig.from_options(method="ht")
+    triangulate_file([preds_h5], tmp_path / "mem.npz", cfg)
+    monkeypatch.setattr(pipeline, "FIRST_PASS_BLOCK", 300)
+    monkeypatch.setattr(spill, "COLLECT_MAX", 1000)
+    seen = []
+    real = pipeline.SampledFrames.of_reader
+
+    def spy(read, sub, V, J, rig):
+        return real(lambda sel: seen.append(len(sel)) or read(sel), sub, V, J, rig)
+
+    monkeypatch.setattr(pipeline.SampledFrames, "of_reader", staticmethod(spy))
+    triangulate_file([preds_h5], tmp_path / "s.h5", cfg, chunk_frames=700)
+    assert max(seen) <= 300 and len(seen) >= 8 and len(seen) % 2 == 0  # its blocks, twice (scale, then solve)
+    monkeypatch.setattr(pipeline, "FIRST_PASS_BLOCK", 8192)
+    triangulate_file([preds_h5], tmp_path / "whole.h5", cfg, chunk_frames=700)
+    _same(tmp_path / "whole.h5", tmp_path / "s.h5")  # arrays bit for bit, the meta (robust scale...) equal
+    _same(tmp_path / "mem.npz", tmp_path / "s.h5")

@@ -75,21 +75,34 @@ def residual_scale(
     (V, N)`` the points that took part.  Returns ``(scale, info)``; ``info`` has the
     corrected median residual ``median_residual`` (rad), the number of points and which
     bound was hit (None: neither).  With no usable point the scale is the geometric mean of
-    the bounds and ``info["points"] == 0``.
+    the bounds and ``info["points"] == 0``.  (:func:`residual_values` then
+    :func:`scale_from_median`: a caller with the residuals in blocks takes the median itself.)
     """
+    e = residual_values(rx, ry, n_views, used)
+    return scale_from_median(float(np.median(e)) if e.size else None, int(e.size), factor, bounds)
+
+
+def residual_values(rx: np.ndarray, ry: np.ndarray, n_views: np.ndarray, used: np.ndarray) -> np.ndarray:
+    """The corrected angular residuals ``(n,)`` of :func:`residual_scale`'s usable points
+    (those its median is taken over)."""
     n = np.asarray(n_views, float)
     with np.errstate(all="ignore"):
         corr = np.sqrt(2 * n / (2 * n - 3))
         e = np.hypot(rx, ry) * corr[None, :]
     ok = used & np.isfinite(e) & (n >= 2)[None, :]
+    return e[ok]
+
+
+def scale_from_median(med: float | None, points: int, factor: float = SCALE_FACTOR, bounds=SCALE_BOUNDS):
+    """:func:`residual_scale` from the median ``med`` of the ``points`` residual values (None /
+    0 when there are none)."""
     lo, hi = float(bounds[0]), float(bounds[1])
-    if not ok.any():
+    if not points or med is None:
         return float(np.sqrt(lo * hi)), {"median_residual": None, "points": 0, "bounded": None}
-    med = float(np.median(e[ok]))
     raw = factor * med
     scale = float(np.clip(raw, lo, hi))
     bounded = None if lo <= raw <= hi else ("lower" if raw < lo else "upper")
-    return scale, {"median_residual": med, "points": int(ok.sum()), "bounded": bounded}
+    return scale, {"median_residual": float(med), "points": int(points), "bounded": bounded}
 
 
 def canonical_poses(X: np.ndarray, skeleton, yaw_rotations) -> tuple[np.ndarray, np.ndarray]:

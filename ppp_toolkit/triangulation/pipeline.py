@@ -600,8 +600,50 @@ def _first_pass(kp, conf, rig, seq_id, min_views, normalization, robust, scale_a
     of the same frames first (:func:`.calibrate.residual_scale`)."""
     sub = _cal.sample_frames(seq_id)
     return _first_pass_sample(
-        kp[sub], conf[sub], sub, rig, min_views, normalization, robust, scale_auto, scale, kernel, iters, lt
-    )
+        SampledFrames.of_arrays(kp, conf, sub), rig, min_views, normalization, robust, scale_auto, scale, kernel,
+        iters, lt,
+    )  # fmt: skip
+
+
+class SampledFrames:
+    """The first pass's sampled frames ``sub (N,)`` (sorted frame indices), given a block at
+    a time: ``block(a, b) -> (kps (n, V, J, 2), confs (n, V, J))`` of samples ``a:b``.  Made
+    :meth:`of_arrays` (the in-memory path: rows of the file's arrays) or :meth:`of_reader`
+    (the streamed path: ``read(frames) -> (kps, confs)`` reads them from the file, and their
+    far-outside points are dropped, as the chunks drop theirs).  So the first pass holds one
+    block of sampled frames at a time, whatever the number of sequences (512 samples each)."""
+
+    def __init__(self, sub, V: int, J: int, take) -> None:
+        self.sub = np.asarray(sub, np.int64)
+        self.V, self.J = int(V), int(J)
+        self._take = take
+
+    def __len__(self) -> int:
+        return len(self.sub)
+
+    @classmethod
+    def of_arrays(cls, kp, conf, sub) -> SampledFrames:
+        sub = np.asarray(sub, np.int64)
+        return cls(sub, kp.shape[1], kp.shape[2], lambda a, b: (kp[sub[a:b]], conf[sub[a:b]]))
+
+    @classmethod
+    def of_reader(cls, read, sub, V: int, J: int, rig) -> SampledFrames:
+        sub = np.asarray(sub, np.int64)
+
+        def take(a, b):
+            kps, confs = read(sub[a:b])
+            kps, confs, _ = _drop_far_outside(kps, confs, rig)
+            return kps, confs
+
+        return cls(sub, V, J, take)
+
+    def block(self, a: int, b: int):
+        return self._take(a, b)
+
+    def blocks(self) -> list:
+        """``(a, b)`` of the blocks of :data:`FIRST_PASS_BLOCK` samples (one empty block when none)."""
+        N = len(self.sub)
+        return [(a, min(N, a + FIRST_PASS_BLOCK)) for a in range(0, N, FIRST_PASS_BLOCK)] or [(0, 0)]
 
 
 #: sampled frames the first pass solves at a time (its planes and IRLS temporaries are ~20 kB a
@@ -609,38 +651,53 @@ def _first_pass(kp, conf, rig, seq_id, min_views, normalization, robust, scale_a
 FIRST_PASS_BLOCK = 8192
 
 
-def _first_pass_sample(kps, confs, sub, rig, min_views, normalization, robust, scale_auto, scale, kernel, iters, lt):
-    """:func:`_first_pass` on the sampled frames ``sub (N,)`` already taken: ``kps (N, V, J, 2)``,
-    ``confs (N, V, J)`` (the streamed path reads only these from the file).  Solved
-    :data:`FIRST_PASS_BLOCK` frames at a time (every joint is solved on its own; the robust
-    scale and the median squared confidence are medians over all the blocks' points)."""
-    N = len(sub)
-    J = kps.shape[2]
+def _first_pass_sample(samples, rig, min_views, normalization, robust, scale_auto, scale, kernel, iters, lt):
+    """:func:`_first_pass` on the sampled frames ``samples`` (:class:`SampledFrames`), solved
+    :data:`FIRST_PASS_BLOCK` frames at a time, each block read when it is solved (twice with
+    ``scale_auto``: once for the plain AT fit whose residuals give the robust scale, once for
+    the robust solve), so that the first pass holds one block of frames whatever their
+    number.  Every joint is solved on its own; the robust scale and the median squared
+    confidence are medians over all the blocks' points (:mod:`ppp_toolkit.spill`: in memory up
+    to its limit, in a temporary file beyond, exact either way)."""
+    from ..spill import FrameValues, median
+
+    sub = samples.sub
+    J = samples.J
     cams0 = Cams(rig, np.eye(3))
-    blocks = [(a, min(N, a + FIRST_PASS_BLOCK)) for a in range(0, N, FIRST_PASS_BLOCK)] or [(0, 0)]
-    pts = []  # per block: the points (x, y, valid, c2, usable, uw, coef), joint-major over its frames
-    for a, b in blocks:
-        x, y, valid, c2, _, coef = block_points(kps[a:b], confs[a:b], cams0, lt)
+    blocks = samples.blocks()
+
+    def points(a, b):
+        kps, confs = samples.block(a, b)
+        x, y, valid, c2, _, coef = block_points(kps, confs, cams0, lt)
         usable = valid.sum(0) >= min_views
-        pts.append((x, y, valid, c2, usable, usable[None].astype(float), coef))
+        return x, y, valid, c2, usable, usable[None].astype(float), coef
+
     info = None
     if robust and scale_auto:
-        res = []
-        for x, y, valid, c2, usable, uw, coef in pts:
-            X0, _, _, _ = algebraic(x, y, c2, uw, cams0, normalization, False, 1.0, kernel, 0, coef)
-            X0[:, ~usable] = np.nan
-            rx, ry, _ = _dlt.residual_planes(X0, x, y, cams0.R, cams0.t)
-            res.append((rx, ry, valid.sum(0), valid & usable[None]))
-        scale, info = _cal.residual_scale(*(np.concatenate(z, axis=-1) for z in zip(*res)))
-        del res
+        with FrameValues(1) as res:
+            for a, b in blocks:
+                x, y, valid, c2, usable, uw, coef = points(a, b)
+                X0, _, _, _ = algebraic(x, y, c2, uw, cams0, normalization, False, 1.0, kernel, 0, coef)
+                X0[:, ~usable] = np.nan
+                rx, ry, _ = _dlt.residual_planes(X0, x, y, cams0.R, cams0.t)
+                res.append(_cal.residual_values(rx, ry, valid.sum(0), valid & usable[None]))
+            med = (median(res.column()) if res.spilled else float(np.median(res.array()))) if res.n else None
+            scale, info = _cal.scale_from_median(med, res.n)
     Xs, us = [], []
-    for (a, b), (x, y, valid, c2, usable, uw, coef) in zip(blocks, pts):
-        X, _, _, _ = algebraic(x, y, c2, uw, cams0, normalization, robust, scale, kernel, iters if robust else 0, coef)
-        X[:, ~usable] = np.nan
-        Xs.append(_dlt.planes_to_joints(X, b - a))
-        us.append(usable.reshape(J, b - a).T)
-    c2v = np.concatenate([c2[valid] for _, _, valid, c2, _, _, _ in pts])
-    c2_median = float(np.median(c2v)) if c2v.size else float("nan")
+    with FrameValues(1) as c2v:
+        for a, b in blocks:
+            x, y, valid, c2, usable, uw, coef = points(a, b)
+            X, _, _, _ = algebraic(
+                x, y, c2, uw, cams0, normalization, robust, scale, kernel, iters if robust else 0, coef
+            )
+            X[:, ~usable] = np.nan
+            Xs.append(_dlt.planes_to_joints(X, b - a))
+            us.append(usable.reshape(J, b - a).T)
+            c2v.append(c2[valid])
+        if not c2v.n:
+            c2_median = float("nan")
+        else:
+            c2_median = median(c2v.column()) if c2v.spilled else float(np.median(c2v.array()))
     return {
         "sub": sub,
         "X": np.concatenate(Xs) if len(Xs) > 1 else Xs[0],
@@ -823,23 +880,22 @@ def chunk_codes(labels: list, subject, action, n: int) -> np.ndarray:
     return np.searchsorted(np.asarray(labels), lab).astype(np.int64)
 
 
-def prepare_stream(rig, skeleton, n_frames, labels, counts, sub, sub_ids, kps, confs, cfg, prior=None) -> StreamPlan:
+def prepare_stream(rig, skeleton, n_frames, labels, counts, samples, sub_ids, cfg, prior=None) -> StreamPlan:
     """:func:`run` up to its chunk loop, from the sampled frames only.
 
     Args:
         rig, skeleton: the file's cameras and skeleton.
         n_frames: F; ``labels (S,)`` the sorted sequence labels and ``counts (S,)`` their frames.
-        sub: ``(N,)`` the frames of :func:`.calibrate.sample_frames` over the file's sequences,
-            ``sub_ids (N,)`` their sequences, ``kps (N, V, J, 2)``, ``confs (N, V, J)`` their
-            detections as read (far-outside points not yet dropped).
+        samples: the frames of :func:`.calibrate.sample_frames` over the file's sequences
+            (:class:`SampledFrames`, read a block at a time when the first pass runs),
+            ``sub_ids (N,)`` their sequences.
         cfg: the resolved config (a method without a whole-sequence stage); prior: HT's.
     """
     spec = cfg.spec
     if not streamable(cfg):
         raise InputError(f"method: {spec.name} with temporal_lag (online) is not streamed")
-    V, J = kps.shape[1], kps.shape[2]
-    kps, confs, _ = _drop_far_outside(kps, confs, rig)
-    first_pass = lambda *a: _first_pass_sample(kps, confs, sub, rig, *a)  # noqa: E731
+    V, J = samples.V, samples.J
+    first_pass = lambda *a: _first_pass_sample(samples, rig, *a)  # noqa: E731
     adapted = lambda model, mu0, first, R_up: _adapted_prior(  # noqa: E731
         model, mu0, first, R_up, None, labels, cfg.adapt, cfg.adapt_min_frames, np.asarray(counts), sub_ids
     )
