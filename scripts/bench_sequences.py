@@ -58,8 +58,9 @@ def main() -> None:
                 if warm:
                     continue
                 same = bs.same_h5(work / "before.h5", work / "after.h5", string_values=True)
+                c = br.compare(work / "before.h5", work / "after.h5")
                 checks.append({"method": name, "sequences": n_seq, "arrays_identical": bool(same),
-                               "meta_identical": bool(bs.same_meta(work / "before.h5", work / "after.h5"))})  # fmt: skip
+                               "meta_differs_in": c["differs_in"]})  # fmt: skip
                 for tag in trees:
                     r = res[tag]
                     rows.append({"method": name, "frames": frames, "sequences": n_seq, "sampled_frames":
@@ -96,11 +97,16 @@ def render(report: dict, path: Path) -> None:
     for r in report["rows"]:
         md.append(f"| {r['method']} | {r['sequences']:,} | {r['sampled_frames']:,} | {r['tree']} | {r['wall_s']:.2f} | "
                   f"{r['peak_rss_mib']:,} | {r['load_1min']} |")  # fmt: skip
-    md += ["", "Outputs of the two trees (every array bit for bit, label storage aside; the meta but its timings):", ""]
+    md += [
+        "",
+        "Outputs of the two trees (every array bit for bit, label storage aside; the meta but its timings; "
+        "each tree reads its own copy of the shipped prior, so HT's prior.path differs):",
+        "",
+    ]
     for c in report["checks"]:
         md.append(f"- {c['method']}, {c['sequences']:,} sequences: arrays "
-                  f"{'identical' if c['arrays_identical'] else 'DIFFERENT'}, meta "
-                  f"{'identical' if c['meta_identical'] else 'DIFFERENT'}")  # fmt: skip
+                  f"{'identical' if c['arrays_identical'] else 'DIFFERENT'}; the meta differs in: "
+                  f"{', '.join(c['meta_differs_in']) or 'nothing'}")  # fmt: skip
     path.write_text("\n".join(md) + "\n")
 
 
