@@ -595,3 +595,48 @@ def test_streamed_first_pass_reads_one_block_of_sampled_frames_at_a_time(preds_h
     triangulate_file([preds_h5], tmp_path / "whole.h5", cfg, chunk_frames=700)
     _same(tmp_path / "whole.h5", tmp_path / "s.h5")  # arrays bit for bit, the meta (robust scale...) equal
     _same(tmp_path / "mem.npz", tmp_path / "s.h5")
+
+
+def test_heap_is_trimmed_only_past_the_free_memory_kept(monkeypatch):
+    """release_freed_memory hands the heap back (malloc_trim) only once more than `keep` bytes
+    of it are free; keep=0 trims every time."""
+    import sys
+
+    import ppp_toolkit.stream as st
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("glibc only")
+    trims = []
+
+    class Libc:
+        def malloc_trim(self, pad):
+            trims.append(pad)
+
+    monkeypatch.setattr("ctypes.CDLL", lambda name: Libc())
+    free = {"n": 100 << 20}
+    monkeypatch.setattr(st, "_heap_free_bytes", lambda libc: free["n"])
+    st.release_freed_memory(keep=256 << 20)
+    assert trims == []
+    free["n"] = 300 << 20
+    st.release_freed_memory(keep=256 << 20)
+    assert trims == [0]
+    free["n"] = 0
+    st.release_freed_memory(keep=0)
+    assert trims == [0, 0]
+
+
+def test_task_source_is_made_once_per_file_and_again_when_it_changes(tmp_path):
+    import os
+
+    from ppp_toolkit.io.store import write_arrays
+    from ppp_toolkit.stream import task_source
+
+    path = tmp_path / "p.h5"
+    write_arrays(path, {"joints3d": np.zeros((10, 1, 3)), "subject": np.array(["a"] * 10)})
+    a = task_source(path, "poses")
+    assert task_source(path, "poses") is a and a.n_frames == 10
+    assert task_source(path, "poses", ("subject",)) is not a  # another kind of read: its own
+    write_arrays(path, {"joints3d": np.zeros((12, 1, 3))})  # replaced (a new inode, size)
+    os.utime(path, ns=(0, 0))
+    b = task_source(path, "poses")
+    assert b is not a and b.n_frames == 12
