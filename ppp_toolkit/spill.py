@@ -151,13 +151,9 @@ def nanmedian(blocks: Blocks) -> float:
     if total <= COLLECT_MAX:
         import warnings
 
-        x = _collect(blocks)
-        x = x[~np.isnan(x)]
-        if x.size == 0:
-            return float("nan")
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            return float(np.nanmedian(x))
+            warnings.simplefilter("ignore", RuntimeWarning)  # (all NaN, or none: NaN)
+            return float(np.nanmedian(_collect(blocks)))
     return _middle(blocks, total, finite)
 
 

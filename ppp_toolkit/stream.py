@@ -251,7 +251,9 @@ class _Runs:
     def add(self, a: int, s) -> None:
         if not self.ok or len(s) == 0:
             return
-        st = np.concatenate([[0], np.flatnonzero(s[1:] != s[:-1]) + 1])
+        from .io.store import value_runs
+
+        st, _ = value_runs(s)
         v = s[st]
         if self.last is not None and v[0] == self.last:
             st, v = st[1:], v[1:]

@@ -428,14 +428,11 @@ def triangulate_chunk(task: dict) -> dict:
     return r
 
 
-def _any_sampled_point(samples, read, uses_confidence: bool) -> bool:
-    """Whether a sampled frame (as read: far-outside points not yet dropped) has a finite 2D
-    point (with positive confidence when the method uses it); read a block at a time, up to the
-    first block that has one."""
-    for a, b in samples.blocks():
-        if b <= a:
-            continue
-        kps, confs = read(samples.sub[a:b])
+def _has_point(blocks, uses_confidence: bool) -> bool:
+    """Whether any of ``blocks`` (an iterable of ``(kps (n, V, J, 2), confs (n, V, J))``, read
+    lazily: it stops at the first block that has one) has a finite 2D point, with positive
+    confidence when the method uses it."""
+    for kps, confs in blocks:
         with np.errstate(all="ignore"):
             fin = np.isfinite(kps[..., 0] + kps[..., 1])
         if uses_confidence:
@@ -462,23 +459,23 @@ def _sequence_counts(src, chunk: int):
         take = min(F, SAMPLE_FRAMES)
         sub = (np.arange(take, dtype=np.int64) * F) // take
         return [ALL], np.array([F], np.int64), sub, np.zeros(len(sub), np.int64)
+    from .io.store import FEW_RUNS, value_runs
     from .stream import sequence_label_bytes
 
     tally: dict = {}
     runs: list | None = []  # [start, stop, label] while the runs stay few (then no second pass)
     for a, b, lab in sequence_label_bytes(src, chunk):  # UTF-8 bytes: decoded once per distinct label
-        edges = np.flatnonzero(lab[1:] != lab[:-1]) + 1
-        if 64 * len(edges) < len(lab):  # a few runs of one label (sequences): counted by their lengths
-            starts = np.concatenate([[0], edges])
+        starts, lengths = value_runs(lab)
+        if FEW_RUNS * len(starts) <= len(lab):  # a few runs of one label (sequences): counted by their lengths
             names, inv = np.unique(lab[starts], return_inverse=True)
-            cnt = np.bincount(inv.ravel(), weights=np.diff(np.concatenate([starts, [b - a]]))).astype(np.int64)
+            cnt = np.bincount(inv.ravel(), weights=lengths).astype(np.int64)
         else:
             names, cnt = np.unique(lab, return_counts=True)
         names = np.char.decode(names, "utf-8")
         for n_, c_ in zip(names.tolist(), cnt.tolist()):
             tally[n_] = tally.get(n_, 0) + c_
         if runs is not None:
-            cut = [0, *edges.tolist(), b - a]
+            cut = [*starts.tolist(), b - a]
             for i, j in zip(cut[:-1], cut[1:]):
                 name = lab[i].decode("utf-8")
                 if runs and runs[-1][2] == name and runs[-1][1] == a + i:
@@ -532,17 +529,11 @@ def _sequence_counts(src, chunk: int):
 
 
 def _any_point(src, chunk: int, uses_confidence: bool) -> bool:
+    """:func:`_has_point` of every frame of ``src``, a chunk at a time."""
     from .stream import read_predictions_frames
 
-    for a, b in _ranges(src.n_frames, chunk):
-        p = read_predictions_frames(src, slice(a, b))
-        with np.errstate(all="ignore"):
-            fin = np.isfinite(p.keypoints2d[..., 0] + p.keypoints2d[..., 1])
-        if uses_confidence:
-            fin &= p.confidence > 0
-        if fin.any():
-            return True
-    return False
+    ps = (read_predictions_frames(src, slice(a, b)) for a, b in _ranges(src.n_frames, chunk))
+    return _has_point(((p.keypoints2d, p.confidence) for p in ps), uses_confidence)
 
 
 def _ranges(n, chunk, multiple=1):
@@ -626,9 +617,8 @@ def _triangulate_stream(
             return ps.keypoints2d, ps.confidence
 
         samples = SampledFrames.of_reader(read_sampled, sub, V, J, rig)
-        if not _any_sampled_point(samples, read_sampled, spec.uses_confidence) and not _any_point(
-            src, chunk, spec.uses_confidence
-        ):
+        sampled = (read_sampled(sub[a:b]) for a, b in samples.blocks() if b > a)  # as read: far points kept
+        if not _has_point(sampled, spec.uses_confidence) and not _any_point(src, chunk, spec.uses_confidence):
             from .errors import DataError
 
             raise DataError(

@@ -301,24 +301,19 @@ def floor_lows(joints: np.ndarray, floor_idx) -> np.ndarray:
 
 def floor_from_lows(lows: np.ndarray) -> float:
     """:func:`floor_offset` from the per-frame lowest heights ``(F,)`` of :func:`floor_lows`."""
-    low = lows[np.isfinite(lows)]
-    if low.size == 0:
-        return float("nan")  # all NaN: the caller's error path as before
-    med = float(np.median(low))
-    sigma = 1.4826 * float(np.median(np.abs(low - med)))
-    keep = low >= med - FLOOR_OUTLIER_SIGMAS * sigma
-    return float(low[keep].min())
+    return floor_from_low_blocks(lambda: iter([lows]))
 
 
 def floor_from_low_blocks(blocks) -> float:
     """:func:`floor_from_lows` of the lowest heights given a block at a time
-    (:data:`ppp_toolkit.spill.Blocks`; a long trial's, kept in a file), bit for bit: the
-    medians by :func:`ppp_toolkit.spill.median`, the minimum block by block."""
+    (:data:`ppp_toolkit.spill.Blocks`; a long trial's, kept in a file): the finite ones'
+    median and MAD by :func:`ppp_toolkit.spill.median` (``np.median``'s, bit for bit), then the
+    lowest not more than :data:`FLOOR_OUTLIER_SIGMAS` robust deviations below the median."""
     from .. import spill
 
     low = spill.filtered(blocks, np.isfinite)
     if not any(len(x) for x in low()):
-        return float("nan")
+        return float("nan")  # all NaN: the caller's error path
     med = spill.median(low)
     sigma = 1.4826 * spill.median(spill.transformed(low, lambda x: np.abs(x - med)))
     bound = med - FLOOR_OUTLIER_SIGMAS * sigma
@@ -937,7 +932,7 @@ def import_mocap_h5(
             if F == 0:
                 raise InputError(f"{t.motion}: no frames")
             step, n_out, rule = _resample_plan(F, sfps, fps)
-            fl = floor_from_low_blocks(lows.column()) if lows.spilled else floor_from_lows(lows.array())
+            fl = floor_from_low_blocks(lows.column())
             if not center:
                 c = np.zeros(2)
             elif roots.spilled:
@@ -968,8 +963,7 @@ def import_mocap_h5(
             if fems.n:
                 # the median femur before the offsets are subtracted (the in-memory import takes it after:
                 # the same to ~1e-13 mm; it only decides this warning, printed to 1 mm)
-                fem = median(fems.column()) if fems.spilled else float(np.median(fems.array()))
-                warnings += _femur_warning(t.motion, fem, unit_desc)
+                warnings += _femur_warning(t.motion, median(fems.column()), unit_desc)
             fems.close()
             bytes_before += sizes[n]
             if progress is not None:
@@ -1035,7 +1029,7 @@ def import_mocap_h5(
     for s, per in lengths.items():
         limbs[s] = {}
         for i, (k, _, _) in enumerate(limb_pairs if per.n else ()):
-            limbs[s][k] = nanmedian(per.column(i)) if per.spilled else float(np.nanmedian(per.array()[:, i]))
+            limbs[s][k] = nanmedian(per.column(i))
         per.close()
     return MocapImport(str(out), int(total), float(fps), sk, meta, prov, limbs)
 

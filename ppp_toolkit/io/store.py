@@ -269,15 +269,25 @@ def encode_utf8(a) -> np.ndarray:
     return np.char.encode(values, "utf-8")[inverse.ravel()].reshape(a.shape)
 
 
-def _few_runs(flat: np.ndarray):
-    """``(starts, lengths)`` of the runs of equal values of a 1-D array when they are few (at
-    most 1/64 of its values: a label column, one run per sequence), else None.  The values of a
-    run are converted once (a linear pass, not a sort)."""
-    edges = np.flatnonzero(flat[1:] != flat[:-1]) + 1
-    if 64 * (len(edges) + 1) > flat.size:
-        return None
-    starts = np.concatenate([np.zeros(1, np.int64), edges])
+#: a 1-D array's runs of equal values are "few" (converted a run at a time) when there are at
+#: most 1/FEW_RUNS as many as values: a label column, one run per sequence
+FEW_RUNS = 64
+
+
+def value_runs(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(starts, lengths)`` ``(n_runs,)`` of the runs of equal values of a 1-D array, in order
+    (none for an empty array): one linear pass."""
+    if flat.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    starts = np.concatenate([np.zeros(1, np.int64), np.flatnonzero(flat[1:] != flat[:-1]) + 1])
     return starts, np.diff(np.concatenate([starts, [flat.size]]))
+
+
+def _few_runs(flat: np.ndarray):
+    """:func:`value_runs` of a 1-D array when they are few (:data:`FEW_RUNS`), else None: the
+    values of a run are then converted once (a linear pass, not a sort)."""
+    starts, lengths = value_runs(flat)
+    return (starts, lengths) if FEW_RUNS * len(starts) <= flat.size else None
 
 
 def decode_utf8(a) -> np.ndarray:
@@ -340,7 +350,7 @@ def create_h5_strings(f, key: str, a, **kw):
     a = np.asarray(a)
     if a.ndim == 0:
         return f.create_dataset(key, data=a.item().encode("utf-8"), dtype=h5py.string_dtype("utf-8"), **kw)
-    enc = encode_utf8(a) if a.dtype.kind == "U" else np.asarray(a, dtype="S")
+    enc = encode_utf8(a)
     w = h5_string_width(enc.dtype.itemsize)
     dt = h5py.string_dtype("utf-8", w)  # (converted to it: h5py writes a plain S array as ASCII)
     return f.create_dataset(key, data=enc.astype(dt), dtype=dt, **kw)

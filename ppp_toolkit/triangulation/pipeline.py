@@ -681,7 +681,7 @@ def _first_pass_sample(samples, rig, min_views, normalization, robust, scale_aut
                 X0[:, ~usable] = np.nan
                 rx, ry, _ = _dlt.residual_planes(X0, x, y, cams0.R, cams0.t)
                 res.append(_cal.residual_values(rx, ry, valid.sum(0), valid & usable[None]))
-            med = (median(res.column()) if res.spilled else float(np.median(res.array()))) if res.n else None
+            med = median(res.column()) if res.n else None
             scale, info = _cal.scale_from_median(med, res.n)
     Xs, us = [], []
     with FrameValues(1) as c2v:
@@ -694,10 +694,7 @@ def _first_pass_sample(samples, rig, min_views, normalization, robust, scale_aut
             Xs.append(_dlt.planes_to_joints(X, b - a))
             us.append(usable.reshape(J, b - a).T)
             c2v.append(c2[valid])
-        if not c2v.n:
-            c2_median = float("nan")
-        else:
-            c2_median = median(c2v.column()) if c2v.spilled else float(np.median(c2v.array()))
+        c2_median = median(c2v.column()) if c2v.n else float("nan")
     return {
         "sub": sub,
         "X": np.concatenate(Xs) if len(Xs) > 1 else Xs[0],
