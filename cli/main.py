@@ -6,7 +6,7 @@ subpackage), so the modules of this package import each other relatively only.
 
 from __future__ import annotations
 
-from typing import Annotated, Optional
+from typing import Annotated, NoReturn, Optional
 
 import typer
 
@@ -85,7 +85,45 @@ app.add_typer(rig.rig_app, name="rig")
 
 
 def main():  # console-script entry point
-    app()
+    """Run the command, then end the process without the interpreter's teardown (see :func:`_exit`)."""
+    try:
+        app()
+    except SystemExit as e:
+        _exit(e.code)
+    _exit(0)
+
+
+def _exit(code) -> NoReturn:
+    """End the process with ``code`` (as ``sys.exit`` would: None = 0, a message = 1) once the
+    command is done: the ``atexit`` handlers run and the output streams are flushed, then
+    ``os._exit`` skips the interpreter's teardown (freeing every module and object one by one:
+    0.2-0.3 s after a command that loaded numba).  Every file the command wrote is closed and
+    renamed by then.  While a thread other than the main one is still running (not a daemon),
+    the usual ``sys.exit`` (which waits for it)."""
+    import atexit
+    import os
+    import sys
+    import threading
+
+    if code is None:
+        rc = 0
+    elif isinstance(code, int):
+        rc = code
+    else:
+        print(code, file=sys.stderr)
+        rc = 1
+    main_thread = threading.main_thread()
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not main_thread):
+        sys.exit(rc)
+    try:
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError, AttributeError):  # a closed pipe (| head), a closed stream
+                pass
+        os._exit(rc)
 
 
 if __name__ == "__main__":
