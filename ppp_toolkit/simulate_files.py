@@ -122,7 +122,8 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
         stride: every ``stride``-th frame.
         chunk_frames: frames per task (None = :func:`ppp_toolkit.stream.default_chunk` of the
             frames' views x joints, split between the ranges the local engine runs at once on threads:
-            :func:`~ppp_toolkit.stream.local_at_once`), rounded up to a multiple of
+            :func:`~ppp_toolkit.stream.local_at_once`, in ranges that end together:
+            :func:`~ppp_toolkit.stream.balanced_ranges`), rounded up to a multiple of
             :data:`~ppp_toolkit.simulate.SIM_CHUNK`.
         prov_params, inputs: the provenance's parameters and input files (default: ``poses``).
         progress: ``progress(frames_done, frames_total)`` after each range.
@@ -143,6 +144,7 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
     from .stream import (
         ChunkedH5Writer,
         FrameSource,
+        balanced_ranges,
         check_chunk_frames,
         default_chunk,
         engine_for,
@@ -178,11 +180,11 @@ def simulate_file(poses, rig, out, noise="typical", *, seed: int = 0, views=None
     local = is_local(eng)
     at_once = local_at_once() if local else 1
     # the default: fewer frames a chunk for many views, split between the ranges at once
-    if chunk_frames is None:
+    if chunk_frames is None:  # in ranges that end together on the threads
         chunk = max(SIM_CHUNK, default_chunk(len(sim.sel) * sk.n_joints) // at_once)
+        ranges = balanced_ranges(F, chunk, SIM_CHUNK, at_once)
     else:
-        chunk = int(chunk_frames)
-    ranges = frame_ranges(F, chunk, SIM_CHUNK)
+        ranges = frame_ranges(F, int(chunk_frames), SIM_CHUNK)
 
     def run(fn, ts):
         return run_ahead(fn, ts, at_once) if at_once > 1 else eng.map(fn, ts)

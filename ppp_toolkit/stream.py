@@ -110,6 +110,33 @@ def frame_ranges(n_frames: int, chunk: int, multiple: int = 1) -> list[tuple[int
     return [(a, min(int(n_frames), a + c)) for a in range(0, int(n_frames), c)]
 
 
+def balanced_ranges(n_frames: int, chunk: int, multiple: int = 1, at_once: int = 1) -> list[tuple[int, int]]:
+    """Ranges covering ``n_frames`` for ``at_once`` tasks run at once (:func:`run_ahead`): none
+    longer than :func:`frame_ranges`' pieces of ``chunk`` (rounded up to a multiple of
+    ``multiple``), every boundary a multiple of ``multiple``, their number a multiple of
+    ``at_once`` where there are enough pieces of ``multiple`` frames, lengths as equal as those
+    pieces allow, the longer first.  With ``at_once`` threads taking the next range when free,
+    the last ranges end together: ``frame_ranges(200000, 40960)`` gives 5 ranges, 3 on one
+    thread of 2 and 2 on the other, while this gives 6 (4 of 40,960 and 2 of 20,480 / 17,920
+    frames at ``multiple`` 20,480), and a file shorter than one range is split between the
+    threads.  ``at_once`` 1: :func:`frame_ranges`."""
+    n, m, k = int(n_frames), max(1, int(multiple)), max(1, int(at_once))
+    if n <= 0 or k == 1:
+        return frame_ranges(n, chunk, m)
+    c = max(m, -(-int(chunk) // m) * m)
+    units = -(-n // m)  # pieces of m frames (the last one shorter)
+    per = c // m
+    tasks = -(-units // per)
+    tasks = min(units, -(-tasks // k) * k)
+    base, extra = divmod(units, tasks)
+    out, a = [], 0
+    for i in range(tasks):
+        b = min(n, a + (base + (i < extra)) * m)
+        out.append((a, b))
+        a = b
+    return out
+
+
 def _decode(a):
     """A value read from an h5 file with its strings as ``str`` (as
     :func:`~ppp_toolkit.io.store.read_arrays` decodes them: each distinct label once)."""
@@ -406,12 +433,13 @@ def task_source(path, kind: str = "predictions", skip: tuple = ()) -> FrameSourc
     return src
 
 
-def read_predictions_frames(source: FrameSource, sel):
+def read_predictions_frames(source: FrameSource, sel, compiled: bool = False):
     """:class:`~ppp_toolkit.types.Predictions` of the frames ``sel`` (validated as
-    :func:`~ppp_toolkit.io.formats.read_predictions` does; messages name the range)."""
+    :func:`~ppp_toolkit.io.formats.read_predictions` does; messages name the range).
+    ``compiled``: the points checked by the numba twin (:func:`~ppp_toolkit.types.check_points`)."""
     from .io.formats import predictions_from_arrays
 
-    return predictions_from_arrays(source.arrays(sel), source.where(sel))
+    return predictions_from_arrays(source.arrays(sel), source.where(sel), compiled)
 
 
 def read_ground_truth_frames(source: FrameSource, sel):
@@ -499,14 +527,12 @@ class ChunkedH5Writer:
         self.f: Any = None
 
     def __enter__(self):
-        import h5py
-
-        from .io.atomic import atomic_path
+        from .io.atomic import atomic_path, create_h5
 
         self._ctx = atomic_path(self.path)
         tmp = self._ctx.__enter__()
         try:
-            self.f = h5py.File(tmp, "w")
+            self.f = create_h5(tmp)
         except BaseException as e:
             self._ctx.__exit__(type(e), e, e.__traceback__)
             raise

@@ -35,10 +35,11 @@ def per_frame_labels(d, key, F, path, kind):
     return a.astype(np.int64)
 
 
-def float_array(d, key, shape, path, allow_nan=True, value_range: list | None = None):
+def float_array(d, key, shape, path, allow_nan=True, value_range: list | None = None, check_values: bool = True):
     """Fetch ``d[key]`` and check its shape against ``shape`` (None = any size).
     ``value_range``: a list, set to ``[min, max]`` of the values ignoring NaN when NaN is
-    allowed (the infinity check's reductions; :func:`nan_min_max`)."""
+    allowed (the infinity check's reductions; :func:`nan_min_max`).  ``check_values=False``:
+    the dtype and shape only (the caller checks the values: :func:`check_points`)."""
     if key not in d:
         raise InputError(f"{path}: missing key '{key}' (expected shape {fmt_shape(shape)})")
     a = d[key]
@@ -47,6 +48,8 @@ def float_array(d, key, shape, path, allow_nan=True, value_range: list | None = 
     if a.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, a.shape)):
         raise InputError(f"{path}: key '{key}': expected shape {fmt_shape(shape)}, got {a.shape}")
     a = a.astype(np.float64, copy=False)  # the array was just read: no need to copy it again
+    if not check_values:
+        return a
     if not allow_nan and not np.all(np.isfinite(a)):
         raise InputError(f"{path}: key '{key}': contains NaN or infinite values")
     if allow_nan:
@@ -145,11 +148,7 @@ def check_confidence(path, conf, kp, *, missing=None, inplace: bool = False, val
     ``inplace``: ``conf`` is a fresh float64 array the result may overwrite (a reader's);
     ``value_range``: :func:`nan_min_max` of ``conf`` when the caller has it already."""
     lo, hi = nan_min_max(conf) if value_range is None else value_range
-    if lo == lo and (lo < 0 or hi > CONFIDENCE_CLIP_MAX):
-        raise InputError(
-            f"{path}: key 'confidence': values must lie in [0, 1] (up to {CONFIDENCE_CLIP_MAX:g} is accepted "
-            f"and clipped to 1), got min {lo:g}, max {hi:g}"
-        )
+    check_confidence_range(path, lo, hi)
     missing = missing_keypoints(kp) if missing is None else missing
     out = conf if inplace and isinstance(conf, np.ndarray) and conf.dtype == np.float64 else np.array(conf, float)
     if hi > 1:
@@ -158,6 +157,56 @@ def check_confidence(path, conf, kp, *, missing=None, inplace: bool = False, val
     zero |= missing
     np.copyto(out, 0.0, where=zero)
     return out
+
+
+def check_points(path, kp: np.ndarray, conf: np.ndarray | None, compiled: bool = False):
+    """The read checks of 2D keypoints ``kp (F, V, J, 2)`` and confidences ``conf (F, V, J)``
+    (float64 arrays of a read, shapes checked; None = every confidence 1), after which they are
+    a :class:`Predictions`' arrays: :class:`InputError` for a +-inf coordinate or confidence
+    (NaN marks a missing value) and for confidences outside [0, :data:`CONFIDENCE_CLIP_MAX`];
+    then a point with a NaN coordinate gets both NaN and confidence 0, a NaN confidence 0,
+    confidences in (1, 1.1] are clipped to 1.  Returns ``(kp, conf, n_clipped)``; the arrays
+    are fixed in place where writeable (else copies).  ``compiled``: one pass of the numba
+    twin (:func:`ppp_toolkit.types_kernels.scan_fix_points`) instead of numpy's reductions and
+    masks; the same arrays, bit for bit, and the same messages."""
+    F, V, J = kp.shape[:3]
+    if not compiled:
+        float_array({"keypoints2d": kp}, "keypoints2d", kp.shape, path)  # no +-inf
+        r: list = []
+        if conf is not None:
+            float_array({"confidence": conf}, "confidence", (F, V, J), path, value_range=r)
+        else:
+            conf = np.ones((F, V, J))
+        lo_hi = (r[0], r[1]) if r else nan_min_max(conf)
+        missing = missing_keypoints(kp)
+        n_clipped = confidence_clipped(conf) if lo_hi[1] > 1 else 0
+        kp = kp if kp.flags.writeable else kp.copy()
+        conf = check_confidence(path, conf, kp, missing=missing, inplace=conf.flags.writeable, value_range=lo_hi)
+        if missing.any():
+            kp[missing] = np.nan  # a keypoint with one NaN coordinate is missing: both NaN
+        return kp, conf, n_clipped
+    from .types_kernels import scan_fix_points
+
+    kp = kp if kp.flags.writeable and kp.flags.c_contiguous else np.array(kp, np.float64)
+    conf = np.ones((F, V, J)) if conf is None else conf
+    conf = conf if conf.flags.writeable and conf.flags.c_contiguous else np.array(conf, np.float64)
+    kp_inf, lo, hi, n_over = scan_fix_points(kp.reshape(-1, 2), conf.reshape(-1))
+    if kp_inf:
+        raise InputError(f"{path}: key 'keypoints2d': contains infinite values (use NaN for missing)")
+    if lo == -np.inf or hi == np.inf:
+        raise InputError(f"{path}: key 'confidence': contains infinite values (use NaN for missing)")
+    check_confidence_range(path, lo, hi)
+    return kp, conf, int(n_over)
+
+
+def check_confidence_range(path, lo: float, hi: float) -> None:
+    """:class:`InputError` unless the confidences' ``lo, hi`` (NaN ignored; NaN = none) lie in
+    [0, :data:`CONFIDENCE_CLIP_MAX`]."""
+    if lo == lo and (lo < 0 or hi > CONFIDENCE_CLIP_MAX):
+        raise InputError(
+            f"{path}: key 'confidence': values must lie in [0, 1] (up to {CONFIDENCE_CLIP_MAX:g} is accepted "
+            f"and clipped to 1), got min {lo:g}, max {hi:g}"
+        )
 
 
 def beyond_world_bound(X, bound: float = WORLD_BOUND_MM) -> np.ndarray:

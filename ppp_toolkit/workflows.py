@@ -102,7 +102,8 @@ def triangulate_file(
             one sequence at a time, ``sht``'s temporal stage whole sequences a task): read,
             triangulated and written this many frames at a time (None =
             :func:`ppp_toolkit.stream.default_chunk` of the frames' views x joints, split between
-            the tasks the local engine runs at once (:func:`_local_tasks`); rounded up to a
+            the tasks the local engine runs at once (:func:`_local_tasks`) in ranges that end
+            together (:func:`ppp_toolkit.stream.balanced_ranges`); rounded up to a
             multiple of the config's ``chunk_frames``; 0 = read it whole), memory independent of its length,
             results identical to the in-memory path; ``result``'s arrays are then None (they
             are in the file) and ``result.stream`` says how it ran.
@@ -393,13 +394,14 @@ def _local_tasks(engine, cfg, chunk_frames, default: int | None = None) -> tuple
     return at_once, max(1, threads // at_once), chunk
 
 
-def read_chunk(task: dict):
+def read_chunk(task: dict, compiled: bool = False):
     """The validated :class:`~ppp_toolkit.types.Predictions` of a streamed triangulate's task
-    (frames ``task["c0"]:task["c1"]`` of ``task["path"]``, without the keys it does not use)."""
+    (frames ``task["c0"]:task["c1"]`` of ``task["path"]``, without the keys it does not use);
+    ``compiled``: its points checked by the numba twin (the numba backend's runs)."""
     from .stream import read_predictions_frames, task_source
 
     src = task_source(task["path"], "predictions", skip=UNUSED_BY_TRIANGULATE)
-    return read_predictions_frames(src, slice(int(task["c0"]), int(task["c1"])))
+    return read_predictions_frames(src, slice(int(task["c0"]), int(task["c1"])), compiled)
 
 
 def triangulate_chunk(task: dict) -> dict:
@@ -417,7 +419,7 @@ def triangulate_chunk(task: dict) -> dict:
 
     sp = _stream_context(task)
     c0 = int(task["c0"])
-    p = read_chunk(task)
+    p = read_chunk(task, compiled=sp.cfg.backend == "numba")
     with one_blas_thread(), kernel_pool(sp.cfg.backend, task.get("threads", sp.cfg.threads)) as (pool, n_threads):
         r = stream_chunk(sp, p, c0, task.get("carry"), pool, n_threads)
     r["threads"] = n_threads
@@ -613,7 +615,7 @@ def _triangulate_stream(
     if robust_auto or spec.needs_prior:  # the first pass reads its sampled frames a block at a time
 
         def read_sampled(sel):
-            ps = read_predictions_frames(src, sel)
+            ps = read_predictions_frames(src, sel, cfg.backend == "numba")
             return ps.keypoints2d, ps.confidence
 
         samples = SampledFrames.of_reader(read_sampled, sub, V, J, rig)
@@ -632,7 +634,13 @@ def _triangulate_stream(
     del samples
     totals = StreamTotals(sp)
     at_once, task_threads, task_chunk = _local_tasks(engine, cfg, chunk_frames, own_chunk)
-    ranges = _ranges(F, task_chunk or chunk, cfg.chunk_frames)
+    if task_chunk is not None:  # the default split: ranges that end together on the threads
+        from .stream import balanced_ranges
+
+        ranges = balanced_ranges(F, task_chunk, cfg.chunk_frames, at_once)
+    else:
+        ranges = _ranges(F, chunk, cfg.chunk_frames)
+    task_at = {a: i for i, (a, _) in enumerate(ranges)}
     token = uuid.uuid4().hex
     tmpdir = Path(tempfile.mkdtemp(prefix=".ppp-stream-", dir=out.parent if out.parent.exists() else None))
     n_threads = 1
@@ -658,7 +666,7 @@ def _triangulate_stream(
             chunks = run_ahead(triangulate_chunk, tasks, at_once) if local else eng.map(triangulate_chunk, tasks)
             for r in chunks:
                 if r["needs_carry"] and totals.last_yaw is not None:  # as run() would: the yaw before
-                    r = triangulate_chunk({**tasks[r["c0"] // ranges[0][1]], "carry": totals.last_yaw})
+                    r = triangulate_chunk({**tasks[task_at[r["c0"]]], "carry": totals.last_yaw})
                     reruns += 1
                 totals.add(r)
                 n_threads = r["threads"] * (at_once if local else 1)

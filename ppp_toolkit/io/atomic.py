@@ -202,9 +202,31 @@ def atomic_group():
         raise
 
 
+def open_new(tmp, mode: str = "wb", **kwargs):
+    """``open(tmp, mode)`` (``"wb"`` or ``"w"``) of the empty temporary file of
+    :func:`atomic_path`, without truncating it: on ext4 (``auto_da_alloc``, its default) a
+    file truncated by ``open`` and then written is flushed to disk when it is closed (0.2 s
+    for 750 MB, and a slower unlink after), where a file only created is written back later,
+    as any other.  The file is empty, so ``"r+"`` writes the same bytes."""
+    if mode not in ("wb", "w"):
+        raise ValueError(f"open_new: mode 'wb' or 'w', got {mode!r}")
+    return open(tmp, "r+b" if mode == "wb" else "r+", **kwargs)
+
+
+def create_h5(tmp):
+    """An ``h5py.File`` created at the temporary path of :func:`atomic_path`, without truncating
+    a file (see :func:`open_new`): the empty file is removed and the h5 file created in its
+    place (``"x"``: it fails, and nothing is overwritten, if another file took the name between)."""
+    import h5py
+
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(tmp)
+    return h5py.File(tmp, "x")
+
+
 def atomic_write_bytes(path, data: bytes) -> None:
-    with atomic_path(path) as tmp:
-        Path(tmp).write_bytes(data)
+    with atomic_path(path) as tmp, open_new(tmp) as f:
+        f.write(data)
 
 
 def atomic_write_text(path, text: str) -> None:

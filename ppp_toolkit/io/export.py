@@ -421,12 +421,12 @@ class PosesStreamWriter:
             return self
         if self.fmt == "trc" and not self.fps > 0:
             raise InputError(f"poses fps must be > 0 for a TRC file, got {self.fps}")
-        from .atomic import atomic_path
+        from .atomic import atomic_path, open_new
 
         self._ctx = atomic_path(self.path)
         tmp = self._ctx.__enter__()
         try:
-            self._fh = open(tmp, "w", newline="")
+            self._fh = open_new(tmp, "w", newline="")
         except BaseException as e:
             self._ctx.__exit__(type(e), e, e.__traceback__)
             raise

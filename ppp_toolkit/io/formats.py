@@ -23,6 +23,7 @@ from ..types import (  # noqa: F401  (Poses ... validate_predictions re-exported
     Predictions,
     check_confidence,
     check_fps,
+    check_points,
     check_world_bound,
     confidence_clipped,
     float_array,
@@ -233,23 +234,18 @@ def ground_truth_from_arrays(d: dict, path) -> Poses:
     )
 
 
-def predictions_from_arrays(d: dict, path) -> Predictions:
+def predictions_from_arrays(d: dict, path, compiled: bool = False) -> Predictions:
     """:func:`read_predictions` on arrays already read (``d``: key -> array; e.g. a frame range
-    of an h5 file, :mod:`ppp_toolkit.stream`); ``path`` names them in messages."""
-    kp = float_array(d, "keypoints2d", (None, None, None, 2), path)
+    of an h5 file, :mod:`ppp_toolkit.stream`); ``path`` names them in messages.  ``compiled``:
+    the points' checks by the numba twin (:func:`~ppp_toolkit.types.check_points`; the same
+    result)."""
+    kp = float_array(d, "keypoints2d", (None, None, None, 2), path, check_values=False)  # values: check_points
     F, V, J, _ = kp.shape
     if V < 2:
         raise InputError(f"{path}: key 'keypoints2d': need at least 2 views (cameras), got V = {V}")
-    r: list = []
-    conf = float_array(d, "confidence", (F, V, J), path, value_range=r) if "confidence" in d else np.ones((F, V, J))
-    lo_hi = (r[0], r[1]) if r else nan_min_max(conf)
-    missing = missing_keypoints(kp)
-    n_clipped = confidence_clipped(conf) if lo_hi[1] > 1 else 0
+    conf = float_array(d, "confidence", (F, V, J), path, check_values=False) if "confidence" in d else None
     # kp and conf are fresh arrays of this read (or float64 copies of them): fixed in place
-    kp = kp if kp.flags.writeable else kp.copy()
-    conf = check_confidence(path, conf, kp, missing=missing, inplace=conf.flags.writeable, value_range=lo_hi)
-    if missing.any():
-        kp[missing] = np.nan  # a keypoint with one NaN coordinate is missing: both NaN
+    kp, conf, n_clipped = check_points(path, kp, conf, compiled)
     rig = rig_from_arrays(d, path, V)
     units = rig.units
     sk = resolve_skeleton(get_str(d, "skeleton", path), d.get("joint_names"), source=str(path))

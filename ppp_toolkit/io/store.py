@@ -35,7 +35,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError, where
-from .atomic import atomic_path
+from .atomic import atomic_path, create_h5, open_new
 
 FORMATS = (".npz", ".h5", ".hdf5")
 JSON_KEYS_SUFFIX = "_json"
@@ -427,12 +427,10 @@ def write_arrays(path, data: dict, compress: bool | None = None) -> None:
     compress = default_compress() if compress is None else bool(compress)
     with atomic_path(path) as tmp:
         if suf == ".npz":
-            with open(tmp, "wb") as f:
+            with open_new(tmp) as f:
                 _write_npz(f, items, compress)
         else:
-            import h5py
-
-            with h5py.File(tmp, "w") as f:
+            with create_h5(tmp) as f:
                 for k, a in items.items():
                     if a.dtype.kind == "U":
                         create_h5_strings(f, k, a)

@@ -429,10 +429,10 @@ def write_frames_csv(path, cols: dict) -> None:
     """Write the per-frame table ``{column: (F,)}`` as CSV (atomic, ``%.6g``, empty = undefined)."""
     import pandas as pd
 
-    from ..io.atomic import atomic_path
+    from ..io.atomic import atomic_path, open_new
 
-    with atomic_path(Path(path), suffix=".csv") as tmp:
-        pd.DataFrame(cols).to_csv(tmp, index=False, float_format="%.6g")
+    with atomic_path(Path(path), suffix=".csv") as tmp, open_new(tmp, "w", newline="") as fh:
+        pd.DataFrame(cols).to_csv(fh, index=False, float_format="%.6g")
 
 
 # ----------------------------------------------------------------------------- check / leaderboard
@@ -700,7 +700,7 @@ def _score_stream(
     import pandas as pd
 
     from ..errors import DataError
-    from ..io.atomic import atomic_group, atomic_path
+    from ..io.atomic import atomic_group, atomic_path, open_new
     from ..stream import engine_for, run_ahead
     from ..types import Poses
     from .scoring import summarize_stats
@@ -731,7 +731,7 @@ def _score_stream(
             ctx = atomic_path(Path(csv_out), suffix=".csv") if csv_out is not None else None
             tmp = ctx.__enter__() if ctx is not None else None
             try:
-                fh = open(tmp, "w", newline="") if tmp is not None else None
+                fh = open_new(tmp, "w", newline="") if tmp is not None else None
                 try:
                     # at_once > 1: the local engine (score_files), its tasks at once on threads
                     parts = run_ahead(score_chunk, tasks, at_once) if at_once > 1 else eng.map(score_chunk, tasks)

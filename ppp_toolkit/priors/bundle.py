@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, NotFittedError
-from ..io.atomic import atomic_path
+from ..io.atomic import atomic_path, create_h5
 from ..skeleton import Skeleton, skeleton_from_json
 
 FORMAT = "ppp-prior"
@@ -178,7 +178,6 @@ class PriorBundle:
         strings without '/', values are dicts (groups), strings, or arrays of numbers,
         bools or strings.
         """
-        import h5py
 
         path = Path(path)
         for name, sec in self.sections.items():
@@ -192,7 +191,7 @@ class PriorBundle:
             if not isinstance(s_, (int, np.integer)) or s_ < 0:
                 raise InputError(f"{path}: pca: hop keys must be integers >= 0, got {s_!r}")
         with atomic_path(path, suffix=".h5") as tmp:
-            with h5py.File(tmp, "w") as f:
+            with create_h5(tmp) as f:
                 f.attrs["format"] = FORMAT
                 f.attrs["format_version"] = FORMAT_VERSION
                 f.attrs["skeleton"] = self.skeleton.to_json()
