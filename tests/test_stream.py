@@ -209,6 +209,30 @@ def test_frame_ranges():
     assert frame_ranges(0, 4) == []
 
 
+def test_balanced_ranges_end_together_on_the_threads():
+    from ppp_toolkit.stream import balanced_ranges
+
+    # 200k frames, 32,768-frame tasks on 2 threads, boundaries on 20,480: 6 ranges, not frame_ranges' 5
+    r = balanced_ranges(200_000, 32_768, 20_480, 2)
+    assert r == [(0, 40960), (40960, 81920), (81920, 122880), (122880, 163840), (163840, 184320), (184320, 200000)]
+    assert len(frame_ranges(200_000, 32_768, 20_480)) == 5
+    assert balanced_ranges(10, 4, 1, 1) == frame_ranges(10, 4)  # one thread: frame_ranges
+    assert balanced_ranges(5, 100, 1, 2) == [(0, 3), (3, 5)]  # shorter than one range: split between the threads
+    assert balanced_ranges(3, 1, 4, 2) == [(0, 3)] and balanced_ranges(0, 4, 1, 2) == []
+    for n in range(1, 200, 7):
+        for chunk, m, k in ((1, 1, 2), (3, 2, 2), (7, 5, 3), (64, 1, 4), (10, 4, 2)):
+            r = balanced_ranges(n, chunk, m, k)
+            assert r[0][0] == 0 and r[-1][1] == n and all(a < b for a, b in r)
+            assert all(r[i][1] == r[i + 1][0] for i in range(len(r) - 1)) and all(a % m == 0 for a, _ in r)
+            assert max(b - a for a, b in r) <= max(m, -(-chunk // m) * m)  # never longer than frame_ranges'
+            units = -(-n // m)
+            assert len(r) == units or len(r) % k == 0  # a multiple of the threads where there are enough pieces
+            sizes = [-(-(b - a) // m) for a, b in r]
+            assert (
+                sizes == sorted(sizes, reverse=True) and sizes[0] - sizes[-1] <= 1
+            )  # longer first, as equal as can be
+
+
 def test_default_chunk_holds_about_as_many_points_whatever_the_views():
     from ppp_toolkit.stream import DEFAULT_CHUNK_FRAMES, MIN_DEFAULT_CHUNK, default_chunk
 

@@ -103,3 +103,35 @@ def test_guard_maps_errors_to_exit_codes():
     assert r.exit_code == 3
     r = runner.invoke(_app_raising(FileNotFoundError(2, "No such file or directory", "x.npz")), ["boom"])
     assert r.exit_code == 1 and "x.npz" in r.output
+
+
+def _run_main(code: str, tmp_path, *args):
+    import subprocess
+    import sys
+
+    return subprocess.run(
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, cwd=tmp_path, timeout=120
+    )
+
+
+def test_entry_point_exit_codes_atexit_and_threads(tmp_path):
+    """main() ends the process with os._exit after the command: the exit code of sys.exit's rules,
+    output flushed, atexit handlers run; a non-daemon thread still running is waited for."""
+    main = "import sys; sys.argv = ['ppp', *sys.argv[1:]]; from ppp_toolkit.cli.main import main; main()"
+    r = _run_main(main, tmp_path, "--version")
+    assert r.returncode == 0 and r.stdout.strip() == f"ppp_toolkit {ppp_toolkit.__version__}"
+    r = _run_main(main, tmp_path, "score", "missing.npz", "--gt", "missing_gt.npz")
+    assert r.returncode == 1 and "missing.npz" in r.stderr and "Traceback" not in r.stderr
+    r = _run_main(main, tmp_path, "no-such-command")
+    assert r.returncode == 2
+    r = _run_main("from ppp_toolkit.cli.main import _exit; print('out', end=''); _exit('bye')", tmp_path)
+    assert (r.returncode, r.stdout, r.stderr.strip()) == (1, "out", "bye")
+    code = (
+        "import atexit, threading, time; from pathlib import Path; from ppp_toolkit.cli.main import _exit\n"
+        "atexit.register(lambda: Path('atexit.txt').write_text('ran'))\n"
+        "threading.Thread(target=lambda: (time.sleep(0.3), Path('thread.txt').write_text('done'))).start()\n"
+        "_exit(3)"
+    )
+    r = _run_main(code, tmp_path)
+    assert r.returncode == 3, r.stderr
+    assert (tmp_path / "atexit.txt").read_text() == "ran" and (tmp_path / "thread.txt").read_text() == "done"

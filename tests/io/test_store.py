@@ -176,6 +176,37 @@ def test_atomic_path_permissions_and_text(tmp_path):
     assert (tmp_path / "x.png").read_bytes() == b"1"
 
 
+def test_temporary_files_are_written_without_truncation(tmp_path, monkeypatch):
+    """Writers open atomic_path's empty temporary file without O_TRUNC (open_new: "r+"; create_h5:
+    the h5 file created in its place, "x"): ext4 flushes a truncated-then-written file at close."""
+    from ppp_toolkit.io.atomic import create_h5, open_new
+
+    with atomic_path(tmp_path / "a.bin") as tmp:
+        tmp.write_bytes(b"abcdef")  # (empty in use: written here to see that open_new keeps it)
+        with open_new(tmp) as f:
+            f.write(b"xy")
+    assert (tmp_path / "a.bin").read_bytes() == b"xycdef"
+    with atomic_path(tmp_path / "b.csv") as tmp, open_new(tmp, "w", newline="") as f:
+        f.write("a,b\r\n1,2\n")
+    assert (tmp_path / "b.csv").read_bytes() == b"a,b\r\n1,2\n"
+    with pytest.raises(ValueError, match="mode 'wb' or 'w'"):
+        open_new(tmp_path / "a.bin", "ab")
+    modes = []
+    real = h5py.File
+    monkeypatch.setattr(h5py, "File", lambda p, mode="r", **k: modes.append(mode) or real(p, mode, **k))
+    with atomic_path(tmp_path / "c.h5") as tmp:
+        with create_h5(tmp) as f:
+            f["x"] = np.arange(3)
+    assert modes == ["x"]
+    monkeypatch.setattr(h5py, "File", real)
+    with h5py.File(tmp_path / "c.h5", "r") as f:
+        assert f["x"][:].tolist() == [0, 1, 2]
+    write_arrays(tmp_path / "d.npz", {"a": np.arange(4)})
+    write_arrays(tmp_path / "d.h5", {"a": np.arange(4)})
+    assert read_arrays(tmp_path / "d.npz")["a"].tolist() == read_arrays(tmp_path / "d.h5")["a"].tolist() == [0, 1, 2, 3]
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["a.bin", "b.csv", "c.h5", "d.h5", "d.npz"]
+
+
 # ---------------------------------------------------------------------- provenance
 def test_provenance_record(tmp_path):
     f = tmp_path / "in.bin"
