@@ -228,10 +228,17 @@ def _may_exceed(X: np.ndarray, bound: float) -> bool:
     return bool(hi > bound or lo < -bound)
 
 
-def check_world_bound(path, key, X, joint_names=None, bound: float = WORLD_BOUND_MM, units: str = "mm") -> None:
+def check_world_bound(
+    path, key, X, joint_names=None, bound: float = WORLD_BOUND_MM, units: str = "mm", value_range=None
+) -> None:
     """Refuse 3D points ``X (..., J, 3)`` (mm) farther than ``bound`` from the origin (NaN ignored):
-    :class:`InputError` naming the file, the key, the first such frame and joint and the bound."""
+    :class:`InputError` naming the file, the key, the first such frame and joint and the bound.
+    ``value_range``: ``(min, max)`` of ``X``'s coordinates (mm, NaN ignored) when the caller has it."""
     X = np.asarray(X, dtype=float)
+    if value_range is not None:
+        lo, hi = value_range
+        if not (hi > bound or lo < -bound):
+            return
     if X.size == 0 or not _may_exceed(X, bound):
         return
     with np.errstate(all="ignore"):

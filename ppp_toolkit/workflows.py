@@ -680,6 +680,7 @@ def _triangulate_stream(
                         "n_views": np.asarray(r["n_views"], np.int16),
                         "reproj_error": np.asarray(r["reproj"], np.float32),
                     },
+                    checked=not temporal,  # finite or NaN: beyond_world_bound ran on them (_final_rows)
                 )
                 if progress is not None:
                     progress(r["c0"] + n, F)

@@ -92,9 +92,13 @@ def export_tree(rev: str, dest: Path) -> str:
 
 
 def env_for(tree: Path) -> dict:
-    """``tree`` first on the path, and its own digest cache (``$PPP_DIGEST_CACHE``): each tree's
-    first command on a file hashes it, whichever tree ran first."""
-    return {**os.environ, "PYTHONPATH": str(tree), "PPP_DIGEST_CACHE": str(tree / "digest_cache")}
+    """``tree`` first on the path, and its own digest cache (``$PPP_DIGEST_CACHE``, emptied before
+    each measured command: every run hashes its input, cold).  Python writes and reads its
+    bytecode caches as in an installed package (``PYTHONDONTWRITEBYTECODE`` dropped: with it,
+    every process compiled the toolkit's modules from source, ~0.1 s a command)."""
+    env = {**os.environ, "PYTHONPATH": str(tree), "PPP_DIGEST_CACHE": str(tree / "digest_cache")}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
 
 
 PPP_MAIN = "import sys; from ppp_toolkit.cli.main import main; sys.argv[0] = 'ppp'; sys.exit(main())"
@@ -103,6 +107,7 @@ PPP_MAIN = "import sys; from ppp_toolkit.cli.main import main; sys.argv[0] = 'pp
 def run(argv, tree: Path) -> dict:
     """A fresh process with ``tree`` first on the path (cwd outside the checkout): wall and
     CPU seconds, peak RSS, the 1-minute load average before it."""
+    shutil.rmtree(tree / "digest_cache", ignore_errors=True)  # cold: the run hashes its input
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
     p = subprocess.Popen(argv, env=env_for(tree), cwd=tempfile.gettempdir(), stdout=subprocess.PIPE,
@@ -171,19 +176,32 @@ def compare(a: Path, b: Path) -> dict:
     }
 
 
-def measure(trees: dict, d: Path, n: int, record, no_library: bool, only=COMMANDS) -> None:
+def _median(xs):
+    xs = sorted(xs)
+    return xs[len(xs) // 2] if len(xs) % 2 else 0.5 * (xs[len(xs) // 2 - 1] + xs[len(xs) // 2])
+
+
+def measure(trees: dict, d: Path, n: int, record, no_library: bool, only=COMMANDS, repeat: int = 1) -> None:
     """The commands ``only`` before / after on the inputs in ``d``; rows and checks appended to
     ``record`` (None: a warm-up, nothing kept).  The next command's input is the 'after' tree's
-    output (simulate's, HT's: run by the 'after' tree alone when not measured)."""
+    output (simulate's, HT's: run by the 'after' tree alone when not measured).  ``repeat``:
+    each command (and library call) runs that many times, before / after alternately; a row
+    gives the medians (and every wall time)."""
     cmds = {tag: commands(tree, d, tag) for tag, tree in trees.items()}
     for name in COMMANDS:
         needed = name == "simulate" or (name == "triangulate HT" and "score" in only)
         if name not in only and not needed:
             continue
         res = {}
-        for tag in ("before", "after") if name in only else ("after",):  # one after the other, same input
-            argv, out = cmds[tag][name]
-            res[tag] = run(argv, trees[tag])
+        runs: dict = {"before": [], "after": []}
+        for _ in range(repeat if name in only and record is not None else 1):
+            for tag in ("before", "after") if name in only else ("after",):  # one after the other, same input
+                argv, out = cmds[tag][name]
+                runs[tag].append(run(argv, trees[tag]))
+        for tag, rs in runs.items():
+            if rs:
+                res[tag] = {k: _median([r[k] for r in rs]) for k in rs[0]}
+                res[tag]["walls"] = [round(r["wall_s"], 2) for r in rs]
         if name not in only:
             os.replace(cmds["after"][name][1], d / ("preds.h5" if name == "simulate" else "ht.h5"))
             continue
@@ -200,8 +218,12 @@ def measure(trees: dict, d: Path, n: int, record, no_library: bool, only=COMMAND
             kind = {"simulate": "simulate", "triangulate AT": "at", "triangulate HT": "ht", "score": "score"}[name]
             paths = {"simulate": (d / "poses.h5", RIG), "at": (d / "preds.h5",), "ht": (d / "preds.h5",),
                      "score": (d / "ht.h5", d / "preds.h5")}[kind]  # fmt: skip
+            libs: dict = {"before": [], "after": []}
+            for _ in range(0 if no_library else repeat):
+                for tag in ("before", "after"):
+                    libs[tag].append(lib_time(trees[tag], kind, *paths))
             for tag in ("before", "after"):
-                lib = None if no_library else lib_time(trees[tag], kind, *paths)
+                lib = _median(libs[tag]) if libs[tag] else None
                 r = res[tag]
                 row = {
                     "command": name,
@@ -213,6 +235,9 @@ def measure(trees: dict, d: Path, n: int, record, no_library: bool, only=COMMAND
                     "library_s": None if lib is None else round(lib, 2),
                     "ratio": None if not lib else round(r["wall_s"] / lib, 2),
                     "load_1min": round(r["load_1min"], 2),
+                    "runs": len(r["walls"]),
+                    "walls_s": r["walls"],
+                    "library_runs_s": [round(x, 2) for x in libs[tag]],
                 }
                 rows.append(row)
                 print(json.dumps(row), flush=True)
@@ -228,6 +253,7 @@ def main():
     ap.add_argument("--only", default=",".join(COMMANDS), help="the commands measured (comma-separated)")
     ap.add_argument("--report", default="io_ratio", help="reports/NAME.md and .json")
     ap.add_argument("--render", action="store_true", help="only write reports/NAME.md again from its .json")
+    ap.add_argument("--repeat", type=int, default=1, help="runs of each command and library call (medians reported)")
     args = ap.parse_args()
     if args.render:
         render(
@@ -257,7 +283,7 @@ def main():
         d = work / str(n)
         d.mkdir()
         bs.tile(base, d / "poses.h5", n)
-        measure(trees, d, n, (rows, checks), args.no_library, only)
+        measure(trees, d, n, (rows, checks), args.no_library, only, args.repeat)
         for tag in ("before", "after"):
             p = subprocess.run([PY, "-c", STAGES, str(d / "preds.h5"), str(d / f"{tag}_labels.h5")],
                                env=env_for(trees[tag]), cwd=tempfile.gettempdir(), capture_output=True, text=True)  # fmt: skip
@@ -274,6 +300,7 @@ def main():
         "after": revs["after"],
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version()},
         "load_at_end": os.getloadavg(),
+        "repeat": args.repeat,
         "rows": rows,
         "checks": checks,
         "stages_cpu_s": stages,
@@ -304,7 +331,14 @@ def render(report: dict, path: Path) -> None:
         "read (score: the HT output against it). Every command is streamed (the default for .h5 files) and runs "
         "in a fresh process, before and after one after the other. Library = the library call on arrays already in "
         "memory, a fresh process, each tree its own (`simulate_predictions`, `triangulate`, `evaluate` + "
-        "`summarize`; scripts/bench_stream.py's code); ratio = wall / library (goal: <= 1.4).",
+        "`summarize`; scripts/bench_stream.py's code); ratio = wall / library (goal: <= 1.4)."
+        + (
+            f" Each command and library call ran {report['repeat']} times, before / after alternately (every run "
+            "hashes its input cold; Python's bytecode caches on, as installed): the table gives the medians, the "
+            "wall times of every run follow it."
+            if report.get("repeat", 1) > 1
+            else ""
+        ),
         "",
         *(["Reading (written after the run): " + report["reading"], ""] if report.get("reading") else []),
         "| command | frames | tree | wall s | CPU s | peak RSS MiB | library s | wall / library | load |",
@@ -316,6 +350,11 @@ def render(report: dict, path: Path) -> None:
             f"{r['peak_rss_mib']:,} | {r['library_s'] if r['library_s'] is not None else '-'} | "
             f"{r['ratio'] if r['ratio'] is not None else '-'} | {r['load_1min']} |"
         )
+    if report.get("repeat", 1) > 1:
+        md += ["", "Every run, wall s (command; library call):", ""]
+        for r in rows:
+            md.append(f"- {r['command']}, {r['frames']:,}, {r['tree']}: {', '.join(f'{w:.2f}' for w in r['walls_s'])}; "
+                      f"{', '.join(f'{w:.2f}' for w in r['library_runs_s'])}")  # fmt: skip
     md += ["", "Outputs of the two trees: every array bit for bit; where the meta (h5) or the report (JSON) differs, "
            "timings and provenance aside:", ""]  # fmt: skip
     for c in checks:

@@ -381,8 +381,10 @@ class PosesStreamWriter:
     :func:`trc_text` / :func:`csv_text` would write, byte for byte).
 
     ``rows(start, joints3d_mm, labels, extra)`` in frame order (``labels``: ``subject``,
-    ``action``, ``frame_index`` of the rows or None; ``extra``: per-frame arrays, h5 only),
-    then ``finish(meta, provenance)`` (h5: the ``meta`` / ``provenance`` keys).
+    ``action``, ``frame_index`` of the rows or None; ``extra``: per-frame arrays, h5 only;
+    ``checked=True``: the joints are known finite or NaN, e.g. a triangulation's rows after
+    its world-bound test, and are not checked again), then ``finish(meta, provenance)`` (h5:
+    the ``meta`` / ``provenance`` keys).
     """
 
     def __init__(self, path, fmt: str, n_frames: int, skeleton, fps: float, units: str, method=None,
@@ -443,7 +445,7 @@ class PosesStreamWriter:
                 self._ctx.__exit__(et, ev, tb)
         return False
 
-    def rows(self, start: int, joints3d, labels=None, extra=None) -> None:
+    def rows(self, start: int, joints3d, labels=None, extra=None, checked: bool = False) -> None:
         labels = labels or {}
         X = np.asarray(joints3d, dtype=np.float64)
         if self.scale != 1:
@@ -457,7 +459,13 @@ class PosesStreamWriter:
             h = self._h5
             from ..types import check_array
 
-            check_array(self.path, "joints3d", X, (None, self.sk.n_joints, 3))
+            if checked:
+                if X.ndim != 3 or X.shape[1:] != (self.sk.n_joints, 3):
+                    raise InputError(
+                        f"{self.path}: key 'joints3d': expected shape (*, {self.sk.n_joints}, 3), got {X.shape}"
+                    )
+            else:
+                check_array(self.path, "joints3d", X, (None, self.sk.n_joints, 3))
             h.write("joints3d", start, X)
             for k in self.labels:
                 v = labels.get(k)

@@ -251,9 +251,12 @@ def predictions_from_arrays(d: dict, path, compiled: bool = False) -> Prediction
     sk = resolve_skeleton(get_str(d, "skeleton", path), d.get("joint_names"), source=str(path))
     if sk.n_joints != J:
         raise InputError(f"{path}: key 'keypoints2d': skeleton '{sk.name}' has {sk.n_joints} joints, got J = {J}")
-    gt3 = _to_mm(float_array(d, "joints3d_gt", (F, J, 3), path), units) if "joints3d_gt" in d else None
-    if gt3 is not None:
-        check_world_bound(path, "joints3d_gt", gt3, sk.joint_names, units=units)
+    gt3 = None
+    if "joints3d_gt" in d:
+        r3: list = []  # its range, from the infinity check (a positive scale keeps the order)
+        gt3 = _to_mm(float_array(d, "joints3d_gt", (F, J, 3), path, value_range=r3), units)
+        s3 = unit_scale(units, "mm")
+        check_world_bound(path, "joints3d_gt", gt3, sk.joint_names, units=units, value_range=(r3[0] * s3, r3[1] * s3))
     meta = get_json(d, "meta", path, {})
     if n_clipped:
         meta = {**meta, "confidence_clipped": n_clipped}

@@ -37,6 +37,7 @@ IRLS weights use the angular residual, so the robust scale is unit-free too.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -51,7 +52,7 @@ from . import calibrate as _cal
 from . import dlt as _dlt
 from . import holistic as _ht
 from .backends.common import Cams, Outputs, Plan, YawCarry, one_blas_thread
-from .backends.numba import NumbaBackend, kernel_pool
+from .backends.numba import NumbaBackend, kernel_pool, thread_scratch
 from .backends.numpy import NumpyBackend, algebraic, block_points
 from .config import TriangulationConfig, check_lambdas
 from .methods import REGISTRY
@@ -1015,9 +1016,10 @@ def stream_chunk(sp: StreamPlan, preds: Predictions, c0: int, carry=None, pool=N
     log = _SumLog(V)
     out = Outputs(np.empty((n, J, 3)), np.empty((n, V, J)), np.zeros((n, J), bool), log)  # type: ignore[arg-type]
     cf = cfg.chunk_frames
-    for a in range(0, n, cf):
-        b = min(n, a + cf)
-        backend.chunk(kp[a:b], conf[a:b], out, a)
+    with thread_scratch(backend) if isinstance(backend, NumbaBackend) else contextlib.nullcontext():
+        for a in range(0, n, cf):
+            b = min(n, a + cf)
+            backend.chunk(kp[a:b], conf[a:b], out, a)
     rows = _final_rows(sp, preds, c0, out.poses, out.filled, out.reproj, not has_temporal(cfg))
     return {
         **rows,

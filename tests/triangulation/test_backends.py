@@ -254,3 +254,43 @@ def test_planes_leave_the_callers_confidences_alone(F):
     np.testing.assert_array_equal(valid, ok)
     np.testing.assert_array_equal(c2, np.where(ok, ref, 0.0))
     assert x[0, 0] == 0.0
+
+
+def test_thread_scratch_is_lent_to_one_backend_at_a_time():
+    """A streamed command's tasks (one backend each) reuse the work arrays of the task before on
+    their thread; a backend made inside the block allocates its own, and other views x joints
+    or more frames get new arrays (which are kept after)."""
+    import threading
+
+    from ppp_toolkit.triangulation.backends import numba as nb
+
+    class B:  # _scratch reads and sets only ._buf
+        _scratch = nb.NumbaBackend._scratch
+
+    def run(fn):
+        out = []
+        t = threading.Thread(target=lambda: out.append(fn()))
+        t.start()
+        t.join()
+        return out[0]
+
+    def tasks():
+        a, b, inner = B(), B(), B()
+        with nb.thread_scratch(a):
+            xa = a._scratch(100, 4, 17)[0]
+            with nb.thread_scratch(inner):  # made inside the block: not a's arrays
+                xi = inner._scratch(100, 4, 17)[0]
+            assert not np.shares_memory(xa, xi)
+        with nb.thread_scratch(b):  # the next task: a's (inner's, kept last) arrays again
+            xb = b._scratch(80, 4, 17)[0]
+        kept = np.shares_memory(xb, xi) or np.shares_memory(xb, xa)
+        with nb.thread_scratch(B()) as c:  # other views: new arrays
+            xc = c._scratch(80, 9, 17)[0]
+        with nb.thread_scratch(B()) as d:  # more frames: new arrays
+            xd = d._scratch(200, 9, 17)[0]
+        return kept, np.shares_memory(xc, xb), xc.shape, xd.shape, np.shares_memory(xd, xc)
+
+    kept, shared_c, shape_c, shape_d, shared_d = run(tasks)
+    assert kept and not shared_c and shape_c == (80, 9, 17) and shape_d == (200, 9, 17) and not shared_d
+    # another thread starts with none
+    assert run(lambda: getattr(nb._THREAD_SCRATCH, "buf", None)) is None

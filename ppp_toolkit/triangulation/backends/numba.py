@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 import time
 
 import numpy as np
@@ -20,6 +21,25 @@ from .common import Outputs, Plan, YawCarry
 
 #: the robust kernels' codes in :mod:`..kernels`
 KERNEL_CODES = {"cauchy": 0, "huber": 1}
+#: per thread: the work arrays of the last backend :func:`thread_scratch` lent them to
+_THREAD_SCRATCH = threading.local()
+
+
+@contextlib.contextmanager
+def thread_scratch(backend):
+    """Lend this thread's kept work arrays (:meth:`NumbaBackend._scratch`) to ``backend`` for
+    the block, and keep its own (the larger, or of other views x joints) after it: a streamed
+    command's tasks run one backend each, and without this each task's work arrays (~65 MB at
+    20k frames, 4 views) were fresh memory, faulted in again.  Taken, not shared: a backend
+    made inside the block allocates its own.  Every work array is written before it is read."""
+    backend._buf = getattr(_THREAD_SCRATCH, "buf", None)
+    _THREAD_SCRATCH.buf = None
+    try:
+        yield backend
+    finally:
+        _THREAD_SCRATCH.buf = getattr(backend, "_buf", None)
+
+
 #: the compiled backend gives each thread slices of at least this many frames
 MIN_FRAMES_PER_SLICE = 256
 #: frames per block of :meth:`NumbaBackend.reproject` (the spatio-temporal stage's final errors)
@@ -113,8 +133,10 @@ class NumbaBackend:
     def _scratch(self, Fc, V, J):
         """The per-chunk work arrays, allocated once for the largest chunk and reused (a fresh
         allocation of this size is fresh memory every chunk: ~60 MB of page faults per 20k
-        frames); views of the first ``Fc`` frames (contiguous)."""
-        if getattr(self, "_buf", None) is None or self._buf[0].shape[0] < Fc:
+        frames); views of the first ``Fc`` frames (contiguous).  A streamed command's tasks (one
+        backend each) borrow them from the one before on their thread: :func:`thread_scratch`."""
+        buf = getattr(self, "_buf", None)
+        if buf is None or buf[0].shape[0] < Fc or buf[0].shape[1:] != (V, J):
             f = lambda *shape: np.empty(shape)  # noqa: E731
             b = lambda *shape: np.empty(shape, np.bool_)  # noqa: E731
             self._buf = (
