@@ -10,7 +10,7 @@ measured.  Each tree is warmed first (numba caches its kernels next to the sourc
 every command runs before / after alternately in fresh processes.  The outputs of the two
 trees are compared (every array, bit for bit; meta and provenance but the timings).
 
-    .venv/bin/python scripts/bench_io_ratio.py --before 6782a77 --after HEAD [--sizes 200000,1000000]
+    .venv/bin/python scripts/bench_io_ratio.py --before 6782a77 --after HEAD [--sizes 200000,1000000] [--repeat 3]
 
 Frames: CMU 03 imported with ``ppp import-mocap`` (2,522 frames at 30 fps) tiled to N, one
 sequence per 100,000 frames (``scripts/bench_stream.py``'s inputs); rig Human3.6M S9 (4
@@ -185,23 +185,27 @@ def measure(trees: dict, d: Path, n: int, record, no_library: bool, only=COMMAND
     """The commands ``only`` before / after on the inputs in ``d``; rows and checks appended to
     ``record`` (None: a warm-up, nothing kept).  The next command's input is the 'after' tree's
     output (simulate's, HT's: run by the 'after' tree alone when not measured).  ``repeat``:
-    each command (and library call) runs that many times, before / after alternately; a row
-    gives the medians (and every wall time)."""
+    each command runs that many times, before / after alternately, each run followed by its
+    tree's library call (a shared machine's speed drifts by tens of percent within minutes: a
+    run and its library call are next to each other); a row gives the medians of the wall
+    times and of the per-run ratios, and every run's wall times."""
     cmds = {tag: commands(tree, d, tag) for tag, tree in trees.items()}
+    kinds = {"simulate": "simulate", "triangulate AT": "at", "triangulate HT": "ht", "score": "score"}
+    lib_inputs = {"simulate": (d / "poses.h5", RIG), "at": (d / "preds.h5",), "ht": (d / "preds.h5",),
+                  "score": (d / "ht.h5", d / "preds.h5")}  # fmt: skip
     for name in COMMANDS:
         needed = name == "simulate" or (name == "triangulate HT" and "score" in only)
         if name not in only and not needed:
             continue
-        res = {}
+        measured = name in only and record is not None
         runs: dict = {"before": [], "after": []}
-        for _ in range(repeat if name in only and record is not None else 1):
+        libs: dict = {"before": [], "after": []}
+        for _ in range(repeat if measured else 1):
             for tag in ("before", "after") if name in only else ("after",):  # one after the other, same input
                 argv, out = cmds[tag][name]
                 runs[tag].append(run(argv, trees[tag]))
-        for tag, rs in runs.items():
-            if rs:
-                res[tag] = {k: _median([r[k] for r in rs]) for k in rs[0]}
-                res[tag]["walls"] = [round(r["wall_s"], 2) for r in rs]
+                if measured and not no_library:
+                    libs[tag].append(lib_time(trees[tag], kinds[name], *lib_inputs[kinds[name]]))
         if name not in only:
             os.replace(cmds["after"][name][1], d / ("preds.h5" if name == "simulate" else "ht.h5"))
             continue
@@ -213,34 +217,27 @@ def measure(trees: dict, d: Path, n: int, record, no_library: bool, only=COMMAND
             os.replace(cmds["after"][name][1], d / ("preds.h5" if name == "simulate" else "ht.h5"))
         for tag in ("before", "after"):
             cmds[tag][name][1].unlink(missing_ok=True)
-        if record is not None:
-            rows = record[0]
-            kind = {"simulate": "simulate", "triangulate AT": "at", "triangulate HT": "ht", "score": "score"}[name]
-            paths = {"simulate": (d / "poses.h5", RIG), "at": (d / "preds.h5",), "ht": (d / "preds.h5",),
-                     "score": (d / "ht.h5", d / "preds.h5")}[kind]  # fmt: skip
-            libs: dict = {"before": [], "after": []}
-            for _ in range(0 if no_library else repeat):
-                for tag in ("before", "after"):
-                    libs[tag].append(lib_time(trees[tag], kind, *paths))
-            for tag in ("before", "after"):
-                lib = _median(libs[tag]) if libs[tag] else None
-                r = res[tag]
-                row = {
-                    "command": name,
-                    "frames": n,
-                    "tree": tag,
-                    "wall_s": round(r["wall_s"], 2),
-                    "cpu_s": round(r["cpu_s"], 2),
-                    "peak_rss_mib": round(r["peak_rss_mib"]),
-                    "library_s": None if lib is None else round(lib, 2),
-                    "ratio": None if not lib else round(r["wall_s"] / lib, 2),
-                    "load_1min": round(r["load_1min"], 2),
-                    "runs": len(r["walls"]),
-                    "walls_s": r["walls"],
-                    "library_runs_s": [round(x, 2) for x in libs[tag]],
-                }
-                rows.append(row)
-                print(json.dumps(row), flush=True)
+        if record is None:
+            continue
+        for tag in ("before", "after"):
+            rs, ls = runs[tag], libs[tag]
+            r = {k: _median([x[k] for x in rs]) for k in rs[0]}
+            row = {
+                "command": name,
+                "frames": n,
+                "tree": tag,
+                "wall_s": round(r["wall_s"], 2),
+                "cpu_s": round(r["cpu_s"], 2),
+                "peak_rss_mib": round(r["peak_rss_mib"]),
+                "library_s": round(_median(ls), 2) if ls else None,
+                "ratio": round(_median([x["wall_s"] / lb for x, lb in zip(rs, ls)]), 2) if ls else None,
+                "load_1min": round(r["load_1min"], 2),
+                "runs": len(rs),
+                "walls_s": [round(x["wall_s"], 2) for x in rs],
+                "library_runs_s": [round(x, 2) for x in ls],
+            }
+            record[0].append(row)
+            print(json.dumps(row), flush=True)
 
 
 def main():
@@ -333,9 +330,9 @@ def render(report: dict, path: Path) -> None:
         "memory, a fresh process, each tree its own (`simulate_predictions`, `triangulate`, `evaluate` + "
         "`summarize`; scripts/bench_stream.py's code); ratio = wall / library (goal: <= 1.4)."
         + (
-            f" Each command and library call ran {report['repeat']} times, before / after alternately (every run "
-            "hashes its input cold; Python's bytecode caches on, as installed): the table gives the medians, the "
-            "wall times of every run follow it."
+            f" Each command ran {report['repeat']} times, before / after alternately, each run followed by its "
+            "tree's library call (every run hashes its input cold; Python's bytecode caches on, as installed): the "
+            "table gives the medians of the wall times and of the per-run ratios; every run's wall times follow it."
             if report.get("repeat", 1) > 1
             else ""
         ),
