@@ -10,8 +10,10 @@ import math
 import numpy as np
 from numba import njit
 
+from .compiled import NJIT_OPTIONS
 
-@njit(cache=True, nogil=True)
+
+@njit(**NJIT_OPTIONS)
 def scan_fix_points(kp, conf):  # pragma: no cover (compiled; its Python twin is checked in the tests)
     """One pass over ``kp (P, 2)`` and ``conf (P,)`` (float64, C-contiguous, written in place):
     returns ``(kp_inf, lo, hi, n_over_1)`` of the values as they were (``kp_inf``: a coordinate

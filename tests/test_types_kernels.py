@@ -112,3 +112,30 @@ def test_read_only_and_strided_inputs_are_copied_not_written():
     wide[..., :2] = kp  # a strided view: not C-contiguous
     kb2, _, _ = check_points("f.h5", wide[..., :2], conf.copy(), compiled=True)
     _same_bits(ka, kb2)
+
+
+def test_compiled_check_works_without_a_writable_cache(tmp_path):
+    """A read-only install with no writable numba cache: the kernel compiles in the process
+    (ppp_toolkit.compiled.NJIT_OPTIONS without the disk cache) instead of failing at import."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent("""
+        import numba.core.caching as caching
+        class NoLocator(caching.FunctionCache):
+            def __init__(self, py_func):
+                raise RuntimeError("cannot cache function: no locator available")
+        caching.FunctionCache = NoLocator
+        import numpy as np
+        from ppp_toolkit.compiled import NJIT_OPTIONS
+        from ppp_toolkit.types import check_points
+        assert NJIT_OPTIONS["cache"] is False
+        kp = np.array([[[[1.0, np.nan], [3.0, 4.0]]]]); conf = np.array([[[0.5, 1.05]]])
+        kp, conf, n = check_points("f.h5", kp, conf, compiled=True)
+        assert np.isnan(kp[0, 0, 0]).all() and conf.tolist() == [[[0.0, 1.0]]] and n == 1
+        print("ok")
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "ok"

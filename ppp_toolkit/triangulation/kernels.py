@@ -40,6 +40,8 @@ import math
 import numpy as np
 from numba import njit
 
+from ..compiled import NJIT_OPTIONS
+
 #: float64 Newton steps of the undistortion after the fixed-point start, for every point
 #: (quadratic convergence: after two, < 5e-15 normalised (6e-12 px) over the whole image of
 #: the Human3.6M cameras; points with a larger residual get more steps)
@@ -49,24 +51,7 @@ NEWTON_STEPS = 2
 UNDISTORT_RESIDUAL = 1e-12
 
 
-def _probe():  # pragma: no cover - never called; only its source file is looked at
-    pass
-
-
-def _cache_available() -> bool:
-    """True when numba can keep compiled kernels on disk for this file (next to it, or in
-    the user-wide cache directory); a read-only install with no writable cache directory
-    compiles once per process instead of failing at import."""
-    try:
-        from numba.core.caching import FunctionCache
-
-        FunctionCache(_probe)
-        return True
-    except Exception:  # numba: RuntimeError("cannot cache function ...: no locator available")
-        return False
-
-
-_OPTS = dict(cache=_cache_available(), nogil=True, error_model="numpy")
+_OPTS = NJIT_OPTIONS  # disk cache when numba can keep one (ppp_toolkit/compiled.py)
 
 
 # ---------------------------------------------------------------------- undistortion
