@@ -427,6 +427,11 @@ def triangulate_chunk(task: dict) -> dict:
     # the dtypes the output stores, converted here (on the task's thread or worker, not by the writer)
     r["n_views"] = r["n_views"].astype(np.int16)
     r["reproj"] = r["reproj"].astype(np.float32)
+    if "threads" not in task:  # a worker's task (the local engine's: run_ahead trims after each)
+        from .stream import release_freed_memory
+
+        del p
+        release_freed_memory()
     return r
 
 
