@@ -67,6 +67,14 @@ t = time.process_time()
 for a, b in frame_ranges(src.n_frames, 81920):
     read_predictions_frames(src, slice(a, b))
 out["the chunks' read + validation (triangulate's keys)"] = time.process_time() - t
+try:  # the compiled point checks the streamed triangulate's tasks read with (trees that have them)
+    read_predictions_frames(src, slice(0, 1), True)  # (loads the kernel: not timed)
+    t = time.process_time()
+    for a, b in frame_ranges(src.n_frames, 81920):
+        read_predictions_frames(src, slice(a, b), True)
+    out["the same, compiled point checks (the tasks' read)"] = time.process_time() - t
+except TypeError:
+    out["the same, compiled point checks (the tasks' read)"] = None
 from ppp_toolkit.stream import ChunkedH5Writer
 lab = read_frames(src.path, ["subject"], slice(0, src.n_frames), src.n_frames)["subject"]
 t = time.process_time()
@@ -287,7 +295,12 @@ def main():
             if p.returncode != 0:
                 raise RuntimeError(p.stderr[-3000:])
             st = {"frames": n, "tree": tag, "load_1min": round(os.getloadavg()[0], 2)}
-            st.update({k: round(v, 3) for k, v in json.loads(p.stdout.strip().splitlines()[-1]).items()})
+            st.update(
+                {
+                    k: None if v is None else round(v, 3)
+                    for k, v in json.loads(p.stdout.strip().splitlines()[-1]).items()
+                }
+            )
             stages.append(st)
             print(json.dumps(st), flush=True)
         shutil.rmtree(d, ignore_errors=True)
@@ -370,7 +383,7 @@ def render(report: dict, path: Path) -> None:
     for s in stages:
         md.append(
             f"| {s['frames']:,} | {s['tree']} | "
-            + " | ".join(f"{s[k]:.2f}" if k in s else "-" for k in keys)
+            + " | ".join(f"{s[k]:.2f}" if s.get(k) is not None else "-" for k in keys)
             + f" | {s['load_1min']} |"
         )
     path.write_text("\n".join(md) + "\n")
