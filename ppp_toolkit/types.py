@@ -55,10 +55,14 @@ def float_array(d, key, shape, path, allow_nan=True, value_range: list | None = 
     if allow_nan:
         lo, hi = nan_min_max(a)
         if lo == -np.inf or hi == np.inf:
-            raise InputError(f"{path}: key '{key}': contains infinite values (use NaN for missing)")
+            raise _infinite(path, key)
         if value_range is not None:
             value_range[:] = [lo, hi]
     return a
+
+
+def _infinite(path, key) -> InputError:
+    return InputError(f"{path}: key '{key}': contains infinite values (use NaN for missing)")
 
 
 def nan_min_max(a: np.ndarray) -> tuple[float, float]:
@@ -170,33 +174,31 @@ def check_points(path, kp: np.ndarray, conf: np.ndarray | None, compiled: bool =
     twin (:func:`ppp_toolkit.types_kernels.scan_fix_points`) instead of numpy's reductions and
     masks; the same arrays, bit for bit, and the same messages."""
     F, V, J = kp.shape[:3]
-    if not compiled:
-        float_array({"keypoints2d": kp}, "keypoints2d", kp.shape, path)  # no +-inf
-        r: list = []
-        if conf is not None:
-            float_array({"confidence": conf}, "confidence", (F, V, J), path, value_range=r)
-        else:
-            conf = np.ones((F, V, J))
-        lo_hi = (r[0], r[1]) if r else nan_min_max(conf)
-        missing = missing_keypoints(kp)
-        n_clipped = confidence_clipped(conf) if lo_hi[1] > 1 else 0
-        kp = kp if kp.flags.writeable else kp.copy()
-        conf = check_confidence(path, conf, kp, missing=missing, inplace=conf.flags.writeable, value_range=lo_hi)
-        if missing.any():
-            kp[missing] = np.nan  # a keypoint with one NaN coordinate is missing: both NaN
-        return kp, conf, n_clipped
-    from .types_kernels import scan_fix_points
-
-    kp = kp if kp.flags.writeable and kp.flags.c_contiguous else np.array(kp, np.float64)
     conf = np.ones((F, V, J)) if conf is None else conf
-    conf = conf if conf.flags.writeable and conf.flags.c_contiguous else np.array(conf, np.float64)
-    kp_inf, lo, hi, n_over = scan_fix_points(kp.reshape(-1, 2), conf.reshape(-1))
+    if compiled:
+        from .types_kernels import scan_fix_points
+
+        kp = kp if kp.flags.writeable and kp.flags.c_contiguous else np.array(kp, np.float64)
+        conf = conf if conf.flags.writeable and conf.flags.c_contiguous else np.array(conf, np.float64)
+        # (fixes the arrays as it checks them: on an error below they are dropped)
+        kp_inf, lo, hi, n_clipped = scan_fix_points(kp.reshape(-1, 2), conf.reshape(-1))
+    else:
+        kp_inf = has_inf(kp)
+        lo, hi = nan_min_max(conf)
     if kp_inf:
-        raise InputError(f"{path}: key 'keypoints2d': contains infinite values (use NaN for missing)")
+        raise _infinite(path, "keypoints2d")
     if lo == -np.inf or hi == np.inf:
-        raise InputError(f"{path}: key 'confidence': contains infinite values (use NaN for missing)")
+        raise _infinite(path, "confidence")
     check_confidence_range(path, lo, hi)
-    return kp, conf, int(n_over)
+    if compiled:
+        return kp, conf, int(n_clipped)
+    missing = missing_keypoints(kp)
+    n_clipped = confidence_clipped(conf) if hi > 1 else 0
+    kp = kp if kp.flags.writeable else kp.copy()
+    conf = check_confidence(path, conf, kp, missing=missing, inplace=conf.flags.writeable, value_range=(lo, hi))
+    if missing.any():
+        kp[missing] = np.nan  # a keypoint with one NaN coordinate is missing: both NaN
+    return kp, conf, n_clipped
 
 
 def check_confidence_range(path, lo: float, hi: float) -> None:

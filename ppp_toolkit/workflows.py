@@ -682,8 +682,8 @@ def _triangulate_stream(
                     r["labels"],
                     {
                         "filled": r["filled"],
-                        "n_views": np.asarray(r["n_views"], np.int16),
-                        "reproj_error": np.asarray(r["reproj"], np.float32),
+                        "n_views": r["n_views"],  # (int16 / float32: converted by triangulate_chunk)
+                        "reproj_error": r["reproj"],
                     },
                     checked=not temporal,  # finite or NaN: beyond_world_bound ran on them (_final_rows)
                 )

@@ -457,15 +457,13 @@ class PosesStreamWriter:
         fi = np.arange(start, start + n, dtype=np.int64) if fi is None else np.asarray(fi, np.int64)
         if self.fmt == "h5":
             h = self._h5
-            from ..types import check_array
+            from ..types import check_array, float_array
 
-            if checked:
-                if X.ndim != 3 or X.shape[1:] != (self.sk.n_joints, 3):
-                    raise InputError(
-                        f"{self.path}: key 'joints3d': expected shape (*, {self.sk.n_joints}, 3), got {X.shape}"
-                    )
+            shape = (None, self.sk.n_joints, 3)
+            if checked:  # the shape only
+                float_array({"joints3d": X}, "joints3d", shape, self.path, check_values=False)
             else:
-                check_array(self.path, "joints3d", X, (None, self.sk.n_joints, 3))
+                check_array(self.path, "joints3d", X, shape)
             h.write("joints3d", start, X)
             for k in self.labels:
                 v = labels.get(k)

@@ -178,7 +178,6 @@ class PriorBundle:
         strings without '/', values are dicts (groups), strings, or arrays of numbers,
         bools or strings.
         """
-
         path = Path(path)
         for name, sec in self.sections.items():
             _check_name(name, "section")
