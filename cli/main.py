@@ -85,12 +85,38 @@ app.add_typer(rig.rig_app, name="rig")
 
 
 def main():  # console-script entry point
-    """Run the command, then end the process without the interpreter's teardown (see :func:`_exit`)."""
+    """Run the command (:func:`invoked_app`), then end the process without the interpreter's
+    teardown (see :func:`_exit`)."""
+    import sys
+
     try:
-        app()
+        invoked_app(sys.argv[1:])()
     except SystemExit as e:
         _exit(e.code)
     _exit(0)
+
+
+#: the root's options (flags: none takes a value), skipped to find the command a command line names
+_ROOT_FLAGS = ("--version", "--debug")
+
+
+def invoked_app(argv: list[str]) -> typer.Typer:
+    """``app`` with only the command (or command group) that ``argv`` names, the root's
+    callback and options kept: Typer turns every registered command's signature into Click
+    parameters before parsing (~0.1 s for all of them; ~0.01 s for one), so the console entry
+    point builds the one it runs.  The whole ``app`` when ``argv`` names no registered command
+    (``ppp``, ``ppp --help``, a misspelt name: the full help and Click's usage errors).  The
+    commands are the ones registered above, nothing else: same parsing, help and errors."""
+    import copy
+
+    name = next((a for a in argv if a not in _ROOT_FLAGS), None)
+    commands = [c for c in app.registered_commands if c.name == name]
+    groups = [g for g in app.registered_groups if g.name == name]
+    if not commands and not groups:
+        return app
+    one = copy.copy(app)
+    one.registered_commands, one.registered_groups = commands, groups
+    return one
 
 
 def _exit(code) -> NoReturn:

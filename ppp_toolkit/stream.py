@@ -693,7 +693,7 @@ def chunk_is_default(chunk_frames) -> bool:
     return chunk_frames is None and not os.environ.get(CHUNK_ENV, "").strip()
 
 
-def run_ahead(fn, tasks, ahead: int = 1):
+def run_ahead(fn, tasks, ahead: int = 1, meanwhile=None):
     """``fn(task)`` for each task, in order, with ``ahead`` tasks computed at once on threads
     (their compiled kernels and large numpy steps release the GIL): while the caller works on
     task k's result (adding its counts, writing its rows), tasks k+1 .. k+ahead are read and
@@ -701,7 +701,10 @@ def run_ahead(fn, tasks, ahead: int = 1):
     Values and errors are those of ``(fn(t) for t in tasks)``; an error in a task is raised
     when that task's result is reached.  At most ``ahead + 1`` tasks' results are held, and the
     freed memory is handed back after each (:func:`release_freed_memory`).  For
-    the local engine (on Dask, the workers run the tasks); ``fn`` must be thread-safe."""
+    the local engine (on Dask, the workers run the tasks); ``fn`` must be thread-safe.
+    ``meanwhile()`` (optional) runs on the caller's thread once the first tasks are started,
+    before their results are awaited (with fewer than 2 tasks: before the first, which runs
+    on the caller's thread): work of the caller's that then overlaps their reads."""
     import collections
     import itertools
     from concurrent.futures import ThreadPoolExecutor
@@ -709,12 +712,16 @@ def run_ahead(fn, tasks, ahead: int = 1):
     it = iter(tasks)
     head = list(itertools.islice(it, 2))
     if len(head) < 2:
+        if meanwhile is not None:
+            meanwhile()
         yield from (fn(t) for t in head)
         return
     it = itertools.chain(head, it)
     with ThreadPoolExecutor(max_workers=max(1, int(ahead)), thread_name_prefix="ppp-ahead") as ex:
         running = collections.deque(ex.submit(fn, t) for t in itertools.islice(it, max(1, int(ahead))))
         try:
+            if meanwhile is not None:
+                meanwhile()
             while running:
                 cur = running.popleft().result()
                 running.extend(ex.submit(fn, t) for t in itertools.islice(it, 1))

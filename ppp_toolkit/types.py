@@ -163,6 +163,17 @@ def check_confidence(path, conf, kp, *, missing=None, inplace: bool = False, val
     return out
 
 
+def load_point_checks() -> None:
+    """Load :func:`check_points`' compiled twin from numba's disk cache (on a fresh install:
+    compile it), on an empty problem with the argument types :func:`check_points` passes, so
+    that a call afterwards does not wait for it.  The first compiled call of a process also
+    sets numba's compiler up (~0.4 s): a streamed triangulate does it on its own thread while
+    its first tasks read their frames (:func:`ppp_toolkit.stream.run_ahead`'s ``meanwhile``)."""
+    from .types_kernels import scan_fix_points
+
+    scan_fix_points(np.zeros((0, 2)), np.zeros(0))
+
+
 def check_points(path, kp: np.ndarray, conf: np.ndarray | None, compiled: bool = False):
     """The read checks of 2D keypoints ``kp (F, V, J, 2)`` and confidences ``conf (F, V, J)``
     (float64 arrays of a read, shapes checked; None = every confidence 1), after which they are

@@ -96,7 +96,8 @@ def triangulate_file(
         units: of the written joints (``mm`` or ``m``; default ``m`` for TRC, else ``mm``).
         progress: ``progress(frames_done, frames_total)`` after each chunk.
         before_run: ``before_run(predictions, config)`` called once the inputs are read and
-            checked, just before triangulating (the CLI announces a kernel compilation there).
+            checked, just before triangulating (the CLI announces a kernel compilation there;
+            a streamed run on the local engine calls it as its first tasks start reading).
         chunk_frames: an ``.h5`` predictions file written to ``.h5`` / ``.trc`` / ``.csv`` with a
             per-frame method or offline ``sht`` is **streamed** (:func:`stream_eligible`; ``smooth``
             one sequence at a time, ``sht``'s temporal stage whole sequences a task): read,
@@ -633,7 +634,7 @@ def _triangulate_stream(
             )
     else:
         samples = SampledFrames.of_arrays(np.zeros((0, V, J, 2)), np.zeros((0, V, J)), sub[:0])
-    if before_run is not None:
+    if before_run is not None and not is_local(engine):  # (local: while the first tasks read, below)
         before_run(head, cfg)
     sp = prepare_stream(rig, sk, F, labels, counts, samples, sub_ids, cfg, bundle)
     del samples
@@ -668,7 +669,19 @@ def _triangulate_stream(
             first[0], first[1], F, sk, head.fps, first[2], spec.name, labels_from=src.frame_keys
         ) as w:
             local = is_local(eng)
-            chunks = run_ahead(triangulate_chunk, tasks, at_once) if local else eng.map(triangulate_chunk, tasks)
+
+            def meanwhile():  # this thread, while the first tasks read their frames (h5py releases the GIL)
+                if before_run is not None:
+                    before_run(head, cfg)
+                if cfg.backend == "numba":  # numba's compiler set up here, not after the reads
+                    from .types import load_point_checks
+
+                    load_point_checks()
+
+            if local:
+                chunks = run_ahead(triangulate_chunk, tasks, at_once, meanwhile)
+            else:
+                chunks = eng.map(triangulate_chunk, tasks)
             for r in chunks:
                 if r["needs_carry"] and totals.last_yaw is not None:  # as run() would: the yaw before
                     r = triangulate_chunk({**tasks[task_at[r["c0"]]], "carry": totals.last_yaw})

@@ -296,6 +296,39 @@ def test_run_ahead_keeps_order_and_errors_and_runs_one_task_ahead():
     assert list(it) == list(range(1, 10))
 
 
+def test_run_ahead_meanwhile_runs_on_the_callers_thread_while_the_first_tasks_run():
+    """``meanwhile`` runs once, on the caller's thread, after the first tasks started and before
+    their results are awaited (with one task: before it); its error stops the run."""
+    import threading
+
+    from ppp_toolkit.stream import run_ahead
+
+    main, log = threading.get_ident(), []
+    gate = threading.Event()
+
+    def fn(t):
+        log.append(("task", t))
+        if t == 0:
+            assert gate.wait(10)  # the first task finishes only once meanwhile has run
+        return t
+
+    def meanwhile():
+        log.append(("meanwhile", threading.get_ident() == main))
+        gate.set()
+
+    assert list(run_ahead(fn, [0, 1, 2], 2, meanwhile)) == [0, 1, 2]
+    assert log.count(("meanwhile", True)) == 1  # (and before result 0 was awaited: else the gate times out)
+    log.clear()
+    assert list(run_ahead(lambda t: log.append(("task", t)) or t, [7], 2, meanwhile)) == [7]
+    assert log == [("meanwhile", True), ("task", 7)]
+
+    def fails():
+        raise ValueError("meanwhile failed")
+
+    with pytest.raises(ValueError, match="meanwhile failed"):
+        list(run_ahead(lambda t: t, [0, 1, 2, 3], 1, fails))
+
+
 def test_score_reads_only_the_ground_truth_of_a_predictions_file(preds_h5, poses_h5, tmp_path):
     """A predictions file as ground truth: its joints3d_gt is read, its 2D keys are not (an inf in
     its confidences does not stop the score, in memory or streamed); without joints3d_gt, one error."""

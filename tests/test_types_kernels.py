@@ -139,3 +139,16 @@ def test_compiled_check_works_without_a_writable_cache(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip() == "ok"
+
+
+def test_load_point_checks_loads_the_signature_check_points_calls():
+    """load_point_checks() (run while a streamed triangulate's first tasks read) loads exactly what
+    check_points calls on a read's arrays: no second specialisation."""
+    from ppp_toolkit.types import load_point_checks
+    from ppp_toolkit.types_kernels import scan_fix_points
+
+    load_point_checks()
+    kp, conf = _points(3)
+    check_points("x.h5", kp, conf, compiled=True)
+    check_points("x.h5", kp[:0], conf[:0], compiled=True)
+    assert len(scan_fix_points.signatures) == 1

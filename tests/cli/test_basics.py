@@ -135,3 +135,28 @@ def test_entry_point_exit_codes_atexit_and_threads(tmp_path):
     r = _run_main(code, tmp_path)
     assert r.returncode == 3, r.stderr
     assert (tmp_path / "atexit.txt").read_text() == "ran" and (tmp_path / "thread.txt").read_text() == "done"
+
+
+def test_entry_point_builds_only_the_invoked_command():
+    """main() parses with an app holding only the command the command line names (Typer builds
+    every registered command's parameters before parsing): the same help, parsing and errors as
+    the whole app; the whole app where no registered command is named."""
+    from ppp_toolkit.cli.main import invoked_app
+
+    n_registered = (len(app.registered_commands), len(app.registered_groups))
+    one = invoked_app(["triangulate", "preds.h5", "--method", "at"])
+    assert [c.name for c in one.registered_commands] == ["triangulate"] and one.registered_groups == []
+    one = invoked_app(["--debug", "convert", "openpose", "x"])
+    assert one.registered_commands == [] and [g.name for g in one.registered_groups] == ["convert"]
+    for argv in ([], ["--help"], ["-h", "score"], ["--version"], ["no-such-command"], ["--debug"]):
+        assert invoked_app(argv) is app, argv
+    assert (len(app.registered_commands), len(app.registered_groups)) == n_registered  # app itself untouched
+    for argv in (
+        *([name, "-h"] for name in COMMANDS),
+        ["convert", "openpose", "-h"],
+        ["triangulate", "--no-such-flag"],
+        ["score", "pred.npz", "--R", "abc"],
+        ["--debug", "simulate"],
+    ):
+        a, b = runner.invoke(invoked_app(argv), argv), runner.invoke(app, argv)
+        assert (a.exit_code, a.output) == (b.exit_code, b.output), argv
