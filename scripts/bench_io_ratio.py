@@ -10,7 +10,7 @@ measured.  Each tree is warmed first (numba caches its kernels next to the sourc
 every command runs before / after alternately in fresh processes.  The outputs of the two
 trees are compared (every array, bit for bit; meta and provenance but the timings).
 
-    .venv/bin/python scripts/bench_io_ratio.py --before 6782a77 --after HEAD [--sizes 200000,1000000] [--repeat 3]
+    .venv/bin/python scripts/bench_io_ratio.py --before 6782a77 --after HEAD [--sizes 200000,1000000] [--repeat 3] [--digest cold|warm]
 
 Frames: CMU 03 imported with ``ppp import-mocap`` (2,522 frames at 30 fps) tiled to N, one
 sequence per 100,000 frames (``scripts/bench_stream.py``'s inputs); rig Human3.6M S9 (4
@@ -109,13 +109,18 @@ def env_for(tree: Path) -> dict:
     return env
 
 
+#: ``--digest``: "cold" (each run hashes its inputs: its tree's digest cache emptied first) or
+#: "warm" (the digests an earlier run of the command kept: what a second command on the same input pays)
+DIGEST = {"mode": "cold"}
+
 PPP_MAIN = "import sys; from ppp_toolkit.cli.main import main; sys.argv[0] = 'ppp'; sys.exit(main())"
 
 
 def run(argv, tree: Path) -> dict:
     """A fresh process with ``tree`` first on the path (cwd outside the checkout): wall and
     CPU seconds, peak RSS, the 1-minute load average before it."""
-    shutil.rmtree(tree / "digest_cache", ignore_errors=True)  # cold: the run hashes its input
+    if DIGEST["mode"] == "cold":
+        shutil.rmtree(tree / "digest_cache", ignore_errors=True)  # cold: the run hashes its input
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
     p = subprocess.Popen(argv, env=env_for(tree), cwd=tempfile.gettempdir(), stdout=subprocess.PIPE,
@@ -208,9 +213,13 @@ def measure(trees: dict, d: Path, n: int, record, no_library: bool, only=COMMAND
         measured = name in only and record is not None
         runs: dict = {"before": [], "after": []}
         libs: dict = {"before": [], "after": []}
+        if measured and DIGEST["mode"] == "warm":  # one run each, not measured: the digests of its inputs kept
+            for tag in ("before", "after"):
+                run(cmds[tag][name][0], trees[tag])
         for _ in range(repeat if measured else 1):
             for tag in ("before", "after") if name in only else ("after",):  # one after the other, same input
                 argv, out = cmds[tag][name]
+                out.unlink(missing_ok=True)  # a new output each run (replacing one costs ext4 a flush at the rename)
                 runs[tag].append(run(argv, trees[tag]))
                 if measured and not no_library:
                     libs[tag].append(lib_time(trees[tag], kinds[name], *lib_inputs[kinds[name]]))
@@ -259,7 +268,10 @@ def main():
     ap.add_argument("--report", default="io_ratio", help="reports/NAME.md and .json")
     ap.add_argument("--render", action="store_true", help="only write reports/NAME.md again from its .json")
     ap.add_argument("--repeat", type=int, default=1, help="runs of each command and library call (medians reported)")
+    ap.add_argument("--digest", choices=("cold", "warm"), default="cold",
+                    help="cold: every run hashes its inputs; warm: their digests kept by an earlier run")  # fmt: skip
     args = ap.parse_args()
+    DIGEST["mode"] = args.digest
     if args.render:
         render(
             json.loads((ROOT / "reports" / f"{args.report}.json").read_text()), ROOT / "reports" / f"{args.report}.md"
@@ -311,6 +323,7 @@ def main():
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version()},
         "load_at_end": os.getloadavg(),
         "repeat": args.repeat,
+        "digest": args.digest,
         "rows": rows,
         "checks": checks,
         "stages_cpu_s": stages,
@@ -344,7 +357,13 @@ def render(report: dict, path: Path) -> None:
         "`summarize`; scripts/bench_stream.py's code); ratio = wall / library (goal: <= 1.4)."
         + (
             f" Each command ran {report['repeat']} times, before / after alternately, each run followed by its "
-            "tree's library call (every run hashes its input cold; Python's bytecode caches on, as installed): the "
+            "tree's library call ("
+            + (
+                "every run hashes its input cold"
+                if report.get("digest", "cold") == "cold"
+                else "the inputs' SHA-256 digests kept by an unmeasured run before: no run hashes its input"
+            )
+            + "; a new output file each run; Python's bytecode caches on, as installed): the "
             "table gives the medians of the wall times and of the per-run ratios; every run's wall times follow it."
             if report.get("repeat", 1) > 1
             else ""
