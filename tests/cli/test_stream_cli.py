@@ -87,3 +87,20 @@ def test_score_streamed_equals_in_memory(files, tmp_path):
     assert reps["mem"] == reps["str"]
     r = runner.invoke(app, ["score", str(p3), "--gt", str(preds), "--chunk-frames=-1"])
     assert r.exit_code == 2 and "--chunk-frames: expected an integer >= 1" in r.output
+
+
+@pytest.mark.parametrize("chunk", [None, "1000"])
+def test_streamed_triangulate_announces_a_first_compile_once(files, tmp_path, monkeypatch, chunk):
+    """A streamed run announces a kernel compilation (while its first tasks read: run_ahead's
+    meanwhile) once, before its summary, whether it runs one task or several."""
+    from ppp_toolkit.triangulation import kernels
+
+    _, preds = files
+    monkeypatch.setattr(kernels, "cache_ready", lambda: False)  # as on a first run
+    out = tmp_path / "at.h5"
+    args = ["triangulate", str(preds), "--method", "at", "--out", str(out)]
+    r = runner.invoke(app, args + ([] if chunk is None else ["--chunk-frames", chunk]))
+    assert r.exit_code == 0, r.output
+    assert r.output.count("compiling the triangulation kernels") == 1
+    assert r.output.index("compiling the triangulation kernels") < r.output.index("frames x views x joints")
+    assert out.exists()
