@@ -389,6 +389,30 @@ def test_streamed_score_is_bit_identical(preds_h5, poses_h5, tmp_path, by, input
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
 
 
+@pytest.mark.parametrize("with_gt", [True, False])
+def test_streamed_score_of_unlabelled_files(preds_h5, poses_h5, tmp_path, with_gt):
+    """Files without subject / action labels are one sequence: the streamed score labels it as
+    evaluate() does (it used to fail: 'IndexError: list assignment index out of range') and
+    equals the in-memory score."""
+    import shutil
+
+    import h5py
+
+    pred, gt = tmp_path / "p.h5", tmp_path / "g.h5"
+    shutil.copy(poses_h5, pred)
+    shutil.copy(preds_h5, gt)
+    for f in (pred, gt):
+        with h5py.File(f, "r+") as h:
+            del h["subject"], h["action"]
+    from ppp_toolkit.metrics.params import Params
+
+    kw = {"gt": gt} if with_gt else {"params": Params(self_reference_by="sequence")}  # (both streamable)
+    a, b, ja, jb = _score_pair(tmp_path, pred, **kw)
+    assert b.stream["tasks"] == 1 and ja == jb
+    assert [r["group"] for r in ja["groups"]["rows"]][0] == "all"
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+
+
 def test_streamed_score_unsorted_sequences_and_interleaved_fallback(preds_h5, poses_h5, tmp_path):
     """Sequences stored in reverse label order stream (same report); interleaved ones are scored in memory."""
     from ppp_toolkit.io.formats import read_poses, write_poses

@@ -505,7 +505,7 @@ def _stream_plan(pred3d: Path, gt, preds2d, params: Params, chunk_frames):
     at sequence boundaries (about ``chunk_frames`` each); None when a sequence's frames are not
     one contiguous run (then the whole file is scored in memory)."""
     from ..io.store import array_names
-    from ..sequences import sequence_labels
+    from ..sequences import ALL, sequence_labels
     from ..stream import (
         DEFAULT_CHUNK_FRAMES,
         FrameSource,
@@ -547,8 +547,8 @@ def _stream_plan(pred3d: Path, gt, preds2d, params: Params, chunk_frames):
             if sr.n_frames == F:
                 d.update(read_frames(sr.path, [k], slice(a, b), F))
         lab = sequence_labels(d.get("subject"), d.get("action"), b - a)
-        if lab is None:
-            runs = [[0, "all"]]
+        if lab is None:  # no labels: one sequence, labelled as evaluate() labels unlabelled frames
+            runs = [[0, str(sequence_labels(np.full(1, ALL), np.full(1, ALL), 1)[0])]]
             break
         cut = np.flatnonzero(lab[1:] != lab[:-1]) + 1
         for i in [0, *cut.tolist()]:
