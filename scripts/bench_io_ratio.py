@@ -363,7 +363,8 @@ def render(report: dict, path: Path) -> None:
                 if report.get("digest", "cold") == "cold"
                 else "the inputs' SHA-256 digests kept by an unmeasured run before: no run hashes its input"
             )
-            + "; a new output file each run; Python's bytecode caches on, as installed): the "
+            + ("; a new output file each run" if "digest" in report else "")  # (reports before --digest: replaced)
+            + "; Python's bytecode caches on, as installed): the "
             "table gives the medians of the wall times and of the per-run ratios; every run's wall times follow it."
             if report.get("repeat", 1) > 1
             else ""

@@ -141,8 +141,13 @@ def test_entry_point_builds_only_the_invoked_command():
     """main() parses with an app holding only the command the command line names (Typer builds
     every registered command's parameters before parsing): the same help, parsing and errors as
     the whole app; the whole app where no registered command is named."""
-    from ppp_toolkit.cli.main import invoked_app
+    import typer.main
 
+    from ppp_toolkit.cli.main import _ROOT_FLAGS, invoked_app
+
+    root = typer.main.get_command(app)  # the root's options, all flags: what invoked_app skips
+    assert {o for p in root.params for o in p.opts} - {"-h", "--help"} == set(_ROOT_FLAGS)
+    assert all(getattr(p, "is_flag", False) for p in root.params)
     n_registered = (len(app.registered_commands), len(app.registered_groups))
     one = invoked_app(["triangulate", "preds.h5", "--method", "at"])
     assert [c.name for c in one.registered_commands] == ["triangulate"] and one.registered_groups == []
