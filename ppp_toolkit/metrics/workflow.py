@@ -613,7 +613,6 @@ def score_chunk(task: dict) -> dict:
     statistics by sequence (codes into the file's sorted labels), each sequence's group, the
     number of frames with ground truth and (``task["table"]``) the per-frame table rows."""
     from ..io.formats import Poses
-    from ..sequences import ALL
     from ..stream import read_ground_truth_frames, read_poses_frames, read_predictions_frames, task_source
     from .scoring import sequence_stats
 
@@ -671,7 +670,11 @@ def score_chunk(task: dict) -> dict:
         frame_index=pred.frame_index,
     )
     names, stats, groups = sequence_stats(fm)
-    codes = np.searchsorted(np.asarray(task["labels"]), np.asarray(names)).tolist() if names != [ALL] else [0]
+    labels = np.asarray(task["labels"])
+    codes = np.searchsorted(labels, np.asarray(names))
+    if not (codes < len(labels)).all() or not np.array_equal(labels[codes], names):  # the plan labels as evaluate
+        raise RuntimeError(f"frames {c0}-{c1 - 1}: sequences {names} are not among the plan's {labels.tolist()}")
+    codes = codes.tolist()
     gt_frames = 0
     if gt is not None:
         with np.errstate(invalid="ignore"):
